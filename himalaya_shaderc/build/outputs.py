@@ -1,0 +1,90 @@
+"""Outputs: atomic, only-when-changed writes, the manifest, depfiles, and
+removal of outputs whose shader is gone."""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from ..cache.store import atomic_write, file_digest
+
+MANIFEST = "manifest.json"
+MANIFEST_FORMAT = 1
+
+
+def read_manifest(out_dir: Path) -> dict[str, Any]:
+    try:
+        data = json.loads((out_dir / MANIFEST).read_bytes())
+        if isinstance(data, dict) and isinstance(data.get("outputs"), dict):
+            return data
+    except (OSError, ValueError):
+        pass
+    return {"format": MANIFEST_FORMAT, "outputs": {}}
+
+
+def needs_write(path: Path, data: bytes) -> bool:
+    try:
+        if path.stat().st_size != len(data):
+            return True
+        return path.read_bytes() != data
+    except OSError:
+        return True
+
+
+def write_if_changed(path: Path, data: bytes) -> bool:
+    """Replace ``path`` atomically when its bytes differ. True if written."""
+    if not needs_write(path, data):
+        return False
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, data)
+    return True
+
+
+def escape_make(path: str) -> str:
+    """Escape one path for a make/ninja depfile: spaces, '#', ':' and '\\'
+    get a backslash, '$' becomes '$$'."""
+    out = []
+    for ch in path:
+        if ch in " #:\\[]":
+            out.append("\\" + ch)
+        elif ch == "$":
+            out.append("$$")
+        elif ch in "\n\r":
+            raise ValueError(f"path with a newline cannot be written to a depfile: {path!r}")
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
+def depfile_text(target: str, deps: list[str]) -> str:
+    return escape_make(target) + ": " + " \\\n  ".join(escape_make(d) for d in deps) + "\n"
+
+
+def manifest_bytes(outputs: dict[str, dict[str, Any]]) -> bytes:
+    return (json.dumps({"format": MANIFEST_FORMAT, "outputs": dict(sorted(outputs.items()))},
+                       indent=1, sort_keys=True) + "\n").encode()
+
+
+def remove_stale(out_dir: Path, old: dict[str, Any], keep: set[str], check: bool) -> list[str]:
+    """Remove outputs (and their depfiles) that the previous manifest listed
+    and this build no longer produces. Only files the manifest names are
+    ever removed."""
+    removed = []
+    for rel in sorted(set(old) - keep):
+        target = (out_dir / rel).resolve()
+        if not str(target).startswith(str(out_dir.resolve()) + os.sep):
+            continue  # a hostile manifest cannot make us delete outside OUT
+        removed.append(rel)
+        if check:
+            continue
+        for p in (target, Path(str(target) + ".d")):
+            try:
+                p.unlink()
+            except FileNotFoundError:
+                pass
+    return removed
+
+
+__all__ = ["read_manifest", "write_if_changed", "needs_write", "depfile_text", "manifest_bytes",
+           "remove_stale", "file_digest", "MANIFEST"]

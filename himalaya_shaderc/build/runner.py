@@ -1,0 +1,193 @@
+"""Run a build: plan -> cached compiles on worker threads -> outputs -> report."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Callable
+
+from ..cache.store import CachedShaderCompiler, file_digest
+from ..compile import ShaderCompiler
+from ..compile.types import CompileOptions, CompileResult, Diagnostic
+from ..errors import EnvironmentError_
+from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_stale,
+                      write_if_changed)
+from .plan import ShaderJob, discover
+
+
+def display(path: Path | str) -> str:
+    """A path as the user would type it: relative to the cwd when inside it."""
+    p = Path(path)
+    try:
+        return p.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except (ValueError, OSError):
+        return str(p)
+
+
+@dataclasses.dataclass
+class BuildSettings:
+    sources: list[Path]
+    out_dir: Path
+    cache_dir: Path
+    options: CompileOptions
+    engine: str = "glslang"
+    jobs: int = os.cpu_count() or 1
+    keep_going: bool = True
+    check: bool = False
+    depfile: bool = False
+
+
+@dataclasses.dataclass
+class ShaderReport:
+    job: ShaderJob
+    status: str                 # compiled | cached | failed
+    seconds: float
+    diagnostics: list[Diagnostic]
+    output: Path
+    changed: bool = False
+    includes: list[Path] = dataclasses.field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": display(self.job.source), "stage": self.job.stage.value, "status": self.status,
+                "output": display(self.output), "seconds": round(self.seconds, 6),
+                "diagnostics": [_diag_json(d) for d in self.diagnostics]}
+
+
+def _diag_json(d: Diagnostic) -> dict[str, Any]:
+    j = d.to_json()
+    if d.file:
+        j["file"] = display(d.file)
+    j["included_from"] = [display(link.rsplit(":", 1)[0]) + (":" + link.rsplit(":", 1)[1] if ":" in link else "")
+                          for link in d.chain]
+    return j
+
+
+@dataclasses.dataclass
+class BuildReport:
+    shaders: list[ShaderReport]
+    seconds: float
+    removed: list[str]
+    warnings: list[str]
+    check_changes: list[str]
+    manifest_changed: bool
+
+    def count(self, status: str) -> int:
+        return sum(1 for s in self.shaders if s.status == status)
+
+    @property
+    def failed(self) -> int:
+        return self.count("failed")
+
+    @property
+    def return_code(self) -> int:
+        if self.failed:
+            return 1
+        if self.check_changes:
+            return 1
+        return 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"shaders": [s.to_json() for s in self.shaders],
+                "summary": {"compiled": self.count("compiled"), "cached": self.count("cached"),
+                            "failed": self.failed, "seconds": round(self.seconds, 6),
+                            "removed": [display(r) for r in self.removed],
+                            "would_change": self.check_changes, "warnings": self.warnings}}
+
+
+def make_compiler(settings: BuildSettings) -> CachedShaderCompiler:
+    compiler = ShaderCompiler(settings.options, engine=settings.engine)
+    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir)
+
+
+def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
+              progress: Callable[[ShaderReport], None] | None = None,
+              jobs_override: list[ShaderJob] | None = None) -> BuildReport:
+    """Build every shader of ``settings``. Per-shader failures go into the
+    report; only environment problems raise."""
+    start = time.perf_counter()
+    out_dir = settings.out_dir.resolve()
+    excluded = [out_dir, settings.cache_dir.resolve()]
+    jobs = jobs_override if jobs_override is not None else discover(settings.sources, excluded)
+    cached = cached or make_compiler(settings)
+    cached.new_run()
+    if not settings.check:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise EnvironmentError_(f"cannot create output folder {display(out_dir)}: {e.strerror}",
+                                    hint="choose a writable folder with -o") from e
+        if not os.access(out_dir, os.W_OK):
+            raise EnvironmentError_(f"output folder {display(out_dir)} is not writable",
+                                    hint="fix its permissions or choose another with -o")
+    old_manifest = read_manifest(out_dir)["outputs"]
+
+    stop = False
+
+    def one(job: ShaderJob) -> ShaderReport:
+        nonlocal stop
+        output = out_dir / job.output_rel
+        if stop:
+            return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
+                                "not built: --fail-fast stopped the build")], output)
+        result: CompileResult = cached.compile_from_file(job.source, job.stage, root=job.root)
+        status = "cached" if result.cached else ("compiled" if result.ok else "failed")
+        report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes)
+        if not result.ok:
+            if not settings.keep_going:
+                stop = True
+            return report
+        if settings.check:
+            report.changed = needs_write(output, result.spirv)
+        else:
+            try:
+                report.changed = write_if_changed(output, result.spirv)
+                if settings.depfile:
+                    deps = [display(job.source)] + [display(i) for i in result.includes]
+                    write_if_changed(Path(str(output) + ".d"), depfile_text(display(output), deps).encode())
+            except OSError as e:
+                report.status = "failed"
+                report.diagnostics.append(Diagnostic(str(output), None, "error",
+                                                     f"cannot write output: {e.strerror}"))
+        report._spirv = result.spirv  # type: ignore[attr-defined]
+        return report
+
+    workers = max(1, settings.jobs)
+    if workers == 1 or len(jobs) <= 1:
+        reports = []
+        for j in jobs:
+            r = one(j)
+            reports.append(r)
+            if progress:
+                progress(r)
+    else:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            reports = []
+            for r in pool.map(one, jobs):
+                reports.append(r)
+                if progress:
+                    progress(r)
+
+    new_manifest: dict[str, Any] = {}
+    for r in reports:
+        rel = r.job.output_rel if len({j.root for j in jobs}) <= 1 else r.job.output_rel
+        spirv = getattr(r, "_spirv", None)
+        if spirv is not None and r.status != "failed":
+            new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
+                                 "xxh3": file_digest(spirv), "size": len(spirv)}
+        elif rel in old_manifest:
+            new_manifest[rel] = old_manifest[rel]   # keep the last good output and its entry
+    keep = set(new_manifest)
+    removed = remove_stale(out_dir, old_manifest, keep, settings.check)
+    mbytes = manifest_bytes(new_manifest)
+    manifest_path = out_dir / MANIFEST
+    manifest_changed = needs_write(manifest_path, mbytes)
+    check_changes: list[str] = []
+    if settings.check:
+        check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+                               + ([MANIFEST] if manifest_changed else []))
+    elif manifest_changed:
+        write_if_changed(manifest_path, mbytes)
+    return BuildReport(reports, time.perf_counter() - start, removed, list(dict.fromkeys(cached.warnings)),
+                       check_changes, manifest_changed)

@@ -1,0 +1,269 @@
+"""Memory and disk tiers, and CachedShaderCompiler.
+
+Per entry ``<key>.spv`` and ``<key>.meta`` (JSON). A lookup re-checks every
+include (stat fast path, re-hashing files that are new or racy), every
+probe (a lookup that found nothing must still find nothing), the ``.spv``
+hash and the SPIR-V magic. Anything missing, unreadable, mismatched or of a
+newer format is a miss. Writes are a unique temp file then os.replace; the
+``.meta`` names the ``.spv`` hash, so a ``.spv`` and ``.meta`` from two
+different writers never pass as a pair.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import xxhash
+
+from .. import __version__
+from ..compile import ShaderCompiler
+from ..compile.spirv_tools import is_spirv
+from ..compile.types import CompileResult
+from ..stages import ShaderStage, stage_of
+from .key import FORMAT_VERSION, cache_key
+
+RACY_NS = 2_000_000_000  # stat results are trusted only for files older than this
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a unique temp file in the same folder."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def file_digest(data: bytes) -> str:
+    return xxhash.xxh3_64_hexdigest(data)
+
+
+class FileHashes:
+    """Digests of files seen in this run, keyed by their stat, thread-safe."""
+
+    def __init__(self) -> None:
+        self._memo: dict[str, tuple[tuple[int, int, int], str]] = {}
+        self._lock = threading.Lock()
+
+    def digest(self, path: Path, st: os.stat_result | None = None) -> tuple[str, os.stat_result]:
+        st = st or os.stat(path)
+        sig = (st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        key = str(path)
+        hit = self._memo.get(key)
+        if hit is not None and hit[0] == sig:
+            return hit[1], st
+        d = file_digest(path.read_bytes())
+        with self._lock:
+            self._memo[key] = (sig, d)
+        return d, st
+
+    def clear(self) -> None:
+        with self._lock:
+            self._memo.clear()
+
+
+class DiskCache:
+    """The on-disk tier: ``<dir>/<key[:2]>/<key>.spv`` and ``.meta``."""
+
+    def __init__(self, directory: Path) -> None:
+        self.dir = Path(directory)
+        self.writable = True
+        self.warnings: list[str] = []
+        self.stats = {"hits": 0, "misses": 0, "rejected": 0, "stored": 0, "store_errors": 0}
+        self._lock = threading.Lock()
+
+    def paths(self, key: str) -> tuple[Path, Path]:
+        d = self.dir / key[:2]
+        return d / f"{key}.spv", d / f"{key}.meta"
+
+    def count(self, name: str) -> None:
+        with self._lock:
+            self.stats[name] += 1
+
+    def read(self, key: str) -> tuple[bytes, dict[str, Any]] | None:
+        spv_path, meta_path = self.paths(key)
+        try:
+            meta = json.loads(meta_path.read_bytes())
+            spirv = spv_path.read_bytes()
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError):
+            self.count("rejected")
+            return None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION:
+            self.count("rejected")
+            return None
+        if (not is_spirv(spirv) or meta.get("spv_xxh3") != file_digest(spirv)
+                or meta.get("spv_size") != len(spirv) or meta.get("key") != key):
+            self.count("rejected")
+            return None
+        return spirv, meta
+
+    def write(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
+        if not self.writable:
+            return
+        spv_path, meta_path = self.paths(key)
+        try:
+            spv_path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(spv_path, spirv)
+            atomic_write(meta_path, json.dumps(meta, indent=1, sort_keys=True).encode())
+            self.count("stored")
+        except OSError as e:
+            self.writable = False
+            self.count("store_errors")
+            self.warnings.append(f"cache folder {self.dir} is not writable ({e.strerror}); "
+                                 "building without storing results")
+
+
+class CachedShaderCompiler:
+    """ShaderCompiler behind a memory tier and a disk tier.
+
+    ``project_dir`` anchors every path stored in keys and ``.meta`` files, so
+    a cache travels between checkouts at different paths.
+    """
+
+    def __init__(self, compiler: ShaderCompiler, cache_dir: str | Path | None = None,
+                 project_dir: str | Path | None = None) -> None:
+        self.compiler = compiler
+        self.project_dir = Path(project_dir or compiler.options.project_dir).resolve()
+        self.disk = DiskCache(Path(cache_dir or self.project_dir / "cache"))
+        self.memory: dict[str, tuple[bytes, dict[str, Any]]] = {}
+        self.hashes = FileHashes()
+        self.started_ns = time.time_ns()
+        self._mem_lock = threading.Lock()
+
+    @property
+    def warnings(self) -> list[str]:
+        return self.compiler.warnings + self.disk.warnings
+
+    def rel(self, path: Path) -> str:
+        try:
+            return path.resolve().relative_to(self.project_dir).as_posix()
+        except ValueError:
+            return str(path.resolve())
+
+    def abs(self, rel: str) -> Path:
+        p = Path(rel)
+        return p if p.is_absolute() else self.project_dir / p
+
+    def key_for(self, source: Path, stage: ShaderStage, text: bytes, root: Path | None = None) -> str:
+        o = self.compiler.options
+        root = root or source.parent
+        try:
+            rel_source = source.resolve().relative_to(root.resolve()).as_posix()
+        except ValueError:
+            rel_source = source.name
+        return cache_key(identity=self.compiler.identity, stage=stage.value, target_env=o.target_env,
+                         profile=o.profile, optimize=o.effective_optimize, strip=o.effective_strip,
+                         defines=o.defines, include_roots=[self.rel(r) for r in o.include_roots],
+                         source_path=rel_source, source=text)
+
+    def new_run(self) -> None:
+        """Forget stat memos: call between builds in a long-lived process."""
+        self.hashes.clear()
+        self.started_ns = time.time_ns()
+
+    def _inputs_unchanged(self, meta: dict[str, Any]) -> bool:
+        try:
+            for inc in meta["includes"]:
+                path = self.abs(inc["path"])
+                st = os.stat(path)
+                same_stat = (st.st_size == inc["size"] and st.st_mtime_ns == inc["mtime_ns"]
+                             and st.st_ctime_ns == inc["ctime_ns"])
+                trusted = same_stat and meta["hashed_at_ns"] - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS
+                if not trusted:
+                    digest, _ = self.hashes.digest(path, st)
+                    if digest != inc["xxh3"]:
+                        return False
+            for probe in meta["probes"]:
+                if os.path.exists(self.abs(probe)):
+                    return False
+        except (OSError, KeyError, TypeError, ValueError):
+            return False
+        return True
+
+    def lookup(self, key: str) -> tuple[bytes, dict[str, Any]] | None:
+        hit = self.memory.get(key)
+        if hit is not None and self._inputs_unchanged(hit[1]):
+            return hit
+        found = self.disk.read(key)
+        if found is not None and self._inputs_unchanged(found[1]):
+            with self._mem_lock:
+                self.memory[key] = found
+            return found
+        return None
+
+    def compile_from_file(self, path: str | Path, stage: ShaderStage | str | None = None,
+                          root: str | Path | None = None) -> CompileResult:
+        """Compile through the cache. ``root`` is the source root the shader's
+        relative path is taken from (default: its folder)."""
+        from ..compile.includer import SourceError, read_source
+
+        start = time.perf_counter()
+        source = Path(path).resolve()
+        st = ShaderStage(stage) if stage is not None else stage_of(source)
+        if st is None:
+            return self.compiler.compile_from_file(source, stage)
+        try:
+            text = read_source(source)
+        except SourceError:
+            return self.compiler.compile_from_file(source, st)
+        key = self.key_for(source, st, text, Path(root) if root else None)
+        hit = self.lookup(key)
+        if hit is not None:
+            self.disk.count("hits")
+            spirv, meta = hit
+            includes = [self.abs(i["path"]) for i in meta["includes"]]
+            probes = [self.abs(p) for p in meta["probes"]]
+            return CompileResult(source, st, spirv, [], includes, probes, time.perf_counter() - start, cached=True)
+        self.disk.count("misses")
+        compile_start = time.time_ns()
+        result = self.compiler.compile_from_file(source, st, text=text)
+        if result.ok:
+            meta = self._meta(key, source, st, result, compile_start)
+            if meta is not None:
+                with self._mem_lock:
+                    self.memory[key] = (result.spirv, meta)
+                self.disk.write(key, result.spirv, meta)
+        result.seconds = time.perf_counter() - start
+        return result
+
+    def _meta(self, key: str, source: Path, stage: ShaderStage, result: CompileResult,
+              compile_start: int) -> dict[str, Any] | None:
+        o = self.compiler.options
+        includes = []
+        hashed_at = time.time_ns()
+        for inc in result.includes:
+            try:
+                digest, st = self.hashes.digest(inc)
+            except OSError:
+                return None
+            if max(st.st_mtime_ns, st.st_ctime_ns) >= compile_start:
+                return None  # modified while compiling: do not cache (ccache's racy-file rule)
+            includes.append({"path": self.rel(inc), "xxh3": digest, "size": st.st_size,
+                             "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns})
+        try:
+            sst = os.stat(source)
+            if max(sst.st_mtime_ns, sst.st_ctime_ns) >= compile_start:
+                return None
+        except OSError:
+            return None
+        return {"format": FORMAT_VERSION, "key": key, "source": self.rel(source), "stage": stage.value,
+                "engine": self.compiler.identity,
+                "flags": {"target_env": o.target_env, "profile": o.profile, "optimize": o.effective_optimize,
+                          "strip": o.effective_strip, "defines": [list(d) for d in o.sorted_defines()],
+                          "include_roots": [self.rel(r) for r in o.include_roots]},
+                "includes": includes, "probes": sorted({self.rel(p) for p in result.probes}),
+                "spv_xxh3": file_digest(result.spirv), "spv_size": len(result.spirv),
+                "hashed_at_ns": hashed_at, "created": time.time(), "tool_version": __version__}

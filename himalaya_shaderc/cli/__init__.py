@@ -1,0 +1,32 @@
+"""The click group. Only cli/ prints, colours and exits; subcommands import
+their heavy modules lazily so ``--help`` stays fast."""
+from __future__ import annotations
+
+import sys
+
+import click
+
+from .. import __version__
+
+EXIT_TABLE = """\b
+Exit codes:
+  0  every shader (or pipeline) succeeded
+  1  one or more shaders (or pipelines) failed, or --check found a change
+  2  usage, configuration or environment error"""
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)
+@click.version_option(__version__, prog_name="himalaya-shaderc")
+def main() -> None:
+    """A GLSL to SPIR-V build and cache tool for Vulkan renderers."""
+
+
+from . import build as _build  # noqa: E402,F401
+
+
+def run() -> None:
+    """Console-script entry point: click usage errors exit 2 as documented."""
+    try:
+        main(standalone_mode=True)
+    except KeyboardInterrupt:
+        sys.exit(130)

@@ -1,0 +1,144 @@
+"""``himalaya-shaderc build``."""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+import click
+
+from . import EXIT_TABLE, main
+from .output import error, fail_with, fancy, warn
+
+
+def common_build_options(f):  # type: ignore[no-untyped-def]
+    opts = [
+        click.argument("src", nargs=-1, type=click.Path(path_type=Path)),
+        click.option("-o", "--out", type=click.Path(path_type=Path), help="output folder [build/shaders]"),
+        click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]"),
+        click.option("-I", "include", multiple=True, type=click.Path(path_type=Path),
+                     help="include root (repeatable; default: the source root)"),
+        click.option("-D", "define", multiple=True, help="NAME[=VALUE] (repeatable)"),
+        click.option("--profile", type=click.Choice(["debug", "release"]),
+                     help="release: optimised, debug info stripped [default]; debug: unoptimised with debug info"),
+        click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
+                     help="[vulkan1.3]"),
+        click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]),
+                     help="glslang: in-process [default]; glslangValidator: the system binary"),
+        click.option("-j", "--jobs", type=click.IntRange(min=1), help="worker threads [number of cores]"),
+        click.option("--keep-going/--fail-fast", default=None, help="attempt every shader [keep-going]"),
+        click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
+        click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
+        click.option("--depfile", is_flag=True, default=None, help="write OUT/<rel>.spv.d for make and ninja"),
+        click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
+        click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
+        click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
+    ]
+    for o in reversed(opts):
+        f = o(f)
+    return f
+
+
+def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
+                  optimize, strip, depfile, check=False):
+    from ..build.runner import BuildSettings
+    from ..compile.types import CompileOptions
+    from ..config import merged, parse_define
+
+    cwd = Path.cwd()
+    cli = {"src": [str(s) for s in src], "out": str(out) if out else None,
+           "cache_dir": str(cache_dir) if cache_dir else None, "include": [str(i) for i in include],
+           "define": [parse_define(d) for d in define], "profile": profile, "target_env": target_env,
+           "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
+           "depfile": depfile}
+    cfg, _ = merged(cli, cwd)
+    sources = [Path(s) for s in cfg["src"]]
+    roots = [Path(i).resolve() for i in cfg["include"]]
+    for r in roots:
+        if not r.is_dir():
+            from ..errors import UsageError
+
+            raise UsageError(f"-I {r}: not a folder")
+    if not roots:
+        roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
+    options = CompileOptions(include_roots=tuple(roots), defines=tuple(cfg["define"]),
+                             target_env=cfg["target_env"], profile=cfg["profile"], optimize=cfg["optimize"],
+                             strip=cfg["strip"], project_dir=cwd.resolve())
+    return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
+                         options=options, engine=cfg["engine"], jobs=cfg["jobs"],
+                         keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]))
+
+
+@main.command(epilog=EXIT_TABLE)
+@common_build_options
+@click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
+def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
+          optimize, strip, depfile, as_json, quiet, verbose, check):
+    """Compile every shader under SRC (default shaders/) to SPIR-V."""
+    from ..build.runner import display, run_build
+    from ..errors import HimalayaError
+
+    try:
+        settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
+                                 keep_going, optimize, strip, depfile, check)
+        progress = None
+        bar = None
+        if fancy() and not as_json and not quiet:
+            from rich.progress import Progress
+
+            bar = Progress(transient=True)
+            bar.start()
+            task = bar.add_task("compiling", total=None)
+            progress = lambda r: bar.advance(task)  # noqa: E731
+        try:
+            report = run_build(settings, progress=progress)
+        finally:
+            if bar is not None:
+                bar.stop()
+    except HimalayaError as e:
+        if as_json:
+            click.echo(json.dumps({"error": str(e)}))
+        fail_with(e)
+        return
+    if as_json:
+        click.echo(json.dumps(report.to_json(), indent=1))
+        for w in report.warnings:
+            warn(w)
+        sys.exit(report.return_code)
+    print_report(report, quiet, verbose, check)
+    sys.exit(report.return_code)
+
+
+def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # type: ignore[no-untyped-def]
+    from ..build.runner import display
+
+    for w in report.warnings:
+        warn(w)
+    colour = fancy()
+    for s in report.shaders:
+        if s.status == "failed":
+            for d in s.diagnostics:
+                text = d.format()
+                if d.file:
+                    text = text.replace(d.file, display(d.file), 1)
+                error(text) if colour else click.echo(text, err=True)
+            if not s.diagnostics:
+                click.echo(f"{display(s.job.source)}: error: failed", err=True)
+        elif verbose:
+            click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
+            for d in s.diagnostics:
+                click.echo(d.format(), err=True)
+    for r in report.removed:
+        if verbose or check:
+            click.echo(f"{'would remove' if check else 'removed'} {r}", err=True)
+    if check:
+        for c in report.check_changes:
+            click.echo(f"would change: {c}", err=True)
+    summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
+               f"{report.failed} failed in {report.seconds:.2f} s")
+    if not quiet:
+        slow = sorted((s for s in report.shaders if s.status == "compiled"), key=lambda s: -s.seconds)[:3]
+        if slow:
+            summary += "; slowest: " + ", ".join(f"{display(s.job.source)} {s.seconds * 1000:.0f} ms" for s in slow)
+    click.echo(summary, err=True)

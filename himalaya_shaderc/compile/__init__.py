@@ -1,0 +1,106 @@
+"""ShaderCompiler: one interface over the engines, plus optimisation and
+validation, which are shared so both engines give the same bytes."""
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+
+from ..errors import EnvironmentError_
+from ..stages import ShaderStage, stage_of
+from .engine import Engine, load_engine
+from .includer import FileIncluder, SourceError, read_source
+from .types import CompileOptions, CompileResult, Diagnostic
+
+__all__ = ["ShaderCompiler", "CompileOptions", "CompileResult", "Diagnostic", "FileIncluder"]
+
+log = logging.getLogger("himalaya_shaderc")
+
+
+class ShaderCompiler:
+    """Compiles GLSL files to validated SPIR-V with one engine.
+
+    ``engine`` is "glslang" (in-process, default) or "glslangValidator".
+    With ``fallback`` the in-process engine falls back to glslangValidator
+    when it cannot load; ``warnings`` then says why.
+    """
+
+    def __init__(self, options: CompileOptions | None = None, engine: str = "glslang",
+                 fallback: bool = True) -> None:
+        self.options = options or CompileOptions()
+        self.warnings: list[str] = []
+        try:
+            self.engine: Engine = load_engine(engine)
+        except EnvironmentError_ as e:
+            if engine != "glslang" or not fallback:
+                raise
+            self.engine = load_engine("glslangValidator")
+            self.warnings.append(f"in-process glslang unavailable ({e.message}); using glslangValidator")
+        from .spirv_tools import spirv_tools
+
+        self.tools = spirv_tools()
+        self.warnings += self.tools.warnings
+        roots = list(self.options.include_roots)
+        self.includer = FileIncluder(roots, roots)
+        self._lock = threading.Lock()
+
+    @property
+    def identity(self) -> str:
+        """Engine, optimiser and validator versions: part of every cache key."""
+        return f"{self.engine.name}|{self.engine.version}|{self.tools.version}"
+
+    def compile_from_file(self, path: str | Path, stage: ShaderStage | str | None = None,
+                          text: bytes | None = None) -> CompileResult:
+        """Compile one file. Returns a CompileResult whose ``spirv`` is empty
+        on failure, with the reasons in ``diagnostics``."""
+        start = time.perf_counter()
+        source = Path(path).resolve()
+        st = ShaderStage(stage) if stage is not None else stage_of(source)
+        if st is None:
+            return self._fail(source, ShaderStage.VERTEX, start,
+                              "unknown shader extension: name the file <name>.<stage> or <name>.<stage>.glsl "
+                              "with a stage of vert frag comp geom tesc tese rgen rchit rahit rmiss rint rcall mesh task")
+        try:
+            data = text if text is not None else read_source(source)
+        except SourceError as e:
+            return self._fail(source, st, start, e.message, e.line)
+        includer = self.includer
+        if not includer.roots:
+            includer = FileIncluder([source.parent])
+        fe = self.engine.compile(source, data, st, self.options, includer)
+        diags = fe.diagnostics
+        spirv = b""
+        if fe.spirv is not None:
+            opt, err = self.tools.optimize(fe.spirv, self.options.target_env, self.options.effective_optimize)
+            if opt is None:
+                diags.append(Diagnostic(str(source), None, "error", f"SPIR-V optimizer failed: {err}"))
+            else:
+                bad = self.tools.validate(opt, self.options.target_env)
+                if bad:
+                    diags.append(Diagnostic(str(source), None, "error", f"invalid SPIR-V: {bad}"))
+                else:
+                    spirv = opt
+        _attach_source_lines(diags)
+        return CompileResult(source, st, spirv, diags, fe.includes, fe.probes, time.perf_counter() - start)
+
+    def _fail(self, source: Path, stage: ShaderStage, start: float, message: str,
+              line: int | None = None) -> CompileResult:
+        diag = Diagnostic(str(source), line, "error", message)
+        _attach_source_lines([diag])
+        return CompileResult(source, stage, b"", [diag], [], [], time.perf_counter() - start)
+
+
+def _attach_source_lines(diags: list[Diagnostic]) -> None:
+    cache: dict[str, list[str]] = {}
+    for d in diags:
+        if d.file is None or d.line is None or d.source_line is not None:
+            continue
+        if d.file not in cache:
+            try:
+                cache[d.file] = Path(d.file).read_text("utf-8", "replace").splitlines()
+            except OSError:
+                cache[d.file] = []
+        lines = cache[d.file]
+        if 0 < d.line <= len(lines):
+            d.source_line = lines[d.line - 1]

@@ -1,0 +1,88 @@
+"""The engine interface and the factory keyed by name (lazy imports)."""
+from __future__ import annotations
+
+import abc
+import importlib
+import re
+from pathlib import Path
+
+from ..errors import EnvironmentError_
+from ..stages import ShaderStage
+from .includer import FileIncluder
+from .types import CompileOptions, Diagnostic, FrontEndResult
+
+ENGINES = {
+    "glslang": "himalaya_shaderc.compile.glslang_lib:GlslangLibEngine",
+    "glslangValidator": "himalaya_shaderc.compile.glslang_validator:GlslangValidatorEngine",
+}
+
+SPV_ENV = {"vulkan1.0": (1 << 22, 1 << 16),
+           "vulkan1.1": ((1 << 22) | (1 << 12), (1 << 16) | (3 << 8)),
+           "vulkan1.2": ((1 << 22) | (2 << 12), (1 << 16) | (5 << 8)),
+           "vulkan1.3": ((1 << 22) | (3 << 12), (1 << 16) | (6 << 8))}
+
+
+class Engine(abc.ABC):
+    """A GLSL front end: source + includes in, unoptimised SPIR-V out."""
+
+    name: str
+
+    @property
+    @abc.abstractmethod
+    def version(self) -> str:
+        """The exact version string that goes into cache keys."""
+
+    @abc.abstractmethod
+    def compile(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
+                includer: FileIncluder) -> FrontEndResult:
+        """Compile ``text`` (already read from ``source``)."""
+
+
+def load_engine(name: str) -> Engine:
+    """Instantiate the engine called ``name``. Raises EnvironmentError_ when
+    it cannot be loaded on this machine."""
+    try:
+        target = ENGINES[name]
+    except KeyError:
+        raise EnvironmentError_(f"unknown engine {name!r}; choose one of: {', '.join(ENGINES)}") from None
+    module, _, cls = target.partition(":")
+    engine: Engine = getattr(importlib.import_module(module), cls)()
+    return engine
+
+
+LOG_RE = re.compile(r"^(ERROR|WARNING|NOTE|INTERNAL ERROR|UNIMPLEMENTED): (?:(.+?):(\d+): )?(.*)$")
+INCLUDE_FAIL_RE = re.compile(r"'#include' : Could not process include directive for header name: (.*)$")
+
+
+def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
+              include_errors: "dict[tuple[Path, str], str] | None" = None,
+              map_name: "object | None" = None) -> list[Diagnostic]:
+    """Turn a glslang info log into Diagnostics. ``map_name`` maps the file
+    name glslang printed to a real path (string numbers mean ``top``)."""
+    out: list[Diagnostic] = []
+    for raw in log.splitlines():
+        m = LOG_RE.match(raw.strip())
+        if not m:
+            continue
+        sev, name, line, msg = m.groups()
+        msg = msg.strip()
+        if re.match(r"^\d+ compilation errors?\.", msg) or msg.startswith("compilation terminated"):
+            continue
+        path: Path | None = top
+        if name is not None:
+            if map_name is not None:
+                path = map_name(name)  # type: ignore[operator]
+            elif name.isdigit():
+                path = top
+            elif name_of is not None:
+                path = name_of.get(name, Path(name))
+            else:
+                path = Path(name)
+        fail = INCLUDE_FAIL_RE.search(msg)
+        if fail and include_errors is not None and path is not None:
+            better = include_errors.get((path, fail.group(1).strip()))
+            if better:
+                msg = better
+        severity = {"WARNING": "warning", "NOTE": "note"}.get(sev, "error")
+        out.append(Diagnostic(str(path) if path else None, int(line) if line else None, severity, msg))
+    return out

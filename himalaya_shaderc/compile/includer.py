@@ -1,0 +1,137 @@
+"""FileIncluder: Himalaya's include semantics, shared by every engine.
+
+``#include "x"`` looks in the requesting file's folder first, then in each
+include root; ``#include <x>`` looks in the include roots only. Anything
+that resolves outside the allowed roots is refused. Every lookup that found
+nothing is recorded as a *probe*, so that a file created later in the
+search order (a shadowing header) invalidates the cache.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from pathlib import Path
+
+INCLUDE_RE = re.compile(rb'^[ \t]*#[ \t]*include[ \t]*([<"])([^>"\r\n]*)[>"]', re.M)
+VERSION_RE = re.compile(rb"^[ \t]*#[ \t]*version\b[^\r\n]*(\r?\n|$)", re.M)
+INCLUDE_EXT = b"GL_GOOGLE_include_directive"
+
+
+class SourceError(Exception):
+    """A source or header that cannot be read as GLSL text."""
+
+    def __init__(self, message: str, line: int | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.line = line
+
+
+def read_source(path: Path, *, is_header: bool = False) -> bytes:
+    """Read a GLSL file as UTF-8 bytes without BOM. Raises SourceError for
+    unreadable, non-UTF-8 or (for shaders) empty files."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise SourceError("file not found") from None
+    except IsADirectoryError:
+        raise SourceError("is a folder, not a file") from None
+    except PermissionError:
+        raise SourceError("permission denied: cannot read the file") from None
+    except OSError as e:
+        raise SourceError(f"cannot read the file: {e.strerror}") from e
+    if data.startswith(b"\xef\xbb\xbf"):
+        data = data[3:]
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data.count(b"\n", 0, e.start) + 1
+        raise SourceError(f"not UTF-8 text (invalid byte 0x{data[e.start]:02x} at offset "
+                          f"{e.start}); save the file as UTF-8", line) from None
+    if b"\x00" in data:
+        line = data.count(b"\n", 0, data.index(b"\x00")) + 1
+        raise SourceError("contains a NUL byte: this is a binary file, not GLSL", line)
+    if not is_header and not data.strip():
+        raise SourceError("empty file: a shader needs at least '#version' and 'void main()'", 1)
+    return data
+
+
+def prepare_top_level(data: bytes) -> bytes:
+    """Enable GL_GOOGLE_include_directive the way glslc does, keeping every
+    line number: the extension goes right after ``#version``, followed by a
+    ``#line`` that restores the numbering. Sources without ``#include`` are
+    passed through byte for byte."""
+    if b"#include" not in data and b"# include" not in data:
+        return data
+    if INCLUDE_EXT in data:
+        return data
+    m = VERSION_RE.search(data)
+    if m is None:
+        return b"#extension GL_GOOGLE_include_directive : enable\n#line 1\n" + data
+    end = m.end()
+    version_line = data.count(b"\n", 0, m.start()) + 1
+    injected = (b"" if m.group(1) else b"\n") + b"#extension GL_GOOGLE_include_directive : enable\n" \
+        + b"#line " + str(version_line + 1).encode() + b"\n"
+    return data[:end] + injected + data[end:]
+
+
+@dataclasses.dataclass
+class Resolution:
+    path: Path | None
+    probes: list[Path]
+    error: str | None = None
+
+
+class FileIncluder:
+    """Resolves include names to files inside the include roots."""
+
+    def __init__(self, roots: list[Path] | tuple[Path, ...], allowed: list[Path] | tuple[Path, ...] = ()) -> None:
+        self.roots = [Path(os.path.realpath(r)) for r in roots]
+        extra = [Path(os.path.realpath(a)) for a in allowed]
+        self.allowed = self.roots + [a for a in extra if a not in self.roots]
+
+    def inside_roots(self, real: Path) -> bool:
+        s = str(real)
+        for root in self.allowed:
+            r = str(root)
+            if s == r or s.startswith(r.rstrip(os.sep) + os.sep):
+                return True
+        return False
+
+    def resolve(self, header: str, includer: Path | None, system: bool) -> Resolution:
+        """Find ``header`` as requested by ``includer`` (None for a string
+        with no file). Returns the resolved absolute path, or None with an
+        error message; ``probes`` lists the candidates that did not exist."""
+        probes: list[Path] = []
+        if not header:
+            return Resolution(None, probes, "empty include name")
+        if os.path.isabs(header) or header.startswith("\\"):
+            return Resolution(None, probes, f'absolute include path "{header}" is refused: '
+                              "write it relative to the including file or an include root")
+        candidates: list[Path] = []
+        if not system and includer is not None:
+            candidates.append(includer.parent / header)
+        candidates += [root / header for root in self.roots]
+        for cand in candidates:
+            lexical = Path(os.path.normpath(cand))
+            real = Path(os.path.realpath(lexical))
+            if not (self.inside_roots(lexical) and self.inside_roots(real)):
+                if os.path.exists(real) or not self.inside_roots(lexical):
+                    return Resolution(None, probes, f'include "{header}" resolves to {real}, outside '
+                                      f"the include roots ({', '.join(map(str, self.allowed))}); "
+                                      "move the file under a root or add one with -I")
+            if real.is_file():
+                return Resolution(real, probes)
+            probes.append(lexical)
+        looked = ", ".join(str(p.parent) for p in probes) or "nowhere"
+        kind = "<...>" if system else '"..."'
+        return Resolution(None, probes, f'cannot find include "{header}" ({kind}; looked in {looked}); '
+                          "fix the name or add the folder with -I")
+
+
+def include_line(text: bytes, header: str) -> int | None:
+    """The 1-based line of the first ``#include`` naming ``header``."""
+    for m in INCLUDE_RE.finditer(text):
+        if m.group(2).decode("utf-8", "replace") == header:
+            return text.count(b"\n", 0, m.start()) + 1
+    return None

@@ -1,0 +1,148 @@
+"""SPIR-V validation and optimisation, shared by both engines.
+
+Validation runs in-process through the SPIRV-Tools C API that glslang's
+``libSPIRV.so`` exports, or through ``spirv-val``. Optimisation runs the
+shim in ``native/`` or ``spirv-opt``. Both engines' front-end output goes
+through the same step, so the two engines stay byte-identical.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+from ..errors import EnvironmentError_
+from .native_libs import cmeel_prefix
+
+SPV_ENVS = {"vulkan1.0": 1, "vulkan1.1": 18, "vulkan1.2": 23, "vulkan1.3": 25}
+SPIRV_MAGIC = 0x07230203
+
+CDEF = """
+typedef struct spv_position_t { size_t line; size_t column; size_t index; } spv_position_t;
+typedef struct spv_diagnostic_t { spv_position_t position; char* error; bool isTextSource; } spv_diagnostic_t;
+typedef spv_diagnostic_t* spv_diagnostic;
+typedef struct spv_context_t spv_context_t;
+spv_context_t* spvContextCreate(int env);
+int spvValidateBinary(const spv_context_t* context, const uint32_t* words, const size_t num_words,
+                      spv_diagnostic* diagnostic);
+void spvDiagnosticDestroy(spv_diagnostic diagnostic);
+int hs_optimize(int env, int size_passes, const uint32_t* words, size_t n, uint32_t** out,
+                size_t* out_n, char* err, size_t err_len);
+void hs_free(void* p);
+"""
+
+_lock = threading.Lock()
+_tools: "SpirvTools | None" = None
+
+
+def is_spirv(data: bytes) -> bool:
+    return len(data) >= 20 and len(data) % 4 == 0 and int.from_bytes(data[:4], "little") == SPIRV_MAGIC
+
+
+class SpirvTools:
+    """Validate and optimise SPIR-V modules."""
+
+    def __init__(self) -> None:
+        self._ffi: Any = None
+        self._val: Any = None
+        self._opt: Any = None
+        self._contexts: dict[int, Any] = {}
+        self.warnings: list[str] = []
+        prefix = cmeel_prefix()
+        if prefix is not None:
+            try:
+                import cffi
+
+                ffi = cffi.FFI()
+                ffi.cdef(CDEF)
+                self._val = ffi.dlopen(str(prefix / "lib" / "libSPIRV.so.13"))
+                self._ffi = ffi
+                from .native import LIBRARY
+
+                if LIBRARY.exists():
+                    self._opt = ffi.dlopen(str(LIBRARY))
+            except (OSError, ImportError):
+                self._val = None
+        if self._opt is None and shutil.which("spirv-opt") is None:
+            raise EnvironmentError_("no SPIR-V optimizer: run scripts/setup.sh (builds the optimizer shim) "
+                                    "or install spirv-tools (apt-get install spirv-tools)")
+        if self._opt is None:
+            self.warnings.append("optimizer shim not built; using spirv-opt (one process per shader, slower): "
+                                 "run scripts/setup.sh")
+        if self._val is None and shutil.which("spirv-val") is None:
+            raise EnvironmentError_("no SPIR-V validator: install spirv-tools (apt-get install spirv-tools)")
+
+    @property
+    def version(self) -> str:
+        opt = "shim" if self._opt is not None else "spirv-opt"
+        val = "lib" if self._val is not None else "spirv-val"
+        return f"spirv-tools(glslang-embedded) opt={opt} val={val}"
+
+    def _context(self, env: int) -> Any:
+        ctx = self._contexts.get(env)
+        if ctx is None:
+            with _lock:
+                ctx = self._contexts.setdefault(env, self._val.spvContextCreate(env))
+        return ctx
+
+    def validate(self, data: bytes, target_env: str) -> str | None:
+        """None when ``data`` is a valid module for ``target_env``, else why not."""
+        if not is_spirv(data):
+            return "not a SPIR-V module (bad magic or size)"
+        env = SPV_ENVS[target_env]
+        if self._val is not None:
+            ffi = self._ffi
+            diag = ffi.new("spv_diagnostic*")
+            words = ffi.from_buffer("uint32_t[]", data)
+            rc = self._val.spvValidateBinary(self._context(env), words, len(data) // 4, diag)
+            if rc == 0:
+                return None
+            msg = ffi.string(diag[0].error).decode("utf-8", "replace") if diag[0] != ffi.NULL else f"error {rc}"
+            if diag[0] != ffi.NULL:
+                self._val.spvDiagnosticDestroy(diag[0])
+            return msg
+        return _run_tool(["spirv-val", f"--target-env={target_env}"], data, output=False)[1]
+
+    def optimize(self, data: bytes, target_env: str, mode: str) -> tuple[bytes | None, str | None]:
+        """Run the performance or size passes. Returns (module, None) or (None, error)."""
+        if mode == "none":
+            return data, None
+        env = SPV_ENVS[target_env]
+        if self._opt is not None:
+            ffi = self._ffi
+            out = ffi.new("uint32_t**")
+            out_n = ffi.new("size_t*")
+            err = ffi.new("char[]", 4096)
+            words = ffi.from_buffer("uint32_t[]", data)
+            if not self._opt.hs_optimize(env, 1 if mode == "size" else 0, words, len(data) // 4, out, out_n, err, 4096):
+                return None, ffi.string(err).decode("utf-8", "replace") or "optimizer failed"
+            result = bytes(ffi.buffer(out[0], out_n[0] * 4))
+            self._opt.hs_free(out[0])
+            return result, None
+        flag = "-Os" if mode == "size" else "-O"
+        res, err = _run_tool(["spirv-opt", flag, f"--target-env={target_env}"], data, output=True)
+        return res, err
+
+
+def _run_tool(cmd: list[str], data: bytes, output: bool) -> tuple[bytes | None, str | None]:
+    with tempfile.TemporaryDirectory(prefix="himalaya-spv-") as tmp:
+        src = os.path.join(tmp, "in.spv")
+        dst = os.path.join(tmp, "out.spv")
+        Path(src).write_bytes(data)
+        full = cmd + [src] + (["-o", dst] if output else [])
+        p = subprocess.run(full, capture_output=True, text=True)
+        if p.returncode != 0:
+            return None, (p.stderr or p.stdout).strip() or f"{cmd[0]} failed"
+        return (Path(dst).read_bytes() if output else None), None
+
+
+def spirv_tools() -> SpirvTools:
+    global _tools
+    with _lock:
+        if _tools is None:
+            _tools = SpirvTools()
+        return _tools

@@ -1,0 +1,118 @@
+"""Value types shared by the compile engines, the cache and the build."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from ..stages import ShaderStage
+
+TARGET_ENVS = ("vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3")
+PROFILES = ("debug", "release")
+OPTIMIZE = ("performance", "size", "none")
+MAX_INCLUDE_DEPTH = 64
+
+
+@dataclasses.dataclass(frozen=True)
+class CompileOptions:
+    """Everything besides the source that decides the SPIR-V bytes."""
+
+    include_roots: tuple[Path, ...] = ()
+    defines: tuple[tuple[str, str | None], ...] = ()
+    target_env: str = "vulkan1.3"
+    profile: str = "release"
+    optimize: str | None = None   # None: the profile's choice
+    strip: bool | None = None     # None: the profile's choice
+    project_dir: Path = dataclasses.field(default_factory=Path.cwd)
+
+    @property
+    def effective_optimize(self) -> str:
+        if self.optimize is not None:
+            return self.optimize
+        return "none" if self.profile == "debug" else "performance"
+
+    @property
+    def effective_strip(self) -> bool:
+        if self.strip is not None:
+            return self.strip
+        return self.profile != "debug"
+
+    @property
+    def debug_info(self) -> bool:
+        return self.profile == "debug" and not self.effective_strip
+
+    def sorted_defines(self) -> tuple[tuple[str, str | None], ...]:
+        return tuple(sorted(self.defines, key=lambda d: (d[0], d[1] or "")))
+
+
+@dataclasses.dataclass
+class Diagnostic:
+    """One compiler message, mapped back to the original file and line."""
+
+    file: str | None
+    line: int | None
+    severity: str  # "error" | "warning" | "note"
+    message: str
+    chain: list[str] = dataclasses.field(default_factory=list)  # "file:line" included-from
+    source_line: str | None = None
+
+    def to_json(self) -> dict[str, object]:
+        return {"file": self.file, "line": self.line, "severity": self.severity,
+                "message": self.message, "included_from": self.chain}
+
+    def format(self) -> str:
+        where = self.file or "<unknown>"
+        if self.line is not None:
+            where += f":{self.line}"
+        text = f"{where}: {self.severity}: {self.message}"
+        if self.source_line is not None:
+            text += f"\n    {self.source_line.rstrip()}"
+        for link in self.chain:
+            text += f"\n  included from {link}"
+        return text
+
+
+@dataclasses.dataclass(frozen=True)
+class IncludeRecord:
+    """A file the preprocessor actually opened for a shader."""
+
+    path: Path  # absolute, resolved
+
+
+@dataclasses.dataclass
+class FrontEndResult:
+    """What an engine returns: unoptimised SPIR-V bytes or diagnostics."""
+
+    spirv: bytes | None
+    diagnostics: list[Diagnostic]
+    includes: list[Path]          # absolute paths, in first-opened order
+    probes: list[Path]            # lookups that found nothing (shadowing guard)
+
+
+@dataclasses.dataclass
+class CompileResult:
+    """The outcome of compiling one shader.
+
+    ``spirv`` is empty on failure (Himalaya's contract: a renderer keeps its
+    previous pipeline); ``diagnostics`` says why.
+    """
+
+    source: Path
+    stage: ShaderStage
+    spirv: bytes
+    diagnostics: list[Diagnostic]
+    includes: list[Path]
+    probes: list[Path]
+    seconds: float = 0.0
+    cached: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.spirv)
+
+    @property
+    def words(self) -> list[int]:
+        import array
+
+        a = array.array("I")
+        a.frombytes(self.spirv)
+        return a.tolist()

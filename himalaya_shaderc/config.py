@@ -1,0 +1,131 @@
+"""Project config file + command line, precedence in one place.
+
+``himalaya-shaderc.toml`` in the working directory, or the
+``[tool.himalaya-shaderc]`` table of ``pyproject.toml``, sets the same
+options as the command line; the command line wins.
+"""
+from __future__ import annotations
+
+import difflib
+import os
+import re
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from .errors import ConfigError, UsageError
+from .compile.types import PROFILES, TARGET_ENVS
+
+KEYS: dict[str, type | tuple[type, ...]] = {
+    "src": (str, list), "out": str, "cache_dir": str, "include": (str, list), "define": (list, dict),
+    "profile": str, "target_env": str, "engine": str, "jobs": int, "keep_going": bool, "depfile": bool,
+    "optimize": str, "strip": bool,
+}
+DEFAULTS: dict[str, Any] = {"src": ["shaders"], "out": "build/shaders", "cache_dir": "cache", "include": [],
+                            "define": [], "profile": "release", "target_env": "vulkan1.3", "engine": "glslang",
+                            "jobs": os.cpu_count() or 1, "keep_going": True, "depfile": False,
+                            "optimize": None, "strip": None}
+ENGINES = ("glslang", "glslangValidator")
+DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
+    m = difflib.get_close_matches(word, list(choices), n=1)
+    return f"did you mean '{m[0]}'?" if m else f"known keys: {', '.join(choices)}"
+
+
+def _line_of(text: str, key: str) -> int | None:
+    for i, line in enumerate(text.splitlines(), 1):
+        if re.match(rf"^\s*\"?{re.escape(key)}\"?\s*=", line):
+            return i
+    return None
+
+
+def find_config(cwd: Path) -> tuple[Path | None, dict[str, Any]]:
+    """The config file in ``cwd`` and its table (empty when none)."""
+    own = cwd / "himalaya-shaderc.toml"
+    if own.exists():
+        return own, _load(own, None)
+    py = cwd / "pyproject.toml"
+    if py.exists():
+        table = _load(py, ("tool", "himalaya-shaderc"))
+        if table:
+            return py, table
+    return None, {}
+
+
+def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
+    try:
+        text = path.read_text("utf-8")
+        data = tomllib.loads(text)
+    except UnicodeDecodeError:
+        raise ConfigError("not UTF-8 text", file=str(path)) from None
+    except tomllib.TOMLDecodeError as e:
+        m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
+        raise ConfigError(f"TOML syntax error: {str(e).split(' (at line')[0]}", file=str(path),
+                          line=int(m.group(1)) if m else None, col=int(m.group(2)) if m else None) from None
+    except OSError as e:
+        raise ConfigError(f"cannot read: {e.strerror}", file=str(path)) from None
+    if table:
+        for part in table:
+            data = data.get(part, {}) if isinstance(data, dict) else {}
+        if not data:
+            return {}
+    validate(data, path, text)
+    return data
+
+
+def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
+    for key, value in data.items():
+        line = _line_of(text, key)
+        if key not in KEYS:
+            raise ConfigError(f"unknown key '{key}'; {did_you_mean(key, tuple(KEYS))}", file=str(path), line=line)
+        want = KEYS[key]
+        types = want if isinstance(want, tuple) else (want,)
+        if isinstance(value, bool) and bool not in types:
+            ok = False
+        else:
+            ok = isinstance(value, types)
+        if not ok:
+            names = " or ".join(t.__name__ for t in types)
+            raise ConfigError(f"'{key}' must be {names}, not {type(value).__name__}", file=str(path), line=line)
+        if key == "profile" and value not in PROFILES:
+            raise ConfigError(f"'profile' must be one of {', '.join(PROFILES)}", file=str(path), line=line)
+        if key == "target_env" and value not in TARGET_ENVS:
+            raise ConfigError(f"'target_env' must be one of {', '.join(TARGET_ENVS)}", file=str(path), line=line)
+        if key == "engine" and value not in ENGINES:
+            raise ConfigError(f"'engine' must be one of {', '.join(ENGINES)}", file=str(path), line=line)
+        if key == "jobs" and value < 1:
+            raise ConfigError("'jobs' must be at least 1", file=str(path), line=line)
+
+
+def parse_define(text: str) -> tuple[str, str | None]:
+    name, eq, value = text.partition("=")
+    name = name.strip()
+    if not DEFINE_RE.match(name):
+        raise UsageError(f"bad define '{text}': the name must be a C identifier (NAME or NAME=VALUE)")
+    if "\n" in value:
+        raise UsageError(f"bad define '{text}': a value cannot contain a newline")
+    return name, (value if eq else None)
+
+
+def merged(cli: dict[str, Any], cwd: Path) -> tuple[dict[str, Any], Path | None]:
+    """Defaults < config file < command line. ``cli`` holds only the options
+    the user passed (None or empty means not passed)."""
+    path, table = find_config(cwd)
+    out = dict(DEFAULTS)
+    for k, v in table.items():
+        out[k] = v
+    for k, v in cli.items():
+        if v is None or v == () or v == []:
+            continue
+        out[k] = v
+    for k in ("src", "include"):
+        if isinstance(out[k], str):
+            out[k] = [out[k]]
+    defines = out["define"]
+    if isinstance(defines, dict):
+        out["define"] = [(str(k), None if v is True else str(v)) for k, v in defines.items()]
+    else:
+        out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
+    return out, path

@@ -1,0 +1,55 @@
+#!/usr/bin/env bash
+# Sets up a fresh Debian 12 machine for himalaya-shaderc: Debian packages
+# (glslang, spirv-tools, spirv-cross, ninja, glslc, redis, Vulkan loader,
+# validation layer, Mesa 25 lavapipe from bookworm-backports) and a virtual
+# environment in .venv with the pinned Python dependencies.
+# Idempotent: a second run installs nothing new and is fast.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export DEBIAN_FRONTEND=noninteractive
+
+SUDO=""
+if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
+
+APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build redis-server
+          libvulkan1 vulkan-tools vulkan-validationlayers python3-venv)
+BACKPORTS_LIST=/etc/apt/sources.list.d/himalaya-shaderc-backports.sources
+
+# The backports suite is derived from the machine's own Debian entry, so no
+# mirror host name is written anywhere.
+add_backports() {
+  [ -f "$BACKPORTS_LIST" ] && return 0
+  local entry
+  entry=$(python3 scripts/derive_backports.py) || {
+    echo "setup: could not derive a bookworm-backports entry from the apt sources" >&2
+    return 1
+  }
+  printf '%s\n' "$entry" | $SUDO tee "$BACKPORTS_LIST" >/dev/null
+  NEED_UPDATE=1
+}
+
+have_all_pkgs() {
+  dpkg-query -W -f='${Status}\n' "${APT_PKGS[@]}" 2>/dev/null | grep -vc "install ok installed" | grep -qx 0
+}
+
+mesa_is_backports() {
+  dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null | grep -q bpo
+}
+
+NEED_UPDATE=0
+add_backports
+if [ "$NEED_UPDATE" = 1 ] || ! have_all_pkgs || ! mesa_is_backports; then
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq --no-install-recommends "${APT_PKGS[@]}" >/dev/null
+  $SUDO apt-get install -y -qq --no-install-recommends -t bookworm-backports mesa-vulkan-drivers >/dev/null
+fi
+
+# Python environment: pinned versions, reinstalled only when the pins change.
+stamp=.venv/.requirements.sha
+want=$(cat requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
+if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+  python3 -m venv .venv
+  .venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.lock
+  .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e .
+  echo "$want" > "$stamp"
+fi
