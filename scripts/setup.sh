@@ -11,7 +11,7 @@ export DEBIAN_FRONTEND=noninteractive
 SUDO=""
 if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 
-APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build redis-server
+APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build redis-server g++
           libvulkan1 vulkan-tools vulkan-validationlayers python3-venv)
 BACKPORTS_LIST=/etc/apt/sources.list.d/himalaya-shaderc-backports.sources
 
@@ -53,3 +53,5 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
   .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e .
   echo "$want" > "$stamp"
 fi
+# The optimizer shim (C++ against the wheel's libSPIRV.so); rebuilt when its source changes.
+.venv/bin/python -m himalaya_shaderc.compile.native

@@ -198,6 +198,7 @@ class GlslangValidatorEngine(Engine):
             root = Path(tmp)
             stager = _Stager(root, includer, _graph_needs_unroll(source, top, includer))
             rel = stager.stage(source, top, 0, suffix="." + stage.value)
+            stager.texts[source] = text  # line numbers of the user's file, not the prepared one
             cmd = [self.binary, "-V", "--target-env", options.target_env, "-S", stage.value,
                    "-o", "out.spv", "--depfile", "out.d"]
             if options.debug_info:

@@ -27,8 +27,12 @@ typedef struct spv_diagnostic_t { spv_position_t position; char* error; bool isT
 typedef spv_diagnostic_t* spv_diagnostic;
 typedef struct spv_context_t spv_context_t;
 spv_context_t* spvContextCreate(int env);
-int spvValidateBinary(const spv_context_t* context, const uint32_t* words, const size_t num_words,
-                      spv_diagnostic* diagnostic);
+typedef struct spv_const_binary_t { const uint32_t* code; const size_t wordCount; } spv_const_binary_t;
+typedef struct spv_validator_options_t spv_validator_options_t;
+spv_validator_options_t* spvValidatorOptionsCreate(void);
+void spvValidatorOptionsSetScalarBlockLayout(spv_validator_options_t* options, bool val);
+int spvValidateWithOptions(const spv_context_t* context, const spv_validator_options_t* options,
+                           const spv_const_binary_t* binary, spv_diagnostic* diagnostic);
 void spvDiagnosticDestroy(spv_diagnostic diagnostic);
 int hs_optimize(int env, int size_passes, const uint32_t* words, size_t n, uint32_t** out,
                 size_t* out_n, char* err, size_t err_len);
@@ -89,6 +93,14 @@ class SpirvTools:
                 ctx = self._contexts.setdefault(env, self._val.spvContextCreate(env))
         return ctx
 
+    def _val_options(self) -> Any:
+        if not hasattr(self, "_vopts"):
+            with _lock:
+                opts = self._val.spvValidatorOptionsCreate()
+                self._val.spvValidatorOptionsSetScalarBlockLayout(opts, True)
+                self._vopts = opts
+        return self._vopts
+
     def validate(self, data: bytes, target_env: str) -> str | None:
         """None when ``data`` is a valid module for ``target_env``, else why not."""
         if not is_spirv(data):
@@ -98,14 +110,15 @@ class SpirvTools:
             ffi = self._ffi
             diag = ffi.new("spv_diagnostic*")
             words = ffi.from_buffer("uint32_t[]", data)
-            rc = self._val.spvValidateBinary(self._context(env), words, len(data) // 4, diag)
+            binary = ffi.new("spv_const_binary_t*", {"code": words, "wordCount": len(data) // 4})
+            rc = self._val.spvValidateWithOptions(self._context(env), self._val_options(), binary, diag)
             if rc == 0:
                 return None
             msg = ffi.string(diag[0].error).decode("utf-8", "replace") if diag[0] != ffi.NULL else f"error {rc}"
             if diag[0] != ffi.NULL:
                 self._val.spvDiagnosticDestroy(diag[0])
             return msg
-        return _run_tool(["spirv-val", f"--target-env={target_env}"], data, output=False)[1]
+        return _run_tool(["spirv-val", "--scalar-block-layout", f"--target-env={target_env}"], data, output=False)[1]
 
     def optimize(self, data: bytes, target_env: str, mode: str) -> tuple[bytes | None, str | None]:
         """Run the performance or size passes. Returns (module, None) or (None, error)."""
@@ -124,7 +137,8 @@ class SpirvTools:
             self._opt.hs_free(out[0])
             return result, None
         flag = "-Os" if mode == "size" else "-O"
-        res, err = _run_tool(["spirv-opt", flag, f"--target-env={target_env}"], data, output=True)
+        res, err = _run_tool(["spirv-opt", flag, "--skip-validation", f"--target-env={target_env}"], data,
+                             output=True)
         return res, err
 
 

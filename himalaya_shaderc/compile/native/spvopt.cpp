@@ -11,7 +11,10 @@ extern "C" int hs_optimize(int env, int size_passes, const uint32_t* words, size
     msgs += m; msgs += "\n"; });
   if (size_passes) opt.RegisterSizePasses(); else opt.RegisterPerformancePasses();
   std::vector<uint32_t> result;
-  if (!opt.Run(words, n, &result)) {
+  // Validation is ours, after optimisation, with scalar block layout
+  // allowed (a device feature, checked by `pipelines`, not by the build).
+  spvtools::ValidatorOptions vopts;
+  if (!opt.Run(words, n, &result, vopts, /*skip_validation=*/true)) {
     if (err_len) { std::strncpy(err, msgs.c_str(), err_len - 1); err[err_len - 1] = 0; }
     return 0;
   }

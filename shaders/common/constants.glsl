@@ -1,0 +1,10 @@
+#ifndef HIMALAYA_CONSTANTS_GLSL
+#define HIMALAYA_CONSTANTS_GLSL
+
+const float PI = 3.14159265358979;
+const float INV_PI = 0.31830988618379;
+const float EPSILON = 1e-4;
+const uint MAX_DIRECTIONAL_LIGHTS = 4u;
+const float ALPHA_CUTOFF = 0.5;
+
+#endif // HIMALAYA_CONSTANTS_GLSL
