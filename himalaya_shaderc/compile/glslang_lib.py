@@ -156,6 +156,7 @@ class _IncludeContext:
         self.texts: dict[Path, bytes] = {}
         self.live: dict[int, tuple[Any, ...]] = {}
         self.project_dir = options.project_dir
+        self.failed_local: tuple[Any, Any, int] | None = None
 
     def name_for(self, path: Path) -> str:
         try:
@@ -164,8 +165,17 @@ class _IncludeContext:
             return str(path)
 
     def include(self, header_c: Any, includer_c: Any, depth: int, system: bool) -> Any:
+        # glslang retries a failed quoted include as a system include; our
+        # quoted lookup already searched the roots, so keep its verdict.
+        attempt = (header_c, includer_c, depth)
+        if system and attempt == self.failed_local:
+            return self.ffi.NULL
+        self.failed_local = None
         try:
-            return self._include(header_c, includer_c, depth, system)
+            result = self._include(header_c, includer_c, depth, system)
+            if result == self.ffi.NULL and not system:
+                self.failed_local = attempt
+            return result
         except Exception as e:  # never let a Python error unwind through C
             self.fatal.append(Diagnostic(str(self.top), None, "error", f"internal include error: {e!r}"))
             return self.ffi.NULL
@@ -183,7 +193,7 @@ class _IncludeContext:
             chain = self.stack + ([res.path] if res.path else [])
             names = [self.name_for(p) for p in chain]
             if res.path is not None and res.path in self.stack:
-                first = self.stack.index(res.path)
+                first = len(self.stack) - 1 - self.stack[::-1].index(res.path)
                 cycle = " -> ".join(self.name_for(p) for p in self.stack[first:] + [res.path])
                 msg = (f"include cycle without an include guard: {cycle}; add "
                        "#ifndef/#define guards or remove the cycle")

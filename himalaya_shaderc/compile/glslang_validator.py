@@ -113,7 +113,7 @@ class _Stager:
             seen.add(cur)
         chain.reverse()
         if target in chain[:-1]:
-            first = chain.index(target)
+            first = len(chain) - 2 - chain[-2::-1].index(target)
             cyc = " -> ".join(str(p) for p in chain[first:])
             return f"include cycle without an include guard: {cyc}; add #ifndef/#define guards or remove the cycle"
         return f"include depth over {MAX_INCLUDE_DEPTH}: " + " -> ".join(str(p) for p in chain)

@@ -1,0 +1,97 @@
+"""The disk cache: anything broken is a miss, rebuilt silently."""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from conftest import cli_json
+
+
+def entries(cache: Path) -> list[Path]:
+    return sorted(cache.rglob("*.meta"))
+
+
+def build_ok(project: Path) -> dict:
+    return cli_json(cwd=project, check_rc=0)
+
+
+def clean_outputs(project: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(project / "build")): p.read_bytes()
+            for p in sorted((project / "build").rglob("*.spv"))}
+
+
+CORRUPTIONS = {
+    "garbage_spv": lambda spv, meta: spv.write_bytes(os.urandom(64)),
+    "truncated_spv": lambda spv, meta: spv.write_bytes(spv.read_bytes()[:-8]),
+    "bitflip_spv": lambda spv, meta: spv.write_bytes(spv.read_bytes()[:40] + bytes([spv.read_bytes()[40] ^ 1]) + spv.read_bytes()[41:]),
+    "empty_spv": lambda spv, meta: spv.write_bytes(b""),
+    "missing_spv": lambda spv, meta: spv.unlink(),
+    "garbage_meta": lambda spv, meta: meta.write_bytes(b"\x00\xffnot json"),
+    "truncated_meta": lambda spv, meta: meta.write_bytes(meta.read_bytes()[:30]),
+    "newer_format": lambda spv, meta: meta.write_text(json.dumps({**json.loads(meta.read_text()), "format": 99})),
+    "meta_is_list": lambda spv, meta: meta.write_text("[]"),
+    "missing_meta": lambda spv, meta: meta.unlink(),
+}
+
+
+@pytest.mark.parametrize("kind", sorted(CORRUPTIONS))
+def test_corrupt_entries_are_rebuilt(project, kind):
+    build_ok(project)
+    reference = clean_outputs(project)
+    shutil.rmtree(project / "build")
+    metas = entries(project / "cache")
+    for meta in metas:
+        CORRUPTIONS[kind](meta.with_suffix(".spv"), meta)
+    report = build_ok(project)
+    assert report["summary"]["compiled"] == len(metas), kind
+    assert report["summary"]["failed"] == 0
+    assert clean_outputs(project) == reference
+    report = build_ok(project)  # and the cache is healthy again
+    assert report["summary"]["cached"] == len(metas)
+
+
+def test_swapped_spv_and_meta_is_detected(project):
+    build_ok(project)
+    reference = clean_outputs(project)
+    shutil.rmtree(project / "build")
+    a, b = entries(project / "cache")[:2]
+    spv_a, spv_b = a.with_suffix(".spv").read_bytes(), b.with_suffix(".spv").read_bytes()
+    a.with_suffix(".spv").write_bytes(spv_b)
+    b.with_suffix(".spv").write_bytes(spv_a)
+    report = build_ok(project)
+    assert report["summary"]["compiled"] == 2
+    assert clean_outputs(project) == reference
+
+
+def _concurrent_build(project: str) -> int:
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "-q", "-j", "1"], cwd=project,
+                          capture_output=True).returncode
+
+
+def test_concurrent_writers_leave_valid_entries(project):
+    with multiprocessing.get_context("spawn").Pool(4) as pool:
+        rcs = pool.map(_concurrent_build, [str(project)] * 4)
+    assert rcs == [0, 0, 0, 0]
+    reference = clean_outputs(project)
+    shutil.rmtree(project / "build")
+    report = build_ok(project)
+    assert report["summary"]["compiled"] == 0  # every entry valid
+    assert clean_outputs(project) == reference
+    assert not list((project / "cache").rglob("*.tmp"))
+
+
+def test_unwritable_cache_still_builds(project):
+    """A cache folder that cannot be created (even as root): one warning, outputs still built."""
+    (project / "blocker").write_text("a file where the cache folder should be")
+    report = cli_json("--cache-dir", "blocker/cache", cwd=project, check_rc=0)
+    assert report["summary"]["compiled"] >= 19
+    assert any("not writable" in w for w in report["summary"]["warnings"])
+    assert len(list((project / "build/shaders").rglob("*.spv"))) == report["summary"]["compiled"]

@@ -1,0 +1,71 @@
+"""Changing any one input changes the key (black test_cache_key, ccache k_format_version)."""
+from __future__ import annotations
+
+import dataclasses
+
+from himalaya_shaderc.cache import key as keymod
+
+BASE = dict(identity="glslang|13.1.1|opt", stage="frag", target_env="vulkan1.3", profile="release",
+            optimize="performance", strip=True, defines=(("A", "1"),), include_roots=["shaders"],
+            source_path="forward.frag", source=b"#version 460\nvoid main(){}\n")
+VARIANTS = dict(identity="glslang|13.1.2|opt", stage="vert", target_env="vulkan1.2", profile="debug",
+                optimize="size", strip=False, defines=(("A", "2"),), include_roots=["shaders", "extra"],
+                source_path="sub/forward.frag", source=b"#version 460\nvoid main(){ }\n")
+
+
+def test_each_input_changes_the_key():
+    base = keymod.cache_key(**BASE)
+    assert len(base) == 32  # XXH3-128
+    seen = {base}
+    for name, value in VARIANTS.items():
+        k = keymod.cache_key(**{**BASE, name: value})
+        assert k not in seen, f"changing {name} did not change the key"
+        seen.add(k)
+
+
+def test_define_without_value_differs_from_empty_value():
+    a = keymod.cache_key(**{**BASE, "defines": (("A", None),)})
+    b = keymod.cache_key(**{**BASE, "defines": (("A", ""),)})
+    assert a != b
+
+
+def test_define_order_does_not_matter():
+    a = keymod.cache_key(**{**BASE, "defines": (("A", "1"), ("B", "2"))})
+    b = keymod.cache_key(**{**BASE, "defines": (("B", "2"), ("A", "1"))})
+    assert a == b
+
+
+def test_format_version_changes_the_key(monkeypatch):
+    base = keymod.cache_key(**BASE)
+    monkeypatch.setattr(keymod, "FORMAT_VERSION", keymod.FORMAT_VERSION + 1)
+    assert keymod.cache_key(**BASE) != base
+
+
+def test_profiles_have_distinct_entries(project):
+    from himalaya_shaderc import CachedShaderCompiler, CompileOptions, ShaderCompiler
+
+    keys = set()
+    for profile in ("debug", "release"):
+        opts = CompileOptions(include_roots=(project / "shaders",), project_dir=project, profile=profile)
+        c = CachedShaderCompiler(ShaderCompiler(opts), project / "cache")
+        src = project / "shaders/forward.frag"
+        keys.add(c.key_for(src, c.compiler.compile_from_file(src).stage, src.read_bytes(), project / "shaders"))
+    assert len(keys) == 2
+
+
+def test_key_has_no_absolute_path(tmp_path, project):
+    """Two checkouts at different paths compute the same key."""
+    import shutil
+
+    from himalaya_shaderc import CachedShaderCompiler, CompileOptions, ShaderCompiler
+    from himalaya_shaderc.stages import ShaderStage
+
+    other = tmp_path / "elsewhere" / "clone"
+    shutil.copytree(project / "shaders", other / "shaders")
+    keys = []
+    for root in (project, other):
+        opts = CompileOptions(include_roots=(root / "shaders",), project_dir=root)
+        c = CachedShaderCompiler(ShaderCompiler(opts), root / "cache")
+        src = root / "shaders/rt/closesthit.rchit"
+        keys.append(c.key_for(src, ShaderStage.CLOSEST_HIT, src.read_bytes(), root / "shaders"))
+    assert keys[0] == keys[1]
