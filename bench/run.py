@@ -1,0 +1,338 @@
+#!/usr/bin/env python3
+"""Benchmark: himalaya-shaderc (both engines) against ninja + glslc -MD and
+ninja + glslangValidator --depfile, same machine, same run, same flags.
+
+For every tree, contender and scenario it records wall time (median, min,
+max over --runs), CPU time, peak memory, and the error: outputs that differ
+from a clean build by the same contender, dependents that should have been
+rebuilt and were not, and shaders rebuilt needlessly.
+
+usage: .venv/bin/python bench/run.py [--trees bundled,corpus,gen2000,gen10000] [--runs 5] [-j N]
+Writes docs/benchmarks.md and docs/benchmarks.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import shutil
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+SHARED = REPO.parent / "shared"
+WORK = Path(os.environ.get("BENCH_WORK", "/tmp/himalaya-bench"))
+HS = [str(REPO / ".venv/bin/himalaya-shaderc")]
+sys.path.insert(0, str(REPO))
+from himalaya_shaderc.stages import stage_of  # noqa: E402
+
+
+def run_measured(cmd: list[str], cwd: Path) -> dict:
+    """Wall, CPU (user+sys of the child tree) and peak RSS of one command."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    out, err = p.communicate()
+    wall = time.perf_counter() - t0
+    _, status, ru = os.wait4(p.pid, 0) if False else (None, p.returncode, None)
+    import resource
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return {"wall": wall, "rc": p.returncode, "stdout": out.decode("utf-8", "replace"),
+            "stderr": err.decode("utf-8", "replace"), "ru": ru}
+
+
+class Contender:
+    name = ""
+
+    def __init__(self, tree: Path, work: Path, jobs: int) -> None:
+        self.tree, self.work, self.jobs = tree, work, jobs
+        self.out = work / "out"
+
+    def clean(self) -> None:
+        shutil.rmtree(self.work, ignore_errors=True)
+        self.work.mkdir(parents=True)
+
+    def command(self) -> list[str]:
+        raise NotImplementedError
+
+    def rebuilt(self, result: dict) -> set[str]:
+        raise NotImplementedError
+
+    def outputs(self) -> dict[str, bytes]:
+        return {p.relative_to(self.out).as_posix(): p.read_bytes() for p in self.out.rglob("*.spv")}
+
+
+class Himalaya(Contender):
+    def __init__(self, tree: Path, work: Path, jobs: int, engine: str) -> None:
+        super().__init__(tree, work, jobs)
+        self.engine = engine
+        self.name = f"himalaya-shaderc ({engine})"
+
+    def command(self) -> list[str]:
+        return HS + ["build", str(self.tree), "-o", str(self.out), "--cache-dir", str(self.work / "cache"),
+                     "--engine", self.engine, "-j", str(self.jobs), "--json"]
+
+    def rebuilt(self, result: dict) -> set[str]:
+        """Compiled, or brought up to date from the cache (its output rewritten)."""
+        doc = json.loads(result["stdout"])
+        out = set()
+        for s in doc["shaders"]:
+            rel = str(Path(s["source"]).resolve().relative_to(self.tree))
+            if s["status"] == "compiled" or self.mtime_before.get(rel + ".spv") != self._mtime(rel + ".spv"):
+                out.add(rel)
+        return out
+
+    def _mtime(self, rel: str) -> int | None:
+        try:
+            return (self.out / rel).stat().st_mtime_ns
+        except OSError:
+            return None
+
+    def snapshot(self) -> None:
+        self.mtime_before = {p.relative_to(self.out).as_posix(): p.stat().st_mtime_ns for p in self.out.rglob("*.spv")}
+
+
+class Ninja(Contender):
+    def __init__(self, tree: Path, work: Path, jobs: int, compiler: str) -> None:
+        super().__init__(tree, work, jobs)
+        self.compiler = compiler
+        self.name = f"ninja + {compiler}"
+
+    def write_ninja(self) -> None:
+        if self.compiler == "glslc":
+            rule = ("rule cc\n  command = glslc --target-env=vulkan1.3 -O -I {root} -MD -MF $out.d $in -o $out\n"
+                    "  depfile = $out.d\n  deps = gcc\n")
+        else:
+            rule = ("rule cc\n  command = glslangValidator -V --target-env vulkan1.3 -g0 -I{root} "
+                    "--depfile $out.d $in -o $out > /dev/null\n  depfile = $out.d\n  deps = gcc\n")
+        lines = [rule.format(root=self.tree)]
+        for f in sorted(self.tree.rglob("*")):
+            if f.is_file() and stage_of(f):
+                rel = f.relative_to(self.tree).as_posix()
+                lines.append(f"build {self.out}/{rel}.spv: cc {f}\n")
+        (self.work / "build.ninja").write_text("".join(lines))
+
+    def clean(self) -> None:
+        super().clean()
+        self.write_ninja()
+
+    def command(self) -> list[str]:
+        return ["ninja", "-j", str(self.jobs), "-k", "0", "-v", "-C", str(self.work)]
+
+    def rebuilt(self, result: dict) -> set[str]:
+        out = set()
+        for m in re.finditer(r" -o (\S+)\.spv", result["stdout"]):
+            out.add(str(Path(m.group(1)).relative_to(self.out)))
+        return out
+
+
+def dependents(tree: Path, header: Path) -> set[str]:
+    """Reference: shaders whose clean-build depfile lists ``header`` (himalaya --depfile, verified
+    against its own include tests)."""
+    ref = WORK / "ref-deps"
+    shutil.rmtree(ref, ignore_errors=True)
+    subprocess.run(HS + ["build", str(tree), "-o", str(ref / "out"), "--cache-dir", str(ref / "cache"),
+                         "--depfile", "-q"], cwd=ref.parent, capture_output=True)
+    out = set()
+    for d in (ref / "out").rglob("*.d"):
+        text = d.read_text().replace("\\\n", " ")
+        _, _, deps = text.partition(": ")
+        for tok in re.split(r"(?<!\\)\s+", deps.strip()):
+            tok = re.sub(r"\\(.)", r"\1", tok).replace("$$", "$")
+            if tok and (ref.parent / tok).resolve() == header.resolve():
+                out.add(d.relative_to(ref / "out").as_posix()[:-len(".spv.d")])
+    return out
+
+
+def pick_header(tree: Path) -> Path:
+    """The header included by the most shaders."""
+    counts: dict[Path, int] = {}
+    for f in tree.rglob("*"):
+        if f.is_file() and stage_of(f):
+            for m in re.finditer(r'#\s*include\s*[<"]([^>"]+)[>"]', f.read_text(errors="replace")):
+                for cand in (f.parent / m.group(1), tree / m.group(1)):
+                    if cand.is_file():
+                        counts[cand.resolve()] = counts.get(cand.resolve(), 0) + 1
+                        break
+    return max(counts, key=lambda p: counts[p])
+
+
+def edit(path: Path) -> None:
+    """A real change: a new constant, inside the include guard of a header
+    (after its first #define) or at the end of a shader. Deterministic, so
+    every run ends in the same tree state."""
+    lines = path.read_text().splitlines(keepends=True)
+    new = "const float HIMALAYA_BENCH_EDIT = 1.0;\n"
+    at = next((i + 1 for i, l in enumerate(lines) if l.lstrip().startswith("#define")), None)
+    if path.suffix == ".glsl" and at is not None:
+        lines.insert(at, new)
+    else:
+        lines.append("\n" + new)
+    path.write_text("".join(lines))
+
+
+def measure(c: Contender, runs: int, prepare, expected_fn) -> dict:
+    walls, cpus, rss, stale, missed, needless, rcs = [], [], [], [], [], [], []
+    for _ in range(runs):
+        prepare()
+        if hasattr(c, "snapshot"):
+            c.snapshot()
+        before = __import__("resource").getrusage(__import__("resource").RUSAGE_CHILDREN)
+        r = run_measured(c.command(), c.work)
+        after = r["ru"]
+        walls.append(r["wall"])
+        cpus.append((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+        rss.append(after.ru_maxrss / 1024)
+        rcs.append(r["rc"])
+        got = c.rebuilt(r)
+        expected = expected_fn()
+        if expected is not None:
+            missed.append(len(expected - got))
+            needless.append(len(got - expected))
+        stale.append(c.stale_count())
+    return {"wall_median": statistics.median(walls), "wall_min": min(walls), "wall_max": max(walls),
+            "cpu_median": statistics.median(cpus), "peak_rss_mb": max(rss), "stale": max(stale),
+            "missed": max(missed) if missed else 0, "needless": max(needless) if needless else 0,
+            "rc": sorted(set(rcs)), "runs": runs}
+
+
+def bench_tree(name: str, src: Path, runs: int, jobs: int) -> dict:
+    tree = WORK / name / "tree"
+    shutil.rmtree(WORK / name, ignore_errors=True)
+    shutil.copytree(src, tree, symlinks=True)
+    tree = tree.resolve()
+    header = pick_header(tree)
+    leaf = next(f for f in sorted(tree.rglob("*")) if f.is_file() and stage_of(f) and "include" not in f.read_text())
+    header_saved = WORK / name / "header.orig"
+    leaf_saved = WORK / name / "leaf.orig"
+    shutil.copy2(header, header_saved)
+    shutil.copy2(leaf, leaf_saved)
+    hdeps = dependents(tree, header)
+    results: dict[str, dict] = {}
+    contenders = [Himalaya(tree, WORK / name / "hs-lib", jobs, "glslang"),
+                  Himalaya(tree, WORK / name / "hs-gv", jobs, "glslangValidator"),
+                  Ninja(tree, WORK / name / "ninja-glslc", jobs, "glslc"),
+                  Ninja(tree, WORK / name / "ninja-gv", jobs, "glslangValidator")]
+    for c in contenders:
+        print(f"[{name}] {c.name}", flush=True)
+
+        def reference() -> dict[str, bytes]:
+            ref = type(c).__new__(type(c))
+            ref.__dict__.update(c.__dict__)
+            ref.work = c.work.parent / (c.work.name + "-ref")
+            ref.out = ref.work / "out"
+            ref.clean()
+            subprocess.run(ref.command(), cwd=ref.work, capture_output=True)
+            return ref.outputs()
+
+        refs: dict[str, dict[str, bytes]] = {}
+
+        def stale_count() -> int:
+            import hashlib
+            h = hashlib.sha256()
+            for f in sorted(tree.rglob("*")):
+                if f.is_file():
+                    h.update(str(f).encode() + f.read_bytes())
+            state = h.hexdigest()
+            if state not in refs:
+                refs[state] = reference()
+            ref = refs[state]
+            mine = c.outputs()
+            return sum(1 for k in set(ref) | set(mine) if ref.get(k) != mine.get(k))
+
+        c.stale_count = stale_count  # type: ignore[attr-defined]
+        # Restoring between runs gives a new mtime (plain copy): only the cp -p
+        # scenario keeps the old one.
+        restore = lambda: (shutil.copy(header_saved, header), shutil.copy(leaf_saved, leaf))  # noqa: E731
+        build = lambda: subprocess.run(c.command(), cwd=c.work, capture_output=True)  # noqa: E731
+        all_shaders = {f.relative_to(tree).as_posix() for f in tree.rglob("*") if f.is_file() and stage_of(f)}
+        r: dict[str, dict] = {}
+        r["cold"] = measure(c, runs, lambda: (restore(), c.clean()), lambda: None)
+        restore(); c.clean(); build()
+        r["no-op"] = measure(c, runs, lambda: None, lambda: set())
+
+        def prep_header_edit() -> None:
+            restore(); build(); edit(header)
+        r["header edit"] = measure(c, runs, prep_header_edit, lambda: hdeps)
+
+        def prep_header_restore() -> None:
+            restore(); build(); edit(header); build()
+            subprocess.run(["cp", "-p", str(header_saved), str(header)], check=True)
+        r["header restored (cp -p)"] = measure(c, runs, prep_header_restore, lambda: hdeps)
+
+        def prep_leaf() -> None:
+            restore(); build(); edit(leaf)
+        r["leaf edit"] = measure(c, runs, prep_leaf, lambda: {leaf.relative_to(tree).as_posix()})
+        restore()
+        results[c.name] = r
+        del all_shaders
+    return {"tree": name, "shaders": sum(1 for f in tree.rglob("*") if f.is_file() and stage_of(f)),
+            "header": header.relative_to(tree).as_posix(), "header_dependents": len(hdeps),
+            "leaf": leaf.relative_to(tree).as_posix(), "results": results}
+
+
+def machine() -> dict:
+    cpu = next((l.split(":", 1)[1].strip() for l in Path("/proc/cpuinfo").read_text().splitlines()
+                if l.startswith("model name")), platform.processor())
+    def ver(cmd: list[str]) -> str:
+        try:
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            return (p.stdout or p.stderr).splitlines()[0].strip()
+        except (OSError, IndexError):
+            return "missing"
+    return {"cores": os.cpu_count(), "cpu": cpu, "os": " ".join(platform.freedesktop_os_release().get(k, "")
+            for k in ("PRETTY_NAME",)), "python": platform.python_version(),
+            "himalaya-shaderc": ver(HS + ["--version"]), "glslc": ver(["glslc", "--version"]),
+            "glslangValidator": ver(["glslangValidator", "--version"]), "ninja": ver(["ninja", "--version"])}
+
+
+def markdown(doc: dict) -> str:
+    m = doc["machine"]
+    out = ["# Benchmarks", "", f"Machine: {m['cores']} cores, {m['cpu']}, {m['os']}, Python {m['python']}.",
+           f"Tools: {m['himalaya-shaderc']}; {m['glslc']}; glslangValidator {m['glslangValidator']}; ninja {m['ninja']}.",
+           f"Command: `{doc['command']}` ({doc['runs']} runs per cell, -j {doc['jobs']}).", "",
+           "Error columns: **stale** = outputs that differ from a clean build by the same contender; "
+           "**missed** = dependents that should have been rebuilt and were not; **needless** = shaders rebuilt "
+           "that did not need it. A fast answer that is stale is wrong.", ""]
+    for t in doc["trees"]:
+        out += [f"## {t['tree']} ({t['shaders']} shaders; header edited: `{t['header']}`, "
+                f"{t['header_dependents']} dependents; leaf: `{t['leaf']}`)", "",
+                "| contender | scenario | wall median s | min | max | CPU s | peak MB | stale | missed | needless | exit |",
+                "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for name, scen in t["results"].items():
+            for s, r in scen.items():
+                out.append(f"| {name} | {s} | {r['wall_median']:.3f} | {r['wall_min']:.3f} | {r['wall_max']:.3f} | "
+                           f"{r['cpu_median']:.2f} | {r['peak_rss_mb']:.0f} | {r['stale']} | {r['missed']} | "
+                           f"{r['needless']} | {','.join(map(str, r['rc']))} |")
+        out.append("")
+    return "\n".join(out) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trees", default="bundled,corpus,gen2000,gen10000")
+    ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
+    a = ap.parse_args()
+    trees = {"bundled": REPO / "shaders", "corpus": SHARED / "corpus/saschawillems-vulkan-glsl"}
+    for n in (2000, 10000):
+        gen = WORK / f"gen{n}-src"
+        if f"gen{n}" in a.trees and not gen.exists():
+            subprocess.run([sys.executable, str(SHARED / "tools/gen_corpus.py"), str(gen), "--shaders", str(n),
+                            "--headers", "200", "--fan-in", "8", "--depth", "5", "--rt"], check=True)
+        trees[f"gen{n}"] = gen
+    doc = {"machine": machine(), "runs": a.runs, "jobs": a.jobs,
+           "command": "bench/run.py " + " ".join(sys.argv[1:]), "trees": []}
+    for name in a.trees.split(","):
+        doc["trees"].append(bench_tree(name, trees[name], a.runs, a.jobs))
+    (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
+    (REPO / "docs/benchmarks.md").write_text(markdown(doc))
+    print(markdown(doc))
+
+
+if __name__ == "__main__":
+    main()
