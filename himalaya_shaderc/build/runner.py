@@ -171,7 +171,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
 
     new_manifest: dict[str, Any] = {}
     for r in reports:
-        rel = r.job.output_rel if len({j.root for j in jobs}) <= 1 else r.job.output_rel
+        rel = r.job.output_rel
         spirv = getattr(r, "_spirv", None)
         if spirv is not None and r.status != "failed":
             new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
