@@ -38,7 +38,6 @@ def run_measured(cmd: list[str], cwd: Path) -> dict:
     p = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     out, err = p.communicate()
     wall = time.perf_counter() - t0
-    _, status, ru = os.wait4(p.pid, 0) if False else (None, p.returncode, None)
     import resource
     ru = resource.getrusage(resource.RUSAGE_CHILDREN)
     return {"wall": wall, "rc": p.returncode, "stdout": out.decode("utf-8", "replace"),

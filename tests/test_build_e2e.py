@@ -278,11 +278,22 @@ def test_glslang_validator_engine_end_to_end(project):
     assert doc["summary"]["compiled"] == 19
 
 
-def test_missing_engine_falls_back_with_warning(project):
-    env = {"HIMALAYA_SHADERC_GLSLANG_PREFIX": str(project / "nowhere")}
-    # the prefix override points nowhere, but sys.path still finds the wheel; simulate via a bogus engine lib
-    p = cli("build", "--json", cwd=project, env=env)
-    assert p.returncode == 0
+def test_missing_engine_falls_back_with_warning(project, monkeypatch):
+    """Where the in-process engine cannot load, one warning says why and glslangValidator builds."""
+    from himalaya_shaderc import CompileOptions, ShaderCompiler
+    from himalaya_shaderc.compile import glslang_lib
+    from himalaya_shaderc.errors import EnvironmentError_
+
+    def broken():
+        raise EnvironmentError_("libglslang.so.13 not found (simulated)")
+
+    monkeypatch.setattr(glslang_lib, "_load", broken)
+    c = ShaderCompiler(CompileOptions(include_roots=(project / "shaders",), project_dir=project))
+    assert c.engine.name == "glslangValidator"
+    assert len(c.warnings) == 1 and "simulated" in c.warnings[0] and "using glslangValidator" in c.warnings[0]
+    assert c.compile_from_file(project / "shaders/forward.frag").ok
+    with pytest.raises(EnvironmentError_):
+        ShaderCompiler(CompileOptions(include_roots=(project / "shaders",)), fallback=False)
 
 
 def test_help_lists_exit_codes(project):
