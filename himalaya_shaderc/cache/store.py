@@ -23,7 +23,7 @@ import xxhash
 from .. import __version__
 from ..compile import ShaderCompiler
 from ..compile.spirv_tools import is_spirv
-from ..compile.types import CompileResult
+from ..compile.types import CompileOptions, CompileResult
 from ..stages import ShaderStage, stage_of
 from .key import FORMAT_VERSION, cache_key
 
@@ -157,8 +157,9 @@ class CachedShaderCompiler:
         p = Path(rel)
         return p if p.is_absolute() else self.project_dir / p
 
-    def key_for(self, source: Path, stage: ShaderStage, text: bytes, root: Path | None = None) -> str:
-        o = self.compiler.options
+    def key_for(self, source: Path, stage: ShaderStage, text: bytes, root: Path | None = None,
+                options: CompileOptions | None = None) -> str:
+        o = options or self.compiler.options
         root = root or source.parent
         try:
             rel_source = source.resolve().relative_to(root.resolve()).as_posix()
@@ -205,21 +206,22 @@ class CachedShaderCompiler:
         return None
 
     def compile_from_file(self, path: str | Path, stage: ShaderStage | str | None = None,
-                          root: str | Path | None = None) -> CompileResult:
+                          root: str | Path | None = None, options: CompileOptions | None = None) -> CompileResult:
         """Compile through the cache. ``root`` is the source root the shader's
-        relative path is taken from (default: its folder)."""
+        relative path is taken from (default: its folder); ``options``
+        replaces the compiler's own (a define variant)."""
         from ..compile.includer import SourceError, read_source
 
         start = time.perf_counter()
         source = Path(path).resolve()
         st = ShaderStage(stage) if stage is not None else stage_of(source)
         if st is None:
-            return self.compiler.compile_from_file(source, stage)
+            return self.compiler.compile_from_file(source, stage, options=options)
         try:
             text = read_source(source)
         except SourceError:
-            return self.compiler.compile_from_file(source, st)
-        key = self.key_for(source, st, text, Path(root) if root else None)
+            return self.compiler.compile_from_file(source, st, options=options)
+        key = self.key_for(source, st, text, Path(root) if root else None, options)
         hit = self.lookup(key)
         if hit is not None:
             self.disk.count("hits")
@@ -229,9 +231,9 @@ class CachedShaderCompiler:
             return CompileResult(source, st, spirv, [], includes, probes, time.perf_counter() - start, cached=True)
         self.disk.count("misses")
         compile_start = time.time_ns()
-        result = self.compiler.compile_from_file(source, st, text=text)
+        result = self.compiler.compile_from_file(source, st, text=text, options=options)
         if result.ok:
-            meta = self._meta(key, source, st, result, compile_start)
+            meta = self._meta(key, source, st, result, compile_start, options)
             if meta is not None:
                 with self._mem_lock:
                     self.memory[key] = (result.spirv, meta)
@@ -240,8 +242,8 @@ class CachedShaderCompiler:
         return result
 
     def _meta(self, key: str, source: Path, stage: ShaderStage, result: CompileResult,
-              compile_start: int) -> dict[str, Any] | None:
-        o = self.compiler.options
+              compile_start: int, options: CompileOptions | None = None) -> dict[str, Any] | None:
+        o = options or self.compiler.options
         includes = []
         hashed_at = time.time_ns()
         for inc in result.includes:

@@ -51,9 +51,11 @@ class ShaderCompiler:
         return f"{self.engine.name}|{self.engine.version}|{self.tools.version}"
 
     def compile_from_file(self, path: str | Path, stage: ShaderStage | str | None = None,
-                          text: bytes | None = None) -> CompileResult:
-        """Compile one file. Returns a CompileResult whose ``spirv`` is empty
-        on failure, with the reasons in ``diagnostics``."""
+                          text: bytes | None = None, options: CompileOptions | None = None) -> CompileResult:
+        """Compile one file (with ``options`` instead of the compiler's own,
+        e.g. extra defines for one variant). Returns a CompileResult whose
+        ``spirv`` is empty on failure, with the reasons in ``diagnostics``."""
+        opts = options or self.options
         start = time.perf_counter()
         source = Path(path).resolve()
         st = ShaderStage(stage) if stage is not None else stage_of(source)
@@ -68,15 +70,15 @@ class ShaderCompiler:
         includer = self.includer
         if not includer.roots:
             includer = FileIncluder([source.parent])
-        fe = self.engine.compile(source, data, st, self.options, includer)
+        fe = self.engine.compile(source, data, st, opts, includer)
         diags = fe.diagnostics
         spirv = b""
         if fe.spirv is not None:
-            opt, err = self.tools.optimize(fe.spirv, self.options.target_env, self.options.effective_optimize)
+            opt, err = self.tools.optimize(fe.spirv, opts.target_env, opts.effective_optimize)
             if opt is None:
                 diags.append(Diagnostic(str(source), None, "error", f"SPIR-V optimizer failed: {err}"))
             else:
-                bad = self.tools.validate(opt, self.options.target_env)
+                bad = self.tools.validate(opt, opts.target_env)
                 if bad:
                     diags.append(Diagnostic(str(source), None, "error", f"invalid SPIR-V: {bad}"))
                 else:

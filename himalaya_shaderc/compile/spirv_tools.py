@@ -93,16 +93,22 @@ class SpirvTools:
                 ctx = self._contexts.setdefault(env, self._val.spvContextCreate(env))
         return ctx
 
-    def _val_options(self) -> Any:
-        if not hasattr(self, "_vopts"):
+    def _val_options(self, scalar: bool = True) -> Any:
+        attr = "_vopts" if scalar else "_vopts_std"
+        if not hasattr(self, attr):
             with _lock:
                 opts = self._val.spvValidatorOptionsCreate()
-                self._val.spvValidatorOptionsSetScalarBlockLayout(opts, True)
-                self._vopts = opts
-        return self._vopts
+                self._val.spvValidatorOptionsSetScalarBlockLayout(opts, scalar)
+                setattr(self, attr, opts)
+        return getattr(self, attr)
 
     def validate(self, data: bytes, target_env: str) -> str | None:
         """None when ``data`` is a valid module for ``target_env``, else why not."""
+        return self.validate_layout(data, target_env, scalar=True)
+
+    def validate_layout(self, data: bytes, target_env: str, scalar: bool) -> str | None:
+        """As validate, with scalar block layout allowed or not: a module
+        valid only with it needs the device's scalarBlockLayout feature."""
         if not is_spirv(data):
             return "not a SPIR-V module (bad magic or size)"
         env = SPV_ENVS[target_env]
@@ -111,14 +117,15 @@ class SpirvTools:
             diag = ffi.new("spv_diagnostic*")
             words = ffi.from_buffer("uint32_t[]", data)
             binary = ffi.new("spv_const_binary_t*", {"code": words, "wordCount": len(data) // 4})
-            rc = self._val.spvValidateWithOptions(self._context(env), self._val_options(), binary, diag)
+            rc = self._val.spvValidateWithOptions(self._context(env), self._val_options(scalar), binary, diag)
             if rc == 0:
                 return None
             msg = ffi.string(diag[0].error).decode("utf-8", "replace") if diag[0] != ffi.NULL else f"error {rc}"
             if diag[0] != ffi.NULL:
                 self._val.spvDiagnosticDestroy(diag[0])
             return msg
-        return _run_tool(["spirv-val", "--scalar-block-layout", f"--target-env={target_env}"], data, output=False)[1]
+        flags = ["--scalar-block-layout"] if scalar else []
+        return _run_tool(["spirv-val", *flags, f"--target-env={target_env}"], data, output=False)[1]
 
     def optimize(self, data: bytes, target_env: str, mode: str) -> tuple[bytes | None, str | None]:
         """Run the performance or size passes. Returns (module, None) or (None, error)."""

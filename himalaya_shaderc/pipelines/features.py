@@ -1,0 +1,218 @@
+"""Which device features and extensions a pipeline needs.
+
+Derived from two places only: the SPIR-V capabilities of its shaders (and
+whether they rely on scalar block layout), and its description (dynamic
+states, descriptor binding flags, push descriptors, ray tracing). A
+raster-only scene therefore never asks for ray tracing.
+
+Features are named ``<struct>.<member>``; the struct keys are in
+``FEATURE_STRUCTS``. ``core`` is VkPhysicalDeviceFeatures.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from . import enums
+from .reflect import Reflection
+from .schema import GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc
+
+# struct key -> (C type, sType constant, extension that provides it or None for core)
+FEATURE_STRUCTS: dict[str, tuple[str, str, str | None]] = {
+    "v11": ("VkPhysicalDeviceVulkan11Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_1_FEATURES", None),
+    "v12": ("VkPhysicalDeviceVulkan12Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES", None),
+    "v13": ("VkPhysicalDeviceVulkan13Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES", None),
+    "rtp": ("VkPhysicalDeviceRayTracingPipelineFeaturesKHR",
+            "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_FEATURES_KHR", "VK_KHR_ray_tracing_pipeline"),
+    "as": ("VkPhysicalDeviceAccelerationStructureFeaturesKHR",
+           "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_FEATURES_KHR", "VK_KHR_acceleration_structure"),
+    "rq": ("VkPhysicalDeviceRayQueryFeaturesKHR", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_QUERY_FEATURES_KHR",
+           "VK_KHR_ray_query"),
+    "pos_fetch": ("VkPhysicalDeviceRayTracingPositionFetchFeaturesKHR",
+                  "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_POSITION_FETCH_FEATURES_KHR",
+                  "VK_KHR_ray_tracing_position_fetch"),
+    "eds2": ("VkPhysicalDeviceExtendedDynamicState2FeaturesEXT",
+             "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_EXTENDED_DYNAMIC_STATE_2_FEATURES_EXT",
+             "VK_EXT_extended_dynamic_state2"),
+    "eds3": ("VkPhysicalDeviceExtendedDynamicState3FeaturesEXT",
+             "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_EXTENDED_DYNAMIC_STATE_3_FEATURES_EXT",
+             "VK_EXT_extended_dynamic_state3"),
+    "vertex_input": ("VkPhysicalDeviceVertexInputDynamicStateFeaturesEXT",
+                     "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VERTEX_INPUT_DYNAMIC_STATE_FEATURES_EXT",
+                     "VK_EXT_vertex_input_dynamic_state"),
+    "mesh": ("VkPhysicalDeviceMeshShaderFeaturesEXT", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_MESH_SHADER_FEATURES_EXT",
+             "VK_EXT_mesh_shader"),
+}
+
+RT_EXTENSIONS = ("VK_KHR_ray_tracing_pipeline", "VK_KHR_acceleration_structure", "VK_KHR_deferred_host_operations")
+
+CAPABILITY_NEEDS: dict[str, tuple[str, ...]] = {
+    "Geometry": ("core.geometryShader",), "Tessellation": ("core.tessellationShader",),
+    "Float64": ("core.shaderFloat64",), "Int64": ("core.shaderInt64",), "Int16": ("core.shaderInt16",),
+    "Int8": ("v12.shaderInt8",), "Float16": ("v12.shaderFloat16",),
+    "Int64Atomics": ("v12.shaderBufferInt64Atomics",),
+    "ImageCubeArray": ("core.imageCubeArray",), "SampledCubeArray": ("core.imageCubeArray",),
+    "SampleRateShading": ("core.sampleRateShading",), "InterpolationFunction": ("core.sampleRateShading",),
+    "StorageImageExtendedFormats": ("core.shaderStorageImageExtendedFormats",),
+    "StorageImageReadWithoutFormat": ("core.shaderStorageImageReadWithoutFormat",),
+    "StorageImageWriteWithoutFormat": ("core.shaderStorageImageWriteWithoutFormat",),
+    "StorageImageMultisample": ("core.shaderStorageImageMultisample",),
+    "ClipDistance": ("core.shaderClipDistance",), "CullDistance": ("core.shaderCullDistance",),
+    "MultiViewport": ("core.multiViewport",), "SparseResidency": ("core.shaderResourceResidency",),
+    "MinLod": ("core.shaderResourceMinLod",), "ImageGatherExtended": ("core.shaderImageGatherExtended",),
+    "UniformBufferArrayDynamicIndexing": ("core.shaderUniformBufferArrayDynamicIndexing",),
+    "SampledImageArrayDynamicIndexing": ("core.shaderSampledImageArrayDynamicIndexing",),
+    "StorageBufferArrayDynamicIndexing": ("core.shaderStorageBufferArrayDynamicIndexing",),
+    "StorageImageArrayDynamicIndexing": ("core.shaderStorageImageArrayDynamicIndexing",),
+    "DrawParameters": ("v11.shaderDrawParameters",), "MultiView": ("v11.multiview",),
+    "StorageBuffer16BitAccess": ("v11.storageBuffer16BitAccess",),
+    "UniformAndStorageBuffer16BitAccess": ("v11.uniformAndStorageBuffer16BitAccess",),
+    "StoragePushConstant16": ("v11.storagePushConstant16",),
+    "StorageInputOutput16": ("v11.storageInputOutput16",),
+    "StorageBuffer8BitAccess": ("v12.storageBuffer8BitAccess",),
+    "UniformAndStorageBuffer8BitAccess": ("v12.uniformAndStorageBuffer8BitAccess",),
+    "StoragePushConstant8": ("v12.storagePushConstant8",),
+    "RuntimeDescriptorArray": ("v12.runtimeDescriptorArray",),
+    "InputAttachmentArrayDynamicIndexing": ("v12.shaderInputAttachmentArrayDynamicIndexing",),
+    "UniformTexelBufferArrayDynamicIndexing": ("v12.shaderUniformTexelBufferArrayDynamicIndexing",),
+    "StorageTexelBufferArrayDynamicIndexing": ("v12.shaderStorageTexelBufferArrayDynamicIndexing",),
+    "UniformBufferArrayNonUniformIndexing": ("v12.shaderUniformBufferArrayNonUniformIndexing",),
+    "SampledImageArrayNonUniformIndexing": ("v12.shaderSampledImageArrayNonUniformIndexing",),
+    "StorageBufferArrayNonUniformIndexing": ("v12.shaderStorageBufferArrayNonUniformIndexing",),
+    "StorageImageArrayNonUniformIndexing": ("v12.shaderStorageImageArrayNonUniformIndexing",),
+    "InputAttachmentArrayNonUniformIndexing": ("v12.shaderInputAttachmentArrayNonUniformIndexing",),
+    "UniformTexelBufferArrayNonUniformIndexing": ("v12.shaderUniformTexelBufferArrayNonUniformIndexing",),
+    "StorageTexelBufferArrayNonUniformIndexing": ("v12.shaderStorageTexelBufferArrayNonUniformIndexing",),
+    "VulkanMemoryModel": ("v12.vulkanMemoryModel",),
+    "VulkanMemoryModelDeviceScope": ("v12.vulkanMemoryModelDeviceScope",),
+    "PhysicalStorageBufferAddresses": ("v12.bufferDeviceAddress",),
+    "ShaderLayer": ("v12.shaderOutputLayer",), "ShaderViewportIndex": ("v12.shaderOutputViewportIndex",),
+    "DemoteToHelperInvocation": ("v13.shaderDemoteToHelperInvocation",),
+    "RayTracingKHR": ("rtp.rayTracingPipeline", "as.accelerationStructure"),
+    "RayTraversalPrimitiveCullingKHR": ("rtp.rayTraversalPrimitiveCulling",),
+    "RayQueryKHR": ("rq.rayQuery", "as.accelerationStructure"),
+    "RayTracingPositionFetchKHR": ("pos_fetch.rayTracingPositionFetch",),
+    "MeshShadingEXT": ("mesh.meshShader",),
+}
+CAPABILITY_EXTENSIONS: dict[str, tuple[str, ...]] = {
+    "RayTracingKHR": RT_EXTENSIONS, "RayQueryKHR": ("VK_KHR_ray_query", "VK_KHR_acceleration_structure",
+                                                    "VK_KHR_deferred_host_operations"),
+    "RayTracingPositionFetchKHR": ("VK_KHR_ray_tracing_position_fetch",),
+    "MeshShadingEXT": ("VK_EXT_mesh_shader",),
+    "FragmentShadingRateKHR": ("VK_KHR_fragment_shading_rate",),
+    "FragmentBarycentricKHR": ("VK_KHR_fragment_shader_barycentric",),
+}
+# GroupNonUniform* capabilities -> subgroup operation bit names (checked against device properties)
+SUBGROUP_OPS = {"GroupNonUniform": "basic", "GroupNonUniformVote": "vote",
+                "GroupNonUniformArithmetic": "arithmetic", "GroupNonUniformBallot": "ballot",
+                "GroupNonUniformShuffle": "shuffle", "GroupNonUniformShuffleRelative": "shuffle_relative",
+                "GroupNonUniformClustered": "clustered", "GroupNonUniformQuad": "quad"}
+
+UPDATE_AFTER_BIND = {
+    "uniform_buffer": "v12.descriptorBindingUniformBufferUpdateAfterBind",
+    "combined_image_sampler": "v12.descriptorBindingSampledImageUpdateAfterBind",
+    "sampled_image": "v12.descriptorBindingSampledImageUpdateAfterBind",
+    "sampler": "v12.descriptorBindingSampledImageUpdateAfterBind",
+    "storage_image": "v12.descriptorBindingStorageImageUpdateAfterBind",
+    "storage_buffer": "v12.descriptorBindingStorageBufferUpdateAfterBind",
+    "uniform_texel_buffer": "v12.descriptorBindingUniformTexelBufferUpdateAfterBind",
+    "storage_texel_buffer": "v12.descriptorBindingStorageTexelBufferUpdateAfterBind",
+    "acceleration_structure": "as.descriptorBindingAccelerationStructureUpdateAfterBind",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Needs:
+    features: frozenset[str] = frozenset()
+    extensions: frozenset[str] = frozenset()
+    subgroup_ops: frozenset[str] = frozenset()      # (stage, op) as "stage:op"
+    sample_counts: frozenset[tuple[str, int]] = frozenset()  # ("color"|"depth"|"stencil", n)
+
+    def __or__(self, other: "Needs") -> "Needs":
+        return Needs(self.features | other.features, self.extensions | other.extensions,
+                     self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts)
+
+    def keys(self) -> set[str]:
+        """Every requirement as one string, as the driver reports what it lacks."""
+        return (set(self.features) | set(self.extensions) | {f"subgroup:{s}" for s in self.subgroup_ops}
+                | {f"samples:{k}:{n}" for k, n in self.sample_counts})
+
+    def to_json(self) -> dict[str, list[object]]:
+        return {"features": sorted(self.features), "extensions": sorted(self.extensions),
+                "subgroup_ops": sorted(self.subgroup_ops),
+                "sample_counts": sorted([list(s) for s in self.sample_counts])}
+
+
+def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: set[str]) -> Needs:
+    """Features and extensions pipeline ``p`` needs. ``reflections`` and
+    ``scalar`` are keyed by shader variant."""
+    feats: set[str] = set()
+    exts: set[str] = set()
+    sub: set[str] = set()
+    samples: set[tuple[str, int]] = set()
+    for s in p.shaders():
+        r = reflections[s.variant]
+        for cap in r.capabilities:
+            feats.update(CAPABILITY_NEEDS.get(cap, ()))
+            exts.update(CAPABILITY_EXTENSIONS.get(cap, ()))
+            if cap in SUBGROUP_OPS:
+                sub.add(f"{enums.STAGE_OF_EXT[s.stage.value]}:{SUBGROUP_OPS[cap]}")
+        if s.variant in scalar:
+            feats.add("v12.scalarBlockLayout")
+    for layout in p.layouts:
+        if layout.push_descriptor:
+            exts.add("VK_KHR_push_descriptor")
+        for b in layout.bindings:
+            if b.type == "acceleration_structure":
+                feats.add("as.accelerationStructure")
+                exts.update(("VK_KHR_acceleration_structure", "VK_KHR_deferred_host_operations"))
+            if "update_after_bind" in b.flags:
+                feats.add(UPDATE_AFTER_BIND[b.type])
+                if b.type == "acceleration_structure":
+                    exts.add("VK_KHR_acceleration_structure")
+            if "partially_bound" in b.flags:
+                feats.add("v12.descriptorBindingPartiallyBound")
+            if "variable_count" in b.flags:
+                feats.add("v12.descriptorBindingVariableDescriptorCount")
+            if "update_unused_while_pending" in b.flags:
+                feats.add("v12.descriptorBindingUpdateUnusedWhilePending")
+    if isinstance(p, GraphicsPipelineDesc):
+        feats.add("v13.dynamicRendering")
+        for d in p.dynamic_states:
+            if d in enums.DYNAMIC_STATE_NEEDS:
+                ext, feat = enums.DYNAMIC_STATE_NEEDS[d]
+                exts.add(ext)
+                feats.add(feat)
+        if p.polygon_mode != "fill":
+            feats.add("core.fillModeNonSolid")
+        if p.samples > 1:
+            if p.color_formats:
+                samples.add(("color", p.samples))
+            if p.depth_format != "undefined":
+                samples.add(("depth", p.samples))
+            if p.stencil_format != "undefined":
+                samples.add(("stencil", p.samples))
+        if any(b.enable and b.src_color.startswith("src1") for b in p.blend):
+            feats.add("core.dualSrcBlend")
+    if isinstance(p, RTPipelineDesc):
+        feats.update(("rtp.rayTracingPipeline", "as.accelerationStructure", "v12.bufferDeviceAddress"))
+        exts.update(RT_EXTENSIONS)
+    for f in list(feats):
+        ext = FEATURE_STRUCTS.get(f.split(".", 1)[0], ("", "", None))[2]
+        if ext:
+            exts.add(ext)
+    return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples))
+
+
+def label(key: str) -> str:
+    """A requirement key as a user reads it."""
+    if key.startswith("VK_"):
+        return f"extension {key}"
+    if key.startswith("subgroup:"):
+        _, stage, op = key.split(":")
+        return f"subgroup {op} operations in {stage} shaders"
+    if key.startswith("samples:"):
+        _, kind, n = key.split(":")
+        return f"{n}x multisampling of {kind} attachments"
+    struct, member = key.split(".", 1)
+    ctype = "VkPhysicalDeviceFeatures" if struct == "core" else FEATURE_STRUCTS[struct][0]
+    return f"feature {member} ({ctype})"

@@ -1,0 +1,133 @@
+"""The reflection check: what each shader uses against what the pipeline
+declares, before any driver sees it.
+
+The layer catches most of these too (and is still asked), but names them by
+VUID; this check names the shader, the set, the binding, what the shader
+uses and what the layout says.
+"""
+from __future__ import annotations
+
+from . import enums
+from .reflect import InterfaceVar, Reflection
+from .schema import ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc
+
+
+def stage_visible(stages: tuple[str, ...], stage: str) -> bool:
+    return (stage in stages or "all" in stages
+            or ("all_graphics" in stages and stage in enums.GRAPHICS_STAGES)
+            or ("all_ray_tracing" in stages and stage in enums.RT_STAGES))
+
+
+def format_class(fmt: str) -> str:
+    """float | int | uint | double for a vertex or attachment format."""
+    if fmt.startswith("r64") and fmt.endswith("sfloat"):
+        return "double"
+    if "_uint" in fmt:
+        return "uint"
+    if "_sint" in fmt:
+        return "int"
+    return "float"
+
+
+def _covered(first: int, end: int, ranges: list[tuple[int, int]]) -> bool:
+    pos = first
+    for a, b in sorted(ranges):
+        if a <= pos < b:
+            pos = b
+        if pos >= end:
+            return True
+    return pos >= end
+
+
+def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[str]:
+    """Every mismatch between pipeline ``p`` and its shaders' reflections."""
+    errors: list[str] = []
+    for s in p.shaders():
+        r = refl[s.variant]
+        stage = enums.STAGE_OF_EXT[s.stage.value]
+        for res in r.resources:
+            where = f"{s.rel}: set {res.set} binding {res.binding}"
+            uses = res.kinds[0]
+            if res.set >= len(p.layouts):
+                names = ", ".join(f"{i}={lay.name}" for i, lay in enumerate(p.layouts)) or "none"
+                errors.append(f"{where}: the shader uses a {uses}, but the pipeline declares only "
+                              f"{len(p.layouts)} set(s) ({names})")
+                continue
+            layout = p.layouts[res.set]
+            b = layout.binding(res.binding)
+            if b is None:
+                errors.append(f"{where}: the shader uses a {uses}, but layout '{layout.name}' (set {res.set}) "
+                              f"has no binding {res.binding}")
+                continue
+            if b.type not in res.kinds:
+                errors.append(f"{where}: the shader uses a {uses}, but layout '{layout.name}' declares "
+                              f"{b.type}")
+            if res.count > b.count:
+                errors.append(f"{where}: the shader declares an array of {res.count}, but layout "
+                              f"'{layout.name}' declares count {b.count}")
+            if not stage_visible(b.stages, stage):
+                errors.append(f"{where}: layout '{layout.name}' makes this binding visible to "
+                              f"{', '.join(b.stages)}, not to the {stage} stage that uses it")
+        if r.push_constant_range is not None:
+            first, end = r.push_constant_range
+            mine = [(pc.offset, pc.offset + pc.size) for pc in p.push_constants if stage_visible(pc.stages, stage)]
+            if not _covered(first, end, mine):
+                have = ", ".join(f"{a}..{b}" for a, b in mine) or "none"
+                errors.append(f"{s.rel}: the shader reads push constants at bytes {first}..{end} in the {stage} "
+                              f"stage, but the pipeline's push-constant ranges for {stage} cover {have}")
+    if isinstance(p, ComputePipelineDesc):
+        r = refl[p.shader.variant]
+        declared = dict(r.spec_constants)
+        for cid, v in p.specialization:
+            if cid not in declared:
+                ids = ", ".join(str(i) for i in sorted(declared)) or "none"
+                errors.append(f"{p.shader.rel}: specialization constant {cid} is not declared by the shader "
+                              f"(it declares ids: {ids})")
+                continue
+            t = declared[cid]
+            if isinstance(v, bool) != (t == "bool") or (isinstance(v, float) and t not in ("float", "double")):
+                errors.append(f"{p.shader.rel}: specialization constant {cid} is a {t} in the shader, "
+                              f"but the pipeline gives {v!r}")
+    if isinstance(p, GraphicsPipelineDesc):
+        errors += _graphics(p, refl)
+    return errors
+
+
+def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
+    errors = []
+    vs = refl[p.vertex.variant]
+    attrs = {a.location: a for a in p.vertex_attributes}
+    for v in vs.inputs:
+        a = attrs.get(v.location)
+        if a is None:
+            errors.append(f"{p.vertex.rel}: vertex input location {v.location} ({v.type}) has no vertex attribute "
+                          f"(attributes: {', '.join(str(x) for x in sorted(attrs)) or 'none'})")
+        elif format_class(a.format) != v.base:
+            errors.append(f"{p.vertex.rel}: vertex input location {v.location} is {v.type} ({v.base}), but its "
+                          f"attribute format {a.format} is {format_class(a.format)}")
+    if len(p.blend) != len(p.color_formats):
+        errors.append(f"blend lists {len(p.blend)} attachment(s), but color_formats lists "
+                      f"{len(p.color_formats)}")
+    if p.fragment is not None:
+        fs = refl[p.fragment.variant]
+        for o in fs.outputs:
+            if o.location >= len(p.color_formats):
+                errors.append(f"{p.fragment.rel}: writes colour output location {o.location} ({o.type}), but the "
+                              f"pipeline has {len(p.color_formats)} colour attachment(s)")
+            elif format_class(p.color_formats[o.location]) != _out_class(o):
+                errors.append(f"{p.fragment.rel}: colour output {o.location} is {o.type}, but attachment format "
+                              f"{p.color_formats[o.location]} is {format_class(p.color_formats[o.location])}")
+        produced = {v.location: v for v in vs.outputs}
+        for i in fs.inputs:
+            src = produced.get(i.location)
+            if src is None:
+                errors.append(f"{p.fragment.rel}: fragment input location {i.location} ({i.type}) is not written "
+                              f"by {p.vertex.rel}")
+            elif src.base != i.base:
+                errors.append(f"{p.fragment.rel}: fragment input location {i.location} is {i.type}, but "
+                              f"{p.vertex.rel} writes {src.type}")
+    return errors
+
+
+def _out_class(v: InterfaceVar) -> str:
+    return "float" if v.base == "double" else v.base
