@@ -22,6 +22,7 @@ def main() -> None:
 
 
 from . import build as _build  # noqa: E402,F401
+from . import pipelines as _pipelines  # noqa: E402,F401
 
 
 def run() -> None:

@@ -15,7 +15,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
-from xml.sax.saxutils import escape, quoteattr
+from html import escape
 
 import xxhash
 
@@ -109,12 +109,12 @@ class CheckReport:
                  f'<testsuite name="himalaya-shaderc pipelines" tests="{len(self.results)}" failures="{fails}" '
                  f'skipped="{skips}" errors="0" time="{self.seconds:.3f}">']
         for r in self.results:
-            lines.append(f'  <testcase classname={quoteattr(r.kind)} name={quoteattr(r.name)} time="{r.seconds:.3f}">')
+            lines.append(f'  <testcase classname="{escape(r.kind)}" name="{escape(r.name)}" time="{r.seconds:.3f}">')
             text = "\n".join((m.get("vuid", "") + " " + m["message"]).strip() for m in r.messages)
             if r.status == "failed":
-                lines.append(f'    <failure message={quoteattr(r.reason or "failed")}>{escape(text)}</failure>')
+                lines.append(f'    <failure message="{escape(r.reason or "failed")}">{escape(text)}</failure>')
             elif r.status == "unsupported":
-                lines.append(f'    <skipped message={quoteattr(r.reason or "unsupported")}/>')
+                lines.append(f'    <skipped message="{escape(r.reason or "unsupported")}"/>')
             lines.append("  </testcase>")
         lines.append("</testsuite>")
         return "\n".join(lines) + "\n"
@@ -246,6 +246,16 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     warnings: list[str] = []
     base = file.path.parent
 
+    # 0. fork the Vulkan workers now, before any thread starts, so that
+    # instance creation overlaps compiling; not when every result may be
+    # cached, since a cached run must not touch the driver.
+    store = ResultStore(settings.cache_dir)
+    fingerprint = environment_fingerprint(settings.device)
+    known_driver = store.driver(fingerprint) if settings.use_cache else None
+    pool = None
+    if known_driver is None and chosen:
+        pool = _pool(settings, len(chosen))
+
     # 1. compile every variant through the build cache
     compiler = ShaderCompiler(settings.options, engine=settings.engine)
     cached = CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir)
@@ -266,12 +276,17 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             compile_errors[ref.variant] = [_msg(d.format()) for d in res.diagnostics] or [_msg(f"{ref.rel}: failed")]
             return
         spirv[ref.variant] = res.spirv
-        reflections[ref.variant] = reflector.reflect(res.spirv)
+        # Reflect what the code uses: an unoptimised (debug) module still
+        # declares every resource of its headers, used or not.
+        used = res.spirv
+        if opts.effective_optimize == "none":
+            used = compiler.tools.optimize(res.spirv, opts.target_env, "performance")[0] or res.spirv
+        reflections[ref.variant] = reflector.reflect(used)
         if _needs_scalar_layout(compiler, res.spirv, settings.options.target_env):
             scalar.add(ref.variant)
 
-    with ThreadPoolExecutor(max_workers=max(1, settings.jobs)) as pool:
-        list(pool.map(one, variants.values()))
+    with ThreadPoolExecutor(max_workers=max(1, settings.jobs)) as threads:
+        list(threads.map(one, variants.values()))
     warnings += cached.warnings
     digests = {v: xxhash.xxh3_128_hexdigest(b) for v, b in spirv.items()}
 
@@ -288,9 +303,6 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
         needs[p.name] = pipeline_needs(p, reflections, scalar)
 
     # 3. skip what passed before on this driver
-    store = ResultStore(settings.cache_dir)
-    fingerprint = environment_fingerprint(settings.device)
-    known_driver = store.driver(fingerprint) if settings.use_cache else None
     todo: list[PipelineDesc] = []
     for p in chosen:
         if p.name in results:
@@ -307,14 +319,15 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     enabled: dict[str, Any] | None = None
     restarts = 0
     if todo:
-        from .vulkan.pool import Task, WorkerPool
+        from .vulkan.pool import Task
 
         union = Needs()
         for p in todo:
             union = union | needs[p.name]
-        wp = WorkerPool(settings.device, union, settings.jobs, settings.timeout)
+        wp = pool or _pool(settings, len(todo))
+        pool = None
         try:
-            ready = wp.start(len(todo))
+            ready = wp.start(union, len(todo))
             if not ready.get("ok"):
                 raise EnvironmentError_(f"cannot start Vulkan on device '{settings.device}': {ready.get('error')}",
                                         hint="run scripts/setup.sh (lavapipe, libvulkan1, vulkan-validationlayers), "
@@ -336,10 +349,9 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
                 payload = (p, {s.variant: spirv[s.variant] for s in p.shaders()}, spec_types)
                 tasks.append(Task(i, p.name, payload))
             by_name = {p.name: p for p in todo}
-            t0 = {t.name: time.perf_counter() for t in tasks}
             for task, res in wp.run(tasks):
                 p = by_name[task.name]
-                r = _result(p, res, static_errors[p.name], time.perf_counter() - t0[task.name])
+                r = _result(p, res, static_errors[p.name])
                 if r.status == "ok" and settings.use_cache:
                     store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                 results[p.name] = r
@@ -348,8 +360,8 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             restarts = wp.restarts
         finally:
             wp.close()
-    else:
-        device_info = None
+    if pool is not None:
+        pool.close()   # started early, nothing left to create
     ordered = [results[p.name] for p in chosen]
     return CheckReport(file.path, ordered, time.perf_counter() - start, device_info, enabled,
                        list(dict.fromkeys(warnings)), restarts)
@@ -362,8 +374,18 @@ def _cost(p: PipelineDesc) -> int:
     return 10 if p.kind == "graphics" else 1
 
 
-def _result(p: PipelineDesc, res: dict[str, Any], static: list[dict[str, str]], seconds: float) -> PipelineResult:
+def _pool(settings: CheckSettings, count: int) -> Any:
+    from .vulkan import driver  # noqa: F401  imported once here, inherited by the forked workers
+    from .vulkan.pool import WorkerPool
+
+    wp = WorkerPool(settings.device, settings.jobs, settings.timeout)
+    wp.prestart(count)
+    return wp
+
+
+def _result(p: PipelineDesc, res: dict[str, Any], static: list[dict[str, str]]) -> PipelineResult:
     msgs = list(static)
+    seconds = float(res.get("wall", 0.0))
     if "crash" in res:
         return PipelineResult(p.name, p.kind, "failed", seconds, messages=msgs + [_msg(res["crash"])])
     msgs += res.get("messages", [])

@@ -102,16 +102,21 @@ class Driver:
     """One instance, one physical device, one logical device with exactly
     the features and extensions asked for (those the device supports)."""
 
-    def __init__(self, device: str, needs: Needs, validation: bool = True) -> None:
+    def __init__(self, device: str, validation: bool = True) -> None:
         self.keep: list[Any] = []
         self.messages = Messages()
         self._cb = ffi.callback("PFN_vkDebugUtilsMessengerCallbackEXT", self.messages.callback)
         self.validation = validation
+        self.device = None
         self._instance(validation)
         self.physical, self.info = self._pick(device)
+        self._set_layouts: dict[SetLayoutDesc, Any] = {}
+
+    def open(self, needs: Needs) -> None:
+        """Create the logical device with the supported part of ``needs``;
+        ``unsupported`` names the rest."""
         self.unsupported = self._unsupported(needs)
         self._device(needs)
-        self._set_layouts: dict[SetLayoutDesc, Any] = {}
 
     # ---------------------------------------------------------- instance
     def _instance(self, validation: bool) -> None:
@@ -601,10 +606,11 @@ class Driver:
                 lib.vkFreeMemory(self.device, mem[0], ffi.NULL)
 
     def close(self) -> None:
-        for h in self._set_layouts.values():
-            lib.vkDestroyDescriptorSetLayout(self.device, h, ffi.NULL)
-        self._set_layouts.clear()
-        lib.vkDestroyDevice(self.device, ffi.NULL)
+        if self.device is not None:
+            for h in self._set_layouts.values():
+                lib.vkDestroyDescriptorSetLayout(self.device, h, ffi.NULL)
+            self._set_layouts.clear()
+            lib.vkDestroyDevice(self.device, ffi.NULL)
         if self.messenger is not None:
             fn = ffi.cast("PFN_vkDestroyDebugUtilsMessengerEXT",
                           lib.vkGetInstanceProcAddr(self.instance, b"vkDestroyDebugUtilsMessengerEXT"))

@@ -34,13 +34,27 @@ class Task:
     payload: tuple[Any, ...]   # (desc, spirv by variant, spec types)
 
 
-def _worker_main(conn: Any, device: str, needs: Needs, validation: bool) -> None:
+def _worker_main(conn: Any, device: str, needs: Needs | None, validation: bool) -> None:
+    """Instance and device pick first (reported), then the device once the
+    needs arrive (they may come with the start), then one job at a time."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles Ctrl-C and stops us
     try:
         from .driver import Driver
 
-        drv = Driver(device, needs, validation)
+        drv = Driver(device, validation)
     except Exception as e:  # reported to the parent as an environment error
+        conn.send({"ok": False, "error": str(e)})
+        return
+    try:
+        if needs is None:
+            needs = conn.recv()
+            if needs is None:
+                drv.close()
+                return
+        drv.open(needs)
+    except EOFError:
+        return
+    except Exception as e:
         conn.send({"ok": False, "error": str(e)})
         return
     conn.send({"ok": True, "info": drv.info, "unsupported": sorted(drv.unsupported), "enabled": drv.enabled,
@@ -57,17 +71,19 @@ def _worker_main(conn: Any, device: str, needs: Needs, validation: bool) -> None
             os.kill(os.getpid(), signal.SIGSEGV)
         if os.environ.get(HANG_HOOK) == desc.name:
             time.sleep(3600)
+        t = time.perf_counter()
         try:
             res = drv.create(desc, spirv, spec_types)
             res["ok"] = True
         except Exception as e:
             res = {"ok": False, "error": str(e), "messages": drv.messages.take()}
+        res["wall"] = time.perf_counter() - t
         conn.send((tid, res))
     drv.close()
 
 
 class _Worker:
-    def __init__(self, ctx: Any, device: str, needs: Needs, validation: bool) -> None:
+    def __init__(self, ctx: Any, device: str, needs: Needs | None, validation: bool) -> None:
         parent, child = ctx.Pipe()
         self.conn = parent
         self.proc = ctx.Process(target=_worker_main, args=(child, device, needs, validation), daemon=True)
@@ -96,12 +112,14 @@ def _death(proc: Any) -> str:
 
 
 class WorkerPool:
-    """``jobs`` worker processes sharing one device selection and one set
-    of needs. ``start`` returns the first worker's ready report."""
+    """Up to ``jobs`` worker processes on one device. ``prestart`` forks
+    them before the needs are known (instance creation overlaps the
+    parent's compile step); ``start`` hands them the needs and returns the
+    first ready report."""
 
-    def __init__(self, device: str, needs: Needs, jobs: int, timeout: float, validation: bool = True) -> None:
+    def __init__(self, device: str, jobs: int, timeout: float, validation: bool = True) -> None:
         self.device = device
-        self.needs = needs
+        self.needs: Needs | None = None
         self.jobs = max(1, jobs)
         self.timeout = timeout
         self.validation = validation
@@ -114,6 +132,10 @@ class WorkerPool:
         self.workers.append(w)
         return w
 
+    def prestart(self, count: int) -> None:
+        while len(self.workers) < min(self.jobs, max(1, count)):
+            self._spawn()
+
     def _await_ready(self, w: _Worker) -> dict[str, Any]:
         if not w.conn.poll(60):
             w.kill()
@@ -125,14 +147,27 @@ class WorkerPool:
         w.ready = msg
         return msg  # type: ignore[no-any-return]
 
-    def start(self, count: int) -> dict[str, Any]:
-        """Start min(jobs, count) workers; returns the first ready report."""
-        for _ in range(min(self.jobs, max(1, count))):
+    def start(self, needs: Needs, count: int) -> dict[str, Any]:
+        """Give every worker ``needs`` (starting up to min(jobs, count)
+        in all); returns the first ready report."""
+        early = list(self.workers)
+        self.needs = needs
+        for w in early:
+            try:
+                w.conn.send(needs)
+            except (OSError, BrokenPipeError):
+                pass
+        while len(self.workers) < min(self.jobs, max(1, count)):
             self._spawn()
+        for w in self.workers[min(self.jobs, max(1, count)):]:
+            w.conn.send(None)   # started early but not needed
+            self.workers.remove(w)
+            w.proc.join(5)
+            w.kill()
         first: dict[str, Any] | None = None
         for w in list(self.workers):
             msg = self._await_ready(w)
-            if first is None:
+            if first is None or (not first.get("ok") and msg.get("ok")):
                 first = msg
             if not msg.get("ok"):
                 self.workers.remove(w)

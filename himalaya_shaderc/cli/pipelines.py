@@ -1,0 +1,121 @@
+"""``himalaya-shaderc pipelines``."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from . import EXIT_TABLE, main
+from .output import fail_with, fancy, warn
+
+
+@main.command(epilog=EXIT_TABLE)
+@click.argument("file", required=False, type=click.Path(path_type=Path))
+@click.option("--device", default="lavapipe", show_default=True,
+              help="lavapipe, auto (prefer a discrete GPU), or part of a device or driver name")
+@click.option("-j", "--jobs", type=click.IntRange(min=1), help="worker processes [number of cores]")
+@click.option("--only", multiple=True, metavar="NAME", help="validate only this pipeline (repeatable)")
+@click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else")
+@click.option("--junit", type=click.Path(path_type=Path), help="also write a JUnit XML report here")
+@click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]")
+@click.option("--profile", type=click.Choice(["debug", "release"]), help="shader build profile [release]")
+@click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
+              help="[vulkan1.3]")
+@click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
+@click.option("--timeout", type=click.FloatRange(min=0.1), default=120.0, show_default=True,
+              help="seconds one pipeline may take before its worker is killed")
+@click.option("--force", is_flag=True, help="ignore earlier passes: create every pipeline again")
+@click.option("-q", "--quiet", is_flag=True, help="only failures and the summary")
+@click.option("-v", "--verbose", is_flag=True, help="layer warnings and enabled features too")
+def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str, ...], as_json: bool,
+              junit: Path | None, cache_dir: Path | None, profile: str | None, target_env: str | None,
+              engine: str | None, timeout: float, force: bool, quiet: bool, verbose: bool) -> None:
+    """Prove that every pipeline of FILE (default shaders/pipelines.toml)
+    builds on a Vulkan device, with the Khronos validation layer as judge.
+
+    Results: ok, cached (passed before with the same description, SPIR-V,
+    driver and tool), failed, unsupported (the device lacks a feature)."""
+    from ..errors import HimalayaError
+
+    try:
+        report = _run(file or Path("shaders/pipelines.toml"), device, jobs, only, cache_dir, profile, target_env,
+                      engine, timeout, force)
+    except HimalayaError as e:
+        if as_json:
+            click.echo(json.dumps({"error": str(e)}))
+        fail_with(e)
+        return
+    if junit is not None:
+        from ..cache.store import atomic_write
+
+        try:
+            junit.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(junit, report.junit().encode())
+        except OSError as e:
+            warn(f"cannot write JUnit report {junit}: {e.strerror}")
+    if as_json:
+        click.echo(json.dumps(report.to_json(), indent=1))
+    else:
+        _print(report, quiet, verbose)
+    sys.exit(report.return_code)
+
+
+def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache_dir: Path | None,
+         profile: str | None, target_env: str | None, engine: str | None, timeout: float, force: bool) -> Any:
+    from ..compile.types import CompileOptions
+    from ..config import merged
+    from ..pipelines import CheckSettings, check_pipelines, load_pipeline_file
+
+    desc = load_pipeline_file(file)
+    cwd = Path.cwd()
+    cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None, "profile": profile,
+                     "target_env": target_env, "engine": engine, "jobs": jobs}, cwd)
+    root = desc.path.parent
+    options = CompileOptions(include_roots=(root,), defines=tuple(cfg["define"]), target_env=cfg["target_env"],
+                             profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
+                             project_dir=cwd.resolve())
+    settings = CheckSettings(options, Path(cfg["cache_dir"]), cfg["engine"], device, cfg["jobs"], only, timeout,
+                             use_cache=not force)
+    return check_pipelines(desc, settings)
+
+
+def _print(report: Any, quiet: bool, verbose: bool) -> None:
+    for w in report.warnings:
+        warn(w)
+    rows = []
+    for r in report.results:
+        if quiet and r.status in ("ok", "cached"):
+            continue
+        rows.append((r.name, r.kind, r.status, f"{r.seconds:.3f}", r.reason))
+    colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow"}
+    if fancy():
+        from rich.console import Console
+        from rich.table import Table
+
+        t = Table(box=None, pad_edge=False)
+        for col in ("pipeline", "kind", "result", "seconds", "reason"):
+            t.add_column(col, overflow="fold", justify="right" if col == "seconds" else "left")
+        for row in rows:
+            t.add_row(row[0], row[1], f"[{colours[row[2]]}]{row[2]}[/]", row[3], row[4], )
+        Console(stderr=True).print(t)
+    else:
+        w = max([len(r[0]) for r in rows] + [8])
+        if rows:
+            click.echo(f"{'pipeline':{w}}  {'kind':11}  {'result':11}  {'seconds':>7}  reason", err=True)
+        for row in rows:
+            click.echo(f"{row[0]:{w}}  {row[1]:11}  {row[2]:11}  {row[3]:>7}  {row[4]}", err=True)
+    for r in report.results:
+        errors = [m for m in r.messages if m["severity"] == "error"]
+        shown = r.messages if verbose else errors
+        if r.status in ("failed", "unsupported") or verbose:
+            for m in shown[1:] if r.status == "failed" and not verbose else shown:
+                click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
+                           err=True)
+    if verbose and report.enabled:
+        click.echo("enabled: " + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
+    dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
+    parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported") if report.count(s)]
+    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)

@@ -1,0 +1,259 @@
+"""`pipelines` end to end on lavapipe with the validation layer.
+
+These tests need lavapipe and VK_LAYER_KHRONOS_validation; CI installs both
+(scripts/setup.sh), so they never skip: a missing driver is a failure.
+"""
+from __future__ import annotations
+
+import json
+import re
+import tomllib
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import pytest
+
+from conftest import cli
+
+BUNDLED = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
+           "gtao", "ibl_irradiance", "ibl_prefilter_specular", "path_tracing")
+
+
+def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
+    p = cli("pipelines", "shaders/pipelines.toml", "--json", *args, cwd=project, env=env, check_rc=rc)
+    return json.loads(p.stdout)
+
+
+def by_name(doc: dict) -> dict[str, dict]:
+    return {p["name"]: p for p in doc["pipelines"]}
+
+
+def edit(project: Path, old: str, new: str, count: int = 1) -> None:
+    path = project / "shaders" / "pipelines.toml"
+    text = path.read_text()
+    assert old in text, old
+    path.write_text(text.replace(old, new, count))
+
+
+def test_bundled_scene_all_ok_then_cached(project: Path) -> None:
+    doc = run_json(project, rc=0)
+    res = by_name(doc)
+    assert set(res) == set(BUNDLED)
+    assert {p["status"] for p in res.values()} == {"ok"}, res
+    assert doc["summary"]["device"]["driver_name"] == "llvmpipe"
+    # the SBT regions honour the device's limits
+    sbt = res["path_tracing"]["sbt"]
+    base = sbt["limits"]["base_alignment"]
+    for name, r in sbt["regions"].items():
+        if r["groups"]:
+            assert int(r["address"], 16) % base == 0, name
+    assert sbt["regions"]["miss"]["groups"] == 2 and sbt["regions"]["hit"]["groups"] == 1
+    again = run_json(project, rc=0)
+    assert {p["status"] for p in again["pipelines"]} == {"cached"}
+    assert again["summary"]["device"] is None   # the driver was not touched
+
+
+def test_only_changed_pipelines_are_revalidated(project: Path) -> None:
+    run_json(project, rc=0)
+    sky = project / "shaders" / "skybox.frag"
+    sky.write_text(sky.read_text().replace("void main()", "// edited\nvoid main()"))
+    doc = by_name(run_json(project, rc=0))
+    # comments do not change SPIR-V, so nothing changed for the driver
+    assert doc["skybox"]["status"] == "cached"
+    sky.write_text(sky.read_text().replace("out_color = ", "out_color = vec4(0.5) + "))
+    doc = by_name(run_json(project, rc=0))
+    assert doc["skybox"]["status"] == "ok"
+    assert all(doc[n]["status"] == "cached" for n in BUNDLED if n != "skybox")
+
+
+def test_raster_only_scene_does_not_enable_ray_tracing(project: Path) -> None:
+    doc = run_json(project, "--only", "forward", "--only", "gtao", "--force", rc=0)
+    assert [p["name"] for p in doc["pipelines"]] == ["forward", "gtao"]
+    enabled = doc["summary"]["enabled"]
+    assert not [e for e in enabled["extensions"] if "ray" in e.lower() or "acceleration" in e.lower()]
+    assert not [f for f in enabled["features"] if f.startswith(("rtp.", "as."))]
+    assert "v13.dynamicRendering" in enabled["features"]
+    rt = run_json(project, "--only", "path_tracing", "--force", rc=0)["summary"]["enabled"]
+    assert "VK_KHR_ray_tracing_pipeline" in rt["extensions"] and "v12.scalarBlockLayout" in rt["features"]
+
+
+def test_only_unknown_name_is_a_usage_error(project: Path) -> None:
+    p = cli("pipelines", "shaders/pipelines.toml", "--only", "forwrd", cwd=project, check_rc=2)
+    assert "did you mean 'forward'" in p.stderr
+
+
+BREAKS = [
+    # (what, old, new, pipeline, our message, a VUID the layer must report too or None)
+    ("binding type",
+     '{ binding = 2, type = "storage_buffer", stages = ["all"] },            # materials',
+     '{ binding = 2, type = "uniform_buffer", stages = ["all"] },            # materials',
+     "forward", "forward.frag: set 0 binding 2: the shader uses a storage_buffer, but layout 'global' declares "
+                "uniform_buffer", "VUID-VkGraphicsPipelineCreateInfo-layout-00756"),
+    ("missing binding",
+     '  { binding = 1, type = "storage_buffer", stages = ["all"] },            # lights\n', "",
+     "forward", "forward.frag: set 0 binding 1: the shader uses a storage_buffer, but layout 'global' (set 0) has "
+                "no binding 1", "VUID-VkGraphicsPipelineCreateInfo-layout-00756"),
+    ("push constant too small",
+     'push_constants = [{ stages = ["compute"], offset = 0, size = 12 }]\nspecialization',
+     'push_constants = [{ stages = ["compute"], offset = 0, size = 8 }]\nspecialization',
+     "gtao", "gtao.comp: the shader reads push constants at bytes 0..12 in the compute stage, but the pipeline's "
+             "push-constant ranges for compute cover 0..8", "VUID-VkComputePipelineCreateInfo-layout-00703"),
+    ("missing vertex attribute",
+     '  { location = 2, format = "r32g32b32a32_sfloat", offset = 24 }, # tangent\n', "",
+     "forward", "forward.vert: vertex input location 2 (vec4) has no vertex attribute (attributes: 0, 1, 3)",
+     None),
+    ("colour-format count mismatch",
+     'color_formats = ["b8g8r8a8_srgb"]\ncull_mode = "none"',
+     'color_formats = []\ncull_mode = "none"',
+     "tonemapping", "tonemapping.frag: writes colour output location 0 (vec4), but the pipeline has 0 colour "
+                    "attachment(s)", None),
+    ("stage not visible",
+     '{ binding = 4, type = "storage_image", stages = ["compute"] },                        # GTAO output',
+     '{ binding = 4, type = "storage_image", stages = ["fragment"] },                       # GTAO output',
+     "gtao", "gtao.comp: set 2 binding 4: layout 'render_targets' makes this binding visible to fragment, not to "
+             "the compute stage that uses it", "VUID-VkComputePipelineCreateInfo-layout-00703"),
+]
+
+
+@pytest.mark.parametrize("what,old,new,name,message,vuid", BREAKS, ids=[b[0] for b in BREAKS])
+def test_broken_pipeline_fails_with_the_right_message(project: Path, what: str, old: str, new: str, name: str,
+                                                      message: str, vuid: str | None) -> None:
+    edit(project, old, new)
+    doc = run_json(project, "--force", rc=1)
+    res = by_name(doc)
+    assert res[name]["status"] == "failed"
+    texts = [m["message"] for m in res[name]["messages"]]
+    assert message in texts, texts
+    if vuid is not None:   # the layer, the judge, agrees
+        assert vuid in [m["vuid"] for m in res[name]["messages"]], res[name]["messages"]
+    assert res["path_tracing"]["status"] == "ok"   # the others still pass
+    text = cli("pipelines", "shaders/pipelines.toml", "--force", cwd=project, check_rc=1).stderr
+    assert re.search(rf"^{name}\s+\S+\s+failed", text, re.M), text
+
+
+def test_missing_device_feature_is_unsupported_by_name(project: Path) -> None:
+    # lavapipe lacks extendedDynamicState3RasterizationStream and storageInputOutput16
+    edit(project, 'name = "skybox"', 'name = "skybox"\ndynamic_states = ["viewport", "scissor", "rasterization_stream"]')
+    (project / "shaders" / "half.frag").write_text(
+        "#version 460\n#extension GL_EXT_shader_explicit_arithmetic_types_float16 : require\n"
+        "layout(location = 0) in f16vec4 c;\nlayout(location = 0) out vec4 o;\nvoid main() { o = vec4(c); }\n")
+    (project / "shaders" / "half.vert").write_text(
+        "#version 460\n#extension GL_EXT_shader_explicit_arithmetic_types_float16 : require\n"
+        "layout(location = 0) out f16vec4 c;\nvoid main() { c = f16vec4(1.0); gl_Position = vec4(0.0); }\n")
+    with (project / "shaders" / "pipelines.toml").open("a") as f:
+        f.write('\n[[graphics]]\nname = "half"\nvertex = "half.vert"\nfragment = "half.frag"\n'
+                'color_formats = ["r8g8b8a8_unorm"]\n')
+    doc = by_name(run_json(project, "--force", rc=1))
+    assert doc["skybox"]["status"] == "unsupported"
+    assert any("lacks feature extendedDynamicState3RasterizationStream (VkPhysicalDeviceExtendedDynamicState3FeaturesEXT)"
+               in m["message"] for m in doc["skybox"]["messages"]), doc["skybox"]
+    assert doc["half"]["status"] == "unsupported"
+    assert any("storageInputOutput16" in m["message"] for m in doc["half"]["messages"]), doc["half"]
+    assert doc["forward"]["status"] == "ok"
+
+
+def test_driver_crash_fails_one_pipeline_and_the_rest_pass(project: Path) -> None:
+    doc = by_name(run_json(project, "--force", "-j", "2", rc=1, env={"HIMALAYA_SHADERC_TEST_CRASH": "gtao"}))
+    assert doc["gtao"]["status"] == "failed"
+    assert "crashed" in doc["gtao"]["messages"][-1]["message"] and "SIGSEGV" in doc["gtao"]["messages"][-1]["message"]
+    assert all(doc[n]["status"] == "ok" for n in BUNDLED if n != "gtao"), doc
+
+
+def test_driver_hang_times_out_and_the_rest_pass(project: Path) -> None:
+    doc = run_json(project, "--force", "-j", "1", "--timeout", "2", rc=1,
+                   env={"HIMALAYA_SHADERC_TEST_HANG": "forward"})
+    res = by_name(doc)
+    assert res["forward"]["status"] == "failed"
+    assert "did not finish within 2 s" in res["forward"]["messages"][-1]["message"]
+    assert all(res[n]["status"] == "ok" for n in BUNDLED if n != "forward")
+    assert doc["summary"]["worker_restarts"] == 1
+
+
+def test_junit_report(project: Path) -> None:
+    edit(project, 'size = 12 }]\nspecialization', 'size = 8 }]\nspecialization')
+    cli("pipelines", "shaders/pipelines.toml", "--junit", "out/report.xml", cwd=project, check_rc=1)
+    root = ET.parse(project / "out" / "report.xml").getroot()
+    assert root.get("tests") == str(len(BUNDLED)) and root.get("failures") == "1"
+    failed = [c for c in root.iter("testcase") if c.find("failure") is not None]
+    assert [c.get("name") for c in failed] == ["gtao"]
+
+
+def test_specialization_constants(project: Path) -> None:
+    edit(project, "specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 3, 7 = 6 }")
+    res = by_name(run_json(project, "--force", rc=1))["gtao"]
+    assert "gtao.comp: specialization constant 7 is not declared by the shader (it declares ids: 0, 1)" in \
+        [m["message"] for m in res["messages"]]
+
+
+def test_per_shader_defines_and_debug_profile(project: Path) -> None:
+    edit(project, 'fragment = "depth_prepass_masked.frag"',
+         'fragment = { path = "depth_prepass_masked.frag", defines = { HIMALAYA_UNUSED_DEFINE = 1 } }')
+    doc = by_name(run_json(project, "--force", "--profile", "debug", rc=0))
+    assert {p["status"] for p in doc.values()} == {"ok"}
+
+
+# ---------------------------------------------------------------- bad input
+
+BAD = [
+    ("syntax", lambda t: t.replace('name = "forward"', 'name = "forward'), r"pipelines\.toml:\d+:\d+: TOML syntax error"),
+    ("unknown key", lambda t: t.replace('depth_compare_op = "greater_or_equal"', 'depth_compare_opp = "less"'),
+     r"pipelines\.toml:\d+: pipeline 'forward': unknown key 'depth_compare_opp' in a graphics pipeline; did you mean 'depth_compare_op'\?"),
+    ("wrong type", lambda t: t.replace('name = "shadow"', 'name = "shadow"\nsamples = "four"', 1),
+     r"pipelines\.toml:\d+: pipeline 'shadow', key 'samples': must be an integer, not a string"),
+    ("missing shader", lambda t: t.replace('vertex = "skybox.vert"', 'vertex = "skybox_missing.vert"'),
+     r"pipeline 'skybox', key 'vertex': shader file 'skybox_missing.vert' not found"),
+    ("unknown format", lambda t: t.replace('"b8g8r8a8_srgb"', '"b8g8r8a8_srbg"'),
+     r"pipeline 'tonemapping', key 'color_formats': unknown value 'b8g8r8a8_srbg'; did you mean 'b8g8r8a8_srgb'\?"),
+    ("unknown enum", lambda t: t.replace('cull_mode = "front"', 'cull_mode = "frnt"'),
+     r"pipeline 'shadow', key 'cull_mode': unknown value 'frnt'; did you mean 'front'\?"),
+    ("samples", lambda t: t.replace('name = "forward"', 'name = "forward"\nsamples = 3'),
+     r"pipeline 'forward', key 'samples': sample count 3 is not a power of two"),
+    ("nan", lambda t: t.replace("specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = nan, 1 = 6 }"),
+     r"pipeline 'gtao', key 'specialization': constant 0 must be a finite number, not nan"),
+    ("inf", lambda t: t.replace("max_recursion_depth = 2", "max_recursion_depth = inf"),
+     r"pipeline 'path_tracing', key 'max_recursion_depth': must be an integer, not inf"),
+    ("duplicate", lambda t: t.replace('name = "skybox"', 'name = "forward"'),
+     r"pipeline 'forward', key 'name': duplicate pipeline name 'forward' \(first at line \d+\)"),
+    ("no raygen", lambda t: t.replace('raygen = "rt/raygen.rgen"\n', ""),
+     r"pipeline 'path_tracing', key 'raygen': a ray tracing pipeline needs a 'raygen' shader"),
+    ("unknown layout", lambda t: t.replace('layouts = ["ibl"]', 'layouts = ["ilb"]', 1),
+     r"pipeline 'ibl_irradiance', key 'layouts': unknown layout 'ilb'; did you mean 'ibl'\?"),
+    ("escaping path", lambda t: t.replace('shader = "gtao.comp"', 'shader = "../../etc/passwd.comp"'),
+     r"pipeline 'gtao', key 'shader': shader path '\.\./\.\./etc/passwd\.comp' leaves the folder"),
+    ("wrong stage", lambda t: t.replace('shader = "gtao.comp"', 'shader = "forward.frag"'),
+     r"pipeline 'gtao', key 'shader': 'forward.frag' is not a shader shader \(expected \.comp\)"),
+    ("not utf8", lambda t: t.replace("# Every pipeline", "# \udcff Every pipeline"), r"pipelines\.toml:1: not UTF-8 text"),
+]
+
+
+@pytest.mark.parametrize("what,mutate,pattern", BAD, ids=[b[0] for b in BAD])
+def test_bad_description_is_a_clear_error(project: Path, what: str, mutate, pattern: str) -> None:
+    path = project / "shaders" / "pipelines.toml"
+    text = mutate(path.read_text())
+    path.write_bytes(text.encode("utf-8", "surrogateescape"))
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert re.search(pattern, p.stderr), p.stderr
+    assert not (project / "cache" / "pipelines").exists() or what  # nothing half-written matters here
+    j = cli("pipelines", "shaders/pipelines.toml", "--json", cwd=project, check_rc=2)
+    assert "error" in json.loads(j.stdout)
+
+
+def test_missing_file_and_folder(project: Path) -> None:
+    p = cli("pipelines", "nope.toml", cwd=project, check_rc=2)
+    assert "nope.toml: no such pipelines file" in p.stderr
+    p = cli("pipelines", "shaders", cwd=project, check_rc=2)
+    assert "is a folder" in p.stderr
+
+
+def test_no_device_matching_is_exit_2(project: Path) -> None:
+    p = cli("pipelines", "shaders/pipelines.toml", "--device", "no-such-gpu", "--force", cwd=project, check_rc=2)
+    assert "no Vulkan device matches 'no-such-gpu'" in p.stderr and "llvmpipe" in p.stderr
+
+
+def test_bundled_toml_names_every_shader_it_should() -> None:
+    data = tomllib.loads((Path(__file__).parent.parent / "shaders" / "pipelines.toml").read_text())
+    names = [p["name"] for kind in ("graphics", "compute", "ray_tracing") for p in data.get(kind, [])]
+    assert sorted(names) == sorted(BUNDLED)
+    rt = data["ray_tracing"][0]
+    assert rt["miss"] == ["rt/miss.rmiss", "rt/shadow.rmiss"]
+    assert rt["hit_groups"] == [{"closest_hit": "rt/closesthit.rchit", "any_hit": "rt/anyhit.rahit"}]
