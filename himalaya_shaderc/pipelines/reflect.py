@@ -221,11 +221,7 @@ class Reflector:
     """Reflects SPIR-V modules through spirv-cross, memoised by digest."""
 
     def __init__(self, cache_dir: Path | None = None) -> None:
-        exe = shutil.which("spirv-cross")
-        if exe is None:
-            raise EnvironmentError_("spirv-cross not found on PATH",
-                                    hint="install it: apt-get install spirv-cross (scripts/setup.sh does)")
-        self.exe = exe
+        self.exe = shutil.which("spirv-cross")
         self.dir = cache_dir / "reflect" if cache_dir else None
         self._memo: dict[str, Reflection] = {}
         self._lock = threading.Lock()
@@ -246,6 +242,9 @@ class Reflector:
                     return r
             except (OSError, ValueError, KeyError, TypeError):
                 pass
+        if self.exe is None:
+            raise EnvironmentError_("spirv-cross not found on PATH",
+                                    hint="install it: apt-get install spirv-cross (scripts/setup.sh does)")
         proc = subprocess.run([self.exe, "-", "--reflect"], input=spirv, capture_output=True, timeout=60)
         if proc.returncode != 0:
             raise EnvironmentError_(f"spirv-cross --reflect failed: {proc.stderr.decode(errors='replace').strip()}")
