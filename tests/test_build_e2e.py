@@ -287,7 +287,8 @@ def test_missing_engine_falls_back_with_warning(project, monkeypatch):
     def broken():
         raise EnvironmentError_("libglslang.so.13 not found (simulated)")
 
-    monkeypatch.setattr(glslang_lib, "_load", broken)
+    # whether the engine can load is decided from files (the library itself loads on first compile)
+    monkeypatch.setattr(glslang_lib, "_identity", broken)
     c = ShaderCompiler(CompileOptions(include_roots=(project / "shaders",), project_dir=project))
     assert c.engine.name == "glslangValidator"
     assert len(c.warnings) == 1 and "simulated" in c.warnings[0] and "using glslangValidator" in c.warnings[0]

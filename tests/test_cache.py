@@ -95,3 +95,28 @@ def test_unwritable_cache_still_builds(project):
     assert report["summary"]["compiled"] >= 19
     assert any("not writable" in w for w in report["summary"]["warnings"])
     assert len(list((project / "build/shaders").rglob("*.spv"))) == report["summary"]["compiled"]
+
+
+def test_failures_are_cached_and_invalidated_like_successes(tmp_path):
+    """A failing shader is not recompiled while nothing it read changes; a
+    fixed header, or a header created where a lookup found nothing,
+    recompiles it."""
+    from conftest import cli_json, write
+
+    write(tmp_path, {"shaders/a.frag": '#version 450\n#include "lib.glsl"\n#include "gone.glsl"\nvoid main() {}\n',
+                     "shaders/lib.glsl": "float f() { return 1.0; }\n"})
+    first = cli_json("shaders", cwd=tmp_path, check_rc=1)
+    assert first["shaders"][0]["status"] == "failed"
+    assert "gone.glsl" in first["shaders"][0]["diagnostics"][0]["message"]
+    again = cli_json("shaders", cwd=tmp_path, check_rc=1)
+    assert again["shaders"][0]["diagnostics"] == first["shaders"][0]["diagnostics"]
+    write(tmp_path, {"shaders/gone.glsl": "float g() { return 2.0; }\n"})
+    fixed = cli_json("shaders", cwd=tmp_path, check_rc=0)
+    assert fixed["shaders"][0]["status"] == "compiled"
+    # a syntax error in a header: cached failure, then fixing the header recompiles
+    write(tmp_path, {"shaders/lib.glsl": "float f() { return 1.0 }\n"})
+    broken = cli_json("shaders", cwd=tmp_path, check_rc=1)
+    assert broken["shaders"][0]["diagnostics"][0]["file"].endswith("lib.glsl")
+    assert cli_json("shaders", cwd=tmp_path, check_rc=1)["shaders"][0]["diagnostics"] == broken["shaders"][0]["diagnostics"]
+    write(tmp_path, {"shaders/lib.glsl": "float f() { return 3.0; }\n"})
+    assert cli_json("shaders", cwd=tmp_path, check_rc=0)["shaders"][0]["status"] == "compiled"

@@ -132,7 +132,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
                                 "not built: --fail-fast stopped the build")], output)
         result: CompileResult = cached.compile_from_file(job.source, job.stage, root=job.root)
-        status = "cached" if result.cached else ("compiled" if result.ok else "failed")
+        status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes)
         if not result.ok:
             if not settings.keep_going:

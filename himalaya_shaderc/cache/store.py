@@ -23,7 +23,7 @@ import xxhash
 from .. import __version__
 from ..compile import ShaderCompiler
 from ..compile.spirv_tools import is_spirv
-from ..compile.types import CompileOptions, CompileResult
+from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..stages import ShaderStage, stage_of
 from .key import FORMAT_VERSION, cache_key
 
@@ -95,13 +95,18 @@ class DiskCache:
         spv_path, meta_path = self.paths(key)
         try:
             meta = json.loads(meta_path.read_bytes())
+            if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION:
+                self.count("rejected")
+                return None
+            if meta.get("failed") is True:      # a cached failure: diagnostics, no module
+                if meta.get("key") != key or not isinstance(meta.get("diagnostics"), list):
+                    self.count("rejected")
+                    return None
+                return b"", meta
             spirv = spv_path.read_bytes()
         except FileNotFoundError:
             return None
         except (OSError, ValueError):
-            self.count("rejected")
-            return None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION:
             self.count("rejected")
             return None
         if (not is_spirv(spirv) or meta.get("spv_xxh3") != file_digest(spirv)
@@ -116,7 +121,8 @@ class DiskCache:
         spv_path, meta_path = self.paths(key)
         try:
             spv_path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(spv_path, spirv)
+            if spirv:
+                atomic_write(spv_path, spirv)
             atomic_write(meta_path, json.dumps(meta, indent=1, sort_keys=True).encode())
             self.count("stored")
         except OSError as e:
@@ -228,11 +234,18 @@ class CachedShaderCompiler:
             spirv, meta = hit
             includes = [self.abs(i["path"]) for i in meta["includes"]]
             probes = [self.abs(p) for p in meta["probes"]]
-            return CompileResult(source, st, spirv, [], includes, probes, time.perf_counter() - start, cached=True)
+            diags = [self._diag_from(d) for d in meta.get("diagnostics", [])] if meta.get("failed") else []
+            return CompileResult(source, st, spirv, diags, includes, probes, time.perf_counter() - start,
+                                 cached=True)
         self.disk.count("misses")
         compile_start = time.time_ns()
         result = self.compiler.compile_from_file(source, st, text=text, options=options)
-        if result.ok:
+        # A failure is cached too (the same inputs give the same diagnostics),
+        # but only from the in-process engine, whose includer sees every file
+        # the compile read, so the entry is invalidated like a success.
+        if result.ok or (result.diagnostics and self.compiler.engine.name == "glslang"
+                         and not any(d.message.startswith(("SPIR-V optimizer failed", "invalid SPIR-V"))
+                                     for d in result.diagnostics)):
             meta = self._meta(key, source, st, result, compile_start, options)
             if meta is not None:
                 with self._mem_lock:
@@ -240,6 +253,16 @@ class CachedShaderCompiler:
                 self.disk.write(key, result.spirv, meta)
         result.seconds = time.perf_counter() - start
         return result
+
+    def _diag_from(self, d: dict[str, Any]) -> Diagnostic:
+        return Diagnostic(str(self.abs(d["file"])) if d.get("file") else None, d.get("line"), d["severity"],
+                          d["message"], [self._link(c, self.abs) for c in d.get("chain", [])], d.get("source_line"))
+
+    def _link(self, link: str, conv: Any) -> str:
+        path, sep, line = link.rpartition(":")
+        if not sep or not line.isdigit():
+            return link
+        return f"{conv(Path(path))}:{line}"
 
     def _meta(self, key: str, source: Path, stage: ShaderStage, result: CompileResult,
               compile_start: int, options: CompileOptions | None = None) -> dict[str, Any] | None:
@@ -261,11 +284,17 @@ class CachedShaderCompiler:
                 return None
         except OSError:
             return None
-        return {"format": FORMAT_VERSION, "key": key, "source": self.rel(source), "stage": stage.value,
+        meta: dict[str, Any] = {}
+        if not result.ok:
+            meta = {"failed": True, "diagnostics": [
+                {"file": self.rel(Path(d.file)) if d.file else None, "line": d.line, "severity": d.severity,
+                 "message": d.message, "chain": [self._link(c, self.rel) for c in d.chain],
+                 "source_line": d.source_line} for d in result.diagnostics]}
+        return meta | {"format": FORMAT_VERSION, "key": key, "source": self.rel(source), "stage": stage.value,
                 "engine": self.compiler.identity,
                 "flags": {"target_env": o.target_env, "profile": o.profile, "optimize": o.effective_optimize,
                           "strip": o.effective_strip, "defines": [list(d) for d in o.sorted_defines()],
                           "include_roots": [self.rel(r) for r in o.include_roots]},
                 "includes": includes, "probes": sorted({self.rel(p) for p in result.probes}),
-                "spv_xxh3": file_digest(result.spirv), "spv_size": len(result.spirv),
+                "spv_xxh3": file_digest(result.spirv) if result.ok else None, "spv_size": len(result.spirv),
                 "hashed_at_ns": hashed_at, "created": time.time(), "tool_version": __version__}

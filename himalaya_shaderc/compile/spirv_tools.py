@@ -51,39 +51,53 @@ class SpirvTools:
     """Validate and optimise SPIR-V modules."""
 
     def __init__(self) -> None:
+        # What is available is decided from files alone; the libraries are
+        # loaded on first use (cffi's cdef parsing and the dlopen cost about
+        # 25 ms, which a fully cached build never needs).
         self._ffi: Any = None
         self._val: Any = None
         self._opt: Any = None
         self._contexts: dict[int, Any] = {}
         self.warnings: list[str] = []
         prefix = cmeel_prefix()
-        if prefix is not None:
+        from .native import LIBRARY
+
+        self._val_path = prefix / "lib" / "libSPIRV.so.13" if prefix is not None else None
+        if self._val_path is not None and not self._val_path.exists():
+            self._val_path = None
+        self._opt_path = LIBRARY if (self._val_path is not None and LIBRARY.exists()) else None
+        self._loaded = self._val_path is None
+        if self._opt_path is None and shutil.which("spirv-opt") is None:
+            raise EnvironmentError_("no SPIR-V optimizer: run scripts/setup.sh (builds the optimizer shim) "
+                                    "or install spirv-tools (apt-get install spirv-tools)")
+        if self._opt_path is None:
+            self.warnings.append("optimizer shim not built; using spirv-opt (one process per shader, slower): "
+                                 "run scripts/setup.sh")
+        if self._val_path is None and shutil.which("spirv-val") is None:
+            raise EnvironmentError_("no SPIR-V validator: install spirv-tools (apt-get install spirv-tools)")
+
+    def _load(self) -> None:
+        with _lock:
+            if self._loaded:
+                return
             try:
                 import cffi
 
                 ffi = cffi.FFI()
                 ffi.cdef(CDEF)
-                self._val = ffi.dlopen(str(prefix / "lib" / "libSPIRV.so.13"))
+                self._val = ffi.dlopen(str(self._val_path))
+                if self._opt_path is not None:
+                    self._opt = ffi.dlopen(str(self._opt_path))
                 self._ffi = ffi
-                from .native import LIBRARY
-
-                if LIBRARY.exists():
-                    self._opt = ffi.dlopen(str(LIBRARY))
-            except (OSError, ImportError):
-                self._val = None
-        if self._opt is None and shutil.which("spirv-opt") is None:
-            raise EnvironmentError_("no SPIR-V optimizer: run scripts/setup.sh (builds the optimizer shim) "
-                                    "or install spirv-tools (apt-get install spirv-tools)")
-        if self._opt is None:
-            self.warnings.append("optimizer shim not built; using spirv-opt (one process per shader, slower): "
-                                 "run scripts/setup.sh")
-        if self._val is None and shutil.which("spirv-val") is None:
-            raise EnvironmentError_("no SPIR-V validator: install spirv-tools (apt-get install spirv-tools)")
+            except (OSError, ImportError) as e:
+                raise EnvironmentError_(f"cannot load SPIRV-Tools from {self._val_path}: {e}",
+                                        hint="reinstall with scripts/setup.sh") from e
+            self._loaded = True
 
     @property
     def version(self) -> str:
-        opt = "shim" if self._opt is not None else "spirv-opt"
-        val = "lib" if self._val is not None else "spirv-val"
+        opt = "shim" if self._opt_path is not None else "spirv-opt"
+        val = "lib" if self._val_path is not None else "spirv-val"
         return f"spirv-tools(glslang-embedded) opt={opt} val={val}"
 
     def _context(self, env: int) -> Any:
@@ -112,7 +126,8 @@ class SpirvTools:
         if not is_spirv(data):
             return "not a SPIR-V module (bad magic or size)"
         env = SPV_ENVS[target_env]
-        if self._val is not None:
+        if self._val_path is not None:
+            self._load()
             ffi = self._ffi
             diag = ffi.new("spv_diagnostic*")
             words = ffi.from_buffer("uint32_t[]", data)
@@ -132,7 +147,8 @@ class SpirvTools:
         if mode == "none":
             return data, None
         env = SPV_ENVS[target_env]
-        if self._opt is not None:
+        if self._opt_path is not None:
+            self._load()
             ffi = self._ffi
             out = ffi.new("uint32_t**")
             out_n = ffi.new("size_t*")
