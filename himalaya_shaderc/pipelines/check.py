@@ -221,6 +221,15 @@ class ResultStore:
     def set_driver(self, fingerprint: str, driver: dict[str, Any]) -> None:
         self._write(self.dir / f"device-{fingerprint}.json", {"driver": driver})
 
+    def timings(self) -> dict[str, float]:
+        """Driver seconds per pipeline name from earlier runs (scheduling hints only)."""
+        d = self._read(self.dir / "timings.json")
+        t = d.get("timings") if d else None
+        return {k: float(v) for k, v in t.items() if isinstance(v, (int, float))} if isinstance(t, dict) else {}
+
+    def set_timings(self, timings: dict[str, float]) -> None:
+        self._write(self.dir / "timings.json", {"timings": timings})
+
     def passed(self, key: str) -> dict[str, Any] | None:
         return self._read(self.dir / key[:2] / f"{key}.json")
 
@@ -252,9 +261,10 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     store = ResultStore(settings.cache_dir)
     fingerprint = environment_fingerprint(settings.device)
     known_driver = store.driver(fingerprint) if settings.use_cache else None
+    hints = store.timings()
     pool = None
     if known_driver is None and chosen:
-        pool = _pool(settings, len(chosen))
+        pool = _pool(settings, _workers(chosen, hints, settings.jobs))
 
     # 1. compile every variant through the build cache
     compiler = ShaderCompiler(settings.options, engine=settings.engine)
@@ -276,13 +286,23 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             compile_errors[ref.variant] = [_msg(d.format()) for d in res.diagnostics] or [_msg(f"{ref.rel}: failed")]
             return
         spirv[ref.variant] = res.spirv
-        # Reflect what the code uses: an unoptimised (debug) module still
-        # declares every resource of its headers, used or not.
-        used = res.spirv
-        if opts.effective_optimize == "none":
-            used = compiler.tools.optimize(res.spirv, opts.target_env, "performance")[0] or res.spirv
-        reflections[ref.variant] = reflector.reflect(used)
-        if _needs_scalar_layout(compiler, res.spirv, settings.options.target_env):
+        env = opts.target_env
+
+        def used(module: bytes) -> bytes:
+            # Reflect what the code uses: an unoptimised (debug) module still
+            # declares every resource of its headers, used or not.
+            if opts.effective_optimize != "none":
+                return module
+            return compiler.tools.optimize(module, env, "performance")[0] or module
+
+        def scalar_only(module: bytes) -> bool:
+            # valid only with scalar block layout: the device must enable
+            # scalarBlockLayout (neither the layer nor spirv-val says so)
+            return compiler.tools.validate_layout(module, env, scalar=False) is not None
+
+        r = reflector.reflect(res.spirv, scalar_only, used)
+        reflections[ref.variant] = r
+        if r.scalar_layout:
             scalar.add(ref.variant)
 
     with ThreadPoolExecutor(max_workers=max(1, settings.jobs)) as threads:
@@ -324,10 +344,11 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
         union = Needs()
         for p in todo:
             union = union | needs[p.name]
-        wp = pool or _pool(settings, len(todo))
+        count = _workers(todo, hints, settings.jobs)
+        wp = pool or _pool(settings, count)
         pool = None
         try:
-            ready = wp.start(union, len(todo))
+            ready = wp.start(union, count)
             if not ready.get("ok"):
                 raise EnvironmentError_(f"cannot start Vulkan on device '{settings.device}': {ready.get('error')}",
                                         hint="run scripts/setup.sh (lavapipe, libvulkan1, vulkan-validationlayers), "
@@ -338,7 +359,7 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             store.set_driver(fingerprint, identity)
             unsupported = set(ready["unsupported"])
             tasks = []
-            for i, p in enumerate(sorted(todo, key=_cost, reverse=True)):
+            for i, p in enumerate(sorted(todo, key=lambda p: _estimate(p, hints), reverse=True)):
                 lacking = sorted(needs[p.name].keys() & unsupported)
                 if lacking:
                     results[p.name] = PipelineResult(
@@ -355,9 +376,12 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
                 if r.status == "ok" and settings.use_cache:
                     store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                 results[p.name] = r
+                if r.status == "ok":
+                    hints[p.name] = r.driver_seconds
                 if progress:
                     progress(r)
             restarts = wp.restarts
+            store.set_timings(hints)
         finally:
             wp.close()
     if pool is not None:
@@ -367,11 +391,22 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
                        list(dict.fromkeys(warnings)), restarts)
 
 
-def _cost(p: PipelineDesc) -> int:
-    """Rough creation cost on lavapipe, to start the slowest first."""
-    if isinstance(p, RTPipelineDesc):
-        return 100
-    return 10 if p.kind == "graphics" else 1
+# Creation costs on lavapipe from ../shared/notes/vulkan-python.md, used
+# until a pipeline has been timed here; and what one more worker costs to
+# start (instance + device with the validation layer).
+DEFAULT_COST = {"graphics": 0.041, "compute": 0.003, "ray_tracing": 0.16}
+WORKER_START_S = 0.06
+
+
+def _estimate(p: PipelineDesc, hints: dict[str, float]) -> float:
+    return hints.get(p.name, DEFAULT_COST[p.kind])
+
+
+def _workers(pipelines: list[PipelineDesc], hints: dict[str, float], jobs: int) -> int:
+    """As many workers as pay for their start: one more worker only when
+    the driver work it takes over outweighs starting it."""
+    work = sum(_estimate(p, hints) for p in pipelines)
+    return max(1, min(jobs, len(pipelines), int(work / WORKER_START_S) or 1))
 
 
 def _pool(settings: CheckSettings, count: int) -> Any:
@@ -396,8 +431,3 @@ def _result(p: PipelineDesc, res: dict[str, Any], static: list[dict[str, str]]) 
     return PipelineResult(p.name, p.kind, "failed" if failed else "ok", seconds, res.get("seconds", 0.0), msgs,
                           res.get("sbt"))
 
-
-def _needs_scalar_layout(compiler: ShaderCompiler, spirv: bytes, target_env: str) -> bool:
-    """True when the module is valid only with scalar block layout: then
-    the device must enable scalarBlockLayout (the layer does not check)."""
-    return compiler.tools.validate_layout(spirv, target_env, scalar=False) is not None

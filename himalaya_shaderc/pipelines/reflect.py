@@ -16,14 +16,14 @@ import shutil
 import subprocess
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import xxhash
 
 from ..cache.store import atomic_write
 from ..errors import EnvironmentError_
 
-REFLECT_FORMAT = 1
+REFLECT_FORMAT = 2
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {
@@ -84,6 +84,7 @@ class Reflection:
     spec_constants: tuple[tuple[int, str], ...]   # (id, type)
     capabilities: tuple[str, ...]
     extensions: tuple[str, ...]
+    scalar_layout: bool = False   # valid only with scalar block layout
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -95,7 +96,7 @@ class Reflection:
                    tuple(d["push_constant_range"]) if d["push_constant_range"] else None,
                    tuple(InterfaceVar(**v) for v in d["inputs"]), tuple(InterfaceVar(**v) for v in d["outputs"]),
                    tuple((int(a), str(b)) for a, b in d["spec_constants"]), tuple(d["capabilities"]),
-                   tuple(d["extensions"]))
+                   tuple(d["extensions"]), bool(d.get("scalar_layout", False)))
 
 
 # ------------------------------------------------------------ SPIR-V header
@@ -227,7 +228,11 @@ class Reflector:
         self._lock = threading.Lock()
         self._version: str | None = None
 
-    def reflect(self, spirv: bytes) -> Reflection:
+    def reflect(self, spirv: bytes, scalar_check: Callable[[bytes], bool] | None = None,
+                used: Callable[[bytes], bytes] | None = None) -> Reflection:
+        """Reflect ``spirv``; ``used`` maps it to the module whose resources
+        count (an optimised copy of a debug module); ``scalar_check`` says
+        whether it is valid only with scalar block layout."""
         digest = xxhash.xxh3_128_hexdigest(spirv)
         hit = self._memo.get(digest)
         if hit is not None:
@@ -245,10 +250,13 @@ class Reflector:
         if self.exe is None:
             raise EnvironmentError_("spirv-cross not found on PATH",
                                     hint="install it: apt-get install spirv-cross (scripts/setup.sh does)")
-        proc = subprocess.run([self.exe, "-", "--reflect"], input=spirv, capture_output=True, timeout=60)
+        module = used(spirv) if used else spirv
+        proc = subprocess.run([self.exe, "-", "--reflect"], input=module, capture_output=True, timeout=60)
         if proc.returncode != 0:
             raise EnvironmentError_(f"spirv-cross --reflect failed: {proc.stderr.decode(errors='replace').strip()}")
-        r = _parse(json.loads(proc.stdout), spirv)
+        r = _parse(json.loads(proc.stdout), module)
+        if scalar_check is not None:
+            r = dataclasses.replace(r, scalar_layout=scalar_check(spirv))
         with self._lock:
             self._memo[digest] = r
         if path is not None:

@@ -221,16 +221,9 @@ class WorkerPool:
                         nw.kill()
 
     def close(self) -> None:
+        """Stop every worker. Nothing is left to tear down cleanly: the
+        process exit releases the device, so workers are killed, not joined
+        through vkDestroyDevice (about 10 ms each)."""
         for w in self.workers:
-            try:
-                w.conn.send(None)
-            except (OSError, BrokenPipeError):
-                pass
-        deadline = time.monotonic() + 5
-        for w in self.workers:
-            w.proc.join(max(0.0, deadline - time.monotonic()))
-            if w.proc.is_alive():
-                w.proc.kill()
-                w.proc.join(1)
-            w.conn.close()
+            w.kill()
         self.workers.clear()
