@@ -19,12 +19,13 @@ from .compile.types import PROFILES, TARGET_ENVS
 KEYS: dict[str, type | tuple[type, ...]] = {
     "src": (str, list), "out": str, "cache_dir": str, "include": (str, list), "define": (list, dict),
     "profile": str, "target_env": str, "engine": str, "jobs": int, "keep_going": bool, "depfile": bool,
-    "optimize": str, "strip": bool,
+    "optimize": str, "strip": bool, "scene": str, "permutations": dict, "max_size": (str, int),
 }
 DEFAULTS: dict[str, Any] = {"src": ["shaders"], "out": "build/shaders", "cache_dir": "cache", "include": [],
                             "define": [], "profile": "release", "target_env": "vulkan1.3", "engine": "glslang",
                             "jobs": os.cpu_count() or 1, "keep_going": True, "depfile": False,
-                            "optimize": None, "strip": None}
+                            "optimize": None, "strip": None, "scene": None, "permutations": {},
+                            "max_size": "2G"}
 ENGINES = ("glslang", "glslangValidator")
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -97,6 +98,57 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
             raise ConfigError(f"'engine' must be one of {', '.join(ENGINES)}", file=str(path), line=line)
         if key == "jobs" and value < 1:
             raise ConfigError("'jobs' must be at least 1", file=str(path), line=line)
+        if key == "permutations":
+            validate_permutations(value, str(path), line)
+        if key == "max_size":
+            try:
+                parse_size(value)
+            except UsageError as e:
+                raise ConfigError(f"'max_size': {e.message}", file=str(path), line=line) from None
+
+
+def validate_permutations(value: dict[str, Any], file: str | None, line: int | None) -> None:
+    """``{"path/rel.frag": {"NAME": [values...]}}``: values are strings,
+    integers or booleans; every axis has at least one value."""
+    for rel, axes in value.items():
+        if not isinstance(axes, dict) or not axes:
+            raise ConfigError(f"permutations.'{rel}' must be a table of define axes, e.g. ALPHA_MASK = [0, 1]",
+                              file=file, line=line)
+        for name, values in axes.items():
+            if not DEFINE_RE.match(name):
+                raise ConfigError(f"permutations.'{rel}': '{name}' is not a C identifier", file=file, line=line)
+            if not isinstance(values, list) or not values:
+                raise ConfigError(f"permutations.'{rel}'.{name} must be a non-empty array of values",
+                                  file=file, line=line)
+            for v in values:
+                if isinstance(v, float) or not isinstance(v, (str, int)) or (isinstance(v, str) and "\n" in v):
+                    raise ConfigError(f"permutations.'{rel}'.{name}: {v!r} is not a string, integer or boolean",
+                                      file=file, line=line)
+
+
+def permutation_axes(value: dict[str, Any]) -> dict[str, dict[str, list[str]]]:
+    """Normalised axes: values as define strings (true -> 1, false -> 0)."""
+    def text(v: Any) -> str:
+        return ("1" if v else "0") if isinstance(v, bool) else str(v)
+    return {rel.removeprefix("./"): {n: [text(v) for v in vals] for n, vals in axes.items()}
+            for rel, axes in value.items()}
+
+
+SIZE_RE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)(?:i?B)?\s*$", re.I)
+
+
+def parse_size(text: str | int) -> int:
+    """Bytes from ``200K``, ``2G``, ``1.5M`` or a plain number (powers of 1024)."""
+    if isinstance(text, bool):
+        raise UsageError(f"bad size {text!r}")
+    if isinstance(text, int):
+        if text < 0:
+            raise UsageError(f"bad size {text}: cannot be negative")
+        return text
+    m = SIZE_RE.match(text)
+    if not m:
+        raise UsageError(f"bad size '{text}': use a number with an optional K, M, G or T suffix (e.g. 200K, 2G)")
+    return int(float(m.group(1)) * 1024 ** " KMGT".index(m.group(2).upper() or " "))
 
 
 def parse_define(text: str) -> tuple[str, str | None]:

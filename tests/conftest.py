@@ -15,6 +15,15 @@ SHARED = REPO.parent / "shared"
 CORPUS = SHARED / "corpus" / "saschawillems-vulkan-glsl"
 
 
+def _count_shaders() -> int:
+    from himalaya_shaderc.stages import stage_of
+
+    return sum(1 for p in SHADERS.rglob("*") if p.is_file() and stage_of(p) is not None)
+
+
+N_BUNDLED = _count_shaders()   # shaders in the bundled tree (no permutations outside the repo root)
+
+
 def cli(*args: str, cwd: Path, env: dict[str, str] | None = None, check_rc: int | None = None) -> subprocess.CompletedProcess[str]:
     """Run the real CLI in a subprocess."""
     e = dict(os.environ)

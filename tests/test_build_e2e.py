@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import cli, cli_json, write
+from conftest import N_BUNDLED, cli, cli_json, write
 
 INCLUDE = re.compile(r'^\s*#\s*include\s*([<"])([^>"]+)[>"]', re.M)
 
@@ -44,13 +44,13 @@ def mtimes(project: Path) -> dict[str, int]:
 
 def test_first_build_then_all_cached_and_untouched(project):
     first = cli_json(cwd=project, check_rc=0)
-    assert first["summary"]["compiled"] == 19 and first["summary"]["failed"] == 0
+    assert first["summary"]["compiled"] == N_BUNDLED and first["summary"]["failed"] == 0
     assert all(s["status"] == "compiled" for s in first["shaders"])
     s = next(s for s in first["shaders"] if s["source"] == "shaders/rt/miss.rmiss")
     assert s["output"] == "build/shaders/rt/miss.rmiss.spv" and s["stage"] == "rmiss"
     before = mtimes(project)
     second = cli_json(cwd=project, check_rc=0)
-    assert second["summary"] == {**second["summary"], "compiled": 0, "cached": 19, "failed": 0}
+    assert second["summary"] == {**second["summary"], "compiled": 0, "cached": N_BUNDLED, "failed": 0}
     assert mtimes(project) == before
     manifest = json.loads((project / "build/shaders/manifest.json").read_text())
     assert manifest["outputs"]["rt/miss.rmiss.spv"]["source"] == "shaders/rt/miss.rmiss"
@@ -146,13 +146,13 @@ def test_json_output_is_only_json(project):
     assert set(doc) == {"shaders", "summary"}
     assert {"compiled", "cached", "failed", "seconds"} <= set(doc["summary"])
     for s in doc["shaders"]:
-        assert set(s) == {"source", "stage", "status", "output", "seconds", "diagnostics"}
+        assert set(s) == {"source", "stage", "status", "output", "seconds", "bytes", "diagnostics"}
 
 
 def test_profiles_and_defines(project):
     rel = cli_json(cwd=project, check_rc=0)
     dbg = cli_json("--profile", "debug", "-o", "build/debug", cwd=project, check_rc=0)
-    assert dbg["summary"]["compiled"] == 19  # distinct cache entries
+    assert dbg["summary"]["compiled"] == N_BUNDLED  # distinct cache entries
     a = (project / "build/shaders/forward.frag.spv").read_bytes()
     b = (project / "build/debug/forward.frag.spv").read_bytes()
     assert a != b and b"brdf_cook_torrance" in b and b"brdf_cook_torrance" not in a
@@ -275,7 +275,7 @@ def test_fail_fast(project):
 
 def test_glslang_validator_engine_end_to_end(project):
     doc = cli_json("--engine", "glslangValidator", cwd=project, check_rc=0)
-    assert doc["summary"]["compiled"] == 19
+    assert doc["summary"]["compiled"] == N_BUNDLED
 
 
 def test_missing_engine_falls_back_with_warning(project, monkeypatch):

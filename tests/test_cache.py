@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import cli_json
+from conftest import N_BUNDLED, cli_json
 
 
 def entries(cache: Path) -> list[Path]:
@@ -92,7 +92,7 @@ def test_unwritable_cache_still_builds(project):
     """A cache folder that cannot be created (even as root): one warning, outputs still built."""
     (project / "blocker").write_text("a file where the cache folder should be")
     report = cli_json("--cache-dir", "blocker/cache", cwd=project, check_rc=0)
-    assert report["summary"]["compiled"] >= 19
+    assert report["summary"]["compiled"] >= N_BUNDLED
     assert any("not writable" in w for w in report["summary"]["warnings"])
     assert len(list((project / "build/shaders").rglob("*.spv"))) == report["summary"]["compiled"]
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import CORPUS, SHADERS, wheel_glslang_validator
+from conftest import N_BUNDLED, CORPUS, SHADERS, wheel_glslang_validator
 from himalaya_shaderc import CompileOptions, ShaderCompiler
 from himalaya_shaderc.stages import stage_of
 
@@ -23,7 +23,7 @@ def test_bundled_tree_identical(monkeypatch, profile):
     exe = ShaderCompiler(opts, engine="glslangValidator")
     assert "13.1.1" in lib.engine.version and "13.1.1" in exe.engine.version
     files = shaders(SHADERS)
-    assert len(files) >= 19
+    assert len(files) >= N_BUNDLED
     for f in files:
         a = lib.compile_from_file(f)
         b = exe.compile_from_file(f)

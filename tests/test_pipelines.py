@@ -186,8 +186,8 @@ def test_specialization_constants(project: Path) -> None:
 
 
 def test_per_shader_defines_and_debug_profile(project: Path) -> None:
-    edit(project, 'fragment = "depth_prepass_masked.frag"',
-         'fragment = { path = "depth_prepass_masked.frag", defines = { HIMALAYA_UNUSED_DEFINE = 1 } }')
+    edit(project, 'fragment = "skybox.frag"',
+         'fragment = { path = "skybox.frag", defines = { HIMALAYA_UNUSED_DEFINE = 1 } }')
     doc = by_name(run_json(project, "--force", "--profile", "debug", rc=0))
     assert {p["status"] for p in doc.values()} == {"ok"}
 

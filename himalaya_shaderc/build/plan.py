@@ -1,14 +1,48 @@
-"""Which shaders a build compiles, and where their outputs go."""
+"""Which shaders a build compiles, and where their outputs go.
+
+A job is one source with one set of extra defines (a variant). Output
+naming rule, documented in the README:
+
+    <rel>.spv                                   no extra defines
+    <rel>.<NAME>-<VALUE>[.<NAME>-<VALUE>...].spv  defines sorted by name;
+                                                a define without value is .<NAME>
+    <rel>.v-<16 hex>.spv                        when a value holds anything but
+                                                letters, digits and '_', or the
+                                                readable tag would pass 96 characters
+
+so two variants never share an output.
+"""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import os
+import re
 from pathlib import Path
+
+import xxhash
 
 from ..errors import UsageError
 from ..stages import ShaderStage, stage_of
 
 SKIP_DIRS = {".git", ".hg", ".svn", "__pycache__", "node_modules", ".venv"}
+
+
+Defines = tuple[tuple[str, str | None], ...]
+PLAIN = re.compile(r"^[A-Za-z0-9_]*$")
+
+
+def variant_tag(defines: Defines) -> str:
+    """The part of an output name that tells variants apart ('' for none)."""
+    if not defines:
+        return ""
+    ordered = sorted(defines, key=lambda d: (d[0], d[1] or ""))
+    if all(v is None or PLAIN.match(v) for _, v in ordered):
+        tag = ".".join(n if v is None else f"{n}-{v}" for n, v in ordered)
+        if len(tag) <= 96:
+            return "." + tag
+    blob = "\0".join(f"{n}={'' if v is None else v}" for n, v in ordered).encode()
+    return ".v-" + xxhash.xxh3_64_hexdigest(blob)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -17,10 +51,27 @@ class ShaderJob:
     root: Path          # the source root it was found under
     rel: str            # path relative to root, POSIX
     stage: ShaderStage
+    defines: Defines = ()   # extra defines of this variant
 
     @property
     def output_rel(self) -> str:
-        return self.rel + ".spv"
+        return self.rel + variant_tag(self.defines) + ".spv"
+
+
+def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str, list[str]]]) -> list[ShaderJob]:
+    """Each job whose ``rel`` has define axes becomes one job per
+    combination of their values (the product)."""
+    out = []
+    for j in jobs:
+        axes = permutations.get(j.rel)
+        if not axes:
+            out.append(j)
+            continue
+        names = sorted(axes)
+        for values in itertools.product(*(axes[n] for n in names)):
+            defs = tuple(sorted(set(j.defines) | set(zip(names, values)), key=lambda d: (d[0], d[1] or "")))
+            out.append(dataclasses.replace(j, defines=defs))
+    return out
 
 
 def discover(sources: list[Path], exclude: list[Path]) -> list[ShaderJob]:
@@ -58,3 +109,17 @@ def discover(sources: list[Path], exclude: list[Path]) -> list[ShaderJob]:
                 rel = path.relative_to(root).as_posix()
                 jobs.setdefault(path, ShaderJob(path, root, rel, st))
     return sorted(jobs.values(), key=lambda j: (str(j.root), j.rel))
+
+
+def scene_jobs(scene_file: Path) -> list[ShaderJob]:
+    """Exactly the shader variants the pipelines of ``scene_file`` use,
+    rooted at the scene file's folder. Raises ConfigError for a bad file."""
+    from ..pipelines.schema import load_pipeline_file
+
+    desc = load_pipeline_file(scene_file)
+    root = desc.path.parent
+    jobs = []
+    for ref in desc.shaders():
+        rel = ref.path.relative_to(root).as_posix()
+        jobs.append(ShaderJob(ref.path, root, rel, ref.stage, ref.defines))
+    return sorted(jobs, key=lambda j: (j.rel, j.defines))

@@ -14,7 +14,7 @@ from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_stale,
                       write_if_changed)
-from .plan import ShaderJob, discover
+from .plan import ShaderJob, discover, expand_permutations, scene_jobs
 
 
 def display(path: Path | str) -> str:
@@ -37,6 +37,9 @@ class BuildSettings:
     keep_going: bool = True
     check: bool = False
     depfile: bool = False
+    scene: Path | None = None
+    permutations: dict[str, dict[str, list[str]]] = dataclasses.field(default_factory=dict)
+    max_size: int | None = 2 << 30
 
 
 @dataclasses.dataclass
@@ -48,11 +51,18 @@ class ShaderReport:
     output: Path
     changed: bool = False
     includes: list[Path] = dataclasses.field(default_factory=list)
+    size: int = 0
+    baseline_size: int | None = None   # the profile's default flags, when --strip/--optimize changed them
 
     def to_json(self) -> dict[str, Any]:
-        return {"source": display(self.job.source), "stage": self.job.stage.value, "status": self.status,
-                "output": display(self.output), "seconds": round(self.seconds, 6),
-                "diagnostics": [_diag_json(d) for d in self.diagnostics]}
+        out = {"source": display(self.job.source), "stage": self.job.stage.value, "status": self.status,
+               "output": display(self.output), "seconds": round(self.seconds, 6), "bytes": self.size,
+               "diagnostics": [_diag_json(d) for d in self.diagnostics]}
+        if self.job.defines:
+            out["defines"] = {n: v for n, v in self.job.defines}
+        if self.baseline_size is not None:
+            out["bytes_saved"] = self.baseline_size - self.size
+        return out
 
 
 def _diag_json(d: Diagnostic) -> dict[str, Any]:
@@ -88,10 +98,24 @@ class BuildReport:
             return 1
         return 0
 
+    @property
+    def bytes(self) -> int:
+        return sum(s.size for s in self.shaders if s.status != "failed")
+
+    @property
+    def bytes_saved(self) -> int | None:
+        """Bytes saved by --strip / --optimize against the profile's default
+        flags (None when the defaults were used)."""
+        base = [s for s in self.shaders if s.baseline_size is not None]
+        if not base:
+            return None
+        return sum(s.baseline_size - s.size for s in base)  # type: ignore[operator]
+
     def to_json(self) -> dict[str, Any]:
         return {"shaders": [s.to_json() for s in self.shaders],
                 "summary": {"compiled": self.count("compiled"), "cached": self.count("cached"),
                             "failed": self.failed, "seconds": round(self.seconds, 6),
+                            "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
                             "would_change": self.check_changes, "warnings": self.warnings}}
 
@@ -109,7 +133,12 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     start = time.perf_counter()
     out_dir = settings.out_dir.resolve()
     excluded = [out_dir, settings.cache_dir.resolve()]
-    jobs = jobs_override if jobs_override is not None else discover(settings.sources, excluded)
+    if jobs_override is not None:
+        jobs = jobs_override
+    elif settings.scene is not None:
+        jobs = scene_jobs(settings.scene)
+    else:
+        jobs = expand_permutations(discover(settings.sources, excluded), settings.permutations)
     cached = cached or make_compiler(settings)
     cached.new_run()
     if not settings.check:
@@ -124,6 +153,11 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     old_manifest = read_manifest(out_dir)["outputs"]
 
     stop = False
+    o = settings.options
+    baseline = None
+    if (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize) or \
+            (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip):
+        baseline = dataclasses.replace(o, optimize=None, strip=None)
 
     def one(job: ShaderJob) -> ShaderReport:
         nonlocal stop
@@ -131,9 +165,18 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         if stop:
             return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
                                 "not built: --fail-fast stopped the build")], output)
-        result: CompileResult = cached.compile_from_file(job.source, job.stage, root=job.root)
+        opts = None
+        if job.defines:
+            opts = dataclasses.replace(settings.options, defines=settings.options.defines + job.defines)
+        result: CompileResult = cached.compile_from_file(job.source, job.stage, root=job.root, options=opts)
         status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
-        report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes)
+        report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
+                              size=len(result.spirv))
+        if result.ok and baseline is not None:
+            base_opts = dataclasses.replace(baseline, defines=baseline.defines + job.defines)
+            b = cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
+            if b.ok:
+                report.baseline_size = len(b.spirv)
         if not result.ok:
             if not settings.keep_going:
                 stop = True
@@ -176,6 +219,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         if spirv is not None and r.status != "failed":
             new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
                                  "xxh3": file_digest(spirv), "size": len(spirv)}
+            if r.job.defines:
+                new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
         elif rel in old_manifest:
             new_manifest[rel] = old_manifest[rel]   # keep the last good output and its entry
     keep = set(new_manifest)
@@ -189,5 +234,25 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                + ([MANIFEST] if manifest_changed else []))
     elif manifest_changed:
         write_if_changed(manifest_path, mbytes)
-    return BuildReport(reports, time.perf_counter() - start, removed, list(dict.fromkeys(cached.warnings)),
-                       check_changes, manifest_changed)
+    warnings = list(dict.fromkeys(cached.warnings))
+    _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
+    return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+
+
+def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],
+                 seconds: float, warnings: list[str]) -> None:
+    """Log this run's cache counters; trim the cache when it outgrew max_size."""
+    from ..cache import manage
+
+    disk = cached.disk
+    if not disk.writable or not disk.dir.is_dir():
+        return
+    record = {"command": "build", "shaders": len(reports), "seconds": round(seconds, 4), **disk.stats,
+              **getattr(cached, "remote_stats", {})}
+    manage.log_run(disk.dir, record)
+    if settings.max_size and disk.stats["stored"]:
+        size = manage.total_size(disk.dir)
+        if size > settings.max_size:
+            got = manage.trim(disk.dir, settings.max_size)
+            warnings.append(f"cache {disk.dir} held {size} bytes, over max_size {settings.max_size}: "
+                            f"evicted {got['removed']} least recently used entries")

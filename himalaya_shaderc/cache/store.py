@@ -115,6 +115,14 @@ class DiskCache:
             return None
         return spirv, meta
 
+    def touch(self, key: str) -> None:
+        """Record a use (the .meta mtime is the LRU clock of ``cache trim``)."""
+        if self.writable:
+            try:
+                os.utime(self.paths(key)[1])
+            except OSError:
+                pass
+
     def write(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
         if not self.writable:
             return
@@ -208,6 +216,7 @@ class CachedShaderCompiler:
         if found is not None and self._inputs_unchanged(found[1]):
             with self._mem_lock:
                 self.memory[key] = found
+            self.disk.touch(key)
             return found
         return None
 

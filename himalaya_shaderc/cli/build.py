@@ -31,6 +31,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
         click.option("--depfile", is_flag=True, default=None, help="write OUT/<rel>.spv.d for make and ninja"),
+        click.option("--scene", type=click.Path(path_type=Path),
+                     help="a pipelines TOML: build exactly the shader variants its pipelines use"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
         click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
         click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
@@ -41,7 +43,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-                  optimize, strip, depfile, check=False):
+                  optimize, strip, depfile, check=False, scene=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -51,9 +53,14 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "cache_dir": str(cache_dir) if cache_dir else None, "include": [str(i) for i in include],
            "define": [parse_define(d) for d in define], "profile": profile, "target_env": target_env,
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
-           "depfile": depfile}
+           "depfile": depfile, "scene": str(scene) if scene else None}
     cfg, _ = merged(cli, cwd)
+    from ..config import parse_size, permutation_axes
+
+    scene_path = Path(cfg["scene"]) if cfg["scene"] else None
     sources = [Path(s) for s in cfg["src"]]
+    if scene_path is not None and not src:
+        sources = [scene_path.parent]
     roots = [Path(i).resolve() for i in cfg["include"]]
     for r in roots:
         if not r.is_dir():
@@ -62,26 +69,29 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
             raise UsageError(f"-I {r}: not a folder")
     if not roots:
         roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
+    roots = list(dict.fromkeys(roots))   # files named one by one share their folder's root once
     options = CompileOptions(include_roots=tuple(roots), defines=tuple(cfg["define"]),
                              target_env=cfg["target_env"], profile=cfg["profile"], optimize=cfg["optimize"],
                              strip=cfg["strip"], project_dir=cwd.resolve())
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],
-                         keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]))
+                         keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]),
+                         scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
+                         max_size=parse_size(cfg["max_size"]))
 
 
 @main.command(epilog=EXIT_TABLE)
 @common_build_options
 @click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, as_json, quiet, verbose, check):
+          optimize, strip, depfile, scene, as_json, quiet, verbose, check):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, check)
+                                 keep_going, optimize, strip, depfile, check, scene)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:
@@ -137,6 +147,11 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
             click.echo(f"would change: {c}", err=True)
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
                f"{report.failed} failed in {report.seconds:.2f} s")
+    if report.bytes_saved is not None:
+        base = report.bytes + report.bytes_saved
+        pct = 100.0 * report.bytes_saved / base if base else 0.0
+        summary += (f"; {report.bytes} bytes of SPIR-V, {report.bytes_saved} saved ({pct:.1f} %) against the "
+                    "profile's default flags")
     if not quiet:
         slow = sorted((s for s in report.shaders if s.status == "compiled"), key=lambda s: -s.seconds)[:3]
         if slow:

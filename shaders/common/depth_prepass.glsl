@@ -1,8 +1,8 @@
 #ifndef HIMALAYA_DEPTH_PREPASS_GLSL
 #define HIMALAYA_DEPTH_PREPASS_GLSL
 // Shared body of the depth prepass fragment shaders: writes view-space
-// normals for GTAO; depth comes from the rasterizer. ALPHA_MASK enables the
-// alpha test.
+// normals for GTAO; depth comes from the rasterizer. ALPHA_MASK=1 enables
+// the alpha test (one source, two variants: see pipelines.toml).
 #include "bindings.glsl"
 
 layout(location = 0) in vec3 in_normal;
@@ -17,11 +17,13 @@ layout(push_constant) uniform PushConstants {
 
 void depth_prepass_main() {
 #ifdef ALPHA_MASK
+#if ALPHA_MASK
     Material m = material_buffer.materials[pc.material_index];
     float alpha = sample_bindless(m.base_color_tex, in_uv).a * m.base_color_factor.a;
     if (alpha < ALPHA_CUTOFF) {
         discard;
     }
+#endif
 #endif
     out_normal = vec4(normalize(in_normal) * 0.5 + 0.5, 1.0);
 }

@@ -1,0 +1,269 @@
+"""Keeping the disk cache in bounds: stats, LRU trim, clear, verify.
+
+Last use is the ``.meta`` file's mtime, bumped on every disk hit (one
+utime call). Trim deletes an entry's ``.meta`` before its ``.spv``; a build
+reading at the same moment either finds no ``.meta`` (a miss) or a
+``.meta`` whose ``.spv`` is gone or does not match its recorded hash (a
+miss): it is never handed half an entry. Run statistics are one JSON line
+per build, appended to ``stats.log`` with a single O_APPEND write.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+from ..compile.spirv_tools import is_spirv
+from .key import FORMAT_VERSION
+from .store import file_digest
+
+STATS_LOG = "stats.log"
+STATS_KEEP = 1000          # lines kept in stats.log by trim
+TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
+AUX_DIRS = ("pipelines", "reflect", "remote")   # small JSON records, trimmed by age with the rest
+
+
+@dataclasses.dataclass
+class Entry:
+    key: str
+    files: list[Path]
+    size: int
+    last_use: float        # .meta mtime (bumped on hits)
+    created: float | None = None
+
+
+def _is_key_dir(name: str) -> bool:
+    return len(name) == 2 and all(c in "0123456789abcdef" for c in name)
+
+
+def iter_entries(cache_dir: Path) -> Iterator[Entry]:
+    """Every shader entry (``.meta`` + ``.spv``, or an orphan file) and every
+    auxiliary record, with its size and last use."""
+    try:
+        top = list(os.scandir(cache_dir))
+    except OSError:
+        return
+    for d in top:
+        if d.is_dir(follow_symlinks=False) and _is_key_dir(d.name):
+            groups: dict[str, list[os.DirEntry[str]]] = {}
+            try:
+                for f in os.scandir(d.path):
+                    if f.is_file(follow_symlinks=False):
+                        groups.setdefault(f.name.split(".", 1)[0] if not f.name.startswith(".") else f.name,
+                                          []).append(f)
+            except OSError:
+                continue
+            for key, files in groups.items():
+                size = 0
+                mtimes: dict[str, float] = {}
+                for f in files:
+                    try:
+                        st = f.stat(follow_symlinks=False)
+                    except OSError:
+                        continue
+                    size += st.st_size
+                    mtimes[f.name.rsplit(".", 1)[-1]] = st.st_mtime
+                if not mtimes:
+                    continue
+                last = mtimes.get("meta", max(mtimes.values()))       # bumped on every hit
+                created = mtimes.get("spv", mtimes.get("meta", last))  # never touched after the write
+                yield Entry(key, [Path(f.path) for f in files], size, last, created)
+        elif d.is_dir(follow_symlinks=False) and d.name in AUX_DIRS:
+            for root, _, names in os.walk(d.path):
+                for n in names:
+                    p = Path(root, n)
+                    try:
+                        st = p.stat()
+                    except OSError:
+                        continue
+                    yield Entry(f"{d.name}/{n}", [p], st.st_size, st.st_mtime, st.st_mtime)
+
+
+def _remove(entry: Entry) -> int:
+    """Delete an entry, ``.meta`` first. Returns bytes freed."""
+    freed = 0
+    for f in sorted(entry.files, key=lambda p: 0 if p.name.endswith(".meta") else 1):
+        try:
+            size = f.stat().st_size
+            f.unlink()
+            freed += size
+        except FileNotFoundError:
+            pass
+    return freed
+
+
+def total_size(cache_dir: Path) -> int:
+    return sum(e.size for e in iter_entries(cache_dir))
+
+
+def trim(cache_dir: Path, max_size: int) -> dict[str, int]:
+    """Evict least recently used entries until the cache holds at most
+    ``max_size`` bytes. Returns {"removed", "freed", "size"}."""
+    entries = sorted(iter_entries(cache_dir), key=lambda e: e.last_use)
+    size = sum(e.size for e in entries)
+    removed = freed = 0
+    for e in entries:
+        if size <= max_size:
+            break
+        got = _remove(e)
+        size -= e.size
+        freed += got
+        removed += 1
+    _trim_log(cache_dir)
+    return {"removed": removed, "freed": freed, "size": max(size, 0)}
+
+
+def clear(cache_dir: Path) -> dict[str, int]:
+    """Remove every entry and the run log; the folder itself stays."""
+    removed = freed = 0
+    for e in list(iter_entries(cache_dir)):
+        freed += _remove(e)
+        removed += 1
+    try:
+        (cache_dir / STATS_LOG).unlink()
+    except FileNotFoundError:
+        pass
+    for d in list(cache_dir.iterdir()) if cache_dir.is_dir() else []:
+        if d.is_dir() and (_is_key_dir(d.name) or d.name in AUX_DIRS):
+            for root, dirs, _ in os.walk(d, topdown=False):
+                for sub in dirs:
+                    try:
+                        os.rmdir(os.path.join(root, sub))
+                    except OSError:
+                        pass
+            try:
+                d.rmdir()
+            except OSError:
+                pass
+    return {"removed": removed, "freed": freed}
+
+
+def _check_entry(e: Entry) -> str | None:
+    """Why entry ``e`` is bad, or None."""
+    metas = [f for f in e.files if f.name == f"{e.key}.meta"]
+    spvs = [f for f in e.files if f.name == f"{e.key}.spv"]
+    others = [f for f in e.files if f not in metas and f not in spvs]
+    if others:
+        tmp = [f for f in others if f.name.endswith(".tmp")]
+        if tmp and all(time.time() - f.stat().st_mtime > TMP_AGE_S for f in tmp if f.exists()):
+            return "leftover temp file"
+        if len(tmp) != len(others):
+            return f"unexpected file {others[0].name}"
+        if not metas and not spvs:
+            return None   # a write in progress
+    if not metas:
+        return "a .spv without its .meta"
+    try:
+        meta = json.loads(metas[0].read_bytes())
+    except (OSError, ValueError):
+        return "unreadable .meta"
+    if not isinstance(meta, dict):
+        return "unreadable .meta"
+    if isinstance(meta.get("format"), int) and meta["format"] > FORMAT_VERSION:
+        return None   # written by a newer himalaya-shaderc: not ours to judge
+    if meta.get("format") != FORMAT_VERSION:
+        return "unknown .meta format"
+    if meta.get("key") != e.key:
+        return ".meta names another key"
+    if not isinstance(meta.get("includes"), list) or not isinstance(meta.get("probes"), list):
+        return ".meta lacks its includes"
+    if meta.get("failed") is True:
+        return None if isinstance(meta.get("diagnostics"), list) else ".meta of a failure lacks diagnostics"
+    if not spvs:
+        return "a .meta without its .spv"
+    try:
+        spirv = spvs[0].read_bytes()
+    except OSError:
+        return "unreadable .spv"
+    if not is_spirv(spirv):
+        return "the .spv is not SPIR-V"
+    if meta.get("spv_size") != len(spirv) or meta.get("spv_xxh3") != file_digest(spirv):
+        return "the .spv does not match its .meta (size or XXH3)"
+    return None
+
+
+def verify(cache_dir: Path) -> dict[str, Any]:
+    """Check every entry; remove the bad ones. Returns {"checked", "removed", "reasons"}."""
+    checked = removed = 0
+    reasons: dict[str, int] = {}
+    for e in list(iter_entries(cache_dir)):
+        if "/" in e.key:
+            bad = None
+            if e.files[0].suffix == ".json":
+                try:
+                    json.loads(e.files[0].read_bytes())
+                except (OSError, ValueError):
+                    bad = "unreadable JSON record"
+        else:
+            bad = _check_entry(e)
+        checked += 1
+        if bad:
+            _remove(e)
+            removed += 1
+            reasons[bad] = reasons.get(bad, 0) + 1
+    return {"checked": checked, "removed": removed, "reasons": reasons}
+
+
+def log_run(cache_dir: Path, record: dict[str, Any]) -> None:
+    """Append one run's counters to stats.log (one write, O_APPEND)."""
+    line = (json.dumps({"time": time.time(), **record}, sort_keys=True) + "\n").encode()
+    try:
+        fd = os.open(cache_dir / STATS_LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, line)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
+
+
+def read_runs(cache_dir: Path, last: int = 20) -> list[dict[str, Any]]:
+    try:
+        lines = (cache_dir / STATS_LOG).read_bytes().splitlines()[-last:]
+    except OSError:
+        return []
+    runs = []
+    for raw in lines:
+        try:
+            r = json.loads(raw)
+            if isinstance(r, dict):
+                runs.append(r)
+        except ValueError:
+            continue
+    return runs
+
+
+def _trim_log(cache_dir: Path) -> None:
+    from .store import atomic_write
+
+    path = cache_dir / STATS_LOG
+    try:
+        lines = path.read_bytes().splitlines(keepends=True)
+        if len(lines) > STATS_KEEP:
+            atomic_write(path, b"".join(lines[-STATS_KEEP:]))
+    except OSError:
+        pass
+
+
+def stats(cache_dir: Path, last: int = 20) -> dict[str, Any]:
+    """Entries, bytes, oldest and newest entry, and the counters of the
+    last ``last`` runs with their hit rate."""
+    shader = [e for e in iter_entries(cache_dir) if "/" not in e.key]
+    aux = [e for e in iter_entries(cache_dir) if "/" in e.key]
+    entries = [e for e in shader if any(f.name.endswith(".meta") for f in e.files)]
+    times = [e.created or e.last_use for e in entries]
+    runs = read_runs(cache_dir, last)
+    sums = {k: sum(int(r.get(k, 0)) for r in runs) for k in ("hits", "misses", "rejected", "stored",
+                                                                  "store_errors", "remote_hits", "remote_misses",
+                                                                  "remote_errors", "remote_rejected",
+                                                                  "remote_bytes_in", "remote_bytes_out")}
+    lookups = sums["hits"] + sums["misses"]
+    return {"cache_dir": str(cache_dir), "entries": len(entries),
+            "bytes": sum(e.size for e in shader) + sum(e.size for e in aux),
+            "records": len(aux),
+            "oldest": min(times) if times else None, "newest": max(times) if times else None,
+            "runs": len(runs), **sums, "hit_rate": (sums["hits"] / lookups) if lookups else None,
+            "last_runs": runs[-5:]}

@@ -1,0 +1,113 @@
+"""``himalaya-shaderc cache stats|trim|clear|verify``."""
+from __future__ import annotations
+
+import datetime
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from . import EXIT_TABLE, main
+from .output import fail_with
+
+cache_dir_option = click.option("--cache-dir", type=click.Path(path_type=Path),
+                                help="cache folder [as for build: config file, else cache/]")
+
+
+def _dir(cache_dir: Path | None) -> Path:
+    from ..config import merged
+
+    cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None}, Path.cwd())
+    return Path(cfg["cache_dir"])
+
+
+def _when(t: float | None) -> str:
+    return datetime.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S") if t else "-"
+
+
+def _size(n: int) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if n < 1024 or unit == "GiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024  # type: ignore[assignment]
+    return str(n)
+
+
+@main.group(epilog=EXIT_TABLE)
+def cache() -> None:
+    """Inspect and bound the shader cache."""
+
+
+@cache.command()
+@cache_dir_option
+@click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout")
+def stats(cache_dir: Path | None, as_json: bool) -> None:
+    """Entries, bytes, hit rate of the last runs, oldest and newest entry."""
+    from ..cache import manage
+
+    d = _dir(cache_dir)
+    s = manage.stats(d)
+    if as_json:
+        click.echo(json.dumps(s, indent=1))
+        return
+    rate = f"{100 * s['hit_rate']:.1f} %" if s["hit_rate"] is not None else "-"
+    lines = [f"cache:     {d}", f"entries:   {s['entries']} ({s['records']} pipeline and reflection records)",
+             f"bytes:     {s['bytes']} ({_size(s['bytes'])})",
+             f"last runs: {s['runs']}: {s['hits']} hits, {s['misses']} misses, hit rate {rate}, "
+             f"{s['rejected']} rejected, {s['stored']} stored",
+             f"oldest:    {_when(s['oldest'])}", f"newest:    {_when(s['newest'])}"]
+    if s["remote_hits"] or s["remote_misses"] or s["remote_errors"]:
+        lines.append(f"remote:    {s['remote_hits']} hits, {s['remote_misses']} misses, {s['remote_errors']} errors, "
+                     f"{s['remote_rejected']} rejected, {s['remote_bytes_in']} bytes in, "
+                     f"{s['remote_bytes_out']} bytes out")
+    click.echo("\n".join(lines))
+
+
+@cache.command()
+@cache_dir_option
+@click.option("--max-size", required=True, metavar="SIZE", help="bytes, or with a K, M or G suffix (200K, 2G)")
+@click.option("--json", "as_json", is_flag=True)
+def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
+    """Evict least recently used entries until the cache fits SIZE."""
+    from ..cache import manage
+    from ..config import parse_size
+    from ..errors import HimalayaError
+
+    try:
+        limit = parse_size(max_size)
+    except HimalayaError as e:
+        fail_with(e)
+        return
+    got = manage.trim(_dir(cache_dir), limit)
+    _out(got, as_json, f"removed {got['removed']} entries, freed {_size(got['freed'])}; "
+                       f"the cache now holds {_size(got['size'])}")
+
+
+@cache.command()
+@cache_dir_option
+@click.option("--json", "as_json", is_flag=True)
+def clear(cache_dir: Path | None, as_json: bool) -> None:
+    """Remove every cache entry."""
+    from ..cache import manage
+
+    got = manage.clear(_dir(cache_dir))
+    _out(got, as_json, f"removed {got['removed']} entries, freed {_size(got['freed'])}")
+
+
+@cache.command()
+@cache_dir_option
+@click.option("--json", "as_json", is_flag=True)
+def verify(cache_dir: Path | None, as_json: bool) -> None:
+    """Check every entry's integrity; remove the bad ones. Exit 1 if any was bad."""
+    from ..cache import manage
+
+    got = manage.verify(_dir(cache_dir))
+    why = "".join(f"\n  {n} x {r}" for r, n in sorted(got["reasons"].items()))
+    _out(got, as_json, f"checked {got['checked']} entries, removed {got['removed']} bad ones{why}")
+    sys.exit(1 if got["removed"] else 0)
+
+
+def _out(got: dict[str, Any], as_json: bool, text: str) -> None:
+    click.echo(json.dumps(got, indent=1) if as_json else text)

@@ -1,0 +1,143 @@
+"""cache stats / trim / clear / verify, LRU order, trim during a build."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from conftest import cli, cli_json, write
+from himalaya_shaderc.cache import manage
+
+
+def shaders(n: int, tag: str) -> dict[str, str]:
+    return {f"src/{tag}{i}.frag": f"#version 450\nlayout(location = 0) out vec4 o;\n"
+                                  f"void main() {{ o = vec4({i}.0, {len(tag)}.0, 0.25, 1.0); }}\n" for i in range(n)}
+
+
+def keys_of(project: Path, rels: list[str]) -> set[str]:
+    """Cache keys of the given shaders, through the library's own key function."""
+    from himalaya_shaderc import CachedShaderCompiler, CompileOptions, ShaderCompiler
+
+    c = CachedShaderCompiler(ShaderCompiler(CompileOptions(include_roots=((project / "src").resolve(),),
+                                                          project_dir=project.resolve())),
+                             project / "cache", project)
+    from himalaya_shaderc.stages import stage_of
+
+    out = set()
+    for r in rels:
+        p = (project / r).resolve()
+        out.add(c.key_for(p, stage_of(p), p.read_bytes(), (project / "src").resolve()))
+    return out
+
+
+def stats_json(project: Path) -> dict:
+    return json.loads(cli("cache", "stats", "--json", cwd=project, check_rc=0).stdout)
+
+
+def test_stats_counts_entries_bytes_and_runs(tmp_path: Path) -> None:
+    write(tmp_path, shaders(6, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    s = stats_json(tmp_path)
+    assert s["entries"] == 6
+    on_disk = sum(p.stat().st_size for p in (tmp_path / "cache").rglob("*") if p.is_file() and p.name != "stats.log")
+    assert s["bytes"] == on_disk
+    assert s["runs"] == 2 and s["hits"] == 6 and s["misses"] == 6 and s["hit_rate"] == 0.5
+    assert s["oldest"] <= s["newest"] <= time.time()
+    text = cli("cache", "stats", cwd=tmp_path, check_rc=0).stdout
+    assert "entries:   6" in text and "hit rate 50.0 %" in text
+
+
+def test_trim_evicts_least_recently_used_first(tmp_path: Path) -> None:
+    write(tmp_path, {**shaders(5, "old"), **shaders(5, "new")})
+    old = [f"src/old{i}.frag" for i in range(5)]
+    new = [f"src/new{i}.frag" for i in range(5)]
+    cli_json(*old, cwd=tmp_path, check_rc=0)
+    time.sleep(0.05)
+    cli_json(*new, cwd=tmp_path, check_rc=0)
+    time.sleep(0.05)
+    cli_json(*old[:2], cwd=tmp_path, check_rc=0)     # a hit: old0 and old1 are now the most recent
+    entries = {e.key: e for e in manage.iter_entries(tmp_path / "cache") if "/" not in e.key}
+    assert len(entries) == 10
+    per = max(e.size for e in entries.values())
+    limit = per * 4
+    got = json.loads(cli("cache", "trim", "--max-size", str(limit), "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert got["size"] <= limit and got["removed"] >= 6
+    left = {e.key for e in manage.iter_entries(tmp_path / "cache") if "/" not in e.key}
+    assert keys_of(tmp_path, old[:2]) <= left            # recently used: kept
+    assert not keys_of(tmp_path, old[2:]) & left         # least recently used: gone first
+    assert manage.total_size(tmp_path / "cache") <= limit
+
+
+def test_size_suffixes_and_bad_sizes(tmp_path: Path) -> None:
+    write(tmp_path, shaders(3, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    assert json.loads(cli("cache", "trim", "--max-size", "1M", "--json", cwd=tmp_path, check_rc=0).stdout)["removed"] == 0
+    assert json.loads(cli("cache", "trim", "--max-size", "0K", "--json", cwd=tmp_path, check_rc=0).stdout)["size"] == 0
+    p = cli("cache", "trim", "--max-size", "lots", cwd=tmp_path, check_rc=2)
+    assert "bad size 'lots'" in p.stderr
+
+
+def test_configured_max_size_trims_after_a_build(tmp_path: Path) -> None:
+    write(tmp_path, shaders(12, "a"))
+    (tmp_path / "himalaya-shaderc.toml").write_text('max_size = "6K"\n')
+    doc = cli_json("src", cwd=tmp_path, check_rc=0)
+    assert manage.total_size(tmp_path / "cache") <= 6 * 1024
+    assert any("over max_size" in w for w in doc["summary"]["warnings"])
+
+
+def test_clear(tmp_path: Path) -> None:
+    write(tmp_path, shaders(3, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    got = json.loads(cli("cache", "clear", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert got["removed"] == 3
+    assert list((tmp_path / "cache").iterdir()) == []
+    assert cli_json("src", cwd=tmp_path, check_rc=0)["summary"]["compiled"] == 3
+
+
+def test_verify_finds_and_removes_corrupted_entries(tmp_path: Path) -> None:
+    write(tmp_path, shaders(8, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    metas = sorted((tmp_path / "cache").rglob("*.meta"))
+    spv = [m.with_suffix(".spv") for m in metas]
+    spv[0].write_bytes(spv[0].read_bytes()[:-8])                    # truncated
+    b = bytearray(spv[1].read_bytes()); b[40] ^= 0x10; spv[1].write_bytes(bytes(b))   # bit flip
+    metas[2].write_text("{ not json")                                # garbage
+    spv[3].write_bytes(b"")                                          # emptied
+    s4, s5 = spv[4].read_bytes(), spv[5].read_bytes()                # swapped
+    spv[4].write_bytes(s5); spv[5].write_bytes(s4)
+    metas[6].unlink()                                                # orphan .spv
+    p = cli("cache", "verify", "--json", cwd=tmp_path, check_rc=1)
+    got = json.loads(p.stdout)
+    assert got["removed"] == 7 and got["checked"] == 8
+    assert json.loads(cli("cache", "verify", "--json", cwd=tmp_path, check_rc=0).stdout)["removed"] == 0
+    again = cli_json("src", cwd=tmp_path, check_rc=0)
+    assert again["summary"]["compiled"] == 7 and again["summary"]["cached"] == 1
+
+
+def test_trim_during_a_build_never_serves_half_an_entry(tmp_path: Path) -> None:
+    write(tmp_path, shaders(40, "a"))
+    cli_json("src", "-o", "ref", "--cache-dir", "refcache", cwd=tmp_path, check_rc=0)
+    ref = {p.name: p.read_bytes() for p in (tmp_path / "ref").glob("*.spv")}
+    stop = threading.Event()
+
+    def trimmer() -> None:
+        while not stop.is_set():
+            manage.trim(tmp_path / "cache", 3000)
+
+    t = threading.Thread(target=trimmer)
+    t.start()
+    try:
+        for _ in range(6):
+            doc = cli_json("src", cwd=tmp_path, check_rc=0)
+            assert doc["summary"]["failed"] == 0
+            got = {p.name: p.read_bytes() for p in (tmp_path / "build/shaders").glob("*.spv")}
+            assert got == ref
+    finally:
+        stop.set()
+        t.join()
+    assert json.loads(cli("cache", "verify", "--json", cwd=tmp_path).stdout)["removed"] == 0
