@@ -51,6 +51,7 @@ class ShaderReport:
     output: Path
     changed: bool = False
     includes: list[Path] = dataclasses.field(default_factory=list)
+    probes: list[Path] = dataclasses.field(default_factory=list)
     size: int = 0
     baseline_size: int | None = None   # the profile's default flags, when --strip/--optimize changed them
 
@@ -125,20 +126,26 @@ def make_compiler(settings: BuildSettings) -> CachedShaderCompiler:
     return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir)
 
 
+def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
+    """Every job of a full build of ``settings`` (scene, or tree + permutations)."""
+    if settings.scene is not None:
+        return scene_jobs(settings.scene)
+    excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
+    return expand_permutations(discover(settings.sources, excluded), settings.permutations)
+
+
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
               progress: Callable[[ShaderReport], None] | None = None,
-              jobs_override: list[ShaderJob] | None = None) -> BuildReport:
-    """Build every shader of ``settings``. Per-shader failures go into the
-    report; only environment problems raise."""
+              jobs_override: list[ShaderJob] | None = None,
+              universe: list[ShaderJob] | None = None) -> BuildReport:
+    """Build every shader of ``settings`` (or only ``jobs_override``). With
+    ``universe`` (every job that exists now) the build is partial: outputs
+    of universe jobs not rebuilt here keep their manifest entries, and only
+    outputs of jobs outside the universe are removed. Per-shader failures
+    go into the report; only environment problems raise."""
     start = time.perf_counter()
     out_dir = settings.out_dir.resolve()
-    excluded = [out_dir, settings.cache_dir.resolve()]
-    if jobs_override is not None:
-        jobs = jobs_override
-    elif settings.scene is not None:
-        jobs = scene_jobs(settings.scene)
-    else:
-        jobs = expand_permutations(discover(settings.sources, excluded), settings.permutations)
+    jobs = jobs_override if jobs_override is not None else plan_jobs(settings)
     cached = cached or make_compiler(settings)
     cached.new_run()
     if not settings.check:
@@ -171,7 +178,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         result: CompileResult = cached.compile_from_file(job.source, job.stage, root=job.root, options=opts)
         status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
-                              size=len(result.spirv))
+                              probes=result.probes, size=len(result.spirv))
         if result.ok and baseline is not None:
             base_opts = dataclasses.replace(baseline, defines=baseline.defines + job.defines)
             b = cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
@@ -213,6 +220,12 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                     progress(r)
 
     new_manifest: dict[str, Any] = {}
+    if universe is not None:
+        rebuilt = {j.output_rel for j in jobs}
+        for j in universe:
+            rel = j.output_rel
+            if rel not in rebuilt and rel in old_manifest:
+                new_manifest[rel] = old_manifest[rel]
     for r in reports:
         rel = r.job.output_rel
         spirv = getattr(r, "_spirv", None)

@@ -24,6 +24,7 @@ def main() -> None:
 from . import build as _build  # noqa: E402,F401
 from . import pipelines as _pipelines  # noqa: E402,F401
 from . import cache as _cache  # noqa: E402,F401
+from . import watch as _watch  # noqa: E402,F401
 
 
 def run() -> None:

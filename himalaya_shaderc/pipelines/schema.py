@@ -109,7 +109,7 @@ class PipelineDesc:
     kind: str                                   # graphics | compute | ray_tracing
     layouts: tuple[SetLayoutDesc, ...]
     push_constants: tuple[PushConstantRange, ...]
-    line: int | None
+    line: int | None = dataclasses.field(compare=False)   # where it is written, not what it is
 
     def shaders(self) -> tuple[ShaderRef, ...]:
         raise NotImplementedError

@@ -1,0 +1,320 @@
+"""watch: scripted batches through the library, and the real CLI on the
+real filesystem."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import SHADERS, write
+from himalaya_shaderc.watch import Event, Watcher, batches, ignored
+
+SHADER = "#version 450\n#include \"lib.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4(f() + {i}.0); }}\n"
+
+
+def settings_for(root: Path, **kw):  # type: ignore[no-untyped-def]
+    from himalaya_shaderc.build.runner import BuildSettings
+    from himalaya_shaderc.compile.types import CompileOptions
+
+    src = (root / "src").resolve()
+    return BuildSettings(sources=[src], out_dir=root / "out", cache_dir=root / "cache",
+                         options=CompileOptions(include_roots=(src,), project_dir=root.resolve()), jobs=2, **kw)
+
+
+def kinds(events: list[Event]) -> list[str]:
+    """Event kinds of a batch, without its closing "batch" summary."""
+    assert events[-1].event == "batch" if events else True
+    return [e.event for e in events if e.event != "batch"]
+
+
+def by(events: list[Event], kind: str) -> dict[str, Event]:
+    return {(e.source or e.output or ""): e for e in events if e.event == kind}
+
+
+@pytest.fixture
+def tree(tmp_path: Path) -> Path:
+    write(tmp_path, {"src/lib.glsl": "float f() { return 1.0; }\n",
+                     **{f"src/s{i}.frag": SHADER.format(i=i) for i in range(20)},
+                     "src/leaf.vert": "#version 450\nvoid main() { gl_Position = vec4(0.0); }\n"})
+    return tmp_path
+
+
+def outputs(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root / "out").as_posix(): p.read_bytes() for p in (root / "out").rglob("*.spv")}
+
+
+def manifest(root: Path) -> set[str]:
+    return set(json.loads((root / "out" / "manifest.json").read_text())["outputs"])
+
+
+def test_header_edit_rebuilds_exactly_its_dependents(tree: Path) -> None:
+    w = Watcher(settings_for(tree))
+    start = w.start()
+    assert len(by(start, "built")) == 21
+    (tree / "src/lib.glsl").write_text("float f() { return 2.0; }\n")
+    ev = w.apply({tree / "src/lib.glsl"})
+    assert {e.source for e in ev if e.event == "built"} == {f"{tree}/src/s{i}.frag".replace(str(Path.cwd()) + "/", "")
+                                                           for i in range(20)} or \
+        len([e for e in ev if e.event == "built"]) == 20
+    assert all(e.changed for e in ev if e.event == "built")
+    assert not [e for e in ev if e.event == "built" and "leaf" in (e.source or "")]
+
+
+def test_broken_header_keeps_all_20_last_good_outputs_then_the_fix_rebuilds(tree: Path) -> None:
+    w = Watcher(settings_for(tree))
+    w.start()
+    good = outputs(tree)
+    (tree / "src/lib.glsl").write_text("float f() { return 2.0 }\n")
+    ev = w.apply({tree / "src/lib.glsl"})
+    failed = [e for e in ev if e.event == "failed"]
+    assert len(failed) == 20 and all(e.extra["kept_last_good"] for e in failed)
+    assert all(e.diagnostics and e.diagnostics[0]["file"].endswith("lib.glsl") for e in failed)
+    assert outputs(tree) == good and len(manifest(tree)) == 21
+    (tree / "src/lib.glsl").write_text("float f() { return 3.0; }\n")
+    ev = w.apply({tree / "src/lib.glsl"})
+    assert len([e for e in ev if e.event == "built" and e.changed]) == 20
+    assert outputs(tree) != good
+
+
+def test_failing_leaf_edit_keeps_its_output(tree: Path) -> None:
+    w = Watcher(settings_for(tree))
+    w.start()
+    before = (tree / "out/leaf.vert.spv").read_bytes()
+    (tree / "src/leaf.vert").write_text("#version 450\nvoid main() { gl_Position = vec4(0.0) }\n")
+    ev = w.apply({tree / "src/leaf.vert"})
+    assert kinds(ev) == ["failed"]
+    assert (tree / "out/leaf.vert.spv").read_bytes() == before
+
+
+def test_new_header_shadowing_the_old_one_rebuilds(tree: Path) -> None:
+    """sub/a.frag includes "lib.glsl": found in the include root first; a
+    lib.glsl created in sub/ (the requesting file's folder, searched first)
+    now shadows it."""
+    write(tree, {"src/sub/a.frag": SHADER.format(i=7)})
+    w = Watcher(settings_for(tree))
+    w.start()
+    before = (tree / "out/sub/a.frag.spv").read_bytes()
+    write(tree, {"src/sub/lib.glsl": "float f() { return 42.0; }\n"})
+    ev = w.apply({tree / "src/sub/lib.glsl"})
+    built = [e for e in ev if e.event == "built"]
+    assert len(built) == 1 and built[0].source.endswith("sub/a.frag") and built[0].changed
+    assert (tree / "out/sub/a.frag.spv").read_bytes() != before
+
+
+def test_deleted_and_renamed_shaders(tree: Path) -> None:
+    w = Watcher(settings_for(tree))
+    w.start()
+    (tree / "src/s3.frag").unlink()
+    ev = w.apply({tree / "src/s3.frag"})
+    assert kinds(ev) == ["removed"]
+    assert not (tree / "out/s3.frag.spv").exists() and "s3.frag.spv" not in manifest(tree)
+    os.rename(tree / "src/s4.frag", tree / "src/renamed.frag")
+    ev = w.apply({tree / "src/s4.frag", tree / "src/renamed.frag"})
+    assert sorted(kinds(ev)) == ["built", "removed"]
+    assert (tree / "out/renamed.frag.spv").exists() and not (tree / "out/s4.frag.spv").exists()
+    write(tree, {"src/brand_new.comp": "#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    ev = w.apply({tree / "src/brand_new.comp"})
+    assert kinds(ev) == ["built"] and (tree / "out/brand_new.comp.spv").exists()
+
+
+def test_unreadable_file_is_reported_and_watching_goes_on(tree: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # As root a chmod 000 file stays readable, so the EACCES is simulated at the read.
+    from himalaya_shaderc.compile import includer
+
+    w = Watcher(settings_for(tree))
+    w.start()
+    real = includer.read_source
+    target = (tree / "src/s1.frag").resolve()
+
+    def deny(path: Path, *a, **k):  # type: ignore[no-untyped-def]
+        if Path(path).resolve() == target:
+            raise includer.SourceError("cannot read: Permission denied")
+        return real(path, *a, **k)
+
+    monkeypatch.setattr(includer, "read_source", deny)
+    monkeypatch.setattr("himalaya_shaderc.compile.read_source", deny)
+    target.write_text(SHADER.format(i=100))
+    ev = w.apply({target})
+    assert kinds(ev) == ["failed"] and "Permission denied" in ev[0].diagnostics[0]["message"]
+    monkeypatch.undo()
+    ev = w.apply({target})
+    assert kinds(ev) == ["built"]
+
+
+def test_vanished_file_between_event_and_read(tree: Path) -> None:
+    w = Watcher(settings_for(tree))
+    w.start()
+    ev = w.apply({tree / "src/ghost.frag"})         # reported, but already gone
+    assert ev == []
+
+
+def test_editor_debris_is_ignored() -> None:
+    for name in ("a.frag.swp", ".a.frag.swx", "a.frag~", "#a.frag#", ".#a.frag", "4913", "x.tmp",
+                 ".shaders/x.frag.crswap"):
+        assert ignored(f"/p/src/{name}"), name
+    assert not ignored("/p/src/a.frag") and not ignored("/p/src/common/x.glsl")
+
+
+def test_a_burst_of_a_thousand_changes_is_one_batch(tmp_path: Path) -> None:
+    (tmp_path / "src").mkdir()
+    stop = threading.Event()
+    got: list[set[Path]] = []
+
+    def collect() -> None:
+        for b in batches([tmp_path / "src"], stop):
+            got.append(b)
+
+    t = threading.Thread(target=collect)
+    t.start()
+    time.sleep(0.5)
+    for i in range(1000):
+        (tmp_path / "src" / f"f{i}.frag").write_text("x")
+    deadline = time.time() + 10
+    while not got and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    stop.set()
+    t.join(10)
+    assert len(got) == 1, [len(b) for b in got]
+    assert len(got[0]) == 1000
+
+
+# ---------------------------------------------------------------- the real CLI
+
+class Live:
+    """`himalaya-shaderc watch --json` in the background, reading its events."""
+
+    def __init__(self, cwd: Path, *args: str) -> None:
+        env = dict(os.environ, NO_COLOR="1")
+        self.p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "--json", *args], cwd=cwd,
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        self.events: list[dict] = []
+        self.t = threading.Thread(target=self._read, daemon=True)
+        self.t.start()
+
+    def _read(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.events.append(json.loads(line))
+
+    def wait_for(self, pred, timeout: float = 20.0) -> list[dict]:  # type: ignore[no-untyped-def]
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            hits = [e for e in list(self.events) if pred(e)]
+            if hits:
+                return hits
+            time.sleep(0.02)
+        raise AssertionError(f"no such event; got {self.events}\nstderr: {self.p.stderr.read() if self.p.poll() is not None else ''}")
+
+    def stop(self) -> tuple[int, str]:
+        self.p.send_signal(signal.SIGINT)
+        rc = self.p.wait(20)
+        return rc, self.p.stderr.read() if self.p.stderr else ""
+
+
+def test_cli_editor_save_patterns_and_ctrl_c(project: Path) -> None:
+    live = Live(project, "shaders")
+    try:
+        live.wait_for(lambda e: e["event"] == "built" and e["source"] == "shaders/skybox.frag")
+        time.sleep(0.3)
+        frag = project / "shaders/skybox.frag"
+        n = len(live.events)
+        # 1. atomic rename (vim's backupcopy=no, most IDEs)
+        tmp = project / "shaders/.skybox.frag.tmp"
+        tmp.write_text(frag.read_text().replace("void main()", "// a\nvoid main()"))
+        os.replace(tmp, frag)
+        live.wait_for(lambda e: e["event"] == "built" and e["source"] == "shaders/skybox.frag" and live.events.index(e) >= n)
+        # 2. truncate, then write
+        n = len(live.events)
+        with frag.open("r+") as f:
+            text = f.read()
+            f.seek(0)
+            f.truncate()
+            f.flush()
+            f.write(text.replace("out_color = ", "out_color = vec4(0.25) + "))
+        ev = live.wait_for(lambda e: e["source"] == "shaders/skybox.frag" and e["event"] == "built"
+                           and e["changed"] and live.events.index(e) >= n)
+        assert ev
+        # 3. swap and backup files alone: no build
+        n = len(live.events)
+        (project / "shaders/.skybox.frag.swp").write_text("swap")
+        (project / "shaders/skybox.frag~").write_text("backup")
+        (project / "shaders/4913").write_text("")
+        time.sleep(0.6)
+        assert len(live.events) == n
+        # 4. a broken edit keeps the output; the fix rebuilds it
+        good = (project / "build/shaders/skybox.frag.spv").read_bytes()
+        frag.write_text(frag.read_text().replace("void main()", "void main() oops"))
+        f = live.wait_for(lambda e: e["event"] == "failed" and e["source"] == "shaders/skybox.frag")
+        assert f[-1]["diagnostics"][0]["file"] == "shaders/skybox.frag" and f[-1]["diagnostics"][0]["line"]
+        assert (project / "build/shaders/skybox.frag.spv").read_bytes() == good
+        n = len(live.events)
+        frag.write_text(frag.read_text().replace("void main() oops", "void main()"))
+        live.wait_for(lambda e: e["event"] == "built" and e["source"] == "shaders/skybox.frag" and live.events.index(e) >= n)
+        # 5. delete
+        (project / "shaders/tonemapping.frag").unlink()
+        live.wait_for(lambda e: e["event"] == "removed" and e["output"] == "build/shaders/tonemapping.frag.spv")
+    finally:
+        rc, err = live.stop()
+    assert rc == 0, err
+    assert "Traceback" not in err
+    assert not list((project / "build").rglob("*.tmp"))
+
+
+def test_cli_exec_hook_gets_the_changed_outputs(project: Path) -> None:
+    log = project / "hook.log"
+    live = Live(project, "shaders", "--exec", f"printf '%s\\n---\\n' \"$HIMALAYA_SHADERC_CHANGED\" >> {log}")
+    try:
+        live.wait_for(lambda e: e["event"] == "built" and e["source"] == "shaders/forward.vert")
+        deadline = time.time() + 10
+        while not log.exists() and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        first = log.read_text()
+        (project / "shaders/fullscreen.vert").write_text(
+            (project / "shaders/fullscreen.vert").read_text().replace("void main()", "void main() //x\n"))
+        time.sleep(0.1)
+        s = project / "shaders/fullscreen.vert"
+        s.write_text(s.read_text().replace("vec4(", "vec4(0.0 + ", 1))
+        deadline = time.time() + 10
+        while log.read_text() == first and time.time() < deadline:
+            time.sleep(0.05)
+    finally:
+        live.stop()
+    last = log.read_text()[len(first):]
+    assert "build/shaders/fullscreen.vert.spv" in last
+
+
+def test_cli_pipelines_revalidates_only_what_changed(project: Path) -> None:
+    live = Live(project, "shaders", "--pipelines", "shaders/pipelines.toml")
+    try:
+        start = live.wait_for(lambda e: e["event"] == "pipeline" and e["source"] == "path_tracing", timeout=60)
+        assert start[0]["status"] in ("ok", "cached")
+        time.sleep(0.3)
+        n = len(live.events)
+        sky = project / "shaders/skybox.frag"
+        sky.write_text(sky.read_text().replace("out_color = ", "out_color = vec4(0.5) + "))
+        live.wait_for(lambda e: e["event"] == "pipeline" and live.events.index(e) >= n, timeout=30)
+        time.sleep(0.5)
+        later = [e for e in live.events[n:] if e["event"] == "pipeline"]
+        assert [e["source"] for e in later] == ["skybox"] and later[0]["status"] == "ok"
+        # the TOML part of one pipeline
+        n = len(live.events)
+        toml = project / "shaders/pipelines.toml"
+        toml.write_text(toml.read_text().replace('name = "gtao"\nshader = "gtao.comp"\n',
+                                                 'name = "gtao"\nshader = "gtao.comp"\n# tuned\n')
+                        .replace("specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 2, 1 = 4 }"))
+        live.wait_for(lambda e: e["event"] == "pipeline" and live.events.index(e) >= n, timeout=30)
+        time.sleep(0.5)
+        assert [e["source"] for e in live.events[n:] if e["event"] == "pipeline"] == ["gtao"]
+    finally:
+        rc, err = live.stop()
+    assert rc == 0, err
