@@ -20,12 +20,15 @@ KEYS: dict[str, type | tuple[type, ...]] = {
     "src": (str, list), "out": str, "cache_dir": str, "include": (str, list), "define": (list, dict),
     "profile": str, "target_env": str, "engine": str, "jobs": int, "keep_going": bool, "depfile": bool,
     "optimize": str, "strip": bool, "scene": str, "permutations": dict, "max_size": (str, int),
+    "remote": str, "remote_read_only": bool, "remote_timeout": (int, float), "remote_namespace": str,
 }
 DEFAULTS: dict[str, Any] = {"src": ["shaders"], "out": "build/shaders", "cache_dir": "cache", "include": [],
                             "define": [], "profile": "release", "target_env": "vulkan1.3", "engine": "glslang",
                             "jobs": os.cpu_count() or 1, "keep_going": True, "depfile": False,
                             "optimize": None, "strip": None, "scene": None, "permutations": {},
-                            "max_size": "2G"}
+                            "max_size": "2G", "remote": None, "remote_read_only": False, "remote_timeout": 1.0,
+                            "remote_namespace": "himalaya-shaderc"}
+REMOTE_ENV = "HIMALAYA_SHADERC_REMOTE"
 ENGINES = ("glslang", "glslangValidator")
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -98,6 +101,11 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
             raise ConfigError(f"'engine' must be one of {', '.join(ENGINES)}", file=str(path), line=line)
         if key == "jobs" and value < 1:
             raise ConfigError("'jobs' must be at least 1", file=str(path), line=line)
+        if key == "remote_timeout" and not value > 0:
+            raise ConfigError("'remote_timeout' must be a positive number of seconds", file=str(path), line=line)
+        if key == "remote_namespace" and not re.match(r"^[A-Za-z0-9_.:-]{1,64}$", value):
+            raise ConfigError("'remote_namespace' must be 1 to 64 letters, digits, '_', '.', ':' or '-'",
+                              file=str(path), line=line)
         if key == "permutations":
             validate_permutations(value, str(path), line)
         if key == "max_size":
@@ -168,6 +176,8 @@ def merged(cli: dict[str, Any], cwd: Path) -> tuple[dict[str, Any], Path | None]
     out = dict(DEFAULTS)
     for k, v in table.items():
         out[k] = v
+    if os.environ.get(REMOTE_ENV):
+        out["remote"] = os.environ[REMOTE_ENV]      # the environment beats the file, the command line both
     for k, v in cli.items():
         if v is None or v == () or v == []:
             continue

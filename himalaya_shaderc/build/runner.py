@@ -40,6 +40,10 @@ class BuildSettings:
     scene: Path | None = None
     permutations: dict[str, dict[str, list[str]]] = dataclasses.field(default_factory=dict)
     max_size: int | None = 2 << 30
+    remote: str | None = None             # redis://..., rediss://..., file://...
+    remote_read_only: bool = False
+    remote_timeout: float = 1.0
+    remote_namespace: str = "himalaya-shaderc"
 
 
 @dataclasses.dataclass
@@ -123,7 +127,19 @@ class BuildReport:
 
 def make_compiler(settings: BuildSettings) -> CachedShaderCompiler:
     compiler = ShaderCompiler(settings.options, engine=settings.engine)
-    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir)
+    remote = None
+    if settings.remote:
+        from ..cache.remote import RemoteError, open_remote
+        from ..cache.store import RemoteTier
+
+        try:
+            remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
+                                settings.remote_read_only)
+        except RemoteError as e:
+            from ..cache.remote import redact
+
+            compiler.warnings.append(f"remote cache {redact(settings.remote)} unusable ({e}); building locally")
+    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote)
 
 
 def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:

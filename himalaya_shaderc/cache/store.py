@@ -73,6 +73,84 @@ class FileHashes:
             self._memo.clear()
 
 
+def entry_intact(key: str, spirv: bytes, meta: Any) -> bool:
+    """The entry's own consistency: format, key, and for a success the
+    SPIR-V magic, size and XXH3 the ``.meta`` records."""
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION or meta.get("key") != key:
+        return False
+    if not isinstance(meta.get("includes"), list) or not isinstance(meta.get("probes"), list):
+        return False
+    if meta.get("failed") is True:
+        return not spirv and isinstance(meta.get("diagnostics"), list)
+    return is_spirv(spirv) and meta.get("spv_xxh3") == file_digest(spirv) and meta.get("spv_size") == len(spirv)
+
+
+class RemoteTier:
+    """A remote backend behind verification, counters and a circuit
+    breaker: the first error is one warning, then the remote is left alone
+    for the rest of the run and the build goes on locally."""
+
+    STATS = ("remote_hits", "remote_misses", "remote_errors", "remote_rejected", "remote_stored",
+             "remote_bytes_in", "remote_bytes_out")
+
+    def __init__(self, storage: Any, read_only: bool = False) -> None:
+        self.storage = storage
+        self.read_only = read_only
+        self.enabled = True
+        self.stats = {k: 0 for k in self.STATS}
+        self.warnings: list[str] = []
+        self._lock = threading.Lock()
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.stats[name] += n
+
+    def _fail(self, e: Exception) -> None:
+        with self._lock:
+            self.stats["remote_errors"] += 1
+            if self.enabled:
+                self.enabled = False
+                self.warnings.append(f"remote cache {self.storage.display} unusable ({e}); building locally")
+
+    def get(self, key: str) -> tuple[bytes, dict[str, Any]] | None:
+        from .remote import RemoteError, unpack
+
+        if not self.enabled:
+            return None
+        try:
+            blob = self.storage.get(key)
+        except RemoteError as e:
+            self._fail(e)
+            return None
+        if blob is None:
+            self.count("remote_misses")
+            return None
+        self.count("remote_bytes_in", len(blob))
+        parts = unpack(blob)
+        try:
+            meta = json.loads(parts[0]) if parts else None
+        except ValueError:
+            meta = None
+        if parts is None or not entry_intact(key, parts[1], meta):
+            self.count("remote_rejected")
+            return None
+        return parts[1], meta
+
+    def put(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
+        from .remote import RemoteError, pack
+
+        if self.read_only or not self.enabled:
+            return
+        blob = pack(json.dumps(meta, sort_keys=True).encode(), spirv)
+        try:
+            self.storage.put(key, blob)
+        except RemoteError as e:
+            self._fail(e)
+            return
+        self.count("remote_stored")
+        self.count("remote_bytes_out", len(blob))
+
+
 class DiskCache:
     """The on-disk tier: ``<dir>/<key[:2]>/<key>.spv`` and ``.meta``."""
 
@@ -95,22 +173,14 @@ class DiskCache:
         spv_path, meta_path = self.paths(key)
         try:
             meta = json.loads(meta_path.read_bytes())
-            if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION:
-                self.count("rejected")
-                return None
-            if meta.get("failed") is True:      # a cached failure: diagnostics, no module
-                if meta.get("key") != key or not isinstance(meta.get("diagnostics"), list):
-                    self.count("rejected")
-                    return None
-                return b"", meta
-            spirv = spv_path.read_bytes()
+            failed = isinstance(meta, dict) and meta.get("failed") is True
+            spirv = b"" if failed else spv_path.read_bytes()   # a cached failure has no module
         except FileNotFoundError:
             return None
         except (OSError, ValueError):
             self.count("rejected")
             return None
-        if (not is_spirv(spirv) or meta.get("spv_xxh3") != file_digest(spirv)
-                or meta.get("spv_size") != len(spirv) or meta.get("key") != key):
+        if not entry_intact(key, spirv, meta):
             self.count("rejected")
             return None
         return spirv, meta
@@ -148,8 +218,9 @@ class CachedShaderCompiler:
     """
 
     def __init__(self, compiler: ShaderCompiler, cache_dir: str | Path | None = None,
-                 project_dir: str | Path | None = None) -> None:
+                 project_dir: str | Path | None = None, remote: RemoteTier | None = None) -> None:
         self.compiler = compiler
+        self.remote = remote
         self.project_dir = Path(project_dir or compiler.options.project_dir).resolve()
         self.disk = DiskCache(Path(cache_dir or self.project_dir / "cache"))
         self.memory: dict[str, tuple[bytes, dict[str, Any]]] = {}
@@ -159,7 +230,11 @@ class CachedShaderCompiler:
 
     @property
     def warnings(self) -> list[str]:
-        return self.compiler.warnings + self.disk.warnings
+        return self.compiler.warnings + self.disk.warnings + (self.remote.warnings if self.remote else [])
+
+    @property
+    def remote_stats(self) -> dict[str, int]:
+        return dict(self.remote.stats) if self.remote else {}
 
     def rel(self, path: Path) -> str:
         try:
@@ -189,24 +264,37 @@ class CachedShaderCompiler:
         self.hashes.clear()
         self.started_ns = time.time_ns()
 
-    def _inputs_unchanged(self, meta: dict[str, Any]) -> bool:
+    def _inputs_unchanged(self, meta: dict[str, Any], foreign: bool = False) -> bool:
+        """Every include still has the recorded content and every probe still
+        finds nothing. A ``foreign`` (remote) ``.meta`` gets no stat fast
+        path, and its paths must stay inside the project."""
         try:
             for inc in meta["includes"]:
+                if foreign and not self._inside(inc["path"]):
+                    return False
                 path = self.abs(inc["path"])
                 st = os.stat(path)
                 same_stat = (st.st_size == inc["size"] and st.st_mtime_ns == inc["mtime_ns"]
                              and st.st_ctime_ns == inc["ctime_ns"])
-                trusted = same_stat and meta["hashed_at_ns"] - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS
+                trusted = (not foreign and same_stat
+                           and meta["hashed_at_ns"] - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS)
                 if not trusted:
                     digest, _ = self.hashes.digest(path, st)
                     if digest != inc["xxh3"]:
                         return False
             for probe in meta["probes"]:
+                if foreign and not self._inside(probe):
+                    return False
                 if os.path.exists(self.abs(probe)):
                     return False
         except (OSError, KeyError, TypeError, ValueError):
             return False
         return True
+
+    def _inside(self, rel: Any) -> bool:
+        if not isinstance(rel, str) or not rel or os.path.isabs(rel) or "\0" in rel:
+            return False
+        return ".." not in Path(rel).parts
 
     def lookup(self, key: str) -> tuple[bytes, dict[str, Any]] | None:
         hit = self.memory.get(key)
@@ -218,7 +306,40 @@ class CachedShaderCompiler:
                 self.memory[key] = found
             self.disk.touch(key)
             return found
-        return None
+        if self.remote is None:
+            return None
+        found = self.remote.get(key)
+        if found is None:
+            return None
+        if not self._inputs_unchanged(found[1], foreign=True):
+            # its includes or probes do not match our sources: poisoned, or
+            # from a tree that differs from ours; never trusted
+            self.remote.count("remote_rejected")
+            return None
+        self.remote.count("remote_hits")
+        local = self._localise(found[1])
+        entry = (found[0], local)
+        with self._mem_lock:
+            self.memory[key] = entry
+        self.disk.write(key, found[0], local)     # back-fill the local tier
+        return entry
+
+    def _localise(self, meta: dict[str, Any]) -> dict[str, Any]:
+        """A verified remote ``.meta`` with this machine's stat data, so the
+        next local lookup takes the stat fast path."""
+        out = dict(meta)
+        incs = []
+        for inc in meta["includes"]:
+            inc = dict(inc)
+            try:
+                st = os.stat(self.abs(inc["path"]))
+                inc.update(size=st.st_size, mtime_ns=st.st_mtime_ns, ctime_ns=st.st_ctime_ns)
+            except OSError:
+                pass
+            incs.append(inc)
+        out["includes"] = incs
+        out["hashed_at_ns"] = time.time_ns()
+        return out
 
     def compile_from_file(self, path: str | Path, stage: ShaderStage | str | None = None,
                           root: str | Path | None = None, options: CompileOptions | None = None) -> CompileResult:
@@ -260,6 +381,8 @@ class CachedShaderCompiler:
                 with self._mem_lock:
                     self.memory[key] = (result.spirv, meta)
                 self.disk.write(key, result.spirv, meta)
+                if self.remote is not None:
+                    self.remote.put(key, result.spirv, meta)
         result.seconds = time.perf_counter() - start
         return result
 

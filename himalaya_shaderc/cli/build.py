@@ -31,6 +31,10 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
         click.option("--depfile", is_flag=True, default=None, help="write OUT/<rel>.spv.d for make and ninja"),
+        click.option("--remote", metavar="URL",
+                     help="shared cache: redis://[user:password@]host:port/db, rediss:// (TLS) or file:///folder "
+                          "[$HIMALAYA_SHADERC_REMOTE]"),
+        click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
         click.option("--scene", type=click.Path(path_type=Path),
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
@@ -43,7 +47,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-                  optimize, strip, depfile, check=False, scene=None):
+                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -53,7 +57,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "cache_dir": str(cache_dir) if cache_dir else None, "include": [str(i) for i in include],
            "define": [parse_define(d) for d in define], "profile": profile, "target_env": target_env,
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
-           "depfile": depfile, "scene": str(scene) if scene else None}
+           "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
+           "remote_read_only": remote_read_only}
     cfg, _ = merged(cli, cwd)
     from ..config import parse_size, permutation_axes
 
@@ -77,21 +82,23 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],
                          keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]),
                          scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
-                         max_size=parse_size(cfg["max_size"]))
+                         max_size=parse_size(cfg["max_size"]), remote=cfg["remote"] or None,
+                         remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
+                         remote_namespace=cfg["remote_namespace"])
 
 
 @main.command(epilog=EXIT_TABLE)
 @common_build_options
 @click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, scene, as_json, quiet, verbose, check):
+          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, check, scene)
+                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:

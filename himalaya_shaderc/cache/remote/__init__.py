@@ -1,0 +1,91 @@
+"""Remote cache backends: one base class, one file per backend, a factory
+keyed by URL scheme with lazy imports (as ccache's storage/remote/).
+
+An entry travels as one blob: ``HSC1`` + 4-byte little-endian length of the
+``.meta`` JSON + the ``.meta`` + the ``.spv`` (empty for a cached failure),
+so a get or a put is one round trip and never half an entry. Everything a
+backend returns is verified by the caller before use (see store.py).
+
+A backend raises RemoteError for anything that goes wrong; the caller turns
+the first one into a warning, counts it, and stops asking that remote for
+the rest of the run: a remote that is down costs one timeout, not one per
+shader.
+"""
+from __future__ import annotations
+
+import abc
+import importlib
+import re
+import struct
+from urllib.parse import urlsplit
+
+BLOB_MAGIC = b"HSC1"
+BACKENDS = {"redis": "redis_backend:RedisStorage", "rediss": "redis_backend:RedisStorage",
+            "file": "file_backend:FileStorage"}
+DEFAULT_NAMESPACE = "himalaya-shaderc"
+
+
+class RemoteError(Exception):
+    """A remote that is down, slow, refuses, or rejects the credentials."""
+
+
+def redact(url: str) -> str:
+    """``url`` with any password (and user) replaced by ``***``."""
+    return re.sub(r"(?<=://)[^/@]*@", "***@", url)
+
+
+def pack(meta: bytes, spirv: bytes) -> bytes:
+    return BLOB_MAGIC + struct.pack("<I", len(meta)) + meta + spirv
+
+
+def unpack(blob: bytes) -> tuple[bytes, bytes] | None:
+    """(meta, spirv) or None when the blob is not one of ours."""
+    if len(blob) < 8 or blob[:4] != BLOB_MAGIC:
+        return None
+    (n,) = struct.unpack("<I", blob[4:8])
+    if 8 + n > len(blob):
+        return None
+    return blob[8:8 + n], blob[8 + n:]
+
+
+class RemoteStorage(abc.ABC):
+    """A shared store of cache blobs, keyed by cache key."""
+
+    def __init__(self, url: str, namespace: str, timeout: float) -> None:
+        self.url = url
+        self.namespace = namespace
+        self.timeout = timeout
+
+    @property
+    def display(self) -> str:
+        return redact(self.url)
+
+    def full_key(self, key: str) -> str:
+        return f"{self.namespace}:v1:{key}"
+
+    @abc.abstractmethod
+    def get(self, key: str) -> bytes | None:
+        """The blob stored under ``key``, or None. Raises RemoteError."""
+
+    @abc.abstractmethod
+    def put(self, key: str, blob: bytes) -> None:
+        """Store ``blob`` under ``key``. Raises RemoteError."""
+
+    def close(self) -> None:
+        """Release connections."""
+
+
+def open_remote(url: str, namespace: str = DEFAULT_NAMESPACE, timeout: float = 1.0) -> RemoteStorage:
+    """The backend for ``url``'s scheme. Raises UsageError for an unknown
+    scheme or a malformed URL (with the URL redacted)."""
+    from ...errors import UsageError
+
+    scheme = urlsplit(url).scheme.lower()
+    target = BACKENDS.get(scheme)
+    if target is None:
+        raise UsageError(f"remote {redact(url)}: unknown scheme '{scheme}'",
+                         hint="use redis://[user:password@]host:port/db, rediss:// (TLS) or file:///shared/folder")
+    module, _, cls = target.partition(":")
+    mod = importlib.import_module(f"{__name__}.{module}")
+    storage: RemoteStorage = getattr(mod, cls)(url, namespace, timeout)
+    return storage
