@@ -8,7 +8,11 @@ from a clean build by the same contender, dependents that should have been
 rebuilt and were not, and shaders rebuilt needlessly.
 
 usage: .venv/bin/python bench/run.py [--trees bundled,corpus,gen2000,gen10000] [--runs 5] [-j N]
-Writes docs/benchmarks.md and docs/benchmarks.json.
+                                    [--big-peer-runs 1] [--big-peers ninja+glslc]
+Trees of 10,000 shaders or more run the peers --big-peer-runs times, and
+only the peers named by --big-peers (each cold build of a peer takes minutes
+there); the doc says so.
+Writes its section of docs/benchmarks.md and docs/benchmarks.json.
 """
 from __future__ import annotations
 
@@ -33,15 +37,22 @@ from himalaya_shaderc.stages import stage_of  # noqa: E402
 
 
 def run_measured(cmd: list[str], cwd: Path) -> dict:
-    """Wall, CPU (user+sys of the child tree) and peak RSS of one command."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    out, err = p.communicate()
-    wall = time.perf_counter() - t0
-    import resource
-    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    """Wall, CPU (user+sys) and peak RSS of one command, from os.wait4 on
+    that very child: ninja's compilers are its children, so its figures
+    cover the tree (ru_maxrss is the largest single process)."""
+    import tempfile
+    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
+        t0 = time.perf_counter()
+        p = subprocess.Popen(cmd, cwd=cwd, stdout=fo, stderr=fe)
+        _, status, ru = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        fo.seek(0)
+        fe.seek(0)
+        out, err = fo.read(), fe.read()
     return {"wall": wall, "rc": p.returncode, "stdout": out.decode("utf-8", "replace"),
-            "stderr": err.decode("utf-8", "replace"), "ru": ru}
+            "stderr": err.decode("utf-8", "replace"), "cpu": ru.ru_utime + ru.ru_stime,
+            "rss_mb": ru.ru_maxrss / 1024}
 
 
 class Contender:
@@ -76,14 +87,30 @@ class Himalaya(Contender):
                      "--engine", self.engine, "-j", str(self.jobs), "--json"]
 
     def rebuilt(self, result: dict) -> set[str]:
-        """Compiled, or brought up to date from the cache (its output rewritten)."""
+        """Compiled, or brought up to date from the cache: served under a
+        cache key other than the one of the previous build (the new content),
+        or its output rewritten."""
         doc = json.loads(result["stdout"])
+        self.keys_before = getattr(self, "keys_before", {})
         out = set()
+        keys = {}
         for s in doc["shaders"]:
             rel = str(Path(s["source"]).resolve().relative_to(self.tree))
-            if s["status"] == "compiled" or self.mtime_before.get(rel + ".spv") != self._mtime(rel + ".spv"):
+            keys[rel] = s.get("key")
+            if (s["status"] == "compiled" or self.mtime_before.get(rel + ".spv") != self._mtime(rel + ".spv")
+                    or (rel in self.keys_before and self.keys_before[rel] != s.get("key"))):
                 out.add(rel)
+        self.keys_before = keys
         return out
+
+    def record(self, result: dict) -> None:
+        """Remember the keys of a preparing build (see rebuilt)."""
+        try:
+            doc = json.loads(result["stdout"])
+        except ValueError:
+            return
+        self.keys_before = {str(Path(s["source"]).resolve().relative_to(self.tree)): s.get("key")
+                            for s in doc["shaders"]}
 
     def _mtime(self, rel: str) -> int | None:
         try:
@@ -180,12 +207,10 @@ def measure(c: Contender, runs: int, prepare, expected_fn) -> dict:
         prepare()
         if hasattr(c, "snapshot"):
             c.snapshot()
-        before = __import__("resource").getrusage(__import__("resource").RUSAGE_CHILDREN)
         r = run_measured(c.command(), c.work)
-        after = r["ru"]
         walls.append(r["wall"])
-        cpus.append((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
-        rss.append(after.ru_maxrss / 1024)
+        cpus.append(r["cpu"])
+        rss.append(r["rss_mb"])
         rcs.append(r["rc"])
         got = c.rebuilt(r)
         expected = expected_fn()
@@ -199,7 +224,8 @@ def measure(c: Contender, runs: int, prepare, expected_fn) -> dict:
             "rc": sorted(set(rcs)), "runs": runs}
 
 
-def bench_tree(name: str, src: Path, runs: int, jobs: int) -> dict:
+def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 1,
+               big_peers: tuple[str, ...] = ("ninja + glslc",)) -> dict:
     tree = WORK / name / "tree"
     shutil.rmtree(WORK / name, ignore_errors=True)
     shutil.copytree(src, tree, symlinks=True)
@@ -216,8 +242,13 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int) -> dict:
                   Himalaya(tree, WORK / name / "hs-gv", jobs, "glslangValidator"),
                   Ninja(tree, WORK / name / "ninja-glslc", jobs, "glslc"),
                   Ninja(tree, WORK / name / "ninja-gv", jobs, "glslangValidator")]
+    n_shaders = sum(1 for f in tree.rglob("*") if f.is_file() and stage_of(f))
+    big = n_shaders >= 10000
+    if big:
+        contenders = [c for c in contenders if isinstance(c, Himalaya) and c.engine == "glslang" or c.name in big_peers]
     for c in contenders:
-        print(f"[{name}] {c.name}", flush=True)
+        c_runs = big_peer_runs if big and not isinstance(c, Himalaya) else runs
+        print(f"[{name}] {c.name} x{c_runs}", flush=True)
 
         def reference() -> dict[str, bytes]:
             ref = type(c).__new__(type(c))
@@ -247,31 +278,62 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int) -> dict:
         # Restoring between runs gives a new mtime (plain copy): only the cp -p
         # scenario keeps the old one.
         restore = lambda: (shutil.copy(header_saved, header), shutil.copy(leaf_saved, leaf))  # noqa: E731
-        build = lambda: subprocess.run(c.command(), cwd=c.work, capture_output=True)  # noqa: E731
+        def build() -> None:
+            r = run_measured(c.command(), c.work)
+            if hasattr(c, "record"):
+                c.record(r)
         all_shaders = {f.relative_to(tree).as_posix() for f in tree.rglob("*") if f.is_file() and stage_of(f)}
         r: dict[str, dict] = {}
-        r["cold"] = measure(c, runs, lambda: (restore(), c.clean()), lambda: None)
+        r["cold"] = measure(c, c_runs, lambda: (restore(), c.clean()), lambda: None)
         restore(); c.clean(); build()
-        r["no-op"] = measure(c, runs, lambda: None, lambda: set())
+        r["no-op"] = measure(c, c_runs, lambda: None, lambda: set())
 
         def prep_header_edit() -> None:
             restore(); build(); edit(header)
-        r["header edit"] = measure(c, runs, prep_header_edit, lambda: hdeps)
+        r["header edit"] = measure(c, c_runs, prep_header_edit, lambda: hdeps)
 
         def prep_header_restore() -> None:
             restore(); build(); edit(header); build()
             subprocess.run(["cp", "-p", str(header_saved), str(header)], check=True)
-        r["header restored (cp -p)"] = measure(c, runs, prep_header_restore, lambda: hdeps)
+        r["header restored (cp -p)"] = measure(c, c_runs, prep_header_restore, lambda: hdeps)
 
         def prep_leaf() -> None:
             restore(); build(); edit(leaf)
-        r["leaf edit"] = measure(c, runs, prep_leaf, lambda: {leaf.relative_to(tree).as_posix()})
+        r["leaf edit"] = measure(c, c_runs, prep_leaf, lambda: {leaf.relative_to(tree).as_posix()})
         restore()
         results[c.name] = r
         del all_shaders
-    return {"tree": name, "shaders": sum(1 for f in tree.rglob("*") if f.is_file() and stage_of(f)),
+    extra = floors(tree, jobs, runs, WORK / name)
+    return {"tree": name, "shaders": n_shaders, "extra": extra,
             "header": header.relative_to(tree).as_posix(), "header_dependents": len(hdeps),
             "leaf": leaf.relative_to(tree).as_posix(), "results": results}
+
+
+def floors(tree: Path, jobs: int, runs: int, work: Path) -> dict:
+    """The no-op floor (importing the package, then reading and hashing every
+    source and header once, in one fresh process) and himalaya's cold -j1
+    against cold -jN, same run."""
+    script = ("import sys, os, xxhash, himalaya_shaderc\n"
+              "for root, dirs, files in os.walk(sys.argv[1]):\n"
+              "    for f in files:\n"
+              "        p = os.path.join(root, f)\n"
+              "        if f.endswith(('.glsl', '.h', '.vert', '.frag', '.comp', '.geom', '.tesc', '.tese', '.rgen',"
+              " '.rchit', '.rahit', '.rmiss', '.rint', '.rcall', '.mesh', '.task')):\n"
+              "            xxhash.xxh3_64_hexdigest(open(p, 'rb').read())\n")
+    floor = [run_measured([sys.executable, "-c", script, str(tree)], work)["wall"] for _ in range(runs)]
+    out: dict = {"noop_floor": statistics.median(floor)}
+    for j in (1, jobs):
+        c = Himalaya(tree, work / f"hs-j{j}", j, "glslang")
+        walls = []
+        for _ in range(runs if j == jobs or runs <= 3 else 3):
+            c.clean()
+            walls.append(run_measured(c.command(), c.work)["wall"])
+        out[f"cold_j{j}"] = statistics.median(walls)
+    return out
+
+
+def startup(runs: int) -> float:
+    return statistics.median(run_measured(HS + ["--help"], REPO)["wall"] for _ in range(max(runs, 7)))
 
 
 def machine() -> dict:
@@ -291,12 +353,15 @@ def machine() -> dict:
 
 def markdown(doc: dict) -> str:
     m = doc["machine"]
-    out = ["# Benchmarks", "", f"Machine: {m['cores']} cores, {m['cpu']}, {m['os']}, Python {m['python']}.",
+    out = ["## build: himalaya-shaderc against ninja + glslc and ninja + glslangValidator", "",
+           f"Machine: {m['cores']} cores, {m['cpu']}, {m['os']}, Python {m['python']}.",
            f"Tools: {m['himalaya-shaderc']}; {m['glslc']}; glslangValidator {m['glslangValidator']}; ninja {m['ninja']}.",
            f"Command: `{doc['command']}` ({doc['runs']} runs per cell, -j {doc['jobs']}).", "",
            "Error columns: **stale** = outputs that differ from a clean build by the same contender; "
            "**missed** = dependents that should have been rebuilt and were not; **needless** = shaders rebuilt "
-           "that did not need it. A fast answer that is stale is wrong.", ""]
+           "that did not need it. A fast answer that is stale is wrong. Peak MB is the largest resident "
+           "set of one process (for ninja, of ninja or one compiler it ran), from os.wait4 on that command.", "",
+           f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7).", ""]
     for t in doc["trees"]:
         out += [f"## {t['tree']} ({t['shaders']} shaders; header edited: `{t['header']}`, "
                 f"{t['header_dependents']} dependents; leaf: `{t['leaf']}`)", "",
@@ -308,7 +373,39 @@ def markdown(doc: dict) -> str:
                            f"{r['cpu_median']:.2f} | {r['peak_rss_mb']:.0f} | {r['stale']} | {r['missed']} | "
                            f"{r['needless']} | {','.join(map(str, r['rc']))} |")
         out.append("")
+        out += targets(t)
+        out.append("")
     return "\n".join(out) + "\n"
+
+
+def targets(t: dict) -> list[str]:
+    """The issue's targets for this tree, checked against this run."""
+    r = t["results"]
+    hs = r.get("himalaya-shaderc (glslang)", {})
+    peer = r.get("ninja + glslc", {})
+    e = t["extra"]
+    lines = ["| target | measured | met |", "|---|---|---|"]
+
+    def row(name: str, value: str, ok: bool) -> None:
+        lines.append(f"| {name} | {value} | {'yes' if ok else 'no'} |")
+
+    if hs and peer:
+        ratio = peer["cold"]["wall_median"] / hs["cold"]["wall_median"]
+        row("cold: at least x20 faster than ninja + glslc", f"x{ratio:.1f}", ratio >= 20)
+        hr = peer["header edit"]["wall_median"] / hs["header edit"]["wall_median"]
+        row("one header edited: at least x10 faster than ninja + glslc", f"x{hr:.1f}", hr >= 10)
+    if hs:
+        noop = hs["no-op"]["wall_median"]
+        row("no-op: at most x1.5 the floor (import + read and hash every source once)",
+            f"{noop:.3f} s against {e['noop_floor']:.3f} s: x{noop / e['noop_floor']:.2f}", noop <= 1.5 * e["noop_floor"])
+        errs = sum(s["stale"] + s["missed"] + s["needless"] for s in hs.values())
+        row("himalaya-shaderc error: 0 stale, 0 missed, 0 needless in every scenario", f"{errs} in all", errs == 0)
+    cold_j1 = e.get("cold_j1")
+    jn = [k for k in e if k.startswith("cold_j") and k != "cold_j1"]
+    if cold_j1 and jn:
+        sp = cold_j1 / e[jn[0]]
+        row(f"-j{jn[0][6:]} at least x1.7 faster than -j1 cold", f"{cold_j1:.3f} s / {e[jn[0]]:.3f} s: x{sp:.2f}", sp >= 1.7)
+    return lines
 
 
 def main() -> None:
@@ -316,6 +413,8 @@ def main() -> None:
     ap.add_argument("--trees", default="bundled,corpus,gen2000,gen10000")
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--big-peer-runs", type=int, default=1)
+    ap.add_argument("--big-peers", default="ninja + glslc")
     a = ap.parse_args()
     trees = {"bundled": REPO / "shaders", "corpus": SHARED / "corpus/saschawillems-vulkan-glsl"}
     for n in (2000, 10000):
@@ -324,13 +423,35 @@ def main() -> None:
             subprocess.run([sys.executable, str(SHARED / "tools/gen_corpus.py"), str(gen), "--shaders", str(n),
                             "--headers", "200", "--fan-in", "8", "--depth", "5", "--rt"], check=True)
         trees[f"gen{n}"] = gen
-    doc = {"machine": machine(), "runs": a.runs, "jobs": a.jobs,
+    doc = {"machine": machine(), "runs": a.runs, "jobs": a.jobs, "startup": startup(a.runs),
            "command": "bench/run.py " + " ".join(sys.argv[1:]), "trees": []}
     for name in a.trees.split(","):
-        doc["trees"].append(bench_tree(name, trees[name], a.runs, a.jobs))
-    (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
-    (REPO / "docs/benchmarks.md").write_text(markdown(doc))
-    print(markdown(doc))
+        doc["trees"].append(bench_tree(name, trees[name], a.runs, a.jobs, a.big_peer_runs,
+                                       tuple(p.strip() for p in a.big_peers.split(","))))
+        (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _doc import write_section
+
+    md = markdown(doc) + scale(doc)
+    write_section("build", md)
+    print(md)
+
+
+def scale(doc: dict) -> str:
+    """Scale targets between the generated trees of 2,000 and 10,000 shaders."""
+    t = {x["tree"]: x for x in doc["trees"]}
+    if "gen2000" not in t or "gen10000" not in t:
+        return ""
+    a, b = (t[n]["results"]["himalaya-shaderc (glslang)"] for n in ("gen2000", "gen10000"))
+    per_a = a["cold"]["wall_median"] / t["gen2000"]["shaders"]
+    per_b = b["cold"]["wall_median"] / t["gen10000"]["shaders"]
+    peak = max(s["peak_rss_mb"] for s in b.values())
+    rows = [("cold time per shader at 10,000 within x1.3 of that at 2,000",
+             f"{per_b * 1000:.2f} ms against {per_a * 1000:.2f} ms: x{per_b / per_a:.2f}", per_b <= 1.3 * per_a),
+            ("peak memory under 300 MB at 10,000", f"{peak:.0f} MB", peak < 300),
+            ("no-op under 2 s at 10,000", f"{b['no-op']['wall_median']:.2f} s", b["no-op"]["wall_median"] < 2)]
+    return "\n".join(["### scale (himalaya-shaderc, in-process engine)", "", "| target | measured | met |",
+                      "|---|---|---|", *[f"| {n} | {v} | {'yes' if ok else 'no'} |" for n, v, ok in rows], ""]) + "\n"
 
 
 if __name__ == "__main__":

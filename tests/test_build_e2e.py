@@ -146,7 +146,7 @@ def test_json_output_is_only_json(project):
     assert set(doc) == {"shaders", "summary"}
     assert {"compiled", "cached", "failed", "seconds"} <= set(doc["summary"])
     for s in doc["shaders"]:
-        assert set(s) == {"source", "stage", "status", "output", "seconds", "bytes", "diagnostics"}
+        assert set(s) == {"source", "stage", "status", "output", "seconds", "bytes", "key", "diagnostics"}
 
 
 def test_profiles_and_defines(project):

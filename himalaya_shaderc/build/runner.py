@@ -21,9 +21,13 @@ def display(path: Path | str) -> str:
     """A path as the user would type it: relative to the cwd when inside it."""
     p = Path(path)
     try:
-        return p.resolve().relative_to(Path.cwd().resolve()).as_posix()
+        return p.resolve().relative_to(_cwd()).as_posix()
     except (ValueError, OSError):
         return str(p)
+
+
+def _cwd() -> Path:
+    return Path.cwd().resolve()
 
 
 @dataclasses.dataclass
@@ -57,11 +61,13 @@ class ShaderReport:
     includes: list[Path] = dataclasses.field(default_factory=list)
     probes: list[Path] = dataclasses.field(default_factory=list)
     size: int = 0
+    key: str | None = None
     baseline_size: int | None = None   # the profile's default flags, when --strip/--optimize changed them
 
     def to_json(self) -> dict[str, Any]:
         out = {"source": display(self.job.source), "stage": self.job.stage.value, "status": self.status,
                "output": display(self.output), "seconds": round(self.seconds, 6), "bytes": self.size,
+               "key": self.key,
                "diagnostics": [_diag_json(d) for d in self.diagnostics]}
         if self.job.defines:
             out["defines"] = {n: v for n, v in self.job.defines}
@@ -194,7 +200,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         result: CompileResult = cached.compile_from_file(job.source, job.stage, root=job.root, options=opts)
         status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
-                              probes=result.probes, size=len(result.spirv))
+                              probes=result.probes, size=len(result.spirv), key=result.key)
         if result.ok and baseline is not None:
             base_opts = dataclasses.replace(baseline, defines=baseline.defines + job.defines)
             b = cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)

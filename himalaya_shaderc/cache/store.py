@@ -201,7 +201,7 @@ class DiskCache:
             spv_path.parent.mkdir(parents=True, exist_ok=True)
             if spirv:
                 atomic_write(spv_path, spirv)
-            atomic_write(meta_path, json.dumps(meta, indent=1, sort_keys=True).encode())
+            atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
             self.count("stored")
         except OSError as e:
             self.writable = False
@@ -225,6 +225,8 @@ class CachedShaderCompiler:
         self.disk = DiskCache(Path(cache_dir or self.project_dir / "cache"))
         self.memory: dict[str, tuple[bytes, dict[str, Any]]] = {}
         self.hashes = FileHashes()
+        self._rel_memo: dict[str, str] = {}     # path as given -> project-relative (a run's memo)
+        self._res_memo: dict[str, Path] = {}
         self.started_ns = time.time_ns()
         self._mem_lock = threading.Lock()
 
@@ -237,10 +239,17 @@ class CachedShaderCompiler:
         return dict(self.remote.stats) if self.remote else {}
 
     def rel(self, path: Path) -> str:
+        key = str(path)
+        hit = self._rel_memo.get(key)
+        if hit is not None:
+            return hit
+        resolved = path.resolve()
         try:
-            return path.resolve().relative_to(self.project_dir).as_posix()
+            out = resolved.relative_to(self.project_dir).as_posix()
         except ValueError:
-            return str(path.resolve())
+            out = str(resolved)
+        self._rel_memo[key] = out
+        return out
 
     def abs(self, rel: str) -> Path:
         p = Path(rel)
@@ -251,17 +260,29 @@ class CachedShaderCompiler:
         o = options or self.compiler.options
         root = root or source.parent
         try:
-            rel_source = source.resolve().relative_to(root.resolve()).as_posix()
+            rel_source = source.relative_to(self._resolved(root)).as_posix()   # source is resolved already
         except ValueError:
-            rel_source = source.name
+            try:
+                rel_source = source.resolve().relative_to(self._resolved(root)).as_posix()
+            except ValueError:
+                rel_source = source.name
         return cache_key(identity=self.compiler.identity, stage=stage.value, target_env=o.target_env,
                          profile=o.profile, optimize=o.effective_optimize, strip=o.effective_strip,
                          defines=o.defines, include_roots=[self.rel(r) for r in o.include_roots],
                          source_path=rel_source, source=text)
 
+    def _resolved(self, p: Path) -> Path:
+        key = str(p)
+        hit = self._res_memo.get(key)
+        if hit is None:
+            hit = self._res_memo[key] = p.resolve()
+        return hit
+
     def new_run(self) -> None:
-        """Forget stat memos: call between builds in a long-lived process."""
+        """Forget stat and path memos: call between builds in a long-lived process."""
         self.hashes.clear()
+        self._rel_memo.clear()
+        self._res_memo.clear()
         self.started_ns = time.time_ns()
 
     def _inputs_unchanged(self, meta: dict[str, Any], foreign: bool = False) -> bool:
@@ -366,7 +387,7 @@ class CachedShaderCompiler:
             probes = [self.abs(p) for p in meta["probes"]]
             diags = [self._diag_from(d) for d in meta.get("diagnostics", [])] if meta.get("failed") else []
             return CompileResult(source, st, spirv, diags, includes, probes, time.perf_counter() - start,
-                                 cached=True)
+                                 cached=True, key=key)
         self.disk.count("misses")
         compile_start = time.time_ns()
         result = self.compiler.compile_from_file(source, st, text=text, options=options)
@@ -384,6 +405,7 @@ class CachedShaderCompiler:
                 if self.remote is not None:
                     self.remote.put(key, result.spirv, meta)
         result.seconds = time.perf_counter() - start
+        result.key = key
         return result
 
     def _diag_from(self, d: dict[str, Any]) -> Diagnostic:

@@ -104,6 +104,7 @@ class CompileResult:
     probes: list[Path]
     seconds: float = 0.0
     cached: bool = False
+    key: str | None = None        # the cache key, when it went through a cache
 
     @property
     def ok(self) -> bool:
