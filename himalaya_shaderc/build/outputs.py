@@ -41,24 +41,61 @@ def write_if_changed(path: Path, data: bytes) -> bool:
     return True
 
 
+# What both make and ninja (1.11) read back exactly from a depfile: these
+# characters as they are, ' ', '#' and ':' after a backslash, '$' doubled.
+# ninja keeps the backslash of '\\*', '\\[' or '\\\\' and ends a name at
+# ', ; or &, and make expands * ? [ as wildcards, so no escaping serves both:
+# such a name gets no depfile (a warning), never a wrong one.
+DEPFILE_SAFE = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789+,/_.~(){}%=@!-")
+
+
 def escape_make(path: str) -> str:
-    """Escape one path for a make/ninja depfile: spaces, '#', ':' and '\\'
-    get a backslash, '$' becomes '$$'."""
+    """Escape one path for a make/ninja depfile. Raises ValueError for a
+    character neither tool reads back (see DEPFILE_SAFE)."""
     out = []
     for ch in path:
-        if ch in " #:\\[]":
+        if ch in DEPFILE_SAFE or ord(ch) >= 0x80:
+            out.append(ch)
+        elif ch in " #:":
             out.append("\\" + ch)
         elif ch == "$":
             out.append("$$")
-        elif ch in "\n\r":
-            raise ValueError(f"path with a newline cannot be written to a depfile: {path!r}")
         else:
-            out.append(ch)
+            raise ValueError(f"make and ninja cannot both read {path!r} from a depfile (it holds {ch!r})")
     return "".join(out)
 
 
 def depfile_text(target: str, deps: list[str]) -> str:
+    """A make/ninja depfile. Raises ValueError for a name that no depfile
+    can hold for both tools."""
     return escape_make(target) + ": " + " \\\n  ".join(escape_make(d) for d in deps) + "\n"
+
+
+TMP_DEBRIS_AGE_S = 60
+
+
+def remove_debris(out_dir: Path, dirs: set[Path]) -> int:
+    """Remove temp files of our atomic writes (``.<name>.<random>.tmp``)
+    older than a minute from ``dirs``: left by a build that was killed. A
+    younger one may belong to a build running now."""
+    import time
+
+    removed = 0
+    now = time.time()
+    for d in dirs:
+        try:
+            entries = list(os.scandir(d))
+        except OSError:
+            continue
+        for e in entries:
+            if e.name.startswith(".") and e.name.endswith(".tmp") and e.is_file(follow_symlinks=False):
+                try:
+                    if now - e.stat(follow_symlinks=False).st_mtime > TMP_DEBRIS_AGE_S:
+                        os.unlink(e.path)
+                        removed += 1
+                except OSError:
+                    pass
+    return removed
 
 
 def manifest_bytes(outputs: dict[str, dict[str, Any]]) -> bytes:

@@ -12,8 +12,8 @@ from ..cache.store import CachedShaderCompiler, file_digest
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
-from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_stale,
-                      write_if_changed)
+from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
+                      remove_stale, write_if_changed)
 from .plan import ShaderJob, discover, expand_permutations, scene_jobs
 
 
@@ -217,7 +217,13 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 report.changed = write_if_changed(output, result.spirv)
                 if settings.depfile:
                     deps = [display(job.source)] + [display(i) for i in result.includes]
-                    write_if_changed(Path(str(output) + ".d"), depfile_text(display(output), deps).encode())
+                    try:
+                        text = depfile_text(display(output), deps)
+                    except ValueError as e:
+                        report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
+                                                             f"depfile not written: {e}"))
+                    else:
+                        write_if_changed(Path(str(output) + ".d"), text.encode())
             except OSError as e:
                 report.status = "failed"
                 report.diagnostics.append(Diagnostic(str(output), None, "error",
@@ -269,6 +275,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                + ([MANIFEST] if manifest_changed else []))
     elif manifest_changed:
         write_if_changed(manifest_path, mbytes)
+    if not settings.check and (manifest_changed or any(r.changed for r in reports)):
+        remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     warnings = list(dict.fromkeys(cached.warnings))
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
     return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)

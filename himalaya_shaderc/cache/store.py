@@ -30,11 +30,26 @@ from .key import FORMAT_VERSION, cache_key
 RACY_NS = 2_000_000_000  # stat results are trusted only for files older than this
 
 
+# Test hook of the crash campaign (tests/campaigns.py): SIGKILL this process
+# half-way through its Nth atomic write, after half the bytes hit the temp file.
+KILL_HOOK = "HIMALAYA_SHADERC_TEST_KILL_AT_WRITE"
+_writes = [0]
+_kill_at = int(os.environ.get(KILL_HOOK, "0") or 0)
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a unique temp file in the same folder."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
+            if _kill_at:
+                _writes[0] += 1
+                if _writes[0] == _kill_at:
+                    f.write(data[:len(data) // 2])
+                    f.flush()
+                    import signal
+
+                    os.kill(os.getpid(), signal.SIGKILL)
             f.write(data)
         os.replace(tmp, path)
     except BaseException:

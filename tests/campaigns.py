@@ -1,0 +1,232 @@
+"""The reliability campaigns, parameterised by size: tests/test_reliability.py
+runs them small in CI, bench/reliability.py runs them at full size and
+writes docs/reliability.md.
+
+Each campaign returns {"trials": n, "failures": [descriptions]}.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+KILL_HOOK = "HIMALAYA_SHADERC_TEST_KILL_AT_WRITE"
+
+
+def hs(*args: str, cwd: Path, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess[str]:
+    e = dict(os.environ, NO_COLOR="1")
+    e.pop(KILL_HOOK, None)
+    if env:
+        e.update(env)
+    return subprocess.run([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, capture_output=True,
+                          text=True, env=e, timeout=timeout)
+
+
+def make_tree(root: Path, shaders: int = 60, headers: int = 6, seed: int = 1) -> Path:
+    """A deterministic tree: headers in common/, shaders over three folders,
+    each including two headers."""
+    rng = random.Random(seed)
+    (root / "src" / "common").mkdir(parents=True, exist_ok=True)
+    for h in range(headers):
+        (root / "src" / "common" / f"h{h}.glsl").write_text(
+            f"#ifndef H{h}\n#define H{h}\nconst float K{h} = {h}.5;\nfloat f{h}(float x) {{ return x * K{h}; }}\n#endif\n")
+    for i in range(shaders):
+        a, b = rng.sample(range(headers), 2)
+        sub = ("a", "b", "c")[i % 3]
+        (root / "src" / sub).mkdir(exist_ok=True)
+        (root / "src" / sub / f"s{i}.frag").write_text(
+            f'#version 450\n#include <common/h{a}.glsl>\n#include "../common/h{b}.glsl"\n'
+            f"layout(location = 0) out vec4 o;\nconst float C = {i}.0;\n"
+            f"void main() {{ o = vec4(f{a}(C), f{b}(C), 0.0, 1.0); }}\n")
+    return root
+
+
+def reference(root: Path) -> dict[str, bytes]:
+    """Outputs of a clean build of ``root``'s current tree, in a scratch copy."""
+    ref = root.parent / (root.name + "-ref")
+    shutil.rmtree(ref, ignore_errors=True)
+    shutil.copytree(root / "src", ref / "src")
+    p = hs("build", "src", "-q", cwd=ref)
+    assert p.returncode == 0, p.stderr
+    out = outputs(ref)
+    shutil.rmtree(ref, ignore_errors=True)
+    return out
+
+
+def outputs(root: Path) -> dict[str, bytes]:
+    base = root / "build" / "shaders"
+    return {p.relative_to(base).as_posix(): p.read_bytes() for p in base.rglob("*.spv")} if base.exists() else {}
+
+
+def verify_cache(root: Path) -> dict[str, Any]:
+    p = hs("cache", "verify", "--json", cwd=root)
+    return json.loads(p.stdout) if p.stdout.strip() else {"removed": -1, "reasons": {"no output": 1}}
+
+
+def mutate(root: Path, rng: random.Random, k: int) -> None:
+    """Change the constant of k random shaders (a real change)."""
+    files = sorted((root / "src").rglob("*.frag"))
+    for f in rng.sample(files, min(k, len(files))):
+        text = f.read_text()
+        start = text.index("const float C = ") + len("const float C = ")
+        end = text.index(";", start)
+        f.write_text(text[:start] + f"{rng.randint(0, 10**6)}.0" + text[end:])
+
+
+# ------------------------------------------------------------ concurrency
+
+def concurrency(root: Path, procs: int = 8, rounds: int = 20) -> dict[str, Any]:
+    """``procs`` builds of one tree into one cache and one output folder at
+    once, ``rounds`` times from cold: every output byte-identical to a clean
+    build, every cache entry valid, no exception."""
+    make_tree(root)
+    ref = reference(root)
+    failures: list[str] = []
+    env = dict(os.environ, NO_COLOR="1")
+    for r in range(rounds):
+        shutil.rmtree(root / "cache", ignore_errors=True)
+        shutil.rmtree(root / "build", ignore_errors=True)
+        if r % 2:
+            (root / "cache").mkdir()              # half the rounds also race on creating the folders
+        ps = [subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q", "-j", "2"],
+                               cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+              for _ in range(procs)]
+        for i, p in enumerate(ps):
+            out, err = p.communicate(timeout=600)
+            if p.returncode != 0 or "Traceback" in err:
+                failures.append(f"round {r} process {i}: rc {p.returncode}: {err.strip()[-300:]}")
+        got = outputs(root)
+        if got != ref:
+            bad = sorted(k for k in set(got) | set(ref) if got.get(k) != ref.get(k))
+            failures.append(f"round {r}: {len(bad)} outputs differ from a clean build, e.g. {bad[:3]}")
+        v = verify_cache(root)
+        if v["removed"]:
+            failures.append(f"round {r}: cache verify removed {v['removed']} bad entries: {v['reasons']}")
+        if list((root / "build").rglob("*.tmp")):
+            failures.append(f"round {r}: temp files left in the output folder")
+    return {"trials": rounds, "processes": procs, "shaders": len(ref), "failures": failures}
+
+
+# ------------------------------------------------------------ crashes
+
+def _count_writes(root: Path) -> int:
+    """How many atomic writes a cold build of ``root`` does (cache .spv and
+    .meta per shader, one output per shader, the manifest)."""
+    return 3 * sum(1 for _ in (root / "src").rglob("*.frag")) + 1
+
+
+def crashes(root: Path, trials: int = 50, seed: int = 7) -> dict[str, Any]:
+    """SIGKILL a build at random moments: half the trials after a random
+    delay, half half-way through a random atomic write (cache .spv, cache
+    .meta, an output, the manifest). After each, the next build must
+    succeed, serve no torn or mismatched entry or output, and leave the
+    cache valid."""
+    make_tree(root)
+    rng = random.Random(seed)
+    failures: list[str] = []
+    env = dict(os.environ, NO_COLOR="1")
+    kinds = {"timed": 0, "in-write": 0}
+    cold = time.perf_counter()
+    hs("build", "src", "-q", cwd=root)
+    cold = time.perf_counter() - cold
+    writes = _count_writes(root)
+    for t in range(trials):
+        mutate(root, rng, rng.randint(1, 20))
+        if rng.random() < 0.3:
+            shutil.rmtree(root / "cache", ignore_errors=True)
+        in_write = t % 2 == 1
+        e = dict(env)
+        if in_write:
+            e[KILL_HOOK] = str(rng.randint(1, writes))
+            kinds["in-write"] += 1
+        else:
+            kinds["timed"] += 1
+        p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q"], cwd=root,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=e)
+        if not in_write:
+            time.sleep(rng.uniform(0.0, cold * 1.2))
+            p.send_signal(signal.SIGKILL)
+        p.wait(600)
+        after = hs("build", "src", "-q", cwd=root)
+        if after.returncode != 0 or "Traceback" in after.stderr:
+            failures.append(f"trial {t}: the next build failed: rc {after.returncode} {after.stderr[-300:]}")
+            continue
+        ref = reference(root)
+        got = outputs(root)
+        if got != ref:
+            bad = sorted(k for k in set(got) | set(ref) if got.get(k) != ref.get(k))
+            failures.append(f"trial {t} ({'in-write' if in_write else 'timed'}): {len(bad)} outputs differ: {bad[:3]}")
+        v = verify_cache(root)
+        if v["removed"]:
+            failures.append(f"trial {t}: cache verify removed {v['removed']}: {v['reasons']}")
+    return {"trials": trials, "kinds": kinds, "failures": failures}
+
+
+# ------------------------------------------------------------ corruption
+
+KINDS = ("truncated", "bit-flipped", "emptied", "swapped", "garbage .meta", "garbage .spv", "deleted .spv")
+
+
+def corruption(root: Path, rounds: int = 4, per_round: int = 14, seed: int = 3) -> dict[str, Any]:
+    """Corrupt cache entries in every way, rebuild: every corrupted entry is
+    detected (recompiled), counted (``rejected`` in the run log), and the
+    outputs equal a clean build."""
+    make_tree(root)
+    rng = random.Random(seed)
+    failures: list[str] = []
+    done = {k: 0 for k in KINDS}
+    detected = 0
+    total = 0
+    ref = reference(root)
+    for r in range(rounds):
+        shutil.rmtree(root / "build", ignore_errors=True)
+        hs("build", "src", "-q", cwd=root)
+        metas = sorted((root / "cache").glob("*/*.meta"))
+        chosen = rng.sample(metas, min(per_round, len(metas)))
+        deleted_here = 0
+        for i, m in enumerate(chosen):
+            kind = KINDS[(r * per_round + i) % len(KINDS)]
+            spv = m.with_suffix(".spv")
+            if kind == "truncated":
+                data = spv.read_bytes()
+                spv.write_bytes(data[:rng.randint(0, len(data) - 1)])
+            elif kind == "bit-flipped":
+                b = bytearray(spv.read_bytes())
+                b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+                spv.write_bytes(bytes(b))
+            elif kind == "emptied":
+                spv.write_bytes(b"")
+            elif kind == "swapped":
+                other = next(x for x in metas if x != m and x.with_suffix(".spv").read_bytes() != spv.read_bytes())
+                spv.write_bytes(other.with_suffix(".spv").read_bytes())
+            elif kind == "garbage .meta":
+                m.write_bytes(os.urandom(rng.randint(1, 300)))
+            elif kind == "garbage .spv":
+                spv.write_bytes(os.urandom(rng.randint(20, 400)))
+            else:
+                spv.unlink()
+                deleted_here += 1
+            done[kind] += 1
+        total += len(chosen)
+        shutil.rmtree(root / "build", ignore_errors=True)
+        p = hs("build", "src", "--json", cwd=root)
+        doc = json.loads(p.stdout)
+        compiled = doc["summary"]["compiled"]
+        detected += compiled
+        if compiled != len(chosen):
+            failures.append(f"round {r}: {len(chosen)} corrupted, {compiled} recompiled")
+        if outputs(root) != ref:
+            failures.append(f"round {r}: outputs differ from a clean build")
+        counted = json.loads((root / "cache" / "stats.log").read_text().splitlines()[-1])["rejected"]
+        if counted != len(chosen) - deleted_here:     # a missing .spv is a plain miss, not a rejection
+            failures.append(f"round {r}: {counted} rejections counted for {len(chosen) - deleted_here} bad entries")
+    return {"trials": total, "kinds": done, "detected": detected, "failures": failures}
