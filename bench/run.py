@@ -231,12 +231,18 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
     shutil.copytree(src, tree, symlinks=True)
     tree = tree.resolve()
     header = pick_header(tree)
-    leaf = next(f for f in sorted(tree.rglob("*")) if f.is_file() and stage_of(f) and "include" not in f.read_text())
+    shaders_sorted = [f for f in sorted(tree.rglob("*")) if f.is_file() and stage_of(f)]
+    # a shader without includes if there is one, else one that does not depend on the edited header
+    leaf = next((f for f in shaders_sorted if "include" not in f.read_text(errors="replace")), None)
+    hdeps_early = dependents(tree, header)
+    if leaf is None:
+        leaf = next((f for f in shaders_sorted if f.relative_to(tree).as_posix() not in hdeps_early),
+                    shaders_sorted[0])
     header_saved = WORK / name / "header.orig"
     leaf_saved = WORK / name / "leaf.orig"
     shutil.copy2(header, header_saved)
     shutil.copy2(leaf, leaf_saved)
-    hdeps = dependents(tree, header)
+    hdeps = hdeps_early
     results: dict[str, dict] = {}
     contenders = [Himalaya(tree, WORK / name / "hs-lib", jobs, "glslang"),
                   Himalaya(tree, WORK / name / "hs-gv", jobs, "glslangValidator"),
@@ -363,8 +369,12 @@ def markdown(doc: dict) -> str:
            "set of one process (for ninja, of ninja or one compiler it ran), from os.wait4 on that command.", "",
            f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7).", ""]
     for t in doc["trees"]:
-        out += [f"## {t['tree']} ({t['shaders']} shaders; header edited: `{t['header']}`, "
+        out += [f"### {t['tree']} ({t['shaders']} shaders; header edited: `{t['header']}`, "
                 f"{t['header_dependents']} dependents; leaf: `{t['leaf']}`)", "",
+                f"From `{t.get('command', doc['command'])}`, {t.get('date', '')}; "
+                f"{t['results'][next(iter(t['results']))]['cold']['runs']} runs for himalaya-shaderc"
+                + ("; the peers ran " + ", ".join(f"{n} x{r['cold']['runs']}" for n, r in t["results"].items()
+                                                   if not n.startswith("himalaya"))) + ".", "",
                 "| contender | scenario | wall median s | min | max | CPU s | peak MB | stale | missed | needless | exit |",
                 "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, scen in t["results"].items():
@@ -415,6 +425,8 @@ def main() -> None:
     ap.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--big-peer-runs", type=int, default=1)
     ap.add_argument("--big-peers", default="ninja + glslc")
+    ap.add_argument("--merge", action="store_true",
+                    help="keep the other trees of docs/benchmarks.json (each tree records its own command)")
     a = ap.parse_args()
     trees = {"bundled": REPO / "shaders", "corpus": SHARED / "corpus/saschawillems-vulkan-glsl"}
     for n in (2000, 10000):
@@ -425,9 +437,18 @@ def main() -> None:
         trees[f"gen{n}"] = gen
     doc = {"machine": machine(), "runs": a.runs, "jobs": a.jobs, "startup": startup(a.runs),
            "command": "bench/run.py " + " ".join(sys.argv[1:]), "trees": []}
+    if a.merge and (REPO / "docs/benchmarks.json").exists():
+        old = json.loads((REPO / "docs/benchmarks.json").read_text())
+        wanted = a.trees.split(",")
+        doc["trees"] = [t for t in old.get("trees", []) if t["tree"] not in wanted]
+        for t in doc["trees"]:
+            t.setdefault("command", old.get("command"))
     for name in a.trees.split(","):
-        doc["trees"].append(bench_tree(name, trees[name], a.runs, a.jobs, a.big_peer_runs,
-                                       tuple(p.strip() for p in a.big_peers.split(","))))
+        t = bench_tree(name, trees[name], a.runs, a.jobs, a.big_peer_runs,
+                       tuple(p.strip() for p in a.big_peers.split(",")))
+        t["command"] = doc["command"]
+        t["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        doc["trees"].append(t)
         (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _doc import write_section

@@ -10,6 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -203,8 +204,9 @@ def test_depfile_escaping_against_ninja_and_make(tmp_path: Path, tool: str) -> N
         assert "no work to do" in subprocess.run(["ninja"], cwd=tmp_path, capture_output=True, text=True).stdout
     else:
         target = tmp_path / "build/shaders/all.frag.spv"
-        (tmp_path / "Makefile").write_text("include build/shaders/all.frag.spv.d\n")
-        t = 2_000_000_000
+        (tmp_path / "Makefile").write_text("include build/shaders/all.frag.spv.d\n"
+                                           "build/shaders/all.frag.spv:\n\t@true\n")
+        t = int(time.time()) - 10_000      # in the past: make warns about clock skew otherwise
         for f in (tmp_path / "src").iterdir():
             os.utime(f, (t - 100, t - 100))
         os.utime(target, (t, t))

@@ -274,7 +274,12 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
                                + ([MANIFEST] if manifest_changed else []))
     elif manifest_changed:
-        write_if_changed(manifest_path, mbytes)
+        try:
+            write_if_changed(manifest_path, mbytes)
+        except OSError as e:
+            raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so far are "
+                                    "complete; the next build rewrites the manifest)",
+                                    hint="free disk space or choose another output folder with -o") from e
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     warnings = list(dict.fromkeys(cached.warnings))

@@ -242,6 +242,9 @@ class CachedShaderCompiler:
         self.hashes = FileHashes()
         self._rel_memo: dict[str, str] = {}     # path as given -> project-relative (a run's memo)
         self._res_memo: dict[str, Path] = {}
+        self._abs_memo: dict[str, Path] = {}
+        self._stat_memo: dict[str, os.stat_result] = {}
+        self._project_prefix = str(self.project_dir).rstrip("/") + "/"
         self.started_ns = time.time_ns()
         self._mem_lock = threading.Lock()
 
@@ -267,8 +270,23 @@ class CachedShaderCompiler:
         return out
 
     def abs(self, rel: str) -> Path:
-        p = Path(rel)
-        return p if p.is_absolute() else self.project_dir / p
+        hit = self._abs_memo.get(rel)
+        if hit is None:
+            p = Path(rel)
+            hit = self._abs_memo[rel] = p if p.is_absolute() else self.project_dir / p
+        return hit
+
+    def _abs_str(self, rel: str) -> str:
+        # the hot path of every lookup: strings, no Path objects
+        return rel if rel.startswith("/") else self._project_prefix + rel
+
+    def _stat(self, path: str) -> os.stat_result:
+        """os.stat, once per path per run (a tree of 2,000 shaders with 27
+        includes each stats 200 distinct headers, not 54,000 times)."""
+        st = self._stat_memo.get(path)
+        if st is None:
+            st = self._stat_memo[path] = os.stat(path)
+        return st
 
     def key_for(self, source: Path, stage: ShaderStage, text: bytes, root: Path | None = None,
                 options: CompileOptions | None = None) -> str:
@@ -298,6 +316,8 @@ class CachedShaderCompiler:
         self.hashes.clear()
         self._rel_memo.clear()
         self._res_memo.clear()
+        self._abs_memo.clear()
+        self._stat_memo.clear()
         self.started_ns = time.time_ns()
 
     def _inputs_unchanged(self, meta: dict[str, Any], foreign: bool = False) -> bool:
@@ -308,20 +328,20 @@ class CachedShaderCompiler:
             for inc in meta["includes"]:
                 if foreign and not self._inside(inc["path"]):
                     return False
-                path = self.abs(inc["path"])
-                st = os.stat(path)
+                path = self._abs_str(inc["path"])
+                st = self._stat(path)
                 same_stat = (st.st_size == inc["size"] and st.st_mtime_ns == inc["mtime_ns"]
                              and st.st_ctime_ns == inc["ctime_ns"])
                 trusted = (not foreign and same_stat
                            and meta["hashed_at_ns"] - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS)
                 if not trusted:
-                    digest, _ = self.hashes.digest(path, st)
+                    digest, _ = self.hashes.digest(Path(path), st)
                     if digest != inc["xxh3"]:
                         return False
             for probe in meta["probes"]:
                 if foreign and not self._inside(probe):
                     return False
-                if os.path.exists(self.abs(probe)):
+                if os.path.exists(self._abs_str(probe)):
                     return False
         except (OSError, KeyError, TypeError, ValueError):
             return False

@@ -32,7 +32,9 @@ def find_binary() -> str:
     override = os.environ.get("HIMALAYA_SHADERC_GLSLANG_VALIDATOR")
     if override:
         if not os.access(override, os.X_OK):
-            raise EnvironmentError_(f"HIMALAYA_SHADERC_GLSLANG_VALIDATOR={override} is not an executable")
+            raise EnvironmentError_(f"HIMALAYA_SHADERC_GLSLANG_VALIDATOR={override} is not an executable",
+                                    hint="point it at a glslangValidator, or unset it to use the one on PATH "
+                                         "(install it: apt-get install glslang-tools)")
         return override
     found = shutil.which("glslangValidator")
     if found is None:
