@@ -427,7 +427,16 @@ def main() -> None:
     ap.add_argument("--big-peers", default="ninja + glslc")
     ap.add_argument("--merge", action="store_true",
                     help="keep the other trees of docs/benchmarks.json (each tree records its own command)")
+    ap.add_argument("--render", action="store_true", help="only write the docs section from docs/benchmarks.json")
     a = ap.parse_args()
+    if a.render:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _doc import write_section
+
+        doc = json.loads((REPO / "docs/benchmarks.json").read_text())
+        write_section("build", markdown(doc) + scale(doc))
+        print(markdown(doc))
+        return
     trees = {"bundled": REPO / "shaders", "corpus": SHARED / "corpus/saschawillems-vulkan-glsl"}
     for n in (2000, 10000):
         gen = WORK / f"gen{n}-src"

@@ -206,7 +206,8 @@ def corruption(root: Path, rounds: int = 4, per_round: int = 14, seed: int = 3) 
             elif kind == "emptied":
                 spv.write_bytes(b"")
             elif kind == "swapped":
-                other = next(x for x in metas if x != m and x.with_suffix(".spv").read_bytes() != spv.read_bytes())
+                other = next(x for x in metas if x != m and x.with_suffix(".spv").exists()
+                             and x.with_suffix(".spv").read_bytes() != spv.read_bytes())
                 spv.write_bytes(other.with_suffix(".spv").read_bytes())
             elif kind == "garbage .meta":
                 m.write_bytes(os.urandom(rng.randint(1, 300)))

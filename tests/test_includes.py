@@ -103,6 +103,22 @@ def test_guarded_cycle_is_fine(tmp_path, compiler_for):
     assert set(r.includes) == {tmp_path / "a.glsl", tmp_path / "b.glsl"}
 
 
+def test_unguarded_self_include_twice_does_not_expand_exponentially(tmp_path, compiler_for):
+    """Found by fuzzing: a header that includes itself twice without a guard
+    used to expand 2^64 times before the depth limit; it is cut at once."""
+    import time
+
+    write(tmp_path, {
+        "a.glsl": '#include "a.glsl"\n#include "./a.glsl"\n#include "sub/../a.glsl"\nfloat x;\n',
+        "sub/keep.glsl": "\n",
+        "s.comp": comp("1.0", '#include "a.glsl"\n'),
+    })
+    t = time.perf_counter()
+    r = compiler_for(tmp_path).compile_from_file(tmp_path / "s.comp")
+    assert time.perf_counter() - t < 10
+    assert not r.ok and "include cycle without an include guard" in " ".join(d.message for d in r.diagnostics)
+
+
 def test_unguarded_cycle_prints_chain(tmp_path, compiler_for):
     write(tmp_path, {
         "a.glsl": '#include "b.glsl"\n',

@@ -218,6 +218,16 @@ class _IncludeContext:
             return ffi.NULL
         res = self.includer.resolve(header, includer, system)
         self.probes.extend(res.probes)
+        if res.path is not None and self.stack.count(res.path) >= 2:
+            # A file re-entered while it is open is fine once (its include
+            # guard empties the second copy); a third entry means no guard
+            # stopped it. Cut it here: left to the depth limit, a file that
+            # includes itself twice expands 2^64 times.
+            first = self.stack.index(res.path)
+            cycle = " -> ".join(self.name_for(p) for p in self.stack[first:] + [res.path])
+            self.errors[(includer, header)] = (f"include cycle without an include guard: {cycle}; add "
+                                               "#ifndef/#define guards or remove the cycle")
+            return ffi.NULL
         if res.path is None:
             self.errors[(includer, header)] = res.error or f'cannot find include "{header}"'
             return ffi.NULL
