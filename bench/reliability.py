@@ -99,6 +99,13 @@ def main() -> None:
         f"Result: `{' '.join(res['tests']['tail'])}` (tests/test_reliability.py, test_cache.py, test_includes.py, "
         "test_remote.py).", "",
         "## Failures found by these campaigns, and their fixes", "",
+        "The table counts the failures of this run; earlier runs of the same campaigns found these, all fixed:", "",
+        "- Fuzzing the include resolver hung: a header that includes itself twice without a guard expanded "
+        "2^64 times before the depth limit of 64 stopped it. A file entered a third time while it is still open "
+        "(a guard would have emptied the second copy) is now an unguarded-cycle error at once "
+        "(tests/test_includes.py has the case).",
+        "- Disk full: the manifest write raised a traceback; it is now exit 2 with the reason, outputs written so "
+        "far are complete.",
         "- Debris: a build killed between its temp file and the rename left `.<name>.<random>.tmp` files in the "
         "output folder. Builds that write now remove such files older than a minute (a younger one may belong "
         "to a build running now); `cache verify` and `cache trim` remove those in the cache.",

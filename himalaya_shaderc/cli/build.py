@@ -128,6 +128,7 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
 
 
 def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # type: ignore[no-untyped-def]
+    from ..build.plan import variant_tag
     from ..build.runner import display
 
     for w in report.warnings:
@@ -162,5 +163,6 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
     if not quiet:
         slow = sorted((s for s in report.shaders if s.status == "compiled"), key=lambda s: -s.seconds)[:3]
         if slow:
-            summary += "; slowest: " + ", ".join(f"{display(s.job.source)} {s.seconds * 1000:.0f} ms" for s in slow)
+            summary += "; slowest: " + ", ".join(
+                f"{display(s.job.source)}{variant_tag(s.job.defines)} {s.seconds * 1000:.0f} ms" for s in slow)
     click.echo(summary, err=True)
