@@ -33,13 +33,16 @@ def version(cmd: list[str]) -> str:
         return "missing"
 
 
+ORDER = ("build", "scale", "pipelines", "watch", "remote")
+SECTION = re.compile(r"<!-- bench:([\w-]+) -->\n(.*?)<!-- /bench:\1 -->\n", re.S)
+
+
 def write_section(name: str, markdown: str) -> None:
-    """Replace (or append) the section ``name`` of docs/benchmarks.md."""
+    """Replace (or add) the section ``name`` of docs/benchmarks.md; the file
+    is the head plus every section, in ORDER, nothing else."""
     DOC.parent.mkdir(parents=True, exist_ok=True)
-    text = DOC.read_text() if DOC.exists() else HEAD
-    if not text.startswith("# Benchmarks"):
-        text = HEAD
-    block = f"<!-- bench:{name} -->\n{markdown.rstrip()}\n<!-- /bench:{name} -->\n"
-    pat = re.compile(rf"<!-- bench:{re.escape(name)} -->.*?<!-- /bench:{re.escape(name)} -->\n", re.S)
-    text = pat.sub(lambda _: block, text) if pat.search(text) else text.rstrip() + "\n\n" + block
-    DOC.write_text(text)
+    text = DOC.read_text() if DOC.exists() else ""
+    sections = {m.group(1): m.group(2) for m in SECTION.finditer(text)}
+    sections[name] = markdown.rstrip() + "\n"
+    names = [n for n in ORDER if n in sections] + sorted(n for n in sections if n not in ORDER)
+    DOC.write_text(HEAD + "".join(f"\n<!-- bench:{n} -->\n{sections[n]}<!-- /bench:{n} -->\n" for n in names))

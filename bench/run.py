@@ -371,7 +371,7 @@ def markdown(doc: dict) -> str:
     for t in doc["trees"]:
         out += [f"### {t['tree']} ({t['shaders']} shaders; header edited: `{t['header']}`, "
                 f"{t['header_dependents']} dependents; leaf: `{t['leaf']}`)", "",
-                f"From `{t.get('command', doc['command'])}`, {t.get('date', '')}; "
+                f"From `{t.get('command', doc['command'])}`" + (f", {t['date']}" if t.get("date") else "") + "; "
                 f"{t['results'][next(iter(t['results']))]['cold']['runs']} runs for himalaya-shaderc"
                 + ("; the peers ran " + ", ".join(f"{n} x{r['cold']['runs']}" for n, r in t["results"].items()
                                                    if not n.startswith("himalaya"))) + ".", "",

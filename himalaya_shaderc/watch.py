@@ -86,7 +86,7 @@ class Watcher:
         self.settings = settings
         self.pipelines = pipelines
         self.device = device
-        self.cached: CachedShaderCompiler = make_compiler(settings)
+        self.cached: CachedShaderCompiler = make_compiler(settings, long_lived=True)
         self.jobs: dict[str, ShaderJob] = {}           # by output rel
         self.deps: dict[str, set[Path]] = {}           # output rel -> files its last compile read
         self.probes: dict[str, set[Path]] = {}         # output rel -> paths it looked for and missed

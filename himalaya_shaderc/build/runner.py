@@ -131,9 +131,12 @@ class BuildReport:
                             "would_change": self.check_changes, "warnings": self.warnings}}
 
 
-def make_compiler(settings: BuildSettings) -> CachedShaderCompiler:
+def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
+    """The cached compiler of a build; ``long_lived`` (watch) keeps the
+    memory tier, which a one-shot build never reads twice."""
     compiler = ShaderCompiler(settings.options, engine=settings.engine)
     remote = None
+    memory = long_lived
     if settings.remote:
         from ..cache.remote import RemoteError, open_remote
         from ..cache.store import RemoteTier
@@ -145,7 +148,7 @@ def make_compiler(settings: BuildSettings) -> CachedShaderCompiler:
             from ..cache.remote import redact
 
             compiler.warnings.append(f"remote cache {redact(settings.remote)} unusable ({e}); building locally")
-    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote)
+    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
 
 
 def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
@@ -228,7 +231,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 report.status = "failed"
                 report.diagnostics.append(Diagnostic(str(output), None, "error",
                                                      f"cannot write output: {e.strerror}"))
-        report._spirv = result.spirv  # type: ignore[attr-defined]
+        # the manifest needs only the digest: holding 10,000 modules until the end cost ~100 MB
+        report._digest = (file_digest(result.spirv), len(result.spirv))  # type: ignore[attr-defined]
         return report
 
     workers = max(1, settings.jobs)
@@ -256,10 +260,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 new_manifest[rel] = old_manifest[rel]
     for r in reports:
         rel = r.job.output_rel
-        spirv = getattr(r, "_spirv", None)
-        if spirv is not None and r.status != "failed":
+        digest = getattr(r, "_digest", None)
+        if digest is not None and r.status != "failed":
             new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
-                                 "xxh3": file_digest(spirv), "size": len(spirv)}
+                                 "xxh3": digest[0], "size": digest[1]}
             if r.job.defines:
                 new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
         elif rel in old_manifest:

@@ -233,12 +233,14 @@ class CachedShaderCompiler:
     """
 
     def __init__(self, compiler: ShaderCompiler, cache_dir: str | Path | None = None,
-                 project_dir: str | Path | None = None, remote: RemoteTier | None = None) -> None:
+                 project_dir: str | Path | None = None, remote: RemoteTier | None = None,
+                 memory: bool = True) -> None:
         self.compiler = compiler
         self.remote = remote
         self.project_dir = Path(project_dir or compiler.options.project_dir).resolve()
         self.disk = DiskCache(Path(cache_dir or self.project_dir / "cache"))
         self.memory: dict[str, tuple[bytes, dict[str, Any]]] = {}
+        self.use_memory = memory
         self.hashes = FileHashes()
         self._rel_memo: dict[str, str] = {}     # path as given -> project-relative (a run's memo)
         self._res_memo: dict[str, Path] = {}
@@ -358,8 +360,9 @@ class CachedShaderCompiler:
             return hit
         found = self.disk.read(key)
         if found is not None and self._inputs_unchanged(found[1]):
-            with self._mem_lock:
-                self.memory[key] = found
+            if self.use_memory:
+                with self._mem_lock:
+                    self.memory[key] = found
             self.disk.touch(key)
             return found
         if self.remote is None:
@@ -375,8 +378,9 @@ class CachedShaderCompiler:
         self.remote.count("remote_hits")
         local = self._localise(found[1])
         entry = (found[0], local)
-        with self._mem_lock:
-            self.memory[key] = entry
+        if self.use_memory:
+            with self._mem_lock:
+                self.memory[key] = entry
         self.disk.write(key, found[0], local)     # back-fill the local tier
         return entry
 
@@ -434,8 +438,9 @@ class CachedShaderCompiler:
                                      for d in result.diagnostics)):
             meta = self._meta(key, source, st, result, compile_start, options)
             if meta is not None:
-                with self._mem_lock:
-                    self.memory[key] = (result.spirv, meta)
+                if self.use_memory:
+                    with self._mem_lock:
+                        self.memory[key] = (result.spirv, meta)
                 self.disk.write(key, result.spirv, meta)
                 if self.remote is not None:
                     self.remote.put(key, result.spirv, meta)

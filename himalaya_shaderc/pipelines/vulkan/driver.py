@@ -509,35 +509,23 @@ class Driver:
             g = groups[i]
             g.sType = lib.VK_STRUCTURE_TYPE_RAY_TRACING_SHADER_GROUP_CREATE_INFO_KHR
             g.generalShader = g.closestHitShader = g.anyHitShader = g.intersectionShader = SHADER_UNUSED
-        gi = 0
+        # groups in SBT order: raygen, misses, hit groups, callables; stages in the same order
+        general = lib.VK_RAY_TRACING_SHADER_GROUP_TYPE_GENERAL_KHR
+        kinds = [None] * (1 + len(p.miss)) + list(p.hit_groups) + [None] * len(p.callable)
         si = 0
-        groups[gi].type = lib.VK_RAY_TRACING_SHADER_GROUP_TYPE_GENERAL_KHR
-        groups[gi].generalShader = si
-        gi += 1
-        si += 1
-        for _ in p.miss:
-            groups[gi].type = lib.VK_RAY_TRACING_SHADER_GROUP_TYPE_GENERAL_KHR
-            groups[gi].generalShader = si
-            gi += 1
-            si += 1
-        for hg in p.hit_groups:
+        for gi, hg in enumerate(kinds):
+            if hg is None:
+                groups[gi].type = general
+                groups[gi].generalShader = si
+                si += 1
+                continue
             groups[gi].type = (lib.VK_RAY_TRACING_SHADER_GROUP_TYPE_PROCEDURAL_HIT_GROUP_KHR if hg.intersection
                                else lib.VK_RAY_TRACING_SHADER_GROUP_TYPE_TRIANGLES_HIT_GROUP_KHR)
-            if hg.closest_hit:
-                groups[gi].closestHitShader = si
-                si += 1
-            if hg.any_hit:
-                groups[gi].anyHitShader = si
-                si += 1
-            if hg.intersection:
-                groups[gi].intersectionShader = si
-                si += 1
-            gi += 1
-        for _ in p.callable:
-            groups[gi].type = lib.VK_RAY_TRACING_SHADER_GROUP_TYPE_GENERAL_KHR
-            groups[gi].generalShader = si
-            gi += 1
-            si += 1
+            for field, ref in (("closestHitShader", hg.closest_hit), ("anyHitShader", hg.any_hit),
+                               ("intersectionShader", hg.intersection)):
+                if ref is not None:
+                    setattr(groups[gi], field, si)
+                    si += 1
         info = _new(keep, "VkRayTracingPipelineCreateInfoKHR", "VK_STRUCTURE_TYPE_RAY_TRACING_PIPELINE_CREATE_INFO_KHR",
                     stageCount=len(order), pStages=stages, groupCount=n_groups, pGroups=groups,
                     maxPipelineRayRecursionDepth=p.max_recursion_depth, layout=layout)
