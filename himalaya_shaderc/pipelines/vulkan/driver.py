@@ -459,12 +459,8 @@ class Driver:
                     pNext=rendering, stageCount=len(shaders), pStages=stages, pVertexInputState=vi,
                     pInputAssemblyState=ia, pViewportState=vp, pRasterizationState=rs, pMultisampleState=ms,
                     pDepthStencilState=ds, pColorBlendState=cb, pDynamicState=dyn, layout=layout)
-        out = ffi.new("VkPipeline*")
-        t = time.perf_counter()
-        r = lib.vkCreateGraphicsPipelines(self.device, ffi.NULL, 1, info, ffi.NULL, out)
-        seconds = time.perf_counter() - t
-        _check("vkCreateGraphicsPipelines", r)
-        return out[0], seconds
+        return _timed_create("vkCreateGraphicsPipelines", lib.vkCreateGraphicsPipelines, self.device, ffi.NULL, 1,
+                             info)
 
     def _compute(self, p: ComputePipelineDesc, layout: Any, module: Callable[[str], Any], keep: list[Any],
                  spec_types: dict[int, str]) -> tuple[Any, float]:
@@ -482,12 +478,8 @@ class Driver:
                         dataSize=len(data), pData=buf)
         info = _new(keep, "VkComputePipelineCreateInfo", "VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO", layout=layout)
         self._stage(keep, info.stage, "compute", module(p.shader.variant), spec)
-        out = ffi.new("VkPipeline*")
-        t = time.perf_counter()
-        r = lib.vkCreateComputePipelines(self.device, ffi.NULL, 1, info, ffi.NULL, out)
-        seconds = time.perf_counter() - t
-        _check("vkCreateComputePipelines", r)
-        return out[0], seconds
+        return _timed_create("vkCreateComputePipelines", lib.vkCreateComputePipelines, self.device, ffi.NULL, 1,
+                             info)
 
     def _rt(self, p: RTPipelineDesc, layout: Any, module: Callable[[str], Any],
             keep: list[Any]) -> tuple[Any, float, dict[str, Any]]:
@@ -529,18 +521,14 @@ class Driver:
         info = _new(keep, "VkRayTracingPipelineCreateInfoKHR", "VK_STRUCTURE_TYPE_RAY_TRACING_PIPELINE_CREATE_INFO_KHR",
                     stageCount=len(order), pStages=stages, groupCount=n_groups, pGroups=groups,
                     maxPipelineRayRecursionDepth=p.max_recursion_depth, layout=layout)
-        create = self.proc("vkCreateRayTracingPipelinesKHR")
-        out = ffi.new("VkPipeline*")
-        t = time.perf_counter()
-        r = create(self.device, ffi.NULL, ffi.NULL, 1, info, ffi.NULL, out)
-        seconds = time.perf_counter() - t
-        _check("vkCreateRayTracingPipelinesKHR", r)
+        pipeline, seconds = _timed_create("vkCreateRayTracingPipelinesKHR", self.proc("vkCreateRayTracingPipelinesKHR"),
+                                          self.device, ffi.NULL, ffi.NULL, 1, info)
         try:
-            sbt = self._sbt(out[0], p, n_groups)
+            sbt = self._sbt(pipeline, p, n_groups)
         except BaseException:
-            lib.vkDestroyPipeline(self.device, out[0], ffi.NULL)
+            lib.vkDestroyPipeline(self.device, pipeline, ffi.NULL)
             raise
-        return out[0], seconds, {"sbt": sbt}
+        return pipeline, seconds, {"sbt": sbt}
 
     def _sbt(self, pipeline: Any, p: RTPipelineDesc, n_groups: int) -> dict[str, Any]:
         lim = self.info["sbt"]
@@ -604,6 +592,17 @@ class Driver:
                           lib.vkGetInstanceProcAddr(self.instance, b"vkDestroyDebugUtilsMessengerEXT"))
             fn(self.instance, self.messenger, ffi.NULL)
         lib.vkDestroyInstance(self.instance, ffi.NULL)
+
+
+def _timed_create(name: str, fn: Any, *args: Any) -> tuple[Any, float]:
+    """Call a vkCreate*Pipelines entry point for one pipeline (``args`` up
+    to its create info); returns (pipeline, seconds inside the driver)."""
+    out = ffi.new("VkPipeline*")
+    t = time.perf_counter()
+    r = fn(*args, ffi.NULL, out)
+    seconds = time.perf_counter() - t
+    _check(name, r)
+    return out[0], seconds
 
 
 def _binding_flags(b: BindingDesc) -> int:
