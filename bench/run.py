@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import re
 import shutil
 import statistics
@@ -343,17 +342,10 @@ def startup(runs: int) -> float:
 
 
 def machine() -> dict:
-    cpu = next((l.split(":", 1)[1].strip() for l in Path("/proc/cpuinfo").read_text().splitlines()
-                if l.startswith("model name")), platform.processor())
-    def ver(cmd: list[str]) -> str:
-        try:
-            p = subprocess.run(cmd, capture_output=True, text=True)
-            return (p.stdout or p.stderr).splitlines()[0].strip()
-        except (OSError, IndexError):
-            return "missing"
-    return {"cores": os.cpu_count(), "cpu": cpu, "os": " ".join(platform.freedesktop_os_release().get(k, "")
-            for k in ("PRETTY_NAME",)), "python": platform.python_version(),
-            "himalaya-shaderc": ver(HS + ["--version"]), "glslc": ver(["glslc", "--version"]),
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _doc import machine as base, version as ver
+
+    return {**base(), "himalaya-shaderc": ver(HS + ["--version"]), "glslc": ver(["glslc", "--version"]),
             "glslangValidator": ver(["glslangValidator", "--version"]), "ninja": ver(["ninja", "--version"])}
 
 

@@ -72,6 +72,17 @@ def verify_cache(root: Path) -> dict[str, Any]:
     return json.loads(p.stdout) if p.stdout.strip() else {"removed": -1, "reasons": {"no output": 1}}
 
 
+def check_state(root: Path, ref: dict[str, bytes], label: str, failures: list[str]) -> None:
+    """Outputs equal ``ref`` (a clean build) and the cache verifies clean."""
+    got = outputs(root)
+    if got != ref:
+        bad = sorted(k for k in set(got) | set(ref) if got.get(k) != ref.get(k))
+        failures.append(f"{label}: {len(bad)} outputs differ from a clean build, e.g. {bad[:3]}")
+    v = verify_cache(root)
+    if v["removed"]:
+        failures.append(f"{label}: cache verify removed {v['removed']} bad entries: {v['reasons']}")
+
+
 def mutate(root: Path, rng: random.Random, k: int) -> None:
     """Change the constant of k random shaders (a real change)."""
     files = sorted((root / "src").rglob("*.frag"))
@@ -104,13 +115,7 @@ def concurrency(root: Path, procs: int = 8, rounds: int = 20) -> dict[str, Any]:
             out, err = p.communicate(timeout=600)
             if p.returncode != 0 or "Traceback" in err:
                 failures.append(f"round {r} process {i}: rc {p.returncode}: {err.strip()[-300:]}")
-        got = outputs(root)
-        if got != ref:
-            bad = sorted(k for k in set(got) | set(ref) if got.get(k) != ref.get(k))
-            failures.append(f"round {r}: {len(bad)} outputs differ from a clean build, e.g. {bad[:3]}")
-        v = verify_cache(root)
-        if v["removed"]:
-            failures.append(f"round {r}: cache verify removed {v['removed']} bad entries: {v['reasons']}")
+        check_state(root, ref, f"round {r}", failures)
         if list((root / "build").rglob("*.tmp")):
             failures.append(f"round {r}: temp files left in the output folder")
     return {"trials": rounds, "processes": procs, "shaders": len(ref), "failures": failures}
@@ -160,14 +165,7 @@ def crashes(root: Path, trials: int = 50, seed: int = 7) -> dict[str, Any]:
         if after.returncode != 0 or "Traceback" in after.stderr:
             failures.append(f"trial {t}: the next build failed: rc {after.returncode} {after.stderr[-300:]}")
             continue
-        ref = reference(root)
-        got = outputs(root)
-        if got != ref:
-            bad = sorted(k for k in set(got) | set(ref) if got.get(k) != ref.get(k))
-            failures.append(f"trial {t} ({'in-write' if in_write else 'timed'}): {len(bad)} outputs differ: {bad[:3]}")
-        v = verify_cache(root)
-        if v["removed"]:
-            failures.append(f"trial {t}: cache verify removed {v['removed']}: {v['reasons']}")
+        check_state(root, reference(root), f"trial {t} ({'in-write' if in_write else 'timed'})", failures)
     return {"trials": trials, "kinds": kinds, "failures": failures}
 
 

@@ -166,9 +166,7 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 feats.add("as.accelerationStructure")
                 exts.update(("VK_KHR_acceleration_structure", "VK_KHR_deferred_host_operations"))
             if "update_after_bind" in b.flags:
-                feats.add(UPDATE_AFTER_BIND[b.type])
-                if b.type == "acceleration_structure":
-                    exts.add("VK_KHR_acceleration_structure")
+                feats.add(UPDATE_AFTER_BIND[b.type])   # its struct's extension is added below
             if "partially_bound" in b.flags:
                 feats.add("v12.descriptorBindingPartiallyBound")
             if "variable_count" in b.flags:
