@@ -94,7 +94,7 @@ def test_clear(tmp_path: Path) -> None:
     write(tmp_path, shaders(3, "a"))
     cli_json("src", cwd=tmp_path, check_rc=0)
     got = json.loads(cli("cache", "clear", "--json", cwd=tmp_path, check_rc=0).stdout)
-    assert got["removed"] == 3
+    assert got["removed"] == 4          # three shader entries and the build index
     assert list((tmp_path / "cache").iterdir()) == []
     assert cli_json("src", cwd=tmp_path, check_rc=0)["summary"]["compiled"] == 3
 
@@ -113,7 +113,7 @@ def test_verify_finds_and_removes_corrupted_entries(tmp_path: Path) -> None:
     metas[6].unlink()                                                # orphan .spv
     p = cli("cache", "verify", "--json", cwd=tmp_path, check_rc=1)
     got = json.loads(p.stdout)
-    assert got["removed"] == 7 and got["checked"] == 8
+    assert got["removed"] == 7 and got["checked"] == 9    # eight shader entries and the build index
     assert json.loads(cli("cache", "verify", "--json", cwd=tmp_path, check_rc=0).stdout)["removed"] == 0
     again = cli_json("src", cwd=tmp_path, check_rc=0)
     assert again["summary"]["compiled"] == 7 and again["summary"]["cached"] == 1

@@ -94,21 +94,38 @@ def discover(sources: list[Path], exclude: list[Path]) -> list[ShaderJob]:
             jobs[path] = ShaderJob(path, root, path.name, st)
             continue
         root = src.resolve()
-        for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-            dirnames[:] = sorted(d for d in dirnames if d not in SKIP_DIRS and not d.startswith(".")
-                                 and str(Path(dirpath, d)) not in excluded)
-            for name in sorted(filenames):
-                if name.startswith("."):
-                    continue
-                st = stage_of(name)
-                if st is None:
-                    continue
-                path = Path(dirpath, name)
-                if path.is_symlink() and not path.exists():
-                    continue
-                rel = path.relative_to(root).as_posix()
-                jobs.setdefault(path, ShaderJob(path, root, rel, st))
+        for path, rel, st in _walk(str(root), "", set(excluded)):
+            jobs.setdefault(Path(path), ShaderJob(Path(path), root, rel, st))
     return sorted(jobs.values(), key=lambda j: (str(j.root), j.rel))
+
+
+def _walk(folder: str, rel: str, excluded: set[str]) -> list[tuple[str, str, ShaderStage]]:
+    """(path, path relative to the root, stage) of every shader under
+    ``folder``, sorted by name per folder; hidden and SKIP_DIRS folders,
+    ``excluded`` folders, folder symlinks and dangling links left out."""
+    out: list[tuple[str, str, ShaderStage]] = []
+    try:
+        entries = sorted(os.scandir(folder), key=lambda e: e.name)
+    except OSError:
+        return out
+    subdirs = []
+    for e in entries:
+        if e.name.startswith("."):
+            continue
+        try:
+            if e.is_dir(follow_symlinks=False):
+                if e.name not in SKIP_DIRS and e.path not in excluded:
+                    subdirs.append(e)
+                continue
+            st = stage_of(e.name)
+            if st is None or (e.is_symlink() and (not os.path.exists(e.path) or e.is_dir())):
+                continue
+        except OSError:
+            continue
+        out.append((e.path, rel + e.name, st))
+    for d in subdirs:
+        out += _walk(d.path, rel + d.name + "/", excluded)
+    return out
 
 
 def scene_jobs(scene_file: Path) -> list[ShaderJob]:

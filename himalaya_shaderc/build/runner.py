@@ -4,7 +4,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
@@ -14,20 +13,48 @@ from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, write_if_changed)
+from .index import BuildIndex, fingerprint
 from .plan import ShaderJob, discover, expand_permutations, scene_jobs
 
 
 def display(path: Path | str) -> str:
     """A path as the user would type it: relative to the cwd when inside it."""
-    p = Path(path)
-    try:
-        return p.resolve().relative_to(_cwd()).as_posix()
-    except (ValueError, OSError):
-        return str(p)
+    text = os.fspath(path)
+    if not os.path.isabs(text):
+        try:
+            text = os.path.realpath(text)
+        except OSError:
+            return str(path)
+    cwd = _cwd()
+    if text.startswith(cwd) and text[len(cwd):len(cwd) + 1] == "/":
+        return text[len(cwd) + 1:]
+    real = _real(text)          # a path through a symlink to inside the cwd
+    if real != text and real.startswith(cwd) and real[len(cwd):len(cwd) + 1] == "/":
+        return real[len(cwd) + 1:]
+    return text if text != cwd else "."
 
 
-def _cwd() -> Path:
-    return Path.cwd().resolve()
+_cwd_memo: dict[str, str] = {}
+_dir_memo: dict[str, str] = {}
+
+
+def _real(text: str) -> str:
+    """os.path.realpath with the folder's answer memoised (outputs share folders)."""
+    head, tail = os.path.split(text)
+    real_head = _dir_memo.get(head)
+    if real_head is None:
+        real_head = _dir_memo[head] = os.path.realpath(head)
+    full = os.path.join(real_head, tail)
+    return os.path.realpath(full) if os.path.islink(full) else full
+
+
+def _cwd() -> str:
+    """The real cwd, once per os.getcwd() value."""
+    here = os.getcwd()
+    real = _cwd_memo.get(here)
+    if real is None:
+        real = _cwd_memo[here] = os.path.realpath(here)
+    return real
 
 
 @dataclasses.dataclass
@@ -191,16 +218,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip):
         baseline = dataclasses.replace(o, optimize=None, strip=None)
 
-    def one(job: ShaderJob) -> ShaderReport:
-        nonlocal stop
-        output = out_dir / job.output_rel
-        if stop:
-            return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
-                                "not built: --fail-fast stopped the build")], output)
-        opts = None
+    def options_of(job: ShaderJob) -> CompileOptions | None:
         if job.defines:
-            opts = dataclasses.replace(settings.options, defines=settings.options.defines + job.defines)
-        result: CompileResult = cached.compile_from_file(job.source, job.stage, root=job.root, options=opts)
+            return dataclasses.replace(settings.options, defines=settings.options.defines + job.defines)
+        return None
+
+    def finish(i: int, result: CompileResult) -> ShaderReport:
+        """A compiled or cached result into its output (and depfile); runs
+        in a compile worker for a miss."""
+        job = jobs[i]
+        output = out_dir / job.output_rel
         status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
                               probes=result.probes, size=len(result.spirv), key=result.key)
@@ -210,8 +237,6 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             if b.ok:
                 report.baseline_size = len(b.spirv)
         if not result.ok:
-            if not settings.keep_going:
-                stop = True
             return report
         if settings.check:
             report.changed = needs_write(output, result.spirv)
@@ -226,7 +251,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                         report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
                                                              f"depfile not written: {e}"))
                     else:
-                        write_if_changed(Path(str(output) + ".d"), text.encode())
+                        data = text.encode()
+                        write_if_changed(Path(str(output) + ".d"), data)
+                        report._dep_digest = file_digest(data)  # type: ignore[attr-defined]
             except OSError as e:
                 report.status = "failed"
                 report.diagnostics.append(Diagnostic(str(output), None, "error",
@@ -235,21 +262,63 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         report._digest = (file_digest(result.spirv), len(result.spirv))  # type: ignore[attr-defined]
         return report
 
-    workers = max(1, settings.jobs)
-    if workers == 1 or len(jobs) <= 1:
-        reports = []
-        for j in jobs:
-            r = one(j)
-            reports.append(r)
-            if progress:
-                progress(r)
-    else:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            reports = []
-            for r in pool.map(one, jobs):
-                reports.append(r)
-                if progress:
-                    progress(r)
+    def stopped(job: ShaderJob) -> ShaderReport:
+        return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
+                            "not built: --fail-fast stopped the build")], out_dir / job.output_rel)
+
+    # 1. Served by the build index (a stat per file, nothing read), or by
+    #    the content-hash cache; a miss goes to the compile workers.
+    index = None
+    run_start_ns = time.time_ns()
+    if jobs_override is None and not cached.use_memory:
+        index = BuildIndex.load(cached.disk.dir.resolve(), out_dir, _fingerprint(settings, cached, baseline))
+    reports: list[ShaderReport | None] = [None] * len(jobs)
+    served: list[str] = []          # keys served by the index (their LRU clock)
+
+    def done(i: int, r: ShaderReport) -> None:
+        nonlocal stop
+        reports[i] = r
+        if r.status == "failed" and not settings.keep_going:
+            stop = True
+        if progress:
+            progress(r)
+
+    from .workers import MissCompiler
+
+    misses = MissCompiler(cached, finish, settings.jobs, stop=lambda: stop)
+    for i, job in enumerate(jobs):
+        if stop:
+            done(i, stopped(job))
+            continue
+        output = out_dir / job.output_rel
+        if index is not None:
+            e = index.lookup(job, output, settings.depfile, cached._stat)
+            if e is not None:
+                incs, probes = index.includes(e)
+                r = ShaderReport(job, "cached", 0.0, [], output, includes=incs, probes=probes,
+                                 size=e["size"], key=e["key"])
+                r._digest = (e["xxh3"], e["size"])  # type: ignore[attr-defined]
+                if e.get("dep") is not None:
+                    r._dep_digest = e["dep"][1]  # type: ignore[attr-defined]
+                r._fast = True  # type: ignore[attr-defined]
+                served.append(e["key"])
+                done(i, r)
+                continue
+        prep = cached.prepare(job.source, job.stage, root=job.root, options=options_of(job))
+        if isinstance(prep, CompileResult):
+            done(i, finish(i, prep))
+            continue
+        hit = cached.cached_result(prep)
+        if hit is not None:
+            done(i, finish(i, hit))
+            continue
+        misses.add(i, prep)
+
+    # 2. Compile the misses (workers.py: forked processes once there are
+    #    enough of them, else threads).
+    for i, r in misses.results():
+        done(i, stopped(jobs[i]) if r is None else r)
+    reports = [r for r in reports if r is not None]
 
     new_manifest: dict[str, Any] = {}
     if universe is not None:
@@ -286,9 +355,33 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                     hint="free disk space or choose another output folder with -o") from e
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
+    if index is not None and not settings.check:
+        touch = index.needs_touch(run_start_ns)
+        if touch:
+            for k in served:
+                cached.disk.touch(k)
+        records = [(r.job, r.output, r.key, r._digest[0], r._digest[1],  # type: ignore[attr-defined]
+                    [str(p) for p in r.includes], [str(p) for p in r.probes], getattr(r, "_dep_digest", None))
+                   for r in reports if r.status != "failed" and r.key and getattr(r, "_digest", None)
+                   and not (settings.depfile and getattr(r, "_dep_digest", None) is None)]
+        slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
+        if slow or touch or index.dirty_outputs or set(index.jobs) != {rec[0].output_rel for rec in records}:
+            index.write(run_start_ns, records, touch)
     warnings = list(dict.fromkeys(cached.warnings))
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
     return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+
+
+def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler, baseline: CompileOptions | None) -> str:
+    """Everything besides the files that decides a build's outputs."""
+    from .. import __version__
+
+    o = settings.options
+    return fingerprint({"version": __version__, "identity": cached.compiler.identity, "target_env": o.target_env,
+                        "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
+                        "defines": [list(d) for d in o.sorted_defines()],
+                        "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
+                        "baseline": baseline is not None, "depfile": settings.depfile})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],
@@ -300,6 +393,7 @@ def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports:
     if not disk.writable or not disk.dir.is_dir():
         return
     record = {"command": "build", "shaders": len(reports), "seconds": round(seconds, 4), **disk.stats,
+              "index_hits": sum(1 for r in reports if getattr(r, "_fast", False)),
               **getattr(cached, "remote_stats", {})}
     manage.log_run(disk.dir, record)
     if settings.max_size and disk.stats["stored"]:

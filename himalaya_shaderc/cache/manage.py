@@ -23,7 +23,7 @@ from .store import file_digest
 STATS_LOG = "stats.log"
 STATS_KEEP = 1000          # lines kept in stats.log by trim
 TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
-AUX_DIRS = ("pipelines", "reflect", "remote")   # small JSON records, trimmed by age with the rest
+AUX_DIRS = ("builds", "pipelines", "reflect", "remote")   # small JSON records, trimmed by age with the rest
 
 
 @dataclasses.dataclass

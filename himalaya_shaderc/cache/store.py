@@ -10,6 +10,7 @@ different writers never pass as a pair.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -225,6 +226,17 @@ class DiskCache:
                                  "building without storing results")
 
 
+@dataclasses.dataclass
+class Prepared:
+    """A shader read and keyed, before the cache lookup."""
+    source: Path
+    stage: ShaderStage
+    text: bytes
+    key: str
+    options: CompileOptions | None
+    start: float
+
+
 class CachedShaderCompiler:
     """ShaderCompiler behind a memory tier and a disk tier.
 
@@ -406,6 +418,15 @@ class CachedShaderCompiler:
         """Compile through the cache. ``root`` is the source root the shader's
         relative path is taken from (default: its folder); ``options``
         replaces the compiler's own (a define variant)."""
+        prep = self.prepare(path, stage, root, options)
+        if isinstance(prep, CompileResult):
+            return prep
+        return self.cached_result(prep) or self.compile_prepared(prep)[0]
+
+    def prepare(self, path: str | Path, stage: ShaderStage | str | None = None, root: str | Path | None = None,
+                options: CompileOptions | None = None) -> "Prepared | CompileResult":
+        """Read the source and compute its key; a source that cannot be read
+        or staged gives its failed CompileResult at once."""
         from ..compile.includer import SourceError, read_source
 
         start = time.perf_counter()
@@ -418,35 +439,51 @@ class CachedShaderCompiler:
         except SourceError:
             return self.compiler.compile_from_file(source, st, options=options)
         key = self.key_for(source, st, text, Path(root) if root else None, options)
-        hit = self.lookup(key)
-        if hit is not None:
-            self.disk.count("hits")
-            spirv, meta = hit
-            includes = [self.abs(i["path"]) for i in meta["includes"]]
-            probes = [self.abs(p) for p in meta["probes"]]
-            diags = [self._diag_from(d) for d in meta.get("diagnostics", [])] if meta.get("failed") else []
-            return CompileResult(source, st, spirv, diags, includes, probes, time.perf_counter() - start,
-                                 cached=True, key=key)
+        return Prepared(source, st, text, key, options, start)
+
+    def cached_result(self, prep: "Prepared") -> CompileResult | None:
+        """The cached result of ``prep``, or None (a miss)."""
+        hit = self.lookup(prep.key)
+        if hit is None:
+            return None
+        self.disk.count("hits")
+        spirv, meta = hit
+        includes = [self.abs(i["path"]) for i in meta["includes"]]
+        probes = [self.abs(p) for p in meta["probes"]]
+        diags = [self._diag_from(d) for d in meta.get("diagnostics", [])] if meta.get("failed") else []
+        return CompileResult(prep.source, prep.stage, spirv, diags, includes, probes,
+                             time.perf_counter() - prep.start, cached=True, key=prep.key)
+
+    def compile_prepared(self, prep: "Prepared", share: bool = True) -> tuple[CompileResult, dict[str, Any] | None]:
+        """Compile a miss and store it on disk. With ``share`` (this process
+        owns the build) also in the memory tier and the remote; a forked
+        compile worker passes False and its parent calls ``adopt``."""
         self.disk.count("misses")
         compile_start = time.time_ns()
-        result = self.compiler.compile_from_file(source, st, text=text, options=options)
+        result = self.compiler.compile_from_file(prep.source, prep.stage, text=prep.text, options=prep.options)
+        meta = None
         # A failure is cached too (the same inputs give the same diagnostics),
         # but only from the in-process engine, whose includer sees every file
         # the compile read, so the entry is invalidated like a success.
         if result.ok or (result.diagnostics and self.compiler.engine.name == "glslang"
                          and not any(d.message.startswith(("SPIR-V optimizer failed", "invalid SPIR-V"))
                                      for d in result.diagnostics)):
-            meta = self._meta(key, source, st, result, compile_start, options)
+            meta = self._meta(prep.key, prep.source, prep.stage, result, compile_start, prep.options)
             if meta is not None:
-                if self.use_memory:
-                    with self._mem_lock:
-                        self.memory[key] = (result.spirv, meta)
-                self.disk.write(key, result.spirv, meta)
-                if self.remote is not None:
-                    self.remote.put(key, result.spirv, meta)
-        result.seconds = time.perf_counter() - start
-        result.key = key
-        return result
+                self.disk.write(prep.key, result.spirv, meta)
+                if share:
+                    self.adopt(prep.key, result.spirv, meta)
+        result.seconds = time.perf_counter() - prep.start
+        result.key = prep.key
+        return result, meta
+
+    def adopt(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
+        """A fresh entry (already on disk) into the memory tier and the remote."""
+        if self.use_memory:
+            with self._mem_lock:
+                self.memory[key] = (spirv, meta)
+        if self.remote is not None:
+            self.remote.put(key, spirv, meta)
 
     def _diag_from(self, d: dict[str, Any]) -> Diagnostic:
         return Diagnostic(str(self.abs(d["file"])) if d.get("file") else None, d.get("line"), d["severity"],

@@ -50,6 +50,11 @@ class ShaderCompiler:
         """Engine, optimiser and validator versions: part of every cache key."""
         return f"{self.engine.name}|{self.engine.version}|{self.tools.version}"
 
+    def warm(self) -> None:
+        """Load the engine's and SPIRV-Tools' libraries now (before a fork)."""
+        self.engine.warm()
+        self.tools.warm()
+
     def compile_from_file(self, path: str | Path, stage: ShaderStage | str | None = None,
                           text: bytes | None = None, options: CompileOptions | None = None) -> CompileResult:
         """Compile one file (with ``options`` instead of the compiler's own,

@@ -37,6 +37,9 @@ class Engine(abc.ABC):
                 includer: FileIncluder) -> FrontEndResult:
         """Compile ``text`` (already read from ``source``)."""
 
+    def warm(self) -> None:
+        """Load what the first compile would (an in-process engine's library)."""
+
 
 def load_engine(name: str) -> Engine:
     """Instantiate the engine called ``name``. Raises EnvironmentError_ when

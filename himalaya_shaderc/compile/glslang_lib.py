@@ -290,6 +290,9 @@ class GlslangLibEngine(Engine):
     def version(self) -> str:
         return self._version
 
+    def warm(self) -> None:
+        self._s
+
     @property
     def _s(self) -> dict[str, Any]:
         if self._loaded is None:

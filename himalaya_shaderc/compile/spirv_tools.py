@@ -76,6 +76,10 @@ class SpirvTools:
         if self._val_path is None and shutil.which("spirv-val") is None:
             raise EnvironmentError_("no SPIR-V validator: install spirv-tools (apt-get install spirv-tools)")
 
+    def warm(self) -> None:
+        if self._val_path is not None:
+            self._load()
+
     def _load(self) -> None:
         with _lock:
             if self._loaded:

@@ -1,0 +1,221 @@
+"""The build index: what the last full build of one output folder saw,
+so that a build where nothing changed costs a stat per file and no read.
+
+One JSON file per output folder, ``<cache>/builds/<xxh3 of the folder>.json``
+(ninja's ``.ninja_log`` + ``.ninja_deps``, git's index):
+
+    {"format", "fingerprint", "recorded_ns", "touched_ns",
+     "paths": [[abs path, size, mtime_ns, ctime_ns] | [abs path] (absent)],
+     "jobs": {output_rel: {"src", "stage", "defines", "inc": [path ids], "probe": [path ids],
+                           "key", "xxh3", "size", "out": [size, mtime_ns, ctime_ns], "dep": [...] | null}}}
+
+A job is served from the index only when the settings fingerprint (tool
+version, engine identity, every compile flag) is the same, every path it
+read or probed has the recorded stat (size, mtime and ctime: a ``cp -p``
+restore keeps mtime but not ctime), and none of them was modified within
+RACY_NS before the index was recorded (a write in the same clock tick as
+our read keeps the stat). The output must have its recorded stat, or
+else its bytes must still hash to the recorded XXH3. Anything else goes
+through the content-hash cache, which decides by content, and the index is
+rewritten from what that run saw. Every path is stat'ed afresh when the
+index is written, and a path modified after the run began is left out, so
+the index never vouches for content the build did not use.
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import xxhash
+
+from ..cache.store import RACY_NS, atomic_write, file_digest
+from .plan import ShaderJob
+
+FORMAT = 1
+TOUCH_EVERY_NS = 3600 * 10**9   # refresh the cache entries' LRU clock at most hourly
+
+
+def _sig(st: os.stat_result) -> list[int]:
+    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns]
+
+
+class BuildIndex:
+    def __init__(self, path: Path, fingerprint: str) -> None:
+        self.path = path
+        self.fingerprint = fingerprint
+        self.recorded_ns = 0
+        self.touched_ns = 0
+        self.paths: list[list[Any]] = []
+        self.jobs: dict[str, dict[str, Any]] = {}
+        self._ok: dict[int, bool] = {}     # path id -> stat still as recorded and trusted (this run)
+        self._as_path: dict[int, Path] = {}
+        self.dirty_outputs = False          # an output was verified by its bytes: record its settled stat
+
+    @classmethod
+    def load(cls, cache_dir: Path, out_dir: Path, fingerprint: str) -> "BuildIndex":
+        name = xxhash.xxh3_64_hexdigest(str(out_dir).encode()) + ".json"
+        index = cls(cache_dir / "builds" / name, fingerprint)
+        try:
+            data = json.loads(index.path.read_bytes())
+            if (isinstance(data, dict) and data.get("format") == FORMAT and data.get("fingerprint") == fingerprint
+                    and data.get("out_dir") == str(out_dir)):
+                index.recorded_ns = int(data["recorded_ns"])
+                index.touched_ns = int(data.get("touched_ns", 0))
+                index.paths = list(data["paths"])
+                index.jobs = dict(data["jobs"])
+        except (OSError, ValueError, KeyError, TypeError):
+            index.paths, index.jobs = [], {}
+        index.out_dir = str(out_dir)
+        return index
+
+    def _path_ok(self, i: int, stat: Callable[[str], os.stat_result]) -> bool:
+        ok = self._ok.get(i)
+        if ok is not None:
+            return ok
+        ok = False
+        try:
+            rec = self.paths[i]
+            try:
+                st = stat(rec[0])
+            except FileNotFoundError:
+                ok = len(rec) == 1          # recorded absent, still absent
+            except OSError:
+                ok = False
+            else:
+                ok = (len(rec) == 4 and rec[1] == st.st_size and rec[2] == st.st_mtime_ns
+                      and rec[3] == st.st_ctime_ns
+                      and self.recorded_ns - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS)
+        except (IndexError, TypeError):
+            ok = False
+        self._ok[i] = ok
+        return ok
+
+    def lookup(self, job: ShaderJob, output: Path, depfile: bool,
+               stat: Callable[[str], os.stat_result]) -> dict[str, Any] | None:
+        """The recorded entry of ``job`` when nothing it depends on changed, else None."""
+        e = self.jobs.get(job.output_rel)
+        if e is None:
+            return None
+        try:
+            if (e["stage"] != job.stage.value or e["defines"] != [list(d) for d in job.defines]
+                    or self.paths[e["src"]][0] != str(job.source)):
+                return None
+            if not self._path_ok(e["src"], stat):
+                return None
+            for i in e["inc"]:
+                if not self._path_ok(i, stat):
+                    return None
+            for i in e["probe"]:
+                if not self._path_ok(i, stat):
+                    return None
+            if not self._output_ok(str(output), e["out"], e["xxh3"], e["size"]):
+                return None
+            if depfile:
+                if e.get("dep") is None or not self._output_ok(str(output) + ".d", e["dep"][0], e["dep"][1],
+                                                               e["dep"][2]):
+                    return None
+            elif e.get("dep") is not None:
+                return None     # a depfile was written then; this build writes none and must say so
+        except (KeyError, IndexError, TypeError):
+            return None
+        return e
+
+    def _output_ok(self, path: str, sig: list[int], digest: str, size: int) -> bool:
+        try:
+            st = os.stat(path)
+        except OSError:
+            return False
+        if st.st_size != size:
+            return False
+        if (sig == _sig(st) and self.recorded_ns - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS):
+            return True
+        # written in the last run, or touched since: decide by the bytes
+        try:
+            with open(path, "rb") as f:
+                data = f.read()
+        except OSError:
+            return False
+        if file_digest(data) != digest:
+            return False
+        self.dirty_outputs = True      # rewrite with the settled stat
+        return True
+
+    def includes(self, e: dict[str, Any]) -> tuple[list[Path], list[Path]]:
+        """The include and probe paths of an entry (one Path object per file)."""
+        return [self._path(i) for i in e["inc"]], [self._path(i) for i in e["probe"]]
+
+    def _path(self, i: int) -> Path:
+        p = self._as_path.get(i)
+        if p is None:
+            p = self._as_path[i] = Path(self.paths[i][0])
+        return p
+
+    def write(self, run_start_ns: int, records: list[tuple[ShaderJob, Path, str, str, int, list[str], list[str],
+                                                            str | None]], touched: bool) -> None:
+        """Record this run: one (job, output, key, xxh3, size, includes,
+        probes, depfile digest) per shader whose output is in place. Paths
+        modified since ``run_start_ns`` leave their jobs out."""
+        ids: dict[str, int] = {}
+        paths: list[list[Any]] = []
+        bad: set[int] = set()
+
+        def pid(p: str) -> int:
+            i = ids.get(p)
+            if i is None:
+                i = ids[p] = len(paths)
+                try:
+                    st = os.stat(p)
+                except FileNotFoundError:
+                    paths.append([p])
+                except OSError:
+                    paths.append([p])
+                    bad.add(i)
+                else:
+                    paths.append([p, *_sig(st)])
+                    if max(st.st_mtime_ns, st.st_ctime_ns) >= run_start_ns:
+                        bad.add(i)
+            return i
+
+        jobs: dict[str, Any] = {}
+        for job, output, key, digest, size, incs, probes, dep_digest in records:
+            src = pid(str(job.source))
+            inc = [pid(p) for p in incs]
+            probe = [pid(p) for p in probes]
+            if src in bad or any(i in bad for i in inc) or any(i in bad for i in probe):
+                continue
+            if len(paths[src]) == 1 or any(len(paths[i]) == 1 for i in inc) or \
+                    any(len(paths[i]) != 1 for i in probe):
+                continue            # changed under us: an include gone or a probe now there
+            try:
+                out_sig = _sig(os.stat(output))
+                dep = None
+                if dep_digest is not None:
+                    dst = os.stat(str(output) + ".d")
+                    dep = [_sig(dst), dep_digest, dst.st_size]
+            except OSError:
+                continue
+            jobs[job.output_rel] = {"src": src, "stage": job.stage.value, "defines": [list(d) for d in job.defines],
+                                    "inc": inc, "probe": probe, "key": key, "xxh3": digest, "size": size,
+                                    "out": out_sig, "dep": dep}
+        doc = {"format": FORMAT, "fingerprint": self.fingerprint, "out_dir": self.out_dir,
+               "recorded_ns": run_start_ns, "touched_ns": run_start_ns if touched else self.touched_ns,
+               "paths": paths, "jobs": jobs}
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(self.path, json.dumps(doc, separators=(",", ":")).encode())
+        except OSError:
+            pass        # an index is an optimisation: a read-only cache only makes the next no-op slower
+
+    def needs_touch(self, now_ns: int) -> bool:
+        return now_ns - self.touched_ns > TOUCH_EVERY_NS
+
+
+def fingerprint(parts: dict[str, Any]) -> str:
+    return xxhash.xxh3_128_hexdigest(json.dumps(parts, sort_keys=True, default=str).encode())
+
+
+def now_ns() -> int:
+    return time.time_ns()

@@ -1,0 +1,206 @@
+"""The build index (build/index.py): a no-op costs a stat per file, and the
+index never serves an output whose inputs changed.
+
+The index trusts a stat only for files older than RACY_NS at the time it
+was recorded; these tests set that window to zero (the timestamps of this
+filesystem are nanoseconds) so that every build right after another can be
+served from it, which is the hardest case for staleness."""
+from __future__ import annotations
+
+import io  # noqa: F401
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from himalaya_shaderc.build import index as index_mod
+from himalaya_shaderc.build.runner import BuildSettings, run_build
+from himalaya_shaderc.compile.types import CompileOptions
+
+HEADER = b"#ifndef H\n#define H\nconst float K = 1.0;\n#endif\n"
+FRAG = b'#version 450\n#include "h.glsl"\nlayout(location=0) out vec4 c;\nvoid main(){ c = vec4(K); }\n'
+VERT = b"#version 450\nvoid main(){ gl_Position = vec4(0.0); }\n"
+
+
+@pytest.fixture(autouse=True)
+def no_racy_window(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(index_mod, "RACY_NS", -1)
+
+
+def tree(root: Path) -> Path:
+    src = root / "src"
+    (src / "sub").mkdir(parents=True)
+    (src / "h.glsl").write_bytes(HEADER)
+    (src / "a.frag").write_bytes(FRAG)
+    (src / "sub" / "b.frag").write_bytes(FRAG)
+    (src / "v.vert").write_bytes(VERT)
+    return src
+
+
+def settings(root: Path, **kw) -> BuildSettings:  # type: ignore[no-untyped-def]
+    src = (root / "src").resolve()
+    opts = CompileOptions(include_roots=(src,), project_dir=root.resolve(), **kw.pop("options", {}))
+    return BuildSettings(sources=[src], out_dir=root / "out", cache_dir=root / "cache", options=opts, jobs=2, **kw)
+
+
+def build(root: Path, **kw):  # type: ignore[no-untyped-def]
+    time.sleep(0.01)      # a new clock tick between builds and edits
+    r = run_build(settings(root, **kw))
+    time.sleep(0.01)
+    return r
+
+
+def fast(report) -> set[str]:  # type: ignore[no-untyped-def]
+    return {r.job.rel for r in report.shaders if getattr(r, "_fast", False)}
+
+
+def outputs(root: Path) -> dict[str, bytes]:
+    return {p.relative_to(root / "out").as_posix(): p.read_bytes() for p in (root / "out").rglob("*.spv")}
+
+
+def clean_outputs(root: Path, name: str) -> dict[str, bytes]:
+    ref = root.parent / name
+    shutil.rmtree(ref, ignore_errors=True)
+    shutil.copytree(root / "src", ref / "src")
+    run_build(settings(ref))
+    return outputs(ref)
+
+
+def test_noop_is_served_from_the_index_and_reads_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    tree(tmp_path)
+    assert build(tmp_path).count("compiled") == 3
+    build(tmp_path)                          # settles the stat of the outputs written by the first build
+    reads: list[str] = []
+    real_open = open
+
+    def spy(path, *a, **k):  # type: ignore[no-untyped-def]
+        reads.append(str(path))
+        return real_open(path, *a, **k)
+
+    monkeypatch.setattr("builtins.open", spy)
+    monkeypatch.setattr("io.open", spy)          # what pathlib's read_bytes calls
+    r = build(tmp_path)
+    monkeypatch.undo()
+    assert fast(r) == {"a.frag", "sub/b.frag", "v.vert"}
+    assert not [p for p in reads if "/src/" in p or p.endswith((".spv", ".meta"))], reads
+    log = (tmp_path / "cache" / "stats.log").read_text().splitlines()
+    assert json.loads(log[-1])["index_hits"] == 3
+
+
+def test_header_edit_rebuilds_exactly_its_dependents(tmp_path: Path) -> None:
+    src = tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    (src / "h.glsl").write_bytes(HEADER.replace(b"1.0", b"2.0"))
+    r = build(tmp_path)
+    assert fast(r) == {"v.vert"}
+    assert {s.job.rel for s in r.shaders if s.changed} == {"a.frag", "sub/b.frag"}
+    assert outputs(tmp_path) == clean_outputs(tmp_path, "ref")
+
+
+def test_restore_with_old_mtime_and_same_size_is_not_served(tmp_path: Path) -> None:
+    """cp -p: same size, same mtime, new ctime, other content."""
+    src = tree(tmp_path)
+    h = src / "h.glsl"
+    build(tmp_path)
+    old = h.stat()
+    h.write_bytes(HEADER.replace(b"1.0", b"3.0"))
+    build(tmp_path)
+    build(tmp_path)
+    h.write_bytes(HEADER)                          # the old content back, same size
+    os.utime(h, ns=(old.st_atime_ns, old.st_mtime_ns))
+    r = build(tmp_path)
+    assert "a.frag" not in fast(r) and "sub/b.frag" not in fast(r)
+    assert outputs(tmp_path) == clean_outputs(tmp_path, "ref")
+
+
+def test_tampered_or_deleted_output_is_rewritten(tmp_path: Path) -> None:
+    tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    good = outputs(tmp_path)
+    out_a = tmp_path / "out" / "a.frag.spv"
+    data = bytearray(out_a.read_bytes())
+    data[-5] ^= 0xFF
+    out_a.write_bytes(bytes(data))                 # same size, other bytes
+    (tmp_path / "out" / "v.vert.spv").unlink()
+    r = build(tmp_path)
+    assert fast(r) == {"sub/b.frag"}
+    assert outputs(tmp_path) == good
+
+
+def test_probe_created_later_is_seen(tmp_path: Path) -> None:
+    """sub/b.frag includes "h.glsl": its own folder first, so a new
+    sub/h.glsl shadows the root one."""
+    src = tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    (src / "sub" / "h.glsl").write_bytes(HEADER.replace(b"1.0", b"4.0"))
+    r = build(tmp_path)
+    assert "sub/b.frag" not in fast(r)
+    assert outputs(tmp_path) == clean_outputs(tmp_path, "ref")
+
+
+def test_other_flags_are_not_served_from_the_index(tmp_path: Path) -> None:
+    tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    r = build(tmp_path, options={"defines": (("EXTRA", "1"),)})
+    assert fast(r) == set()
+    r = build(tmp_path, options={"defines": (("EXTRA", "1"),)})
+    assert fast(r) == {"a.frag", "sub/b.frag", "v.vert"}
+    r = build(tmp_path)
+    assert fast(r) == set()
+
+
+def test_depfile_requested_later_is_written(tmp_path: Path) -> None:
+    tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    r = build(tmp_path, depfile=True)
+    assert fast(r) == set()
+    assert (tmp_path / "out" / "a.frag.spv.d").is_file()
+    (tmp_path / "out" / "a.frag.spv.d").unlink()
+    r = build(tmp_path, depfile=True)
+    assert "a.frag" not in fast(r) and (tmp_path / "out" / "a.frag.spv.d").is_file()
+
+
+@pytest.mark.parametrize("garbage", [b"", b"{ not json", b'{"format": 1, "jobs": 7}', b"\x00" * 64,
+                                     b'{"format":1,"fingerprint":"x","paths":[[1]],"jobs":{"a.frag.spv":{}}}'])
+def test_corrupt_index_is_ignored_and_rewritten(tmp_path: Path, garbage: bytes) -> None:
+    tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    [idx] = (tmp_path / "cache" / "builds").iterdir()
+    idx.write_bytes(garbage)
+    r = build(tmp_path)
+    assert r.failed == 0 and fast(r) == set()
+    assert outputs(tmp_path) == clean_outputs(tmp_path, "ref")
+    assert fast(build(tmp_path)) == {"a.frag", "sub/b.frag", "v.vert"}
+
+
+def test_index_with_a_wrong_entry_cannot_serve_another_source(tmp_path: Path) -> None:
+    """An index entry vouches only for the source path it recorded."""
+    src = tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    [idx] = (tmp_path / "cache" / "builds").iterdir()
+    doc = json.loads(idx.read_bytes())
+    doc["jobs"]["a.frag.spv"]["src"] = doc["jobs"]["v.vert.spv"]["src"]
+    idx.write_text(json.dumps(doc))
+    r = build(tmp_path)
+    assert "a.frag" not in fast(r)
+    assert outputs(tmp_path) == clean_outputs(tmp_path, "ref")
+
+
+def test_racy_window_keeps_fresh_files_out(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the real window, files written just before a build are not
+    trusted by stat on the next one: it decides by content instead."""
+    monkeypatch.setattr(index_mod, "RACY_NS", 3600 * 10**9)
+    tree(tmp_path)
+    build(tmp_path)
+    r = build(tmp_path)
+    assert fast(r) == set() and r.count("cached") == 3
