@@ -55,3 +55,7 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; th
 fi
 # The optimizer shim (C++ against the wheel's libSPIRV.so); rebuilt when its source changes.
 .venv/bin/python -m himalaya_shaderc.compile.native
+# Bytecode for the package (an editable install gets none from pip, and
+# PYTHONDONTWRITEBYTECODE keeps Python from writing it): every command
+# would otherwise compile its modules from source at start-up.
+.venv/bin/python -m compileall -q himalaya_shaderc > /dev/null

@@ -99,8 +99,10 @@ def remove_debris(out_dir: Path, dirs: set[Path]) -> int:
 
 
 def manifest_bytes(outputs: dict[str, dict[str, Any]]) -> bytes:
-    return (json.dumps({"format": MANIFEST_FORMAT, "outputs": dict(sorted(outputs.items()))},
-                       indent=1, sort_keys=True) + "\n").encode()
+    """The manifest: JSON, one output per line, sorted (by json's C encoder)."""
+    lines = [f" {json.dumps(rel)}: {json.dumps(entry, sort_keys=True)}" for rel, entry in sorted(outputs.items())]
+    body = "{\n" + ",\n".join(lines) + "\n }" if lines else "{}"
+    return f'{{"format": {MANIFEST_FORMAT}, "outputs": {body}}}\n'.encode()
 
 
 def remove_stale(out_dir: Path, old: dict[str, Any], keep: set[str], check: bool) -> list[str]:

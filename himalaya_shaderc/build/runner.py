@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from ..cache.store import CachedShaderCompiler, file_digest
+from ..cache.store import CachedShaderCompiler, Prepared, file_digest
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
@@ -39,13 +39,12 @@ _dir_memo: dict[str, str] = {}
 
 
 def _real(text: str) -> str:
-    """os.path.realpath with the folder's answer memoised (outputs share folders)."""
+    """The path with its folder's symlinks resolved (memoised: outputs share folders)."""
     head, tail = os.path.split(text)
     real_head = _dir_memo.get(head)
     if real_head is None:
         real_head = _dir_memo[head] = os.path.realpath(head)
-    full = os.path.join(real_head, tail)
-    return os.path.realpath(full) if os.path.islink(full) else full
+    return os.path.join(real_head, tail)
 
 
 def _cwd() -> str:
@@ -285,7 +284,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
 
     from .workers import MissCompiler
 
-    misses = MissCompiler(cached, finish, settings.jobs, stop=lambda: stop)
+    def lookup(i: int) -> Prepared | CompileResult:
+        """A job's cached result (or the result of a source that cannot be
+        read), else the prepared miss."""
+        job = jobs[i]
+        prep = cached.prepare(job.source, job.stage, root=job.root, options=options_of(job))
+        if isinstance(prep, CompileResult):
+            return prep
+        return cached.cached_result(prep) or prep
+
+    misses = MissCompiler(cached, finish, lookup, settings.jobs, stop=lambda: stop, total=len(jobs))
     for i, job in enumerate(jobs):
         if stop:
             done(i, stopped(job))
@@ -304,15 +312,14 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 served.append(e["key"])
                 done(i, r)
                 continue
-        prep = cached.prepare(job.source, job.stage, root=job.root, options=options_of(job))
-        if isinstance(prep, CompileResult):
-            done(i, finish(i, prep))
+        if misses.takes_unlooked:
+            misses.add(i, None)         # the workers look it up in parallel
             continue
-        hit = cached.cached_result(prep)
-        if hit is not None:
-            done(i, finish(i, hit))
-            continue
-        misses.add(i, prep)
+        found = lookup(i)
+        if isinstance(found, Prepared):
+            misses.add(i, found)
+        else:
+            done(i, finish(i, found))
 
     # 2. Compile the misses (workers.py: forked processes once there are
     #    enough of them, else threads).

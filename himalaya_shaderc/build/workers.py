@@ -9,42 +9,66 @@ to them while it goes on looking up the rest. A worker compiles, writes the
 cache entry and the output, and sends back the report; the parent keeps
 the manifest, the remote and the memory tier, so nothing but atomic file
 writes is shared. A worker that dies (a compiler crash) fails only the
-shader it was compiling: the unfinished ones are retried one per fresh
-worker. Few misses (a header edit) compile on threads, no fork.
+shader it was compiling: the shaders its worker had started are retried
+one per fresh worker, the rest in a fresh pool. Few misses (a header edit) compile on threads, no fork.
 """
 from __future__ import annotations
 
 import gc
 import os
 from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Generator, Iterator
 
 from ..cache.store import CachedShaderCompiler, Prepared
 from ..compile.types import CompileResult, Diagnostic
 
 FORK_AT = 8      # misses found before worker processes pay for their start
 CHUNK = 4        # misses per task sent to a worker
+STARTED, FINISHED = 1, 2    # a miss's state in the shared map, so a dead worker's shader is known
 
 # What a forked worker inherits.
 _child: dict[str, Any] = {}
 
+# Test hook (tests/test_workers.py): a worker compiling a shader of this
+# file name kills itself with SIGSEGV, as a compiler crash would.
+CRASH_HOOK = "HIMALAYA_SHADERC_TEST_COMPILE_CRASH"
+
 Finish = Callable[[int, CompileResult], Any]     # (job index, result) -> ShaderReport
+Lookup = Callable[[int], "Prepared | CompileResult"]   # job index -> a miss to compile, or its result
 
 
-def _work(batch: list[tuple[int, Prepared]]) -> list[tuple[int, Any, bytes | None, dict[str, Any] | None,
-                                                             dict[str, int], list[str], bool]]:
+def _work(batch: list[tuple[int, Prepared | None]]) -> list[tuple[int, Any, bytes | None, dict[str, Any] | None,
+                                                                    dict[str, int], list[str], bool]]:
+    """In a worker: each miss (or each job not yet looked up, ``None``)
+    compiled through the cache and written out."""
     cached: CachedShaderCompiler = _child["cached"]
     finish: Finish = _child["finish"]
+    state = _child["state"]
     out = []
+    crash = os.environ.get(CRASH_HOOK)
     for i, prep in batch:
+        state[i] = STARTED
         before = dict(cached.disk.stats)
         nwarn = len(cached.disk.warnings)
-        result, meta = cached.compile_prepared(prep, share=False)
+        result = meta = None
+        if prep is None:
+            found = _child["lookup"](i)
+            if isinstance(found, Prepared):
+                prep = found
+            else:
+                result = found
+        if prep is not None:
+            if crash and prep.source.name == crash:
+                import signal
+
+                os.kill(os.getpid(), signal.SIGSEGV)
+            result, meta = cached.compile_prepared(prep, share=False)
         report = finish(i, result)
         delta = {k: v - before.get(k, 0) for k, v in cached.disk.stats.items()}
         spirv = result.spirv if (meta is not None and _child["share"]) else None
         out.append((i, report, spirv, meta if spirv is not None else None, delta,
                     cached.disk.warnings[nwarn:], cached.disk.writable))
+        state[i] = FINISHED
     return out
 
 
@@ -64,29 +88,35 @@ class MissCompiler:
     """Takes a build's misses one by one (``add``), then yields (job index,
     report, or None for a miss not started because ``stop()`` turned true)."""
 
-    def __init__(self, cached: CachedShaderCompiler, finish: Finish, jobs: int, stop: Callable[[], bool]) -> None:
-        self.cached, self.finish, self.stop = cached, finish, stop
+    def __init__(self, cached: CachedShaderCompiler, finish: Finish, lookup: Lookup, jobs: int,
+                 stop: Callable[[], bool], total: int) -> None:
+        self.cached, self.finish, self.lookup, self.stop = cached, finish, lookup, stop
+        self.total = total                      # job indices are below this
         self.workers = max(1, jobs)
-        self.waiting: list[tuple[int, Prepared]] = []
+        self.waiting: list[tuple[int, Prepared | None]] = []
         self.futures: set[Future[Any]] = set()
-        self.sent: dict[Future[Any], list[tuple[int, Prepared]]] = {}
+        self.sent: dict[Future[Any], list[tuple[int, Prepared | None]]] = {}
         self.pool: Any = None
         self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.name == "glslang")
 
-    def add(self, i: int, prep: Prepared) -> None:
+    @property
+    def takes_unlooked(self) -> bool:
+        """Workers are running and may look jobs up themselves (not with a
+        remote: its connection is not to be shared with forked workers)."""
+        return self.pool is not None and self.cached.remote is None
+
+    def add(self, i: int, prep: Prepared | None) -> None:
+        """A miss, or (``prep`` None, only when ``takes_unlooked``) a job to look up."""
         self.waiting.append((i, prep))
         if self.pool is None and self.forkable and len(self.waiting) >= FORK_AT:
-            _child.update(cached=self.cached, finish=self.finish,
-                          share=self.cached.use_memory or self.cached.remote is not None)
+            self._inherit()
             self.pool = _fork_pool(self.workers)
         if self.pool is not None and len(self.waiting) >= CHUNK:
             self._send()
 
     def _send(self) -> None:
         batch, self.waiting = self.waiting, []
-        f = self.pool.submit(_work, batch)
-        self.futures.add(f)
-        self.sent[f] = batch
+        self._submit(batch)
 
     def results(self) -> Iterator[tuple[int, Any]]:
         if self.pool is None:
@@ -122,47 +152,82 @@ class MissCompiler:
                 cached.adopt(report.key, spirv, meta)
             yield i, report
 
-    def _from_processes(self) -> Iterator[tuple[int, Any]]:
-        from concurrent.futures.process import BrokenProcessPool
+    def _inherit(self) -> None:
+        import mmap
 
-        lost: list[tuple[int, Prepared]] = []
+        _child.update(cached=self.cached, finish=self.finish, lookup=self.lookup, state=_child.get("state") or mmap.mmap(-1, self.total),
+                      share=self.cached.use_memory or self.cached.remote is not None)
+
+    def _from_processes(self) -> Iterator[tuple[int, Any]]:
         try:
-            while self.futures:
-                finished, self.futures = wait(self.futures, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    batch = self.sent.pop(f)
-                    try:
-                        got = f.result()
-                    except BrokenProcessPool:
-                        lost += batch
-                        continue
-                    yield from self._adopt(got)
-                if self.stop():
-                    for f in self.futures:
-                        f.cancel()
-                    for f in self.futures:
-                        for i, _ in self.sent.pop(f):
-                            yield i, None
-                    self.futures = set()
+            lost = yield from self._drain()
         finally:
             self.pool.shutdown(wait=True, cancel_futures=True)
-            _child.clear()
-        # a worker died: every task it had in flight is lost; one of their
-        # shaders crashed it, so retry each alone in a fresh worker
-        for i, prep in sorted(lost, key=lambda t: t[0]):
+        # A worker died, and every task in flight with it. The shaders a
+        # worker had started and not finished are the suspects: each gets a
+        # worker of its own; the rest go through a fresh pool again.
+        while lost:
+            state = _child["state"]
+            suspects = [t for t in lost if state[t[0]] == STARTED]
+            rest = [t for t in lost if state[t[0]] != STARTED]
+            for i, prep in suspects:
+                if self.stop():
+                    yield i, None
+                    continue
+                self.pool = _fork_pool(1)
+                self._submit([(i, prep)])
+                try:
+                    if (yield from self._drain()):
+                        found = prep if prep is not None else self.lookup(i)
+                        yield i, self.finish(i, found if isinstance(found, CompileResult) else CompileResult(
+                            found.source, found.stage, b"", [Diagnostic(
+                                str(found.source), None, "error",
+                                "the compiler crashed on this shader (its worker process died); "
+                                "please report it with the shader attached")], [], [], key=found.key))
+                finally:
+                    self.pool.shutdown(wait=True)
+            lost = []
+            if rest:
+                for i, _ in rest:
+                    state[i] = 0
+                self.pool = _fork_pool(self.workers)
+                for k in range(0, len(rest), CHUNK):
+                    self._submit(rest[k:k + CHUNK])
+                try:
+                    lost = yield from self._drain()
+                finally:
+                    self.pool.shutdown(wait=True, cancel_futures=True)
+        _child.clear()
+
+    def _submit(self, batch: list[tuple[int, Prepared | None]]) -> None:
+        f = self.pool.submit(_work, batch)
+        self.futures.add(f)
+        self.sent[f] = batch
+
+    def _drain(self) -> Generator[tuple[int, Any], None, list[tuple[int, Prepared | None]]]:
+        """Yield the results of every task in flight; return the misses of
+        tasks lost to a dead worker."""
+        from concurrent.futures.process import BrokenProcessPool
+
+        lost: list[tuple[int, Prepared | None]] = []
+        while self.futures:
+            finished, self.futures = wait(self.futures, return_when=FIRST_COMPLETED)
+            for f in finished:
+                batch = self.sent.pop(f)
+                try:
+                    got = f.result()
+                except BrokenProcessPool:
+                    lost += batch
+                    continue
+                yield from self._adopt(got)
             if self.stop():
-                yield i, None
-                continue
-            _child.update(cached=self.cached, finish=self.finish,
-                          share=self.cached.use_memory or self.cached.remote is not None)
-            pool = _fork_pool(1)
-            try:
-                yield from self._adopt(pool.submit(_work, [(i, prep)]).result())
-            except BrokenProcessPool:
-                yield i, self.finish(i, CompileResult(prep.source, prep.stage, b"", [Diagnostic(
-                    str(prep.source), None, "error",
-                    "the compiler crashed on this shader (its worker process died); "
-                    "please report it with the shader attached")], [], [], key=prep.key))
-            finally:
-                pool.shutdown(wait=True)
-                _child.clear()
+                for f in self.futures:
+                    f.cancel()
+                for f in self.futures:
+                    for i, _ in self.sent.pop(f):
+                        yield i, None
+                self.futures = set()
+                for i, _ in lost:
+                    yield i, None
+                return []
+        return lost

@@ -255,6 +255,7 @@ class CachedShaderCompiler:
         self.use_memory = memory
         self.hashes = FileHashes()
         self._rel_memo: dict[str, str] = {}     # path as given -> project-relative (a run's memo)
+        self._real_dirs: dict[str, str] = {}
         self._res_memo: dict[str, Path] = {}
         self._abs_memo: dict[str, Path] = {}
         self._stat_memo: dict[str, os.stat_result] = {}
@@ -275,6 +276,15 @@ class CachedShaderCompiler:
         hit = self._rel_memo.get(key)
         if hit is not None:
             return hit
+        if key.startswith(self._project_prefix) and not os.path.islink(key) and "/." not in key:
+            # inside the project, the file itself no link: only its folders can be links
+            head, tail = os.path.split(key)
+            real = self._real_dirs.get(head)
+            if real is None:
+                real = self._real_dirs[head] = os.path.realpath(head)
+            if real == head:
+                out = self._rel_memo[key] = key[len(self._project_prefix):]
+                return out
         resolved = path.resolve()
         try:
             out = resolved.relative_to(self.project_dir).as_posix()
@@ -329,6 +339,7 @@ class CachedShaderCompiler:
         """Forget stat and path memos: call between builds in a long-lived process."""
         self.hashes.clear()
         self._rel_memo.clear()
+        self._real_dirs.clear()
         self._res_memo.clear()
         self._abs_memo.clear()
         self._stat_memo.clear()

@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from . import EXIT_TABLE, main
-from .output import error, fail_with, fancy, warn
+from .output import error, fail_with, fancy, json_lines, warn
 
 
 def common_build_options(f):  # type: ignore[no-untyped-def]
@@ -119,7 +119,7 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
         fail_with(e)
         return
     if as_json:
-        click.echo(json.dumps(report.to_json(), indent=1))
+        click.echo(json_lines(report.to_json()))
         for w in report.warnings:
             warn(w)
         sys.exit(report.return_code)

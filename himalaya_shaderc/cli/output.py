@@ -29,3 +29,17 @@ def fail_with(exc: Any) -> None:
     """Print a HimalayaError and exit with its code."""
     error(str(exc))
     raise SystemExit(exc.exit_code)
+
+
+def json_lines(doc: dict[str, Any]) -> str:
+    """``doc`` as JSON with one line per key and per element of a top-level
+    list: readable and diffable, and written by json's C encoder (which
+    ``indent`` turns off: 10 ms for 347 shaders)."""
+    import json
+
+    def value(v: Any) -> str:
+        if isinstance(v, list) and v:
+            return "[\n  " + ",\n  ".join(json.dumps(x) for x in v) + "\n ]"
+        return json.dumps(v)
+
+    return "{\n" + ",\n".join(f" {json.dumps(k)}: {value(v)}" for k, v in doc.items()) + "\n}"

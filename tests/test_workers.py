@@ -1,0 +1,80 @@
+"""Compile worker processes (build/workers.py): same bytes as one process,
+a crash fails one shader, --fail-fast stops them."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from himalaya_shaderc.build.workers import CRASH_HOOK, FORK_AT
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def tree(root: Path, n: int) -> None:
+    src = root / "src"
+    src.mkdir(parents=True)
+    (src / "common.glsl").write_text("#ifndef C\n#define C\nfloat k(float x) { return x * 2.0; }\n#endif\n")
+    for i in range(n):
+        (src / f"s{i:02d}.frag").write_text(
+            f'#version 450\n#include "common.glsl"\nlayout(location = 0) out vec4 o;\n'
+            f"void main() {{ o = vec4(k({i}.0)); }}\n")
+
+
+def build(root: Path, *args: str, env: dict[str, str] | None = None) -> tuple[int, dict]:
+    p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "src", "--json", *args], cwd=root,
+                       capture_output=True, text=True, env={**os.environ, **(env or {})}, timeout=300)
+    assert "Traceback" not in p.stderr, p.stderr
+    return p.returncode, json.loads(p.stdout)
+
+
+def outputs(root: Path, out: str) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in (root / out).rglob("*.spv")}
+
+
+def test_processes_give_the_bytes_of_one_process(tmp_path: Path) -> None:
+    n = 3 * FORK_AT
+    tree(tmp_path, n)
+    rc1, one = build(tmp_path, "-j1", "-o", "one", "--cache-dir", "c1")
+    rc2, two = build(tmp_path, "-j2", "-o", "two", "--cache-dir", "c2")
+    assert rc1 == rc2 == 0
+    assert one["summary"]["compiled"] == two["summary"]["compiled"] == n
+    assert outputs(tmp_path, "one") == outputs(tmp_path, "two")
+    assert [s["key"] for s in one["shaders"]] == [s["key"] for s in two["shaders"]]
+    assert [s["source"] for s in two["shaders"]] == sorted(s["source"] for s in two["shaders"])
+    runs = (tmp_path / "c2" / "stats.log").read_text().splitlines()
+    assert json.loads(runs[-1])["stored"] == n           # the workers' counters reach the parent
+    rc, again = build(tmp_path, "-j2", "-o", "two", "--cache-dir", "c2")
+    assert rc == 0 and again["summary"]["cached"] == n
+
+
+def test_a_crashing_compile_fails_only_its_shader(tmp_path: Path) -> None:
+    n = 3 * FORK_AT
+    tree(tmp_path, n)
+    rc, doc = build(tmp_path, "-j2", env={CRASH_HOOK: "s05.frag"})
+    assert rc == 1
+    by = {Path(s["source"]).name: s for s in doc["shaders"]}
+    assert by["s05.frag"]["status"] == "failed"
+    assert "compiler crashed" in by["s05.frag"]["diagnostics"][0]["message"]
+    # the others are built; one a worker finished before the crash took its
+    # task's answer is found in the cache on the retry
+    assert all(s["status"] in ("compiled", "cached") for name, s in by.items() if name != "s05.frag")
+    assert not (tmp_path / "build/shaders/s05.frag.spv").exists()
+    rc, _ = build(tmp_path, "-j1", "-o", "ref", "--cache-dir", "ref-cache")
+    ref = outputs(tmp_path, "ref")
+    assert rc == 0 and {k: v for k, v in ref.items() if k != "s05.frag.spv"} == outputs(tmp_path, "build/shaders")
+    rc, doc = build(tmp_path, "-j2")
+    assert rc == 0 and doc["summary"]["compiled"] == 1 and doc["summary"]["cached"] == n - 1
+
+
+def test_fail_fast_stops_the_workers(tmp_path: Path) -> None:
+    n = 6 * FORK_AT
+    tree(tmp_path, n)
+    (tmp_path / "src" / "s00.frag").write_text("#version 450\nvoid main() { int x = ; }\n")
+    rc, doc = build(tmp_path, "-j2", "--fail-fast")
+    assert rc == 1
+    stopped = [s for s in doc["shaders"] if s["diagnostics"] and "--fail-fast" in s["diagnostics"][0]["message"]]
+    assert stopped, "no shader was left unbuilt"
+    assert doc["summary"]["compiled"] < n - 1
