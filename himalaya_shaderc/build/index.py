@@ -4,7 +4,7 @@ so that a build where nothing changed costs a stat per file and no read.
 One JSON file per output folder, ``<cache>/builds/<xxh3 of the folder>.json``
 (ninja's ``.ninja_log`` + ``.ninja_deps``, git's index):
 
-    {"format", "fingerprint", "recorded_ns", "touched_ns",
+    {"format", "fingerprint", "recorded_ns", "outputs_ns", "touched_ns",
      "paths": [[abs path, size, mtime_ns, ctime_ns] | [abs path] (absent)],
      "jobs": {output_rel: {"src", "stage", "defines", "inc": [path ids], "probe": [path ids],
                            "key", "xxh3", "size", "out": [size, mtime_ns, ctime_ns], "dep": [...] | null}}}
@@ -13,9 +13,10 @@ A job is served from the index only when the settings fingerprint (tool
 version, engine identity, every compile flag) is the same, every path it
 read or probed has the recorded stat (size, mtime and ctime: a ``cp -p``
 restore keeps mtime but not ctime), and none of them was modified within
-RACY_NS before the index was recorded (a write in the same clock tick as
-our read keeps the stat). The output must have its recorded stat, or
-else its bytes must still hash to the recorded XXH3. Anything else goes
+RACY_NS before the run that recorded it began (a write in the same clock
+tick as our read keeps the stat). The output must have its recorded stat
+and be older than RACY_NS when it was stat'ed, or else its bytes must still
+hash to the recorded XXH3 (so a just-written output costs one read, once). Anything else goes
 through the content-hash cache, which decides by content, and the index is
 rewritten from what that run saw. Every path is stat'ed afresh when the
 index is written, and a path modified after the run began is left out, so
@@ -46,7 +47,8 @@ class BuildIndex:
     def __init__(self, path: Path, fingerprint: str) -> None:
         self.path = path
         self.fingerprint = fingerprint
-        self.recorded_ns = 0
+        self.recorded_ns = 0       # the run's start: inputs untouched since RACY_NS before it are trusted
+        self.outputs_ns = 0        # when the outputs were stat'ed for the index (the same rule for them)
         self.touched_ns = 0
         self.paths: list[list[Any]] = []
         self.jobs: dict[str, dict[str, Any]] = {}
@@ -63,6 +65,7 @@ class BuildIndex:
             if (isinstance(data, dict) and data.get("format") == FORMAT and data.get("fingerprint") == fingerprint
                     and data.get("out_dir") == str(out_dir)):
                 index.recorded_ns = int(data["recorded_ns"])
+                index.outputs_ns = int(data["outputs_ns"])
                 index.touched_ns = int(data.get("touched_ns", 0))
                 index.paths = list(data["paths"])
                 index.jobs = dict(data["jobs"])
@@ -72,9 +75,6 @@ class BuildIndex:
         return index
 
     def _path_ok(self, i: int, stat: Callable[[str], os.stat_result]) -> bool:
-        ok = self._ok.get(i)
-        if ok is not None:
-            return ok
         ok = False
         try:
             rec = self.paths[i]
@@ -99,18 +99,18 @@ class BuildIndex:
         e = self.jobs.get(job.output_rel)
         if e is None:
             return None
+        memo = self._ok
         try:
             if (e["stage"] != job.stage.value or e["defines"] != [list(d) for d in job.defines]
                     or self.paths[e["src"]][0] != str(job.source)):
                 return None
-            if not self._path_ok(e["src"], stat):
-                return None
-            for i in e["inc"]:
-                if not self._path_ok(i, stat):
-                    return None
-            for i in e["probe"]:
-                if not self._path_ok(i, stat):
-                    return None
+            for ids in ((e["src"],), e["inc"], e["probe"]):
+                for i in ids:
+                    ok = memo.get(i)
+                    if ok is None:
+                        ok = self._path_ok(i, stat)
+                    if not ok:
+                        return None
             if not self._output_ok(str(output), e["out"], e["xxh3"], e["size"]):
                 return None
             if depfile:
@@ -130,7 +130,7 @@ class BuildIndex:
             return False
         if st.st_size != size:
             return False
-        if (sig == _sig(st) and self.recorded_ns - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS):
+        if (sig == _sig(st) and self.outputs_ns - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS):
             return True
         # written in the last run, or touched since: decide by the bytes
         try:
@@ -180,6 +180,7 @@ class BuildIndex:
             return i
 
         jobs: dict[str, Any] = {}
+        outputs_ns = time.time_ns()     # before any output is stat'ed below
         for job, output, key, digest, size, incs, probes, dep_digest in records:
             src = pid(str(job.source))
             inc = [pid(p) for p in incs]
@@ -201,7 +202,7 @@ class BuildIndex:
                                     "inc": inc, "probe": probe, "key": key, "xxh3": digest, "size": size,
                                     "out": out_sig, "dep": dep}
         doc = {"format": FORMAT, "fingerprint": self.fingerprint, "out_dir": self.out_dir,
-               "recorded_ns": run_start_ns, "touched_ns": run_start_ns if touched else self.touched_ns,
+               "recorded_ns": run_start_ns, "outputs_ns": outputs_ns, "touched_ns": run_start_ns if touched else self.touched_ns,
                "paths": paths, "jobs": jobs}
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -16,11 +16,13 @@ from __future__ import annotations
 
 import gc
 import os
-from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
-from typing import Any, Callable, Generator, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Generator, Iterator
 
 from ..cache.store import CachedShaderCompiler, Prepared
 from ..compile.types import CompileResult, Diagnostic
+
+if TYPE_CHECKING:
+    from concurrent.futures import Future
 
 FORK_AT = 8      # misses found before worker processes pay for their start
 CHUNK = 4        # misses per task sent to a worker
@@ -94,8 +96,8 @@ class MissCompiler:
         self.total = total                      # job indices are below this
         self.workers = max(1, jobs)
         self.waiting: list[tuple[int, Prepared | None]] = []
-        self.futures: set[Future[Any]] = set()
-        self.sent: dict[Future[Any], list[tuple[int, Prepared | None]]] = {}
+        self.futures: set["Future[Any]"] = set()
+        self.sent: dict["Future[Any]", list[tuple[int, Prepared | None]]] = {}
         self.pool: Any = None
         self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.name == "glslang")
 
@@ -127,6 +129,8 @@ class MissCompiler:
         yield from self._from_processes()
 
     def _local(self, todo: list[tuple[int, Prepared]]) -> Iterator[tuple[int, Any]]:
+        from concurrent.futures import ThreadPoolExecutor
+
         def one(item: tuple[int, Prepared]) -> tuple[int, Any]:
             i, prep = item
             return i, (None if self.stop() else self.finish(i, self.cached.compile_prepared(prep)[0]))
@@ -208,6 +212,8 @@ class MissCompiler:
         """Yield the results of every task in flight; return the misses of
         tasks lost to a dead worker."""
         from concurrent.futures.process import BrokenProcessPool
+
+        from concurrent.futures import FIRST_COMPLETED, wait
 
         lost: list[tuple[int, Prepared | None]] = []
         while self.futures:

@@ -272,24 +272,24 @@ class CachedShaderCompiler:
         return dict(self.remote.stats) if self.remote else {}
 
     def rel(self, path: Path) -> str:
+        """``path`` resolved, relative to the project when inside it (else
+        absolute). Folders are resolved once per run (files share them)."""
         key = str(path)
         hit = self._rel_memo.get(key)
         if hit is not None:
             return hit
-        if key.startswith(self._project_prefix) and not os.path.islink(key) and "/." not in key:
-            # inside the project, the file itself no link: only its folders can be links
+        if os.path.isabs(key) and "/." not in key and not os.path.islink(key):
             head, tail = os.path.split(key)
             real = self._real_dirs.get(head)
             if real is None:
                 real = self._real_dirs[head] = os.path.realpath(head)
-            if real == head:
-                out = self._rel_memo[key] = key[len(self._project_prefix):]
-                return out
-        resolved = path.resolve()
-        try:
-            out = resolved.relative_to(self.project_dir).as_posix()
-        except ValueError:
-            out = str(resolved)
+            resolved = real.rstrip("/") + "/" + tail
+        else:
+            resolved = os.path.realpath(key)
+        if resolved.startswith(self._project_prefix):
+            out = resolved[len(self._project_prefix):]
+        else:
+            out = "." if resolved == self._project_prefix[:-1] else resolved
         self._rel_memo[key] = out
         return out
 
