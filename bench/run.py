@@ -8,10 +8,10 @@ from a clean build by the same contender, dependents that should have been
 rebuilt and were not, and shaders rebuilt needlessly.
 
 usage: .venv/bin/python bench/run.py [--trees bundled,corpus,gen2000,gen10000] [--runs 5] [-j N]
-                                    [--big-peer-runs 1] [--big-peers ninja+glslc]
-Trees of 10,000 shaders or more run the peers --big-peer-runs times, and
-only the peers named by --big-peers (each cold build of a peer takes minutes
-there); the doc says so.
+                                    [--big-at 10000] [--big-peer-runs 1] [--big-peers "ninja + glslc"]
+Trees of --big-at shaders or more run the contenders other than
+himalaya-shaderc (glslang) --big-peer-runs times, and only those named by
+--big-peers (each cold build of one takes minutes there); the doc says so.
 Writes its section of docs/benchmarks.md and docs/benchmarks.json.
 """
 from __future__ import annotations
@@ -186,12 +186,18 @@ def pick_header(tree: Path) -> Path:
     return max(counts, key=lambda p: counts[p])
 
 
+_edits = [0]
+
+
 def edit(path: Path) -> None:
     """A real change: a new constant, inside the include guard of a header
-    (after its first #define) or at the end of a shader. Deterministic, so
-    every run ends in the same tree state."""
+    (after its first #define) or at the end of a shader. Its value differs
+    on every call, as a developer's next edit would: a repeated edit would be
+    served by himalaya's cache from the second run on, and measure a hit,
+    not a rebuild (each new tree state gets its own clean reference build)."""
+    _edits[0] += 1
     lines = path.read_text().splitlines(keepends=True)
-    new = "const float HIMALAYA_BENCH_EDIT = 1.0;\n"
+    new = f"const float HIMALAYA_BENCH_EDIT = {_edits[0]}.0;\n"
     at = next((i + 1 for i, l in enumerate(lines) if l.lstrip().startswith("#define")), None)
     if path.suffix == ".glsl" and at is not None:
         lines.insert(at, new)
@@ -224,7 +230,7 @@ def measure(c: Contender, runs: int, prepare, expected_fn) -> dict:
 
 
 def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 1,
-               big_peers: tuple[str, ...] = ("ninja + glslc",)) -> dict:
+               big_peers: tuple[str, ...] = ("ninja + glslc",), big_at: int = 10000) -> dict:
     tree = WORK / name / "tree"
     shutil.rmtree(WORK / name, ignore_errors=True)
     shutil.copytree(src, tree, symlinks=True)
@@ -248,11 +254,12 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
                   Ninja(tree, WORK / name / "ninja-glslc", jobs, "glslc"),
                   Ninja(tree, WORK / name / "ninja-gv", jobs, "glslangValidator")]
     n_shaders = sum(1 for f in tree.rglob("*") if f.is_file() and stage_of(f))
-    big = n_shaders >= 10000
+    big = n_shaders >= big_at
+    fast = "himalaya-shaderc (glslang)"
     if big:
-        contenders = [c for c in contenders if isinstance(c, Himalaya) and c.engine == "glslang" or c.name in big_peers]
+        contenders = [c for c in contenders if c.name == fast or c.name in big_peers]
     for c in contenders:
-        c_runs = big_peer_runs if big and not isinstance(c, Himalaya) else runs
+        c_runs = big_peer_runs if big and c.name != fast else runs
         print(f"[{name}] {c.name} x{c_runs}", flush=True)
 
         def reference() -> dict[str, bytes]:
@@ -358,15 +365,19 @@ def markdown(doc: dict) -> str:
            "Error columns: **stale** = outputs that differ from a clean build by the same contender; "
            "**missed** = dependents that should have been rebuilt and were not; **needless** = shaders rebuilt "
            "that did not need it. A fast answer that is stale is wrong. Peak MB is the largest resident "
-           "set of one process (for ninja, of ninja or one compiler it ran), from os.wait4 on that command.", "",
+           "set of one process (for ninja, of ninja or one compiler it ran), from os.wait4 on that command. "
+           "Every edit writes a new value (never one a cache has seen), so an edit row times a rebuild; "
+           "the first no-op after a build may read outputs written less than 2 s before (the build index's "
+           "racy-stat rule), later ones only stat. Exit 1 on the corpus: 2 of its shaders use "
+           "GL_EXT_descriptor_heap, which no contender's glslang knows.", "",
            f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7).", ""]
     for t in doc["trees"]:
         out += [f"### {t['tree']} ({t['shaders']} shaders; header edited: `{t['header']}`, "
                 f"{t['header_dependents']} dependents; leaf: `{t['leaf']}`)", "",
                 f"From `{t.get('command', doc['command'])}`" + (f", {t['date']}" if t.get("date") else "") + "; "
-                f"{t['results'][next(iter(t['results']))]['cold']['runs']} runs for himalaya-shaderc"
-                + ("; the peers ran " + ", ".join(f"{n} x{r['cold']['runs']}" for n, r in t["results"].items()
-                                                   if not n.startswith("himalaya"))) + ".", "",
+                f"{t['results'][next(iter(t['results']))]['cold']['runs']} runs for himalaya-shaderc (glslang)"
+                + ("; the others ran " + ", ".join(f"{n} x{r['cold']['runs']}" for n, r in t["results"].items()
+                                                    if n != "himalaya-shaderc (glslang)")) + ".", "",
                 "| contender | scenario | wall median s | min | max | CPU s | peak MB | stale | missed | needless | exit |",
                 "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, scen in t["results"].items():
@@ -416,7 +427,10 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("-j", "--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--big-peer-runs", type=int, default=1)
-    ap.add_argument("--big-peers", default="ninja + glslc")
+    ap.add_argument("--big-peers", default="ninja + glslc",
+                    help="on big trees, the contenders besides himalaya-shaderc (glslang) that run, comma-separated")
+    ap.add_argument("--big-at", type=int, default=10000,
+                    help="a tree of this many shaders or more is big: its slow contenders run --big-peer-runs times")
     ap.add_argument("--merge", action="store_true",
                     help="keep the other trees of docs/benchmarks.json (each tree records its own command)")
     ap.add_argument("--render", action="store_true", help="only write the docs section from docs/benchmarks.json")
@@ -446,7 +460,7 @@ def main() -> None:
             t.setdefault("command", old.get("command"))
     for name in a.trees.split(","):
         t = bench_tree(name, trees[name], a.runs, a.jobs, a.big_peer_runs,
-                       tuple(p.strip() for p in a.big_peers.split(",")))
+                       tuple(p.strip() for p in a.big_peers.split(",")), a.big_at)
         t["command"] = doc["command"]
         t["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         doc["trees"].append(t)
