@@ -36,22 +36,28 @@ from himalaya_shaderc.stages import stage_of  # noqa: E402
 
 
 def run_measured(cmd: list[str], cwd: Path) -> dict:
-    """Wall, CPU (user+sys) and peak RSS of one command, from os.wait4 on
-    that very child: ninja's compilers are its children, so its figures
-    cover the tree (ru_maxrss is the largest single process)."""
+    """Wall, CPU (user+sys) and peak RSS of one command. CPU comes from
+    os.wait4 on the child, which covers ninja's compilers. The peak comes
+    from GNU time around the command: a child forked from this (large)
+    bench process starts with its resident set, so the ru_maxrss of a
+    direct child reads at least the bench's own size (ninja's no-op showed
+    33 MB that way). ru_maxrss is the largest single process of the tree."""
     import tempfile
-    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe:
+    with tempfile.TemporaryFile() as fo, tempfile.TemporaryFile() as fe, \
+            tempfile.NamedTemporaryFile(suffix=".rss") as rss:
         t0 = time.perf_counter()
-        p = subprocess.Popen(cmd, cwd=cwd, stdout=fo, stderr=fe)
+        p = subprocess.Popen(["/usr/bin/time", "-f", "%M", "-o", rss.name, *cmd], cwd=cwd, stdout=fo, stderr=fe)
         _, status, ru = os.wait4(p.pid, 0)
         wall = time.perf_counter() - t0
         p.returncode = os.waitstatus_to_exitcode(status)
         fo.seek(0)
         fe.seek(0)
         out, err = fo.read(), fe.read()
+        lines = Path(rss.name).read_text().split()
+        peak_kb = int(lines[-1]) if lines and lines[-1].isdigit() else 0
     return {"wall": wall, "rc": p.returncode, "stdout": out.decode("utf-8", "replace"),
             "stderr": err.decode("utf-8", "replace"), "cpu": ru.ru_utime + ru.ru_stime,
-            "rss_mb": ru.ru_maxrss / 1024}
+            "rss_mb": peak_kb / 1024}
 
 
 class Contender:
@@ -316,7 +322,7 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
         results[c.name] = r
         del all_shaders
     extra = floors(tree, jobs, runs, WORK / name)
-    return {"tree": name, "shaders": n_shaders, "extra": extra,
+    return {"tree": name, "shaders": n_shaders, "extra": extra, "peak": "GNU time",
             "header": header.relative_to(tree).as_posix(), "header_dependents": len(hdeps),
             "leaf": leaf.relative_to(tree).as_posix(), "results": results}
 
@@ -378,6 +384,12 @@ def markdown(doc: dict) -> str:
                 f"{t['results'][next(iter(t['results']))]['cold']['runs']} runs for himalaya-shaderc (glslang)"
                 + ("; the others ran " + ", ".join(f"{n} x{r['cold']['runs']}" for n, r in t["results"].items()
                                                     if n != "himalaya-shaderc (glslang)")) + ".", "",
+                *([] if t.get("peak") == "GNU time" else [
+                    "Peak MB here was read from os.wait4 on a direct child of the bench process, which starts "
+                    "with the bench's own resident set, so it is at least the bench's size at that moment (it "
+                    "grows with the reference outputs it holds); wall, CPU and the error columns are "
+                    "unaffected. Runs after this one take the peak from GNU time around the command "
+                    "(bench/scale.py gives the 10,000-shader peak that way).", ""]),
                 "| contender | scenario | wall median s | min | max | CPU s | peak MB | stale | missed | needless | exit |",
                 "|---|---|---|---|---|---|---|---|---|---|---|"]
         for name, scen in t["results"].items():

@@ -11,7 +11,7 @@ export DEBIAN_FRONTEND=noninteractive
 SUDO=""
 if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 
-APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build redis-server g++
+APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build redis-server g++ time
           libvulkan1 vulkan-tools vulkan-validationlayers python3-venv)
 BACKPORTS_LIST=/etc/apt/sources.list.d/himalaya-shaderc-backports.sources
 
