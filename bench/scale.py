@@ -72,7 +72,7 @@ def main() -> None:
     peer = res.get("ninja_glslc_gen2000_cold")
     md = "\n".join([
         "## scale: generated trees (himalaya-shaderc, in-process engine, -j 2)", "",
-        machine_line(), f"Command: `.venv/bin/python bench/scale.py --runs {a.runs}` (medians of {a.runs}; "
+        machine_line(), f"Command: `.venv/bin/python bench/scale.py {' '.join(sys.argv[1:])}` (medians of {a.runs}; "
         "`gen_corpus.py --headers 200 --fan-in 8 --depth 5 --rt`: every shader includes about 27 headers).", "",
         "| shaders | cold s | cold CPU s | cold peak MB | no-op s | no-op peak MB |", "|---|---|---|---|---|---|",
         *rows, "",
