@@ -130,9 +130,9 @@ def main() -> None:
     a = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="himalaya-breakdown-"))
     try:
+        doc: dict = {"machine": machine(), "runs": a.runs, "startup_s": startup(max(9, a.runs))}
         tree = work / "corpus"
         shutil.copytree(CORPUS, tree)
-        doc: dict = {"machine": machine(), "runs": a.runs, "startup_s": startup(a.runs)}
         (work / "tiny").mkdir()
         doc["glslang_per_process_s"] = last_json([PY, "-c", FIRST, str(work / "tiny")])
         splits = []
