@@ -86,13 +86,7 @@ orig = R.run_build
 def rb(*a, **k):
     t = time.process_time(); r = orig(*a, **k); acc["run_build (whole build)"] = time.process_time() - t; return r
 R.run_build = rb
-from himalaya_shaderc.cli import main
-sys.argv = ["himalaya-shaderc", "build", sys.argv[1], "-o", sys.argv[2], "--cache-dir", sys.argv[3], "-j1", "-q"]
-try:
-    main()
-except SystemExit:
-    pass
-print(json.dumps(acc))
+result = acc
 '''
 
 J2 = r'''
@@ -109,13 +103,20 @@ def rb(*a, **k):
                workers_cpu=c.ru_utime + c.ru_stime)
     return r
 R.run_build = rb
+result = out
+'''
+
+
+# the build itself, after SPLIT or J2 set their timers: sys.argv = tree, out, cache, -jN
+BUILD = '''
 from himalaya_shaderc.cli import main
-sys.argv = ["himalaya-shaderc", "build", sys.argv[1], "-o", sys.argv[2], "--cache-dir", sys.argv[3], "-j2", "-q"]
+tree, out_dir, cache, jobs = sys.argv[1:5]
+sys.argv = ["himalaya-shaderc", "build", tree, "-o", out_dir, "--cache-dir", cache, jobs, "-q"]
 try:
     main()
 except SystemExit:
     pass
-print(json.dumps(out))
+print(json.dumps(result))
 '''
 
 
@@ -135,20 +136,18 @@ def main() -> None:
         shutil.copytree(CORPUS, tree)
         (work / "tiny").mkdir()
         doc["glslang_per_process_s"] = last_json([PY, "-c", FIRST, str(work / "tiny")])
-        splits = []
-        for _ in range(a.runs):
-            shutil.rmtree(work / "o1", ignore_errors=True)
-            shutil.rmtree(work / "c1", ignore_errors=True)
-            splits.append(last_json([PY, "-c", SPLIT, str(tree), str(work / "o1"), str(work / "c1")]))
-        doc["j1_cpu_split_s"] = {k: statistics.median(s[k] for s in splits) for k in splits[0]}
-        j2 = []
-        for _ in range(a.runs):
-            shutil.rmtree(work / "o2", ignore_errors=True)
-            shutil.rmtree(work / "c2", ignore_errors=True)
-            j2.append(last_json([PY, "-c", J2, str(tree), str(work / "o2"), str(work / "c2")]))
-        doc["j2_cold_s"] = {k: statistics.median(s[k] for s in j2) for k in j2[0]}
-        hs = [str(REPO / ".venv/bin/himalaya-shaderc"), "build", str(tree), "-o", str(work / "o2"),
-              "--cache-dir", str(work / "c2"), "-q"]
+        def medians(script: str, jobs: str) -> dict[str, float]:
+            got = []
+            for _ in range(a.runs):
+                shutil.rmtree(work / "o", ignore_errors=True)
+                shutil.rmtree(work / "c", ignore_errors=True)
+                got.append(last_json([PY, "-c", script + BUILD, str(tree), str(work / "o"), str(work / "c"), jobs]))
+            return {k: statistics.median(g[k] for g in got) for k in got[0]}
+
+        doc["j1_cpu_split_s"] = medians(SPLIT, "-j1")
+        doc["j2_cold_s"] = medians(J2, "-j2")
+        hs = [str(REPO / ".venv/bin/himalaya-shaderc"), "build", str(tree), "-o", str(work / "o"),
+              "--cache-dir", str(work / "c"), "-q"]
         time.sleep(2.1)                  # past the racy window of the outputs just written
         subprocess.run(hs, capture_output=True)
         doc["noop_s"] = {"whole command": wall(hs, a.runs)}
