@@ -10,7 +10,9 @@ cache entry and the output, and sends back the report; the parent keeps
 the manifest, the remote and the memory tier, so nothing but atomic file
 writes is shared. A worker that dies (a compiler crash) fails only the
 shader it was compiling: the shaders its worker had started are retried
-one per fresh worker, the rest in a fresh pool. Few misses (a header edit) compile on threads, no fork.
+one per fresh worker, the rest in a fresh pool. Few misses (a header edit),
+and every batch of ``watch`` (warm already, with a watcher thread of its
+own), compile on threads, no fork.
 """
 from __future__ import annotations
 
@@ -99,7 +101,10 @@ class MissCompiler:
         self.futures: set["Future[Any]"] = set()
         self.sent: dict["Future[Any]", list[tuple[int, Prepared | None]]] = {}
         self.pool: Any = None
-        self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.name == "glslang")
+        # A long-lived process (watch) keeps threads: its glslang is warm already, and it runs the
+        # file watcher's own thread, which a fork would copy in whatever state it is in.
+        self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.name == "glslang"
+                         and not cached.use_memory)
 
     @property
     def takes_unlooked(self) -> bool:
