@@ -204,3 +204,13 @@ def test_racy_window_keeps_fresh_files_out(tmp_path: Path, monkeypatch: pytest.M
     build(tmp_path)
     r = build(tmp_path)
     assert fast(r) == set() and r.count("cached") == 3
+
+
+def test_flags_that_report_bytes_saved_are_not_served(tmp_path: Path) -> None:
+    """--strip / --optimize against the profile also build each shader with
+    the defaults for bytes_saved: a second build must report the same."""
+    tree(tmp_path)
+    first = build(tmp_path, options={"optimize": "size"})
+    second = build(tmp_path, options={"optimize": "size"})
+    assert fast(second) == set()
+    assert second.bytes_saved == first.bytes_saved is not None

@@ -11,9 +11,9 @@ from ..cache.store import CachedShaderCompiler, Prepared, file_digest
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
+from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, write_if_changed)
-from .index import BuildIndex, fingerprint
 from .plan import ShaderJob, discover, expand_permutations, scene_jobs
 
 
@@ -269,8 +269,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     #    the content-hash cache; a miss goes to the compile workers.
     index = None
     run_start_ns = time.time_ns()
-    if jobs_override is None and not cached.use_memory:
-        index = BuildIndex.load(cached.disk.dir.resolve(), out_dir, _fingerprint(settings, cached, baseline))
+    if jobs_override is None and not cached.use_memory and baseline is None:
+        # (with --strip/--optimize overriding the profile each shader is also
+        # built with the defaults, for bytes_saved: nothing to serve from here)
+        index = BuildIndex.load(cached.disk.dir.resolve(), out_dir, _fingerprint(settings, cached))
     reports: list[ShaderReport | None] = [None] * len(jobs)
     served: list[str] = []          # keys served by the index (their LRU clock)
 
@@ -379,7 +381,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
 
 
-def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler, baseline: CompileOptions | None) -> str:
+def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
     """Everything besides the files that decides a build's outputs."""
     from .. import __version__
 
@@ -388,7 +390,7 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler, baseline
                         "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
                         "defines": [list(d) for d in o.sorted_defines()],
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
-                        "baseline": baseline is not None, "depfile": settings.depfile})
+                        "depfile": settings.depfile})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],
