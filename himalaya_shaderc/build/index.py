@@ -216,7 +216,3 @@ class BuildIndex:
 
 def fingerprint(parts: dict[str, Any]) -> str:
     return xxhash.xxh3_128_hexdigest(json.dumps(parts, sort_keys=True, default=str).encode())
-
-
-def now_ns() -> int:
-    return time.time_ns()

@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from ..cache.store import CachedShaderCompiler, Prepared, file_digest
+from ..cache.store import CachedShaderCompiler, Prepared, file_digest, real_path
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
@@ -28,23 +28,14 @@ def display(path: Path | str) -> str:
     cwd = _cwd()
     if text.startswith(cwd) and text[len(cwd):len(cwd) + 1] == "/":
         return text[len(cwd) + 1:]
-    real = _real(text)          # a path through a symlink to inside the cwd
+    real = real_path(text, _dir_memo)          # a path through a symlink to inside the cwd
     if real != text and real.startswith(cwd) and real[len(cwd):len(cwd) + 1] == "/":
         return real[len(cwd) + 1:]
     return text if text != cwd else "."
 
 
 _cwd_memo: dict[str, str] = {}
-_dir_memo: dict[str, str] = {}
-
-
-def _real(text: str) -> str:
-    """The path with its folder's symlinks resolved (memoised: outputs share folders)."""
-    head, tail = os.path.split(text)
-    real_head = _dir_memo.get(head)
-    if real_head is None:
-        real_head = _dir_memo[head] = os.path.realpath(head)
-    return os.path.join(real_head, tail)
+_dir_memo: dict[str, str] = {}     # folder -> its realpath, for display()
 
 
 def _cwd() -> str:

@@ -61,6 +61,19 @@ def atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
+def real_path(text: str, dirs: dict[str, str]) -> str:
+    """os.path.realpath(text), with each folder's answer memoised in ``dirs``
+    (files share folders: one realpath per folder, not per file). A file
+    that is itself a link, or a path with ``.`` parts, is resolved whole."""
+    if os.path.isabs(text) and "/." not in text and not os.path.islink(text):
+        head, tail = os.path.split(text)
+        real = dirs.get(head)
+        if real is None:
+            real = dirs[head] = os.path.realpath(head)
+        return real.rstrip("/") + "/" + tail
+    return os.path.realpath(text)
+
+
 def file_digest(data: bytes) -> str:
     return xxhash.xxh3_64_hexdigest(data)
 
@@ -278,14 +291,7 @@ class CachedShaderCompiler:
         hit = self._rel_memo.get(key)
         if hit is not None:
             return hit
-        if os.path.isabs(key) and "/." not in key and not os.path.islink(key):
-            head, tail = os.path.split(key)
-            real = self._real_dirs.get(head)
-            if real is None:
-                real = self._real_dirs[head] = os.path.realpath(head)
-            resolved = real.rstrip("/") + "/" + tail
-        else:
-            resolved = os.path.realpath(key)
+        resolved = real_path(key, self._real_dirs)
         if resolved.startswith(self._project_prefix):
             out = resolved[len(self._project_prefix):]
         else:
