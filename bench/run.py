@@ -89,7 +89,7 @@ class Himalaya(Contender):
 
     def command(self) -> list[str]:
         return HS + ["build", str(self.tree), "-o", str(self.out), "--cache-dir", str(self.work / "cache"),
-                     "--engine", self.engine, "-j", str(self.jobs), "--json"]
+                     "--engine", self.engine, "-j", str(self.jobs), "--json", "--no-server"]
 
     def rebuilt(self, result: dict) -> set[str]:
         """Compiled, or brought up to date from the cache: served under a
@@ -125,6 +125,36 @@ class Himalaya(Contender):
 
     def snapshot(self) -> None:
         self.mtime_before = {p.relative_to(self.out).as_posix(): p.stat().st_mtime_ns for p in self.out.rglob("*.spv")}
+
+
+class Served(Himalaya):
+    """himalaya-shaderc (glslang) through the build server that main()
+    started before the first tree (`himalaya-shaderc server start`; its
+    start-up is reported apart, in no row). Each build is a fresh fork of
+    the warm server and keeps nothing (see server.py), so a cold build here
+    still compiles every shader. The client's wall time is the build's; CPU
+    adds the forked build's (server status), and the peak is the larger of
+    the client's and the forked build's (its workers included)."""
+
+    def __init__(self, tree: Path, work: Path, jobs: int) -> None:
+        super().__init__(tree, work, jobs, "glslang")
+        self.name = SERVED
+
+    def command(self) -> list[str]:
+        return super().command()[:-1]
+
+    def adjust(self, r: dict) -> None:
+        last = server_status()["last_build"]
+        r["cpu"] += last["cpu_s"]
+        r["rss_mb"] = max(r["rss_mb"], last["peak_kb"] / 1024)
+
+
+SERVED = "himalaya-shaderc (glslang, server)"
+
+
+def server_status() -> dict:
+    p = subprocess.run(HS + ["server", "status", "--json"], capture_output=True, text=True)
+    return json.loads(p.stdout)
 
 
 class Ninja(Contender):
@@ -219,6 +249,8 @@ def measure(c: Contender, runs: int, prepare, expected_fn) -> dict:
         if hasattr(c, "snapshot"):
             c.snapshot()
         r = run_measured(c.command(), c.work)
+        if hasattr(c, "adjust"):
+            c.adjust(r)
         walls.append(r["wall"])
         cpus.append(r["cpu"])
         rss.append(r["rss_mb"])
@@ -256,16 +288,17 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
     hdeps = hdeps_early
     results: dict[str, dict] = {}
     contenders = [Himalaya(tree, WORK / name / "hs-lib", jobs, "glslang"),
+                  Served(tree, WORK / name / "hs-server", jobs),
                   Himalaya(tree, WORK / name / "hs-gv", jobs, "glslangValidator"),
                   Ninja(tree, WORK / name / "ninja-glslc", jobs, "glslc"),
                   Ninja(tree, WORK / name / "ninja-gv", jobs, "glslangValidator")]
     n_shaders = sum(1 for f in tree.rglob("*") if f.is_file() and stage_of(f))
     big = n_shaders >= big_at
-    fast = "himalaya-shaderc (glslang)"
+    fast = ("himalaya-shaderc (glslang)", SERVED)
     if big:
-        contenders = [c for c in contenders if c.name == fast or c.name in big_peers]
+        contenders = [c for c in contenders if c.name in fast or c.name in big_peers]
     for c in contenders:
-        c_runs = big_peer_runs if big and c.name != fast else runs
+        c_runs = big_peer_runs if big and c.name not in fast else runs
         print(f"[{name}] {c.name} x{c_runs}", flush=True)
 
         def reference() -> dict[str, bytes]:
@@ -340,13 +373,14 @@ def floors(tree: Path, jobs: int, runs: int, work: Path) -> dict:
               "            xxhash.xxh3_64_hexdigest(open(p, 'rb').read())\n")
     floor = [run_measured([sys.executable, "-c", script, str(tree)], work)["wall"] for _ in range(runs)]
     out: dict = {"noop_floor": statistics.median(floor)}
-    for j in (1, jobs):
-        c = Himalaya(tree, work / f"hs-j{j}", j, "glslang")
-        walls = []
-        for _ in range(runs if j == jobs or runs <= 3 else 3):
-            c.clean()
-            walls.append(run_measured(c.command(), c.work)["wall"])
-        out[f"cold_j{j}"] = statistics.median(walls)
+    for served in (False, True):
+        for j in (1, jobs):
+            c = Served(tree, work / f"hs-server-j{j}", j) if served else Himalaya(tree, work / f"hs-j{j}", j, "glslang")
+            walls = []
+            for _ in range(runs if j == jobs or runs <= 3 else 3):
+                c.clean()
+                walls.append(run_measured(c.command(), c.work)["wall"])
+            out[f"cold_j{j}" + ("_server" if served else "")] = statistics.median(walls)
     return out
 
 
@@ -377,6 +411,16 @@ def markdown(doc: dict) -> str:
            "racy-stat rule), later ones only stat. Exit 1 on the corpus: 2 of its shaders use "
            "GL_EXT_descriptor_heap, which no contender's glslang knows.", "",
            f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7).", ""]
+    if doc.get("server"):
+        sv = doc["server"]
+        out += [f"**{SERVED}** is the same build through the build server (`himalaya-shaderc server start`, "
+                f"run once before the first tree: {sv['start_s']:.2f} s until it answered, of which "
+                f"{sv['warm_s']:.2f} s loading glslang and building its tables; "
+                + (f"{sv['rss_mb']:.0f} MB resident at the end; " if sv.get("rss_mb") else "")
+                + "that start-up is in no row). Every build there is a fresh fork of the warm server that "
+                "keeps nothing between builds, so its cold rows compile every shader. Its CPU column adds the "
+                "forked build's CPU (workers included) to the client's, and its peak is the larger of the two.",
+                ""]
     for t in doc["trees"]:
         out += [f"### {t['tree']} ({t['shaders']} shaders; header edited: `{t['header']}`, "
                 f"{t['header_dependents']} dependents; leaf: `{t['leaf']}`)", "",
@@ -404,32 +448,43 @@ def markdown(doc: dict) -> str:
 
 
 def targets(t: dict) -> list[str]:
-    """The issue's targets for this tree, checked against this run."""
+    """The issue's targets for this tree, checked against this run, for the
+    one-shot process and for the build server."""
     r = t["results"]
-    hs = r.get("himalaya-shaderc (glslang)", {})
     peer = r.get("ninja + glslc", {})
     e = t["extra"]
-    lines = ["| target | measured | met |", "|---|---|---|"]
+    lines = ["| target | how | measured | met |", "|---|---|---|---|"]
 
-    def row(name: str, value: str, ok: bool) -> None:
-        lines.append(f"| {name} | {value} | {'yes' if ok else 'no'} |")
+    def row(name: str, how: str, value: str, ok: bool) -> None:
+        lines.append(f"| {name} | {how} | {value} | {'yes' if ok else 'no'} |")
 
-    if hs and peer:
-        ratio = peer["cold"]["wall_median"] / hs["cold"]["wall_median"]
-        row("cold: at least x20 faster than ninja + glslc", f"x{ratio:.1f}", ratio >= 20)
-        hr = peer["header edit"]["wall_median"] / hs["header edit"]["wall_median"]
-        row("one header edited: at least x10 faster than ninja + glslc", f"x{hr:.1f}", hr >= 10)
-    if hs:
+    for how, name, suffix in (("one-shot", "himalaya-shaderc (glslang)", ""), ("server", SERVED, "_server")):
+        hs = r.get(name)
+        if not hs:
+            continue
+        if peer:
+            ratio = peer["cold"]["wall_median"] / hs["cold"]["wall_median"]
+            row("cold: at least x20 faster than ninja + glslc", how,
+                f"x{ratio:.1f} ({hs['cold']['wall_median']:.3f} s against {peer['cold']['wall_median']:.3f} s)",
+                ratio >= 20)
+            hr = peer["header edit"]["wall_median"] / hs["header edit"]["wall_median"]
+            row("one header edited: at least x10 faster than ninja + glslc", how,
+                f"x{hr:.1f} ({hs['header edit']['wall_median']:.3f} s against "
+                f"{peer['header edit']['wall_median']:.3f} s)", hr >= 10)
         noop = hs["no-op"]["wall_median"]
-        row("no-op: at most x1.5 the floor (import + read and hash every source once)",
-            f"{noop:.3f} s against {e['noop_floor']:.3f} s: x{noop / e['noop_floor']:.2f}", noop <= 1.5 * e["noop_floor"])
+        row("no-op: at most x1.5 the floor (import + read and hash every source once)", how,
+            f"{noop:.3f} s against {e['noop_floor']:.3f} s: x{noop / e['noop_floor']:.2f}",
+            noop <= 1.5 * e["noop_floor"])
         errs = sum(s["stale"] + s["missed"] + s["needless"] for s in hs.values())
-        row("himalaya-shaderc error: 0 stale, 0 missed, 0 needless in every scenario", f"{errs} in all", errs == 0)
-    cold_j1 = e.get("cold_j1")
-    jn = [k for k in e if k.startswith("cold_j") and k != "cold_j1"]
-    if cold_j1 and jn:
-        sp = cold_j1 / e[jn[0]]
-        row(f"-j{jn[0][6:]} at least x1.7 faster than -j1 cold", f"{cold_j1:.3f} s / {e[jn[0]]:.3f} s: x{sp:.2f}", sp >= 1.7)
+        row("error: 0 stale, 0 missed, 0 needless in every scenario", how, f"{errs} in all", errs == 0)
+        cold_j1 = e.get("cold_j1" + suffix)
+        jn = [k for k in e if k.startswith("cold_j") and k.endswith(suffix) and k != "cold_j1" + suffix
+              and (suffix or not k.endswith("_server"))]
+        if cold_j1 and jn:
+            sp = cold_j1 / e[jn[0]]
+            j = jn[0][6:len(jn[0]) - len(suffix)]
+            row(f"-j{j} at least x1.7 faster than -j1 cold", how, f"{cold_j1:.3f} s / {e[jn[0]]:.3f} s: x{sp:.2f}",
+                sp >= 1.7)
     return lines
 
 
@@ -470,6 +525,12 @@ def main() -> None:
         doc["trees"] = [t for t in old.get("trees", []) if t["tree"] not in wanted]
         for t in doc["trees"]:
             t.setdefault("command", old.get("command"))
+    # The server contender's server, in a folder of the bench's own (a user's server is left alone).
+    os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = str(WORK / "server")
+    subprocess.run(HS + ["server", "stop"], capture_output=True)
+    t0 = time.perf_counter()
+    subprocess.run(HS + ["server", "start", "--idle", "7200"], check=True, capture_output=True)
+    doc["server"] = {"start_s": time.perf_counter() - t0, **server_status()["start"]}
     for name in a.trees.split(","):
         t = bench_tree(name, trees[name], a.runs, a.jobs, a.big_peer_runs,
                        tuple(p.strip() for p in a.big_peers.split(",")), a.big_at)
@@ -477,6 +538,9 @@ def main() -> None:
         t["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
         doc["trees"].append(t)
         (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
+    doc["server"]["rss_mb"] = server_status()["rss_kb"] / 1024
+    subprocess.run(HS + ["server", "stop"], capture_output=True)
+    (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _doc import write_section
 

@@ -9,6 +9,13 @@ from pathlib import Path
 
 import pytest
 
+# Subprocess builds must never reach a build server the developer left running:
+# every test session gets its own, empty server folder (tests/test_server.py
+# starts servers there).
+import tempfile  # noqa: E402
+
+os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = tempfile.mkdtemp(prefix="hs-test-server-")
+
 REPO = Path(__file__).resolve().parent.parent
 SHADERS = REPO / "shaders"
 SHARED = REPO.parent / "shared"

@@ -95,7 +95,9 @@ def discover(sources: list[Path], exclude: list[Path]) -> list[ShaderJob]:
             continue
         root = src.resolve()
         for path, rel, st in _walk(str(root), "", set(excluded)):
-            jobs.setdefault(Path(path), ShaderJob(Path(path), root, rel, st))
+            p = Path(path)
+            if p not in jobs:
+                jobs[p] = ShaderJob(p, root, rel, st)
     return sorted(jobs.values(), key=lambda j: (str(j.root), j.rel))
 
 

@@ -35,7 +35,18 @@ RACY_NS = 2_000_000_000  # stat results are trusted only for files older than th
 # half-way through its Nth atomic write, after half the bytes hit the temp file.
 KILL_HOOK = "HIMALAYA_SHADERC_TEST_KILL_AT_WRITE"
 _writes = [0]
-_kill_at = int(os.environ.get(KILL_HOOK, "0") or 0)
+_kill_at = 0
+
+
+def read_test_hooks() -> None:
+    """Read the hook from the environment (at import, and in a build the
+    server forked with the caller's environment)."""
+    global _kill_at
+    _writes[0] = 0
+    _kill_at = int(os.environ.get(KILL_HOOK, "0") or 0)
+
+
+read_test_hooks()
 
 
 def atomic_write(path: Path, data: bytes) -> None:

@@ -1,0 +1,101 @@
+"""The console script's entry point. ``build`` goes to this installation's
+build server when one is running (``himalaya-shaderc server start``; see
+server.py), everything else, ``build --no-server``, and a build the server
+refuses, run in this process. Imports nothing heavy: a served build never
+loads click, the build modules or glslang here."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import sys
+
+SERVED = ("build",)
+
+
+def run() -> None:
+    argv = sys.argv[1:]
+    if argv[:1] and argv[0] in SERVED and "--no-server" not in argv:
+        code = served(argv)
+        if code is not None:
+            sys.exit(code)
+    from .cli import run as run_here
+
+    run_here()
+
+
+def _stdio() -> list[int]:
+    """Descriptors 0-2 to hand over; a closed one is replaced by /dev/null."""
+    fds = []
+    for fd in (0, 1, 2):
+        try:
+            os.fstat(fd)
+            fds.append(fd)
+        except OSError:
+            fds.append(os.open(os.devnull, os.O_RDWR))
+    return fds
+
+
+def served(argv: list[str]) -> int | None:
+    """Run ``argv`` in the build server. The exit code, or None when no
+    server took it (nothing was run: the caller builds in-process)."""
+    from . import server
+
+    path = server.socket_path()
+    if not path.exists():
+        return None
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.connect(str(path))
+        cwd = os.getcwd()
+    except OSError:
+        sock.close()
+        return None
+    umask = os.umask(0o022)
+    os.umask(umask)
+    enc = {"in": getattr(sys.stdin, "encoding", None), "out": getattr(sys.stdout, "encoding", None),
+           "out_errors": getattr(sys.stdout, "errors", None), "err": getattr(sys.stderr, "encoding", None)}
+    request = {"op": "build", "id": server.identity(), "argv": argv, "cwd": cwd, "env": dict(os.environ),
+               "umask": umask, "stdio": enc}
+    lines = sock.makefile("rb")
+    try:
+        server.send_msg(sock, request, _stdio())
+        first = server.json.loads(lines.readline() or b"{}")
+    except (OSError, ValueError):
+        sock.close()
+        return None
+    if "pid" not in first:
+        if first.get("refused") == "stale":
+            print("note: the build server runs older code; this build runs in-process "
+                  "(`himalaya-shaderc server start` starts a current one)", file=sys.stderr)
+        sock.close()
+        return None
+    child = int(first["pid"])
+
+    def forward(sig: int, _frame: object) -> None:
+        try:
+            os.kill(child, sig)
+        except ProcessLookupError:
+            pass
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, forward)
+    while True:
+        try:
+            line = lines.readline()
+            break
+        except InterruptedError:
+            continue
+    sock.close()
+    try:
+        done = server.json.loads(line) if line else {}
+    except ValueError:
+        done = {}
+    if "exit" not in done:
+        print("error: the build server stopped before the build finished; run the build again "
+              "(or with --no-server)", file=sys.stderr)
+        return 2
+    if done.get("signal") and done["signal"] != signal.SIGINT:
+        print(f"error: the build was killed by signal {done['signal']} in the build server; "
+              "run it again with --no-server to see it in-process", file=sys.stderr)
+    return int(done["exit"])

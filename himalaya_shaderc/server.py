@@ -1,0 +1,499 @@
+"""The build server: one warm process per installation that runs builds.
+
+A one-shot ``build`` pays, before it compiles anything, for the
+interpreter, its imports, loading glslang and SPIRV-Tools, and glslang's
+built-in symbol tables (~0.1 s for each family of stages, in every worker
+process). ``himalaya-shaderc server start`` pays that once: it imports the
+build modules, loads both libraries, compiles a tiny shader of every stage
+to build the tables, freezes that heap, and waits on a unix socket.
+
+For each ``build`` the client (``client.py``) sends its argv, folder,
+environment and umask, and its stdin/stdout/stderr descriptors
+(SCM_RIGHTS). The server forks; the child takes the caller's descriptors,
+folder, environment and umask and runs the command exactly as the CLI
+would, then exits. The parent reaps it and sends the exit code (and the
+child's CPU time and peak memory) back. So a build served here writes to
+the caller's terminal or pipe itself, and nothing one build did survives
+into the next: every build starts from the same warm, build-free state (no
+results kept in memory, no memo of paths), which is why a cold build
+through the server is still a cold build.
+
+Socket and lock live in a folder only the user can enter
+(``$HIMALAYA_SHADERC_SERVER_DIR``, default ``$TMPDIR/himalaya-shaderc-<uid>``),
+named after the installation (interpreter prefix and package folder), so
+two virtual environments never share a server. A server whose code is
+older than the client's (any package file changed) refuses the build,
+which then runs in-process, and exits. It exits by itself after
+``--idle`` seconds without a request.
+"""
+from __future__ import annotations
+
+import errno
+import fcntl
+import gc
+import io
+import json
+import os
+import selectors
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import xxhash
+
+from . import __version__
+
+PACKAGE = Path(__file__).resolve().parent
+DIR_ENV = "HIMALAYA_SHADERC_SERVER_DIR"
+# Environment read when the libraries are loaded (compile/native_libs.py):
+# a client that sets it differently is not served by this process.
+LOAD_ENV = ("HIMALAYA_SHADERC_GLSLANG_PREFIX",)
+IDLE_S = 1800
+MAX_HEADER = 1 << 20
+
+# Stages compiled at start-up, so that glslang's symbol tables for them are
+# built in the parent and shared by every forked build (copy-on-write).
+WARM = {
+    "vert": "void main() { gl_Position = vec4(0); }",
+    "frag": "layout(location = 0) out vec4 o; void main() { o = vec4(1); }",
+    "comp": "layout(local_size_x = 1) in; void main() {}",
+    "geom": "layout(points) in; layout(points, max_vertices = 1) out; void main() { EmitVertex(); }",
+    "tesc": "layout(vertices = 1) out; void main() {}",
+    "tese": "layout(triangles) in; void main() { gl_Position = vec4(0); }",
+    "rgen": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
+    "rchit": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
+    "rahit": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
+    "rmiss": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
+    "rint": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
+    "rcall": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
+    "mesh": "#extension GL_EXT_mesh_shader : require\nlayout(local_size_x = 1) in;\n"
+            "layout(triangles, max_vertices = 3, max_primitives = 1) out; void main() {}",
+    "task": "#extension GL_EXT_mesh_shader : require\nlayout(local_size_x = 1) in; void main() {}",
+}
+
+
+def server_dir() -> Path:
+    base = os.environ.get(DIR_ENV)
+    if base:
+        return Path(base)
+    return Path(os.environ.get("TMPDIR") or "/tmp") / f"himalaya-shaderc-{os.getuid()}"
+
+
+def socket_path() -> Path:
+    """This installation's socket (and, beside it, ``.lock`` and ``.log``)."""
+    name = xxhash.xxh3_64_hexdigest(f"{sys.prefix}\0{PACKAGE}".encode())
+    return server_dir() / f"{name}.sock"
+
+
+def identity() -> str:
+    """The code a build would run: version, interpreter, and the size and
+    mtime of every file of the package (about 60 stats)."""
+    h = xxhash.xxh3_128(f"{__version__}\0{sys.executable}".encode())
+    for dirpath, dirs, files in os.walk(PACKAGE):
+        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
+        for f in sorted(files):
+            st = os.stat(os.path.join(dirpath, f))
+            h.update(f"{dirpath}/{f}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
+    return h.hexdigest()
+
+
+def load_env(env: dict[str, str]) -> list[str | None]:
+    return [env.get(k) for k in LOAD_ENV]
+
+
+# ---------------------------------------------------------------- protocol
+
+def send_msg(sock: socket.socket, doc: dict[str, Any], fds: list[int] | None = None) -> None:
+    """A request: 4-byte length, JSON, and optionally descriptors."""
+    data = json.dumps(doc).encode()
+    payload = len(data).to_bytes(4, "big") + data
+    if fds:
+        sent = socket.send_fds(sock, [payload], fds)
+        if sent < len(payload):
+            sock.sendall(payload[sent:])
+    else:
+        sock.sendall(payload)
+
+
+def recv_msg(sock: socket.socket, maxfds: int = 0) -> tuple[dict[str, Any], list[int]]:
+    data, fds, _flags, _addr = socket.recv_fds(sock, 65536, maxfds) if maxfds else (sock.recv(65536), [], 0, None)
+    while len(data) < 4:
+        more = sock.recv(65536)
+        if not more:
+            raise ConnectionError("short request")
+        data += more
+    size = int.from_bytes(data[:4], "big")
+    if size > MAX_HEADER:
+        raise ConnectionError("request too large")
+    while len(data) < 4 + size:
+        more = sock.recv(65536)
+        if not more:
+            raise ConnectionError("short request")
+        data += more
+    return json.loads(data[4:4 + size]), list(fds)
+
+
+def reply(conn: socket.socket, doc: dict[str, Any]) -> None:
+    try:
+        conn.sendall(json.dumps(doc).encode() + b"\n")
+    except OSError:
+        pass
+
+
+def ask(op: str, timeout: float = 5.0) -> dict[str, Any] | None:
+    """Send ``op`` (ping, status, stop) to this installation's server; None
+    when none is listening."""
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(timeout)
+    try:
+        s.connect(str(socket_path()))
+        send_msg(s, {"op": op})
+        line = s.makefile("rb").readline()
+        return json.loads(line) if line else None
+    except (OSError, ValueError):
+        return None
+    finally:
+        s.close()
+
+
+# ---------------------------------------------------------------- server
+
+def warm() -> dict[str, float]:
+    """Import what a build imports and build glslang's tables for every
+    stage, in this process, before any fork."""
+    import concurrent.futures.process  # noqa: F401
+    import concurrent.futures.thread  # noqa: F401
+    import difflib  # noqa: F401
+    import multiprocessing  # noqa: F401
+    import tempfile
+    import tomllib  # noqa: F401
+
+    import rich.progress  # noqa: F401  (a build on a terminal shows a progress bar)
+
+    from . import cli  # noqa: F401
+    from . import config  # noqa: F401
+    from .build import index, outputs, plan, runner, workers  # noqa: F401
+    from .cache import manage  # noqa: F401
+    from .cli import build  # noqa: F401
+    from .compile import ShaderCompiler
+
+    times: dict[str, float] = {}
+    start = time.perf_counter()
+    compiler = ShaderCompiler()
+    compiler.warm()
+    times["load_s"] = time.perf_counter() - start
+    with tempfile.TemporaryDirectory(prefix="himalaya-shaderc-warm-") as d:
+        for version in (450, 460):
+            for stage, body in WARM.items():
+                p = Path(d) / f"warm{version}.{stage}"
+                p.write_text(f"#version {version}\n{body}\n")
+                compiler.compile_from_file(p)    # a stage a version lacks just fails
+    times["warm_s"] = time.perf_counter() - start
+    return times
+
+
+class Server:
+    def __init__(self, path: Path, idle_s: float) -> None:
+        self.path = path
+        self.idle_s = idle_s
+        self.ident = identity()
+        self.load_env = load_env(dict(os.environ))
+        self.sel = selectors.DefaultSelector()
+        self.children: dict[int, dict[str, Any]] = {}   # pid -> conn, pidfd, start
+        self.started = time.time()
+        self.last = time.monotonic()
+        self.stopping = False
+        self.served = 0
+        self.cpu_s = 0.0
+        self.peak_kb = 0
+        self.last_build: dict[str, Any] | None = None
+        self.times: dict[str, float] = {}
+        self.lock_fd = -1
+        self.listener: socket.socket | None = None
+        self.poll = False
+
+    def open(self) -> bool:
+        """Take the lock and bind; False when another server holds it."""
+        self.lock_fd = os.open(str(self.path.with_suffix(".lock")), os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(self.lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            if e.errno in (errno.EAGAIN, errno.EACCES):
+                return False
+            raise
+        self.times = warm()
+        gc.collect()
+        gc.freeze()          # children share the warm heap instead of copying it on their first collection
+        try:
+            self.path.unlink()   # a crashed server's socket
+        except FileNotFoundError:
+            pass
+        listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        old = os.umask(0o177)
+        try:
+            listener.bind(str(self.path))
+        finally:
+            os.umask(old)
+        listener.listen(64)
+        listener.setblocking(False)
+        self.listener = listener
+        self.sel.register(listener, selectors.EVENT_READ, ("accept", None))
+        return True
+
+    def loop(self) -> None:
+        assert self.listener is not None
+        while True:
+            if self.stopping and not self.children:
+                break
+            timeout = 0.02 if self.poll and self.children else 1.0
+            for key, _ in self.sel.select(timeout):
+                kind, pid = key.data
+                if kind == "accept":
+                    self.accept()
+                elif kind == "child":
+                    self.reap(pid)
+                elif kind == "conn":
+                    self.client_gone(pid)
+            if self.poll:
+                for pid in list(self.children):
+                    self.reap(pid, block=False)
+            if not self.children and time.monotonic() - self.last > self.idle_s:
+                break
+        self.close()
+
+    def close(self) -> None:
+        if self.listener is not None:
+            try:
+                self.path.unlink()     # ours: no other server binds it without the lock we hold
+            except OSError:
+                pass
+            self.listener.close()
+            self.listener = None
+
+    def accept(self) -> None:
+        assert self.listener is not None
+        try:
+            conn, _ = self.listener.accept()
+        except BlockingIOError:
+            return
+        conn.setblocking(True)
+        conn.settimeout(5.0)
+        fds: list[int] = []
+        try:
+            req, fds = recv_msg(conn, maxfds=3)
+            op = req.get("op")
+            if op == "build" and not self.stopping:
+                self.build(conn, req, fds)
+                fds = []
+                return
+            if op == "build":
+                reply(conn, {"refused": "stopping"})
+            elif op == "ping":
+                reply(conn, {"ok": True, "pid": os.getpid(), "id": self.ident})
+            elif op == "status":
+                reply(conn, self.status())
+            elif op == "stop":
+                self.stopping = True
+                reply(conn, {"ok": True, "pid": os.getpid(), "running": len(self.children)})
+            else:
+                reply(conn, {"error": f"unknown op {op!r}"})
+        except (OSError, ValueError, ConnectionError) as e:
+            reply(conn, {"error": str(e)})
+        finally:
+            for fd in fds:
+                os.close(fd)
+        conn.close()
+
+    def status(self) -> dict[str, Any]:
+        rss = 0
+        try:
+            for line in Path("/proc/self/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    rss = int(line.split()[1])
+        except OSError:
+            pass
+        return {"ok": True, "pid": os.getpid(), "id": self.ident, "version": __version__,
+                "socket": str(self.path), "uptime_s": round(time.time() - self.started, 3),
+                "idle_s": self.idle_s, "builds": self.served, "active": len(self.children),
+                "builds_cpu_s": round(self.cpu_s, 4), "builds_peak_kb": self.peak_kb, "rss_kb": rss,
+                "start": {k: round(v, 4) for k, v in self.times.items()}, "last_build": self.last_build}
+
+    def build(self, conn: socket.socket, req: dict[str, Any], fds: list[int]) -> None:
+        if req.get("id") != self.ident:
+            reply(conn, {"refused": "stale", "detail": "the server runs other code than the client"})
+            self.stopping = True     # a server of old code serves nobody; the next `server start` gets a fresh one
+        elif load_env(req.get("env") or {}) != self.load_env:
+            reply(conn, {"refused": "env", "detail": f"{', '.join(LOAD_ENV)} differs from the server's"})
+        elif len(fds) != 3:
+            reply(conn, {"refused": "fds"})
+        else:
+            self.last = time.monotonic()     # only builds keep the server up: status and ping do not
+            pid = os.fork()
+            if pid == 0:
+                self.child(conn, req, fds)    # never returns
+            info: dict[str, Any] = {"conn": conn, "start": time.perf_counter(), "pidfd": None}
+            try:
+                info["pidfd"] = os.pidfd_open(pid)
+                self.sel.register(info["pidfd"], selectors.EVENT_READ, ("child", pid))
+            except (AttributeError, OSError):
+                self.poll = True
+            self.children[pid] = info
+            reply(conn, {"pid": pid})
+            self.sel.register(conn, selectors.EVENT_READ, ("conn", pid))
+            for fd in fds:
+                os.close(fd)
+            return
+        for fd in fds:
+            os.close(fd)
+        conn.close()
+
+    def child(self, conn: socket.socket, req: dict[str, Any], fds: list[int]) -> None:
+        """In the forked child: become the caller's process and run the CLI."""
+        code = 2
+        try:
+            for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
+                signal.signal(sig, signal.SIG_DFL)
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            gc.unfreeze()
+            self.sel.close()
+            if self.listener is not None:
+                self.listener.close()
+            os.close(self.lock_fd)
+            for info in self.children.values():
+                info["conn"].close()
+                if info["pidfd"] is not None:
+                    os.close(info["pidfd"])
+            conn.close()
+            for i, fd in enumerate(fds):
+                os.dup2(fd, i)
+                os.close(fd)
+            enc = req.get("stdio") or {}
+            sys.stdin = io.TextIOWrapper(io.FileIO(0, "r", closefd=False), encoding=enc.get("in"))
+            sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), encoding=enc.get("out"),
+                                          errors=enc.get("out_errors"), line_buffering=os.isatty(1))
+            sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), encoding=enc.get("err"),
+                                          errors="backslashreplace", line_buffering=True)
+            os.environ.clear()
+            os.environ.update(req["env"])
+            os.umask(int(req["umask"]))
+            sys.argv = ["himalaya-shaderc", *req["argv"]]
+            from .cache import store
+
+            store.read_test_hooks()
+            try:
+                os.chdir(req["cwd"])
+            except OSError as e:
+                print(f"error: cannot enter the calling folder {req['cwd']}: {e.strerror}", file=sys.stderr)
+                raise SystemExit(2) from None
+            from .cli import run
+
+            run()
+            code = 0
+        except SystemExit as e:
+            if e.code is None:
+                code = 0
+            elif isinstance(e.code, int):
+                code = e.code
+            else:
+                print(e.code, file=sys.stderr)
+                code = 1
+        except KeyboardInterrupt:
+            code = 130
+        except BaseException:
+            import traceback
+
+            traceback.print_exc()
+            code = 2
+        finally:
+            for f in (sys.stdout, sys.stderr):
+                try:
+                    f.flush()
+                except Exception:
+                    pass
+            os._exit(code)
+
+    def reap(self, pid: int, block: bool = True) -> None:
+        info = self.children.get(pid)
+        if info is None:
+            return
+        try:
+            got, status, usage = os.wait4(pid, 0 if block else os.WNOHANG)
+        except ChildProcessError:
+            got, status, usage = pid, 0, None
+        if got == 0:
+            return
+        del self.children[pid]
+        if info["pidfd"] is not None:
+            self.sel.unregister(info["pidfd"])
+            os.close(info["pidfd"])
+        conn = info["conn"]
+        if not info.get("gone"):
+            self.sel.unregister(conn)
+        code = os.waitstatus_to_exitcode(status)
+        sig = -code if code < 0 else None
+        done: dict[str, Any] = {"exit": 128 + sig if sig else code, "signal": sig,
+                                "wall_s": round(time.perf_counter() - info["start"], 4)}
+        if usage is not None:
+            done["cpu_s"] = round(usage.ru_utime + usage.ru_stime, 4)
+            done["peak_kb"] = usage.ru_maxrss
+            self.cpu_s += done["cpu_s"]
+            self.peak_kb = max(self.peak_kb, usage.ru_maxrss)
+        self.served += 1
+        self.last_build = done
+        self.last = time.monotonic()
+        reply(conn, done)
+        conn.close()
+
+    def client_gone(self, pid: int) -> None:
+        """The caller's connection closed (or sent something) mid-build: it
+        was killed, so the build is interrupted as Ctrl-C would."""
+        info = self.children.get(pid)
+        if info is None:
+            return
+        try:
+            data = info["conn"].recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT)
+        except BlockingIOError:
+            return
+        except OSError:
+            data = b""
+        if data:
+            return
+        self.sel.unregister(info["conn"])
+        info["gone"] = True          # reap() still collects the child; its reply goes nowhere
+        try:
+            os.kill(pid, signal.SIGINT)
+        except ProcessLookupError:
+            pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m himalaya_shaderc.server",
+                                     description="the himalaya-shaderc build server (use `himalaya-shaderc server start`)")
+    parser.add_argument("--idle", type=float, default=IDLE_S, help="exit after this many seconds without a request")
+    args = parser.parse_args(argv)
+    path = socket_path()
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    st = os.stat(path.parent)
+    if st.st_uid != os.getuid() or st.st_mode & 0o077:
+        print(f"error: {path.parent} must be a folder of yours that only you can enter (chmod 700)", file=sys.stderr)
+        return 2
+    server = Server(path, args.idle)
+    if not server.open():
+        print(f"a server is already running on {path}", file=sys.stderr)
+        return 0
+    signal.signal(signal.SIGTERM, lambda *_: setattr(server, "stopping", True))
+    signal.signal(signal.SIGINT, lambda *_: setattr(server, "stopping", True))
+    print(f"himalaya-shaderc server {__version__}: pid {os.getpid()} on {path}; "
+          f"warm in {server.times.get('warm_s', 0):.3f} s", flush=True)
+    server.loop()
+    print("himalaya-shaderc server: stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
