@@ -9,14 +9,19 @@ to build the tables, freezes that heap, and waits on a unix socket.
 
 For each ``build`` the client (``client.py``) sends its argv, folder,
 environment and umask, and its stdin/stdout/stderr descriptors
-(SCM_RIGHTS). The server forks; the child takes the caller's descriptors,
-folder, environment and umask and runs the command exactly as the CLI
-would, then exits. The parent reaps it and sends the exit code (and the
-child's CPU time and peak memory) back. So a build served here writes to
-the caller's terminal or pipe itself, and nothing one build did survives
-into the next: every build starts from the same warm, build-free state (no
-results kept in memory, no memo of paths), which is why a cold build
-through the server is still a cold build.
+(SCM_RIGHTS). The server hands them to a child forked from it beforehand
+(the spare, forked whenever the server is idle, which has already run one
+tiny build in a temporary folder so that the copy-on-write and first-use
+costs of a build are paid before the request; with builds back to back
+there is none ready and a plain fork serves). The child takes the caller's
+descriptors, folder, environment and umask, runs the command exactly as
+the CLI would, sends the caller its exit code and exits; the server reaps
+it, keeps its CPU time and peak memory for ``server status``, and tells
+the caller itself when the child died by a signal. So a build served here
+writes to the caller's terminal or pipe itself, and nothing one build did
+survives into the next: every build starts from the same warm, build-free
+state (no results kept in memory, no memo of paths), which is why a cold
+build through the server is still a cold build.
 
 Socket and lock live in a folder only the user can enter
 (``$HIMALAYA_SHADERC_SERVER_DIR``, default ``$TMPDIR/himalaya-shaderc-<uid>``),
@@ -161,6 +166,15 @@ def ask(op: str, timeout: float = 5.0) -> dict[str, Any] | None:
 
 # ---------------------------------------------------------------- server
 
+def _cpu() -> tuple[float, int]:
+    """CPU seconds of this process and its reaped children, and the largest
+    resident set among them (KiB)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime, max(me.ru_maxrss, kids.ru_maxrss)
+
+
 def warm() -> dict[str, float]:
     """Import what a build imports and build glslang's tables for every
     stage, in this process, before any fork."""
@@ -191,8 +205,44 @@ def warm() -> dict[str, float]:
                 p = Path(d) / f"warm{version}.{stage}"
                 p.write_text(f"#version {version}\n{body}\n")
                 compiler.compile_from_file(p)    # a stage a version lacks just fails
+        times["tables_s"] = time.perf_counter() - start
+        warm_build(Path(d))
     times["warm_s"] = time.perf_counter() - start
     return times
+
+
+def warm_build(folder: Path) -> None:
+    """One small build under ``folder``, cold then no-op, each with and
+    without --json, so that what a build does the first time in a process
+    (lazy imports, the regular expressions' cache, click's first parse, and
+    in a fork the copy-on-write of every page a build touches) is done
+    before a request, not during it. It leaves no state a later build could
+    see: the paths display() memoised are dropped, it runs on threads (too
+    few misses to fork workers) and joins them, and the caller deletes
+    ``folder``."""
+    import contextlib
+    import threading
+
+    from .build import runner
+    from .cli import main
+
+    tree = folder / "warm-tree"
+    (tree / "s").mkdir(parents=True)
+    (tree / "s/h.glsl").write_text("#define X 1.0\n")
+    (tree / "s/a.frag").write_text('#version 450\n#include "h.glsl"\n'
+                                   "layout(location = 0) out vec4 o; void main() { o = vec4(X); }\n")
+    (tree / "s/b.comp").write_text("#version 450\nlayout(local_size_x = 1) in; void main() {}\n")
+    sink = io.StringIO()
+    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
+        for extra in ([], [], ["--json"], ["--json"]):
+            try:
+                main(["build", str(tree / "s"), "-o", str(tree / "o"), "--cache-dir", str(tree / "c"), "-q",
+                      "-j", "2", *extra], standalone_mode=False)
+            except SystemExit:
+                pass
+    runner.forget_paths()
+    if threading.active_count() != 1:
+        raise RuntimeError("the warm-up build left threads running; a fork would copy them")
 
 
 class Server:
@@ -214,6 +264,7 @@ class Server:
         self.lock_fd = -1
         self.listener: socket.socket | None = None
         self.poll = False
+        self.spare: dict[str, Any] | None = None
 
     def open(self) -> bool:
         """Take the lock and bind; False when another server holds it."""
@@ -241,11 +292,16 @@ class Server:
         listener.setblocking(False)
         self.listener = listener
         self.sel.register(listener, selectors.EVENT_READ, ("accept", None))
+        self.spare = self.fork_spare()
         return True
 
     def loop(self) -> None:
         assert self.listener is not None
         while True:
+            if self.stopping and self.spare is not None:
+                self.spare["sock"].close()       # EOF: the spare exits, reap() collects it
+                self.spare["sock"] = None
+                self.spare = None
             if self.stopping and not self.children:
                 break
             timeout = 0.02 if self.poll and self.children else 1.0
@@ -260,8 +316,8 @@ class Server:
             if self.poll:
                 for pid in list(self.children):
                     self.reap(pid, block=False)
-            if not self.children and time.monotonic() - self.last > self.idle_s:
-                break
+            if not any("conn" in c for c in self.children.values()) and time.monotonic() - self.last > self.idle_s:
+                self.stopping = True
         self.close()
 
     def close(self) -> None:
@@ -331,17 +387,16 @@ class Server:
             reply(conn, {"refused": "fds"})
         else:
             self.last = time.monotonic()     # only builds keep the server up: status and ping do not
-            pid = os.fork()
-            if pid == 0:
-                self.child(conn, req, fds)    # never returns
-            info: dict[str, Any] = {"conn": conn, "start": time.perf_counter(), "pidfd": None}
-            try:
-                info["pidfd"] = os.pidfd_open(pid)
-                self.sel.register(info["pidfd"], selectors.EVENT_READ, ("child", pid))
-            except (AttributeError, OSError):
-                self.poll = True
+            spare = self.spare or self.fork_spare(warm=False)     # none ready (builds back to back): a plain fork
+            self.spare = None
+            pid = spare["pid"]
+            info: dict[str, Any] = {**spare, "conn": conn, "start": time.perf_counter()}
             self.children[pid] = info
-            reply(conn, {"pid": pid})
+            reply(conn, {"pid": pid})        # before the hand-over, so it always precedes the child's own reply
+            try:
+                send_msg(spare["sock"], req, [conn.fileno(), *fds])
+            except OSError:
+                pass                         # the spare died; reap() reports it to the client
             self.sel.register(conn, selectors.EVENT_READ, ("conn", pid))
             for fd in fds:
                 os.close(fd)
@@ -350,24 +405,70 @@ class Server:
             os.close(fd)
         conn.close()
 
-    def child(self, conn: socket.socket, req: dict[str, Any], fds: list[int]) -> None:
-        """In the forked child: become the caller's process and run the CLI."""
+    def fork_spare(self, warm: bool = True) -> dict[str, Any]:
+        """Fork the child that will run the next build: it does the warm-up
+        build (``warm``), then waits for a request on its socket pair."""
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
+        pid = os.fork()
+        if pid == 0:
+            ours.close()
+            self.child(theirs, warm)         # never returns
+        theirs.close()
+        spare: dict[str, Any] = {"pid": pid, "sock": ours, "pidfd": None, "start": time.perf_counter()}
+        try:
+            spare["pidfd"] = os.pidfd_open(pid)
+            self.sel.register(spare["pidfd"], selectors.EVENT_READ, ("child", pid))
+        except (AttributeError, OSError):
+            self.poll = True
+        self.children[pid] = spare
+        return spare
+
+    def child(self, pair: socket.socket, warm: bool) -> None:
+        """In a forked child: warm up, wait for a build, become the caller's
+        process (descriptors, folder, environment, umask) and run the CLI.
+        The exit code goes to the caller, the CPU time and peak memory of
+        the build to the server."""
         code = 2
+        conn: socket.socket | None = None
+        usage0 = (0.0, 0.0)
         try:
             for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
                 signal.signal(sig, signal.SIG_DFL)
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-            gc.unfreeze()
+            interrupted: list[int] = []      # a Ctrl-C the caller sent before its build began here
+            signal.signal(signal.SIGINT, lambda *_: interrupted.append(1))
             self.sel.close()
             if self.listener is not None:
                 self.listener.close()
             os.close(self.lock_fd)
             for info in self.children.values():
-                info["conn"].close()
+                if "conn" in info:
+                    info["conn"].close()
+                if info.get("sock") is not None:
+                    info["sock"].close()
                 if info["pidfd"] is not None:
                     os.close(info["pidfd"])
-            conn.close()
-            for i, fd in enumerate(fds):
+            if warm:
+                import shutil
+                import tempfile
+
+                d = tempfile.mkdtemp(prefix="himalaya-shaderc-warm-")
+                try:
+                    warm_build(Path(d))
+                finally:
+                    shutil.rmtree(d, ignore_errors=True)
+            try:
+                req, fds = recv_msg(pair, maxfds=4)
+            except (OSError, ValueError, ConnectionError):
+                os._exit(0)                    # the server went away, or stopped: nothing to run
+            if len(fds) != 4:
+                os._exit(2)
+            usage0 = _cpu()
+            conn = socket.socket(fileno=fds[0])
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            if interrupted:
+                raise KeyboardInterrupt
+            gc.unfreeze()
+            for i, fd in enumerate(fds[1:]):
                 os.dup2(fd, i)
                 os.close(fd)
             enc = req.get("stdio") or {}
@@ -380,9 +481,11 @@ class Server:
             os.environ.update(req["env"])
             os.umask(int(req["umask"]))
             sys.argv = ["himalaya-shaderc", *req["argv"]]
+            from .build import runner
             from .cache import store
 
             store.read_test_hooks()
+            runner.forget_paths()
             try:
                 os.chdir(req["cwd"])
             except OSError as e:
@@ -413,6 +516,13 @@ class Server:
                     f.flush()
                 except Exception:
                     pass
+            cpu, peak = _cpu()
+            try:
+                pair.sendall(json.dumps({"cpu_s": round(cpu - usage0[0], 4), "peak_kb": peak}).encode() + b"\n")
+            except OSError:
+                pass
+            if conn is not None:
+                reply(conn, {"exit": code, "signal": None})
             os._exit(code)
 
     def reap(self, pid: int, block: bool = True) -> None:
@@ -420,32 +530,49 @@ class Server:
         if info is None:
             return
         try:
-            got, status, usage = os.wait4(pid, 0 if block else os.WNOHANG)
+            got, status, _usage = os.wait4(pid, 0 if block else os.WNOHANG)
         except ChildProcessError:
-            got, status, usage = pid, 0, None
+            got, status = pid, 0
         if got == 0:
             return
         del self.children[pid]
         if info["pidfd"] is not None:
             self.sel.unregister(info["pidfd"])
             os.close(info["pidfd"])
+        if "conn" not in info:               # a spare that never got a build
+            if info.get("sock") is not None:
+                info["sock"].close()
+            if self.spare is info:
+                self.spare = None
+                print(f"himalaya-shaderc server: spare child {pid} exited early "
+                      f"({os.waitstatus_to_exitcode(status)})", file=sys.stderr, flush=True)
+            return
+        report: dict[str, Any] = {}
+        try:
+            info["sock"].setblocking(False)
+            report = json.loads(info["sock"].recv(4096).split(b"\n")[0] or b"{}")
+        except (OSError, ValueError):
+            pass
+        info["sock"].close()
         conn = info["conn"]
         if not info.get("gone"):
             self.sel.unregister(conn)
         code = os.waitstatus_to_exitcode(status)
         sig = -code if code < 0 else None
         done: dict[str, Any] = {"exit": 128 + sig if sig else code, "signal": sig,
-                                "wall_s": round(time.perf_counter() - info["start"], 4)}
-        if usage is not None:
-            done["cpu_s"] = round(usage.ru_utime + usage.ru_stime, 4)
-            done["peak_kb"] = usage.ru_maxrss
+                                "wall_s": round(time.perf_counter() - info["start"], 4),
+                                "cpu_s": report.get("cpu_s"), "peak_kb": report.get("peak_kb")}
+        if sig:
+            reply(conn, done)                # a child that died by a signal could not say so itself
+        if done["cpu_s"] is not None:
             self.cpu_s += done["cpu_s"]
-            self.peak_kb = max(self.peak_kb, usage.ru_maxrss)
+            self.peak_kb = max(self.peak_kb, done["peak_kb"] or 0)
         self.served += 1
         self.last_build = done
         self.last = time.monotonic()
-        reply(conn, done)
         conn.close()
+        if not self.stopping and self.spare is None and not any("conn" in c for c in self.children.values()):
+            self.spare = self.fork_spare()   # idle again: the next build's child warms up now
 
     def client_gone(self, pid: int) -> None:
         """The caller's connection closed (or sent something) mid-build: it

@@ -35,7 +35,7 @@ HEADER_SUFFIX = ".glsl"
 def stage_of(path: str | PurePath) -> ShaderStage | None:
     """The stage a file name implies (`x.frag`, `x.frag.glsl`), or None for a
     header (`x.glsl`) or an unknown extension."""
-    name = PurePath(path).name
+    name = path.rpartition("/")[2] if isinstance(path, str) else path.name
     parts = name.split(".")
     if len(parts) >= 2 and parts[-1] in EXTENSIONS:
         return EXTENSIONS[parts[-1]]

@@ -98,9 +98,13 @@ def remove_debris(out_dir: Path, dirs: set[Path]) -> int:
     return removed
 
 
+_sorted_json = json.JSONEncoder(sort_keys=True).encode   # json.dumps(sort_keys=True) builds an encoder per call
+
+
 def manifest_bytes(outputs: dict[str, dict[str, Any]]) -> bytes:
     """The manifest: JSON, one output per line, sorted (by json's C encoder)."""
-    lines = [f" {json.dumps(rel)}: {json.dumps(entry, sort_keys=True)}" for rel, entry in sorted(outputs.items())]
+    enc = _sorted_json
+    lines = [f" {json.dumps(rel)}: {enc(entry)}" for rel, entry in sorted(outputs.items())]
     body = "{\n" + ",\n".join(lines) + "\n }" if lines else "{}"
     return f'{{"format": {MANIFEST_FORMAT}, "outputs": {body}}}\n'.encode()
 

@@ -15,6 +15,7 @@ so two variants never share an output.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import os
 import re
@@ -53,7 +54,7 @@ class ShaderJob:
     stage: ShaderStage
     defines: Defines = ()   # extra defines of this variant
 
-    @property
+    @functools.cached_property      # frozen, so computed once (cached_property bypasses __setattr__)
     def output_rel(self) -> str:
         return self.rel + variant_tag(self.defines) + ".spv"
 

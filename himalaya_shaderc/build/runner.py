@@ -38,6 +38,13 @@ _cwd_memo: dict[str, str] = {}
 _dir_memo: dict[str, str] = {}     # folder -> its realpath, for display()
 
 
+def forget_paths() -> None:
+    """Drop what display() learnt of the file system (the build server
+    does, before each build it forks)."""
+    _cwd_memo.clear()
+    _dir_memo.clear()
+
+
 def _cwd() -> str:
     """The real cwd, once per os.getcwd() value."""
     here = os.getcwd()
