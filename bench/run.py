@@ -427,7 +427,8 @@ def markdown(doc: dict) -> str:
                 f"From `{t.get('command', doc['command'])}`" + (f", {t['date']}" if t.get("date") else "") + "; "
                 f"{t['results'][next(iter(t['results']))]['cold']['runs']} runs for himalaya-shaderc (glslang)"
                 + ("; the others ran " + ", ".join(f"{n} x{r['cold']['runs']}" for n, r in t["results"].items()
-                                                    if n != "himalaya-shaderc (glslang)")) + ".", "",
+                                                    if n != "himalaya-shaderc (glslang)"
+                                                    and n not in t.get("carried", {}))) + ".", "",
                 *([] if t.get("peak") == "GNU time" else [
                     "Peak MB here was read from os.wait4 on a direct child of the bench process, which starts "
                     "with the bench's own resident set, so it is at least the bench's size at that moment (it "
@@ -436,9 +437,12 @@ def markdown(doc: dict) -> str:
                     "(bench/scale.py gives the 10,000-shader peak that way).", ""]),
                 "| contender | scenario | wall median s | min | max | CPU s | peak MB | stale | missed | needless | exit |",
                 "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for cname, when in t.get("carried", {}).items():
+            out += [f"Rows of **{cname}** come from an earlier run ({when}), not this one; they are kept for "
+                    "reference and enter no target below.", ""]
         for name, scen in t["results"].items():
             for s, r in scen.items():
-                out.append(f"| {name} | {s} | {r['wall_median']:.3f} | {r['wall_min']:.3f} | {r['wall_max']:.3f} | "
+                out.append(f"| {name}{' (earlier run)' if name in t.get('carried', {}) else ''} | {s} | {r['wall_median']:.3f} | {r['wall_min']:.3f} | {r['wall_max']:.3f} | "
                            f"{r['cpu_median']:.2f} | {r['peak_rss_mb']:.0f} | {r['stale']} | {r['missed']} | "
                            f"{r['needless']} | {','.join(map(str, r['rc']))} |")
         out.append("")
@@ -519,12 +523,16 @@ def main() -> None:
         trees[f"gen{n}"] = gen
     doc = {"machine": machine(), "runs": a.runs, "jobs": a.jobs, "startup": startup(a.runs),
            "command": "bench/run.py " + " ".join(sys.argv[1:]), "trees": []}
+    carried: dict[str, dict] = {}
     if a.merge and (REPO / "docs/benchmarks.json").exists():
         old = json.loads((REPO / "docs/benchmarks.json").read_text())
         wanted = a.trees.split(",")
         doc["trees"] = [t for t in old.get("trees", []) if t["tree"] not in wanted]
         for t in doc["trees"]:
             t.setdefault("command", old.get("command"))
+        carried = {t["tree"]: t for t in old.get("trees", []) if t["tree"] in wanted}
+        if old.get("server"):
+            doc["server"] = old["server"]
     # The server contender's server, in a folder of the bench's own (a user's server is left alone).
     os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = str(WORK / "server")
     subprocess.run(HS + ["server", "stop"], capture_output=True)
@@ -536,6 +544,14 @@ def main() -> None:
                        tuple(p.strip() for p in a.big_peers.split(",")), a.big_at)
         t["command"] = doc["command"]
         t["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+        # --merge: contenders this run left out of a tree keep their rows of the earlier run, marked as such
+        before = carried.get(name)
+        if before:
+            for cname, rows in before["results"].items():
+                if cname not in t["results"]:
+                    t["results"][cname] = rows
+                    t.setdefault("carried", {})[cname] = before.get("carried", {}).get(
+                        cname, f"{before.get('date', 'an earlier run')}, `{before.get('command', '?')}`")
         doc["trees"].append(t)
         (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
     doc["server"]["rss_mb"] = server_status()["rss_kb"] / 1024
