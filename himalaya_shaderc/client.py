@@ -51,6 +51,12 @@ def served(argv: list[str]) -> int | None:
     except OSError:
         sock.close()
         return None
+    if server.peer_uid(sock) != os.getuid():
+        # Not our server (someone made the folder first): it gets neither our
+        # descriptors nor our environment.
+        print(f"warning: {path} belongs to another user; building in-process", file=sys.stderr)
+        sock.close()
+        return None
     umask = os.umask(0o022)
     os.umask(umask)
     enc = {"in": getattr(sys.stdin, "encoding", None), "out": getattr(sys.stdout, "encoding", None),

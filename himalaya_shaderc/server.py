@@ -141,6 +141,18 @@ def recv_msg(sock: socket.socket, maxfds: int = 0) -> tuple[dict[str, Any], list
     return json.loads(data[4:4 + size]), list(fds)
 
 
+def peer_uid(sock: socket.socket) -> int:
+    """The user id of the process at the other end of a unix socket."""
+    import struct
+
+    try:
+        _pid, uid, _gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
+                                                              struct.calcsize("3i")))
+    except OSError:
+        return -1
+    return uid
+
+
 def reply(conn: socket.socket, doc: dict[str, Any]) -> None:
     try:
         conn.sendall(json.dumps(doc).encode() + b"\n")
@@ -316,7 +328,7 @@ class Server:
             if self.poll:
                 for pid in list(self.children):
                     self.reap(pid, block=False)
-            if not any("conn" in c for c in self.children.values()) and time.monotonic() - self.last > self.idle_s:
+            if not self.active() and time.monotonic() - self.last > self.idle_s:
                 self.stopping = True
         self.close()
 
@@ -338,6 +350,9 @@ class Server:
         conn.setblocking(True)
         conn.settimeout(5.0)
         fds: list[int] = []
+        if peer_uid(conn) != os.getuid():     # the folder is ours alone; this is the second lock
+            conn.close()
+            return
         try:
             req, fds = recv_msg(conn, maxfds=3)
             op = req.get("op")
@@ -353,7 +368,7 @@ class Server:
                 reply(conn, self.status())
             elif op == "stop":
                 self.stopping = True
-                reply(conn, {"ok": True, "pid": os.getpid(), "running": len(self.children)})
+                reply(conn, {"ok": True, "pid": os.getpid(), "running": self.active()})
             else:
                 reply(conn, {"error": f"unknown op {op!r}"})
         except (OSError, ValueError, ConnectionError) as e:
@@ -362,6 +377,10 @@ class Server:
             for fd in fds:
                 os.close(fd)
         conn.close()
+
+    def active(self) -> int:
+        """Builds running now (the spare waiting for one is not counted)."""
+        return sum(1 for c in self.children.values() if "conn" in c)
 
     def status(self) -> dict[str, Any]:
         rss = 0
@@ -373,7 +392,7 @@ class Server:
             pass
         return {"ok": True, "pid": os.getpid(), "id": self.ident, "version": __version__,
                 "socket": str(self.path), "uptime_s": round(time.time() - self.started, 3),
-                "idle_s": self.idle_s, "builds": self.served, "active": len(self.children),
+                "idle_s": self.idle_s, "builds": self.served, "active": self.active(),
                 "builds_cpu_s": round(self.cpu_s, 4), "builds_peak_kb": self.peak_kb, "rss_kb": rss,
                 "start": {k: round(v, 4) for k, v in self.times.items()}, "last_build": self.last_build}
 
@@ -511,6 +530,7 @@ class Server:
             traceback.print_exc()
             code = 2
         finally:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)   # the build is over: a late Ctrl-C must not undo the exit
             for f in (sys.stdout, sys.stderr):
                 try:
                     f.flush()
@@ -571,7 +591,7 @@ class Server:
         self.last_build = done
         self.last = time.monotonic()
         conn.close()
-        if not self.stopping and self.spare is None and not any("conn" in c for c in self.children.values()):
+        if not self.stopping and self.spare is None and not self.active():
             self.spare = self.fork_spare()   # idle again: the next build's child warms up now
 
     def client_gone(self, pid: int) -> None:
