@@ -9,6 +9,9 @@ docs/performance.md, measured in one run on this machine.
    optimiser, the validator and the cache write, summed over the corpus.
 4. -j2 cold: wall, the parent's CPU and the worker processes' CPU (rusage).
 5. No-op: wall of the whole command against its imports.
+6. The build server: its start-up, the client's own imports, and the
+   served no-op and cold builds, client wall against the forked build's
+   wall and CPU (server status).
 
 usage: .venv/bin/python bench/breakdown.py [--runs 5]
 Writes docs/breakdown.json and prints a summary (docs/performance.md quotes it).
@@ -125,11 +128,57 @@ def last_json(cmd: list[str]) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+def served(hs: list[str], work: Path, runs: int) -> dict:
+    """The build server's figures: start-up, client imports, served no-op
+    and cold -j1 / -j2 (client wall, and the forked build's wall and CPU)."""
+    cli = [str(REPO / ".venv/bin/himalaya-shaderc")]
+    t = time.perf_counter()
+    subprocess.run(cli + ["server", "start"], check=True, capture_output=True)
+    out: dict = {"start (until it answers)": time.perf_counter() - t}
+
+    def status() -> dict:
+        return json.loads(subprocess.run(cli + ["server", "status", "--json"], capture_output=True,
+                                         text=True).stdout)
+
+    try:
+        out.update({f"server {k}": v for k, v in status()["start"].items()})
+        out["client imports (himalaya_shaderc + client + server modules)"] = wall(
+            [PY, "-c", "import himalaya_shaderc.client, himalaya_shaderc.server"], max(9, runs))
+
+        def build(prepare, n: int, jobs: str = "-j2") -> dict[str, float]:
+            walls, child, cpu = [], [], []
+            for _ in range(n):
+                prepare()
+                time.sleep(0.2)          # the server forks its next spare child while idle
+                t = time.perf_counter()
+                subprocess.run(hs + [jobs], capture_output=True)
+                walls.append(time.perf_counter() - t)
+                last = status()["last_build"]
+                child.append(last["wall_s"])
+                cpu.append(last["cpu_s"])
+            return {"client wall": statistics.median(walls), "forked build wall": statistics.median(child),
+                    "forked build CPU": statistics.median(cpu)}
+
+        def clean() -> None:
+            shutil.rmtree(work / "o", ignore_errors=True)
+            shutil.rmtree(work / "c", ignore_errors=True)
+
+        out["cold -j1"] = build(clean, runs, "-j1")
+        out["cold -j2"] = build(clean, runs)
+        time.sleep(2.1)
+        subprocess.run(hs, capture_output=True)
+        out["no-op"] = build(lambda: None, max(9, runs))
+    finally:
+        subprocess.run(cli + ["server", "stop"], capture_output=True)
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5)
     a = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="himalaya-breakdown-"))
+    os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = str(work / "server")     # never a server of the user's
     try:
         doc: dict = {"machine": machine(), "runs": a.runs, "startup_s": startup(max(9, a.runs))}
         tree = work / "corpus"
@@ -150,7 +199,8 @@ def main() -> None:
               "--cache-dir", str(work / "c"), "-q"]
         time.sleep(2.1)                  # past the racy window of the outputs just written
         subprocess.run(hs, capture_output=True)
-        doc["noop_s"] = {"whole command": wall(hs, a.runs)}
+        doc["noop_s"] = {"whole command": wall(hs + ["--no-server"], a.runs)}
+        doc["server"] = served(hs, work, a.runs)
         (REPO / "docs/breakdown.json").write_text(json.dumps(doc, indent=1))
         print(json.dumps(doc, indent=1))
     finally:

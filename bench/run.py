@@ -242,12 +242,17 @@ def edit(path: Path) -> None:
     path.write_text("".join(lines))
 
 
-def measure(c: Contender, runs: int, prepare, expected_fn) -> dict:
-    walls, cpus, rss, stale, missed, needless, rcs = [], [], [], [], [], [], []
+def measure(c: Contender, runs: int, prepare, expected_fn, floor: list[str] | None = None) -> dict:
+    """``floor``: a command timed just before each run (the no-op floor), so
+    that the ratio compares two figures of the same moments on this
+    (noisy, shared) machine."""
+    walls, cpus, rss, stale, missed, needless, rcs, floors_ = [], [], [], [], [], [], [], []
     for _ in range(runs):
         prepare()
         if hasattr(c, "snapshot"):
             c.snapshot()
+        if floor:
+            floors_.append(run_measured(floor, c.work)["wall"])
         r = run_measured(c.command(), c.work)
         if hasattr(c, "adjust"):
             c.adjust(r)
@@ -264,7 +269,7 @@ def measure(c: Contender, runs: int, prepare, expected_fn) -> dict:
     return {"wall_median": statistics.median(walls), "wall_min": min(walls), "wall_max": max(walls),
             "cpu_median": statistics.median(cpus), "peak_rss_mb": max(rss), "stale": max(stale),
             "missed": max(missed) if missed else 0, "needless": max(needless) if needless else 0,
-            "rc": sorted(set(rcs)), "runs": runs}
+            "rc": sorted(set(rcs)), "runs": runs, **({"floor_median": statistics.median(floors_)} if floors_ else {})}
 
 
 def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 1,
@@ -337,7 +342,8 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
         r: dict[str, dict] = {}
         r["cold"] = measure(c, c_runs, lambda: (restore(), c.clean()), lambda: None)
         restore(); c.clean(); build()
-        r["no-op"] = measure(c, c_runs, lambda: None, lambda: set())
+        r["no-op"] = measure(c, c_runs, lambda: None, lambda: set(),
+                             floor_command(tree) if isinstance(c, Himalaya) else None)
 
         def prep_header_edit() -> None:
             restore(); build(); edit(header)
@@ -360,10 +366,9 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
             "leaf": leaf.relative_to(tree).as_posix(), "results": results}
 
 
-def floors(tree: Path, jobs: int, runs: int, work: Path) -> dict:
-    """The no-op floor (importing the package, then reading and hashing every
-    source and header once, in one fresh process) and himalaya's cold -j1
-    against cold -jN, same run."""
+def floor_command(tree: Path) -> list[str]:
+    """The no-op floor: importing the package, then reading and hashing
+    every source and header once, in one fresh process."""
     script = ("import sys, os, xxhash, himalaya_shaderc\n"
               "for root, dirs, files in os.walk(sys.argv[1]):\n"
               "    for f in files:\n"
@@ -371,7 +376,13 @@ def floors(tree: Path, jobs: int, runs: int, work: Path) -> dict:
               "        if f.endswith(('.glsl', '.h', '.vert', '.frag', '.comp', '.geom', '.tesc', '.tese', '.rgen',"
               " '.rchit', '.rahit', '.rmiss', '.rint', '.rcall', '.mesh', '.task')):\n"
               "            xxhash.xxh3_64_hexdigest(open(p, 'rb').read())\n")
-    floor = [run_measured([sys.executable, "-c", script, str(tree)], work)["wall"] for _ in range(runs)]
+    return [sys.executable, "-c", script, str(tree)]
+
+
+def floors(tree: Path, jobs: int, runs: int, work: Path) -> dict:
+    """The no-op floor on its own, and himalaya's cold -j1 against cold -jN,
+    same run."""
+    floor = [run_measured(floor_command(tree), work)["wall"] for _ in range(runs)]
     out: dict = {"noop_floor": statistics.median(floor)}
     for served in (False, True):
         for j in (1, jobs):
@@ -476,9 +487,11 @@ def targets(t: dict) -> list[str]:
                 f"x{hr:.1f} ({hs['header edit']['wall_median']:.3f} s against "
                 f"{peer['header edit']['wall_median']:.3f} s)", hr >= 10)
         noop = hs["no-op"]["wall_median"]
+        fl = hs["no-op"].get("floor_median", e["noop_floor"])
         row("no-op: at most x1.5 the floor (import + read and hash every source once)", how,
-            f"{noop:.3f} s against {e['noop_floor']:.3f} s: x{noop / e['noop_floor']:.2f}",
-            noop <= 1.5 * e["noop_floor"])
+            f"{noop:.3f} s against {fl:.3f} s: x{noop / fl:.2f}"
+            + (" (floor timed before each no-op run)" if "floor_median" in hs["no-op"] else ""),
+            noop <= 1.5 * fl)
         errs = sum(s["stale"] + s["missed"] + s["needless"] for s in hs.values())
         row("error: 0 stale, 0 missed, 0 needless in every scenario", how, f"{errs} in all", errs == 0)
         cold_j1 = e.get("cold_j1" + suffix)

@@ -311,6 +311,8 @@ class Server:
         assert self.listener is not None
         while True:
             if self.stopping and self.spare is not None:
+                if not self.spare["ready"]:
+                    self.sel.unregister(self.spare["sock"])
                 self.spare["sock"].close()       # EOF: the spare exits, reap() collects it
                 self.spare["sock"] = None
                 self.spare = None
@@ -325,6 +327,8 @@ class Server:
                     self.reap(pid)
                 elif kind == "conn":
                     self.client_gone(pid)
+                elif kind == "ready":
+                    self.spare_ready(pid)
             if self.poll:
                 for pid in list(self.children):
                     self.reap(pid, block=False)
@@ -406,8 +410,12 @@ class Server:
             reply(conn, {"refused": "fds"})
         else:
             self.last = time.monotonic()     # only builds keep the server up: status and ping do not
-            spare = self.spare or self.fork_spare(warm=False)     # none ready (builds back to back): a plain fork
-            self.spare = None
+            if self.spare is not None and self.spare["ready"]:
+                spare, self.spare = self.spare, None
+            else:
+                # None ready (builds back to back, or it is still warming up):
+                # a plain fork now; a warming spare stays for the next build.
+                spare = self.fork_spare(warm=False)
             pid = spare["pid"]
             info: dict[str, Any] = {**spare, "conn": conn, "start": time.perf_counter()}
             self.children[pid] = info
@@ -424,6 +432,16 @@ class Server:
             os.close(fd)
         conn.close()
 
+    def spare_ready(self, pid: int) -> None:
+        info = self.children.get(pid)
+        if info is None or info.get("sock") is None:
+            return
+        self.sel.unregister(info["sock"])
+        try:
+            info["ready"] = info["sock"].recv(1) == b"R"     # b"": it died warming up; reap() says so
+        except OSError:
+            info["ready"] = False
+
     def fork_spare(self, warm: bool = True) -> dict[str, Any]:
         """Fork the child that will run the next build: it does the warm-up
         build (``warm``), then waits for a request on its socket pair."""
@@ -433,7 +451,10 @@ class Server:
             ours.close()
             self.child(theirs, warm)         # never returns
         theirs.close()
-        spare: dict[str, Any] = {"pid": pid, "sock": ours, "pidfd": None, "start": time.perf_counter()}
+        spare: dict[str, Any] = {"pid": pid, "sock": ours, "pidfd": None, "start": time.perf_counter(),
+                                 "ready": not warm}
+        if warm:
+            self.sel.register(ours, selectors.EVENT_READ, ("ready", pid))
         try:
             spare["pidfd"] = os.pidfd_open(pid)
             self.sel.register(spare["pidfd"], selectors.EVENT_READ, ("child", pid))
@@ -475,6 +496,7 @@ class Server:
                     warm_build(Path(d))
                 finally:
                     shutil.rmtree(d, ignore_errors=True)
+                pair.sendall(b"R")               # ready: the server may hand it a build now
             try:
                 req, fds = recv_msg(pair, maxfds=4)
             except (OSError, ValueError, ConnectionError):
@@ -561,6 +583,11 @@ class Server:
             os.close(info["pidfd"])
         if "conn" not in info:               # a spare that never got a build
             if info.get("sock") is not None:
+                if not info.get("ready"):
+                    try:
+                        self.sel.unregister(info["sock"])
+                    except (KeyError, ValueError):
+                        pass
                 info["sock"].close()
             if self.spare is info:
                 self.spare = None

@@ -183,3 +183,15 @@ def test_server_folder_open_to_others_is_refused(tmp_path: Path, monkeypatch: py
     monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(d))
     p = hs("server", "start", cwd=tmp_path)
     assert p.returncode == 2 and "chmod 700" in p.stderr
+
+
+def test_a_caller_loading_other_libraries_builds_in_process(server: Path, project: Path) -> None:
+    """HIMALAYA_SHADERC_GLSLANG_PREFIX picks the glslang the process loads;
+    the server loaded its own at start, so a caller that names another one
+    is not served there."""
+    from himalaya_shaderc.compile.native_libs import cmeel_prefix
+
+    before = status(project)["builds"]
+    p = hs("build", "shaders", "-q", cwd=project, env={"HIMALAYA_SHADERC_GLSLANG_PREFIX": str(cmeel_prefix())})
+    assert p.returncode == 0, p.stderr
+    assert status(project)["builds"] == before

@@ -259,6 +259,7 @@ class Prepared:
     key: str
     options: CompileOptions | None
     start: float
+    prepare_s: float = 0.0     # reading and keying it; a shader's seconds are this plus its own lookup or compile
 
 
 class CachedShaderCompiler:
@@ -467,10 +468,11 @@ class CachedShaderCompiler:
         except SourceError:
             return self.compiler.compile_from_file(source, st, options=options)
         key = self.key_for(source, st, text, Path(root) if root else None, options)
-        return Prepared(source, st, text, key, options, start)
+        return Prepared(source, st, text, key, options, start, time.perf_counter() - start)
 
     def cached_result(self, prep: "Prepared") -> CompileResult | None:
         """The cached result of ``prep``, or None (a miss)."""
+        t0 = time.perf_counter()
         hit = self.lookup(prep.key)
         if hit is None:
             return None
@@ -480,13 +482,14 @@ class CachedShaderCompiler:
         probes = [self.abs(p) for p in meta["probes"]]
         diags = [self._diag_from(d) for d in meta.get("diagnostics", [])] if meta.get("failed") else []
         return CompileResult(prep.source, prep.stage, spirv, diags, includes, probes,
-                             time.perf_counter() - prep.start, cached=True, key=prep.key)
+                             prep.prepare_s + time.perf_counter() - t0, cached=True, key=prep.key)
 
     def compile_prepared(self, prep: "Prepared", share: bool = True) -> tuple[CompileResult, dict[str, Any] | None]:
         """Compile a miss and store it on disk. With ``share`` (this process
         owns the build) also in the memory tier and the remote; a forked
         compile worker passes False and its parent calls ``adopt``."""
         self.disk.count("misses")
+        t0 = time.perf_counter()
         compile_start = time.time_ns()
         result = self.compiler.compile_from_file(prep.source, prep.stage, text=prep.text, options=prep.options)
         meta = None
@@ -501,7 +504,8 @@ class CachedShaderCompiler:
                 self.disk.write(prep.key, result.spirv, meta)
                 if share:
                     self.adopt(prep.key, result.spirv, meta)
-        result.seconds = time.perf_counter() - prep.start
+        # Its own time, not the time it waited behind other misses for a worker.
+        result.seconds = prep.prepare_s + time.perf_counter() - t0
         result.key = prep.key
         return result, meta
 
