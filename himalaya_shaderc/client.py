@@ -5,6 +5,7 @@ refuses, run in this process. Imports nothing heavy: a served build never
 loads click, the build modules or glslang here."""
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -66,7 +67,7 @@ def served(argv: list[str]) -> int | None:
     lines = sock.makefile("rb")
     try:
         server.send_msg(sock, request, _stdio())
-        first = server.json.loads(lines.readline() or b"{}")
+        first = json.loads(lines.readline() or b"{}")
     except (OSError, ValueError):
         sock.close()
         return None
@@ -86,15 +87,13 @@ def served(argv: list[str]) -> int | None:
 
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, forward)
-    while True:
-        try:
-            line = lines.readline()
-            break
-        except InterruptedError:
-            continue
+    try:
+        line = lines.readline()       # a forwarded signal does not interrupt it (PEP 475)
+    except OSError:
+        line = b""
     sock.close()
     try:
-        done = server.json.loads(line) if line else {}
+        done = json.loads(line) if line else {}
     except ValueError:
         done = {}
     if "exit" not in done:
