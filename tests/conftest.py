@@ -12,9 +12,11 @@ import pytest
 # Subprocess builds must never reach a build server the developer left running:
 # every test session gets its own, empty server folder (tests/test_server.py
 # starts servers there).
+import atexit  # noqa: E402
 import tempfile  # noqa: E402
 
 os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = tempfile.mkdtemp(prefix="hs-test-server-")
+atexit.register(shutil.rmtree, os.environ["HIMALAYA_SHADERC_SERVER_DIR"], True)
 
 REPO = Path(__file__).resolve().parent.parent
 SHADERS = REPO / "shaders"
