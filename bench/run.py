@@ -86,10 +86,11 @@ class Himalaya(Contender):
         super().__init__(tree, work, jobs)
         self.engine = engine
         self.name = f"himalaya-shaderc ({engine})"
+        self.served = False
 
     def command(self) -> list[str]:
         return HS + ["build", str(self.tree), "-o", str(self.out), "--cache-dir", str(self.work / "cache"),
-                     "--engine", self.engine, "-j", str(self.jobs), "--json", "--no-server"]
+                     "--engine", self.engine, "-j", str(self.jobs), "--json"] + ([] if self.served else ["--no-server"])
 
     def rebuilt(self, result: dict) -> set[str]:
         """Compiled, or brought up to date from the cache: served under a
@@ -139,9 +140,7 @@ class Served(Himalaya):
     def __init__(self, tree: Path, work: Path, jobs: int) -> None:
         super().__init__(tree, work, jobs, "glslang")
         self.name = SERVED
-
-    def command(self) -> list[str]:
-        return super().command()[:-1]
+        self.served = True
 
     def adjust(self, r: dict) -> None:
         last = server_status()["last_build"]

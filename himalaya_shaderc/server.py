@@ -311,10 +311,7 @@ class Server:
         assert self.listener is not None
         while True:
             if self.stopping and self.spare is not None:
-                if not self.spare["ready"]:
-                    self.sel.unregister(self.spare["sock"])
-                self.spare["sock"].close()       # EOF: the spare exits, reap() collects it
-                self.spare["sock"] = None
+                self.close_pair(self.spare)      # EOF: the spare exits, reap() collects it
                 self.spare = None
             if self.stopping and not self.children:
                 break
@@ -431,6 +428,19 @@ class Server:
         for fd in fds:
             os.close(fd)
         conn.close()
+
+    def close_pair(self, info: dict[str, Any]) -> None:
+        """Close the server's end of a child's socket pair (registered for
+        its ready byte until the child sent it)."""
+        if info.get("sock") is None:
+            return
+        if not info["ready"]:
+            try:
+                self.sel.unregister(info["sock"])
+            except KeyError:             # it died warming up: spare_ready() saw the EOF already
+                pass
+        info["sock"].close()
+        info["sock"] = None
 
     def spare_ready(self, pid: int) -> None:
         info = self.children.get(pid)
@@ -582,13 +592,7 @@ class Server:
             self.sel.unregister(info["pidfd"])
             os.close(info["pidfd"])
         if "conn" not in info:               # a spare that never got a build
-            if info.get("sock") is not None:
-                if not info.get("ready"):
-                    try:
-                        self.sel.unregister(info["sock"])
-                    except (KeyError, ValueError):
-                        pass
-                info["sock"].close()
+            self.close_pair(info)
             if self.spare is info:
                 self.spare = None
                 print(f"himalaya-shaderc server: spare child {pid} exited early "
@@ -600,7 +604,7 @@ class Server:
             report = json.loads(info["sock"].recv(4096).split(b"\n")[0] or b"{}")
         except (OSError, ValueError):
             pass
-        info["sock"].close()
+        self.close_pair(info)
         conn = info["conn"]
         if not info.get("gone"):
             self.sel.unregister(conn)
