@@ -335,7 +335,7 @@ def _enum_value(ctx: _Ctx, v: str, key: str, choices: tuple[str, ...], line: int
 
 
 def _enum_list(ctx: _Ctx, table: dict[str, Any], key: str, choices: tuple[str, ...], line: int | None,
-               pipeline: str | None, default: Any = ...) -> tuple[str, ...]:
+               pipeline: str | None, default: Any = ..., unique: bool = True) -> tuple[str, ...]:
     v = _typed(ctx, table, key, (list,), line, pipeline, default)
     out = []
     for item in v:
@@ -343,7 +343,7 @@ def _enum_list(ctx: _Ctx, table: dict[str, Any], key: str, choices: tuple[str, .
             raise ctx.error(f"every entry must be a string, not {_tname(item)}", ctx.key_line(key, line),
                             pipeline, key)
         out.append(_enum_value(ctx, item, key, choices, line, pipeline))
-    if len(set(out)) != len(out):
+    if unique and len(set(out)) != len(out):
         dup = next(x for x in out if out.count(x) > 1)
         raise ctx.error(f"'{dup}' is listed twice", ctx.key_line(key, line), pipeline, key)
     return tuple(out)
@@ -515,7 +515,8 @@ def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts
     if samples & (samples - 1):
         raise ctx.error(f"sample count {samples} is not a power of two (1, 2, 4, 8, 16, 32 or 64)",
                         ctx.key_line("samples", line), name, "samples")
-    color = _enum_list(ctx, t, "color_formats", formats, line, name, []) if "color_formats" in t else ()
+    # one entry per attachment: a G-buffer often has several of one format
+    color = _enum_list(ctx, t, "color_formats", formats, line, name, [], unique=False)
     if "undefined" in color:
         raise ctx.error("a colour attachment format cannot be 'undefined'", ctx.key_line("color_formats", line),
                         name, "color_formats")
