@@ -96,7 +96,7 @@ BREAKS = [
     ("push constant too small",
      'push_constants = [{ stages = ["compute"], offset = 0, size = 12 }]\nspecialization',
      'push_constants = [{ stages = ["compute"], offset = 0, size = 8 }]\nspecialization',
-     "gtao", "gtao.comp: the shader reads push constants at bytes 0..12 in the compute stage, but the pipeline's "
+     "gtao", "gtao.comp: the compute stage reads push constant member 2 at bytes 8..12, but the pipeline's "
              "push-constant ranges for compute cover 0..8", "VUID-VkComputePipelineCreateInfo-layout-00703"),
     ("missing vertex attribute",
      '  { location = 2, format = "r32g32b32a32_sfloat", offset = 24 }, # tangent\n', "",

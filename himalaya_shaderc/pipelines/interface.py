@@ -68,13 +68,14 @@ def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[str]:
             if not stage_visible(b.stages, stage):
                 errors.append(f"{where}: layout '{layout.name}' makes this binding visible to "
                               f"{', '.join(b.stages)}, not to the {stage} stage that uses it")
-        if r.push_constant_range is not None:
-            first, end = r.push_constant_range
-            mine = [(pc.offset, pc.offset + pc.size) for pc in p.push_constants if stage_visible(pc.stages, stage)]
-            if not _covered(first, end, mine):
+        # each member the stage reads must lie in a range visible to that stage
+        mine = [(pc.offset, pc.offset + pc.size) for pc in p.push_constants if stage_visible(pc.stages, stage)]
+        for m in r.push_constants:
+            if not _covered(m.offset, m.end, mine):
                 have = ", ".join(f"{a}..{b}" for a, b in mine) or "none"
-                errors.append(f"{s.rel}: the shader reads push constants at bytes {first}..{end} in the {stage} "
-                              f"stage, but the pipeline's push-constant ranges for {stage} cover {have}")
+                errors.append(f"{s.rel}: the {stage} stage reads {m.label} at bytes "
+                              f"{m.offset}..{m.end}, but the pipeline's push-constant ranges for {stage} "
+                              f"cover {have}")
     if isinstance(p, ComputePipelineDesc):
         r = refl[p.shader.variant]
         declared = dict(r.spec_constants)

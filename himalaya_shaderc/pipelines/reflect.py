@@ -22,8 +22,9 @@ import xxhash
 
 from ..cache.store import atomic_write
 from ..errors import EnvironmentError_
+from .spirv import ShaderCall, static_use
 
-REFLECT_FORMAT = 2
+REFLECT_FORMAT = 3
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {
@@ -53,6 +54,19 @@ class Resource:
 
 
 @dataclasses.dataclass(frozen=True)
+class PushMember:
+    """A push-constant block member the shader statically reads."""
+    index: int
+    name: str                # "" in stripped modules
+    offset: int
+    end: int
+
+    @property
+    def label(self) -> str:
+        return f"push constant member {self.index}" + (f" ('{self.name}')" if self.name else "")
+
+
+@dataclasses.dataclass(frozen=True)
 class InterfaceVar:
     location: int
     type: str                # GLSL type name, e.g. vec3, uvec2
@@ -78,13 +92,14 @@ class InterfaceVar:
 class Reflection:
     stage: str
     resources: tuple[Resource, ...]
-    push_constant_range: tuple[int, int] | None   # (first byte used, end)
+    push_constants: tuple[PushMember, ...]   # members statically used, as the validation layer counts them
     inputs: tuple[InterfaceVar, ...]
     outputs: tuple[InterfaceVar, ...]
     spec_constants: tuple[tuple[int, str], ...]   # (id, type)
     capabilities: tuple[str, ...]
     extensions: tuple[str, ...]
     scalar_layout: bool = False   # valid only with scalar block layout
+    calls: tuple[ShaderCall, ...] = ()   # traceRayEXT / executeCallableEXT calls
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -93,10 +108,11 @@ class Reflection:
     def from_json(cls, d: dict[str, Any]) -> "Reflection":
         return cls(d["stage"], tuple(Resource(r["set"], r["binding"], tuple(r["kinds"]), r["count"], r["name"])
                                      for r in d["resources"]),
-                   tuple(d["push_constant_range"]) if d["push_constant_range"] else None,
+                   tuple(PushMember(**m) for m in d["push_constants"]),
                    tuple(InterfaceVar(**v) for v in d["inputs"]), tuple(InterfaceVar(**v) for v in d["outputs"]),
                    tuple((int(a), str(b)) for a, b in d["spec_constants"]), tuple(d["capabilities"]),
-                   tuple(d["extensions"]), bool(d.get("scalar_layout", False)))
+                   tuple(d["extensions"]), bool(d.get("scalar_layout", False)),
+                   tuple(ShaderCall(**c) for c in d.get("calls", [])))
 
 
 # ------------------------------------------------------------ SPIR-V header
@@ -200,22 +216,25 @@ def _parse(data: dict[str, Any], spirv: bytes) -> Reflection:
                 kinds_here = ("storage_texel_buffer",)
             resources.append(Resource(int(r.get("set", 0)), int(r.get("binding", 0)), kinds_here, count,
                                       r.get("name", "")))
-    push = None
+    use = static_use(spirv)
+    push = []
     for pc in data.get("push_constants", []):
         t = types.get(pc["type"], {})
-        members = t.get("members", [])
-        if members:
-            first = min(m.get("offset", 0) for m in members)
-            end = max(m.get("offset", 0) + _type_size(m["type"], m, types) for m in members)
-            push = (first, end)
+        for i, m in enumerate(t.get("members", [])):
+            if use.push_members is not None and (use.push_whole or i in use.push_members):
+                off = m.get("offset", 0)
+                name = m.get("name") or ""
+                if re.fullmatch(r"_m\d+", name):   # spirv-cross's name for a stripped member
+                    name = ""
+                push.append(PushMember(i, name, off, off + _type_size(m["type"], m, types)))
     inputs = tuple(InterfaceVar(int(v["location"]), v["type"]) for v in data.get("inputs", []) if "location" in v)
     outputs = tuple(InterfaceVar(int(v["location"]), v["type"]) for v in data.get("outputs", [])
                     if "location" in v)
     specs = tuple((int(s["id"]), str(s.get("type", ""))) for s in data.get("specialization_constants", []))
     caps, exts = header_info(spirv)
-    return Reflection(entry.get("mode", ""), tuple(sorted(resources, key=lambda r: (r.set, r.binding))), push,
-                      tuple(sorted(inputs, key=lambda v: v.location)),
-                      tuple(sorted(outputs, key=lambda v: v.location)), specs, caps, exts)
+    return Reflection(entry.get("mode", ""), tuple(sorted(resources, key=lambda r: (r.set, r.binding))),
+                      tuple(push), tuple(sorted(inputs, key=lambda v: v.location)),
+                      tuple(sorted(outputs, key=lambda v: v.location)), specs, caps, exts, calls=use.calls)
 
 
 class Reflector:
