@@ -222,6 +222,10 @@ BAD = [
      r"pipeline 'gtao', key 'shader': shader path '\.\./\.\./etc/passwd\.comp' leaves the folder"),
     ("wrong stage", lambda t: t.replace('shader = "gtao.comp"', 'shader = "forward.frag"'),
      r"pipeline 'gtao', key 'shader': 'forward.frag' is not a shader shader \(expected \.comp\)"),
+    ("depth bias key", lambda t: t.replace('cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = { constnt = 1.0 }'),
+     r"pipelines\.toml:\d+: pipeline 'shadow': unknown key 'constnt' in depth_bias; did you mean 'constant'\?"),
+    ("depth bias type", lambda t: t.replace('cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = "on"'),
+     r"pipeline 'shadow', key 'depth_bias': must be true or false or a table, not a string"),
     ("not utf8", lambda t: t.replace("# Every pipeline", "# \udcff Every pipeline"), r"pipelines\.toml:1: not UTF-8 text"),
 ]
 

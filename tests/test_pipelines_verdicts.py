@@ -57,3 +57,64 @@ def test_push_constant_member_outside_its_stage_range_fails(project: Path) -> No
     res = by_name(run_json(project, "--only", "forward", "--profile", "debug", rc=1))["forward"]
     assert "forward.frag: the fragment stage reads push constant member 1 ('material_index') at bytes 64..68" in \
         res["messages"][0]["message"], res
+
+
+# what `pipelines` enables for the bundled raster pipelines on lavapipe
+BUNDLED_FEATURES = frozenset({
+    "core.shaderInt64", "core.shaderStorageImageExtendedFormats", "v12.bufferDeviceAddress",
+    "v12.descriptorBindingPartiallyBound", "v12.descriptorBindingSampledImageUpdateAfterBind",
+    "v12.descriptorBindingVariableDescriptorCount", "v12.runtimeDescriptorArray", "v12.scalarBlockLayout",
+    "v12.shaderSampledImageArrayNonUniformIndexing", "v13.dynamicRendering"})
+
+
+def _create_in_process(project: Path, name: str, monkeypatch) -> dict:
+    """Create pipeline ``name`` of the project's description on lavapipe in
+    this process; returns the graphics create info the driver was given."""
+    from himalaya_shaderc.compile import ShaderCompiler
+    from himalaya_shaderc.compile.types import CompileOptions
+    from himalaya_shaderc.pipelines import load_pipeline_file
+    from himalaya_shaderc.pipelines.features import Needs
+    from himalaya_shaderc.pipelines.vulkan import driver
+
+    desc = load_pipeline_file(project / "shaders" / "pipelines.toml")
+    p = desc.pipeline(name)
+    assert p is not None
+    compiler = ShaderCompiler(CompileOptions(include_roots=(project / "shaders",), project_dir=project))
+    spirv = {}
+    for s in p.shaders():
+        opts = CompileOptions(include_roots=(project / "shaders",), defines=s.defines, project_dir=project)
+        spirv[s.variant] = compiler.compile_from_file(s.path, s.stage, options=opts).spirv
+    seen: dict = {}
+    real = driver._timed_create
+
+    def spy(call, fn, *args):
+        info = args[-1]
+        rs = info.pRasterizationState
+        seen.update(enable=rs.depthBiasEnable, constant=rs.depthBiasConstantFactor,
+                    slope=rs.depthBiasSlopeFactor, clamp=rs.depthBiasClamp)
+        return real(call, fn, *args)
+
+    monkeypatch.setattr(driver, "_timed_create", spy)
+    drv = driver.Driver("lavapipe")
+    try:
+        drv.open(Needs(BUNDLED_FEATURES, frozenset({"VK_KHR_push_descriptor"})))
+        res = drv.create(p, spirv, {})
+    finally:
+        drv.close()
+    assert [m for m in res["messages"] if m["severity"] == "error"] == []
+    return seen
+
+
+def test_depth_bias_is_enabled_only_where_asked(project: Path, monkeypatch) -> None:
+    # the default dynamic states make the bias values dynamic; enabling it is a separate choice
+    assert _create_in_process(project, "shadow", monkeypatch)["enable"] == 0
+    edit(project, 'cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = { constant = 1.25, slope = 1.75 }')
+    seen = _create_in_process(project, "shadow", monkeypatch)
+    assert seen == {"enable": 1, "constant": 1.25, "slope": 1.75, "clamp": 0.0}
+
+
+def test_depth_bias_enable_can_be_dynamic(project: Path) -> None:
+    edit(project, 'cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = true\n'
+         'dynamic_states = ["viewport", "scissor", "depth_bias", "depth_bias_enable"]')
+    doc = by_name(run_json(project, "--only", "shadow", rc=0))
+    assert doc["shadow"]["status"] == "ok", doc["shadow"]

@@ -189,6 +189,8 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 samples.add(("depth", p.samples))
             if p.stencil_format != "undefined":
                 samples.add(("stencil", p.samples))
+        if p.depth_bias is not None and p.depth_bias.clamp != 0.0 and "depth_bias" not in p.dynamic_states:
+            feats.add("core.depthBiasClamp")
         if any(b.enable and b.src_color.startswith("src1") for b in p.blend):
             feats.add("core.dualSrcBlend")
     if isinstance(p, RTPipelineDesc):

@@ -94,6 +94,15 @@ class BlendAttachment:
 
 
 @dataclasses.dataclass(frozen=True)
+class DepthBias:
+    """Static depth-bias values; with the depth_bias dynamic state the
+    command buffer sets them instead."""
+    constant: float = 0.0
+    slope: float = 0.0
+    clamp: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
 class HitGroup:
     closest_hit: ShaderRef | None = None
     any_hit: ShaderRef | None = None
@@ -134,6 +143,7 @@ class GraphicsPipelineDesc(PipelineDesc):
     depth_test: bool
     depth_write: bool
     depth_compare_op: str
+    depth_bias: DepthBias | None = None   # None: depthBiasEnable is false
 
     def shaders(self) -> tuple[ShaderRef, ...]:
         return (self.vertex,) + ((self.fragment,) if self.fragment else ())
@@ -191,7 +201,7 @@ COMMON_KEYS = ("name", "layouts", "push_constants")
 GRAPHICS_KEYS = COMMON_KEYS + ("vertex", "fragment", "vertex_bindings", "vertex_attributes", "topology",
                                "samples", "color_formats", "depth_format", "stencil_format", "blend",
                                "dynamic_states", "cull_mode", "front_face", "polygon_mode", "depth_test",
-                               "depth_write", "depth_compare_op")
+                               "depth_write", "depth_compare_op", "depth_bias")
 COMPUTE_KEYS = COMMON_KEYS + ("shader", "specialization")
 RT_KEYS = COMMON_KEYS + ("raygen", "miss", "hit_groups", "callable", "max_recursion_depth")
 HIT_KEYS = ("closest_hit", "any_hit", "intersection")
@@ -199,6 +209,7 @@ SHADER_KEYS = ("path", "defines")
 VB_KEYS = ("binding", "stride", "input_rate")
 VA_KEYS = ("location", "binding", "format", "offset")
 BLEND_KEYS = tuple(f.name for f in dataclasses.fields(BlendAttachment))
+DEPTH_BIAS_KEYS = tuple(f.name for f in dataclasses.fields(DepthBias))
 MAX_U32 = 2**32 - 1
 
 
@@ -545,6 +556,7 @@ def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts
     if not blend:
         blend = [BlendAttachment() for _ in color]
     dyn = _enum_list(ctx, t, "dynamic_states", enums.DYNAMIC_STATES, line, name, list(enums.DEFAULT_DYNAMIC_STATES))
+    bias = _depth_bias(ctx, t, line, name)
     return GraphicsPipelineDesc(
         name, "graphics", sets, ranges, line, vertex, fragment, tuple(vbs), tuple(vas),
         _enum(ctx, t, "topology", enums.TOPOLOGIES, line, name, "triangle_list"), samples, color, depth, stencil,
@@ -554,7 +566,20 @@ def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts
         _enum(ctx, t, "polygon_mode", enums.POLYGON_MODES, line, name, "fill"),
         _typed(ctx, t, "depth_test", (bool,), line, name, depth != "undefined"),
         _typed(ctx, t, "depth_write", (bool,), line, name, depth != "undefined"),
-        _enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"))
+        _enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"), bias)
+
+
+def _depth_bias(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str) -> DepthBias | None:
+    """``depth_bias = true`` or ``{ constant = .., slope = .., clamp = .. }``: enable depth bias (shadow
+    passes); absent or false: disabled, whatever the dynamic states say."""
+    v = _typed(ctx, t, "depth_bias", (bool, dict), line, name, False)
+    if v is False:
+        return None
+    if v is True:
+        return DepthBias()
+    bl = ctx.key_line("depth_bias", line)
+    _check_keys(ctx, v, DEPTH_BIAS_KEYS, bl, name, "depth_bias")
+    return DepthBias(*(float(_typed(ctx, v, k, (int, float), bl, name, 0.0)) for k in DEPTH_BIAS_KEYS))
 
 
 def _compute(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts: dict[str, SetLayoutDesc]) -> ComputePipelineDesc:

@@ -427,7 +427,11 @@ class Driver:
                   polygonMode=enums.value("VK_POLYGON_MODE_", p.polygon_mode),
                   cullMode=enums.value("VK_CULL_MODE_", p.cull_mode),
                   frontFace=enums.value("VK_FRONT_FACE_", p.front_face),
-                  depthBiasEnable=1 if "depth_bias" in p.dynamic_states else 0, lineWidth=1.0)
+                  depthBiasEnable=int(p.depth_bias is not None), lineWidth=1.0)
+        if p.depth_bias is not None:
+            rs.depthBiasConstantFactor = p.depth_bias.constant
+            rs.depthBiasSlopeFactor = p.depth_bias.slope
+            rs.depthBiasClamp = p.depth_bias.clamp
         ms = _new(keep, "VkPipelineMultisampleStateCreateInfo", "VK_STRUCTURE_TYPE_PIPELINE_MULTISAMPLE_STATE_CREATE_INFO",
                   rasterizationSamples=p.samples)
         ds = _new(keep, "VkPipelineDepthStencilStateCreateInfo",
