@@ -4,6 +4,7 @@ here failed before its fix. Runs on lavapipe with the validation layer
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from conftest import cli
@@ -118,3 +119,57 @@ def test_depth_bias_enable_can_be_dynamic(project: Path) -> None:
          'dynamic_states = ["viewport", "scissor", "depth_bias", "depth_bias_enable"]')
     doc = by_name(run_json(project, "--only", "shadow", rc=0))
     assert doc["shadow"]["status"] == "ok", doc["shadow"]
+
+
+def test_ray_recursion_depth_must_cover_the_closest_hit_shadow_ray(project: Path) -> None:
+    # raygen traces (depth 1); closesthit.rchit traces a shadow ray (depth 2)
+    edit(project, "max_recursion_depth = 2", "max_recursion_depth = 1")
+    res = by_name(run_json(project, "--only", "path_tracing", rc=1))["path_tracing"]
+    assert res["status"] == "failed"
+    assert res["messages"][0]["message"] == (
+        "rt/closesthit.rchit calls traceRayEXT at recursion depth 2 (rt/raygen.rgen -> rt/closesthit.rchit), but "
+        "max_recursion_depth is 1: the pipeline needs max_recursion_depth = 2"), res
+
+
+def test_ray_recursion_depth_zero_fails_on_the_raygen_trace(project: Path) -> None:
+    edit(project, "max_recursion_depth = 2", "max_recursion_depth = 0")
+    res = by_name(run_json(project, "--only", "path_tracing", rc=1))["path_tracing"]
+    assert res["messages"][0]["message"].startswith(
+        "rt/raygen.rgen calls traceRayEXT at recursion depth 1 (rt/raygen.rgen -> rt/closesthit.rchit), but "
+        "max_recursion_depth is 0"), res
+
+
+def test_ray_recursion_deeper_than_the_device_allows_is_unsupported(project: Path) -> None:
+    edit(project, "max_recursion_depth = 2", "max_recursion_depth = 32")   # lavapipe: maxRayRecursionDepth 31
+    res = by_name(run_json(project, "--only", "path_tracing", rc=1))["path_tracing"]
+    assert res["status"] == "unsupported"
+    assert len(res["messages"]) == 1, res
+    assert re.fullmatch(r"device 'llvmpipe[^']*' lacks ray recursion depth 32 \(maxRayRecursionDepth\)",
+                        res["messages"][0]["message"]), res
+
+
+def test_ray_recursion_counts_callables_and_stops_at_cycles() -> None:
+    from himalaya_shaderc.pipelines.interface import ray_recursion
+    from himalaya_shaderc.pipelines.reflect import Reflection
+    from himalaya_shaderc.pipelines.schema import HitGroup, RTPipelineDesc, ShaderRef
+    from himalaya_shaderc.pipelines.spirv import ShaderCall
+    from himalaya_shaderc.stages import ShaderStage
+
+    def ref(rel: str, stage: ShaderStage) -> ShaderRef:
+        return ShaderRef(Path("/x") / rel, rel, stage)
+
+    def refl(*calls: ShaderCall) -> Reflection:
+        return Reflection("", (), (), (), (), (), (), (), calls=calls)
+
+    rgen, miss, chit, call = (ref("a.rgen", ShaderStage.RAYGEN), ref("m.rmiss", ShaderStage.MISS),
+                              ref("h.rchit", ShaderStage.CLOSEST_HIT), ref("c.rcall", ShaderStage.CALLABLE))
+    p = RTPipelineDesc("rt", "ray_tracing", (), (), None, rgen, (miss,), (HitGroup(chit),), (call,), 1)
+    r = {rgen.variant: refl(ShaderCall("callable", callable_index=0)),
+         call.variant: refl(ShaderCall("trace", ray_flags=0)),        # reaches h.rchit and m.rmiss
+         chit.variant: refl(ShaderCall("trace", ray_flags=0)),        # traces again: a cycle through itself
+         miss.variant: refl()}
+    need, chain = ray_recursion(p, r)
+    assert need == 3 and [s.rel for s, _ in chain] == ["a.rgen", "c.rcall", "h.rchit"]
+    # a shadow ray that skips closest-hit shaders and names its miss shader reaches only that one
+    r[call.variant] = refl(ShaderCall("trace", ray_flags=0x8, miss_index=0))
+    assert ray_recursion(p, r)[0] == 2

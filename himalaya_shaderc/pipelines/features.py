@@ -126,20 +126,24 @@ class Needs:
     extensions: frozenset[str] = frozenset()
     subgroup_ops: frozenset[str] = frozenset()      # (stage, op) as "stage:op"
     sample_counts: frozenset[tuple[str, int]] = frozenset()  # ("color"|"depth"|"stencil", n)
+    ray_recursion: frozenset[int] = frozenset()     # maxPipelineRayRecursionDepth values
 
     def __or__(self, other: "Needs") -> "Needs":
         return Needs(self.features | other.features, self.extensions | other.extensions,
-                     self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts)
+                     self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts,
+                     self.ray_recursion | other.ray_recursion)
 
     def keys(self) -> set[str]:
         """Every requirement as one string, as the driver reports what it lacks."""
         return (set(self.features) | set(self.extensions) | {f"subgroup:{s}" for s in self.subgroup_ops}
-                | {f"samples:{k}:{n}" for k, n in self.sample_counts})
+                | {f"samples:{k}:{n}" for k, n in self.sample_counts}
+                | {f"ray_recursion:{n}" for n in self.ray_recursion})
 
     def to_json(self) -> dict[str, list[object]]:
         return {"features": sorted(self.features), "extensions": sorted(self.extensions),
                 "subgroup_ops": sorted(self.subgroup_ops),
-                "sample_counts": sorted([list(s) for s in self.sample_counts])}
+                "sample_counts": sorted([list(s) for s in self.sample_counts]),
+                "ray_recursion": sorted(self.ray_recursion)}
 
 
 def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: set[str]) -> Needs:
@@ -149,6 +153,7 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
     exts: set[str] = set()
     sub: set[str] = set()
     samples: set[tuple[str, int]] = set()
+    recursion: set[int] = set()
     for s in p.shaders():
         r = reflections[s.variant]
         for cap in r.capabilities:
@@ -196,11 +201,12 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
     if isinstance(p, RTPipelineDesc):
         feats.update(("rtp.rayTracingPipeline", "as.accelerationStructure", "v12.bufferDeviceAddress"))
         exts.update(RT_EXTENSIONS)
+        recursion.add(p.max_recursion_depth)
     for f in list(feats):
         ext = FEATURE_STRUCTS.get(f.split(".", 1)[0], ("", "", None))[2]
         if ext:
             exts.add(ext)
-    return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples))
+    return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples), frozenset(recursion))
 
 
 def label(key: str) -> str:
@@ -210,6 +216,8 @@ def label(key: str) -> str:
     if key.startswith("subgroup:"):
         _, stage, op = key.split(":")
         return f"subgroup {op} operations in {stage} shaders"
+    if key.startswith("ray_recursion:"):
+        return f"ray recursion depth {key.split(':')[1]} (maxRayRecursionDepth)"
     if key.startswith("samples:"):
         _, kind, n = key.split(":")
         return f"{n}x multisampling of {kind} attachments"

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from . import enums
 from .reflect import InterfaceVar, Reflection
-from .schema import ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc
+from .schema import ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc, ShaderRef
+from .spirv import ShaderCall
 
 
 def stage_visible(stages: tuple[str, ...], stage: str) -> bool:
@@ -91,7 +92,57 @@ def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[str]:
                               f"but the pipeline gives {v!r}")
     if isinstance(p, GraphicsPipelineDesc):
         errors += _graphics(p, refl)
+    if isinstance(p, RTPipelineDesc):
+        errors += _recursion(p, refl)
     return errors
+
+
+CALL_NAMES = {"trace": "traceRayEXT", "callable": "executeCallableEXT"}
+Chain = list[tuple[ShaderRef, str]]   # (shader, the call it makes to reach the next one)
+
+
+def _targets(p: RTPipelineDesc, call: ShaderCall) -> list[ShaderRef]:
+    """The shaders a call may invoke that can make calls of their own
+    (closest-hit, miss, callable); any-hit and intersection cannot."""
+    if call.kind == "callable":
+        i = call.callable_index
+        return [p.callable[i]] if i is not None and i < len(p.callable) else list(p.callable)
+    i = call.miss_index
+    out = [p.miss[i]] if i is not None and i < len(p.miss) else list(p.miss)
+    if not call.skips_closest_hit:
+        out += [g.closest_hit for g in p.hit_groups if g.closest_hit is not None]
+    return out
+
+
+def ray_recursion(p: RTPipelineDesc, refl: dict[str, Reflection]) -> tuple[int, Chain]:
+    """The recursion depth ``p`` needs: the deepest chain of traceRayEXT and
+    executeCallableEXT calls from its raygen shader, and that chain. A
+    shader that can reach itself again counts once per chain: how often it
+    recurses is the application's logic, which SPIR-V does not show."""
+    def deepest(s: ShaderRef, path: frozenset[str]) -> tuple[int, Chain]:
+        best: tuple[int, Chain] = (0, [])
+        for call in refl[s.variant].calls:
+            sub: tuple[int, Chain] = (0, [])
+            for target in _targets(p, call):
+                if target.variant not in path:
+                    d = deepest(target, path | {target.variant})
+                    if d[0] > sub[0]:
+                        sub = d
+            if 1 + sub[0] > best[0]:
+                best = (1 + sub[0], [(s, call.kind)] + sub[1])
+        return best
+
+    return deepest(p.raygen, frozenset({p.raygen.variant}))
+
+
+def _recursion(p: RTPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
+    need, chain = ray_recursion(p, refl)
+    if need <= p.max_recursion_depth:
+        return []
+    shader, kind = chain[p.max_recursion_depth]
+    path = " -> ".join(s.rel for s, _ in chain)
+    return [f"{shader.rel} calls {CALL_NAMES[kind]} at recursion depth {p.max_recursion_depth + 1} ({path}), "
+            f"but max_recursion_depth is {p.max_recursion_depth}: the pipeline needs max_recursion_depth = {need}"]
 
 
 def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]:

@@ -628,7 +628,7 @@ def _rt(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts: dict
             _shader(ctx, g["intersection"], "intersection", gl, name, (ShaderStage.INTERSECTION,)) if "intersection" in g else None))
     callables = tuple(_shader(ctx, c, "callable", line, name, (ShaderStage.CALLABLE,))
                       for c in _typed(ctx, t, "callable", (list,), line, name, []))
-    depth = _uint(ctx, t, "max_recursion_depth", line, name, 1, minimum=0, maximum=31)
+    depth = _uint(ctx, t, "max_recursion_depth", line, name, 1, minimum=0)   # the device's limit decides
     return RTPipelineDesc(name, "ray_tracing", sets, ranges, line, raygen, miss, tuple(groups), callables, depth)
 
 

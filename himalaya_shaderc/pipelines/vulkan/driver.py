@@ -259,6 +259,9 @@ class Driver:
         for kind, n in needs.sample_counts:
             if not self.info["samples"][kind] & n:
                 missing.add(f"samples:{kind}:{n}")
+        for depth in needs.ray_recursion:
+            if depth > self.info["sbt"]["max_recursion"]:
+                missing.add(f"ray_recursion:{depth}")
         return missing
 
     def _device(self, needs: Needs) -> None:
