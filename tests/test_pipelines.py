@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from conftest import cli
+from vk_inprocess import create_in_process
 
 BUNDLED = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
            "gtao", "ibl_irradiance", "ibl_prefilter_specular", "path_tracing")
@@ -124,8 +125,10 @@ def test_broken_pipeline_fails_with_the_right_message(project: Path, what: str, 
     assert res[name]["status"] == "failed"
     texts = [m["message"] for m in res[name]["messages"]]
     assert message in texts, texts
-    if vuid is not None:   # the layer, the judge, agrees
-        assert vuid in [m["vuid"] for m in res[name]["messages"]], res[name]["messages"]
+    assert res[name]["driver_seconds"] == 0.0   # known invalid: never given to the driver
+    if vuid is not None:   # the layer, the judge, agrees when it is asked anyway
+        layer = create_in_process(project, name)["messages"]
+        assert vuid in [m["vuid"] for m in layer], layer
     assert res["path_tracing"]["status"] == "ok"   # the others still pass
     text = cli("pipelines", "shaders/pipelines.toml", "--force", cwd=project, check_rc=1).stderr
     assert re.search(rf"^{name}\s+\S+\s+failed", text, re.M), text

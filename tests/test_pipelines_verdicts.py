@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 
 from conftest import cli
+from vk_inprocess import create_in_process
 
 
 def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
@@ -60,57 +61,30 @@ def test_push_constant_member_outside_its_stage_range_fails(project: Path) -> No
         res["messages"][0]["message"], res
 
 
-# what `pipelines` enables for the bundled raster pipelines on lavapipe
-BUNDLED_FEATURES = frozenset({
-    "core.shaderInt64", "core.shaderStorageImageExtendedFormats", "v12.bufferDeviceAddress",
-    "v12.descriptorBindingPartiallyBound", "v12.descriptorBindingSampledImageUpdateAfterBind",
-    "v12.descriptorBindingVariableDescriptorCount", "v12.runtimeDescriptorArray", "v12.scalarBlockLayout",
-    "v12.shaderSampledImageArrayNonUniformIndexing", "v13.dynamicRendering"})
-
-
-def _create_in_process(project: Path, name: str, monkeypatch) -> dict:
-    """Create pipeline ``name`` of the project's description on lavapipe in
-    this process; returns the graphics create info the driver was given."""
-    from himalaya_shaderc.compile import ShaderCompiler
-    from himalaya_shaderc.compile.types import CompileOptions
-    from himalaya_shaderc.pipelines import load_pipeline_file
-    from himalaya_shaderc.pipelines.features import Needs
+def _bias_seen(project: Path, name: str, monkeypatch) -> dict:
+    """The rasterization state's depth-bias fields the driver gets for ``name``."""
     from himalaya_shaderc.pipelines.vulkan import driver
 
-    desc = load_pipeline_file(project / "shaders" / "pipelines.toml")
-    p = desc.pipeline(name)
-    assert p is not None
-    compiler = ShaderCompiler(CompileOptions(include_roots=(project / "shaders",), project_dir=project))
-    spirv = {}
-    for s in p.shaders():
-        opts = CompileOptions(include_roots=(project / "shaders",), defines=s.defines, project_dir=project)
-        spirv[s.variant] = compiler.compile_from_file(s.path, s.stage, options=opts).spirv
     seen: dict = {}
     real = driver._timed_create
 
     def spy(call, fn, *args):
-        info = args[-1]
-        rs = info.pRasterizationState
+        rs = args[-1].pRasterizationState
         seen.update(enable=rs.depthBiasEnable, constant=rs.depthBiasConstantFactor,
                     slope=rs.depthBiasSlopeFactor, clamp=rs.depthBiasClamp)
         return real(call, fn, *args)
 
     monkeypatch.setattr(driver, "_timed_create", spy)
-    drv = driver.Driver("lavapipe")
-    try:
-        drv.open(Needs(BUNDLED_FEATURES, frozenset({"VK_KHR_push_descriptor"})))
-        res = drv.create(p, spirv, {})
-    finally:
-        drv.close()
+    res = create_in_process(project, name)
     assert [m for m in res["messages"] if m["severity"] == "error"] == []
     return seen
 
 
 def test_depth_bias_is_enabled_only_where_asked(project: Path, monkeypatch) -> None:
     # the default dynamic states make the bias values dynamic; enabling it is a separate choice
-    assert _create_in_process(project, "shadow", monkeypatch)["enable"] == 0
+    assert _bias_seen(project, "shadow", monkeypatch)["enable"] == 0
     edit(project, 'cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = { constant = 1.25, slope = 1.75 }')
-    seen = _create_in_process(project, "shadow", monkeypatch)
+    seen = _bias_seen(project, "shadow", monkeypatch)
     assert seen == {"enable": 1, "constant": 1.25, "slope": 1.75, "clamp": 0.0}
 
 
@@ -173,3 +147,20 @@ def test_ray_recursion_counts_callables_and_stops_at_cycles() -> None:
     # a shadow ray that skips closest-hit shaders and names its miss shader reaches only that one
     r[call.variant] = refl(ShaderCall("trace", ray_flags=0x8, miss_index=0))
     assert ray_recursion(p, r)[0] == 2
+
+
+def test_pipeline_failing_the_static_check_is_not_created(project: Path) -> None:
+    # set 2 missing: the driver would be given invalid usage (lavapipe has crashed on it); the crash hook
+    # makes the worker die if gtao ever reaches it
+    edit(project, 'shader = "gtao.comp"\nlayouts = ["global", "bindless", "render_targets"]',
+         'shader = "gtao.comp"\nlayouts = ["global", "bindless"]')
+    doc = run_json(project, "-j", "1", rc=1, env={"HIMALAYA_SHADERC_TEST_CRASH": "gtao"})
+    res = by_name(doc)["gtao"]
+    assert res["status"] == "failed"
+    assert {m["vuid"] for m in res["messages"]} == {"himalaya-shaderc-interface"}, res
+    assert res["messages"][0]["message"].startswith(
+        "gtao.comp: set 2 binding 0: the shader uses a combined_image_sampler, but the pipeline declares only 2 "
+        "set(s)"), res
+    assert res["driver_seconds"] == 0.0
+    assert doc["summary"]["worker_restarts"] == 0
+    assert doc["summary"]["failed"] == 1 and doc["summary"]["ok"] == len(doc["pipelines"]) - 1

@@ -322,12 +322,17 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
         static_errors[p.name] = [_msg(e, vuid="himalaya-shaderc-interface") for e in check_interfaces(p, reflections)]
         needs[p.name] = pipeline_needs(p, reflections, scalar)
 
-    # 3. skip what passed before on this driver
+    # 3. a pipeline the static check failed is invalid usage, undefined
+    # behaviour for a driver (lavapipe has crashed on it): never create it.
+    # Then skip what passed before on this driver.
     todo: list[PipelineDesc] = []
     for p in chosen:
         if p.name in results:
             continue
-        if known_driver is not None and not static_errors[p.name]:
+        if static_errors[p.name]:
+            results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=static_errors[p.name])
+            continue
+        if known_driver is not None:
             hit = store.passed(result_key(p, base, digests, known_driver, needs[p.name]))
             if hit is not None:
                 results[p.name] = PipelineResult(p.name, p.kind, "cached", 0.0, hit.get("driver_seconds", 0.0),
@@ -372,7 +377,7 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             by_name = {p.name: p for p in todo}
             for task, res in wp.run(tasks):
                 p = by_name[task.name]
-                r = _result(p, res, static_errors[p.name])
+                r = _result(p, res)
                 if r.status == "ok" and settings.use_cache:
                     store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                 results[p.name] = r
@@ -418,8 +423,8 @@ def _pool(settings: CheckSettings, count: int) -> Any:
     return wp
 
 
-def _result(p: PipelineDesc, res: dict[str, Any], static: list[dict[str, str]]) -> PipelineResult:
-    msgs = list(static)
+def _result(p: PipelineDesc, res: dict[str, Any]) -> PipelineResult:
+    msgs: list[dict[str, str]] = []
     seconds = float(res.get("wall", 0.0))
     if "crash" in res:
         return PipelineResult(p.name, p.kind, "failed", seconds, messages=msgs + [_msg(res["crash"])])

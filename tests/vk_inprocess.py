@@ -1,0 +1,41 @@
+"""Create one pipeline of a project's description on lavapipe inside the
+test process, bypassing the static checks: for tests that ask the
+validation layer itself."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+# what `pipelines` enables for the bundled raster and compute pipelines on lavapipe
+BUNDLED_FEATURES = frozenset({
+    "core.shaderInt64", "core.shaderStorageImageExtendedFormats", "v12.bufferDeviceAddress",
+    "v12.descriptorBindingPartiallyBound", "v12.descriptorBindingSampledImageUpdateAfterBind",
+    "v12.descriptorBindingVariableDescriptorCount", "v12.runtimeDescriptorArray", "v12.scalarBlockLayout",
+    "v12.shaderSampledImageArrayNonUniformIndexing", "v13.dynamicRendering"})
+
+
+def create_in_process(project: Path, name: str) -> dict[str, Any]:
+    """The driver's result for pipeline ``name``: {"seconds", "messages", ...}."""
+    from himalaya_shaderc.compile import ShaderCompiler
+    from himalaya_shaderc.compile.types import CompileOptions
+    from himalaya_shaderc.pipelines import load_pipeline_file
+    from himalaya_shaderc.pipelines.features import Needs
+    from himalaya_shaderc.pipelines.vulkan import driver
+
+    desc = load_pipeline_file(project / "shaders" / "pipelines.toml")
+    p = desc.pipeline(name)
+    assert p is not None, name
+    root = project / "shaders"
+    compiler = ShaderCompiler(CompileOptions(include_roots=(root,), project_dir=project))
+    spirv = {}
+    for s in p.shaders():
+        opts = CompileOptions(include_roots=(root,), defines=s.defines, project_dir=project)
+        res = compiler.compile_from_file(s.path, s.stage, options=opts)
+        assert res.ok, res.diagnostics
+        spirv[s.variant] = res.spirv
+    drv = driver.Driver("lavapipe")
+    try:
+        drv.open(Needs(BUNDLED_FEATURES, frozenset({"VK_KHR_push_descriptor"})))
+        return drv.create(p, spirv, {})
+    finally:
+        drv.close()
