@@ -164,3 +164,27 @@ def test_pipeline_failing_the_static_check_is_not_created(project: Path) -> None
     assert res["driver_seconds"] == 0.0
     assert doc["summary"]["worker_restarts"] == 0
     assert doc["summary"]["failed"] == 1 and doc["summary"]["ok"] == len(doc["pipelines"]) - 1
+
+
+NO_DEVICE = {"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"}   # the worker refuses to open the device
+
+
+def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_device(project: Path) -> None:
+    # lavapipe lacks extendedDynamicState3RasterizationStream
+    edit(project, 'name = "skybox"', 'name = "skybox"\ndynamic_states = ["viewport", "scissor", "rasterization_stream"]')
+    first = run_json(project, rc=1)
+    assert by_name(first)["skybox"]["status"] == "unsupported"
+    again = run_json(project, rc=1, env=NO_DEVICE)
+    res = by_name(again)
+    assert res["skybox"]["status"] == "unsupported"
+    assert res["skybox"]["messages"] == by_name(first)["skybox"]["messages"]
+    assert {r["status"] for n, r in res.items() if n != "skybox"} == {"cached"}
+    summary = again["summary"]
+    assert summary["device"] is None and summary["enabled"] is None
+    assert summary["driver_seconds"] == 0.0   # this run's driver time, not the first run's
+    assert summary["unsupported"] == 1 and summary["cached"] == len(res) - 1
+
+
+def test_the_no_device_hook_fails_a_run_that_opens_the_device(project: Path) -> None:
+    p = cli("pipelines", "shaders/pipelines.toml", "--only", "gtao", cwd=project, env=NO_DEVICE, check_rc=2)
+    assert "test hook: the device was opened" in p.stderr

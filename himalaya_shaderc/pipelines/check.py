@@ -30,8 +30,11 @@ from .interface import check_interfaces
 from .reflect import Reflection, Reflector
 from .schema import PipelineDesc, PipelineFile, RTPipelineDesc, ShaderRef
 
-RESULT_FORMAT = 1
+RESULT_FORMAT = 2
 STATUSES = ("ok", "cached", "failed", "unsupported")
+# verdicts that depend only on the description, the SPIR-V, the driver and
+# the tool, recorded so that an unchanged pipeline never reaches the driver
+RECORDED = ("ok", "unsupported")
 
 
 @dataclasses.dataclass
@@ -230,13 +233,15 @@ class ResultStore:
     def set_timings(self, timings: dict[str, float]) -> None:
         self._write(self.dir / "timings.json", {"timings": timings})
 
-    def passed(self, key: str) -> dict[str, Any] | None:
-        return self._read(self.dir / key[:2] / f"{key}.json")
+    def lookup(self, key: str) -> dict[str, Any] | None:
+        """The recorded verdict for ``key``: a pass or a device-decided one."""
+        d = self._read(self.dir / key[:2] / f"{key}.json")
+        return d if d is not None and d.get("status") in RECORDED else None
 
     def store(self, key: str, result: PipelineResult) -> None:
         self._write(self.dir / key[:2] / f"{key}.json",
-                    {"name": result.name, "status": "ok", "driver_seconds": result.driver_seconds,
-                     "sbt": result.sbt, "created": time.time()})
+                    {"name": result.name, "status": result.status, "driver_seconds": result.driver_seconds,
+                     "messages": result.messages, "sbt": result.sbt, "created": time.time()})
 
 
 def driver_identity(info: dict[str, Any]) -> dict[str, Any]:
@@ -333,9 +338,11 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=static_errors[p.name])
             continue
         if known_driver is not None:
-            hit = store.passed(result_key(p, base, digests, known_driver, needs[p.name]))
+            hit = store.lookup(result_key(p, base, digests, known_driver, needs[p.name]))
             if hit is not None:
-                results[p.name] = PipelineResult(p.name, p.kind, "cached", 0.0, hit.get("driver_seconds", 0.0),
+                # driver_seconds stays 0: the summary describes this run
+                status = "cached" if hit["status"] == "ok" else hit["status"]
+                results[p.name] = PipelineResult(p.name, p.kind, status, messages=list(hit.get("messages") or []),
                                                  sbt=hit.get("sbt"))
                 continue
         todo.append(p)
@@ -367,9 +374,12 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             for i, p in enumerate(sorted(todo, key=lambda p: _estimate(p, hints), reverse=True)):
                 lacking = sorted(needs[p.name].keys() & unsupported)
                 if lacking:
-                    results[p.name] = PipelineResult(
+                    r = PipelineResult(
                         p.name, p.kind, "unsupported",
                         messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}") for k in lacking])
+                    if settings.use_cache:
+                        store.store(result_key(p, base, digests, identity, needs[p.name]), r)
+                    results[p.name] = r
                     continue
                 spec_types = dict(reflections[p.shaders()[0].variant].spec_constants)
                 payload = (p, {s.variant: spirv[s.variant] for s in p.shaders()}, spec_types)

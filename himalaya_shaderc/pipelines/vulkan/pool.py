@@ -9,7 +9,8 @@ parent must have no running threads when the pool starts.
 
 Test hooks (environment): HIMALAYA_SHADERC_TEST_CRASH=<pipeline> kills the
 worker with SIGSEGV when it reaches that pipeline; HIMALAYA_SHADERC_TEST_HANG
-=<pipeline> makes it hang.
+=<pipeline> makes it hang; HIMALAYA_SHADERC_TEST_NO_DEVICE=1 makes every
+worker refuse to start (a run that must not touch the driver fails).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from ..features import Needs
 
 CRASH_HOOK = "HIMALAYA_SHADERC_TEST_CRASH"
 HANG_HOOK = "HIMALAYA_SHADERC_TEST_HANG"
+NO_DEVICE_HOOK = "HIMALAYA_SHADERC_TEST_NO_DEVICE"
 
 
 @dataclasses.dataclass
@@ -38,6 +40,9 @@ def _worker_main(conn: Any, device: str, needs: Needs | None, validation: bool) 
     """Instance and device pick first (reported), then the device once the
     needs arrive (they may come with the start), then one job at a time."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the parent handles Ctrl-C and stops us
+    if os.environ.get(NO_DEVICE_HOOK):
+        conn.send({"ok": False, "error": "test hook: the device was opened"})
+        return
     try:
         from .driver import Driver
 
