@@ -202,7 +202,7 @@ BAD = [
     ("unknown key", lambda t: t.replace('depth_compare_op = "greater_or_equal"', 'depth_compare_opp = "less"'),
      r"pipelines\.toml:\d+: pipeline 'forward': unknown key 'depth_compare_opp' in a graphics pipeline; did you mean 'depth_compare_op'\?"),
     ("wrong type", lambda t: t.replace('name = "shadow"', 'name = "shadow"\nsamples = "four"', 1),
-     r"pipelines\.toml:\d+: pipeline 'shadow', key 'samples': must be an integer, not a string"),
+     r"pipelines\.toml:\d+: pipeline 'shadow', key 'samples': must be an integer or an array, not a string"),
     ("missing shader", lambda t: t.replace('vertex = "skybox.vert"', 'vertex = "skybox_missing.vert"'),
      r"pipeline 'skybox', key 'vertex': shader file 'skybox_missing.vert' not found"),
     ("unknown format", lambda t: t.replace('"b8g8r8a8_srgb"', '"b8g8r8a8_srbg"'),

@@ -37,7 +37,8 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     builds on a Vulkan device, with the Khronos validation layer as judge.
 
     Results: ok, cached (passed before with the same description, SPIR-V,
-    driver and tool), failed, unsupported (the device lacks a feature)."""
+    driver and tool), failed, unsupported (the device lacks a feature),
+    skipped (the device lacks what the pipeline `requires`: not a failure)."""
     from ..errors import HimalayaError
 
     try:
@@ -90,7 +91,7 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
         if quiet and r.status in ("ok", "cached"):
             continue
         rows.append((r.name, r.kind, r.status, f"{r.seconds:.3f}", r.reason))
-    colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow"}
+    colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow", "skipped": "dim"}
     if fancy():
         from rich.console import Console
         from rich.table import Table
@@ -117,5 +118,5 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
     if verbose and report.enabled:
         click.echo("enabled: " + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
     dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
-    parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported") if report.count(s)]
+    parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported", "skipped") if report.count(s)]
     click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)

@@ -31,10 +31,10 @@ from .reflect import Reflection, Reflector
 from .schema import PipelineDesc, PipelineFile, RTPipelineDesc, ShaderRef
 
 RESULT_FORMAT = 2
-STATUSES = ("ok", "cached", "failed", "unsupported")
+STATUSES = ("ok", "cached", "failed", "unsupported", "skipped")
 # verdicts that depend only on the description, the SPIR-V, the driver and
 # the tool, recorded so that an unchanged pipeline never reaches the driver
-RECORDED = ("ok", "unsupported")
+RECORDED = ("ok", "unsupported", "skipped")
 
 
 @dataclasses.dataclass
@@ -62,7 +62,7 @@ class PipelineResult:
     @property
     def reason(self) -> str:
         for m in self.messages:
-            if m.get("severity") == "error":
+            if m.get("severity") == "error" or self.status == "skipped":
                 return (m.get("vuid", "") + " " if m.get("vuid") else "") + m["message"]
         return ""
 
@@ -107,7 +107,7 @@ class CheckReport:
     def junit(self) -> str:
         """A JUnit XML report: one testcase per pipeline."""
         fails = self.count("failed")
-        skips = self.count("unsupported")
+        skips = self.count("unsupported") + self.count("skipped")
         lines = ['<?xml version="1.0" encoding="UTF-8"?>',
                  f'<testsuite name="himalaya-shaderc pipelines" tests="{len(self.results)}" failures="{fails}" '
                  f'skipped="{skips}" errors="0" time="{self.seconds:.3f}">']
@@ -116,8 +116,8 @@ class CheckReport:
             text = "\n".join((m.get("vuid", "") + " " + m["message"]).strip() for m in r.messages)
             if r.status == "failed":
                 lines.append(f'    <failure message="{escape(r.reason or "failed")}">{escape(text)}</failure>')
-            elif r.status == "unsupported":
-                lines.append(f'    <skipped message="{escape(r.reason or "unsupported")}"/>')
+            elif r.status in ("unsupported", "skipped"):
+                lines.append(f'    <skipped message="{escape(r.reason or r.status)}"/>')
             lines.append("  </testcase>")
         lines.append("</testsuite>")
         return "\n".join(lines) + "\n"
@@ -128,13 +128,15 @@ def _msg(text: str, severity: str = "error", vuid: str = "") -> dict[str, str]:
 
 
 def select(file: PipelineFile, only: tuple[str, ...]) -> list[PipelineDesc]:
+    """The pipelines ``--only`` names; a name as written selects all its
+    expansions (NAME selects NAME@1x, NAME@4x, ...)."""
     if not only:
         return list(file.pipelines)
-    names = [p.name for p in file.pipelines]
+    names = list(dict.fromkeys([p.name for p in file.pipelines] + [p.group for p in file.pipelines]))
     for n in only:
         if n not in names:
             raise UsageError(f"--only {n}: no such pipeline in {file.path.name}; {did_you_mean(n, names)}")
-    return [p for p in file.pipelines if p.name in only]
+    return [p for p in file.pipelines if p.name in only or p.group in only]
 
 
 # ------------------------------------------------------------ fingerprints
@@ -373,10 +375,13 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             tasks = []
             for i, p in enumerate(sorted(todo, key=lambda p: _estimate(p, hints), reverse=True)):
                 lacking = sorted(needs[p.name].keys() & unsupported)
+                required = [k for k in lacking if k in p.requires]
                 if lacking:
+                    # lacking something it requires: the renderer would not build it here
+                    status, keys, sev = ("skipped", required, "info") if required else ("unsupported", lacking, "error")
                     r = PipelineResult(
-                        p.name, p.kind, "unsupported",
-                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}") for k in lacking])
+                        p.name, p.kind, status,
+                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}", sev) for k in keys])
                     if settings.use_cache:
                         store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                     results[p.name] = r

@@ -11,6 +11,8 @@ Features are named ``<struct>.<member>``; the struct keys are in
 from __future__ import annotations
 
 import dataclasses
+import functools
+import re
 
 from . import enums
 from .reflect import Reflection
@@ -127,23 +129,26 @@ class Needs:
     subgroup_ops: frozenset[str] = frozenset()      # (stage, op) as "stage:op"
     sample_counts: frozenset[tuple[str, int]] = frozenset()  # ("color"|"depth"|"stencil", n)
     ray_recursion: frozenset[int] = frozenset()     # maxPipelineRayRecursionDepth values
+    formats: frozenset[tuple[str, str]] = frozenset()  # ("color"|"depth_stencil", format) attachments
 
     def __or__(self, other: "Needs") -> "Needs":
         return Needs(self.features | other.features, self.extensions | other.extensions,
                      self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts,
-                     self.ray_recursion | other.ray_recursion)
+                     self.ray_recursion | other.ray_recursion, self.formats | other.formats)
 
     def keys(self) -> set[str]:
         """Every requirement as one string, as the driver reports what it lacks."""
         return (set(self.features) | set(self.extensions) | {f"subgroup:{s}" for s in self.subgroup_ops}
                 | {f"samples:{k}:{n}" for k, n in self.sample_counts}
-                | {f"ray_recursion:{n}" for n in self.ray_recursion})
+                | {f"ray_recursion:{n}" for n in self.ray_recursion}
+                | {f"format:{u}:{f}" for u, f in self.formats})
 
     def to_json(self) -> dict[str, list[object]]:
         return {"features": sorted(self.features), "extensions": sorted(self.extensions),
                 "subgroup_ops": sorted(self.subgroup_ops),
                 "sample_counts": sorted([list(s) for s in self.sample_counts]),
-                "ray_recursion": sorted(self.ray_recursion)}
+                "ray_recursion": sorted(self.ray_recursion),
+                "formats": sorted([list(f) for f in self.formats])}
 
 
 def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: set[str]) -> Needs:
@@ -154,6 +159,12 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
     sub: set[str] = set()
     samples: set[tuple[str, int]] = set()
     recursion: set[int] = set()
+    formats: set[tuple[str, str]] = set()
+    for key in p.requires:
+        if key.startswith("VK_"):
+            exts.add(key)
+        elif "." in key:
+            feats.add(key)
     for s in p.shaders():
         r = reflections[s.variant]
         for cap in r.capabilities:
@@ -185,6 +196,8 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 ext, feat = enums.DYNAMIC_STATE_NEEDS[d]
                 exts.add(ext)
                 feats.add(feat)
+        formats.update(("color", f) for f in p.color_formats)
+        formats.update(("depth_stencil", f) for f in (p.depth_format, p.stencil_format) if f != "undefined")
         if p.polygon_mode != "fill":
             feats.add("core.fillModeNonSolid")
         if p.samples > 1:
@@ -206,7 +219,37 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
         ext = FEATURE_STRUCTS.get(f.split(".", 1)[0], ("", "", None))[2]
         if ext:
             exts.add(ext)
-    return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples), frozenset(recursion))
+    return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples), frozenset(recursion),
+                 frozenset(formats))
+
+
+@functools.lru_cache(maxsize=1)
+def requirement_names() -> dict[str, str]:
+    """Names a pipeline or layout may list in ``requires`` -> feature key:
+    every member of the feature structs above and of VkPhysicalDeviceFeatures,
+    in snake case (``ray_tracing_pipeline`` -> ``rtp.rayTracingPipeline``)."""
+    import vulkan
+
+    ffi = vulkan.ffi
+    out: dict[str, str] = {}
+    structs = [("core", "VkPhysicalDeviceFeatures")] + [(k, v[0]) for k, v in FEATURE_STRUCTS.items()]
+    for key, ctype in structs:
+        for member, _ in ffi.typeof(ctype).fields:
+            if member not in ("sType", "pNext"):
+                out.setdefault(snake(member), f"{key}.{member}")
+    return out
+
+
+def snake(name: str) -> str:
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).lower()
+
+
+def requirement_key(name: str) -> str | None:
+    """The requirement key for a ``requires`` entry: a feature name or a
+    device extension (VK_...); None when unknown."""
+    if re.fullmatch(r"VK_[A-Z0-9]+_\w+", name):
+        return name
+    return requirement_names().get(snake(name))
 
 
 def label(key: str) -> str:
@@ -216,6 +259,9 @@ def label(key: str) -> str:
     if key.startswith("subgroup:"):
         _, stage, op = key.split(":")
         return f"subgroup {op} operations in {stage} shaders"
+    if key.startswith("format:"):
+        _, usage, fmt = key.split(":")
+        return f"format {fmt} as a {usage.replace('_', '-')} attachment"
     if key.startswith("ray_recursion:"):
         return f"ray recursion depth {key.split(':')[1]} (maxRayRecursionDepth)"
     if key.startswith("samples:"):

@@ -50,6 +50,7 @@ class SetLayoutDesc:
     name: str
     bindings: tuple[BindingDesc, ...]
     push_descriptor: bool = False
+    requires: tuple[str, ...] = ()   # requirement keys (features.requirement_key)
 
     def binding(self, n: int) -> BindingDesc | None:
         return next((b for b in self.bindings if b.binding == n), None)
@@ -119,6 +120,10 @@ class PipelineDesc:
     layouts: tuple[SetLayoutDesc, ...]
     push_constants: tuple[PushConstantRange, ...]
     line: int | None = dataclasses.field(compare=False)   # where it is written, not what it is
+    # requirement keys: on a device lacking one the pipeline is skipped, not failed (its own
+    # `requires`, its layouts', and the sample count or format it was expanded for)
+    requires: tuple[str, ...] = dataclasses.field(default=(), kw_only=True)
+    group: str = dataclasses.field(default="", kw_only=True)   # the name as written, before expansion
 
     def shaders(self) -> tuple[ShaderRef, ...]:
         raise NotImplementedError
@@ -193,11 +198,11 @@ class PipelineFile:
 
 # ---------------------------------------------------------------- raw layer
 
-TOP_KEYS = ("layouts", "graphics", "compute", "ray_tracing")
-LAYOUT_KEYS = ("bindings", "push_descriptor")
+TOP_KEYS = ("layouts", "templates", "graphics", "compute", "ray_tracing")
+LAYOUT_KEYS = ("bindings", "push_descriptor", "requires")
 BINDING_KEYS = ("binding", "type", "count", "stages", "flags")
 PUSH_KEYS = ("stages", "offset", "size")
-COMMON_KEYS = ("name", "layouts", "push_constants")
+COMMON_KEYS = ("name", "extends", "requires", "layouts", "push_constants")
 GRAPHICS_KEYS = COMMON_KEYS + ("vertex", "fragment", "vertex_bindings", "vertex_attributes", "topology",
                                "samples", "color_formats", "depth_format", "stencil_format", "blend",
                                "dynamic_states", "cull_mode", "front_face", "polygon_mode", "depth_test",
@@ -211,6 +216,10 @@ VA_KEYS = ("location", "binding", "format", "offset")
 BLEND_KEYS = tuple(f.name for f in dataclasses.fields(BlendAttachment))
 DEPTH_BIAS_KEYS = tuple(f.name for f in dataclasses.fields(DepthBias))
 MAX_U32 = 2**32 - 1
+SAMPLE_COUNTS = (1, 2, 4, 8, 16, 32, 64)
+# color_formats = ["swapchain"]: the formats presentable surfaces commonly offer
+SWAPCHAIN_FORMATS = ("b8g8r8a8_unorm", "b8g8r8a8_srgb", "r8g8b8a8_unorm", "r8g8b8a8_srgb",
+                     "a2b10g10r10_unorm_pack32")
 
 
 class _Ctx:
@@ -220,6 +229,14 @@ class _Ctx:
         self.path = path
         self.lines = text.splitlines()
         self.counters: dict[str, int] = {}
+        self.template: tuple[str, int] | None = None   # (name, line) of the template being applied
+
+    def _table_end(self, start: int) -> int:
+        """The line after the table that starts at ``start``."""
+        for i in range(start, len(self.lines)):
+            if re.match(r"^\s*\[", self.lines[i]):
+                return i + 1
+        return len(self.lines) + 1
 
     def header_line(self, header: str, index: int) -> int | None:
         """Line of the ``index``-th ``[[header]]`` (or ``[header]``)."""
@@ -233,7 +250,14 @@ class _Ctx:
         return None
 
     def key_line(self, key: str, start: int | None) -> int | None:
-        """First line at or after ``start`` (inside the same table) that sets ``key``."""
+        """First line at or after ``start`` (inside the same table) that sets
+        ``key``; else in the template being applied; else ``start``."""
+        found = self._find_key(key, start)
+        if found is None and self.template is not None and start != self.template[1]:
+            found = self._find_key(key, self.template[1])
+        return found or start
+
+    def _find_key(self, key: str, start: int | None) -> int | None:
         pat = re.compile(rf"(^|[{{,\s])\"?{re.escape(key)}\"?\s*=")
         begin = (start or 1) - 1
         for i in range(begin, len(self.lines)):
@@ -242,13 +266,16 @@ class _Ctx:
                 break
             if pat.search(line.split("#", 1)[0]):
                 return i + 1
-        return start
+        return None
 
     def error(self, message: str, line: int | None, pipeline: str | None = None, key: str | None = None,
               hint: str | None = None) -> ConfigError:
         where = []
         if pipeline:
             where.append(f"pipeline '{pipeline}'")
+            if self.template is not None and line is not None and \
+                    self.template[1] <= line < self._table_end(self.template[1]):
+                where[-1] += f" (from template '{self.template[0]}' at line {self.template[1]})"
         if key:
             where.append(f"key '{key}'")
         prefix = (", ".join(where) + ": ") if where else ""
@@ -429,6 +456,7 @@ def _layouts(ctx: _Ctx, data: dict[str, Any]) -> dict[str, SetLayoutDesc]:
             raise ctx.error(f"layout '{name}' must be a table, not {_tname(table)}", line)
         _check_keys(ctx, table, LAYOUT_KEYS, line, None, f"layout '{name}'")
         push = _typed(ctx, table, "push_descriptor", (bool,), line, None, False)
+        requires = _requires(ctx, table, line, None)
         bindings: list[BindingDesc] = []
         for b in _tables(ctx, table, "bindings", line, None):
             _check_keys(ctx, b, BINDING_KEYS, line, None, f"a binding of layout '{name}'")
@@ -453,8 +481,27 @@ def _layouts(ctx: _Ctx, data: dict[str, Any]) -> dict[str, SetLayoutDesc]:
                 if "variable_count" in b.flags and b is not top:
                     raise ctx.error(f"layout '{name}' binding {b.binding}: variable_count is only allowed on "
                                     f"the highest binding ({top.binding})", line)
-        out[name] = SetLayoutDesc(name, tuple(sorted(bindings, key=lambda b: b.binding)), push)
+        out[name] = SetLayoutDesc(name, tuple(sorted(bindings, key=lambda b: b.binding)), push, requires)
     return out
+
+
+def _requires(ctx: _Ctx, t: dict[str, Any], line: int | None, pipeline: str | None) -> tuple[str, ...]:
+    """``requires = ["ray_tracing_pipeline", ...]``: device features (snake case) or extensions."""
+    from .features import requirement_key, requirement_names
+
+    out = []
+    for item in _typed(ctx, t, "requires", (list,), line, pipeline, []):
+        if not isinstance(item, str):
+            raise ctx.error(f"every entry must be a string, not {_tname(item)}", ctx.key_line("requires", line),
+                            pipeline, "requires")
+        key = requirement_key(item)
+        if key is None:
+            raise ctx.error(f"unknown device feature '{item}'; {did_you_mean(item, tuple(requirement_names()))}",
+                            ctx.key_line("requires", line), pipeline, "requires",
+                            hint="name a Vulkan feature in snake case (ray_tracing_pipeline) or an extension "
+                                 "(VK_EXT_mesh_shader)")
+        out.append(key)
+    return tuple(dict.fromkeys(out))
 
 
 def _common(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str,
@@ -522,12 +569,12 @@ def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts
             raise ctx.error(f"vertex attribute {va.location} uses binding {va.binding}, which is not in "
                             "vertex_bindings", ctx.key_line("vertex_attributes", line), name, "vertex_attributes")
         vas.append(va)
-    samples = _uint(ctx, t, "samples", line, name, 1, minimum=1, maximum=64)
-    if samples & (samples - 1):
-        raise ctx.error(f"sample count {samples} is not a power of two (1, 2, 4, 8, 16, 32 or 64)",
-                        ctx.key_line("samples", line), name, "samples")
+    counts, sample_set = _samples(ctx, t, line, name)
     # one entry per attachment: a G-buffer often has several of one format
-    color = _enum_list(ctx, t, "color_formats", formats, line, name, [], unique=False)
+    color = _enum_list(ctx, t, "color_formats", formats + ("swapchain",), line, name, [], unique=False)
+    if color.count("swapchain") > 1:
+        raise ctx.error("'swapchain' can stand for one attachment only", ctx.key_line("color_formats", line),
+                        name, "color_formats")
     if "undefined" in color:
         raise ctx.error("a colour attachment format cannot be 'undefined'", ctx.key_line("color_formats", line),
                         name, "color_formats")
@@ -557,9 +604,9 @@ def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts
         blend = [BlendAttachment() for _ in color]
     dyn = _enum_list(ctx, t, "dynamic_states", enums.DYNAMIC_STATES, line, name, list(enums.DEFAULT_DYNAMIC_STATES))
     bias = _depth_bias(ctx, t, line, name)
-    return GraphicsPipelineDesc(
+    base = GraphicsPipelineDesc(
         name, "graphics", sets, ranges, line, vertex, fragment, tuple(vbs), tuple(vas),
-        _enum(ctx, t, "topology", enums.TOPOLOGIES, line, name, "triangle_list"), samples, color, depth, stencil,
+        _enum(ctx, t, "topology", enums.TOPOLOGIES, line, name, "triangle_list"), counts[0], color, depth, stencil,
         tuple(blend), dyn,
         _enum(ctx, t, "cull_mode", enums.CULL_MODES, line, name, "back"),
         _enum(ctx, t, "front_face", enums.FRONT_FACES, line, name, "counter_clockwise"),
@@ -567,6 +614,47 @@ def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts
         _typed(ctx, t, "depth_test", (bool,), line, name, depth != "undefined"),
         _typed(ctx, t, "depth_write", (bool,), line, name, depth != "undefined"),
         _enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"), bias)
+    return _expand(base, counts if sample_set else None)
+
+
+def _samples(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str) -> tuple[list[int], bool]:
+    """``samples = 4`` or a set ``samples = [1, 4, 8]``: (counts, whether it is a set)."""
+    v = _typed(ctx, t, "samples", (int, list), line, name, 1)
+    counts = v if isinstance(v, list) else [v]
+    sl = ctx.key_line("samples", line)
+    if not counts:
+        raise ctx.error("a sample-count set cannot be empty", sl, name, "samples")
+    for n in counts:
+        if not isinstance(n, int) or isinstance(n, bool):
+            raise ctx.error(f"sample counts are integers, not {_tname(n)}", sl, name, "samples")
+        if n not in SAMPLE_COUNTS:
+            raise ctx.error(f"sample count {n} is not a power of two (1, 2, 4, 8, 16, 32 or 64)", sl, name,
+                            "samples")
+    if len(set(counts)) != len(counts):
+        raise ctx.error(f"sample count {next(n for n in counts if counts.count(n) > 1)} is listed twice", sl,
+                        name, "samples")
+    return counts, isinstance(v, list)
+
+
+def _expand(p: GraphicsPipelineDesc, counts: list[int] | None) -> list[GraphicsPipelineDesc]:
+    """One pipeline per sample count of a set (``NAME@4x``) and per swapchain
+    format (``NAME@b8g8r8a8_srgb``; both: ``NAME@4x@b8g8r8a8_srgb``). Each
+    requires what it was expanded for, so a device without it skips it."""
+    out = [p]
+    if counts is not None:
+        out = []
+        for n in counts:
+            keys = [f"samples:{kind}:{n}" for kind, on in
+                    (("color", bool(p.color_formats)), ("depth", p.depth_format != "undefined"),
+                     ("stencil", p.stencil_format != "undefined")) if on and n > 1]
+            out.append(dataclasses.replace(p, name=f"{p.name}@{n}x", samples=n, requires=p.requires + tuple(keys)))
+    if "swapchain" in p.color_formats:
+        i = p.color_formats.index("swapchain")
+        out = [dataclasses.replace(q, name=f"{q.name}@{fmt}",
+                                   color_formats=q.color_formats[:i] + (fmt,) + q.color_formats[i + 1:],
+                                   requires=q.requires + (f"format:color:{fmt}",))
+               for q in out for fmt in SWAPCHAIN_FORMATS]
+    return out
 
 
 def _depth_bias(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str) -> DepthBias | None:
@@ -636,9 +724,29 @@ BUILDERS: dict[str, Callable[..., PipelineDesc]] = {"graphics": _graphics, "comp
                                                     "ray_tracing": _rt}
 
 
+def _templates(ctx: _Ctx, data: dict[str, Any]) -> dict[str, tuple[dict[str, Any], int | None]]:
+    """``[templates.NAME]``: keys shared by the pipelines that say ``extends = "NAME"``."""
+    raw = data.get("templates", {})
+    if not isinstance(raw, dict):
+        raise ctx.error(f"'templates' must be a table of named templates, not {_tname(raw)}",
+                        ctx.key_line("templates", 1))
+    out = {}
+    for name, table in raw.items():
+        line = ctx.header_line(f"templates.{name}", 0) or ctx.key_line(name, 1)
+        if not isinstance(table, dict):
+            raise ctx.error(f"template '{name}' must be a table, not {_tname(table)}", line)
+        for key in ("name", "extends"):
+            if key in table:
+                raise ctx.error(f"template '{name}' cannot set '{key}'", ctx.key_line(key, line),
+                                hint="templates hold shared keys; pipelines name themselves and extend one template")
+        out[name] = (table, line)
+    return out
+
+
 def _build(ctx: _Ctx, data: dict[str, Any]) -> PipelineFile:
     _check_keys(ctx, data, TOP_KEYS, 1, None, "the pipelines file")
     layouts = _layouts(ctx, data)
+    templates = _templates(ctx, data)
     pipelines: list[PipelineDesc] = []
     names: dict[str, int | None] = {}
     for kind in ("graphics", "compute", "ray_tracing"):
@@ -653,9 +761,30 @@ def _build(ctx: _Ctx, data: dict[str, Any]) -> PipelineFile:
             name = t.get("name")
             if not isinstance(name, str) or not name.strip():
                 raise ctx.error(f"every [[{kind}]] pipeline needs a non-empty string 'name'", line, key="name")
+            if "@" in name:
+                raise ctx.error(f"'@' is reserved for expanded names (NAME@4x, NAME@b8g8r8a8_srgb)", line, name,
+                                "name")
             if name in names:
                 raise ctx.error(f"duplicate pipeline name '{name}' (first at line {names[name]})", line, name,
                                 "name", hint="pipeline names must be unique across graphics, compute and ray_tracing")
             names[name] = line
-            pipelines.append(BUILDERS[kind](ctx, t, line, name, layouts))
+            ctx.template = None
+            if "extends" in t:
+                parent = _typed(ctx, t, "extends", (str,), line, name)
+                if parent not in templates:
+                    raise ctx.error(f"unknown template '{parent}'; "
+                                    f"{did_you_mean(parent, tuple(templates)) if templates else 'no templates are declared'}",
+                                    ctx.key_line("extends", line), name, "extends")
+                shared, tline = templates[parent]
+                t = {**shared, **{k: v for k, v in t.items() if k != "extends"}}   # the pipeline's keys win
+                ctx.template = (parent, tline) if tline is not None else None
+            try:
+                built = BUILDERS[kind](ctx, t, line, name, layouts)
+                requires = _requires(ctx, t, line, name)
+            finally:
+                ctx.template = None
+            for p in built if isinstance(built, list) else [built]:
+                extra = tuple(k for lay in p.layouts for k in lay.requires)
+                pipelines.append(dataclasses.replace(p, group=name,
+                                                     requires=tuple(dict.fromkeys(requires + extra + p.requires))))
     return PipelineFile(ctx.path.resolve(), layouts, tuple(pipelines))

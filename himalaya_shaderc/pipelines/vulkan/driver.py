@@ -259,6 +259,13 @@ class Driver:
         for kind, n in needs.sample_counts:
             if not self.info["samples"][kind] & n:
                 missing.add(f"samples:{kind}:{n}")
+        bits = {"color": lib.VK_FORMAT_FEATURE_COLOR_ATTACHMENT_BIT,
+                "depth_stencil": lib.VK_FORMAT_FEATURE_DEPTH_STENCIL_ATTACHMENT_BIT}
+        for usage, fmt in needs.formats:
+            fp = ffi.new("VkFormatProperties*")
+            lib.vkGetPhysicalDeviceFormatProperties(self.physical, enums.value("VK_FORMAT_", fmt), fp)
+            if not fp.optimalTilingFeatures & bits[usage]:
+                missing.add(f"format:{usage}:{fmt}")
         for depth in needs.ray_recursion:
             if depth > self.info["sbt"]["max_recursion"]:
                 missing.add(f"ray_recursion:{depth}")

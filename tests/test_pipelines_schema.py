@@ -1,0 +1,162 @@
+"""What pipelines.toml can say for a real renderer: requires / skipped,
+sample-count sets, templates, swapchain formats. On lavapipe with the
+validation layer (CI installs both; nothing skips)."""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from conftest import cli
+
+
+def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
+    p = cli("pipelines", "shaders/pipelines.toml", "--json", *args, cwd=project, env=env, check_rc=rc)
+    return json.loads(p.stdout)
+
+
+def by_name(doc: dict) -> dict[str, dict]:
+    return {p["name"]: p for p in doc["pipelines"]}
+
+
+def edit(project: Path, old: str, new: str, count: int = 1) -> None:
+    path = project / "shaders" / "pipelines.toml"
+    text = path.read_text()
+    assert old in text, old
+    path.write_text(text.replace(old, new, count))
+
+
+def append(project: Path, text: str) -> None:
+    with (project / "shaders" / "pipelines.toml").open("a") as f:
+        f.write("\n" + text)
+
+
+NO_DEVICE = {"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"}
+LACKS = r"device 'llvmpipe[^']*' lacks "
+
+
+def test_a_pipeline_whose_required_feature_is_missing_is_skipped(project: Path) -> None:
+    # lavapipe lacks storageInputOutput16; skybox does not use it, but says it exists only where it does
+    edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["storage_input_output16"]')
+    doc = run_json(project, rc=0)
+    res = by_name(doc)
+    assert res["skybox"]["status"] == "skipped"
+    assert len(res["skybox"]["messages"]) == 1
+    assert re.fullmatch(LACKS + r"feature storageInputOutput16 \(VkPhysicalDeviceVulkan11Features\)",
+                        res["skybox"]["messages"][0]["message"]), res["skybox"]
+    assert doc["summary"]["skipped"] == 1 and doc["summary"]["ok"] == len(res) - 1
+    text = cli("pipelines", "shaders/pipelines.toml", "--force", cwd=project, check_rc=0).stderr
+    assert re.search(r"^skybox\s+graphics\s+skipped\s+\S+\s+" + LACKS + "feature storageInputOutput16", text, re.M), text
+    # recorded: the next run does not open the device
+    again = by_name(run_json(project, rc=0, env=NO_DEVICE))
+    assert again["skybox"]["status"] == "skipped" and again["skybox"]["messages"] == res["skybox"]["messages"]
+
+
+def test_a_layout_requirement_skips_every_pipeline_using_it(project: Path) -> None:
+    edit(project, "[layouts.ibl]              # the IBL bake binds its own set 0\n",
+         "[layouts.ibl]\nrequires = [\"storage_input_output16\"]\n")
+    res = by_name(run_json(project, rc=0))
+    assert {n: r["status"] for n, r in res.items() if r["status"] != "ok"} == {
+        "ibl_irradiance": "skipped", "ibl_prefilter_specular": "skipped"}
+
+
+def test_a_missing_feature_without_requires_is_still_unsupported(project: Path) -> None:
+    edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["shader_int64"]\n'
+         'dynamic_states = ["viewport", "scissor", "rasterization_stream"]')
+    res = by_name(run_json(project, rc=1))["skybox"]
+    assert res["status"] == "unsupported", res   # it requires shader_int64, which lavapipe has
+
+
+def test_unknown_requirement_is_a_clear_error(project: Path) -> None:
+    edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["ray_tracing_pipline"]')
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert re.search(r"pipelines\.toml:\d+: pipeline 'skybox', key 'requires': unknown device feature "
+                     r"'ray_tracing_pipline'; did you mean 'ray_tracing_pipeline'\?", p.stderr), p.stderr
+
+
+def test_sample_count_set_expands_and_skips_counts_the_device_lacks(project: Path) -> None:
+    edit(project, 'name = "forward"', 'name = "forward"\nsamples = [1, 2, 4, 8]')
+    doc = run_json(project, "--only", "forward", rc=0)   # the written name selects every count
+    res = by_name(doc)
+    assert list(res) == ["forward@1x", "forward@2x", "forward@4x", "forward@8x"]
+    assert res["forward@1x"]["status"] == "ok" and res["forward@4x"]["status"] == "ok"   # lavapipe: 1 and 4
+    for n in ("2", "8"):
+        r = res[f"forward@{n}x"]
+        assert r["status"] == "skipped", r
+        assert [m["message"].split(" lacks ")[1] for m in r["messages"]] == [
+            f"{n}x multisampling of color attachments", f"{n}x multisampling of depth attachments"], r
+    assert doc["summary"]["skipped"] == 2
+    assert by_name(run_json(project, "--only", "forward@4x", rc=0)) .keys() == {"forward@4x"}
+
+
+def test_a_single_sample_count_the_device_lacks_is_unsupported(project: Path) -> None:
+    edit(project, 'name = "forward"', 'name = "forward"\nsamples = 8')
+    assert by_name(run_json(project, "--only", "forward", rc=1))["forward"]["status"] == "unsupported"
+
+
+TEMPLATE = '''
+[templates.opaque]
+vertex = "depth_prepass.vert"
+layouts = ["global", "bindless"]
+push_constants = [{ stages = ["vertex", "fragment"], offset = 0, size = 68 }]
+vertex_bindings = [{ binding = 0, stride = 48 }]
+vertex_attributes = [
+  { location = 0, format = "r32g32b32_sfloat", offset = 0 },
+  { location = 1, format = "r32g32b32_sfloat", offset = 12 },
+  { location = 2, format = "r32g32b32a32_sfloat", offset = 24 },
+  { location = 3, format = "r32g32_sfloat", offset = 40 },
+]
+color_formats = ["a2b10g10r10_unorm_pack32"]
+depth_format = "d32_sfloat"
+cull_mode = "back"
+
+[[graphics]]
+name = "prepass_from_template"
+extends = "opaque"
+fragment = { path = "depth_prepass.frag", defines = { ALPHA_MASK = 0 } }
+
+[[graphics]]
+name = "prepass_masked_from_template"
+extends = "opaque"
+fragment = { path = "depth_prepass.frag", defines = { ALPHA_MASK = 1 } }
+cull_mode = "none"
+'''
+
+
+def test_template_keys_are_shared_and_a_pipeline_overrides_them(project: Path) -> None:
+    from himalaya_shaderc.pipelines import load_pipeline_file
+
+    append(project, TEMPLATE)
+    desc = load_pipeline_file(project / "shaders" / "pipelines.toml")
+    plain, masked = desc.pipeline("prepass_from_template"), desc.pipeline("prepass_masked_from_template")
+    assert plain.cull_mode == "back" and masked.cull_mode == "none"
+    assert plain.vertex_attributes == masked.vertex_attributes and len(plain.vertex_attributes) == 4
+    # the same pipelines as the hand-written ones
+    assert masked.vertex_attributes == desc.pipeline("depth_prepass_masked").vertex_attributes
+    res = by_name(run_json(project, "--only", "prepass_from_template", "--only", "prepass_masked_from_template", rc=0))
+    assert {r["status"] for r in res.values()} == {"ok"}, res
+
+
+def test_an_error_in_a_template_names_the_pipeline_and_the_template_line(project: Path) -> None:
+    append(project, TEMPLATE.replace('cull_mode = "back"', 'cull_mode = "bak"'))
+    text = (project / "shaders" / "pipelines.toml").read_text().splitlines()
+    tline = text.index("[templates.opaque]") + 1
+    kline = text.index('cull_mode = "bak"') + 1
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert f"pipelines.toml:{kline}: pipeline 'prepass_from_template' (from template 'opaque' at line {tline}), " \
+           f"key 'cull_mode': unknown value 'bak'; did you mean 'back'?" in p.stderr, p.stderr
+
+
+def test_unknown_template_is_a_clear_error(project: Path) -> None:
+    append(project, TEMPLATE.replace('extends = "opaque"', 'extends = "opaqe"', 1))
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert re.search(r"pipeline 'prepass_from_template', key 'extends': unknown template 'opaqe'; "
+                     r"did you mean 'opaque'\?", p.stderr), p.stderr
+
+
+def test_swapchain_colour_format_gives_one_result_per_format(project: Path) -> None:
+    edit(project, 'color_formats = ["b8g8r8a8_srgb"]\ncull_mode = "none"', 'color_formats = ["swapchain"]\ncull_mode = "none"')
+    res = by_name(run_json(project, "--only", "tonemapping", rc=0))
+    assert list(res) == ["tonemapping@b8g8r8a8_unorm", "tonemapping@b8g8r8a8_srgb", "tonemapping@r8g8b8a8_unorm",
+                         "tonemapping@r8g8b8a8_srgb", "tonemapping@a2b10g10r10_unorm_pack32"]
+    assert {r["status"] for r in res.values()} == {"ok"}, res
