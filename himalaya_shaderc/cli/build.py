@@ -8,6 +8,7 @@ from pathlib import Path
 
 import click
 
+from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
 from .output import error, fail_with, fancy, json_lines, warn
 
@@ -22,8 +23,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("-D", "define", multiple=True, help="NAME[=VALUE] (repeatable)"),
         click.option("--profile", type=click.Choice(["debug", "release"]),
                      help="release: optimised, debug info stripped [default]; debug: unoptimised with debug info"),
-        click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
-                     help="[vulkan1.3]"),
+        click.option("--target-env", type=click.Choice(TARGET_ENVS), help="[vulkan1.3]"),
         click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]),
                      help="glslang: in-process [default]; glslangValidator: the system binary"),
         click.option("-j", "--jobs", type=click.IntRange(min=1), help="worker threads [number of cores]"),

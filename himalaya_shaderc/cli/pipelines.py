@@ -8,6 +8,7 @@ from typing import Any
 
 import click
 
+from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
 from .output import fail_with, fancy, warn
 
@@ -22,8 +23,7 @@ from .output import fail_with, fancy, warn
 @click.option("--junit", type=click.Path(path_type=Path), help="also write a JUnit XML report here")
 @click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]")
 @click.option("--profile", type=click.Choice(["debug", "release"]), help="shader build profile [release]")
-@click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
-              help="[vulkan1.3]")
+@click.option("--target-env", type=click.Choice(TARGET_ENVS), help="[vulkan1.3]")
 @click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
 @click.option("--timeout", type=click.FloatRange(min=0.1), default=120.0, show_default=True,
               help="seconds one pipeline may take before its worker is killed")

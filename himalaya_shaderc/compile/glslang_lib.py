@@ -18,7 +18,7 @@ from ..stages import ShaderStage
 from .engine import SPV_ENV, Engine, parse_log
 from .includer import FileIncluder, SourceError, include_line, prepare_top_level, read_source
 from .native_libs import cmeel_prefix
-from .types import MAX_INCLUDE_DEPTH, CompileOptions, Diagnostic, FrontEndResult
+from .types import MAX_INCLUDE_DEPTH, CompileOptions, Diagnostic, FrontEndResult, front_end_env
 
 CDEF = """
 typedef struct glslang_shader_s glslang_shader_t;
@@ -305,7 +305,7 @@ class GlslangLibEngine(Engine):
         ffi, gl, spv = s["ffi"], s["glslang"], s["spirv"]
         ctx = _IncludeContext(ffi, includer, source, options)
         handle = ffi.new_handle(ctx)
-        client, target = SPV_ENV[options.target_env]
+        client, target = SPV_ENV[front_end_env(options.target_env)]
         code = ffi.new("char[]", prepare_top_level(text))
         inp = ffi.new("glslang_input_t*")
         inp.language = 1

@@ -21,7 +21,7 @@ from ..errors import EnvironmentError_
 from ..stages import ShaderStage
 from .engine import Engine, parse_log
 from .includer import INCLUDE_RE, FileIncluder, SourceError, include_line, prepare_top_level, read_source
-from .types import MAX_INCLUDE_DEPTH, CompileOptions, FrontEndResult
+from .types import MAX_INCLUDE_DEPTH, CompileOptions, FrontEndResult, front_end_env
 
 TIMEOUT_S = 120
 _version_lock = threading.Lock()
@@ -201,7 +201,7 @@ class GlslangValidatorEngine(Engine):
             stager = _Stager(root, includer, _graph_needs_unroll(source, top, includer))
             rel = stager.stage(source, top, 0, suffix="." + stage.value)
             stager.texts[source] = text  # line numbers of the user's file, not the prepared one
-            cmd = [self.binary, "-V", "--target-env", options.target_env, "-S", stage.value,
+            cmd = [self.binary, "-V", "--target-env", front_end_env(options.target_env), "-S", stage.value,
                    "-o", "out.spv", "--depfile", "out.d"]
             if options.debug_info:
                 cmd.append("-g")

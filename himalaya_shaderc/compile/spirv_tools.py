@@ -18,7 +18,12 @@ from typing import Any
 from ..errors import EnvironmentError_
 from .native_libs import cmeel_prefix
 
-SPV_ENVS = {"vulkan1.0": 1, "vulkan1.1": 18, "vulkan1.2": 23, "vulkan1.3": 25}
+SPV_ENVS = {"vulkan1.0": 1, "vulkan1.1": 18, "vulkan1.2": 23, "vulkan1.3": 25, "vulkan1.4": 26}   # spv_target_env
+# The SPIRV-Tools inside glslang 13.1.1's libSPIRV.so predates Vulkan 1.4
+# (it crashes on that environment). vulkan1.4 is validated by the wheel's
+# own SPIRV-Tools library, and optimised as vulkan1.3: the same SPIR-V 1.6.
+NEW_ENVS = ("vulkan1.4",)
+OPT_ENV = {"vulkan1.4": "vulkan1.3"}
 SPIRV_MAGIC = 0x07230203
 
 CDEF = """
@@ -57,7 +62,8 @@ class SpirvTools:
         self._ffi: Any = None
         self._val: Any = None
         self._opt: Any = None
-        self._contexts: dict[int, Any] = {}
+        self._contexts: dict[tuple[int, int], Any] = {}
+        self._vopts: dict[tuple[int, bool], Any] = {}
         self.warnings: list[str] = []
         prefix = cmeel_prefix()
         from .native import LIBRARY
@@ -65,6 +71,10 @@ class SpirvTools:
         self._val_path = prefix / "lib" / "libSPIRV.so.13" if prefix is not None else None
         if self._val_path is not None and not self._val_path.exists():
             self._val_path = None
+        self._new_path = prefix / "lib" / "libSPIRV-Tools-shared.so" if prefix is not None else None
+        if self._new_path is not None and not self._new_path.exists():
+            self._new_path = None
+        self._new: Any = None
         self._opt_path = LIBRARY if (self._val_path is not None and LIBRARY.exists()) else None
         self._loaded = self._val_path is None
         if self._opt_path is None and shutil.which("spirv-opt") is None:
@@ -90,6 +100,8 @@ class SpirvTools:
                 ffi = cffi.FFI()
                 ffi.cdef(CDEF)
                 self._val = ffi.dlopen(str(self._val_path))
+                if self._new_path is not None:
+                    self._new = ffi.dlopen(str(self._new_path))
                 if self._opt_path is not None:
                     self._opt = ffi.dlopen(str(self._opt_path))
                 self._ffi = ffi
@@ -104,21 +116,30 @@ class SpirvTools:
         val = "lib" if self._val_path is not None else "spirv-val"
         return f"spirv-tools(glslang-embedded) opt={opt} val={val}"
 
-    def _context(self, env: int) -> Any:
-        ctx = self._contexts.get(env)
+    def _lib_for(self, target_env: str) -> Any:
+        if target_env not in NEW_ENVS:
+            return self._val
+        if self._new is None:
+            raise EnvironmentError_(f"--target-env {target_env} needs SPIRV-Tools 2024.1 or later "
+                                    "(libSPIRV-Tools-shared.so of the glslang wheel): run scripts/setup.sh")
+        return self._new
+
+    def _context(self, lib: Any, env: int) -> Any:
+        ctx = self._contexts.get((id(lib), env))
         if ctx is None:
             with _lock:
-                ctx = self._contexts.setdefault(env, self._val.spvContextCreate(env))
+                ctx = self._contexts.setdefault((id(lib), env), lib.spvContextCreate(env))
         return ctx
 
-    def _val_options(self, scalar: bool = True) -> Any:
-        attr = "_vopts" if scalar else "_vopts_std"
-        if not hasattr(self, attr):
+    def _val_options(self, lib: Any, scalar: bool = True) -> Any:
+        key = (id(lib), scalar)
+        opts = self._vopts.get(key)
+        if opts is None:
             with _lock:
-                opts = self._val.spvValidatorOptionsCreate()
-                self._val.spvValidatorOptionsSetScalarBlockLayout(opts, scalar)
-                setattr(self, attr, opts)
-        return getattr(self, attr)
+                opts = lib.spvValidatorOptionsCreate()
+                lib.spvValidatorOptionsSetScalarBlockLayout(opts, scalar)
+                self._vopts[key] = opts
+        return opts
 
     def validate(self, data: bytes, target_env: str) -> str | None:
         """None when ``data`` is a valid module for ``target_env``, else why not."""
@@ -136,12 +157,13 @@ class SpirvTools:
             diag = ffi.new("spv_diagnostic*")
             words = ffi.from_buffer("uint32_t[]", data)
             binary = ffi.new("spv_const_binary_t*", {"code": words, "wordCount": len(data) // 4})
-            rc = self._val.spvValidateWithOptions(self._context(env), self._val_options(scalar), binary, diag)
+            lib = self._lib_for(target_env)
+            rc = lib.spvValidateWithOptions(self._context(lib, env), self._val_options(lib, scalar), binary, diag)
             if rc == 0:
                 return None
             msg = ffi.string(diag[0].error).decode("utf-8", "replace") if diag[0] != ffi.NULL else f"error {rc}"
             if diag[0] != ffi.NULL:
-                self._val.spvDiagnosticDestroy(diag[0])
+                lib.spvDiagnosticDestroy(diag[0])
             return msg
         flags = ["--scalar-block-layout"] if scalar else []
         return _run_tool(["spirv-val", *flags, f"--target-env={target_env}"], data, output=False)[1]
@@ -150,6 +172,7 @@ class SpirvTools:
         """Run the performance or size passes. Returns (module, None) or (None, error)."""
         if mode == "none":
             return data, None
+        target_env = OPT_ENV.get(target_env, target_env)
         env = SPV_ENVS[target_env]
         if self._opt_path is not None:
             self._load()

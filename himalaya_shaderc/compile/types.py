@@ -6,7 +6,16 @@ from pathlib import Path
 
 from ..stages import ShaderStage
 
-TARGET_ENVS = ("vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3")
+TARGET_ENVS = ("vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3", "vulkan1.4")
+# The environment the GLSL front end compiles for: glslang 13.1.1 has no
+# Vulkan 1.4 client, and 1.4 adds no SPIR-V version (both are SPIR-V 1.6),
+# so vulkan1.4 compiles as vulkan1.3 and is then optimised and validated in
+# SPIRV-Tools' Vulkan 1.4 environment.
+FRONT_END_ENV = {"vulkan1.4": "vulkan1.3"}
+
+
+def front_end_env(target_env: str) -> str:
+    return FRONT_END_ENV.get(target_env, target_env)
 PROFILES = ("debug", "release")
 OPTIMIZE = ("performance", "size", "none")
 MAX_INCLUDE_DEPTH = 64
