@@ -211,7 +211,7 @@ def log_run(cache_dir: Path, record: dict[str, Any]) -> None:
     """Append one run's counters to stats.log (one write, O_APPEND)."""
     line = (json.dumps({"time": time.time(), **record}, sort_keys=True) + "\n").encode()
     try:
-        fd = os.open(cache_dir / STATS_LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        fd = os.open(cache_dir / STATS_LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:
             os.write(fd, line)
         finally:

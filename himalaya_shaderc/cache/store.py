@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -49,9 +48,23 @@ def read_test_hooks() -> None:
 read_test_hooks()
 
 
+def _create_temp(path: Path) -> tuple[int, str]:
+    """A new, unique ``.<name>.<random>.tmp`` beside ``path``, created with
+    mode 0666 less the umask, as any tool creates its files (mkstemp's 0600
+    would hide outputs and a shared cache from other users)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = os.path.join(path.parent, f".{path.name}.{os.urandom(6).hex()}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no unique temp file name beside {path}")
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a unique temp file in the same folder."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _create_temp(path)
     try:
         with os.fdopen(fd, "wb") as f:
             if _kill_at:
