@@ -41,3 +41,61 @@ def test_files_are_created_as_0666_minus_the_umask(tmp_path: Path, umask: int, f
     assert "shaders/manifest.json" in files and "cache/stats.log" in files
     assert {k: v for k, v in got.items() if k in files and v != file_mode} == {}
     assert {k: v for k, v in got.items() if k not in files and v != dir_mode} == {}
+
+
+# ---- 1. a build removes only outputs of its own scope ----
+
+@pytest.fixture
+def proj(tmp_path: Path) -> Path:
+    import shutil
+
+    shutil.copytree(SHADERS, tmp_path / "P")
+    return tmp_path
+
+
+def spv(folder: Path) -> set[str]:
+    return {p.relative_to(folder).as_posix() for p in folder.rglob("*.spv")}
+
+
+def manifest(folder: Path) -> set[str]:
+    return set(json.loads((folder / "manifest.json").read_text())["outputs"])
+
+
+def test_naming_a_file_never_removes_another_output(proj: Path) -> None:
+    run("build", "P/rt/closesthit.rchit", "-I", "P", "-o", "o", cwd=proj, rc=0)
+    p = run("build", "P/forward.frag", "-I", "P", "-o", "o", "-v", "--depfile", cwd=proj, rc=0)
+    assert "removed" not in p.stderr
+    assert spv(proj / "o") == {"closesthit.rchit.spv", "forward.frag.spv"} == manifest(proj / "o")
+
+
+def test_building_a_subfolder_keeps_the_rest_of_a_full_build(proj: Path) -> None:
+    run("build", "P", "-o", "o", cwd=proj, rc=0)
+    full = spv(proj / "o")
+    assert len(full) == N_BUNDLED
+    run("build", "P/rt", "-I", "P", "-o", "o", cwd=proj, rc=0)
+    assert spv(proj / "o") >= full and manifest(proj / "o") >= full
+    # a shader deleted under the folder that was scanned is still removed
+    (proj / "P/skybox.frag").unlink()
+    p = run("build", "P", "-o", "o", "--json", cwd=proj, rc=0)
+    assert json.loads(p.stdout)["summary"]["removed"] == ["skybox.frag.spv"]
+    assert "skybox.frag.spv" not in spv(proj / "o") | manifest(proj / "o")
+
+
+@pytest.mark.parametrize("empty", ["emptydir", "headers_only"])
+def test_an_empty_src_warns_and_removes_nothing(proj: Path, empty: str) -> None:
+    run("build", "P", "-o", "o", cwd=proj, rc=0)
+    (proj / "emptydir").mkdir()
+    write(proj, {"headers_only/a.glsl": "float f() { return 1.0; }\n"})
+    p = run("build", empty, "-o", "o", cwd=proj, rc=0)
+    assert f"warning: {empty}: no shaders found" in p.stderr
+    assert len(spv(proj / "o")) == N_BUNDLED == len(manifest(proj / "o"))
+
+
+def test_concurrent_builds_into_one_folder_keep_every_manifest_entry(proj: Path) -> None:
+    names = sorted(p.relative_to(proj).as_posix() for p in (proj / "P").glob("*.*") if p.suffix != ".glsl"
+                   and p.suffix != ".toml")
+    env = dict(os.environ, NO_COLOR="1")
+    procs = [subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", n, "-I", "P", "-o", "o", "-q"],
+                              cwd=proj, env=env, stderr=subprocess.PIPE) for n in names]
+    assert [p.wait(timeout=300) for p in procs] == [0] * len(names)
+    assert manifest(proj / "o") == {Path(n).name + ".spv" for n in names} == spv(proj / "o")

@@ -206,8 +206,6 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         if not os.access(out_dir, os.W_OK):
             raise EnvironmentError_(f"output folder {display(out_dir)} is not writable",
                                     hint="fix its permissions or choose another with -o")
-    old_manifest = read_manifest(out_dir)["outputs"]
-
     stop = False
     o = settings.options
     baseline = None
@@ -327,39 +325,43 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         done(i, stopped(jobs[i]) if r is None else r)
     reports = [r for r in reports if r is not None]
 
-    new_manifest: dict[str, Any] = {}
-    if universe is not None:
-        rebuilt = {j.output_rel for j in jobs}
-        for j in universe:
-            rel = j.output_rel
-            if rel not in rebuilt and rel in old_manifest:
-                new_manifest[rel] = old_manifest[rel]
-    for r in reports:
-        rel = r.job.output_rel
-        digest = getattr(r, "_digest", None)
-        if digest is not None and r.status != "failed":
-            new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
-                                 "xxh3": digest[0], "size": digest[1]}
-            if r.job.defines:
-                new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
-        elif rel in old_manifest:
-            new_manifest[rel] = old_manifest[rel]   # keep the last good output and its entry
-    keep = set(new_manifest)
-    removed = remove_stale(out_dir, old_manifest, keep, settings.check)
-    mbytes = manifest_bytes(new_manifest)
+    # 3. The manifest: this build's entries merged into the one on disk,
+    #    under a lock, so builds into one folder keep each other's entries.
+    every = universe if universe is not None else jobs
+    scope, empty = _scope(settings, every)
+    warnings_extra = [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
+    produced = {j.output_rel for j in every}
+    rels_of: dict[str, set[str]] = {}
+    for j in every:
+        rels_of.setdefault(str(j.source), set()).add(j.rel)
     manifest_path = out_dir / MANIFEST
-    manifest_changed = needs_write(manifest_path, mbytes)
-    check_changes: list[str] = []
-    if settings.check:
-        check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
-                               + ([MANIFEST] if manifest_changed else []))
-    elif manifest_changed:
-        try:
-            write_if_changed(manifest_path, mbytes)
-        except OSError as e:
-            raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so far are "
-                                    "complete; the next build rewrites the manifest)",
-                                    hint="free disk space or choose another output folder with -o") from e
+    with _manifest_lock(out_dir, settings.check):
+        old_manifest = read_manifest(out_dir)["outputs"]
+        new_manifest = {rel: entry for rel, entry in old_manifest.items()
+                        if rel in produced or not _stale(cached, rel, entry, scope, rels_of, settings.scene)}
+        for r in reports:
+            rel = r.job.output_rel
+            digest = getattr(r, "_digest", None)
+            if digest is not None and r.status != "failed":
+                new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
+                                     "xxh3": digest[0], "size": digest[1]}
+                if r.job.defines:
+                    new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+            # a failed shader keeps its last good output and its entry (kept above)
+        removed = remove_stale(out_dir, old_manifest, set(new_manifest), settings.check)
+        mbytes = manifest_bytes(new_manifest)
+        manifest_changed = needs_write(manifest_path, mbytes)
+        check_changes: list[str] = []
+        if settings.check:
+            check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+                                   + ([MANIFEST] if manifest_changed else []))
+        elif manifest_changed:
+            try:
+                write_if_changed(manifest_path, mbytes)
+            except OSError as e:
+                raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so "
+                                        "far are complete; the next build rewrites the manifest)",
+                                        hint="free disk space or choose another output folder with -o") from e
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     if index is not None and not settings.check:
@@ -374,9 +376,74 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
         if slow or touch or index.dirty_outputs or set(index.jobs) != {rec[0].output_rel for rec in records}:
             index.write(run_start_ns, records, touch)
-    warnings = list(dict.fromkeys(cached.warnings))
+    warnings = list(dict.fromkeys(warnings_extra + cached.warnings))
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
     return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+
+
+def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[list[str], list[Path]]:
+    """The folders whose outputs this build owns (as ``/``-terminated real
+    paths): the scene's folder, or each SRC folder in which it found a
+    shader. Named files own nothing but their own outputs. Also the SRC
+    folders with no shader at all (a warning; they own nothing)."""
+    if settings.scene is not None:
+        return [str(settings.scene.resolve().parent).rstrip("/") + "/"], []
+    found = [str(j.source) for j in jobs]
+    scope, empty = [], []
+    for s in settings.sources:
+        if not s.is_dir():
+            continue
+        prefix = str(s.resolve()).rstrip("/") + "/"
+        if any(f.startswith(prefix) for f in found):
+            scope.append(prefix)
+        else:
+            empty.append(s)
+    return scope, empty
+
+
+def _stale(cached: CachedShaderCompiler, rel: str, entry: Any, scope: list[str], rels_of: dict[str, set[str]],
+           scene: Path | None) -> bool:
+    """Whether an earlier manifest entry that this build does not produce
+    goes: its source lies in the build's scope and is gone (or, for a
+    scene, is not selected), or it is a variant of a source built now that
+    this build no longer makes (a permutation dropped). A source built now
+    under another root (a subfolder named on its own) keeps its output."""
+    source = entry.get("source") if isinstance(entry, dict) else None
+    if not isinstance(source, str):
+        return False
+    path = str(cached.abs(source))
+    if not any(path.startswith(prefix) for prefix in scope):
+        return False
+    if scene is not None:
+        return True
+    rels = rels_of.get(path)
+    return not rels or any(rel.startswith(r + ".") for r in rels)
+
+
+class _manifest_lock:
+    """An exclusive lock on ``OUT/.manifest.lock`` (flock) while a build
+    merges its entries into the manifest; none for --check, which writes nothing."""
+
+    def __init__(self, out_dir: Path, check: bool) -> None:
+        self.path = None if check else out_dir / ".manifest.lock"
+        self.fd: int | None = None
+
+    def __enter__(self) -> None:
+        if self.path is None:
+            return
+        import fcntl
+
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+        except OSError as e:
+            raise EnvironmentError_(f"cannot lock {display(self.path)}: {e.strerror}",
+                                    hint="fix the output folder's permissions or choose another with -o") from e
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.fd is not None:
+            os.close(self.fd)      # closing releases the lock
+            self.fd = None
 
 
 def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
