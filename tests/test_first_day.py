@@ -99,3 +99,17 @@ def test_concurrent_builds_into_one_folder_keep_every_manifest_entry(proj: Path)
                               cwd=proj, env=env, stderr=subprocess.PIPE) for n in names]
     assert [p.wait(timeout=300) for p in procs] == [0] * len(names)
     assert manifest(proj / "o") == {Path(n).name + ".spv" for n in names} == spv(proj / "o")
+
+
+# ---- 2. two sources that map to one output ----
+
+@pytest.mark.parametrize("args,a,b,out", [
+    (["P", "other"], "P/forward.frag", "other/forward.frag", "o/forward.frag.spv"),
+    (["a/texture.frag", "b/texture.frag"], "a/texture.frag", "b/texture.frag", "o/texture.frag.spv"),
+])
+def test_two_sources_for_one_output_is_a_usage_error(proj: Path, args: list[str], a: str, b: str, out: str) -> None:
+    frag = (proj / "P/skybox.frag").read_text()
+    write(proj, {"other/forward.frag": frag, "a/texture.frag": frag, "b/texture.frag": frag})
+    p = run("build", *args, "-I", "P", "-o", "o", cwd=proj, rc=2)
+    assert f"error: {a} and {b} would both be written to {out}" in p.stderr
+    assert not (proj / "o").exists()      # found before anything was compiled

@@ -178,9 +178,20 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
     """Every job of a full build of ``settings`` (scene, or tree + permutations)."""
     if settings.scene is not None:
-        return scene_jobs(settings.scene)
-    excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-    return expand_permutations(discover(settings.sources, excluded), settings.permutations)
+        jobs = scene_jobs(settings.scene)
+    else:
+        excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
+        jobs = expand_permutations(discover(settings.sources, excluded), settings.permutations)
+    first: dict[str, ShaderJob] = {}
+    for j in jobs:
+        other = first.setdefault(j.output_rel, j)
+        if other is not j:
+            from ..errors import UsageError
+
+            raise UsageError(f"{display(other.source)} and {display(j.source)} would both be written to "
+                             f"{display(settings.out_dir / j.output_rel)}",
+                             hint="build them into different output folders (-o), or rename one")
+    return jobs
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
