@@ -113,3 +113,53 @@ def test_two_sources_for_one_output_is_a_usage_error(proj: Path, args: list[str]
     p = run("build", *args, "-I", "P", "-o", "o", cwd=proj, rc=2)
     assert f"error: {a} and {b} would both be written to {out}" in p.stderr
     assert not (proj / "o").exists()      # found before anything was compiled
+
+
+# ---- 3. workers die with their parent ----
+
+def _session(sid: int) -> list[int]:
+    """Pids of the live processes in session ``sid`` (zombies left out)."""
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                fields = Path(f"/proc/{d}/stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[3]) == sid and fields[0] != "Z":
+                out.append(int(d))
+    return out
+
+
+def test_kill_9_of_a_build_leaves_no_worker_and_the_reader_gets_eof(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    from conftest import CORPUS
+
+    env = dict(os.environ, NO_COLOR="1")
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", str(CORPUS), "-o", "o",
+                          "--cache-dir", "c", "-j", "2"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(_session(p.pid)) < 3 and time.monotonic() < deadline:   # the build and its two workers
+            time.sleep(0.05)
+        assert len(_session(p.pid)) >= 3, "the build never started its workers"
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        time.sleep(1.0)
+        assert _session(p.pid) == []
+        import selectors
+
+        sel = selectors.DefaultSelector()
+        sel.register(p.stdout, selectors.EVENT_READ)
+        end = time.monotonic() + 8
+        while time.monotonic() < end:
+            if sel.select(timeout=end - time.monotonic()) and not os.read(p.stdout.fileno(), 65536):
+                break
+        else:
+            pytest.fail("the pipe never reached end-of-file")
+    finally:
+        for pid in _session(p.pid):
+            os.kill(pid, signal.SIGKILL)

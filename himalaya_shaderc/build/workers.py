@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 from typing import TYPE_CHECKING, Any, Callable, Generator, Iterator
 
 from ..cache.store import CachedShaderCompiler, Prepared
@@ -76,6 +77,21 @@ def _work(batch: list[tuple[int, Prepared | None]]) -> list[tuple[int, Any, byte
     return out
 
 
+def _die_with(parent: int) -> None:
+    """Worker initializer: the kernel SIGKILLs this worker when the build
+    that forked it dies, however it dies (``kill -9`` included), so no
+    worker outlives it holding its stdout and stderr open."""
+    import signal
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:      # it died before the signal was armed
+        os._exit(1)
+
+
 def _fork_pool(workers: int) -> Any:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -83,7 +99,8 @@ def _fork_pool(workers: int) -> Any:
     gc.collect()
     gc.freeze()      # the workers' collections then leave the inherited heap (and its pages) alone
     try:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"))
+        return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_die_with, initargs=(os.getpid(),))
     finally:
         gc.unfreeze()
 
