@@ -74,6 +74,8 @@ def batches(paths: list[Path], stop: threading.Event | None = None, step_ms: int
         return not ignored(path) and not any((path + os.sep).startswith(e) for e in excl)
 
     roots = sorted({str(p.resolve()) for p in paths if p.exists()})
+    if not roots:
+        return      # watchfiles would watch the working directory
     for changes in watchfiles.watch(*roots, watch_filter=keep, step=step_ms, debounce=debounce_ms,
                                     stop_event=stop, raise_interrupt=False, ignore_permission_denied=True):
         yield {Path(p) for _, p in changes}

@@ -163,3 +163,18 @@ def test_kill_9_of_a_build_leaves_no_worker_and_the_reader_gets_eof(tmp_path: Pa
     finally:
         for pid in _session(p.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+# ---- 5. watch with a missing SRC ----
+
+def test_watch_of_a_missing_src_exits_2_at_once(tmp_path: Path) -> None:
+    env = dict(os.environ, NO_COLOR="1")
+    try:
+        p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "watch", "nosuch", "--json"], cwd=tmp_path,
+                           env=env, capture_output=True, text=True, timeout=20)
+    except subprocess.TimeoutExpired as e:
+        pytest.fail(f"watch kept running: {e.stdout!r}")
+    assert p.returncode == 2
+    assert "nosuch: no such file or folder" in p.stderr and "Traceback" not in p.stderr
+    event = json.loads(p.stdout)         # one event line, as every watch event
+    assert event["event"] == "error" and event["diagnostics"][0]["message"].startswith("nosuch: no such file")

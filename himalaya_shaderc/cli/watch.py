@@ -35,13 +35,17 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     A failing edit prints its diagnostic and keeps the last good output;
     the fix rebuilds it. With --json, one JSON line per event."""
     from ..errors import HimalayaError
-    from ..watch import Watcher, batches
+    from ..build.runner import plan_jobs
+    from ..watch import Event, Watcher, batches
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only)
+        plan_jobs(settings)      # a missing SRC, a clash or a bad scene: exit 2 now, as build does
         watcher = Watcher(settings, pipelines_file, device)
     except HimalayaError as e:
+        if as_json:
+            _print([Event("error", diagnostics=[{"severity": "error", "message": str(e)}])], True, quiet, verbose)
         fail_with(e)
         return
     stop = threading.Event()
