@@ -178,3 +178,36 @@ def test_watch_of_a_missing_src_exits_2_at_once(tmp_path: Path) -> None:
     assert "nosuch: no such file or folder" in p.stderr and "Traceback" not in p.stderr
     event = json.loads(p.stdout)         # one event line, as every watch event
     assert event["event"] == "error" and event["diagnostics"][0]["message"].startswith("nosuch: no such file")
+
+
+# ---- 6. cache commands: clean errors ----
+
+@pytest.mark.parametrize("sub", [["stats"], ["verify"], ["clear"], ["trim", "--max-size", "1K"]])
+def test_cache_commands_report_a_config_error_without_traceback(tmp_path: Path, sub: list[str]) -> None:
+    (tmp_path / "himalaya-shaderc.toml").write_text('profil = "debug"\n')
+    p = run("cache", *sub, cwd=tmp_path, rc=2)
+    assert "himalaya-shaderc.toml:1: unknown key 'profil'; did you mean 'profile'?" in p.stderr
+
+
+@pytest.mark.parametrize("sub", [["clear"], ["trim", "--max-size", "1K"]])
+def test_cache_clear_and_trim_on_a_read_only_cache_exit_2(proj: Path, sub: list[str], monkeypatch) -> None:
+    from click.testing import CliRunner
+
+    from himalaya_shaderc.cli import main
+
+    run("build", "P", "-o", "o", "-q", cwd=proj, rc=0)
+    before = sorted(p.name for p in (proj / "cache").rglob("*"))
+    real_unlink = os.unlink
+
+    def unlink(path, *a, **k):  # noqa: ANN001 - the cache folder is read-only
+        if os.path.abspath(path).startswith(str(proj / "cache")):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real_unlink(path, *a, **k)
+
+    monkeypatch.setattr(os, "unlink", unlink)
+    monkeypatch.chdir(proj)
+    r = CliRunner().invoke(main, ["cache", *sub])
+    assert r.exit_code == 2, r.output
+    assert r.exception is None or isinstance(r.exception, SystemExit)
+    assert "error: cannot remove" in r.output and "Permission denied" in r.output and "hint:" in r.output
+    assert sorted(p.name for p in (proj / "cache").rglob("*")) == before

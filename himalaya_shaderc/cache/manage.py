@@ -88,7 +88,7 @@ def _remove(entry: Entry) -> int:
     for f in sorted(entry.files, key=lambda p: 0 if p.name.endswith(".meta") else 1):
         try:
             size = f.stat().st_size
-            f.unlink()
+            os.unlink(f)
             freed += size
         except FileNotFoundError:
             pass
@@ -123,7 +123,7 @@ def clear(cache_dir: Path) -> dict[str, int]:
         freed += _remove(e)
         removed += 1
     try:
-        (cache_dir / STATS_LOG).unlink()
+        os.unlink(cache_dir / STATS_LOG)
     except FileNotFoundError:
         pass
     for d in list(cache_dir.iterdir()) if cache_dir.is_dir() else []:

@@ -1,6 +1,7 @@
 """``himalaya-shaderc cache stats|trim|clear|verify``."""
 from __future__ import annotations
 
+import contextlib
 import datetime
 import json
 import sys
@@ -14,6 +15,22 @@ from .output import fail_with
 
 cache_dir_option = click.option("--cache-dir", type=click.Path(path_type=Path),
                                 help="cache folder [as for build: config file, else cache/]")
+
+
+@contextlib.contextmanager
+def _clean_errors():  # type: ignore[no-untyped-def]
+    """A config error, or a cache folder we may not change, is a message
+    and exit 2, never a traceback."""
+    from ..errors import EnvironmentError_, HimalayaError
+
+    try:
+        yield
+    except HimalayaError as e:
+        fail_with(e)
+    except OSError as e:
+        what = f"cannot remove {e.filename}" if e.filename else "cannot change the cache"
+        fail_with(EnvironmentError_(f"{what}: {e.strerror or e}",
+                                    hint="the cache folder must be writable by you (or pass --cache-dir)"))
 
 
 def _dir(cache_dir: Path | None) -> Path:
@@ -47,8 +64,9 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
     """Entries, bytes, hit rate of the last runs, oldest and newest entry."""
     from ..cache import manage
 
-    d = _dir(cache_dir)
-    s = manage.stats(d)
+    with _clean_errors():
+        d = _dir(cache_dir)
+        s = manage.stats(d)
     if as_json:
         click.echo(json.dumps(s, indent=1))
         return
@@ -73,14 +91,10 @@ def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
     """Evict least recently used entries until the cache fits SIZE."""
     from ..cache import manage
     from ..config import parse_size
-    from ..errors import HimalayaError
 
-    try:
+    with _clean_errors():
         limit = parse_size(max_size)
-    except HimalayaError as e:
-        fail_with(e)
-        return
-    got = manage.trim(_dir(cache_dir), limit)
+        got = manage.trim(_dir(cache_dir), limit)
     _out(got, as_json, f"removed {got['removed']} entries, freed {_size(got['freed'])}; "
                        f"the cache now holds {_size(got['size'])}")
 
@@ -92,7 +106,8 @@ def clear(cache_dir: Path | None, as_json: bool) -> None:
     """Remove every cache entry."""
     from ..cache import manage
 
-    got = manage.clear(_dir(cache_dir))
+    with _clean_errors():
+        got = manage.clear(_dir(cache_dir))
     _out(got, as_json, f"removed {got['removed']} entries, freed {_size(got['freed'])}")
 
 
@@ -103,7 +118,8 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
     """Check every entry's integrity; remove the bad ones. Exit 1 if any was bad."""
     from ..cache import manage
 
-    got = manage.verify(_dir(cache_dir))
+    with _clean_errors():
+        got = manage.verify(_dir(cache_dir))
     why = "".join(f"\n  {n} x {r}" for r, n in sorted(got["reasons"].items()))
     _out(got, as_json, f"checked {got['checked']} entries, removed {got['removed']} bad ones{why}")
     sys.exit(1 if got["removed"] else 0)
