@@ -211,3 +211,25 @@ def test_cache_clear_and_trim_on_a_read_only_cache_exit_2(proj: Path, sub: list[
     assert r.exception is None or isinstance(r.exception, SystemExit)
     assert "error: cannot remove" in r.output and "Permission denied" in r.output and "hint:" in r.output
     assert sorted(p.name for p in (proj / "cache").rglob("*")) == before
+
+
+# ---- 7. the include chain of a header's second inclusion ----
+
+@pytest.mark.parametrize("engine", ["glslang"])
+def test_the_chain_of_an_error_in_a_second_inclusion(tmp_path: Path, engine: str, monkeypatch) -> None:
+    from conftest import wheel_glslang_validator
+    from himalaya_shaderc import CompileOptions, ShaderCompiler
+
+    if engine == "glslangValidator" and wheel_glslang_validator():
+        monkeypatch.setenv("HIMALAYA_SHADERC_GLSLANG_VALIDATOR", wheel_glslang_validator())
+    write(tmp_path, {
+        "x.glsl": "float fx() { return 1.0; }\n",                      # no guard: the second copy fails
+        "y.glsl": "// y\n#include \"x.glsl\"\nfloat fy() { return 2.0; }\n",
+        "a.comp": "#version 460\n#include \"x.glsl\"\n#include \"y.glsl\"\nlayout(local_size_x = 1) in;\n"
+                  "void main() {}\n",
+    })
+    c = ShaderCompiler(CompileOptions(include_roots=(tmp_path,), project_dir=tmp_path), engine=engine, fallback=False)
+    r = c.compile_from_file(tmp_path / "a.comp")
+    errors = [d for d in r.diagnostics if d.severity == "error" and d.file == str(tmp_path / "x.glsl")]
+    assert errors and not r.ok, [d.format() for d in r.diagnostics]
+    assert [d.chain for d in errors] == [[f"{tmp_path}/y.glsl:2", f"{tmp_path}/a.comp:3"]] * len(errors)

@@ -59,9 +59,10 @@ INCLUDE_FAIL_RE = re.compile(r"'#include' : Could not process include directive 
 
 def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
               include_errors: "dict[tuple[Path, str], str] | None" = None,
-              map_name: "object | None" = None) -> list[Diagnostic]:
+              map_name: "object | None" = None, chain_of: "object | None" = None) -> list[Diagnostic]:
     """Turn a glslang info log into Diagnostics. ``map_name`` maps the file
-    name glslang printed to a real path (string numbers mean ``top``)."""
+    name glslang printed to a real path (string numbers mean ``top``);
+    ``chain_of`` maps it to its include chain."""
     out: list[Diagnostic] = []
     for raw in log.splitlines():
         m = LOG_RE.match(raw.strip())
@@ -87,5 +88,8 @@ def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
             if better:
                 msg = better
         severity = {"WARNING": "warning", "NOTE": "note"}.get(sev, "error")
-        out.append(Diagnostic(str(path) if path else None, int(line) if line else None, severity, msg))
+        d = Diagnostic(str(path) if path else None, int(line) if line else None, severity, msg)
+        if chain_of is not None and name is not None and path != top:
+            d.chain = chain_of(name)  # type: ignore[operator]
+        out.append(d)
     return out

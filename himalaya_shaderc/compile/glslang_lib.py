@@ -157,7 +157,8 @@ def _identity() -> str:
 class _IncludeContext:
     """Per-compile state seen by the include callbacks."""
 
-    def __init__(self, ffi: Any, includer: FileIncluder, top: Path, options: CompileOptions) -> None:
+    def __init__(self, ffi: Any, includer: FileIncluder, top: Path, options: CompileOptions,
+                 unique: bool = False) -> None:
         self.ffi = ffi
         self.includer = includer
         self.top = top
@@ -168,7 +169,9 @@ class _IncludeContext:
         self.errors: dict[tuple[Path, str], str] = {}
         self.fatal: list[Diagnostic] = []
         self.stack: list[Path] = [top]        # stack[d] = file at include depth d
-        self.parents: dict[Path, tuple[Path, str]] = {}
+        self.origin: dict[str, tuple[str, str]] = {}   # inclusion name -> (includer's name, '' for top; header)
+        self.origins_of: dict[Path, set[tuple[str, str]]] = {}
+        self.unique = unique
         self.texts: dict[Path, bytes] = {}
         self.live: dict[int, tuple[Any, ...]] = {}
         self.project_dir = options.project_dir
@@ -244,9 +247,8 @@ class _IncludeContext:
         if path not in self.seen:
             self.seen.add(path)
             self.includes.append(path)
-            self.parents[path] = (includer, header)
         self.stack.append(path)
-        name = self.name_for(path)
+        name = self._inclusion_name(path, includer_name, header)
         self.names[name] = path
         result = ffi.new("glsl_include_result_t*")
         name_c = ffi.new("char[]", name.encode())
@@ -260,13 +262,36 @@ class _IncludeContext:
     def release(self, result: Any) -> None:
         self.live.pop(int(self.ffi.cast("uintptr_t", result)), None)
 
-    def chain_of(self, path: Path) -> list[str]:
-        """'file:line' links from ``path`` up to the top-level shader."""
+    def _inclusion_name(self, path: Path, includer_name: str, header: str) -> str:
+        """The name glslang reports for this inclusion of ``path``. Its
+        messages name files only; with ``unique`` an inclusion from another
+        place gets a name of its own, the same path spelt with an extra
+        ``./`` (``common/./x.glsl``), so each message finds its own chain.
+        (Only for a second compile that reports messages: glslang writes
+        every name into debug info.)"""
+        base = self.name_for(path)
+        origin = (includer_name if includer_name in self.names else "", header)
+        self.origins_of.setdefault(path, set()).add(origin)
+        if not self.unique:
+            self.origin.setdefault(base, origin)
+            return base
+        head, sep, tail = base.rpartition("/")
+        for extra in range(MAX_INCLUDE_DEPTH * 4):
+            name = f"{head}{sep}{'./' * extra}{tail}"
+            known = self.origin.setdefault(name, origin)
+            if known == origin:
+                return name
+        return base
+
+    def chain_of(self, name: str) -> list[str]:
+        """'file:line' links from the inclusion glslang named ``name`` up to
+        the top-level shader."""
         links: list[str] = []
-        seen: set[Path] = set()
-        while path in self.parents and path not in seen:
-            seen.add(path)
-            parent, header = self.parents[path]
+        seen: set[str] = set()
+        while name in self.origin and name not in seen:
+            seen.add(name)
+            parent_name, header = self.origin[name]
+            parent = self.names.get(parent_name, self.top) if parent_name else self.top
             text = self.texts.get(parent)
             if text is None:
                 try:
@@ -275,7 +300,9 @@ class _IncludeContext:
                     text = b""
             line = include_line(text, header)
             links.append(f"{parent}:{line}" if line else str(parent))
-            path = parent
+            if not parent_name:
+                break
+            name = parent_name
         return links
 
 
@@ -301,9 +328,18 @@ class GlslangLibEngine(Engine):
 
     def compile(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
                 includer: FileIncluder) -> FrontEndResult:
+        spirv, diags, ctx = self._compile(source, text, stage, options, includer, False)
+        if any(d.file is not None and len(ctx.origins_of.get(Path(d.file), ())) > 1 for d in diags):
+            # a message in a file included from several places: compile once more, each inclusion
+            # named apart, for the messages' chains; the module comes from the first compile
+            _, diags, _ = self._compile(source, text, stage, options, includer, True)
+        return FrontEndResult(spirv, diags, ctx.includes, ctx.probes)
+
+    def _compile(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
+                 includer: FileIncluder, unique: bool) -> tuple[bytes | None, list[Any], "_IncludeContext"]:
         s = self._s
         ffi, gl, spv = s["ffi"], s["glslang"], s["spirv"]
-        ctx = _IncludeContext(ffi, includer, source, options)
+        ctx = _IncludeContext(ffi, includer, source, options, unique)
         handle = ffi.new_handle(ctx)
         client, target = SPV_ENV[options.target_env]
         code = ffi.new("char[]", prepare_top_level(text))
@@ -357,13 +393,10 @@ class GlslangLibEngine(Engine):
             if program is not None:
                 gl.glslang_program_delete(program)
             gl.glslang_shader_delete(shader)
-        diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors)
-        for d in diags:
-            if d.file is not None and Path(d.file) != source:
-                d.chain = ctx.chain_of(Path(d.file))
+        diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors, chain_of=ctx.chain_of)
         if spirv is not None and any(d.severity == "error" for d in diags):
             spirv = None
-        return FrontEndResult(spirv, diags, ctx.includes, ctx.probes)
+        return spirv, diags, ctx
 
 
 def preamble_text(options: CompileOptions) -> str:
