@@ -233,3 +233,34 @@ def test_the_chain_of_an_error_in_a_second_inclusion(tmp_path: Path, engine: str
     errors = [d for d in r.diagnostics if d.severity == "error" and d.file == str(tmp_path / "x.glsl")]
     assert errors and not r.ok, [d.format() for d in r.diagnostics]
     assert [d.chain for d in errors] == [[f"{tmp_path}/y.glsl:2", f"{tmp_path}/a.comp:3"]] * len(errors)
+
+
+# ---- 8. warnings: shown once, replayed from the cache, counted, --Werror ----
+
+WARN_COMP = "#version 460\n#extension GL_EXT_nonexistent : warn\nlayout(local_size_x = 1) in;\nvoid main() {}\n"
+WARNING = "w.comp:2: warning: '#extension' : extension not supported: GL_EXT_nonexistent"
+
+
+def test_warnings_are_shown_once_replayed_on_hits_and_counted(tmp_path: Path) -> None:
+    write(tmp_path, {"s/w.comp": WARN_COMP, "s/ok.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    for out in ("o", "o", "o2"):        # compiled; served by the build index; served by the disk cache
+        p = run("build", "s", "-o", out, cwd=tmp_path, rc=0)
+        assert p.stderr.count(WARNING) == 1, p.stderr
+        assert ", 1 warning " in p.stderr
+        doc = json.loads(run("build", "s", "-o", out, "--json", cwd=tmp_path, rc=0).stdout)
+        assert doc["summary"]["shader_warnings"] == 1
+        w = next(s for s in doc["shaders"] if s["source"] == "s/w.comp")
+        assert [(d["line"], d["severity"]) for d in w["diagnostics"]] == [(2, "warning")]
+    assert WARNING not in run("build", "s", "-o", "o", "-q", cwd=tmp_path, rc=0).stderr
+
+
+def test_werror_fails_a_shader_with_a_warning(tmp_path: Path) -> None:
+    write(tmp_path, {"s/w.comp": WARN_COMP})
+    run("build", "s", "-o", "o", cwd=tmp_path, rc=0)             # a good build first: cached, indexed
+    (tmp_path / "o/w.comp.spv").unlink()
+    p = run("build", "s", "-o", "o", "--Werror", cwd=tmp_path, rc=1)
+    assert "w.comp:2: error: '#extension' : extension not supported: GL_EXT_nonexistent (--Werror)" in p.stderr
+    assert "0 compiled, 0 cached, 1 failed" in p.stderr
+    assert not (tmp_path / "o/w.comp.spv").exists()
+    run("build", "s", "-o", "o", cwd=tmp_path, rc=0)
+    assert run("build", "s", "-o", "o", "--Werror", cwd=tmp_path).returncode == 1   # from the index too

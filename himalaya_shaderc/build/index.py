@@ -7,7 +7,8 @@ One JSON file per output folder, ``<cache>/builds/<xxh3 of the folder>.json``
     {"format", "fingerprint", "recorded_ns", "outputs_ns", "touched_ns",
      "paths": [[abs path, size, mtime_ns, ctime_ns] | [abs path] (absent)],
      "jobs": {output_rel: {"src", "stage", "defines", "inc": [path ids], "probe": [path ids],
-                           "key", "xxh3", "size", "out": [size, mtime_ns, ctime_ns], "dep": [...] | null}}}
+                           "key", "xxh3", "size", "out": [size, mtime_ns, ctime_ns], "dep": [...] | null,
+                           "diag": [[file, line, severity, message, chain, source line]] (warnings; absent: none)}}}
 
 A job is served from the index only when the settings fingerprint (tool
 version, engine identity, every compile flag) is the same, every path it
@@ -33,9 +34,10 @@ from typing import Any, Callable
 import xxhash
 
 from ..cache.store import RACY_NS, atomic_write, file_digest
+from ..compile.types import Diagnostic
 from .plan import ShaderJob
 
-FORMAT = 1
+FORMAT = 2       # 2: jobs record their warnings ("diag")
 TOUCH_EVERY_NS = 3600 * 10**9   # refresh the cache entries' LRU clock at most hourly
 
 
@@ -119,7 +121,8 @@ class BuildIndex:
                     return None
             elif e.get("dep") is not None:
                 return None     # a depfile was written then; this build writes none and must say so
-        except (KeyError, IndexError, TypeError):
+            self.diagnostics(e)     # a malformed record decides by content
+        except (KeyError, IndexError, TypeError, ValueError):
             return None
         return e
 
@@ -147,6 +150,11 @@ class BuildIndex:
         """The include and probe paths of an entry (one Path object per file)."""
         return [self._path(i) for i in e["inc"]], [self._path(i) for i in e["probe"]]
 
+    @staticmethod
+    def diagnostics(e: dict[str, Any]) -> list[Diagnostic]:
+        """The warnings recorded with an entry, replayed as a compile would report them."""
+        return [Diagnostic(f, line, sev, msg, list(chain), src) for f, line, sev, msg, chain, src in e.get("diag", ())]
+
     def _path(self, i: int) -> Path:
         p = self._as_path.get(i)
         if p is None:
@@ -154,9 +162,9 @@ class BuildIndex:
         return p
 
     def write(self, run_start_ns: int, records: list[tuple[ShaderJob, Path, str, str, int, list[str], list[str],
-                                                            str | None]], touched: bool) -> None:
+                                                            str | None, list[Diagnostic]]], touched: bool) -> None:
         """Record this run: one (job, output, key, xxh3, size, includes,
-        probes, depfile digest) per shader whose output is in place. Paths
+        probes, depfile digest, diagnostics) per shader whose output is in place. Paths
         modified since ``run_start_ns`` leave their jobs out."""
         ids: dict[str, int] = {}
         paths: list[list[Any]] = []
@@ -181,7 +189,7 @@ class BuildIndex:
 
         jobs: dict[str, Any] = {}
         outputs_ns = time.time_ns()     # before any output is stat'ed below
-        for job, output, key, digest, size, incs, probes, dep_digest in records:
+        for job, output, key, digest, size, incs, probes, dep_digest, diags in records:
             src = pid(str(job.source))
             inc = [pid(p) for p in incs]
             probe = [pid(p) for p in probes]
@@ -201,6 +209,9 @@ class BuildIndex:
             jobs[job.output_rel] = {"src": src, "stage": job.stage.value, "defines": [list(d) for d in job.defines],
                                     "inc": inc, "probe": probe, "key": key, "xxh3": digest, "size": size,
                                     "out": out_sig, "dep": dep}
+            if diags:
+                jobs[job.output_rel]["diag"] = [[d.file, d.line, d.severity, d.message, d.chain, d.source_line]
+                                                for d in diags]
         doc = {"format": FORMAT, "fingerprint": self.fingerprint, "out_dir": self.out_dir,
                "recorded_ns": run_start_ns, "outputs_ns": outputs_ns, "touched_ns": run_start_ns if touched else self.touched_ns,
                "paths": paths, "jobs": jobs}

@@ -72,6 +72,7 @@ class BuildSettings:
     remote_read_only: bool = False
     remote_timeout: float = 1.0
     remote_namespace: str = "himalaya-shaderc"
+    werror: bool = False                  # a shader with a warning fails (keeps its last good output)
 
 
 @dataclasses.dataclass
@@ -134,6 +135,11 @@ class BuildReport:
         return 0
 
     @property
+    def shader_warnings(self) -> int:
+        """Warning diagnostics over every shader (compiled or replayed from the cache)."""
+        return sum(1 for s in self.shaders for d in s.diagnostics if d.severity == "warning")
+
+    @property
     def bytes(self) -> int:
         return sum(s.size for s in self.shaders if s.status != "failed")
 
@@ -152,7 +158,8 @@ class BuildReport:
                             "failed": self.failed, "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
-                            "would_change": self.check_changes, "warnings": self.warnings}}
+                            "would_change": self.check_changes, "warnings": self.warnings,
+                            "shader_warnings": self.shader_warnings}}
 
 
 def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
@@ -234,6 +241,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         in a compile worker for a miss."""
         job = jobs[i]
         output = out_dir / job.output_rel
+        if settings.werror and result.ok and any(d.severity == "warning" for d in result.diagnostics):
+            result = dataclasses.replace(result, spirv=b"", diagnostics=[
+                dataclasses.replace(d, severity="error", message=d.message + " (--Werror)")
+                if d.severity == "warning" else d for d in result.diagnostics])
         status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
                               probes=result.probes, size=len(result.spirv), key=result.key)
@@ -310,9 +321,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         output = out_dir / job.output_rel
         if index is not None:
             e = index.lookup(job, output, settings.depfile, cached._stat)
-            if e is not None:
+            if e is not None and not (settings.werror and e.get("diag")):
                 incs, probes = index.includes(e)
-                r = ShaderReport(job, "cached", 0.0, [], output, includes=incs, probes=probes,
+                r = ShaderReport(job, "cached", 0.0, index.diagnostics(e), output, includes=incs, probes=probes,
                                  size=e["size"], key=e["key"])
                 r._digest = (e["xxh3"], e["size"])  # type: ignore[attr-defined]
                 if e.get("dep") is not None:
@@ -381,7 +392,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             for k in served:
                 cached.disk.touch(k)
         records = [(r.job, r.output, r.key, r._digest[0], r._digest[1],  # type: ignore[attr-defined]
-                    [str(p) for p in r.includes], [str(p) for p in r.probes], getattr(r, "_dep_digest", None))
+                    [str(p) for p in r.includes], [str(p) for p in r.probes], getattr(r, "_dep_digest", None),
+                    r.diagnostics)
                    for r in reports if r.status != "failed" and r.key and getattr(r, "_digest", None)
                    and not (settings.depfile and getattr(r, "_dep_digest", None) is None)]
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")

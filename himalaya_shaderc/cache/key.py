@@ -5,7 +5,7 @@ import json
 
 import xxhash
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2      # 2: a success records its warnings
 
 
 def cache_key(*, identity: str, stage: str, target_env: str, profile: str, optimize: str,

@@ -489,11 +489,14 @@ class CachedShaderCompiler:
         hit = self.lookup(prep.key)
         if hit is None:
             return None
-        self.disk.count("hits")
         spirv, meta = hit
+        try:
+            diags = [self._diag_from(d) for d in meta.get("diagnostics", [])]
+        except (KeyError, TypeError, AttributeError):
+            return None         # a malformed record: recompile
+        self.disk.count("hits")
         includes = [self.abs(i["path"]) for i in meta["includes"]]
         probes = [self.abs(p) for p in meta["probes"]]
-        diags = [self._diag_from(d) for d in meta.get("diagnostics", [])] if meta.get("failed") else []
         return CompileResult(prep.source, prep.stage, spirv, diags, includes, probes,
                              prep.prepare_s + time.perf_counter() - t0, cached=True, key=prep.key)
 
@@ -560,12 +563,12 @@ class CachedShaderCompiler:
                 return None
         except OSError:
             return None
-        meta: dict[str, Any] = {}
+        meta: dict[str, Any] = {"diagnostics": [
+            {"file": self.rel(Path(d.file)) if d.file else None, "line": d.line, "severity": d.severity,
+             "message": d.message, "chain": [self._link(c, self.rel) for c in d.chain],
+             "source_line": d.source_line} for d in result.diagnostics]}   # a success's warnings, replayed on a hit
         if not result.ok:
-            meta = {"failed": True, "diagnostics": [
-                {"file": self.rel(Path(d.file)) if d.file else None, "line": d.line, "severity": d.severity,
-                 "message": d.message, "chain": [self._link(c, self.rel) for c in d.chain],
-                 "source_line": d.source_line} for d in result.diagnostics]}
+            meta["failed"] = True
         return meta | {"format": FORMAT_VERSION, "key": key, "source": self.rel(source), "stage": stage.value,
                 "engine": self.compiler.identity,
                 "flags": {"target_env": o.target_env, "profile": o.profile, "optimize": o.effective_optimize,

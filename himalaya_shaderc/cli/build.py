@@ -47,7 +47,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None):
+                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
+                  werror=False):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -84,23 +85,27 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
                          max_size=parse_size(cfg["max_size"]), remote=cfg["remote"] or None,
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
-                         remote_namespace=cfg["remote_namespace"])
+                         remote_namespace=cfg["remote_namespace"], werror=werror)
 
 
 @main.command(epilog=EXIT_TABLE)
 @common_build_options
 @click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
+@click.option("--Werror", "werror", is_flag=True,
+              help="a shader with a warning fails (exit 1) and keeps its last good output")
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check, no_server):
+          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check, werror,
+          no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only)
+                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
+                                 werror)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:
@@ -145,18 +150,24 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
                 error(text) if colour else click.echo(text, err=True)
             if not s.diagnostics:
                 click.echo(f"{display(s.job.source)}: error: failed", err=True)
-        elif verbose:
-            click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
-            for d in s.diagnostics:
-                click.echo(d.format(), err=True)
+        else:
+            if verbose:
+                click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
+            if not quiet:       # warnings, as every compiler shows them
+                for d in s.diagnostics:
+                    text = d.format()
+                    if d.file:
+                        text = text.replace(d.file, display(d.file), 1)
+                    click.echo(text, err=True)
     for r in report.removed:
         if verbose or check:
             click.echo(f"{'would remove' if check else 'removed'} {r}", err=True)
     if check:
         for c in report.check_changes:
             click.echo(f"would change: {c}", err=True)
+    n = report.shader_warnings
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
-               f"{report.failed} failed in {report.seconds:.2f} s")
+               f"{report.failed} failed, {n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
     if report.bytes_saved is not None:
         base = report.bytes + report.bytes_saved
         pct = 100.0 * report.bytes_saved / base if base else 0.0

@@ -95,8 +95,13 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
             click.echo(line + (f" ({msgs[0].get('vuid') or ''} {msgs[0]['message']})" if msgs else ""), err=True)
         elif e.event == "batch" and verbose:
             click.echo(f"batch     {len(e.extra['rebuilt'])} rebuilt in {e.seconds * 1000:.0f} ms", err=True)
-        elif e.event == "built" and (verbose or (e.changed and not quiet)):
-            click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+        elif e.event == "built":
+            if verbose or (e.changed and not quiet):
+                click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+            if not quiet:
+                for d in e.diagnostics:
+                    warn(f"{d['file']}:{d['line']}: {d['message']}" if d.get("file") and d.get("line")
+                         else d["message"])
     if built and not quiet:
         n = sum(1 for e in built if e.changed)
         click.echo(f"{len(built)} built ({n} changed)", err=True)

@@ -76,7 +76,8 @@ class ShaderCompiler:
         if not includer.roots:
             includer = FileIncluder([source.parent])
         fe = self.engine.compile(source, data, st, opts, includer)
-        diags = fe.diagnostics
+        # glslang repeats some messages (a shader log and a link log): each once
+        diags = list({(d.file, d.line, d.severity, d.message): d for d in fe.diagnostics}.values())
         spirv = b""
         if fe.spirv is not None:
             opt, err = self.tools.optimize(fe.spirv, opts.target_env, opts.effective_optimize)
