@@ -264,3 +264,24 @@ def test_werror_fails_a_shader_with_a_warning(tmp_path: Path) -> None:
     assert not (tmp_path / "o/w.comp.spv").exists()
     run("build", "s", "-o", "o", cwd=tmp_path, rc=0)
     assert run("build", "s", "-o", "o", "--Werror", cwd=tmp_path).returncode == 1   # from the index too
+
+
+# ---- 9. -j has a ceiling ----
+
+def test_j_1000_starts_no_more_workers_than_cores(proj: Path) -> None:
+    import time
+
+    cores = len(os.sched_getaffinity(0))
+    env = dict(os.environ, NO_COLOR="1")
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "P", "-o", "o", "-j", "1000", "-q"],
+                         cwd=proj, env=env, stderr=subprocess.PIPE, start_new_session=True)
+    most = 0
+    try:
+        while p.poll() is None:
+            most = max(most, len(_session(p.pid)))
+            time.sleep(0.005)
+    finally:
+        for pid in _session(p.pid):
+            os.kill(pid, 9)
+    assert p.returncode == 0, p.stderr.read()
+    assert 1 <= most <= 1 + cores

@@ -134,9 +134,18 @@ class MissCompiler:
         self.waiting.append((i, prep))
         if self.pool is None and self.forkable and len(self.waiting) >= FORK_AT:
             self._inherit()
-            self.pool = _fork_pool(self.workers)
+            self.pool = _fork_pool(self.pool_size())
         if self.pool is not None and len(self.waiting) >= CHUNK:
             self._send()
+
+    def pool_size(self) -> int:
+        """-j, but no more processes than cores (a compile is CPU-bound:
+        more only cost forks and memory) nor than jobs left to compile."""
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            cores = os.cpu_count() or 1
+        return max(1, min(self.workers, cores, self.total))
 
     def _send(self) -> None:
         batch, self.waiting = self.waiting, []
@@ -158,7 +167,7 @@ class MissCompiler:
             return i, (None if self.stop() else self.finish(i, self.cached.compile_prepared(prep)[0]))
 
         if self.workers > 1 and len(todo) > 1:
-            with ThreadPoolExecutor(max_workers=min(self.workers, len(todo))) as pool:
+            with ThreadPoolExecutor(max_workers=min(self.pool_size(), len(todo))) as pool:
                 yield from pool.map(one, todo)
         else:
             for item in todo:
@@ -216,7 +225,7 @@ class MissCompiler:
             if rest:
                 for i, _ in rest:
                     state[i] = 0
-                self.pool = _fork_pool(self.workers)
+                self.pool = _fork_pool(min(self.pool_size(), len(rest)))
                 for k in range(0, len(rest), CHUNK):
                     self._submit(rest[k:k + CHUNK])
                 try:

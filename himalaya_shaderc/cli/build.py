@@ -26,7 +26,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
                      help="[vulkan1.3]"),
         click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]),
                      help="glslang: in-process [default]; glslangValidator: the system binary"),
-        click.option("-j", "--jobs", type=click.IntRange(min=1), help="worker threads [number of cores]"),
+        click.option("-j", "--jobs", type=click.IntRange(min=1), help="parallel compiles: worker processes, or threads for a few misses; at most one per core "
+                          "and one per shader [number of cores]"),
         click.option("--keep-going/--fail-fast", default=None, help="attempt every shader [keep-going]"),
         click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
