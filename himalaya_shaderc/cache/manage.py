@@ -88,7 +88,7 @@ def _remove(entry: Entry) -> int:
     for f in sorted(entry.files, key=lambda p: 0 if p.name.endswith(".meta") else 1):
         try:
             size = f.stat().st_size
-            f.unlink()
+            os.unlink(f)
             freed += size
         except FileNotFoundError:
             pass
@@ -123,7 +123,7 @@ def clear(cache_dir: Path) -> dict[str, int]:
         freed += _remove(e)
         removed += 1
     try:
-        (cache_dir / STATS_LOG).unlink()
+        os.unlink(cache_dir / STATS_LOG)
     except FileNotFoundError:
         pass
     for d in list(cache_dir.iterdir()) if cache_dir.is_dir() else []:
@@ -211,7 +211,7 @@ def log_run(cache_dir: Path, record: dict[str, Any]) -> None:
     """Append one run's counters to stats.log (one write, O_APPEND)."""
     line = (json.dumps({"time": time.time(), **record}, sort_keys=True) + "\n").encode()
     try:
-        fd = os.open(cache_dir / STATS_LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        fd = os.open(cache_dir / STATS_LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:
             os.write(fd, line)
         finally:

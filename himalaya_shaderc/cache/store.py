@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -49,9 +48,23 @@ def read_test_hooks() -> None:
 read_test_hooks()
 
 
+def _create_temp(path: Path) -> tuple[int, str]:
+    """A new, unique ``.<name>.<random>.tmp`` beside ``path``, created with
+    mode 0666 less the umask, as any tool creates its files (mkstemp's 0600
+    would hide outputs and a shared cache from other users)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+    for _ in range(100):
+        tmp = os.path.join(path.parent, f".{path.name}.{os.urandom(6).hex()}.tmp")
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"no unique temp file name beside {path}")
+
+
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a unique temp file in the same folder."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _create_temp(path)
     try:
         with os.fdopen(fd, "wb") as f:
             if _kill_at:
@@ -476,11 +489,14 @@ class CachedShaderCompiler:
         hit = self.lookup(prep.key)
         if hit is None:
             return None
-        self.disk.count("hits")
         spirv, meta = hit
+        try:
+            diags = [self._diag_from(d) for d in meta.get("diagnostics", [])]
+        except (KeyError, TypeError, AttributeError):
+            return None         # a malformed record: recompile
+        self.disk.count("hits")
         includes = [self.abs(i["path"]) for i in meta["includes"]]
         probes = [self.abs(p) for p in meta["probes"]]
-        diags = [self._diag_from(d) for d in meta.get("diagnostics", [])] if meta.get("failed") else []
         return CompileResult(prep.source, prep.stage, spirv, diags, includes, probes,
                              prep.prepare_s + time.perf_counter() - t0, cached=True, key=prep.key)
 
@@ -547,12 +563,12 @@ class CachedShaderCompiler:
                 return None
         except OSError:
             return None
-        meta: dict[str, Any] = {}
+        meta: dict[str, Any] = {"diagnostics": [
+            {"file": self.rel(Path(d.file)) if d.file else None, "line": d.line, "severity": d.severity,
+             "message": d.message, "chain": [self._link(c, self.rel) for c in d.chain],
+             "source_line": d.source_line} for d in result.diagnostics]}   # a success's warnings, replayed on a hit
         if not result.ok:
-            meta = {"failed": True, "diagnostics": [
-                {"file": self.rel(Path(d.file)) if d.file else None, "line": d.line, "severity": d.severity,
-                 "message": d.message, "chain": [self._link(c, self.rel) for c in d.chain],
-                 "source_line": d.source_line} for d in result.diagnostics]}
+            meta["failed"] = True
         return meta | {"format": FORMAT_VERSION, "key": key, "source": self.rel(source), "stage": stage.value,
                 "engine": self.compiler.identity,
                 "flags": {"target_env": o.target_env, "profile": o.profile, "optimize": o.effective_optimize,
