@@ -195,7 +195,7 @@ def _break_after_good_build(project: Path, rel: str, content: bytes | str) -> tu
     ("shaders/forward.frag", "#version 460\n#include \"common/missing.glsl\"\nvoid main() {}\n",
      'cannot find include "common/missing.glsl"', 2),
     ("shaders/common/brdf.glsl", '#include "cycle_b.glsl"\n', "include cycle without an include guard", 1),
-    ("shaders/skybox.frag", "#version 460\n#include \"../../outside.glsl\"\nvoid main() {}\n",
+    ("shaders/skybox.frag", "#version 460\n#include \"../outside.glsl\"\nvoid main() {}\n",
      "outside the include roots", 2),
     ("shaders/skybox.frag", b"#version 460\n// caf\xe9\nvoid main() {}\n", "not UTF-8", 2),
     ("shaders/skybox.frag", "", "empty file", 1),

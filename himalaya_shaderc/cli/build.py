@@ -72,9 +72,10 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
             from ..errors import UsageError
 
             raise UsageError(f"-I {r}: not a folder")
-    if not roots:
-        roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
-    roots = list(dict.fromkeys(roots))   # files named one by one share their folder's root once
+    # glslc's order: the source roots, then each -I in order (files named one
+    # by one share their folder's root once)
+    src_roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
+    roots = list(dict.fromkeys(src_roots + roots))
     options = CompileOptions(include_roots=tuple(roots), defines=tuple(cfg["define"]),
                              target_env=cfg["target_env"], profile=cfg["profile"], optimize=cfg["optimize"],
                              strip=cfg["strip"], project_dir=cwd.resolve())

@@ -112,18 +112,22 @@ class FileIncluder:
         if not system and includer is not None:
             candidates.append(includer.parent / header)
         candidates += [root / header for root in self.roots]
+        seen: set[Path] = set()
         for cand in candidates:
             lexical = Path(os.path.normpath(cand))
+            if lexical in seen:
+                continue            # the includer's folder is also a root: one lookup, one probe
+            seen.add(lexical)
             real = Path(os.path.realpath(lexical))
-            if not (self.inside_roots(lexical) and self.inside_roots(real)):
-                if os.path.exists(real) or not self.inside_roots(lexical):
-                    return Resolution(None, probes, f'include "{header}" resolves to {real}, outside '
-                                      f"the include roots ({', '.join(map(str, self.allowed))}); "
-                                      "move the file under a root or add one with -I")
-            if real.is_file():
+            if not real.is_file():
+                probes.append(lexical)    # not there: the search goes on, as glslc's does
+                continue
+            if self.inside_roots(lexical) and self.inside_roots(real):
                 return Resolution(real, probes)
-            probes.append(lexical)
-        looked = ", ".join(str(p.parent) for p in probes) or "nowhere"
+            return Resolution(None, probes, f'include "{header}" resolves to {real}, outside '
+                              f"the include roots ({', '.join(map(str, self.allowed))}); "
+                              f"move the file under a root, or add its folder with -I {real.parent}")
+        looked = ", ".join(dict.fromkeys(str(p.parent) for p in probes)) or "nowhere"
         kind = "<...>" if system else '"..."'
         return Resolution(None, probes, f'cannot find include "{header}" ({kind}; looked in {looked}); '
                           "fix the name or add the folder with -I")
