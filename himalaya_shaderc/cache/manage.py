@@ -65,7 +65,8 @@ def iter_entries(cache_dir: Path) -> Iterator[Entry]:
                     except OSError:
                         continue
                     size += st.st_size
-                    mtimes[f.name.rsplit(".", 1)[-1]] = st.st_mtime
+                    ext = f.name.rsplit(".", 1)[-1]      # a key's older results share its LRU clock
+                    mtimes[ext] = max(mtimes.get(ext, 0.0), st.st_mtime)
                 if not mtimes:
                     continue
                 last = mtimes.get("meta", max(mtimes.values()))       # bumped on every hit
@@ -142,10 +143,26 @@ def clear(cache_dir: Path) -> dict[str, int]:
 
 
 def _check_entry(e: Entry) -> str | None:
-    """Why entry ``e`` is bad, or None."""
-    metas = [f for f in e.files if f.name == f"{e.key}.meta"]
-    spvs = [f for f in e.files if f.name == f"{e.key}.spv"]
-    others = [f for f in e.files if f not in metas and f not in spvs]
+    """Why entry ``e`` (a key's newest result and its older slots) is bad, or None."""
+    from .store import SLOTS
+
+    stems = [e.key] + [f"{e.key}.{n}" for n in range(1, SLOTS)]
+    slotted = {f"{stem}.{ext}" for stem in stems[1:] for ext in ("meta", "spv")}
+    for stem in stems[1:]:
+        files = [f for f in e.files if f.name.startswith(stem + ".") and f.name in slotted]
+        if files:
+            bad = _check_slot(e.key, stem, files)
+            if bad:
+                return bad
+    return _check_slot(e.key, e.key, [f for f in e.files if f.name not in slotted])
+
+
+def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
+    metas = [f for f in files if f.name == f"{stem}.meta"]
+    spvs = [f for f in files if f.name == f"{stem}.spv"]
+    others = [f for f in files if f not in metas and f not in spvs]
+    if not files:
+        return None
     if others:
         tmp = [f for f in others if f.name.endswith(".tmp")]
         if tmp and all(time.time() - f.stat().st_mtime > TMP_AGE_S for f in tmp if f.exists()):
@@ -166,7 +183,7 @@ def _check_entry(e: Entry) -> str | None:
         return None   # written by a newer himalaya-shaderc: not ours to judge
     if meta.get("format") != FORMAT_VERSION:
         return "unknown .meta format"
-    if meta.get("key") != e.key:
+    if meta.get("key") != key:
         return ".meta names another key"
     if not isinstance(meta.get("includes"), list) or not isinstance(meta.get("probes"), list):
         return ".meta lacks its includes"

@@ -125,6 +125,16 @@ def entry_intact(key: str, spirv: bytes, meta: Any) -> bool:
     return is_spirv(spirv) and meta.get("spv_xxh3") == file_digest(spirv) and meta.get("spv_size") == len(spirv)
 
 
+SLOTS = 4   # results kept per key: one per include set, newest first (ccache's direct-mode manifest)
+
+
+def inputs_of(meta: dict[str, Any]) -> tuple[Any, ...]:
+    """What tells two results of one key apart: the included files' paths
+    and digests, and the probes."""
+    return (tuple((i.get("path"), i.get("xxh3")) for i in meta.get("includes", []) if isinstance(i, dict)),
+            tuple(meta.get("probes", [])))
+
+
 class RemoteTier:
     """A remote backend behind verification, counters and a circuit
     breaker: the first error is one warning, then the remote is left alone
@@ -152,8 +162,9 @@ class RemoteTier:
                 self.enabled = False
                 self.warnings.append(f"remote cache {self.storage.display} unusable ({e}); building locally")
 
-    def get(self, key: str) -> tuple[bytes, dict[str, Any]] | None:
-        from .remote import RemoteError, unpack
+    def _fetch(self, key: str) -> list[bytes] | None:
+        """The packed entries stored under ``key`` (None: nothing, or an error)."""
+        from .remote import RemoteError, unpack_all
 
         if not self.enabled:
             return None
@@ -163,25 +174,52 @@ class RemoteTier:
             self._fail(e)
             return None
         if blob is None:
-            self.count("remote_misses")
             return None
         self.count("remote_bytes_in", len(blob))
-        parts = unpack(blob)
-        try:
-            meta = json.loads(parts[0]) if parts else None
-        except ValueError:
-            meta = None
-        if parts is None or not entry_intact(key, parts[1], meta):
-            self.count("remote_rejected")
-            return None
-        return parts[1], meta
+        return unpack_all(blob) or []
+
+    def get(self, key: str) -> list[tuple[bytes, dict[str, Any]]]:
+        """The intact results stored under ``key``, newest first."""
+        from .remote import unpack
+
+        packed = self._fetch(key)
+        if packed is None:
+            if self.enabled:
+                self.count("remote_misses")
+            return []
+        out = []
+        for blob in packed or [b""]:
+            parts = unpack(blob)
+            try:
+                meta = json.loads(parts[0]) if parts else None
+            except ValueError:
+                meta = None
+            if parts is None or not entry_intact(key, parts[1], meta):
+                self.count("remote_rejected")
+                continue
+            out.append((parts[1], meta))
+        return out
 
     def put(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
-        from .remote import RemoteError, pack
+        """Store a result as the newest of its key, keeping up to SLOTS - 1
+        older ones made from other inputs (one more round trip, on a miss)."""
+        from .remote import RemoteError, pack, pack_all, unpack
 
         if self.read_only or not self.enabled:
             return
-        blob = pack(json.dumps(meta, sort_keys=True).encode(), spirv)
+        entries = [pack(json.dumps(meta, sort_keys=True).encode(), spirv)]
+        for old in self._fetch(key) or []:
+            parts = unpack(old)
+            try:
+                old_meta = json.loads(parts[0]) if parts else None
+            except ValueError:
+                continue
+            if (parts is not None and entry_intact(key, parts[1], old_meta) and inputs_of(old_meta) != inputs_of(meta)
+                    and len(entries) < SLOTS):
+                entries.append(old)
+        if not self.enabled:
+            return
+        blob = pack_all(entries)
         try:
             self.storage.put(key, blob)
         except RemoteError as e:
@@ -192,7 +230,10 @@ class RemoteTier:
 
 
 class DiskCache:
-    """The on-disk tier: ``<dir>/<key[:2]>/<key>.spv`` and ``.meta``."""
+    """The on-disk tier: ``<dir>/<key[:2]>/<key>.spv`` and ``.meta``, the
+    newest result of a key; ``<key>.<n>.spv`` and ``.meta`` (n < SLOTS) hold
+    older results of the same key made with other header contents, so a
+    branch switch back to them is a hit."""
 
     def __init__(self, directory: Path) -> None:
         self.dir = Path(directory)
@@ -201,44 +242,71 @@ class DiskCache:
         self.stats = {"hits": 0, "misses": 0, "rejected": 0, "stored": 0, "store_errors": 0}
         self._lock = threading.Lock()
 
-    def paths(self, key: str) -> tuple[Path, Path]:
+    def paths(self, key: str, slot: int = 0) -> tuple[Path, Path]:
         d = self.dir / key[:2]
-        return d / f"{key}.spv", d / f"{key}.meta"
+        name = key if slot == 0 else f"{key}.{slot}"
+        return d / f"{name}.spv", d / f"{name}.meta"
 
     def count(self, name: str) -> None:
         with self._lock:
             self.stats[name] += 1
 
-    def read(self, key: str) -> tuple[bytes, dict[str, Any]] | None:
-        spv_path, meta_path = self.paths(key)
+    def read(self, key: str, slot: int = 0) -> tuple[bytes, dict[str, Any]] | None:
+        found = self._read(key, slot)
+        return found if isinstance(found, tuple) else None
+
+    def read_all(self, key: str) -> list[tuple[int, tuple[bytes, dict[str, Any]]]]:
+        """The intact results of ``key``, newest first, with their slots
+        (the first slot that is not there ends the list)."""
+        out = []
+        for slot in range(SLOTS):
+            found = self._read(key, slot)
+            if found == "missing":
+                break
+            if isinstance(found, tuple):
+                out.append((slot, found))
+        return out
+
+    def _read(self, key: str, slot: int) -> "tuple[bytes, dict[str, Any]] | str":
+        spv_path, meta_path = self.paths(key, slot)
         try:
             meta = json.loads(meta_path.read_bytes())
             failed = isinstance(meta, dict) and meta.get("failed") is True
             spirv = b"" if failed else spv_path.read_bytes()   # a cached failure has no module
         except FileNotFoundError:
-            return None
+            return "missing"
         except (OSError, ValueError):
             self.count("rejected")
-            return None
+            return "rejected"
         if not entry_intact(key, spirv, meta):
             self.count("rejected")
-            return None
+            return "rejected"
         return spirv, meta
 
-    def touch(self, key: str) -> None:
+    def touch(self, key: str, slot: int = 0) -> None:
         """Record a use (the .meta mtime is the LRU clock of ``cache trim``)."""
         if self.writable:
             try:
-                os.utime(self.paths(key)[1])
+                os.utime(self.paths(key, slot)[1])
             except OSError:
                 pass
 
     def write(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
+        """Store a result as the newest of its key. The one it replaces moves
+        down a slot unless it was made from the same inputs; the oldest
+        falls off."""
         if not self.writable:
             return
         spv_path, meta_path = self.paths(key)
         try:
             spv_path.parent.mkdir(parents=True, exist_ok=True)
+            if self._differs(meta_path, meta):
+                for slot in range(SLOTS - 2, -1, -1):
+                    for src, dst in zip(self.paths(key, slot), self.paths(key, slot + 1)):
+                        try:
+                            os.replace(src, dst)
+                        except FileNotFoundError:
+                            pass
             if spirv:
                 atomic_write(spv_path, spirv)
             atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
@@ -248,6 +316,16 @@ class DiskCache:
             self.count("store_errors")
             self.warnings.append(f"cache folder {self.dir} is not writable ({e.strerror}); "
                                  "building without storing results")
+
+    @staticmethod
+    def _differs(meta_path: Path, meta: dict[str, Any]) -> bool:
+        """Whether the newest stored result of this key came from other
+        inputs (worth keeping in the next slot)."""
+        try:
+            old = json.loads(meta_path.read_bytes())
+        except (OSError, ValueError):
+            return False
+        return isinstance(old, dict) and old.get("format") == FORMAT_VERSION and inputs_of(old) != inputs_of(meta)
 
 
 @dataclasses.dataclass
@@ -399,22 +477,22 @@ class CachedShaderCompiler:
         hit = self.memory.get(key)
         if hit is not None and self._inputs_unchanged(hit[1]):
             return hit
-        found = self.disk.read(key)
-        if found is not None and self._inputs_unchanged(found[1]):
-            if self.use_memory:
-                with self._mem_lock:
-                    self.memory[key] = found
-            self.disk.touch(key)
-            return found
+        for slot, found in self.disk.read_all(key):
+            if self._inputs_unchanged(found[1]):
+                if self.use_memory:
+                    with self._mem_lock:
+                        self.memory[key] = found
+                self.disk.touch(key, slot)
+                return found
         if self.remote is None:
             return None
-        found = self.remote.get(key)
-        if found is None:
-            return None
-        if not self._inputs_unchanged(found[1], foreign=True):
+        for found in self.remote.get(key):
+            if self._inputs_unchanged(found[1], foreign=True):
+                break
             # its includes or probes do not match our sources: poisoned, or
             # from a tree that differs from ours; never trusted
             self.remote.count("remote_rejected")
+        else:
             return None
         self.remote.count("remote_hits")
         local = self._localise(found[1])

@@ -3,7 +3,9 @@ keyed by URL scheme with lazy imports (as ccache's storage/remote/).
 
 An entry travels as one blob: ``HSC1`` + 4-byte little-endian length of the
 ``.meta`` JSON + the ``.meta`` + the ``.spv`` (empty for a cached failure),
-so a get or a put is one round trip and never half an entry. Everything a
+so a get is one round trip and never half an entry. A key's value holds up
+to SLOTS such entries, newest first (``pack_all``), one per header state, so
+two branches sharing a remote both hit. Everything a
 backend returns is verified by the caller before use (see store.py).
 
 A backend raises RemoteError for anything that goes wrong; the caller turns
@@ -46,6 +48,32 @@ def unpack(blob: bytes) -> tuple[bytes, bytes] | None:
     if 8 + n > len(blob):
         return None
     return blob[8:8 + n], blob[8 + n:]
+
+
+def pack_all(entries: list[bytes]) -> bytes:
+    """Several packed entries of one key (newest first) as one value: each
+    prefixed by its 4-byte little-endian length; a single entry stays a
+    plain ``pack`` blob."""
+    if len(entries) == 1:
+        return entries[0]
+    return b"".join(struct.pack("<I", len(e)) + e for e in entries)
+
+
+def unpack_all(blob: bytes) -> list[bytes] | None:
+    """The packed entries of a ``pack_all`` value (a single ``pack`` blob is
+    a list of one), or None when it is not one of ours."""
+    if blob[:4] == BLOB_MAGIC:
+        return [blob]
+    out, i = [], 0
+    while i < len(blob):
+        if i + 4 > len(blob):
+            return None
+        (n,) = struct.unpack("<I", blob[i:i + 4])
+        if i + 4 + n > len(blob):
+            return None
+        out.append(blob[i + 4:i + 4 + n])
+        i += 4 + n
+    return out or None
 
 
 class RemoteStorage(abc.ABC):
