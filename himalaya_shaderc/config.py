@@ -1,8 +1,9 @@
 """Project config file + command line, precedence in one place.
 
-``himalaya-shaderc.toml`` in the working directory, or the
-``[tool.himalaya-shaderc]`` table of ``pyproject.toml``, sets the same
-options as the command line; the command line wins.
+``himalaya-shaderc.toml``, or the ``[tool.himalaya-shaderc]`` table of
+``pyproject.toml``, in the project folder (found upward from the sources,
+see ``find_project``) sets the same options as the command line; the
+command line wins.
 """
 from __future__ import annotations
 
@@ -45,17 +46,52 @@ def _line_of(text: str, key: str) -> int | None:
     return None
 
 
-def find_config(cwd: Path) -> tuple[Path | None, dict[str, Any]]:
-    """The config file in ``cwd`` and its table (empty when none)."""
-    own = cwd / "himalaya-shaderc.toml"
+CONFIG_NAME = "himalaya-shaderc.toml"
+VCS_MARKERS = (".git", ".hg", ".svn")
+PATH_KEYS = ("src", "out", "cache_dir", "include", "scene")
+
+
+def find_config(folder: Path) -> tuple[Path | None, dict[str, Any]]:
+    """The config file in ``folder`` and its table (empty when none)."""
+    own = folder / CONFIG_NAME
     if own.exists():
         return own, _load(own, None)
-    py = cwd / "pyproject.toml"
+    py = folder / "pyproject.toml"
     if py.exists():
         table = _load(py, ("tool", "himalaya-shaderc"))
         if table:
             return py, table
     return None, {}
+
+
+def find_project(start: Path, config: Path | None = None,
+                 project_dir: Path | None = None) -> tuple[Path, Path | None, dict[str, Any]]:
+    """(project folder, config file or None, its table), as black and ruff
+    find theirs: ``config`` when given (its folder is the project unless
+    ``project_dir`` says otherwise), else the nearest folder at or above
+    ``start`` (or ``project_dir`` when given) holding ``himalaya-shaderc.toml``
+    or a ``pyproject.toml`` with our table, else the nearest VCS root, else
+    ``start`` itself."""
+    if config is not None:
+        if not config.is_file():
+            raise UsageError(f"--config {config}: no such file", hint="name a himalaya-shaderc.toml or pyproject.toml")
+        table = _load(config, ("tool", "himalaya-shaderc") if config.name == "pyproject.toml" else None)
+        return (project_dir or config.parent).resolve(), config.resolve(), table
+    if project_dir is not None:
+        if not project_dir.is_dir():
+            raise UsageError(f"--project-dir {project_dir}: not a folder")
+        path, table = find_config(project_dir.resolve())
+        return project_dir.resolve(), path, table
+    start = start.resolve()
+    folders = [start, *start.parents]
+    for folder in folders:
+        path, table = find_config(folder)
+        if path is not None:
+            return folder, path, table
+    for folder in folders:
+        if any((folder / m).exists() for m in VCS_MARKERS):
+            return folder, None, {}
+    return start, None, {}
 
 
 def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
@@ -169,25 +205,41 @@ def parse_define(text: str) -> tuple[str, str | None]:
     return name, (value if eq else None)
 
 
-def merged(cli: dict[str, Any], cwd: Path) -> tuple[dict[str, Any], Path | None]:
+def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Path | None = None,
+           project_dir: Path | None = None) -> tuple[dict[str, Any], Path | None]:
     """Defaults < config file < command line. ``cli`` holds only the options
-    the user passed (None or empty means not passed)."""
-    path, table = find_config(cwd)
+    the user passed (None or empty means not passed). The config is found
+    from ``start`` (default ``cwd``) by ``find_project``; its paths are taken
+    from the config file's folder, the command line's from ``cwd``, and the
+    defaults from the project when a config file names it, else from
+    ``cwd``. ``out["project_dir"]`` is the project folder."""
+    project, path, table = find_project(start or cwd, config, project_dir)
     out = dict(DEFAULTS)
+    base = {k: (project if path is not None else cwd) for k in DEFAULTS}
     for k, v in table.items():
         out[k] = v
+        base[k] = path.parent if path is not None else cwd
     if os.environ.get(REMOTE_ENV):
         out["remote"] = os.environ[REMOTE_ENV]      # the environment beats the file, the command line both
     for k, v in cli.items():
         if v is None or v == () or v == []:
             continue
         out[k] = v
+        base[k] = cwd
     for k in ("src", "include"):
         if isinstance(out[k], str):
             out[k] = [out[k]]
+    for k in PATH_KEYS:
+        if base[k] == cwd:
+            continue                    # as given: the process resolves them from cwd
+        if isinstance(out[k], list):
+            out[k] = [os.path.join(base[k], v) for v in out[k]]
+        elif out[k] is not None:
+            out[k] = os.path.join(base[k], out[k])
     defines = out["define"]
     if isinstance(defines, dict):
         out["define"] = [(str(k), None if v is True else str(v)) for k, v in defines.items()]
     else:
         out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
+    out["project_dir"] = project
     return out, path

@@ -37,6 +37,11 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
         click.option("--scene", type=click.Path(path_type=Path),
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
+        click.option("--config", "config_file", type=click.Path(path_type=Path),
+                     help="the config file [found upward from the sources]"),
+        click.option("--project-dir", type=click.Path(path_type=Path),
+                     help="the project folder paths in keys and the manifest are relative to [the config file's "
+                          "folder, else the VCS root, else the working folder]"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
         click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
         click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
@@ -47,7 +52,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None):
+                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
+                  config_file=None, project_dir=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -59,7 +65,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
            "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
            "remote_read_only": remote_read_only}
-    cfg, _ = merged(cli, cwd)
+    start = Path(src[0]) if src else cwd
+    cfg, _ = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
     from ..config import parse_size, permutation_axes
 
     scene_path = Path(cfg["scene"]) if cfg["scene"] else None
@@ -78,7 +85,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
     roots = list(dict.fromkeys(src_roots + roots))
     options = CompileOptions(include_roots=tuple(roots), defines=tuple(cfg["define"]),
                              target_env=cfg["target_env"], profile=cfg["profile"], optimize=cfg["optimize"],
-                             strip=cfg["strip"], project_dir=cwd.resolve())
+                             strip=cfg["strip"], project_dir=cfg["project_dir"])
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],
                          keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]),
@@ -94,14 +101,16 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check, no_server):
+          optimize, strip, depfile, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
+          verbose, check, no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only)
+                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
+                                 config_file, project_dir)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:

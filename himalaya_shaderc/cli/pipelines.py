@@ -72,11 +72,11 @@ def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache
     desc = load_pipeline_file(file)
     cwd = Path.cwd()
     cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None, "profile": profile,
-                     "target_env": target_env, "engine": engine, "jobs": jobs}, cwd)
+                     "target_env": target_env, "engine": engine, "jobs": jobs}, cwd, desc.path.parent)
     root = desc.path.parent
     options = CompileOptions(include_roots=(root,), defines=tuple(cfg["define"]), target_env=cfg["target_env"],
                              profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
-                             project_dir=cwd.resolve())
+                             project_dir=cfg["project_dir"])
     settings = CheckSettings(options, Path(cfg["cache_dir"]), cfg["engine"], device, cfg["jobs"], only, timeout,
                              use_cache=not force)
     return check_pipelines(desc, settings)
