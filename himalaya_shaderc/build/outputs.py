@@ -65,10 +65,36 @@ def escape_make(path: str) -> str:
     return "".join(out)
 
 
-def depfile_text(target: str, deps: list[str]) -> str:
-    """A make/ninja depfile. Raises ValueError for a name that no depfile
-    can hold for both tools."""
-    return escape_make(target) + ": " + " \\\n  ".join(escape_make(d) for d in deps) + "\n"
+def depfile_text(target: str | list[str], deps: list[str]) -> str:
+    """A make/ninja depfile for one target (or several). Raises ValueError
+    for a name that no depfile can hold for both tools."""
+    targets = [target] if isinstance(target, str) else target
+    return " ".join(escape_make(t) for t in targets) + ": " + " \\\n  ".join(escape_make(d) for d in deps) + "\n"
+
+
+def tree_deps(sources: list[tuple[Path, Path]], includes: list[Path], probes: list[Path],
+              extra: list[Path]) -> list[Path]:
+    """The prerequisites of a whole build, for ``OUT/manifest.json.d``:
+    every (source, its root), every folder from a source up to its root (a
+    shader added there changes the folder), every include, each probe as its
+    nearest existing folder (a file that does not exist cannot be a
+    prerequisite; creating it changes that folder), and ``extra`` (config
+    files). Sorted, each once."""
+    out: set[Path] = set(extra) | set(includes)
+    for src, root in sources:
+        out.add(src)
+        d = src.parent
+        while True:
+            out.add(d)
+            if d == root or d == d.parent or root not in d.parents:
+                break
+            d = d.parent
+    for p in probes:
+        d = p.parent
+        while not d.is_dir() and d != d.parent:
+            d = d.parent
+        out.add(d)
+    return sorted(out)
 
 
 TMP_DEBRIS_AGE_S = 60
@@ -129,5 +155,5 @@ def remove_stale(out_dir: Path, old: dict[str, Any], keep: set[str], check: bool
     return removed
 
 
-__all__ = ["read_manifest", "write_if_changed", "needs_write", "depfile_text", "manifest_bytes",
+__all__ = ["read_manifest", "write_if_changed", "needs_write", "depfile_text", "tree_deps", "manifest_bytes",
            "remove_stale", "file_digest", "MANIFEST"]

@@ -13,7 +13,7 @@ from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
-                      remove_stale, write_if_changed)
+                      remove_stale, tree_deps, write_if_changed)
 from .plan import ShaderJob, discover, expand_permutations, scene_jobs
 
 
@@ -72,6 +72,16 @@ class BuildSettings:
     remote_read_only: bool = False
     remote_timeout: float = 1.0
     remote_namespace: str = "himalaya-shaderc"
+    depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
+    stamp: Path | None = None             # touched after every successful build (make has no restat)
+    config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
+
+    def dep_path(self, path: Path | str, output: bool = False) -> str:
+        """A path as a depfile names it: as its input was given (the sources,
+        or for an ``output`` the output folder), absolute or relative to
+        the working folder."""
+        absolute = self.out_dir.is_absolute() if output else self.depfile_absolute
+        return os.path.abspath(path) if absolute else display(path)
 
 
 @dataclasses.dataclass
@@ -241,9 +251,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             try:
                 report.changed = write_if_changed(output, result.spirv)
                 if settings.depfile:
-                    deps = [display(job.source)] + [display(i) for i in result.includes]
+                    deps = [settings.dep_path(job.source)] + [settings.dep_path(i) for i in result.includes]
                     try:
-                        text = depfile_text(display(output), deps)
+                        text = depfile_text(settings.dep_path(output, output=True), deps)
                     except ValueError as e:
                         report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
                                                              f"depfile not written: {e}"))
@@ -360,6 +370,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so far are "
                                     "complete; the next build rewrites the manifest)",
                                     hint="free disk space or choose another output folder with -o") from e
+    warnings_extra: list[str] = []
+    if settings.depfile and not settings.check and jobs_override is None:
+        _write_tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     if index is not None and not settings.check:
@@ -374,9 +387,34 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
         if slow or touch or index.dirty_outputs or set(index.jobs) != {rec[0].output_rel for rec in records}:
             index.write(run_start_ns, records, touch)
-    warnings = list(dict.fromkeys(cached.warnings))
+    warnings = list(dict.fromkeys(cached.warnings + warnings_extra))
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
-    return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    if settings.stamp is not None and not settings.check and report.return_code == 0:
+        try:
+            settings.stamp.parent.mkdir(parents=True, exist_ok=True)
+            settings.stamp.touch()
+        except OSError as e:
+            raise EnvironmentError_(f"cannot touch the stamp {display(settings.stamp)}: {e.strerror}",
+                                    hint="choose a writable path with --stamp") from e
+    return report
+
+
+def _write_tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], reports: list[ShaderReport],
+                        manifest_path: Path, warnings: list[str]) -> None:
+    """``OUT/manifest.json.d``: one make/ninja rule for the whole tree."""
+    includes = [i for r in reports for i in r.includes]
+    probes = [p for r in reports for p in r.probes]
+    extra = [p for p in (settings.config_file, settings.scene) if p is not None]
+    extra += [s for s in settings.sources if s.is_dir()]
+    deps = tree_deps([(j.source, j.root) for j in jobs], includes, probes, [Path(os.path.abspath(p)) for p in extra])
+    targets = [settings.dep_path(manifest_path, output=True)] + ([str(settings.stamp)] if settings.stamp else [])
+    try:
+        text = depfile_text(targets, [settings.dep_path(d) for d in deps])
+    except ValueError as e:
+        warnings.append(f"{display(manifest_path)}.d not written: {e}")
+        return
+    write_if_changed(Path(str(manifest_path) + ".d"), text.encode())
 
 
 def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
@@ -388,7 +426,7 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
                         "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
                         "defines": [list(d) for d in o.sorted_defines()],
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
-                        "depfile": settings.depfile})
+                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(), _cwd()]})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],

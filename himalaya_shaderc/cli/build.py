@@ -30,7 +30,10 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--keep-going/--fail-fast", default=None, help="attempt every shader [keep-going]"),
         click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
-        click.option("--depfile", is_flag=True, default=None, help="write OUT/<rel>.spv.d for make and ninja"),
+        click.option("--depfile", is_flag=True, default=None,
+                     help="write OUT/<rel>.spv.d and OUT/manifest.json.d (the whole tree) for make and ninja"),
+        click.option("--stamp", type=click.Path(path_type=Path),
+                     help="touch FILE after every successful build (a make target that settles)"),
         click.option("--remote", metavar="URL",
                      help="shared cache: redis://[user:password@]host:port/db, rediss:// (TLS) or file:///folder "
                           "[$HIMALAYA_SHADERC_REMOTE]"),
@@ -53,7 +56,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
                   optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
-                  config_file=None, project_dir=None):
+                  config_file=None, project_dir=None, stamp=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -66,7 +69,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
            "remote_read_only": remote_read_only}
     start = Path(src[0]) if src else cwd
-    cfg, _ = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
+    cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
     from ..config import parse_size, permutation_axes
 
     scene_path = Path(cfg["scene"]) if cfg["scene"] else None
@@ -92,7 +95,9 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
                          max_size=parse_size(cfg["max_size"]), remote=cfg["remote"] or None,
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
-                         remote_namespace=cfg["remote_namespace"])
+                         remote_namespace=cfg["remote_namespace"],
+                         depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
+                         stamp=stamp, config_file=config_path)
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -101,7 +106,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
+          optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
           verbose, check, no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
@@ -110,7 +115,7 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
-                                 config_file, project_dir)
+                                 config_file, project_dir, stamp)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:

@@ -1,0 +1,88 @@
+"""Depfiles and stamps that make and ninja settle on: one rule per tree."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import cli, write
+
+FRAG = "#version 450\n#include \"common.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({e}); }}\n"
+TOOL = f"{sys.executable} -m himalaya_shaderc build --no-server"
+
+
+def tree(root: Path) -> Path:
+    return write(root, {"shaders/common.glsl": "float f() { return 1.0; }\n",
+                        "shaders/a.frag": FRAG.format(e="f()"), "shaders/sub/b.frag": FRAG.format(e="f() * 2.0"),
+                        "shaders/alone.frag": "#version 450\nlayout(location = 0) out vec4 o;\n"
+                                              "void main() { o = vec4(1.0); }\n"})
+
+
+def test_depfiles_hold_absolute_paths_when_the_inputs_were_absolute(tmp_path):
+    tree(tmp_path)
+    cli("build", str(tmp_path / "shaders"), "-o", str(tmp_path / "out"), "--depfile", cwd=tmp_path, check_rc=0)
+    text = (tmp_path / "out/sub/b.frag.spv.d").read_text()
+    assert text == (f"{tmp_path}/out/sub/b.frag.spv: {tmp_path}/shaders/sub/b.frag \\\n"
+                    f"  {tmp_path}/shaders/common.glsl\n"), text
+    tree_text = (tmp_path / "out/manifest.json.d").read_text()
+    names = tree_text.replace("\\\n", " ").split()
+    assert names[0] == f"{tmp_path}/out/manifest.json:"
+    assert set(names[1:]) == {f"{tmp_path}/shaders{x}" for x in ("", "/sub", "/a.frag", "/sub/b.frag", "/alone.frag",
+                                                                   "/common.glsl")}, tree_text
+    # relative inputs: relative depfiles, as before
+    cli("build", "shaders", "-o", "rel", "--depfile", cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "rel/sub/b.frag.spv.d").read_text().startswith("rel/sub/b.frag.spv: shaders/sub/b.frag")
+
+
+def run(tool: str, cwd: Path) -> str:
+    p = subprocess.run([tool] if tool == "ninja" else ["make", "--no-print-directory"], cwd=cwd,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return p.stdout
+
+
+@pytest.mark.parametrize("tool", ["ninja", "make"])
+def test_one_rule_per_tree_settles(tmp_path, tool):
+    """ninja (restat) on OUT/manifest.json.d, make on a --stamp: the second
+    run does nothing, a header edit or a new shader runs the tool once."""
+    tree(tmp_path)
+    cmd = f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache --depfile"
+    if tool == "ninja":
+        (tmp_path / "build.ninja").write_text(
+            f"rule shaders\n  command = {cmd} && echo RAN\n  depfile = $out.d\n  restat = 1\n"
+            f"build {tmp_path}/out/manifest.json: shaders\n")   # named as the tool was given it
+    else:
+        (tmp_path / "Makefile").write_text(f"out/stamp:\n\t@{cmd} --stamp out/stamp && echo RAN\n"
+                                           "-include out/manifest.json.d\n")
+    time.sleep(0.02)
+    assert "RAN" in run(tool, tmp_path)
+    assert "RAN" not in run(tool, tmp_path)
+    assert "RAN" not in run(tool, tmp_path)
+    time.sleep(0.02)
+    (tmp_path / "shaders/common.glsl").write_text("float f() { return 3.0; }\n")
+    assert "RAN" in run(tool, tmp_path)
+    assert "RAN" not in run(tool, tmp_path)
+    time.sleep(0.02)
+    write(tmp_path, {"shaders/sub/new.frag": FRAG.format(e="f() + 1.0")})
+    assert "RAN" in run(tool, tmp_path)
+    assert (tmp_path / "out/sub/new.frag.spv").is_file()
+    assert "RAN" not in run(tool, tmp_path)
+
+
+def test_stamp_only_after_success(tmp_path):
+    tree(tmp_path)
+    stamp = tmp_path / "o/stamp"
+    cli("build", "shaders", "--stamp", str(stamp), cwd=tmp_path, check_rc=0)
+    first = stamp.stat().st_mtime_ns
+    time.sleep(0.02)
+    cli("build", "shaders", "--stamp", str(stamp), cwd=tmp_path, check_rc=0)   # a no-op touches it too
+    assert stamp.stat().st_mtime_ns > first
+    second = stamp.stat().st_mtime_ns
+    (tmp_path / "shaders/a.frag").write_text("#version 450\nvoid main() { nope; }\n")
+    cli("build", "shaders", "--stamp", str(stamp), cwd=tmp_path, check_rc=1)
+    assert stamp.stat().st_mtime_ns == second
+    os.utime(stamp, ns=(second, second))
