@@ -408,7 +408,8 @@ def _write_tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], reports:
     extra = [p for p in (settings.config_file, settings.scene) if p is not None]
     extra += [s for s in settings.sources if s.is_dir()]
     deps = tree_deps([(j.source, j.root) for j in jobs], includes, probes, [Path(os.path.abspath(p)) for p in extra])
-    targets = [settings.dep_path(manifest_path, output=True)] + ([str(settings.stamp)] if settings.stamp else [])
+    # the stamp first: ninja wants the depfile to name the edge's first output
+    targets = ([str(settings.stamp)] if settings.stamp else []) + [settings.dep_path(manifest_path, output=True)]
     try:
         text = depfile_text(targets, [settings.dep_path(d) for d in deps])
     except ValueError as e:
