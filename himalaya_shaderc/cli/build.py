@@ -31,13 +31,21 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--keep-going/--fail-fast", default=None, help="attempt every shader [keep-going]"),
         click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
-        click.option("--depfile", is_flag=True, default=None, help="write OUT/<rel>.spv.d for make and ninja"),
+        click.option("--depfile", is_flag=True, default=None,
+                     help="write OUT/<rel>.spv.d and OUT/manifest.json.d (the whole tree) for make and ninja"),
+        click.option("--stamp", type=click.Path(path_type=Path),
+                     help="touch FILE after every successful build (a make target that settles)"),
         click.option("--remote", metavar="URL",
                      help="shared cache: redis://[user:password@]host:port/db, rediss:// (TLS) or file:///folder "
                           "[$HIMALAYA_SHADERC_REMOTE]"),
         click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
         click.option("--scene", type=click.Path(path_type=Path),
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
+        click.option("--config", "config_file", type=click.Path(path_type=Path),
+                     help="the config file [found upward from the sources]"),
+        click.option("--project-dir", type=click.Path(path_type=Path),
+                     help="the project folder paths in keys and the manifest are relative to [the config file's "
+                          "folder, else the VCS root, else the working folder]"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
         click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
         click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
@@ -49,7 +57,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
                   optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
-                  werror=False):
+                  werror=False, config_file=None, project_dir=None, stamp=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -61,7 +69,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
            "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
            "remote_read_only": remote_read_only}
-    cfg, _ = merged(cli, cwd)
+    start = Path(src[0]) if src else cwd
+    cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
     from ..config import parse_size, permutation_axes
 
     scene_path = Path(cfg["scene"]) if cfg["scene"] else None
@@ -74,19 +83,22 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
             from ..errors import UsageError
 
             raise UsageError(f"-I {r}: not a folder")
-    if not roots:
-        roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
-    roots = list(dict.fromkeys(roots))   # files named one by one share their folder's root once
+    # glslc's order: the source roots, then each -I in order (files named one
+    # by one share their folder's root once)
+    src_roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
+    roots = list(dict.fromkeys(src_roots + roots))
     options = CompileOptions(include_roots=tuple(roots), defines=tuple(cfg["define"]),
                              target_env=cfg["target_env"], profile=cfg["profile"], optimize=cfg["optimize"],
-                             strip=cfg["strip"], project_dir=cwd.resolve())
+                             strip=cfg["strip"], project_dir=cfg["project_dir"])
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],
                          keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]),
                          scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
                          max_size=parse_size(cfg["max_size"]), remote=cfg["remote"] or None,
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
-                         remote_namespace=cfg["remote_namespace"], werror=werror)
+                         remote_namespace=cfg["remote_namespace"], werror=werror,
+                         depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
+                         stamp=stamp, config_file=config_path)
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -97,8 +109,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check, werror,
-          no_server):
+          optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
+          verbose, check, werror, no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
@@ -106,7 +118,7 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
-                                 werror)
+                                 werror, config_file, project_dir, stamp)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:
