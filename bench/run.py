@@ -366,16 +366,16 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
 
 
 def floor_command(tree: Path) -> list[str]:
-    """The no-op floor: importing the package, then reading and hashing
-    every source and header once, in one fresh process."""
-    script = ("import sys, os, xxhash, himalaya_shaderc\n"
+    """The no-op floor, what ninja pays: the venv's interpreter start with
+    nothing imported (``python -I``) plus a stat of every
+    shader and header under the tree, in one fresh process."""
+    script = ("import os, sys\n"
               "for root, dirs, files in os.walk(sys.argv[1]):\n"
               "    for f in files:\n"
-              "        p = os.path.join(root, f)\n"
               "        if f.endswith(('.glsl', '.h', '.vert', '.frag', '.comp', '.geom', '.tesc', '.tese', '.rgen',"
               " '.rchit', '.rahit', '.rmiss', '.rint', '.rcall', '.mesh', '.task')):\n"
-              "            xxhash.xxh3_64_hexdigest(open(p, 'rb').read())\n")
-    return [sys.executable, "-c", script, str(tree)]
+              "            os.stat(os.path.join(root, f))\n")
+    return [str(REPO / ".venv/bin/python"), "-I", "-c", script, str(tree)]
 
 
 def floors(tree: Path, jobs: int, runs: int, work: Path) -> dict:
@@ -488,7 +488,7 @@ def targets(t: dict) -> list[str]:
                 f"{peer['header edit']['wall_median']:.3f} s)", hr >= 10)
         noop = hs["no-op"]["wall_median"]
         fl = hs["no-op"].get("floor_median", e["noop_floor"])
-        row("no-op: at most x1.5 the floor (import + read and hash every source once)", how,
+        row("no-op: at most x1.5 the floor (`python -I -c pass` + a stat of every input)", how,
             f"{noop:.3f} s against {fl:.3f} s: x{noop / fl:.2f}"
             + (" (floor timed before each no-op run)" if "floor_median" in hs["no-op"] else ""),
             noop <= 1.5 * fl)
