@@ -1,9 +1,36 @@
-"""himalaya-shaderc: a GLSL to SPIR-V build and cache tool for Vulkan renderers."""
+"""himalaya-shaderc: a GLSL to SPIR-V build and cache tool for Vulkan renderers.
+
+The public names are imported on first use (PEP 562), so a command that
+needs none of them (a no-op build, ``--help``) does not pay for the
+compiler and cache modules."""
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 __version__ = "0.1.0"
 
-from .compile import CompileOptions, CompileResult, Diagnostic, ShaderCompiler  # noqa: E402
-from .cache import CachedShaderCompiler  # noqa: E402
-from .stages import ShaderStage  # noqa: E402
+_PUBLIC = {"ShaderCompiler": ".compile", "CompileOptions": ".compile.types", "CompileResult": ".compile.types",
+           "Diagnostic": ".compile.types", "CachedShaderCompiler": ".cache.store", "ShaderStage": ".stages"}
 
 __all__ = ["ShaderCompiler", "CachedShaderCompiler", "CompileOptions", "CompileResult", "Diagnostic",
            "ShaderStage", "__version__"]
+
+if TYPE_CHECKING:
+    from .cache.store import CachedShaderCompiler
+    from .compile import ShaderCompiler
+    from .compile.types import CompileOptions, CompileResult, Diagnostic
+    from .stages import ShaderStage
+
+
+def __getattr__(name: str) -> Any:
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))

@@ -1,7 +1,9 @@
-"""The click group. Only cli/ prints, colours and exits; subcommands import
-their heavy modules lazily so ``--help`` stays fast."""
+"""The click group. Only cli/ prints, colours and exits. A subcommand's
+module is imported only when that command runs (or ``--help`` lists them
+all), and imports its heavy modules lazily itself."""
 from __future__ import annotations
 
+import importlib
 import sys
 
 import click
@@ -16,17 +18,24 @@ Exit codes:
   130  interrupted (Ctrl-C)"""
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)
+# command name -> the module of cli/ that defines it (with ``@main.command``)
+COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch", "server": "server"}
+
+
+class _LazyGroup(click.Group):
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name in COMMANDS and cmd_name not in self.commands:
+            importlib.import_module(f"{__name__}.{COMMANDS[cmd_name]}")
+        return super().get_command(ctx, cmd_name)
+
+
+@click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)
 @click.version_option(__version__, prog_name="himalaya-shaderc")
 def main() -> None:
     """A GLSL to SPIR-V build and cache tool for Vulkan renderers."""
-
-
-from . import build as _build  # noqa: E402,F401
-from . import pipelines as _pipelines  # noqa: E402,F401
-from . import cache as _cache  # noqa: E402,F401
-from . import watch as _watch  # noqa: E402,F401
-from . import server as _server  # noqa: E402,F401
 
 
 def run() -> None:

@@ -1,0 +1,68 @@
+"""Lean by default: a command imports only what it needs. A no-op build
+(everything up to date) must not load the glslang bindings, rich off a
+terminal, the pipelines checker or the other commands' modules."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import cli
+
+# Modules (and their submodules) a no-op `build` must not import.
+NOOP_DENY = ("cffi", "_cffi_backend", "himalaya_shaderc.compile._native",
+             "rich", "vulkan", "watchfiles", "redis",
+             "himalaya_shaderc.pipelines", "himalaya_shaderc.watch",
+             "himalaya_shaderc.cli.pipelines", "himalaya_shaderc.cli.watch", "himalaya_shaderc.cli.cache",
+             "himalaya_shaderc.cli.server")
+
+# Runs the console script's entry (python -m himalaya_shaderc) and writes
+# every module it imported, one a line, to the file named by argv[1].
+WRAPPER = """\
+import atexit, runpy, sys
+out = sys.argv[1]
+atexit.register(lambda: open(out, "w").write("\\n".join(sorted(sys.modules))))
+sys.argv = ["himalaya-shaderc", *sys.argv[2:]]
+runpy.run_module("himalaya_shaderc", run_name="__main__")
+"""
+
+
+def imported(cwd: Path, tmp: Path, *args: str) -> tuple[set[str], subprocess.CompletedProcess[str]]:
+    listing = tmp / "modules.txt"
+    env = dict(os.environ, NO_COLOR="1")
+    env.pop("FORCE_COLOR", None)
+    p = subprocess.run([sys.executable, "-c", WRAPPER, str(listing), *args], cwd=cwd, capture_output=True,
+                       text=True, env=env, timeout=120)
+    return set(listing.read_text().split()), p
+
+
+def denied(modules: set[str]) -> list[str]:
+    return sorted(m for m in modules if any(m == d or m.startswith(d + ".") for d in NOOP_DENY))
+
+
+def test_noop_build_imports_nothing_on_the_deny_list(project: Path, tmp_path: Path) -> None:
+    cli("build", "shaders", "-q", cwd=project, check_rc=0)
+    mods, p = imported(project, tmp_path, "build", "shaders")
+    assert p.returncode == 0, p.stderr
+    assert "0 compiled" in p.stderr, p.stderr          # it was a no-op
+    assert "himalaya_shaderc.build.runner" in mods      # and the listing is of a real build
+    assert denied(mods) == []
+
+
+def test_deny_list_catches_a_build_that_compiles(project: Path, tmp_path: Path) -> None:
+    """The same listing for a cold build shows the bindings: the check above
+    can fail."""
+    mods, p = imported(project, tmp_path, "build", "shaders", "-j1")
+    assert p.returncode == 0, p.stderr
+    assert "_cffi_backend" in denied(mods)
+
+
+def test_import_of_the_package_loads_no_submodule(tmp_path: Path) -> None:
+    code = "import sys, himalaya_shaderc as h; print(sorted(m for m in sys.modules if m.startswith('himalaya'))); " \
+           "print(h.ShaderStage.VERTEX.value, h.CompileOptions.__name__)"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert p.returncode == 0, p.stderr
+    first, second = p.stdout.splitlines()
+    assert first == "['himalaya_shaderc']"
+    assert second == "vert CompileOptions"
