@@ -44,17 +44,25 @@ if [ "$NEED_UPDATE" = 1 ] || ! have_all_pkgs || ! mesa_is_backports; then
   $SUDO apt-get install -y -qq --no-install-recommends -t bookworm-backports mesa-vulkan-drivers >/dev/null
 fi
 
-# Python environment: pinned versions, reinstalled only when the pins change.
+# Python environment: pinned versions, reinstalled only when the pins or the
+# bindings' sources change. The package is installed editable in setuptools'
+# "compat" mode: a plain path entry in a .pth file (no import finder to run
+# at every start-up), with the compiled cffi bindings
+# (himalaya_shaderc/compile/_native*.so, from native/ffibuild.py) built in
+# place. Edits to Python files take effect at once; after an edit to
+# native/ffibuild.py or native/spvopt.cpp, run this script again.
 stamp=.venv/.requirements.sha
-want=$(cat requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
-if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+want=$(cat requirements.lock pyproject.toml setup.py himalaya_shaderc/compile/native/ffibuild.py \
+       himalaya_shaderc/compile/native/spvopt.cpp | sha256sum | cut -d' ' -f1)
+if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] \
+   || ! ls himalaya_shaderc/compile/_native*.so >/dev/null 2>&1; then
   python3 -m venv .venv
   .venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.lock
-  .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e .
+  .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
+    --config-settings editable_mode=compat -e .
   echo "$want" > "$stamp"
+  echo "setup: himalaya-shaderc installed editable (compat mode: a path in a .pth, no import finder), compiled bindings built in place"
 fi
-# The optimizer shim (C++ against the wheel's libSPIRV.so); rebuilt when its source changes.
-.venv/bin/python -m himalaya_shaderc.compile.native
 # Bytecode for the package (an editable install gets none from pip, and
 # PYTHONDONTWRITEBYTECODE keeps Python from writing it): every command
 # would otherwise compile its modules from source at start-up.

@@ -1,4 +1,5 @@
-"""The default engine: glslang in-process through its C interface (cffi).
+"""The default engine: glslang in-process through its C interface (the
+compiled cffi bindings, native/ffibuild.py).
 
 Per-process start-up of glslangValidator is ~80 ms while the compile work
 is ~1-3 ms per shader, so one process compiling on worker threads wins by
@@ -6,7 +7,6 @@ an order of magnitude. The cffi calls release the GIL.
 """
 from __future__ import annotations
 
-import importlib.util
 import os
 import platform
 import threading
@@ -17,62 +17,8 @@ from ..errors import EnvironmentError_
 from ..stages import ShaderStage
 from .engine import SPV_ENV, Engine, parse_log
 from .includer import FileIncluder, SourceError, include_line, prepare_top_level, read_source
-from .native_libs import cmeel_prefix
+from .native_libs import NOT_BUILT, cmeel_prefix, load_native, native_built
 from .types import MAX_INCLUDE_DEPTH, CompileOptions, Diagnostic, FrontEndResult
-
-CDEF = """
-typedef struct glslang_shader_s glslang_shader_t;
-typedef struct glslang_program_s glslang_program_t;
-typedef struct glslang_resource_s glslang_resource_t;
-typedef struct glsl_include_result_s {
-    const char* header_name;
-    const char* header_data;
-    size_t header_length;
-} glsl_include_result_t;
-typedef glsl_include_result_t* (*glsl_include_local_func)(void*, const char*, const char*, size_t);
-typedef glsl_include_result_t* (*glsl_include_system_func)(void*, const char*, const char*, size_t);
-typedef int (*glsl_free_include_result_func)(void*, glsl_include_result_t*);
-typedef struct glsl_include_callbacks_s {
-    glsl_include_system_func include_system;
-    glsl_include_local_func include_local;
-    glsl_free_include_result_func free_include_result;
-} glsl_include_callbacks_t;
-typedef struct glslang_input_s {
-    int language; int stage; int client; int client_version;
-    int target_language; int target_language_version;
-    const char* code;
-    int default_version; int default_profile;
-    int force_default_version_and_profile; int forward_compatible;
-    int messages;
-    const glslang_resource_t* resource;
-    glsl_include_callbacks_t callbacks;
-    void* callbacks_ctx;
-} glslang_input_t;
-typedef struct glslang_spv_options_s {
-    bool generate_debug_info; bool strip_debug_info; bool disable_optimizer;
-    bool optimize_size; bool disassemble; bool validate;
-    bool emit_nonsemantic_shader_debug_info; bool emit_nonsemantic_shader_debug_source;
-    bool compile_only;
-} glslang_spv_options_t;
-int glslang_initialize_process(void);
-glslang_shader_t* glslang_shader_create(const glslang_input_t* input);
-void glslang_shader_delete(glslang_shader_t* shader);
-void glslang_shader_set_preamble(glslang_shader_t* shader, const char* s);
-int glslang_shader_preprocess(glslang_shader_t* shader, const glslang_input_t* input);
-int glslang_shader_parse(glslang_shader_t* shader, const glslang_input_t* input);
-const char* glslang_shader_get_info_log(glslang_shader_t* shader);
-glslang_program_t* glslang_program_create(void);
-void glslang_program_delete(glslang_program_t* program);
-void glslang_program_add_shader(glslang_program_t* program, glslang_shader_t* shader);
-int glslang_program_link(glslang_program_t* program, int messages);
-void glslang_program_set_source_file(glslang_program_t* program, int stage, const char* file);
-const char* glslang_program_get_info_log(glslang_program_t* program);
-void glslang_program_SPIRV_generate_with_options(glslang_program_t* program, int stage, glslang_spv_options_t* o);
-size_t glslang_program_SPIRV_get_size(glslang_program_t* program);
-unsigned int* glslang_program_SPIRV_get_ptr(glslang_program_t* program);
-const char* glslang_program_SPIRV_get_messages(glslang_program_t* program);
-const glslang_resource_t* glslang_default_resource(void);
-"""
 
 STAGE_IDS = {ShaderStage.VERTEX: 0, ShaderStage.TESS_CONTROL: 1, ShaderStage.TESS_EVALUATION: 2,
              ShaderStage.GEOMETRY: 3, ShaderStage.FRAGMENT: 4, ShaderStage.COMPUTE: 5,
@@ -92,20 +38,8 @@ def _load() -> dict[str, Any]:
         if _state:
             return _state
         prefix = _prefix()
-        try:
-            import cffi
-        except ImportError as e:
-            raise EnvironmentError_("the cffi package is missing (pip install cffi)") from e
-        ffi = cffi.FFI()
-        ffi.cdef(CDEF)
-        lib_dir = prefix / "lib"
-        try:
-            glslang = ffi.dlopen(str(lib_dir / "libglslang.so.13"))
-            spirv = ffi.dlopen(str(lib_dir / "libSPIRV.so.13"))
-            limits = ffi.dlopen(str(lib_dir / "libglslang-default-resource-limits.so.13"))
-        except OSError as e:
-            raise EnvironmentError_(f"cannot load glslang from {lib_dir}: {e}") from e
-        if not glslang.glslang_initialize_process():
+        ffi, lib = load_native()
+        if not lib.glslang_initialize_process():
             raise EnvironmentError_("glslang_initialize_process failed")
 
         @ffi.callback("glsl_include_result_t*(void*, const char*, const char*, size_t)")
@@ -121,8 +55,8 @@ def _load() -> dict[str, Any]:
             ffi.from_handle(ctx).release(result)
             return 0
 
-        _state.update(ffi=ffi, glslang=glslang, spirv=spirv, resource=limits.glslang_default_resource(),
-                      callbacks=(include_local, include_system, free_result), limits=limits, prefix=prefix)
+        _state.update(ffi=ffi, glslang=lib, spirv=lib, resource=lib.glslang_default_resource(),
+                      callbacks=(include_local, include_system, free_result), prefix=prefix)
         return _state
 
 
@@ -139,10 +73,10 @@ def _prefix() -> Path:
 
 def _identity() -> str:
     """The engine version for cache keys, found without loading the library
-    (loading costs about 50 ms, which a fully cached build never needs)."""
+    (which a fully cached build never needs)."""
     prefix = _prefix()
-    if importlib.util.find_spec("cffi") is None:
-        raise EnvironmentError_("the cffi package is missing (pip install cffi)")
+    if not native_built():
+        raise EnvironmentError_(NOT_BUILT)
     version = "unknown"
     try:
         for name in os.listdir(prefix.parent):

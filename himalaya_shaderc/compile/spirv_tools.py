@@ -1,43 +1,23 @@
 """SPIR-V validation and optimisation, shared by both engines.
 
 Validation runs in-process through the SPIRV-Tools C API that glslang's
-``libSPIRV.so`` exports, or through ``spirv-val``. Optimisation runs the
-shim in ``native/`` or ``spirv-opt``. Both engines' front-end output goes
+``libSPIRV.so`` exports, optimisation through the shim in ``native/``
+(both in the compiled bindings), or else through ``spirv-val`` and
+``spirv-opt``. Both engines' front-end output goes
 through the same step, so the two engines stay byte-identical.
 """
 from __future__ import annotations
 
 import os
-import shutil
-import subprocess
-import tempfile
 import threading
 from pathlib import Path
 from typing import Any
 
 from ..errors import EnvironmentError_
-from .native_libs import cmeel_prefix
+from .native_libs import cmeel_prefix, load_native, native_built
 
 SPV_ENVS = {"vulkan1.0": 1, "vulkan1.1": 18, "vulkan1.2": 23, "vulkan1.3": 25}
 SPIRV_MAGIC = 0x07230203
-
-CDEF = """
-typedef struct spv_position_t { size_t line; size_t column; size_t index; } spv_position_t;
-typedef struct spv_diagnostic_t { spv_position_t position; char* error; bool isTextSource; } spv_diagnostic_t;
-typedef spv_diagnostic_t* spv_diagnostic;
-typedef struct spv_context_t spv_context_t;
-spv_context_t* spvContextCreate(int env);
-typedef struct spv_const_binary_t { const uint32_t* code; const size_t wordCount; } spv_const_binary_t;
-typedef struct spv_validator_options_t spv_validator_options_t;
-spv_validator_options_t* spvValidatorOptionsCreate(void);
-void spvValidatorOptionsSetScalarBlockLayout(spv_validator_options_t* options, bool val);
-int spvValidateWithOptions(const spv_context_t* context, const spv_validator_options_t* options,
-                           const spv_const_binary_t* binary, spv_diagnostic* diagnostic);
-void spvDiagnosticDestroy(spv_diagnostic diagnostic);
-int hs_optimize(int env, int size_passes, const uint32_t* words, size_t n, uint32_t** out,
-                size_t* out_n, char* err, size_t err_len);
-void hs_free(void* p);
-"""
 
 _lock = threading.Lock()
 _tools: "SpirvTools | None" = None
@@ -51,72 +31,56 @@ class SpirvTools:
     """Validate and optimise SPIR-V modules."""
 
     def __init__(self) -> None:
-        # What is available is decided from files alone; the libraries are
-        # loaded on first use (cffi's cdef parsing and the dlopen cost about
-        # 25 ms, which a fully cached build never needs).
+        # What is available is decided from files alone; the bindings are
+        # loaded on first use, which a fully cached build never needs.
+        import shutil
+
         self._ffi: Any = None
-        self._val: Any = None
-        self._opt: Any = None
+        self._lib: Any = None
         self._contexts: dict[int, Any] = {}
         self.warnings: list[str] = []
-        prefix = cmeel_prefix()
-        from .native import LIBRARY
-
-        self._val_path = prefix / "lib" / "libSPIRV.so.13" if prefix is not None else None
-        if self._val_path is not None and not self._val_path.exists():
-            self._val_path = None
-        self._opt_path = LIBRARY if (self._val_path is not None and LIBRARY.exists()) else None
-        self._loaded = self._val_path is None
-        if self._opt_path is None and shutil.which("spirv-opt") is None:
-            raise EnvironmentError_("no SPIR-V optimizer: run scripts/setup.sh (builds the optimizer shim) "
-                                    "or install spirv-tools (apt-get install spirv-tools)")
-        if self._opt_path is None:
-            self.warnings.append("optimizer shim not built; using spirv-opt (one process per shader, slower): "
-                                 "run scripts/setup.sh")
-        if self._val_path is None and shutil.which("spirv-val") is None:
-            raise EnvironmentError_("no SPIR-V validator: install spirv-tools (apt-get install spirv-tools)")
+        self._native = cmeel_prefix() is not None and native_built()
+        self._loaded = not self._native
+        if not self._native:
+            if shutil.which("spirv-opt") is None:
+                raise EnvironmentError_("no SPIR-V optimizer: reinstall the package (scripts/setup.sh, or pip "
+                                        "install .: it builds the compiled bindings) or install spirv-tools "
+                                        "(apt-get install spirv-tools)")
+            self.warnings.append("compiled bindings not built; using spirv-opt and spirv-val (one process per "
+                                 "shader, slower): reinstall the package (scripts/setup.sh, or pip install .)")
+            if shutil.which("spirv-val") is None:
+                raise EnvironmentError_("no SPIR-V validator: install spirv-tools (apt-get install spirv-tools)")
 
     def warm(self) -> None:
-        if self._val_path is not None:
+        if self._native:
             self._load()
 
     def _load(self) -> None:
         with _lock:
             if self._loaded:
                 return
-            try:
-                import cffi
-
-                ffi = cffi.FFI()
-                ffi.cdef(CDEF)
-                self._val = ffi.dlopen(str(self._val_path))
-                if self._opt_path is not None:
-                    self._opt = ffi.dlopen(str(self._opt_path))
-                self._ffi = ffi
-            except (OSError, ImportError) as e:
-                raise EnvironmentError_(f"cannot load SPIRV-Tools from {self._val_path}: {e}",
-                                        hint="reinstall with scripts/setup.sh") from e
+            self._ffi, self._lib = load_native()
             self._loaded = True
 
     @property
     def version(self) -> str:
-        opt = "shim" if self._opt_path is not None else "spirv-opt"
-        val = "lib" if self._val_path is not None else "spirv-val"
+        opt = "shim" if self._native else "spirv-opt"
+        val = "lib" if self._native else "spirv-val"
         return f"spirv-tools(glslang-embedded) opt={opt} val={val}"
 
     def _context(self, env: int) -> Any:
         ctx = self._contexts.get(env)
         if ctx is None:
             with _lock:
-                ctx = self._contexts.setdefault(env, self._val.spvContextCreate(env))
+                ctx = self._contexts.setdefault(env, self._lib.spvContextCreate(env))
         return ctx
 
     def _val_options(self, scalar: bool = True) -> Any:
         attr = "_vopts" if scalar else "_vopts_std"
         if not hasattr(self, attr):
             with _lock:
-                opts = self._val.spvValidatorOptionsCreate()
-                self._val.spvValidatorOptionsSetScalarBlockLayout(opts, scalar)
+                opts = self._lib.spvValidatorOptionsCreate()
+                self._lib.spvValidatorOptionsSetScalarBlockLayout(opts, scalar)
                 setattr(self, attr, opts)
         return getattr(self, attr)
 
@@ -130,18 +94,18 @@ class SpirvTools:
         if not is_spirv(data):
             return "not a SPIR-V module (bad magic or size)"
         env = SPV_ENVS[target_env]
-        if self._val_path is not None:
+        if self._native:
             self._load()
             ffi = self._ffi
             diag = ffi.new("spv_diagnostic*")
             words = ffi.from_buffer("uint32_t[]", data)
             binary = ffi.new("spv_const_binary_t*", {"code": words, "wordCount": len(data) // 4})
-            rc = self._val.spvValidateWithOptions(self._context(env), self._val_options(scalar), binary, diag)
+            rc = self._lib.spvValidateWithOptions(self._context(env), self._val_options(scalar), binary, diag)
             if rc == 0:
                 return None
             msg = ffi.string(diag[0].error).decode("utf-8", "replace") if diag[0] != ffi.NULL else f"error {rc}"
             if diag[0] != ffi.NULL:
-                self._val.spvDiagnosticDestroy(diag[0])
+                self._lib.spvDiagnosticDestroy(diag[0])
             return msg
         flags = ["--scalar-block-layout"] if scalar else []
         return _run_tool(["spirv-val", *flags, f"--target-env={target_env}"], data, output=False)[1]
@@ -151,17 +115,17 @@ class SpirvTools:
         if mode == "none":
             return data, None
         env = SPV_ENVS[target_env]
-        if self._opt_path is not None:
+        if self._native:
             self._load()
             ffi = self._ffi
             out = ffi.new("uint32_t**")
             out_n = ffi.new("size_t*")
             err = ffi.new("char[]", 4096)
             words = ffi.from_buffer("uint32_t[]", data)
-            if not self._opt.hs_optimize(env, 1 if mode == "size" else 0, words, len(data) // 4, out, out_n, err, 4096):
+            if not self._lib.hs_optimize(env, 1 if mode == "size" else 0, words, len(data) // 4, out, out_n, err, 4096):
                 return None, ffi.string(err).decode("utf-8", "replace") or "optimizer failed"
             result = bytes(ffi.buffer(out[0], out_n[0] * 4))
-            self._opt.hs_free(out[0])
+            self._lib.hs_free(out[0])
             return result, None
         flag = "-Os" if mode == "size" else "-O"
         res, err = _run_tool(["spirv-opt", flag, "--skip-validation", f"--target-env={target_env}"], data,
@@ -170,6 +134,9 @@ class SpirvTools:
 
 
 def _run_tool(cmd: list[str], data: bytes, output: bool) -> tuple[bytes | None, str | None]:
+    import subprocess
+    import tempfile
+
     with tempfile.TemporaryDirectory(prefix="himalaya-spv-") as tmp:
         src = os.path.join(tmp, "in.spv")
         dst = os.path.join(tmp, "out.spv")
