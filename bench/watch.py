@@ -110,10 +110,10 @@ def main() -> None:
         "## watch: save-to-output latency", "",
         machine_line(),
         f"Command: `.venv/bin/python bench/watch.py --edits {a.edits}` (the real CLI on the real filesystem; "
-        "watchfiles batches changes arriving less than 50 ms apart).", "",
+        "a batch starts after a quiet gap of 8 ms).", "",
         "latency = from the write to the new `.spv` in place (the last of the 10 for the header); batch = the "
         "watcher's own time for the batch (plan, compile, write); overhead = latency − batch, the part the "
-        "target bounds (p95 at most 150 ms plus the compile time of what must rebuild).", "",
+        "target bounds (p95 under 30 ms for the leaf edit).", "",
         "| edited | edits | latency p50 ms | p95 | batch p50 ms | p95 | overhead p95 ms | exactly the dependents rebuilt |",
         "|---|---|---|---|---|---|---|---|", *rows, "", f"Watch exited with {rc} on Ctrl-C.", ""])
     write_section("watch", md)

@@ -61,11 +61,33 @@ def ignored(path: str) -> bool:
     return bool(IGNORED_NAME.search(name)) or any(part in SKIP_DIRS for part in Path(path).parts)
 
 
-def batches(paths: list[Path], stop: threading.Event | None = None, step_ms: int = 50,
+QUIET_MS = 8          # a batch starts once no change came for this long after its first one
+BULK = 64             # a batch of this many changes or more (a branch switch, an unpacked
+BULK_QUIET_MS = 50    # archive) also waits until none came for this long: a burst of writes
+                      # can pause for a scheduler tick between two files
+
+
+class _Either:
+    """Set when either event is (watchfiles polls ``is_set``)."""
+
+    def __init__(self, a: threading.Event, b: threading.Event) -> None:
+        self.a, self.b = a, b
+
+    def is_set(self) -> bool:
+        return self.a.is_set() or self.b.is_set()
+
+
+def batches(paths: list[Path], stop: threading.Event | None = None, quiet_ms: int = QUIET_MS,
             debounce_ms: int = 1600, exclude: list[Path] | None = None) -> Iterator[set[Path]]:
-    """Debounced batches of changed paths under ``paths`` (watchfiles):
-    changes that arrive less than ``step_ms`` apart, up to ``debounce_ms``,
-    come as one batch. Stops when ``stop`` is set."""
+    """Batches of changed paths under ``paths``. A batch starts when
+    ``quiet_ms`` passed after a change with no other change (longer for a
+    bulk change, up to ``debounce_ms`` in all); what changes while the
+    caller works on a batch is the next one. Stops when ``stop`` is set.
+
+    watchfiles (the Rust watcher) runs on a thread of its own and queues
+    its change sets, so it keeps collecting while the caller builds."""
+    import queue
+
     import watchfiles
 
     excl = [str(e.resolve()) + os.sep for e in exclude or []]
@@ -74,9 +96,47 @@ def batches(paths: list[Path], stop: threading.Event | None = None, step_ms: int
         return not ignored(path) and not any((path + os.sep).startswith(e) for e in excl)
 
     roots = sorted({str(p.resolve()) for p in paths if p.exists()})
-    for changes in watchfiles.watch(*roots, watch_filter=keep, step=step_ms, debounce=debounce_ms,
-                                    stop_event=stop, raise_interrupt=False, ignore_permission_denied=True):
-        yield {Path(p) for _, p in changes}
+    stop = stop or threading.Event()
+    done = threading.Event()
+    changes: queue.SimpleQueue[set[Path]] = queue.SimpleQueue()
+
+    def pump() -> None:
+        try:
+            for found in watchfiles.watch(*roots, watch_filter=keep, step=quiet_ms, debounce=debounce_ms,
+                                          stop_event=_Either(stop, done), raise_interrupt=False,
+                                          ignore_permission_denied=True):
+                changes.put({Path(p) for _, p in found})
+        finally:
+            done.set()
+
+    thread = threading.Thread(target=pump, name="watchfiles", daemon=True)
+    thread.start()
+    try:
+        while not stop.is_set():
+            try:
+                batch = changes.get(timeout=0.1)
+            except queue.Empty:
+                if done.is_set():
+                    return
+                continue
+            deadline = time.monotonic() + debounce_ms / 1000
+            while True:
+                try:
+                    batch |= changes.get_nowait()
+                    continue
+                except queue.Empty:
+                    pass
+                wait = min(BULK_QUIET_MS / 1000, deadline - time.monotonic())
+                if len(batch) < BULK or wait <= 0:
+                    break
+                try:
+                    batch |= changes.get(timeout=wait)
+                except queue.Empty:
+                    break
+            yield batch
+    finally:
+        done.set()
+        thread.join(5)
 
 
 class Watcher:

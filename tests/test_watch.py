@@ -187,6 +187,76 @@ def test_a_burst_of_a_thousand_changes_is_one_batch(tmp_path: Path) -> None:
     assert len(got[0]) == 1000
 
 
+def _collect(root: Path, stop: threading.Event, got: list[tuple[float, set[Path]]],
+             busy: threading.Event | None = None) -> threading.Thread:
+    def run() -> None:
+        for b in batches([root], stop):
+            got.append((time.perf_counter(), b))
+            while busy is not None and busy.is_set():     # a build in progress
+                time.sleep(0.01)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    time.sleep(0.5)
+    return t
+
+
+def _wait(got: list, n: int, timeout: float = 5.0) -> None:
+    deadline = time.time() + timeout
+    while len(got) < n and time.time() < deadline:
+        time.sleep(0.001)
+
+
+def test_a_save_starts_its_batch_after_a_short_quiet_gap(tmp_path: Path) -> None:
+    """The batch comes a few ms after the write (a quiet gap of about 8 ms),
+    not after a fixed 50 ms step."""
+    (tmp_path / "src").mkdir()
+    stop = threading.Event()
+    got: list[tuple[float, set[Path]]] = []
+    t = _collect(tmp_path / "src", stop, got)
+    delays = []
+    try:
+        for i in range(9):
+            n = len(got)
+            t0 = time.perf_counter()
+            (tmp_path / "src" / f"a{i}.frag").write_text("x")
+            _wait(got, n + 1)
+            assert len(got) == n + 1
+            delays.append(got[n][0] - t0)
+            time.sleep(0.1)
+    finally:
+        stop.set()
+        t.join(10)
+    delays.sort()
+    assert delays[len(delays) // 2] < 0.035, delays
+
+
+def test_what_changes_during_a_build_is_the_next_batch(tmp_path: Path) -> None:
+    """Three saves 60 ms apart while the consumer builds come as one batch
+    when it asks for the next one."""
+    (tmp_path / "src").mkdir()
+    stop = threading.Event()
+    busy = threading.Event()
+    got: list[tuple[float, set[Path]]] = []
+    t = _collect(tmp_path / "src", stop, got, busy)
+    try:
+        busy.set()
+        (tmp_path / "src" / "first.frag").write_text("x")
+        _wait(got, 1)
+        for i in range(3):
+            time.sleep(0.06)
+            (tmp_path / "src" / f"during{i}.frag").write_text("x")
+        time.sleep(0.1)
+        busy.clear()
+        _wait(got, 2)
+        time.sleep(0.3)
+    finally:
+        stop.set()
+        t.join(10)
+    assert [sorted(p.name for p in b) for _, b in got] == [["first.frag"],
+                                                           ["during0.frag", "during1.frag", "during2.frag"]]
+
+
 # ---------------------------------------------------------------- the real CLI
 
 class Live:
