@@ -2,7 +2,6 @@
 validation, which are shared so both engines give the same bytes."""
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from pathlib import Path
@@ -14,8 +13,6 @@ from .includer import FileIncluder, SourceError, read_source
 from .types import CompileOptions, CompileResult, Diagnostic
 
 __all__ = ["ShaderCompiler", "CompileOptions", "CompileResult", "Diagnostic", "FileIncluder"]
-
-log = logging.getLogger("himalaya_shaderc")
 
 
 class ShaderCompiler:
