@@ -109,7 +109,10 @@ class SpirvTools:
 
                 ffi = cffi.FFI()
                 ffi.cdef(NEW_CDEF)
-                self._new = (ffi, ffi.dlopen(str(path)))
+                # DEEPBIND: its calls to its own exported names must not bind to
+                # the same names of libSPIRV.so, loaded globally for the bindings.
+                flags = os.RTLD_NOW | os.RTLD_LOCAL | getattr(os, "RTLD_DEEPBIND", 0)
+                self._new = (ffi, ffi.dlopen(str(path), flags))
             return self._new
 
     def _context(self, lib: Any, env: int) -> Any:
