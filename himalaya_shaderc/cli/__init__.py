@@ -27,6 +27,7 @@ from . import pipelines as _pipelines  # noqa: E402,F401
 from . import cache as _cache  # noqa: E402,F401
 from . import watch as _watch  # noqa: E402,F401
 from . import server as _server  # noqa: E402,F401
+from . import reflect as _reflect  # noqa: E402,F401
 
 
 def run() -> None:

@@ -1,0 +1,323 @@
+"""``reflect``: what each shader variant of a build needs, as one versioned
+JSON document (schema in docs/reflect.md).
+
+Every variant is compiled twice through the build cache: with the build's
+own options (the module an engine loads; its resources are the statically
+used ones, since the optimiser drops the rest) and binding-preserving, the
+debug profile (unoptimised, names kept; it declares every resource of the
+source). Both reflections come from ``spirv-cross --reflect``: the used one
+through pipelines/reflect.py's Reflector (shared with ``pipelines``), the
+declared one from spirv-cross's JSON, memoised on disk by the module's XXH3
+digest like the Reflector's.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import xxhash
+
+from .build.plan import ShaderJob
+from .build.runner import BuildSettings, display, make_compiler, plan_jobs
+from .cache.store import CachedShaderCompiler, atomic_write
+from .compile.types import CompileOptions
+from .errors import EnvironmentError_
+from .pipelines import enums
+from .pipelines.features import CAPABILITY_EXTENSIONS, CAPABILITY_NEEDS, FEATURE_STRUCTS
+from .pipelines.reflect import RESOURCE_TYPES, Reflection, Reflector, _type_size, header_info
+
+FORMAT = 1
+CROSS_FORMAT = 1   # the memo of spirv-cross's JSON under <cache>/reflect/
+
+RT_MODES = ("rgen", "rint", "rahit", "rchit", "rmiss", "rcall")
+
+# GLSL scalar type of an interface variable -> VkFormat component suffix and size
+_COMPONENT = {"float": ("sfloat", 4), "int": ("sint", 4), "uint": ("uint", 4), "double": ("sfloat", 8)}
+_CHANNELS = ("r", "g", "b", "a")
+
+
+def vertex_format(glsl_type: str) -> tuple[str, int] | None:
+    """(VkFormat name as in our TOML, size in bytes) of a vertex input of
+    GLSL type ``glsl_type``; None for types without one (matrices, 64-bit
+    integers, structs)."""
+    base = {"": "float", "i": "int", "u": "uint", "d": "double"}
+    if glsl_type in ("float", "int", "uint", "double"):
+        kind, n = glsl_type, 1
+    elif len(glsl_type) >= 4 and glsl_type[-4:-1] == "vec" and glsl_type[:-4] in base and glsl_type[-1] in "234":
+        kind, n = base[glsl_type[:-4]], int(glsl_type[-1])
+    else:
+        return None
+    suffix, size = _COMPONENT[kind]
+    bits = size * 8
+    return "".join(f"{c}{bits}" for c in _CHANNELS[:n]) + "_" + suffix, size * n
+
+
+def format_class(glsl_type: str) -> str:
+    """float | int | uint: the attachment format class a fragment output needs."""
+    if glsl_type.startswith(("ivec", "int")):
+        return "int"
+    if glsl_type.startswith(("uvec", "uint")):
+        return "uint"
+    return "float"
+
+
+def descriptor_type(key: str, resource: dict[str, Any]) -> str:
+    """The Vulkan descriptor type (our TOML's name) of one spirv-cross resource."""
+    texel = str(resource.get("type", "")).endswith("Buffer")
+    if key in ("textures", "separate_images") and texel:
+        return "uniform_texel_buffer"
+    if key == "images" and texel:
+        return "storage_texel_buffer"
+    return RESOURCE_TYPES[key][0]
+
+
+@dataclasses.dataclass
+class ReflectReport:
+    shaders: list[dict[str, Any]]
+    errors: list[dict[str, Any]]
+    warnings: list[str]
+
+    @property
+    def return_code(self) -> int:
+        return 1 if self.errors else 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {"format": FORMAT, "shaders": self.shaders, "errors": self.errors}
+
+
+def declared_options(options: CompileOptions) -> CompileOptions:
+    """The binding-preserving compile: unoptimised, names kept."""
+    return dataclasses.replace(options, profile="debug", optimize=None, strip=None)
+
+
+class ShaderReflector:
+    """Reflects compiled variants; one per run, shared by its threads."""
+
+    def __init__(self, cached: CachedShaderCompiler, cache_dir: Path) -> None:
+        self.cached = cached
+        self.reflector = Reflector(cache_dir)
+        self.dir = cache_dir / "reflect"
+        self.exe = self.reflector.exe
+
+    def cross_json(self, spirv: bytes) -> dict[str, Any]:
+        """spirv-cross's own reflection of ``spirv``, memoised on disk."""
+        digest = xxhash.xxh3_128_hexdigest(spirv)
+        path = self.dir / f"{digest}.cross.json"
+        try:
+            d = json.loads(path.read_bytes())
+            if isinstance(d, dict) and d.get("format") == CROSS_FORMAT:
+                return d["cross"]
+        except (OSError, ValueError, KeyError):
+            pass
+        if self.exe is None:
+            raise EnvironmentError_("spirv-cross not found on PATH",
+                                    hint="install it: apt-get install spirv-cross (scripts/setup.sh does)")
+        proc = subprocess.run([self.exe, "-", "--reflect"], input=spirv, capture_output=True, timeout=60)
+        if proc.returncode != 0:
+            raise EnvironmentError_(f"spirv-cross --reflect failed: {proc.stderr.decode(errors='replace').strip()}")
+        data = json.loads(proc.stdout)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(path, json.dumps({"format": CROSS_FORMAT, "cross": data}).encode())
+        except OSError:
+            pass
+        return data
+
+    def used(self, spirv: bytes, options: CompileOptions) -> Reflection:
+        """The Reflector's reflection of the built module, with the same
+        helpers ``pipelines`` passes (their results are memoised by digest,
+        so they must be the same)."""
+        tools = self.cached.compiler.tools
+        env = options.target_env
+
+        def used(module: bytes) -> bytes:
+            if options.effective_optimize != "none":
+                return module
+            return tools.optimize(module, env, "performance")[0] or module
+
+        def scalar_only(module: bytes) -> bool:
+            return tools.validate_layout(module, env, scalar=False) is not None
+
+        return self.reflector.reflect(spirv, scalar_only, used)
+
+    def variant(self, job: ShaderJob, options: CompileOptions, output: str) -> dict[str, Any]:
+        """One variant's entry of the document; raises _Failed with the
+        diagnostics of a compile that failed."""
+        built = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=options)
+        if not built.ok:
+            raise _Failed(built.diagnostics)
+        declared = built
+        dopts = declared_options(options)
+        if dopts != options:
+            declared = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=dopts)
+            if not declared.ok:
+                raise _Failed(declared.diagnostics)
+        used = self.used(built.spirv, options)
+        return shader_entry(self.cross_json(declared.spirv), used, built.spirv, job, output)
+
+
+class _Failed(Exception):
+    def __init__(self, diagnostics: list[Any]) -> None:
+        self.diagnostics = diagnostics
+
+
+def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, job: ShaderJob,
+                 output: str) -> dict[str, Any]:
+    """The document's entry for one variant: ``cross`` is spirv-cross's JSON
+    of the binding-preserving module, ``used`` the Reflector's reflection
+    of the built one."""
+    types = cross.get("types", {})
+    entry = (cross.get("entryPoints") or [{}])[0]
+    stage = enums.STAGE_OF_EXT[job.stage.value]
+    used_keys = {(r.set, r.binding) for r in used.resources}
+    bindings = []
+    for key in RESOURCE_TYPES:
+        for r in cross.get(key, []):
+            arr = r.get("array") or []
+            runtime = bool(arr) and arr[0] == 0
+            sb = (int(r.get("set", 0)), int(r.get("binding", 0)))
+            bindings.append({"set": sb[0], "binding": sb[1], "type": descriptor_type(key, r),
+                             "count": 0 if runtime else (math.prod(arr) if arr else 1), "runtime_array": runtime,
+                             "name": r.get("name", ""), "stages": [stage], "used": sb in used_keys})
+    bindings.sort(key=lambda b: (b["set"], b["binding"]))
+
+    push = None
+    for pc in cross.get("push_constants", []):
+        members = []
+        for m in types.get(pc["type"], {}).get("members", []):
+            members.append({"name": m.get("name", ""), "type": m["type"], "offset": m.get("offset", 0),
+                            "size": _type_size(m["type"], m, types)})
+        size = max((m["offset"] + m["size"] for m in members), default=0)
+        ranges = [list(used.push_constant_range)] if used.push_constant_range else []
+        push = {"name": pc.get("name", ""), "size": size, "members": members, "used_ranges": ranges}
+
+    def interface(v: dict[str, Any], out: bool) -> dict[str, Any]:
+        d: dict[str, Any] = {"location": int(v["location"]), "name": v.get("name", ""), "type": v["type"]}
+        if out and stage == "fragment":
+            d["format_class"] = format_class(v["type"])
+        elif not out and stage == "vertex":
+            f = vertex_format(v["type"])
+            d["format"] = f[0] if f else None
+        return d
+
+    inputs = sorted((interface(v, False) for v in cross.get("inputs", []) if "location" in v),
+                    key=lambda v: v["location"])
+    outputs = sorted((interface(v, True) for v in cross.get("outputs", []) if "location" in v),
+                     key=lambda v: v["location"])
+    specs_by_id: dict[int, dict[str, Any]] = {}
+    for s in cross.get("specialization_constants", []):   # gl_WorkGroupSize's may come twice
+        if int(s["id"]) not in specs_by_id or s.get("name"):
+            specs_by_id[int(s["id"])] = {"id": int(s["id"]), "name": s.get("name", ""), "type": s.get("type", ""),
+                                         "default": s.get("default_value")}
+    specs = [specs_by_id[i] for i in sorted(specs_by_id)]
+    workgroup = None
+    if "workgroup_size" in entry:
+        is_spec = entry.get("workgroup_size_is_spec_constant_id") or [False] * 3
+        sizes = entry["workgroup_size"]
+        workgroup = {"size": [None if s else n for n, s in zip(sizes, is_spec)],
+                     "spec_ids": [n if s else None for n, s in zip(sizes, is_spec)]}
+        if any(is_spec):
+            # spirv-cross gives 0 for the literal sizes beside a spec constant
+            workgroup = workgroup_size(built) or workgroup
+
+    caps, exts = header_info(built)
+    features = {f for c in caps for f in CAPABILITY_NEEDS.get(c, ())}
+    device_exts = {e for c in caps for e in CAPABILITY_EXTENSIONS.get(c, ())}
+    if used.scalar_layout:
+        features.add("v12.scalarBlockLayout")
+    if any(b["type"] == "acceleration_structure" for b in bindings):
+        features.add("as.accelerationStructure")
+    if entry.get("mode") in RT_MODES:
+        features.add("rtp.rayTracingPipeline")
+    for f in features:
+        ext = FEATURE_STRUCTS.get(f.split(".", 1)[0], ("", "", None))[2]
+        if ext:
+            device_exts.add(ext)
+    doc: dict[str, Any] = {
+        "source": display(job.source), "stage": stage,
+        "defines": {n: v for n, v in job.defines}, "output": output, "entry_point": entry.get("name", "main"),
+        "bindings": bindings, "push_constants": push, "inputs": inputs, "outputs": outputs,
+        "specialization": specs, "workgroup": workgroup,
+        "capabilities": sorted(caps), "extensions": sorted(exts),
+        "features": {"features": sorted(features), "extensions": sorted(device_exts)},
+    }
+    return doc
+
+
+def workgroup_size(spirv: bytes) -> dict[str, list[int | None]] | None:
+    """The workgroup size behind a ``WorkgroupSize`` built-in composite or
+    a ``LocalSizeId`` execution mode: literal sizes and the spec-constant
+    ids of the others. Read from the
+    module by hand, since spirv-cross reports only the ids."""
+    words = memoryview(spirv).cast("I")
+    spec_id: dict[int, int] = {}
+    builtin_wg: int | None = None
+    values: dict[int, int] = {}
+    composites: dict[int, list[int]] = {}
+    local_size_id: list[int] | None = None
+    i, n = 5, len(words)
+    while i < n:
+        op, count = words[i] & 0xFFFF, words[i] >> 16
+        if count == 0:
+            break
+        if op == 71 and count >= 4:          # OpDecorate target decoration literal
+            if words[i + 2] == 1:            # SpecId
+                spec_id[words[i + 1]] = words[i + 3]
+            elif words[i + 2] == 11 and words[i + 3] == 25:   # BuiltIn WorkgroupSize
+                builtin_wg = words[i + 1]
+        elif op in (43, 50) and count >= 4:  # OpConstant, OpSpecConstant: type id value
+            values[words[i + 2]] = words[i + 3]
+        elif op in (44, 51):                 # OpConstantComposite, OpSpecConstantComposite
+            composites[words[i + 2]] = list(words[i + 3:i + count])
+        elif op == 331 and count == 6 and words[i + 2] == 38:   # OpExecutionModeId entry LocalSizeId x y z
+            local_size_id = list(words[i + 3:i + 6])
+        i += count
+    parts = composites.get(builtin_wg) if builtin_wg is not None else local_size_id
+    if not parts or len(parts) != 3:
+        return None
+    return {"size": [None if p in spec_id else values.get(p) for p in parts],
+            "spec_ids": [spec_id.get(p) for p in parts]}
+
+
+def reflect_build(settings: BuildSettings) -> ReflectReport:
+    """Reflect every variant ``settings`` would build. Per-shader failures
+    go into the report; a missing spirv-cross raises."""
+    jobs = plan_jobs(settings)
+    cached = make_compiler(settings)
+    cached.new_run()
+    refl = ShaderReflector(cached, settings.cache_dir)
+    out_dir = settings.out_dir
+
+    def one(job: ShaderJob) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+        opts = settings.options
+        if job.defines:
+            opts = dataclasses.replace(opts, defines=opts.defines + job.defines)
+        try:
+            return refl.variant(job, opts, display(out_dir / job.output_rel)), None
+        except _Failed as e:
+            diags = [d.to_json() for d in e.diagnostics]
+            for d in diags:
+                if d.get("file"):
+                    d["file"] = display(d["file"])
+            return None, {"source": display(job.source), "defines": {n: v for n, v in job.defines},
+                          "diagnostics": diags or [{"message": "failed"}]}
+
+    with ThreadPoolExecutor(max_workers=max(1, min(settings.jobs, len(jobs) or 1))) as pool:
+        results = list(pool.map(one, jobs))
+    order = lambda d: (d["source"], sorted(d["defines"].items(), key=lambda kv: (kv[0], kv[1] or "")))  # noqa: E731
+    shaders = sorted((s for s, _ in results if s is not None), key=order)
+    errors = sorted((e for _, e in results if e is not None), key=order)
+    return ReflectReport(shaders, errors, list(dict.fromkeys(cached.warnings)))
+
+
+def write_document(path: Path, doc: dict[str, Any]) -> None:
+    """``doc`` to ``path`` atomically."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, (json.dumps(doc, indent=1) + "\n").encode())
+
+

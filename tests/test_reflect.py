@@ -1,0 +1,143 @@
+"""`reflect`: the JSON document against spirv-cross's own reflection of the
+corpus, and its fields on a small tree whose answers are known."""
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from conftest import CORPUS, cli, write
+
+# spirv-cross resource list -> descriptor type, as Vulkan (and our TOML) names them
+CROSS_TYPES = {"ubos": "uniform_buffer", "ssbos": "storage_buffer", "textures": "combined_image_sampler",
+               "separate_images": "sampled_image", "separate_samplers": "sampler", "images": "storage_image",
+               "acceleration_structures": "acceleration_structure", "subpass_inputs": "input_attachment"}
+
+
+def cross_bindings(spv: Path) -> set[tuple[int, int, str, int]]:
+    """(set, binding, descriptor type, count) of every resource spirv-cross reports."""
+    data = json.loads(subprocess.run(["spirv-cross", str(spv), "--reflect"], check=True, capture_output=True).stdout)
+    out = set()
+    for key, vk in CROSS_TYPES.items():
+        for r in data.get(key, []):
+            if r.get("type", "").endswith("Buffer") and key in ("textures", "separate_images"):
+                vk = "uniform_texel_buffer"
+            elif r.get("type", "").endswith("Buffer") and key == "images":
+                vk = "storage_texel_buffer"
+            arr = r.get("array") or [1]
+            out.add((r["set"], r["binding"], vk, math.prod(arr)))
+    return out
+
+
+def test_corpus_matches_spirv_cross(tmp_path: Path) -> None:
+    if not CORPUS.is_dir():
+        pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
+    # the module an engine loads (release) and the binding-preserving one (debug), built by `build`
+    cli("build", str(CORPUS), "-o", "rel", "--cache-dir", "c", "-q", "--no-server", cwd=tmp_path, check_rc=1)
+    cli("build", str(CORPUS), "-o", "dbg", "--profile", "debug", "--cache-dir", "c", "-q", "--no-server",
+        cwd=tmp_path, check_rc=1)
+    p = cli("reflect", str(CORPUS), "--json", "--cache-dir", "c", "-o", "rel", cwd=tmp_path, check_rc=1)
+    doc = json.loads(p.stdout)
+    assert doc["format"] == 1
+    assert len(doc["shaders"]) == 345
+    assert {e["source"].split("saschawillems-vulkan-glsl/", 1)[1] for e in doc["errors"]} == {
+        "descriptorheapuntyped/cube.frag", "descriptorheapuntyped/cube.vert"}
+    declared_only = 0
+    for s in doc["shaders"]:
+        rel = Path(s["output"]).relative_to("rel")
+        mine = {(b["set"], b["binding"], b["type"], b["count"]) for b in s["bindings"]}
+        assert mine == cross_bindings(tmp_path / "dbg" / rel), s["source"]
+        used = {(b["set"], b["binding"], b["type"], b["count"]) for b in s["bindings"] if b["used"]}
+        assert used == cross_bindings(tmp_path / "rel" / rel), s["source"]
+        declared_only += len(mine - used)
+    assert declared_only == 20
+    bloom = next(s for s in doc["shaders"] if s["source"].endswith("bloom/colorpass.frag"))
+    assert [(b["set"], b["binding"], b["name"], b["used"]) for b in bloom["bindings"]] == [
+        (0, 1, "colorMap", False)]
+
+
+FRAG = """#version 460
+#extension GL_EXT_nonuniform_qualifier : require
+layout(set = 0, binding = 0) uniform Globals { vec4 tint; } globals;
+layout(set = 0, binding = 1) uniform sampler2D unused_tex;
+layout(set = 1, binding = 3) buffer Items { float x[]; } items;
+layout(set = 2, binding = 0) uniform sampler2D bindless[];
+layout(push_constant) uniform Push { mat4 model; uint index; } pc;
+layout(constant_id = 7) const int MODE = 3;
+layout(location = 0) in vec2 uv;
+layout(location = 0) out vec4 color;
+layout(location = 1) out uvec2 ids;
+void main() {
+  color = globals.tint * float(MODE) + texture(bindless[nonuniformEXT(pc.index)], uv);
+  ids = uvec2(items.x.length());
+}
+"""
+VERT = """#version 460
+layout(location = 0) in vec3 position;
+layout(location = 1) in ivec2 bone;
+layout(location = 0) out vec2 uv;
+void main() { uv = vec2(bone); gl_Position = vec4(position, 1.0); }
+"""
+COMP = """#version 460
+layout(local_size_x = 8, local_size_y_id = 2) in;
+layout(set = 0, binding = 0, r8) uniform image2D img;  // r8: an extended format
+void main() { imageStore(img, ivec2(gl_GlobalInvocationID.xy), vec4(1.0)); }
+"""
+
+
+def small_tree(root: Path) -> Path:
+    return write(root, {"src/a.frag": FRAG, "src/a.vert": VERT, "src/c.comp": COMP})
+
+
+def test_fields_of_a_small_tree(tmp_path: Path) -> None:
+    small_tree(tmp_path)
+    doc = json.loads(cli("reflect", "src", "--json", cwd=tmp_path, check_rc=0).stdout)
+    shaders = {s["source"]: s for s in doc["shaders"]}
+    assert list(shaders) == ["src/a.frag", "src/a.vert", "src/c.comp"]
+    frag = shaders["src/a.frag"]
+    assert frag["stage"] == "fragment" and frag["entry_point"] == "main" and frag["output"] == "build/shaders/a.frag.spv"
+    assert [(b["set"], b["binding"], b["type"], b["count"], b["runtime_array"], b["name"], b["used"])
+            for b in frag["bindings"]] == [
+        (0, 0, "uniform_buffer", 1, False, "Globals", True),
+        (0, 1, "combined_image_sampler", 1, False, "unused_tex", False),
+        (1, 3, "storage_buffer", 1, False, "Items", True),
+        (2, 0, "combined_image_sampler", 0, True, "bindless", True)]
+    assert frag["push_constants"] == {"name": "pc", "size": 68, "used_ranges": [[0, 68]], "members": [
+        {"name": "model", "type": "mat4", "offset": 0, "size": 64},
+        {"name": "index", "type": "uint", "offset": 64, "size": 4}]}
+    assert frag["specialization"] == [{"id": 7, "name": "MODE", "type": "int", "default": 3}]
+    assert frag["outputs"] == [{"location": 0, "name": "color", "type": "vec4", "format_class": "float"},
+                               {"location": 1, "name": "ids", "type": "uvec2", "format_class": "uint"}]
+    assert "v12.runtimeDescriptorArray" in frag["features"]["features"]
+    vert = shaders["src/a.vert"]
+    assert vert["inputs"] == [{"location": 0, "name": "position", "type": "vec3", "format": "r32g32b32_sfloat"},
+                              {"location": 1, "name": "bone", "type": "ivec2", "format": "r32g32_sint"}]
+    comp = shaders["src/c.comp"]
+    assert comp["workgroup"] == {"size": [8, None, 1], "spec_ids": [None, 2, None]}
+    assert comp["features"]["features"] == ["core.shaderStorageImageExtendedFormats"]
+
+
+def test_stable_under_reordering_and_output_file(tmp_path: Path) -> None:
+    small_tree(tmp_path)
+    a = cli("reflect", "src/c.comp", "src/a.frag", "src/a.vert", "--json", cwd=tmp_path, check_rc=0).stdout
+    b = cli("reflect", "src/a.vert", "src/a.frag", "src/c.comp", "--json", cwd=tmp_path, check_rc=0).stdout
+    assert a == b
+    p = cli("reflect", "src", "--output-file", "out/refl.json", "-o", "spv", cwd=tmp_path, check_rc=0)
+    assert p.stdout.count("(fragment)") == 1 and "{" not in p.stdout   # the summary, not the document
+    doc = json.loads((tmp_path / "out" / "refl.json").read_text())
+    assert [s["output"] for s in doc["shaders"]] == ["spv/a.frag.spv", "spv/a.vert.spv", "spv/c.comp.spv"]
+    assert not (tmp_path / "spv").exists()    # reflect writes no SPIR-V
+
+
+def test_failed_shader_named_with_its_line(tmp_path: Path) -> None:
+    small_tree(tmp_path)
+    (tmp_path / "src" / "bad.frag").write_text("#version 460\nvoid main() {\n  nope();\n}\n")
+    p = cli("reflect", "src", "--json", cwd=tmp_path, check_rc=1)
+    doc = json.loads(p.stdout)
+    assert len(doc["shaders"]) == 3
+    assert [(e["source"], e["diagnostics"][0]["file"], e["diagnostics"][0]["line"]) for e in doc["errors"]] == [
+        ("src/bad.frag", "src/bad.frag", 3)]
+    assert "src/bad.frag:3: error:" in p.stderr
