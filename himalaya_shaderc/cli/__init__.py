@@ -16,7 +16,19 @@ Exit codes:
   130  interrupted (Ctrl-C)"""
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)
+class _Group(click.Group):
+    """``pipelines init`` is a command of its own: ``pipelines`` takes a
+    file argument, so it cannot be a click group."""
+
+    def resolve_command(self, ctx, args):  # type: ignore[no-untyped-def]
+        if args[:2] == ["pipelines", "init"]:
+            from .reflect import pipelines_init
+
+            return "pipelines init", pipelines_init, args[2:]
+        return super().resolve_command(ctx, args)
+
+
+@click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)
 @click.version_option(__version__, prog_name="himalaya-shaderc")
 def main() -> None:
     """A GLSL to SPIR-V build and cache tool for Vulkan renderers."""

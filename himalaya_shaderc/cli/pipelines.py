@@ -37,7 +37,10 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     builds on a Vulkan device, with the Khronos validation layer as judge.
 
     Results: ok, cached (passed before with the same description, SPIR-V,
-    driver and tool), failed, unsupported (the device lacks a feature)."""
+    driver and tool), failed, unsupported (the device lacks a feature).
+
+    `pipelines init` writes a pipeline's TOML from its shaders (see
+    `pipelines init --help`)."""
     from ..errors import HimalayaError
 
     try:

@@ -83,3 +83,99 @@ def _print_shader(s: dict, verbose: bool) -> None:  # type: ignore[type-arg]
                                                 for n, i in zip(s["workgroup"]["size"], s["workgroup"]["spec_ids"])))
     if s["features"]["features"]:
         click.echo("  needs: " + ", ".join(s["features"]["features"]))
+
+
+@click.command("init", epilog=EXIT_TABLE)
+@click.option("--graphics", metavar="NAME", help="a graphics pipeline named NAME (with --vertex, --fragment)")
+@click.option("--compute", metavar="NAME", help="a compute pipeline named NAME (with --shader)")
+@click.option("--ray-tracing", metavar="NAME",
+              help="a ray tracing pipeline named NAME (with --raygen, --miss, --closest-hit, --any-hit, --intersection)")
+@click.option("--vertex", type=click.Path(path_type=Path), help="vertex shader")
+@click.option("--fragment", type=click.Path(path_type=Path), help="fragment shader")
+@click.option("--shader", type=click.Path(path_type=Path), help="compute shader")
+@click.option("--raygen", type=click.Path(path_type=Path), help="ray generation shader")
+@click.option("--miss", multiple=True, type=click.Path(path_type=Path), help="miss shader (repeatable, in order)")
+@click.option("--closest-hit", type=click.Path(path_type=Path), help="closest-hit shader of the hit group")
+@click.option("--any-hit", type=click.Path(path_type=Path), help="any-hit shader of the hit group")
+@click.option("--intersection", type=click.Path(path_type=Path), help="intersection shader of the hit group")
+@click.option("--output-file", type=click.Path(path_type=Path, dir_okay=False),
+              help="append to this pipelines TOML (created if absent), reusing its layouts where they fit; "
+                   "shader paths are written relative to its folder [stdout, paths relative to here]")
+@click.option("-D", "define", multiple=True, metavar="NAME[=VALUE]",
+              help="a define of this pipeline's shaders (repeatable), written into the TOML")
+@click.option("--root", type=click.Path(path_type=Path, file_okay=False, exists=True),
+              help="the folder of the pipelines file the text is for: shader paths are written relative to it "
+                   "and includes are found from it, as `pipelines` does [the --output-file's folder, else here]")
+@click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]")
+@click.option("--profile", type=click.Choice(["debug", "release"]), help="shader build profile [release]")
+@click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
+              help="[vulkan1.3]")
+@click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
+def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, raygen, miss, closest_hit,  # type: ignore[no-untyped-def]
+                   any_hit, intersection, output_file, define, root, cache_dir, profile, target_env, engine):
+    """Write the pipelines.toml entry of one pipeline from its shaders:
+    layouts merged across stages, push-constant ranges per stage, packed
+    vertex attributes, one colour attachment per fragment output (format
+    guessed, marked `# check`), the ray recursion depth.
+
+    \b
+    himalaya-shaderc pipelines init --graphics forward \\
+        --vertex shaders/forward.vert --fragment shaders/forward.frag \\
+        --output-file shaders/pipelines.toml"""
+    from ..errors import HimalayaError, UsageError
+
+    try:
+        kinds = [(k, n) for k, n in (("graphics", graphics), ("compute", compute), ("ray_tracing", ray_tracing)) if n]
+        if len(kinds) != 1:
+            raise UsageError("name exactly one pipeline: --graphics NAME, --compute NAME or --ray-tracing NAME")
+        kind, name = kinds[0]
+        given = {"vertex": vertex, "fragment": fragment, "shader": shader, "raygen": raygen,
+                 "closest_hit": closest_hit, "any_hit": any_hit, "intersection": intersection}
+        shaders = [(role, p) for role, p in given.items() if p is not None] + [("miss", m) for m in miss]
+        from ..pipelines.init import ROLES
+
+        wrong = sorted({role for role, _ in shaders} - set(ROLES[kind]))
+        if wrong:
+            raise UsageError(f"a {kind.replace('_', ' ')} pipeline takes no --{wrong[0].replace('_', '-')}; "
+                             f"its shaders: {', '.join('--' + r.replace('_', '-') for r in ROLES[kind])}")
+        required = {"graphics": "vertex", "compute": "shader", "ray_tracing": "raygen"}[kind]
+        if given[required] is None:
+            raise UsageError(f"a {kind.replace('_', ' ')} pipeline needs --{required}")
+        if root is not None and output_file is not None and root.resolve() != output_file.parent.resolve():
+            raise UsageError(f"--root {root} is not the folder of --output-file {output_file}",
+                             hint="leave --root out: the output file's folder is the root")
+        from ..config import parse_define
+
+        defines = tuple(parse_define(d) for d in define)
+        print_or_append(kind, name, shaders, output_file, root, defines, cache_dir, profile, target_env, engine)
+    except HimalayaError as e:
+        fail_with(e)
+
+
+def print_or_append(kind, name, shaders, output_file, root, defines, cache_dir, profile, target_env,  # type: ignore[no-untyped-def]
+                    engine) -> None:  # type: ignore[no-untyped-def]
+    from ..compile.types import CompileOptions
+    from ..config import merged
+    from ..pipelines.init import append_to, init_pipeline
+
+    cwd = Path.cwd()
+    cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None, "profile": profile,
+                     "target_env": target_env, "engine": engine}, cwd)
+    base = (output_file.parent if output_file is not None else root or cwd).resolve()
+    # the options `pipelines` compiles a file in `base` with, so its check hits the same cache entries
+    options = CompileOptions(include_roots=(base,), defines=tuple(cfg["define"]), target_env=cfg["target_env"],
+                             profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
+                             project_dir=cwd.resolve())
+    existing = output_file if output_file is not None and output_file.exists() else None
+    text = init_pipeline(kind, name, shaders, options, Path(cfg["cache_dir"]), cfg["engine"], base, existing, defines)
+    if output_file is None:
+        click.echo(text, nl=False)
+        return
+    try:
+        append_to(output_file, text)
+    except OSError as e:
+        from ..errors import EnvironmentError_
+
+        raise EnvironmentError_(f"cannot write {output_file}: {e.strerror}") from e
+    click.echo(f"{'added' if existing else 'wrote'} {kind.replace('_', ' ')} pipeline '{name}' to {output_file}; "
+               "check the lines marked '# check'", err=True)

@@ -1,0 +1,358 @@
+"""``pipelines init``: the pipelines.toml text of one pipeline, written from
+its shaders' reflections (reflection.py's documents).
+
+- layouts: one per descriptor set, bindings merged across stages, each
+  binding visible to the stages that use it (those that declare it, when
+  none uses it); a layout of the file appended to is reused when it holds
+  every binding the set needs, with the same type, enough descriptors and
+  those stages (a push-descriptor layout only for one set of a pipeline);
+- push-constant ranges: the bytes each stage reads, one range per distinct
+  range;
+- vertex attributes: the vertex shader's inputs packed into binding 0;
+- colour attachments: one per fragment output, the format guessed from the
+  output's type and marked ``# check``;
+- ray tracing: the recursion depth is 2 when a miss or hit shader traces
+  rays itself, else 1.
+
+The TOML is written by hand: its shape is fixed and small, and the file it is
+appended to keeps its own text and comments.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+from ..errors import CompileError, ConfigError, UsageError
+from .schema import SetLayoutDesc, load_pipeline_file
+
+# fragment output type -> guessed colour attachment format
+_COLOR_GUESS = {"float": {1: "r16_sfloat", 2: "r16g16_sfloat", 3: "r8g8b8a8_unorm", 4: "r8g8b8a8_unorm"},
+                "int": {1: "r32_sint", 2: "r32g32_sint", 3: "r32g32b32a32_sint", 4: "r32g32b32a32_sint"},
+                "uint": {1: "r32_uint", 2: "r32g32_uint", 3: "r32g32b32a32_uint", 4: "r32g32b32a32_uint"}}
+OP_TRACE_RAY = (4445, 5337)   # OpTraceRayKHR, OpTraceNV
+
+
+@dataclasses.dataclass
+class Stage:
+    """One shader of the pipeline: its role key in the TOML, its path as the
+    TOML writes it, its reflection, and whether it traces rays."""
+    role: str
+    path: str
+    doc: dict[str, Any]
+    traces_rays: bool = False
+    defines: tuple[tuple[str, str | None], ...] = ()
+
+    @property
+    def ref(self) -> str:
+        """The shader as the TOML names it: a path, or a path with defines."""
+        if not self.defines:
+            return _q(self.path)
+        defs = ", ".join(f"{n} = {'true' if v is None else _q(v)}" for n, v in self.defines)
+        return f"{{ path = {_q(self.path)}, defines = {{ {defs} }} }}"
+
+
+@dataclasses.dataclass
+class _Binding:
+    binding: int
+    type: str
+    count: int
+    runtime: bool
+    names: list[str]
+    used_by: list[str]
+    declared_by: list[str]
+
+    @property
+    def stages(self) -> list[str]:
+        return self.used_by or self.declared_by
+
+
+def traces_rays(spirv: bytes) -> bool:
+    """Whether a module contains OpTraceRayKHR (or OpTraceNV)."""
+    words = memoryview(spirv).cast("I")
+    i, n = 5, len(words)
+    while i < n:
+        count = words[i] >> 16
+        if (words[i] & 0xFFFF) in OP_TRACE_RAY:
+            return True
+        if count == 0:
+            break
+        i += count
+    return False
+
+
+def _merge_sets(stages: list[Stage]) -> dict[int, dict[int, _Binding]]:
+    sets: dict[int, dict[int, _Binding]] = {}
+    for s in stages:
+        stage = s.doc["stage"]
+        for b in s.doc["bindings"]:
+            slot = sets.setdefault(b["set"], {})
+            have = slot.get(b["binding"])
+            if have is None:
+                have = slot[b["binding"]] = _Binding(b["binding"], b["type"], b["count"], b["runtime_array"],
+                                                     [], [], [])
+            elif have.type != b["type"]:
+                raise UsageError(f"{s.path}: set {b['set']} binding {b['binding']} is a {b['type']}, but another "
+                                 f"shader of the pipeline declares a {have.type} there",
+                                 hint="give them different bindings, or write this pipeline's layout by hand")
+            have.count = max(have.count, b["count"])
+            have.runtime = have.runtime or b["runtime_array"]
+            if b["name"] and b["name"] not in have.names:
+                have.names.append(b["name"])
+            if stage not in have.declared_by:
+                have.declared_by.append(stage)
+            if b["used"] and stage not in have.used_by:
+                have.used_by.append(stage)
+    return sets
+
+
+def _fits(layout: SetLayoutDesc, need: dict[int, _Binding]) -> bool:
+    """Whether an existing layout serves a set: every binding there, with
+    the same type, enough descriptors, visible to the stages that need it."""
+    from .interface import stage_visible
+
+    for b in need.values():
+        have = layout.binding(b.binding)
+        if have is None or have.type != b.type or (not b.runtime and have.count < b.count):
+            return False
+        if not all(stage_visible(have.stages, st) for st in b.stages):
+            return False
+    return True
+
+
+def _q(s: str) -> str:
+    return json.dumps(s)
+
+
+def _list(items: list[str]) -> str:
+    return "[" + ", ".join(_q(i) for i in items) + "]"
+
+
+def _layout_text(name: str, bindings: dict[int, _Binding]) -> str:
+    lines = [f"[layouts.{name}]", "bindings = ["]
+    for b in sorted(bindings.values(), key=lambda b: b.binding):
+        count = "" if b.count == 1 and not b.runtime else f", count = {1 if b.runtime else b.count}"
+        note = ", ".join(b.names)
+        if b.runtime:
+            note += ": runtime-sized in the shader; check the count"
+        if not b.used_by:
+            note += " (declared, not used)"
+        entry = f"  {{ binding = {b.binding}, type = {_q(b.type)}{count}, stages = {_list(b.stages)} }},"
+        lines.append(f"{entry}   # {note}" if note else entry)
+    lines.append("]")
+    return "\n".join(lines) + "\n"
+
+
+def _push_ranges(stages: list[Stage]) -> list[tuple[list[str], int, int]]:
+    """(stages, offset, size): the bytes each stage reads, stages with the
+    same range together."""
+    by_range: dict[tuple[int, int], list[str]] = {}
+    for s in stages:
+        pc = s.doc["push_constants"]
+        if not pc or not pc["used_ranges"]:
+            continue
+        first = min(r[0] for r in pc["used_ranges"]) // 4 * 4
+        end = -(-max(r[1] for r in pc["used_ranges"]) // 4) * 4
+        st = by_range.setdefault((first, end), [])
+        if s.doc["stage"] not in st:
+            st.append(s.doc["stage"])
+    return [(st, a, b - a) for (a, b), st in sorted(by_range.items())]
+
+
+def _vertex_attributes(vs: Stage) -> tuple[list[str], int]:
+    """Lines of vertex_attributes, and the stride of binding 0."""
+    from ..reflection import vertex_format
+
+    lines = []
+    offset = 0
+    for v in vs.doc["inputs"]:
+        fmt = v.get("format")
+        parts: list[tuple[int, str, int]] = []
+        if fmt is None:
+            col = _matrix_column(v["type"])
+            if col is None:
+                raise UsageError(f"{vs.path}: vertex input location {v['location']} is a {v['type']}, which has no "
+                                 "vertex format", hint="write this pipeline's vertex_attributes by hand")
+            cols, vec = col
+            f = vertex_format(vec)
+            assert f is not None
+            parts = [(v["location"] + c, f[0], f[1]) for c in range(cols)]
+        else:
+            f = vertex_format(v["type"])
+            assert f is not None
+            parts = [(v["location"], f[0], f[1])]
+        for loc, f0, size in parts:
+            lines.append(f"  {{ location = {loc}, format = {_q(f0)}, offset = {offset} }},   # {v['name']}")
+            offset += size
+    return lines, offset
+
+
+def _matrix_column(glsl_type: str) -> tuple[int, str] | None:
+    """(columns, column type) of a float matrix type (mat4, mat3x2, ...)."""
+    if not glsl_type.startswith("mat") or not glsl_type[3:4].isdigit():
+        return None
+    cols = int(glsl_type[3])
+    rows = int(glsl_type[5]) if len(glsl_type) == 6 and glsl_type[4] == "x" else cols
+    return cols, f"vec{rows}"
+
+
+def _color_formats(fs: Stage) -> list[tuple[str, str]]:
+    """(format, note) for each colour attachment the fragment shader writes."""
+    outs = {v["location"]: v for v in fs.doc["outputs"]}
+    formats = []
+    for loc in range(max(outs) + 1 if outs else 0):
+        v = outs.get(loc)
+        if v is None:
+            formats.append(("r8g8b8a8_unorm", f"check: location {loc} is not written"))
+            continue
+        n = int(v["type"][-1]) if v["type"][-1].isdigit() else 1
+        formats.append((_COLOR_GUESS[v["format_class"]][n], f"check: guessed from {v['name']} ({v['type']})"))
+    return formats
+
+
+def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | None = None) -> str:
+    """The TOML text of one pipeline (and the layouts it adds) of kind
+    ``graphics``, ``compute`` or ``ray_tracing``. With ``existing`` (a
+    pipelines file), its layouts are reused where they fit, and names it
+    holds are not taken again."""
+    layouts: dict[str, SetLayoutDesc] = {}
+    if existing is not None:
+        file = load_pipeline_file(existing)
+        if file.pipeline(name) is not None:
+            raise UsageError(f"{existing} already has a pipeline named '{name}'",
+                             hint="choose another name, or remove that pipeline first")
+        layouts = file.layouts
+    sets = _merge_sets(stages)
+    chosen: list[str] = []
+    text = []
+    for n in range(max(sets) + 1 if sets else 0):
+        need = sets.get(n, {})
+        pushed = any(layouts[c].push_descriptor for c in chosen if c in layouts)
+        fit = [lay for lay in layouts.values() if _fits(lay, need) and not (pushed and lay.push_descriptor)
+               and (need or not lay.bindings)]
+        if fit:
+            # the closest fit: fewest bindings beyond those needed
+            chosen.append(min(fit, key=lambda lay: (len(lay.bindings), lay.name)).name)
+            continue
+        lname = f"{name}_set{n}"
+        k = 2
+        while lname in layouts or lname in chosen:
+            lname = f"{name}_set{n}_{k}"
+            k += 1
+        chosen.append(lname)
+        text.append(_layout_text(lname, need) if need else f"[layouts.{lname}]   # set {n} is unused\nbindings = []\n")
+    by_role: dict[str, list[Stage]] = {}
+    for s in stages:
+        by_role.setdefault(s.role, []).append(s)
+    body = [f"[[{kind}]]", f"name = {_q(name)}"]
+    if kind == "graphics":
+        body.append(f"vertex = {by_role['vertex'][0].ref}")
+        if "fragment" in by_role:
+            body.append(f"fragment = {by_role['fragment'][0].ref}")
+    elif kind == "compute":
+        body.append(f"shader = {by_role['shader'][0].ref}")
+    else:
+        body.append(f"raygen = {by_role['raygen'][0].ref}")
+        if "miss" in by_role:
+            body.append("miss = [" + ", ".join(s.ref for s in by_role["miss"]) + "]")
+        group = [f"{role} = {by_role[role][0].ref}" for role in ("closest_hit", "any_hit", "intersection")
+                 if role in by_role]
+        if group:
+            body.append("hit_groups = [{ " + ", ".join(group) + " }]")
+        deep = [s.path for s in stages if s.role != "raygen" and s.traces_rays]
+        note = f"# {', '.join(deep)} traces rays" if deep else "# only raygen traces rays"
+        body.append(f"max_recursion_depth = {2 if deep else 1}   {note}")
+    body.append(f"layouts = {_list(chosen)}")
+    ranges = _push_ranges(stages)
+    if ranges:
+        body.append("push_constants = [" + ", ".join(
+            f"{{ stages = {_list(st)}, offset = {off}, size = {size} }}" for st, off, size in ranges) + "]")
+    if kind == "graphics":
+        lines, stride = _vertex_attributes(by_role["vertex"][0])
+        if lines:
+            body.append(f"vertex_bindings = [{{ binding = 0, stride = {stride} }}]")
+            body.append("vertex_attributes = [\n" + "\n".join(lines) + "\n]")
+        if "fragment" in by_role:
+            formats = _color_formats(by_role["fragment"][0])
+            if formats:
+                body.append("color_formats = [\n" + "\n".join(f"  {_q(f)},   # {note}" for f, note in formats)
+                            + "\n]")
+    return "\n".join(text + ["\n".join(body) + "\n"])
+
+
+ROLES = {"graphics": {"vertex": "vert", "fragment": "frag"}, "compute": {"shader": "comp"},
+         "ray_tracing": {"raygen": "rgen", "miss": "rmiss", "closest_hit": "rchit", "any_hit": "rahit",
+                         "intersection": "rint"}}
+
+
+def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options: Any, cache_dir: Path,
+                  engine: str, base: Path, existing: Path | None = None,
+                  defines: tuple[tuple[str, str | None], ...] = ()) -> str:
+    """Reflect ``shaders`` ((role, path) pairs, each built with ``defines``)
+    through the build cache, as ``pipelines`` compiles them for a file in
+    ``base``, and return the TOML of their pipeline."""
+    import os
+
+    from ..build.plan import ShaderJob
+    from ..cache.store import CachedShaderCompiler
+    from ..compile import ShaderCompiler
+    from ..reflection import ShaderReflector, _Failed
+    from ..stages import ShaderStage
+
+    cached = CachedShaderCompiler(ShaderCompiler(options, engine=engine), cache_dir, options.project_dir)
+    refl = ShaderReflector(cached, cache_dir)
+    defines = tuple(sorted(defines, key=lambda d: (d[0], d[1] or "")))
+    if defines:
+        options = dataclasses.replace(options, defines=options.defines + defines)
+    stages = []
+    for role, path in shaders:
+        flag = f"--{role.replace('_', '-')} {path}"
+        source = path.resolve()
+        if not source.is_file():
+            raise UsageError(f"{flag}: no such file")
+        if base not in source.parents:
+            raise UsageError(f"{flag} is outside {base}, the folder of the pipelines file",
+                             hint="shader paths in a pipelines file stay inside its folder: choose --output-file "
+                                  "or --root above the shaders")
+        stage = ShaderStage(ROLES[kind][role])
+        if source.suffix != "." + stage.value:
+            raise UsageError(f"{flag}: expected a .{stage.value} file for {flag.split()[0]}")
+        rel = Path(os.path.relpath(source, base)).as_posix()
+        job = ShaderJob(source, base, rel, stage, defines)
+        try:
+            doc = refl.variant(job, options, "")
+        except _Failed as e:
+            text = "\n".join(d.format() for d in e.diagnostics) or f"{path}: failed"
+            raise CompileError(f"{path} does not compile:\n{text}") from None
+        deep = False
+        if stage.is_ray_tracing:
+            built = cached.compile_from_file(source, stage, root=base, options=options)
+            deep = traces_rays(built.spirv)
+        stages.append(Stage(role, rel, doc, deep, defines))
+    return pipeline_toml(kind, name, stages, existing)
+
+
+def append_to(path: Path, text: str) -> None:
+    """Append ``text`` to the pipelines file ``path`` (created if absent),
+    only when the result still parses; the file is replaced whole."""
+    import os
+
+    from ..cache.store import atomic_write
+
+    old = path.read_text() if path.exists() else ""
+    new = (old.rstrip("\n") + "\n\n" + text) if old.strip() else text
+    tmp = path.with_name(f".{path.name}.init-{os.getpid()}")
+    try:
+        tmp.write_text(new)
+        try:
+            load_pipeline_file(tmp)
+        except ConfigError as e:   # a bug of init: say so, and leave the file as it was
+            raise ConfigError(f"{path} left unchanged: the pipeline written for it does not parse ({e.message})",
+                              hint="please report this, with the shaders") from None
+    finally:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+    atomic_write(path, new.encode())

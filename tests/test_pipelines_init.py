@@ -1,0 +1,101 @@
+"""`pipelines init`: TOML written from the bundled shaders passes `pipelines`
+on lavapipe with the validation layer (never skipped: CI installs both)."""
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+from conftest import cli
+
+S = "shaders"
+FORWARD = ("--graphics", "forward", "--vertex", f"{S}/forward.vert", "--fragment", f"{S}/forward.frag")
+GTAO = ("--compute", "gtao", "--shader", f"{S}/gtao.comp")
+PATH_TRACING = ("--ray-tracing", "path_tracing", "--raygen", f"{S}/rt/raygen.rgen", "--miss", f"{S}/rt/miss.rmiss",
+                "--miss", f"{S}/rt/shadow.rmiss", "--closest-hit", f"{S}/rt/closesthit.rchit",
+                "--any-hit", f"{S}/rt/anyhit.rahit")
+
+
+def init(project: Path, *args: str, rc: int = 0) -> str:
+    return cli("pipelines", "init", *args, cwd=project, check_rc=rc).stderr
+
+
+def check(project: Path, toml: str, *args: str) -> dict[str, str]:
+    p = cli("pipelines", toml, "--json", "--force", *args, cwd=project, check_rc=0)
+    return {r["name"]: r["status"] for r in json.loads(p.stdout)["pipelines"]}
+
+
+def test_init_graphics_compute_ray_tracing_pass_on_lavapipe(project: Path) -> None:
+    for args in (FORWARD, GTAO, PATH_TRACING):
+        init(project, *args, "--output-file", f"{S}/init.toml")
+    assert check(project, f"{S}/init.toml") == {"forward": "ok", "gtao": "ok", "path_tracing": "ok"}
+    text = (project / S / "init.toml").read_text()
+    doc = tomllib.loads(text)
+    fwd = doc["graphics"][0]
+    # the same packing as the hand-written bundled description
+    assert fwd["vertex_bindings"] == [{"binding": 0, "stride": 48}]
+    assert [(a["location"], a["format"], a["offset"]) for a in fwd["vertex_attributes"]] == [
+        (0, "r32g32b32_sfloat", 0), (1, "r32g32b32_sfloat", 12), (2, "r32g32b32a32_sfloat", 24),
+        (3, "r32g32_sfloat", 40)]
+    assert fwd["push_constants"] == [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]
+    assert fwd["color_formats"] == ["r8g8b8a8_unorm"] and "# check: guessed from out_color (vec4)" in text
+    assert fwd["layouts"] == ["forward_set0", "forward_set1"]
+    set0 = {b["binding"]: b for b in doc["layouts"]["forward_set0"]["bindings"]}
+    assert set0[0]["stages"] == ["vertex", "fragment"] and set0[1]["stages"] == ["fragment"]
+    rt = doc["ray_tracing"][0]
+    assert rt["max_recursion_depth"] == 2      # closest-hit traces the shadow ray
+    assert rt["miss"] == ["rt/miss.rmiss", "rt/shadow.rmiss"]
+    assert rt["hit_groups"] == [{"closest_hit": "rt/closesthit.rchit", "any_hit": "rt/anyhit.rahit"}]
+    # an earlier pipeline's layouts are reused only where their stages fit: compute sees none of them
+    assert doc["compute"][0]["layouts"] == ["gtao_set0", "gtao_set1", "gtao_set2"]
+
+
+def test_append_reuses_the_files_layouts(project: Path) -> None:
+    toml = project / S / "pipelines.toml"
+    before = toml.read_text()
+    out = init(project, "--graphics", "forward2", *FORWARD[2:], "--output-file", f"{S}/pipelines.toml")
+    assert "added graphics pipeline 'forward2'" in out
+    assert toml.read_text().startswith(before)
+    doc = tomllib.loads(toml.read_text())
+    new = next(p for p in doc["graphics"] if p["name"] == "forward2")
+    assert new["layouts"] == ["global", "bindless"]
+    assert set(doc["layouts"]) == set(tomllib.loads(before)["layouts"])   # no layout added
+    init(project, "--ray-tracing", "pt2", *PATH_TRACING[2:], "--output-file", f"{S}/pipelines.toml")
+    doc = tomllib.loads(toml.read_text())
+    assert next(p for p in doc["ray_tracing"] if p["name"] == "pt2")["layouts"] == [
+        "global_rt", "bindless", "render_targets"]
+    assert check(project, f"{S}/pipelines.toml", "--only", "forward2", "--only", "pt2") == {
+        "forward2": "ok", "pt2": "ok"}
+
+
+def test_defines_are_written_and_used(project: Path) -> None:
+    for flag, name in (("0", "prepass"), ("1", "prepass_masked")):
+        init(project, "--graphics", name, "--vertex", f"{S}/depth_prepass.vert", "--fragment",
+             f"{S}/depth_prepass.frag", "-D", f"ALPHA_MASK={flag}", "--output-file", f"{S}/init.toml")
+    doc = tomllib.loads((project / S / "init.toml").read_text())
+    assert [p["fragment"] for p in doc["graphics"]] == [
+        {"path": "depth_prepass.frag", "defines": {"ALPHA_MASK": "0"}},
+        {"path": "depth_prepass.frag", "defines": {"ALPHA_MASK": "1"}}]
+    # only the masked variant's fragment shader reads the push constants (the material index)
+    assert [p["push_constants"] for p in doc["graphics"]] == [
+        [{"stages": ["vertex"], "offset": 0, "size": 68}], [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]]
+    # and the second pipeline reuses the first one's layouts, which already fit it
+    assert [p["layouts"] for p in doc["graphics"]] == [["prepass_set0", "prepass_set1"]] * 2
+    assert set(doc["layouts"]) == {"prepass_set0", "prepass_set1"}
+    assert check(project, f"{S}/init.toml") == {"prepass": "ok", "prepass_masked": "ok"}
+
+
+def test_usage_errors_leave_the_file_alone(project: Path) -> None:
+    toml = project / S / "pipelines.toml"
+    before = toml.read_text()
+    err = init(project, *FORWARD, "--output-file", f"{S}/pipelines.toml", rc=2)
+    assert "already has a pipeline named 'forward'" in err
+    err = init(project, *FORWARD, *GTAO[:2], rc=2)
+    assert "name exactly one pipeline" in err
+    err = init(project, "--compute", "c", "--shader", f"{S}/gtao.comp", "--vertex", f"{S}/forward.vert", rc=2)
+    assert "a compute pipeline takes no --vertex" in err
+    err = init(project, "--graphics", "g", "--vertex", f"{S}/gtao.comp", rc=2)
+    assert "expected a .vert file for --vertex" in err
+    err = init(project, *FORWARD, "--output-file", f"{S}/rt/x.toml", rc=2)
+    assert "is outside" in err and not (project / S / "rt" / "x.toml").exists()
+    assert toml.read_text() == before
