@@ -158,7 +158,7 @@ class ShaderReflector:
             if not declared.ok:
                 raise _Failed(declared.diagnostics)
         used = self.used(built.spirv, options)
-        return shader_entry(self.cross_json(declared.spirv), used, built.spirv, job, output)
+        return shader_entry(self.cross_json(declared.spirv), used, built.spirv, job, output, declared.spirv)
 
 
 class _Failed(Exception):
@@ -167,10 +167,10 @@ class _Failed(Exception):
 
 
 def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, job: ShaderJob,
-                 output: str) -> dict[str, Any]:
+                 output: str, declared: bytes) -> dict[str, Any]:
     """The document's entry for one variant: ``cross`` is spirv-cross's JSON
-    of the binding-preserving module, ``used`` the Reflector's reflection
-    of the built one."""
+    of the binding-preserving module ``declared``, ``used`` the Reflector's
+    reflection of the ``built`` one."""
     types = cross.get("types", {})
     entry = (cross.get("entryPoints") or [{}])[0]
     stage = enums.STAGE_OF_EXT[job.stage.value]
@@ -243,6 +243,7 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, job: Sha
         "defines": {n: v for n, v in job.defines}, "output": output, "entry_point": entry.get("name", "main"),
         "bindings": bindings, "push_constants": push, "inputs": inputs, "outputs": outputs,
         "specialization": specs, "workgroup": workgroup,
+        "ray_interfaces": ray_interfaces(declared) if entry.get("mode") in RT_MODES else [],
         "capabilities": sorted(caps), "extensions": sorted(exts),
         "features": {"features": sorted(features), "extensions": sorted(device_exts)},
     }
@@ -282,6 +283,63 @@ def workgroup_size(spirv: bytes) -> dict[str, list[int | None]] | None:
         return None
     return {"size": [None if p in spec_id else values.get(p) for p in parts],
             "spec_ids": [spec_id.get(p) for p in parts]}
+
+
+# storage classes of the ray tracing interfaces (SPIR-V spec, section 3.7)
+RAY_STORAGE = {5328: "callable_data", 5329: "incoming_callable_data", 5338: "ray_payload",
+               5339: "hit_attribute", 5342: "incoming_ray_payload"}
+
+
+def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
+    """The ray payloads, callable data and hit attributes a module declares:
+    ``{"kind", "size"}``, size in bytes with members packed without padding
+    (the interfaces carry no explicit layout; GLSL's locations do not reach
+    SPIR-V). Read from the module by hand, since spirv-cross does not
+    report them."""
+    words = memoryview(spirv).cast("I")
+    scalars: dict[int, int] = {}                 # type id -> bytes
+    composite: dict[int, tuple[str, list[int]]] = {}
+    constants: dict[int, int] = {}
+    pointers: dict[int, int] = {}                # pointer type id -> pointee
+    found: list[tuple[int, int, int]] = []       # (variable, storage class, pointer type)
+    i, n = 5, len(words)
+    while i < n:
+        op, count = words[i] & 0xFFFF, words[i] >> 16
+        if count == 0:
+            break
+        w = words[i + 1:i + count]
+        if op in (21, 22):                                  # OpTypeInt / OpTypeFloat: width in bits
+            scalars[w[0]] = w[1] // 8
+        elif op == 20:                                        # OpTypeBool
+            scalars[w[0]] = 4
+        elif op in (23, 24):                                  # OpTypeVector / OpTypeMatrix: of n
+            composite[w[0]] = ("repeat", [w[1], w[2]])
+        elif op == 28:                                        # OpTypeArray elem length-constant
+            composite[w[0]] = ("array", [w[1], w[2]])
+        elif op == 30:                                        # OpTypeStruct members
+            composite[w[0]] = ("struct", list(w[1:]))
+        elif op == 32:                                        # OpTypePointer storage type
+            pointers[w[0]] = w[2]
+        elif op == 43 and len(w) >= 3:                        # OpConstant type id value
+            constants[w[1]] = w[2]
+        elif op == 59 and len(w) >= 3 and w[2] in RAY_STORAGE:   # OpVariable type id storage
+            found.append((w[1], w[2], w[0]))
+        i += count
+
+    def size(t: int, depth: int = 0) -> int:
+        if t in scalars:
+            return scalars[t]
+        kind, parts = composite.get(t, ("", []))
+        if depth > 32 or not parts:
+            return 0
+        if kind == "repeat":
+            return size(parts[0], depth + 1) * parts[1]
+        if kind == "array":
+            return size(parts[0], depth + 1) * constants.get(parts[1], 0)
+        return sum(size(m, depth + 1) for m in parts)
+
+    out = [{"kind": RAY_STORAGE[sc], "size": size(pointers.get(ptr, 0))} for _, sc, ptr in found]
+    return sorted(out, key=lambda d: (d["kind"], d["size"]))
 
 
 def reflect_build(settings: BuildSettings) -> ReflectReport:

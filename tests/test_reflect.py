@@ -141,3 +141,17 @@ def test_failed_shader_named_with_its_line(tmp_path: Path) -> None:
     assert [(e["source"], e["diagnostics"][0]["file"], e["diagnostics"][0]["line"]) for e in doc["errors"]] == [
         ("src/bad.frag", "src/bad.frag", 3)]
     assert "src/bad.frag:3: error:" in p.stderr
+
+
+def test_ray_interfaces_of_the_bundled_closest_hit(project: Path) -> None:
+    doc = json.loads(cli("reflect", "shaders/rt", "-I", "shaders", "--json", cwd=project, check_rc=0).stdout)
+    shaders = {s["source"]: s for s in doc["shaders"]}
+    # PathPayload: four vec3 and two uint; the shadow ray's payload: one uint; barycentrics: vec2
+    assert shaders["shaders/rt/closesthit.rchit"]["ray_interfaces"] == [
+        {"kind": "hit_attribute", "size": 8}, {"kind": "incoming_ray_payload", "size": 56},
+        {"kind": "ray_payload", "size": 4}]
+    assert shaders["shaders/rt/raygen.rgen"]["ray_interfaces"] == [{"kind": "ray_payload", "size": 56}]
+    assert "rtp.rayTracingPipeline" in shaders["shaders/rt/raygen.rgen"]["features"]["features"]
+    assert shaders["shaders/rt/raygen.rgen"]["bindings"][3] == {
+        "set": 0, "binding": 3, "type": "acceleration_structure", "count": 1, "runtime_array": False,
+        "name": "tlas", "stages": ["raygen"], "used": True}
