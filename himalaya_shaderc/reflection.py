@@ -15,16 +15,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import subprocess
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import xxhash
 
+from .build.index import BuildIndex, fingerprint
 from .build.plan import ShaderJob
-from .build.runner import BuildSettings, display, make_compiler, plan_jobs
-from .cache.store import CachedShaderCompiler, atomic_write
+from .build.runner import BuildSettings, _fingerprint, display, make_compiler, plan_jobs
+from .cache.store import CachedShaderCompiler, atomic_write, file_digest
 from .compile.types import CompileOptions
 from .errors import EnvironmentError_
 from .pipelines import enums
@@ -33,6 +36,7 @@ from .pipelines.reflect import RESOURCE_TYPES, Reflection, Reflector, _type_size
 
 FORMAT = 1
 CROSS_FORMAT = 1   # the memo of spirv-cross's JSON under <cache>/reflect/
+ENTRY_FORMAT = 1   # a variant's entry under <cache>/reflect/entries/
 
 RT_MODES = ("rgen", "rint", "rahit", "rchit", "rmiss", "rcall")
 
@@ -148,6 +152,11 @@ class ShaderReflector:
     def variant(self, job: ShaderJob, options: CompileOptions, output: str) -> dict[str, Any]:
         """One variant's entry of the document; raises _Failed with the
         diagnostics of a compile that failed."""
+        return with_job(self.core(job, options)[0], job, output)
+
+    def core(self, job: ShaderJob, options: CompileOptions) -> tuple[dict[str, Any], Any, Any]:
+        """(the entry without the job's own fields, the built result, the
+        binding-preserving result); raises _Failed for a failed compile."""
         built = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=options)
         if not built.ok:
             raise _Failed(built.diagnostics)
@@ -158,7 +167,14 @@ class ShaderReflector:
             if not declared.ok:
                 raise _Failed(declared.diagnostics)
         used = self.used(built.spirv, options)
-        return shader_entry(self.cross_json(declared.spirv), used, built.spirv, job, output, declared.spirv)
+        core = shader_entry(self.cross_json(declared.spirv), used, built.spirv, job.stage.value, declared.spirv)
+        return core, built, declared
+
+
+def with_job(core: dict[str, Any], job: ShaderJob, output: str) -> dict[str, Any]:
+    """The document's entry: the job's own fields, then the reflection."""
+    return {"source": display(job.source), "stage": enums.STAGE_OF_EXT[job.stage.value],
+            "defines": {n: v for n, v in job.defines}, "output": output, **core}
 
 
 class _Failed(Exception):
@@ -166,14 +182,14 @@ class _Failed(Exception):
         self.diagnostics = diagnostics
 
 
-def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, job: ShaderJob,
-                 output: str, declared: bytes) -> dict[str, Any]:
-    """The document's entry for one variant: ``cross`` is spirv-cross's JSON
-    of the binding-preserving module ``declared``, ``used`` the Reflector's
-    reflection of the ``built`` one."""
+def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ext: str,
+                 declared: bytes) -> dict[str, Any]:
+    """One variant's reflection, without its source, defines and output:
+    ``cross`` is spirv-cross's JSON of the binding-preserving module
+    ``declared``, ``used`` the Reflector's reflection of the ``built`` one."""
     types = cross.get("types", {})
     entry = (cross.get("entryPoints") or [{}])[0]
-    stage = enums.STAGE_OF_EXT[job.stage.value]
+    stage = enums.STAGE_OF_EXT[stage_ext]
     used_keys = {(r.set, r.binding) for r in used.resources}
     bindings = []
     for key in RESOURCE_TYPES:
@@ -239,8 +255,7 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, job: Sha
         if ext:
             device_exts.add(ext)
     doc: dict[str, Any] = {
-        "source": display(job.source), "stage": stage,
-        "defines": {n: v for n, v in job.defines}, "output": output, "entry_point": entry.get("name", "main"),
+        "entry_point": entry.get("name", "main"),
         "bindings": bindings, "push_constants": push, "inputs": inputs, "outputs": outputs,
         "specialization": specs, "workgroup": workgroup,
         "ray_interfaces": ray_interfaces(declared) if entry.get("mode") in RT_MODES else [],
@@ -344,33 +359,92 @@ def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
 
 def reflect_build(settings: BuildSettings) -> ReflectReport:
     """Reflect every variant ``settings`` would build. Per-shader failures
-    go into the report; a missing spirv-cross raises."""
+    go into the report; a missing spirv-cross raises.
+
+    Like a no-op build, a warm run costs a stat per file: each variant's
+    entry is kept in ``<cache>/reflect/entries/`` and the build index
+    (build/index.py, keyed by that folder) serves it while its source,
+    includes and probes keep their recorded stats. Anything else goes
+    through the build cache."""
     jobs = plan_jobs(settings)
     cached = make_compiler(settings)
     cached.new_run()
     refl = ShaderReflector(cached, settings.cache_dir)
     out_dir = settings.out_dir
+    fp = fingerprint({"build": _fingerprint(settings, cached), "format": FORMAT, "entry": ENTRY_FORMAT,
+                      "spirv-cross": _exe_sig(refl.exe)})
+    entries = (settings.cache_dir / "reflect" / "entries" / fp[:16]).resolve()
+    index = BuildIndex.load(settings.cache_dir.resolve(), entries, fp)
+    run_start_ns = time.time_ns()
+    results: list[tuple[dict[str, Any] | None, dict[str, Any] | None]] = [(None, None)] * len(jobs)
+    records: list[tuple[Any, ...]] = []
+    misses: list[int] = []
+    for i, job in enumerate(jobs):
+        path = entries / (job.output_rel + ".json")
+        e = index.lookup(job, path, False, cached._stat)
+        if e is not None:
+            try:
+                core = json.loads(path.read_bytes())
+            except (OSError, ValueError):
+                misses.append(i)
+                continue
+            results[i] = (with_job(core, job, display(out_dir / job.output_rel)), None)
+            incs, probes = index.includes(e)
+            records.append((job, path, e["key"], e["xxh3"], e["size"], [str(p) for p in incs],
+                            [str(p) for p in probes], None))
+        else:
+            misses.append(i)
 
-    def one(job: ShaderJob) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
+    def one(i: int) -> tuple[dict[str, Any] | None, dict[str, Any] | None, tuple[Any, ...] | None]:
+        job = jobs[i]
         opts = settings.options
         if job.defines:
             opts = dataclasses.replace(opts, defines=opts.defines + job.defines)
         try:
-            return refl.variant(job, opts, display(out_dir / job.output_rel)), None
+            core, built, declared = refl.core(job, opts)
         except _Failed as e:
             diags = [d.to_json() for d in e.diagnostics]
             for d in diags:
                 if d.get("file"):
                     d["file"] = display(d["file"])
             return None, {"source": display(job.source), "defines": {n: v for n, v in job.defines},
-                          "diagnostics": diags or [{"message": "failed"}]}
+                          "diagnostics": diags or [{"message": "failed"}]}, None
+        data = json.dumps(core, separators=(",", ":")).encode()
+        path = entries / (job.output_rel + ".json")
+        record = None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(path, data)
+            incs = list(dict.fromkeys(str(p) for p in built.includes + declared.includes))
+            probes = list(dict.fromkeys(str(p) for p in built.probes + declared.probes))
+            record = (job, path, built.key, file_digest(data), len(data), incs, probes, None)
+        except OSError:
+            pass     # a read-only cache: the next run goes through the build cache again
+        return with_job(core, job, display(out_dir / job.output_rel)), None, record
 
-    with ThreadPoolExecutor(max_workers=max(1, min(settings.jobs, len(jobs) or 1))) as pool:
-        results = list(pool.map(one, jobs))
+    if misses:
+        with ThreadPoolExecutor(max_workers=max(1, min(settings.jobs, len(misses)))) as pool:
+            for i, (entry, error, record) in zip(misses, pool.map(one, misses)):
+                results[i] = (entry, error)
+                if record is not None:
+                    records.append(record)
+    if misses or index.dirty_outputs or set(index.jobs) != {r[0].output_rel for r in records}:
+        index.write(run_start_ns, records, False)
     order = lambda d: (d["source"], sorted(d["defines"].items(), key=lambda kv: (kv[0], kv[1] or "")))  # noqa: E731
     shaders = sorted((s for s, _ in results if s is not None), key=order)
     errors = sorted((e for _, e in results if e is not None), key=order)
     return ReflectReport(shaders, errors, list(dict.fromkeys(cached.warnings)))
+
+
+def _exe_sig(exe: str | None) -> list[Any]:
+    """Which spirv-cross: its path and stat (a new version reflects afresh)."""
+    if exe is None:
+        return [None]
+    try:
+        st = os.stat(exe)
+        return [exe, st.st_size, st.st_mtime_ns]
+    except OSError:
+        return [exe]
 
 
 def write_document(path: Path, doc: dict[str, Any]) -> None:

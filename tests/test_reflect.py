@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -155,3 +157,22 @@ def test_ray_interfaces_of_the_bundled_closest_hit(project: Path) -> None:
     assert shaders["shaders/rt/raygen.rgen"]["bindings"][3] == {
         "set": 0, "binding": 3, "type": "acceleration_structure", "count": 1, "runtime_array": False,
         "name": "tlas", "stages": ["raygen"], "used": True}
+
+
+def test_warm_run_is_served_by_the_index_and_never_stale(tmp_path: Path) -> None:
+    write(tmp_path, {"src/common.glsl": "layout(set = 0, binding = 0) uniform U { vec4 c; } u;\n",
+                     "src/a.frag": '#version 460\n#include "common.glsl"\nlayout(location = 0) out vec4 o;\n'
+                                   "void main() { o = u.c; }\n"})
+    time.sleep(2.1)     # older than the build index's racy window, so their stats can be trusted
+    first = cli("reflect", "src", "--json", "--cache-dir", "c", cwd=tmp_path, check_rc=0).stdout
+    for d in (tmp_path / "c").iterdir():          # the compile cache's entries
+        if len(d.name) == 2:
+            shutil.rmtree(d)
+    again = cli("reflect", "src", "--json", "--cache-dir", "c", cwd=tmp_path, check_rc=0).stdout
+    assert again == first
+    assert not [d for d in (tmp_path / "c").iterdir() if len(d.name) == 2]   # nothing compiled or looked up
+    # a header edit is seen at once, whatever its timestamps
+    (tmp_path / "src" / "common.glsl").write_text(
+        "layout(set = 0, binding = 0) uniform U { vec4 c; } u;\nlayout(set = 3, binding = 1) uniform sampler2D t;\n")
+    doc = json.loads(cli("reflect", "src", "--json", "--cache-dir", "c", cwd=tmp_path, check_rc=0).stdout)
+    assert [(b["set"], b["binding"], b["used"]) for b in doc["shaders"][0]["bindings"]] == [(0, 0, True), (3, 1, False)]
