@@ -19,10 +19,15 @@ Exit codes:
 
 
 # command name -> the module of cli/ that defines it (with ``@main.command``)
-COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch", "server": "server"}
+COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch", "server": "server",
+            "reflect": "reflect"}
 
 
 class _LazyGroup(click.Group):
+    """Imports a command's module when the command is asked for.
+    ``pipelines init`` is a command of its own: ``pipelines`` takes a file
+    argument, so it cannot be a click group."""
+
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(COMMANDS)
 
@@ -30,6 +35,13 @@ class _LazyGroup(click.Group):
         if cmd_name in COMMANDS and cmd_name not in self.commands:
             importlib.import_module(f"{__name__}.{COMMANDS[cmd_name]}")
         return super().get_command(ctx, cmd_name)
+
+    def resolve_command(self, ctx, args):  # type: ignore[no-untyped-def]
+        if args[:2] == ["pipelines", "init"]:
+            from .reflect import pipelines_init
+
+            return "pipelines init", pipelines_init, args[2:]
+        return super().resolve_command(ctx, args)
 
 
 @click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)

@@ -38,7 +38,10 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
 
     Results: ok, cached (passed before with the same description, SPIR-V,
     driver and tool), failed, unsupported (the device lacks a feature),
-    skipped (the device lacks what the pipeline `requires`: not a failure)."""
+    skipped (the device lacks what the pipeline `requires`: not a failure).
+
+    `pipelines init` writes a pipeline's TOML from its shaders (see
+    `pipelines init --help`)."""
     from ..errors import HimalayaError
 
     try:
