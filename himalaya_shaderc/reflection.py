@@ -209,7 +209,12 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
             members.append({"name": m.get("name", ""), "type": m["type"], "offset": m.get("offset", 0),
                             "size": _type_size(m["type"], m, types)})
         size = max((m["offset"] + m["size"] for m in members), default=0)
-        ranges = [list(used.push_constant_range)] if used.push_constant_range else []
+        ranges: list[list[int]] = []        # the bytes this stage reads: its used members, merged
+        for m in sorted(used.push_constants, key=lambda m: m.offset):
+            if ranges and m.offset <= ranges[-1][1]:
+                ranges[-1][1] = max(ranges[-1][1], m.end)
+            else:
+                ranges.append([m.offset, m.end])
         push = {"name": pc.get("name", ""), "size": size, "members": members, "used_ranges": ranges}
 
     def interface(v: dict[str, Any], out: bool) -> dict[str, Any]:
@@ -391,7 +396,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
             results[i] = (with_job(core, job, display(out_dir / job.output_rel)), None)
             incs, probes = index.includes(e)
             records.append((job, path, e["key"], e["xxh3"], e["size"], [str(p) for p in incs],
-                            [str(p) for p in probes], None))
+                            [str(p) for p in probes], None, []))
         else:
             misses.append(i)
 
@@ -417,7 +422,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
             atomic_write(path, data)
             incs = list(dict.fromkeys(str(p) for p in built.includes + declared.includes))
             probes = list(dict.fromkeys(str(p) for p in built.probes + declared.probes))
-            record = (job, path, built.key, file_digest(data), len(data), incs, probes, None)
+            record = (job, path, built.key, file_digest(data), len(data), incs, probes, None, [])
         except OSError:
             pass     # a read-only cache: the next run goes through the build cache again
         return with_job(core, job, display(out_dir / job.output_rel)), None, record

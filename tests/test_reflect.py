@@ -107,7 +107,7 @@ def test_fields_of_a_small_tree(tmp_path: Path) -> None:
         (0, 1, "combined_image_sampler", 1, False, "unused_tex", False),
         (1, 3, "storage_buffer", 1, False, "Items", True),
         (2, 0, "combined_image_sampler", 0, True, "bindless", True)]
-    assert frag["push_constants"] == {"name": "pc", "size": 68, "used_ranges": [[0, 68]], "members": [
+    assert frag["push_constants"] == {"name": "pc", "size": 68, "used_ranges": [[64, 68]], "members": [   # the fragment stage reads only pc.index
         {"name": "model", "type": "mat4", "offset": 0, "size": 64},
         {"name": "index", "type": "uint", "offset": 64, "size": 4}]}
     assert frag["specialization"] == [{"id": 7, "name": "MODE", "type": "int", "default": 3}]
