@@ -37,7 +37,9 @@ def test_init_graphics_compute_ray_tracing_pass_on_lavapipe(project: Path) -> No
     assert [(a["location"], a["format"], a["offset"]) for a in fwd["vertex_attributes"]] == [
         (0, "r32g32b32_sfloat", 0), (1, "r32g32b32_sfloat", 12), (2, "r32g32b32a32_sfloat", 24),
         (3, "r32g32_sfloat", 40)]
-    assert fwd["push_constants"] == [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]
+    # per stage, the bytes it reads: the model matrix, the material index
+    assert fwd["push_constants"] == [{"stages": ["vertex"], "offset": 0, "size": 64},
+                                     {"stages": ["fragment"], "offset": 64, "size": 4}]
     assert fwd["color_formats"] == ["r8g8b8a8_unorm"] and "# check: guessed from out_color (vec4)" in text
     assert fwd["layouts"] == ["forward_set0", "forward_set1"]
     set0 = {b["binding"]: b for b in doc["layouts"]["forward_set0"]["bindings"]}
@@ -78,7 +80,8 @@ def test_defines_are_written_and_used(project: Path) -> None:
         {"path": "depth_prepass.frag", "defines": {"ALPHA_MASK": "1"}}]
     # only the masked variant's fragment shader reads the push constants (the material index)
     assert [p["push_constants"] for p in doc["graphics"]] == [
-        [{"stages": ["vertex"], "offset": 0, "size": 68}], [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]]
+        [{"stages": ["vertex"], "offset": 0, "size": 64}],
+        [{"stages": ["vertex"], "offset": 0, "size": 64}, {"stages": ["fragment"], "offset": 64, "size": 4}]]
     # and the second pipeline reuses the first one's layouts, which already fit it
     assert [p["layouts"] for p in doc["graphics"]] == [["prepass_set0", "prepass_set1"]] * 2
     assert set(doc["layouts"]) == {"prepass_set0", "prepass_set1"}

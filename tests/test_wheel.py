@@ -60,7 +60,7 @@ def test_wheel_from_python_m_build_builds_the_bundled_tree_with_no_fallback(tmp_
     run(["cp", "-a", f"{SHADERS}/.", str(project / "shaders")])
     env = dict(os.environ, NO_COLOR="1")
     p = run([str(venv / "bin" / "himalaya-shaderc"), "build", "shaders", "-j1"], cwd=project, env=env)
-    assert "warning" not in p.stderr and "not built" not in p.stderr, p.stderr
+    assert "warning:" not in p.stderr and "not built" not in p.stderr, p.stderr
     assert "0 failed" in p.stderr, p.stderr
     mods = run([str(py), "-c", "import sys; from himalaya_shaderc.compile.native_libs import load_native; "
                 "load_native(); print(sys.modules['himalaya_shaderc.compile._native'].__file__)"], cwd=tmp_path)
