@@ -14,8 +14,9 @@ BUNDLED_FEATURES = frozenset({
     "v12.shaderSampledImageArrayNonUniformIndexing", "v13.dynamicRendering"})
 
 
-def create_in_process(project: Path, name: str) -> dict[str, Any]:
-    """The driver's result for pipeline ``name``: {"seconds", "messages", ...}."""
+def create_in_process(project: Path, name: str, validation: bool = True) -> dict[str, Any]:
+    """The driver's result for pipeline ``name``: {"seconds", "messages", ...,
+    "enabled": what the device was created with}."""
     from himalaya_shaderc.compile import ShaderCompiler
     from himalaya_shaderc.compile.types import CompileOptions
     from himalaya_shaderc.pipelines import load_pipeline_file
@@ -33,9 +34,9 @@ def create_in_process(project: Path, name: str) -> dict[str, Any]:
         res = compiler.compile_from_file(s.path, s.stage, options=opts)
         assert res.ok, res.diagnostics
         spirv[s.variant] = res.spirv
-    drv = driver.Driver("lavapipe")
+    drv = driver.Driver("lavapipe", validation)
     try:
         drv.open(Needs(BUNDLED_FEATURES, frozenset({"VK_KHR_push_descriptor"})))
-        return drv.create(p, spirv, {})
+        return drv.create(p, spirv, {}) | {"enabled": drv.enabled}
     finally:
         drv.close()

@@ -116,7 +116,10 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
                 click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
                            err=True)
     if verbose and report.enabled:
-        click.echo("enabled: " + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
+        click.echo(f"enabled (Vulkan {report.enabled['vulkan']}): "
+                   + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
+        if report.enabled.get("note"):
+            click.echo("note: " + report.enabled["note"], err=True)
     dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
     parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported", "skipped") if report.count(s)]
     click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)

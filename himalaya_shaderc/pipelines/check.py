@@ -369,6 +369,8 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
                                              "or choose another --device")
             device_info = ready["info"]
             enabled = ready["enabled"]
+            warnings += [f"creating the device: {m['vuid']} {m['message']}".strip()
+                         for m in ready.get("messages", []) if m.get("severity") == "error"]
             identity = driver_identity(device_info)
             store.set_driver(fingerprint, identity)
             unsupported = set(ready["unsupported"])

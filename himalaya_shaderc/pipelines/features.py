@@ -23,6 +23,8 @@ FEATURE_STRUCTS: dict[str, tuple[str, str, str | None]] = {
     "v11": ("VkPhysicalDeviceVulkan11Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_1_FEATURES", None),
     "v12": ("VkPhysicalDeviceVulkan12Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES", None),
     "v13": ("VkPhysicalDeviceVulkan13Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES", None),
+    # not in the vulkan package's headers: declared in vulkan/vk14.py, only on Vulkan 1.4 devices
+    "v14": ("VkPhysicalDeviceVulkan14Features", "", None),
     "rtp": ("VkPhysicalDeviceRayTracingPipelineFeaturesKHR",
             "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_FEATURES_KHR", "VK_KHR_ray_tracing_pipeline"),
     "as": ("VkPhysicalDeviceAccelerationStructureFeaturesKHR",
@@ -191,6 +193,10 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 feats.add("v12.descriptorBindingUpdateUnusedWhilePending")
     if isinstance(p, GraphicsPipelineDesc):
         feats.add("v13.dynamicRendering")
+        if p.fragment is not None and any("input_attachment" in r.kinds
+                                          for r in reflections[p.fragment.variant].resources):
+            # input attachments under dynamic rendering: Vulkan 1.4 core (dynamic rendering local read)
+            feats.add("v14.dynamicRenderingLocalRead")
         for d in p.dynamic_states:
             if d in enums.DYNAMIC_STATE_NEEDS:
                 ext, feat = enums.DYNAMIC_STATE_NEEDS[d]
@@ -234,9 +240,14 @@ def requirement_names() -> dict[str, str]:
     out: dict[str, str] = {}
     structs = [("core", "VkPhysicalDeviceFeatures")] + [(k, v[0]) for k, v in FEATURE_STRUCTS.items()]
     for key, ctype in structs:
-        for member, _ in ffi.typeof(ctype).fields:
-            if member not in ("sType", "pNext"):
-                out.setdefault(snake(member), f"{key}.{member}")
+        if key == "v14":
+            from .vulkan.vk14 import V14_FEATURES
+
+            members = list(V14_FEATURES)
+        else:
+            members = [m for m, _ in ffi.typeof(ctype).fields if m not in ("sType", "pNext")]
+        for member in members:
+            out.setdefault(snake(member), f"{key}.{member}")
     return out
 
 

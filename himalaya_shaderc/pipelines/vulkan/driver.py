@@ -10,6 +10,7 @@ This module runs inside pipeline worker processes (see pool.py).
 """
 from __future__ import annotations
 
+import dataclasses
 import struct
 import time
 from typing import Any, Callable
@@ -19,6 +20,7 @@ import vulkan as _vk
 from .. import enums
 from ..features import FEATURE_STRUCTS, Needs
 from ..sbt import SBTError, SBTLimits, fill_sbt, layout_sbt
+from . import vk14
 from ..schema import (BindingDesc, ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc,
                       SetLayoutDesc)
 
@@ -26,7 +28,7 @@ ffi: Any = _vk.ffi
 lib: Any = _vk.lib
 
 VALIDATION_LAYER = b"VK_LAYER_KHRONOS_validation"
-API_VERSION = (1 << 22) | (3 << 12)
+API_VERSION_1_3 = (1 << 22) | (3 << 12)
 SHADER_UNUSED = 0xFFFFFFFF
 SUBGROUP_BITS = {"basic": 1, "vote": 2, "arithmetic": 4, "ballot": 8, "shuffle": 16, "shuffle_relative": 32,
                  "clustered": 64, "quad": 128}
@@ -110,11 +112,25 @@ class Driver:
         self.device = None
         self._instance(validation)
         self.physical, self.info = self._pick(device)
+        # Vulkan 1.4 core features replace their extensions only where the
+        # judge knows 1.4: validation layer 1.3.239 reports the 1.4 feature
+        # struct as unknown and push descriptors as an extension not enabled.
+        self.api14 = self.info["api"] >= vk14.API_VERSION_1_4 and self.api_version == vk14.API_VERSION_1_4
+        self.note = ""
+        if self.info["api"] >= vk14.API_VERSION_1_4 and not self.api14:
+            self.note = (f"the device offers Vulkan {self.info['api_version']}, but the validation layer "
+                         f"({_version(self.layer_version)}) predates 1.4: pipelines are checked at Vulkan 1.3, "
+                         "with extensions instead of 1.4 core features")
         self._set_layouts: dict[SetLayoutDesc, Any] = {}
 
     def open(self, needs: Needs) -> None:
         """Create the logical device with the supported part of ``needs``;
-        ``unsupported`` names the rest."""
+        ``unsupported`` names the rest. On a Vulkan 1.4 device, extensions
+        that 1.4 made core are enabled as 1.4 features instead."""
+        if self.api14:
+            promoted = needs.extensions & vk14.PROMOTED_1_4.keys()
+            needs = dataclasses.replace(needs, extensions=needs.extensions - promoted,
+                                        features=needs.features | {vk14.PROMOTED_1_4[e] for e in promoted})
         self.unsupported = self._unsupported(needs)
         self._device(needs)
 
@@ -123,15 +139,20 @@ class Driver:
         keep = self.keep
         layers = []
         exts = []
+        self.layer_version = 0
+        self.api_version = vk14.API_VERSION_1_4   # a device offering less is used at its own version
         if validation:
             avail = self._instance_layers()
             if VALIDATION_LAYER.decode() not in avail:
                 raise RuntimeError("the Khronos validation layer (VK_LAYER_KHRONOS_validation) is not installed: "
                                    "apt-get install vulkan-validationlayers (scripts/setup.sh does)")
             layers.append(_cstr(keep, VALIDATION_LAYER.decode()))
+            self.layer_version = avail[VALIDATION_LAYER.decode()]
+            if self.layer_version & ~0xFFF < vk14.API_VERSION_1_4:
+                self.api_version = API_VERSION_1_3
             exts.append(_cstr(keep, "VK_EXT_debug_utils"))
         app = _new(keep, "VkApplicationInfo", "VK_STRUCTURE_TYPE_APPLICATION_INFO",
-                   pApplicationName=_cstr(keep, "himalaya-shaderc"), apiVersion=API_VERSION)
+                   pApplicationName=_cstr(keep, "himalaya-shaderc"), apiVersion=self.api_version)
         dbg = self._messenger_info()
         info = _new(keep, "VkInstanceCreateInfo", "VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO",
                     pNext=dbg if validation else ffi.NULL, pApplicationInfo=app,
@@ -158,12 +179,13 @@ class Driver:
                     pfnUserCallback=self._cb)
 
     @staticmethod
-    def _instance_layers() -> list[str]:
+    def _instance_layers() -> dict[str, int]:
+        """Installed instance layers -> the Vulkan version each was written for."""
         n = ffi.new("uint32_t*")
         lib.vkEnumerateInstanceLayerProperties(n, ffi.NULL)
         props = ffi.new("VkLayerProperties[]", n[0])
         lib.vkEnumerateInstanceLayerProperties(n, props)
-        return [ffi.string(props[i].layerName).decode() for i in range(n[0])]
+        return {ffi.string(props[i].layerName).decode(): props[i].specVersion for i in range(n[0])}
 
     # ---------------------------------------------------------- device pick
     def _pick(self, want: str) -> tuple[Any, dict[str, Any]]:
@@ -208,6 +230,7 @@ class Driver:
                 "driver_id": drv.driverID, "driver_name": ffi.string(drv.driverName).decode(),
                 "driver_info": ffi.string(drv.driverInfo).decode(), "driver_version": p.driverVersion,
                 "api_version": "%d.%d.%d" % (p.apiVersion >> 22, (p.apiVersion >> 12) & 0x3FF, p.apiVersion & 0xFFF),
+                "api": p.apiVersion & ~0xFFF,
                 "vendor_id": p.vendorID, "device_id": p.deviceID,
                 "sbt": {"handle_size": rt.shaderGroupHandleSize, "handle_alignment": rt.shaderGroupHandleAlignment,
                         "base_alignment": rt.shaderGroupBaseAlignment, "max_stride": rt.maxShaderGroupStride,
@@ -229,6 +252,11 @@ class Driver:
         structs: dict[str, Any] = {}
         head = ffi.NULL
         for key in sorted(keys):
+            if key == "v14":
+                s, address = vk14.new_features(keep, int(ffi.cast("uintptr_t", head)))
+                structs[key] = s
+                head = ffi.cast("void*", address)
+                continue
             ctype, stype, _ = FEATURE_STRUCTS[key]
             s = _new(keep, ctype, stype, pNext=head)
             structs[key] = s
@@ -241,7 +269,8 @@ class Driver:
         self.device_extensions = self._extensions()
         missing = {e for e in needs.extensions if e not in self.device_extensions}
         keys = {f.split(".", 1)[0] for f in needs.features} - {"core"}
-        keys = {k for k in keys if FEATURE_STRUCTS[k][2] is None or FEATURE_STRUCTS[k][2] in self.device_extensions}
+        keys = {k for k in keys if (FEATURE_STRUCTS[k][2] is None or FEATURE_STRUCTS[k][2] in self.device_extensions)
+                and (k != "v14" or self.api14)}
         keep: list[Any] = []
         f2, structs = self._feature_chain(keys, keep)
         lib.vkGetPhysicalDeviceFeatures2(self.physical, f2)
@@ -297,7 +326,10 @@ class Driver:
         self.messages.take()
         _check("vkCreateDevice", lib.vkCreateDevice(self.physical, info, ffi.NULL, out))
         self.device = out[0]
-        self.enabled = {"features": sorted(feats), "extensions": exts}
+        self.enabled = {"features": sorted(feats), "extensions": exts,
+                        "vulkan": _version(min(self.api_version, self.info["api"]))[:-2]}
+        if self.note:
+            self.enabled["note"] = self.note
         self.device_messages = self.messages.take()
 
     def proc(self, name: str) -> Any:
@@ -606,6 +638,10 @@ class Driver:
                           lib.vkGetInstanceProcAddr(self.instance, b"vkDestroyDebugUtilsMessengerEXT"))
             fn(self.instance, self.messenger, ffi.NULL)
         lib.vkDestroyInstance(self.instance, ffi.NULL)
+
+
+def _version(v: int) -> str:
+    return f"{v >> 22}.{(v >> 12) & 0x3FF}.{v & 0xFFF}"
 
 
 def _timed_create(name: str, fn: Any, *args: Any) -> tuple[Any, float]:
