@@ -14,10 +14,17 @@ from pathlib import Path
 import pytest
 
 from conftest import cli
-from vk_inprocess import create_in_process
+from pipelines_support import classic, create_in_process  # noqa: F401  (a fixture)
 
-BUNDLED = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
+# tests/data/pipelines_classic.toml
+CLASSIC = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
            "gtao", "ibl_irradiance", "ibl_prefilter_specular", "path_tracing")
+SWAPCHAIN = ("b8g8r8a8_unorm", "b8g8r8a8_srgb", "r8g8b8a8_unorm", "r8g8b8a8_srgb", "a2b10g10r10_unorm_pack32")
+# shaders/pipelines.toml on lavapipe (sample counts 1 and 4 only), in file order
+BUNDLED = {"forward": "ok", "forward_msaa@1x": "ok", "forward_msaa@2x": "skipped", "forward_msaa@4x": "ok",
+           "forward_msaa@8x": "skipped", "gbuffer": "ok", "depth_prepass": "ok", "depth_prepass_masked": "ok",
+           "shadow": "ok", "shadow_masked": "ok", "skybox": "ok"} | {f"tonemapping@{f}": "ok" for f in SWAPCHAIN} | {
+           "gtao": "ok", "ibl_irradiance": "ok", "ibl_prefilter_specular": "ok", "path_tracing": "ok"}
 
 
 def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
@@ -37,11 +44,12 @@ def edit(project: Path, old: str, new: str, count: int = 1) -> None:
 
 
 def test_bundled_scene_all_ok_then_cached(project: Path) -> None:
-    doc = run_json(project, rc=0)
+    doc = run_json(project, rc=0)   # every new construct of the schema, all ok or skipped
     res = by_name(doc)
-    assert set(res) == set(BUNDLED)
-    assert {p["status"] for p in res.values()} == {"ok"}, res
+    assert {n: r["status"] for n, r in res.items()} == BUNDLED
+    assert list(res) == list(BUNDLED)
     assert doc["summary"]["device"]["driver_name"] == "llvmpipe"
+    assert doc["summary"]["skipped"] == 2 and doc["summary"]["ok"] == len(BUNDLED) - 2
     # the SBT regions honour the device's limits
     sbt = res["path_tracing"]["sbt"]
     base = sbt["limits"]["base_alignment"]
@@ -49,12 +57,14 @@ def test_bundled_scene_all_ok_then_cached(project: Path) -> None:
         if r["groups"]:
             assert int(r["address"], 16) % base == 0, name
     assert sbt["regions"]["miss"]["groups"] == 2 and sbt["regions"]["hit"]["groups"] == 1
-    again = run_json(project, rc=0)
-    assert {p["status"] for p in again["pipelines"]} == {"cached"}
+    again = run_json(project, rc=0, env={"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"})
+    assert {p["name"]: p["status"] for p in again["pipelines"]} == {
+        n: "cached" if s == "ok" else s for n, s in BUNDLED.items()}
     assert again["summary"]["device"] is None   # the driver was not touched
 
 
-def test_only_changed_pipelines_are_revalidated(project: Path) -> None:
+def test_only_changed_pipelines_are_revalidated(classic: Path) -> None:
+    project = classic
     run_json(project, rc=0)
     sky = project / "shaders" / "skybox.frag"
     sky.write_text(sky.read_text().replace("void main()", "// edited\nvoid main()"))
@@ -64,7 +74,7 @@ def test_only_changed_pipelines_are_revalidated(project: Path) -> None:
     sky.write_text(sky.read_text().replace("out_color = ", "out_color = vec4(0.5) + "))
     doc = by_name(run_json(project, rc=0))
     assert doc["skybox"]["status"] == "ok"
-    assert all(doc[n]["status"] == "cached" for n in BUNDLED if n != "skybox")
+    assert all(doc[n]["status"] == "cached" for n in CLASSIC if n != "skybox")
 
 
 def test_raster_only_scene_does_not_enable_ray_tracing(project: Path) -> None:
@@ -117,8 +127,9 @@ BREAKS = [
 
 
 @pytest.mark.parametrize("what,old,new,name,message,vuid", BREAKS, ids=[b[0] for b in BREAKS])
-def test_broken_pipeline_fails_with_the_right_message(project: Path, what: str, old: str, new: str, name: str,
+def test_broken_pipeline_fails_with_the_right_message(classic: Path, what: str, old: str, new: str, name: str,
                                                       message: str, vuid: str | None) -> None:
+    project = classic
     edit(project, old, new)
     doc = run_json(project, "--force", rc=1)
     res = by_name(doc)
@@ -134,7 +145,8 @@ def test_broken_pipeline_fails_with_the_right_message(project: Path, what: str, 
     assert re.search(rf"^{name}\s+\S+\s+failed", text, re.M), text
 
 
-def test_missing_device_feature_is_unsupported_by_name(project: Path) -> None:
+def test_missing_device_feature_is_unsupported_by_name(classic: Path) -> None:
+    project = classic
     # lavapipe lacks extendedDynamicState3RasterizationStream and storageInputOutput16
     edit(project, 'name = "skybox"', 'name = "skybox"\ndynamic_states = ["viewport", "scissor", "rasterization_stream"]')
     (project / "shaders" / "half.frag").write_text(
@@ -155,40 +167,45 @@ def test_missing_device_feature_is_unsupported_by_name(project: Path) -> None:
     assert doc["forward"]["status"] == "ok"
 
 
-def test_driver_crash_fails_one_pipeline_and_the_rest_pass(project: Path) -> None:
+def test_driver_crash_fails_one_pipeline_and_the_rest_pass(classic: Path) -> None:
+    project = classic
     doc = by_name(run_json(project, "--force", "-j", "2", rc=1, env={"HIMALAYA_SHADERC_TEST_CRASH": "gtao"}))
     assert doc["gtao"]["status"] == "failed"
     assert "crashed" in doc["gtao"]["messages"][-1]["message"] and "SIGSEGV" in doc["gtao"]["messages"][-1]["message"]
-    assert all(doc[n]["status"] == "ok" for n in BUNDLED if n != "gtao"), doc
+    assert all(doc[n]["status"] == "ok" for n in CLASSIC if n != "gtao"), doc
 
 
-def test_driver_hang_times_out_and_the_rest_pass(project: Path) -> None:
+def test_driver_hang_times_out_and_the_rest_pass(classic: Path) -> None:
+    project = classic
     doc = run_json(project, "--force", "-j", "1", "--timeout", "2", rc=1,
                    env={"HIMALAYA_SHADERC_TEST_HANG": "forward"})
     res = by_name(doc)
     assert res["forward"]["status"] == "failed"
     assert "did not finish within 2 s" in res["forward"]["messages"][-1]["message"]
-    assert all(res[n]["status"] == "ok" for n in BUNDLED if n != "forward")
+    assert all(res[n]["status"] == "ok" for n in CLASSIC if n != "forward")
     assert doc["summary"]["worker_restarts"] == 1
 
 
-def test_junit_report(project: Path) -> None:
+def test_junit_report(classic: Path) -> None:
+    project = classic
     edit(project, 'size = 12 }]\nspecialization', 'size = 8 }]\nspecialization')
     cli("pipelines", "shaders/pipelines.toml", "--junit", "out/report.xml", cwd=project, check_rc=1)
     root = ET.parse(project / "out" / "report.xml").getroot()
-    assert root.get("tests") == str(len(BUNDLED)) and root.get("failures") == "1"
+    assert root.get("tests") == str(len(CLASSIC)) and root.get("failures") == "1"
     failed = [c for c in root.iter("testcase") if c.find("failure") is not None]
     assert [c.get("name") for c in failed] == ["gtao"]
 
 
-def test_specialization_constants(project: Path) -> None:
+def test_specialization_constants(classic: Path) -> None:
+    project = classic
     edit(project, "specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 3, 7 = 6 }")
     res = by_name(run_json(project, "--force", rc=1))["gtao"]
     assert "gtao.comp: specialization constant 7 is not declared by the shader (it declares ids: 0, 1)" in \
         [m["message"] for m in res["messages"]]
 
 
-def test_per_shader_defines_and_debug_profile(project: Path) -> None:
+def test_per_shader_defines_and_debug_profile(classic: Path) -> None:
+    project = classic
     edit(project, 'fragment = "skybox.frag"',
          'fragment = { path = "skybox.frag", defines = { HIMALAYA_UNUSED_DEFINE = 1 } }')
     doc = by_name(run_json(project, "--force", "--profile", "debug", rc=0))
@@ -229,12 +246,13 @@ BAD = [
      r"pipelines\.toml:\d+: pipeline 'shadow': unknown key 'constnt' in depth_bias; did you mean 'constant'\?"),
     ("depth bias type", lambda t: t.replace('cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = "on"'),
      r"pipeline 'shadow', key 'depth_bias': must be true or false or a table, not a string"),
-    ("not utf8", lambda t: t.replace("# Every pipeline", "# \udcff Every pipeline"), r"pipelines\.toml:1: not UTF-8 text"),
+    ("not utf8", lambda t: t.replace("# The bundled", "# \udcff The bundled"), r"pipelines\.toml:1: not UTF-8 text"),
 ]
 
 
 @pytest.mark.parametrize("what,mutate,pattern", BAD, ids=[b[0] for b in BAD])
-def test_bad_description_is_a_clear_error(project: Path, what: str, mutate, pattern: str) -> None:
+def test_bad_description_is_a_clear_error(classic: Path, what: str, mutate, pattern: str) -> None:
+    project = classic
     path = project / "shaders" / "pipelines.toml"
     text = mutate(path.read_text())
     path.write_bytes(text.encode("utf-8", "surrogateescape"))
@@ -260,7 +278,17 @@ def test_no_device_matching_is_exit_2(project: Path) -> None:
 def test_bundled_toml_names_every_shader_it_should() -> None:
     data = tomllib.loads((Path(__file__).parent.parent / "shaders" / "pipelines.toml").read_text())
     names = [p["name"] for kind in ("graphics", "compute", "ray_tracing") for p in data.get(kind, [])]
-    assert sorted(names) == sorted(BUNDLED)
+    assert sorted(names) == sorted({n.split("@")[0] for n in BUNDLED})
+    # each construct of the schema, once at least
+    graphics = {p["name"]: p for p in data["graphics"]}
+    assert graphics["gbuffer"]["color_formats"] == ["r8g8b8a8_srgb", "r16g16b16a16_sfloat", "r16g16b16a16_sfloat"]
+    assert data["templates"]["lit"]["extends"] == "mesh" and graphics["forward"]["extends"] == "lit"
+    assert [r["stages"] for r in data["templates"]["lit"]["push_constants"]] == [["vertex"], ["fragment"]]
+    assert [n for n, p in graphics.items() if p.get("depth_bias")] == ["shadow", "shadow_masked"]
+    assert graphics["forward_msaa"]["samples"] == [1, 2, 4, 8]
+    assert graphics["tonemapping"]["color_formats"] == ["swapchain"]
+    assert data["ray_tracing"][0]["requires"] == ["ray_tracing_pipeline"]
+    assert data["layouts"]["global_rt"]["requires"] == ["ray_tracing_pipeline", "acceleration_structure"]
     rt = data["ray_tracing"][0]
     assert rt["miss"] == ["rt/miss.rmiss", "rt/shadow.rmiss"]
     assert rt["hit_groups"] == [{"closest_hit": "rt/closesthit.rchit", "any_hit": "rt/anyhit.rahit"}]

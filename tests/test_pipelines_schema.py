@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 
 from conftest import cli
+from pipelines_support import classic  # noqa: F401  (a fixture)
 
 
 def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
@@ -35,7 +36,8 @@ NO_DEVICE = {"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"}
 LACKS = r"device 'llvmpipe[^']*' lacks "
 
 
-def test_a_pipeline_whose_required_feature_is_missing_is_skipped(project: Path) -> None:
+def test_a_pipeline_whose_required_feature_is_missing_is_skipped(classic: Path) -> None:
+    project = classic
     # lavapipe lacks storageInputOutput16; skybox does not use it, but says it exists only where it does
     edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["storage_input_output16"]')
     doc = run_json(project, rc=0)
@@ -52,7 +54,8 @@ def test_a_pipeline_whose_required_feature_is_missing_is_skipped(project: Path) 
     assert again["skybox"]["status"] == "skipped" and again["skybox"]["messages"] == res["skybox"]["messages"]
 
 
-def test_a_layout_requirement_skips_every_pipeline_using_it(project: Path) -> None:
+def test_a_layout_requirement_skips_every_pipeline_using_it(classic: Path) -> None:
+    project = classic
     edit(project, "[layouts.ibl]              # the IBL bake binds its own set 0\n",
          "[layouts.ibl]\nrequires = [\"storage_input_output16\"]\n")
     res = by_name(run_json(project, rc=0))
@@ -60,21 +63,24 @@ def test_a_layout_requirement_skips_every_pipeline_using_it(project: Path) -> No
         "ibl_irradiance": "skipped", "ibl_prefilter_specular": "skipped"}
 
 
-def test_a_missing_feature_without_requires_is_still_unsupported(project: Path) -> None:
+def test_a_missing_feature_without_requires_is_still_unsupported(classic: Path) -> None:
+    project = classic
     edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["shader_int64"]\n'
          'dynamic_states = ["viewport", "scissor", "rasterization_stream"]')
     res = by_name(run_json(project, rc=1))["skybox"]
     assert res["status"] == "unsupported", res   # it requires shader_int64, which lavapipe has
 
 
-def test_unknown_requirement_is_a_clear_error(project: Path) -> None:
+def test_unknown_requirement_is_a_clear_error(classic: Path) -> None:
+    project = classic
     edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["ray_tracing_pipline"]')
     p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
     assert re.search(r"pipelines\.toml:\d+: pipeline 'skybox', key 'requires': unknown device feature "
                      r"'ray_tracing_pipline'; did you mean 'ray_tracing_pipeline'\?", p.stderr), p.stderr
 
 
-def test_sample_count_set_expands_and_skips_counts_the_device_lacks(project: Path) -> None:
+def test_sample_count_set_expands_and_skips_counts_the_device_lacks(classic: Path) -> None:
+    project = classic
     edit(project, 'name = "forward"', 'name = "forward"\nsamples = [1, 2, 4, 8]')
     doc = run_json(project, "--only", "forward", rc=0)   # the written name selects every count
     res = by_name(doc)
@@ -89,7 +95,8 @@ def test_sample_count_set_expands_and_skips_counts_the_device_lacks(project: Pat
     assert by_name(run_json(project, "--only", "forward@4x", rc=0)) .keys() == {"forward@4x"}
 
 
-def test_a_single_sample_count_the_device_lacks_is_unsupported(project: Path) -> None:
+def test_a_single_sample_count_the_device_lacks_is_unsupported(classic: Path) -> None:
+    project = classic
     edit(project, 'name = "forward"', 'name = "forward"\nsamples = 8')
     assert by_name(run_json(project, "--only", "forward", rc=1))["forward"]["status"] == "unsupported"
 
@@ -123,7 +130,8 @@ cull_mode = "none"
 '''
 
 
-def test_template_keys_are_shared_and_a_pipeline_overrides_them(project: Path) -> None:
+def test_template_keys_are_shared_and_a_pipeline_overrides_them(classic: Path) -> None:
+    project = classic
     from himalaya_shaderc.pipelines import load_pipeline_file
 
     append(project, TEMPLATE)
@@ -137,7 +145,8 @@ def test_template_keys_are_shared_and_a_pipeline_overrides_them(project: Path) -
     assert {r["status"] for r in res.values()} == {"ok"}, res
 
 
-def test_an_error_in_a_template_names_the_pipeline_and_the_template_line(project: Path) -> None:
+def test_an_error_in_a_template_names_the_pipeline_and_the_template_line(classic: Path) -> None:
+    project = classic
     append(project, TEMPLATE.replace('cull_mode = "back"', 'cull_mode = "bak"'))
     text = (project / "shaders" / "pipelines.toml").read_text().splitlines()
     tline = text.index("[templates.opaque]") + 1
@@ -147,14 +156,16 @@ def test_an_error_in_a_template_names_the_pipeline_and_the_template_line(project
            f"key 'cull_mode': unknown value 'bak'; did you mean 'back'?" in p.stderr, p.stderr
 
 
-def test_unknown_template_is_a_clear_error(project: Path) -> None:
+def test_unknown_template_is_a_clear_error(classic: Path) -> None:
+    project = classic
     append(project, TEMPLATE.replace('extends = "opaque"', 'extends = "opaqe"', 1))
     p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
     assert re.search(r"pipeline 'prepass_from_template', key 'extends': unknown template 'opaqe'; "
                      r"did you mean 'opaque'\?", p.stderr), p.stderr
 
 
-def test_swapchain_colour_format_gives_one_result_per_format(project: Path) -> None:
+def test_swapchain_colour_format_gives_one_result_per_format(classic: Path) -> None:
+    project = classic
     edit(project, 'color_formats = ["b8g8r8a8_srgb"]\ncull_mode = "none"', 'color_formats = ["swapchain"]\ncull_mode = "none"')
     res = by_name(run_json(project, "--only", "tonemapping", rc=0))
     assert list(res) == ["tonemapping@b8g8r8a8_unorm", "tonemapping@b8g8r8a8_srgb", "tonemapping@r8g8b8a8_unorm",

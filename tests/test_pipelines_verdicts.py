@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 
 from conftest import cli
-from vk_inprocess import create_in_process
+from pipelines_support import classic, create_in_process  # noqa: F401  (a fixture)
 
 
 def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
@@ -30,7 +30,8 @@ def edit(project: Path, old: str, new: str, count: int = 1) -> None:
 FORWARD_PUSH = 'push_constants = [{ stages = ["vertex", "fragment"], offset = 0, size = 68 }]\nvertex_bindings'
 
 
-def test_two_colour_attachments_of_one_format_are_accepted(project: Path) -> None:
+def test_two_colour_attachments_of_one_format_are_accepted(classic: Path) -> None:
+    project = classic
     edit(project, 'name = "forward"', 'name = "forward"\ncolor_formats = ["r16g16b16a16_sfloat", "r16g16b16a16_sfloat"]')
     edit(project, 'color_formats = ["r16g16b16a16_sfloat"]\ndepth_format = "d32_sfloat"\ndepth_compare_op',
          'depth_format = "d32_sfloat"\ndepth_compare_op')
@@ -38,7 +39,8 @@ def test_two_colour_attachments_of_one_format_are_accepted(project: Path) -> Non
     assert doc["forward"]["status"] == "ok", doc["forward"]
 
 
-def test_per_stage_push_constant_ranges_cover_what_each_stage_uses(project: Path) -> None:
+def test_per_stage_push_constant_ranges_cover_what_each_stage_uses(classic: Path) -> None:
+    project = classic
     # forward.vert reads pc.model (bytes 0..64), forward.frag pc.material_index (64..68)
     edit(project, FORWARD_PUSH, 'push_constants = [{ stages = ["vertex"], offset = 0, size = 64 }, '
                                 '{ stages = ["fragment"], offset = 64, size = 4 }]\nvertex_bindings')
@@ -46,7 +48,8 @@ def test_per_stage_push_constant_ranges_cover_what_each_stage_uses(project: Path
     assert doc["forward"]["status"] == "ok", doc["forward"]
 
 
-def test_push_constant_member_outside_its_stage_range_fails(project: Path) -> None:
+def test_push_constant_member_outside_its_stage_range_fails(classic: Path) -> None:
+    project = classic
     # the fragment stage's material_index (64..68) is not in the fragment range
     edit(project, FORWARD_PUSH, 'push_constants = [{ stages = ["vertex"], offset = 0, size = 68 }, '
                                 '{ stages = ["fragment"], offset = 0, size = 64 }]\nvertex_bindings')
@@ -80,7 +83,8 @@ def _bias_seen(project: Path, name: str, monkeypatch) -> dict:
     return seen
 
 
-def test_depth_bias_is_enabled_only_where_asked(project: Path, monkeypatch) -> None:
+def test_depth_bias_is_enabled_only_where_asked(classic: Path, monkeypatch) -> None:
+    project = classic
     # the default dynamic states make the bias values dynamic; enabling it is a separate choice
     assert _bias_seen(project, "shadow", monkeypatch)["enable"] == 0
     edit(project, 'cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = { constant = 1.25, slope = 1.75 }')
@@ -88,14 +92,16 @@ def test_depth_bias_is_enabled_only_where_asked(project: Path, monkeypatch) -> N
     assert seen == {"enable": 1, "constant": 1.25, "slope": 1.75, "clamp": 0.0}
 
 
-def test_depth_bias_enable_can_be_dynamic(project: Path) -> None:
+def test_depth_bias_enable_can_be_dynamic(classic: Path) -> None:
+    project = classic
     edit(project, 'cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = true\n'
          'dynamic_states = ["viewport", "scissor", "depth_bias", "depth_bias_enable"]')
     doc = by_name(run_json(project, "--only", "shadow", rc=0))
     assert doc["shadow"]["status"] == "ok", doc["shadow"]
 
 
-def test_ray_recursion_depth_must_cover_the_closest_hit_shadow_ray(project: Path) -> None:
+def test_ray_recursion_depth_must_cover_the_closest_hit_shadow_ray(classic: Path) -> None:
+    project = classic
     # raygen traces (depth 1); closesthit.rchit traces a shadow ray (depth 2)
     edit(project, "max_recursion_depth = 2", "max_recursion_depth = 1")
     res = by_name(run_json(project, "--only", "path_tracing", rc=1))["path_tracing"]
@@ -105,7 +111,8 @@ def test_ray_recursion_depth_must_cover_the_closest_hit_shadow_ray(project: Path
         "max_recursion_depth is 1: the pipeline needs max_recursion_depth = 2"), res
 
 
-def test_ray_recursion_depth_zero_fails_on_the_raygen_trace(project: Path) -> None:
+def test_ray_recursion_depth_zero_fails_on_the_raygen_trace(classic: Path) -> None:
+    project = classic
     edit(project, "max_recursion_depth = 2", "max_recursion_depth = 0")
     res = by_name(run_json(project, "--only", "path_tracing", rc=1))["path_tracing"]
     assert res["messages"][0]["message"].startswith(
@@ -113,7 +120,8 @@ def test_ray_recursion_depth_zero_fails_on_the_raygen_trace(project: Path) -> No
         "max_recursion_depth is 0"), res
 
 
-def test_ray_recursion_deeper_than_the_device_allows_is_unsupported(project: Path) -> None:
+def test_ray_recursion_deeper_than_the_device_allows_is_unsupported(classic: Path) -> None:
+    project = classic
     edit(project, "max_recursion_depth = 2", "max_recursion_depth = 32")   # lavapipe: maxRayRecursionDepth 31
     res = by_name(run_json(project, "--only", "path_tracing", rc=1))["path_tracing"]
     assert res["status"] == "unsupported"
@@ -149,7 +157,8 @@ def test_ray_recursion_counts_callables_and_stops_at_cycles() -> None:
     assert ray_recursion(p, r)[0] == 2
 
 
-def test_pipeline_failing_the_static_check_is_not_created(project: Path) -> None:
+def test_pipeline_failing_the_static_check_is_not_created(classic: Path) -> None:
+    project = classic
     # set 2 missing: the driver would be given invalid usage (lavapipe has crashed on it); the crash hook
     # makes the worker die if gtao ever reaches it
     edit(project, 'shader = "gtao.comp"\nlayouts = ["global", "bindless", "render_targets"]',
@@ -169,7 +178,8 @@ def test_pipeline_failing_the_static_check_is_not_created(project: Path) -> None
 NO_DEVICE = {"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"}   # the worker refuses to open the device
 
 
-def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_device(project: Path) -> None:
+def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_device(classic: Path) -> None:
+    project = classic
     # lavapipe lacks extendedDynamicState3RasterizationStream
     edit(project, 'name = "skybox"', 'name = "skybox"\ndynamic_states = ["viewport", "scissor", "rasterization_stream"]')
     first = run_json(project, rc=1)
@@ -185,6 +195,7 @@ def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_devic
     assert summary["unsupported"] == 1 and summary["cached"] == len(res) - 1
 
 
-def test_the_no_device_hook_fails_a_run_that_opens_the_device(project: Path) -> None:
+def test_the_no_device_hook_fails_a_run_that_opens_the_device(classic: Path) -> None:
+    project = classic
     p = cli("pipelines", "shaders/pipelines.toml", "--only", "gtao", cwd=project, env=NO_DEVICE, check_rc=2)
     assert "test hook: the device was opened" in p.stderr

@@ -7,10 +7,11 @@ import json
 from pathlib import Path
 
 from conftest import cli
-from vk_inprocess import create_in_process
+from pipelines_support import classic, create_in_process  # noqa: F401  (a fixture)
 
 
-def test_vulkan14_core_push_descriptors_replace_the_extension(project: Path) -> None:
+def test_vulkan14_core_push_descriptors_replace_the_extension(classic: Path) -> None:
+    project = classic
     # without the 1.3.239 layer, lavapipe 1.4.305 is used at 1.4: forward's push-descriptor set
     # (render_targets) needs VkPhysicalDeviceVulkan14Features.pushDescriptor, not VK_KHR_push_descriptor
     res = create_in_process(project, "forward", validation=False)
@@ -20,7 +21,8 @@ def test_vulkan14_core_push_descriptors_replace_the_extension(project: Path) -> 
     assert res["seconds"] > 0.0 and res["messages"] == []
 
 
-def test_a_layer_older_than_14_judges_at_13_with_extensions(project: Path) -> None:
+def test_a_layer_older_than_14_judges_at_13_with_extensions(classic: Path) -> None:
+    project = classic
     p = cli("pipelines", "shaders/pipelines.toml", "--json", "--only", "forward", cwd=project, check_rc=0)
     enabled = json.loads(p.stdout)["summary"]["enabled"]
     assert enabled["vulkan"] == "1.3"
@@ -32,12 +34,12 @@ def test_a_layer_older_than_14_judges_at_13_with_extensions(project: Path) -> No
     assert "enabled (Vulkan 1.3): VK_KHR_push_descriptor" in v.stderr and "note: the device offers Vulkan 1.4.305" in v.stderr
 
 
-def test_an_input_attachment_under_dynamic_rendering_needs_local_read() -> None:
+def test_an_input_attachment_under_dynamic_rendering_needs_local_read(classic: Path) -> None:
     from himalaya_shaderc.pipelines.features import label, pipeline_needs
     from himalaya_shaderc.pipelines.reflect import Reflection, Resource
     from himalaya_shaderc.pipelines.schema import load_pipeline_file
 
-    desc = load_pipeline_file(Path(__file__).parent.parent / "shaders" / "pipelines.toml")
+    desc = load_pipeline_file(classic / "shaders" / "pipelines.toml")
     p = desc.pipeline("tonemapping")
     plain = Reflection("", (), (), (), (), (), (), ())
     reads = Reflection("", (Resource(2, 0, ("input_attachment",), 1, "hdr"),), (), (), (), (), (), ())

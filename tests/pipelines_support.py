@@ -1,10 +1,23 @@
-"""Create one pipeline of a project's description on lavapipe inside the
-test process, bypassing the static checks: for tests that ask the
+"""Shared by the `pipelines` tests: the ``classic`` project fixture and
+``create_in_process``, which creates one pipeline on lavapipe inside the
+test process, bypassing the static checks, for tests that ask the
 validation layer itself."""
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Any
+
+import pytest
+
+CLASSIC = Path(__file__).parent / "data" / "pipelines_classic.toml"
+
+
+@pytest.fixture
+def classic(project: Path) -> Path:
+    """The bundled shaders with tests/data/pipelines_classic.toml as shaders/pipelines.toml."""
+    shutil.copyfile(CLASSIC, project / "shaders" / "pipelines.toml")
+    return project
 
 # what `pipelines` enables for the bundled raster and compute pipelines on lavapipe
 BUNDLED_FEATURES = frozenset({
