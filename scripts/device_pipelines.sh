@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# `pipelines --device auto` on a machine that cannot fetch anything (the
+# device machine: an NVIDIA GPU, its driver, Python 3.12, no Vulkan loader,
+# no validation layer, no spirv-cross).
+#
+#   bash scripts/device_pipelines.sh prepare      here, with the package clients:
+#       .device/wheels  the pinned Python dependencies as cp312 manylinux wheels (pip download)
+#       .device/debs    libvulkan1, vulkan-validationlayers, spirv-cross (apt-get download)
+#   bash scripts/device_pipelines.sh run OUT.json   there, with .device carried along:
+#       the loader goes into / (as the device notes say), the layer and spirv-cross into
+#       .device/root; a venv from the wheels (the package itself runs from the repo root);
+#       then `pipelines --device auto --json` on
+#       shaders/pipelines.toml into OUT.json, and the table on stderr.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+D=.device
+
+case "${1:-}" in
+prepare)
+  mkdir -p "$D/wheels" "$D/debs"
+  python3 -m pip download -q --disable-pip-version-check --only-binary=:all: --python-version 3.12 \
+    --platform manylinux2014_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux_2_28_x86_64 \
+    --implementation cp -d "$D/wheels" \
+    $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers)==' requirements.lock)
+  (cd "$D/debs" && apt-get download libvulkan1 vulkan-validationlayers spirv-cross)
+  du -sh "$D"
+  ;;
+run)
+  out=${2:?usage: device_pipelines.sh run OUT.json}
+  for f in "$D"/debs/libvulkan1_*.deb; do dpkg -x "$f" /; done
+  ldconfig
+  mkdir -p "$D/root"
+  for f in "$D"/debs/vulkan-validationlayers_*.deb "$D"/debs/spirv-cross_*.deb; do dpkg -x "$f" "$D/root"; done
+  root=$(pwd)/$D/root
+  export PATH="$root/usr/bin:$PATH"
+  export LD_LIBRARY_PATH="$root/usr/lib/x86_64-linux-gnu${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+  export VK_LAYER_PATH="$root/usr/share/vulkan/explicit_layer.d"
+  icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
+  if [ -f "$icd" ] && [ -z "${VK_DRIVER_FILES:-}" ]; then export VK_DRIVER_FILES=$icd; fi
+  if [ ! -x "$D/venv/bin/python" ]; then
+    python3 -m venv "$D/venv"
+    "$D/venv/bin/python" -m pip install -q --disable-pip-version-check --no-index --find-links "$D/wheels" \
+      $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers)==' requirements.lock)
+    "$D/venv/bin/python" -m himalaya_shaderc.compile.native || echo "no optimizer shim: spirv-opt is used" >&2
+  fi
+  rc=0
+  "$D/venv/bin/python" -m himalaya_shaderc pipelines shaders/pipelines.toml --device auto --cache-dir "$D/cache" \
+    --json > "$out" || rc=$?
+  "$D/venv/bin/python" -m himalaya_shaderc pipelines shaders/pipelines.toml --device auto --cache-dir "$D/cache" \
+    --force -v || true
+  exit $rc
+  ;;
+*)
+  echo "usage: $0 prepare | run OUT.json" >&2
+  exit 2
+  ;;
+esac
