@@ -38,7 +38,13 @@ def expected_outputs(toml: Path) -> set[str]:
             tag = "".join(f".{k}-{v}" for k, v in defs)
             out.add(ref["path"] + tag + ".spv")
 
-    for p in data.get("graphics", []):
+    def resolved(p: dict) -> dict:   # a pipeline's keys over its template chain's (extends)
+        while "extends" in p:
+            parent = data["templates"][p["extends"]]
+            p = {**parent, **{k: v for k, v in p.items() if k != "extends"}}
+        return p
+
+    for p in map(resolved, data.get("graphics", [])):
         add(p["vertex"])
         if "fragment" in p:
             add(p["fragment"])

@@ -34,3 +34,9 @@ def test_vulkan14_in_the_config_file_and_a_bad_value(project: Path) -> None:
     (project / "himalaya-shaderc.toml").write_text('target_env = "vulkan1.5"\n')
     p = cli("build", "shaders", "-o", "out", cwd=project, check_rc=2)
     assert "'target_env' must be one of vulkan1.0, vulkan1.1, vulkan1.2, vulkan1.3, vulkan1.4" in p.stderr, p.stderr
+
+
+def test_watch_offers_vulkan14(project: Path) -> None:
+    p = cli("watch", "shaders", "--target-env", "vulkan1.5", cwd=project, check_rc=2)
+    assert "'vulkan1.5' is not one of 'vulkan1.0', 'vulkan1.1', 'vulkan1.2', 'vulkan1.3', 'vulkan1.4'" in p.stderr, \
+        p.stderr
