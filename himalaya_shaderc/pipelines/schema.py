@@ -229,7 +229,7 @@ class _Ctx:
         self.path = path
         self.lines = text.splitlines()
         self.counters: dict[str, int] = {}
-        self.template: tuple[str, int] | None = None   # (name, line) of the template being applied
+        self.templates: list[tuple[str, int]] = []   # (name, line) of the templates being applied, nearest first
 
     def _table_end(self, start: int) -> int:
         """The line after the table that starts at ``start``."""
@@ -253,8 +253,11 @@ class _Ctx:
         """First line at or after ``start`` (inside the same table) that sets
         ``key``; else in the template being applied; else ``start``."""
         found = self._find_key(key, start)
-        if found is None and self.template is not None and start != self.template[1]:
-            found = self._find_key(key, self.template[1])
+        for _, tline in self.templates:
+            if found is not None:
+                break
+            if start != tline:
+                found = self._find_key(key, tline)
         return found or start
 
     def _find_key(self, key: str, start: int | None) -> int | None:
@@ -273,9 +276,9 @@ class _Ctx:
         where = []
         if pipeline:
             where.append(f"pipeline '{pipeline}'")
-            if self.template is not None and line is not None and \
-                    self.template[1] <= line < self._table_end(self.template[1]):
-                where[-1] += f" (from template '{self.template[0]}' at line {self.template[1]})"
+            for tname, tline in self.templates:
+                if line is not None and tline <= line < self._table_end(tline):
+                    where[-1] += f" (from template '{tname}' at line {tline})"
         if key:
             where.append(f"key '{key}'")
         prefix = (", ".join(where) + ": ") if where else ""
@@ -724,22 +727,49 @@ BUILDERS: dict[str, Callable[..., PipelineDesc]] = {"graphics": _graphics, "comp
                                                     "ray_tracing": _rt}
 
 
-def _templates(ctx: _Ctx, data: dict[str, Any]) -> dict[str, tuple[dict[str, Any], int | None]]:
-    """``[templates.NAME]``: keys shared by the pipelines that say ``extends = "NAME"``."""
+Template = tuple[dict[str, Any], list[tuple[str, int]]]   # merged keys, (name, line) nearest first
+
+
+def _templates(ctx: _Ctx, data: dict[str, Any]) -> dict[str, Template]:
+    """``[templates.NAME]``: keys shared by the pipelines (and templates) that
+    say ``extends = "NAME"``; the extending table's own keys win."""
     raw = data.get("templates", {})
     if not isinstance(raw, dict):
         raise ctx.error(f"'templates' must be a table of named templates, not {_tname(raw)}",
                         ctx.key_line("templates", 1))
-    out = {}
+    lines: dict[str, int] = {}
     for name, table in raw.items():
-        line = ctx.header_line(f"templates.{name}", 0) or ctx.key_line(name, 1)
+        line = ctx.header_line(f"templates.{name}", 0) or ctx.key_line(name, 1) or 1
         if not isinstance(table, dict):
             raise ctx.error(f"template '{name}' must be a table, not {_tname(table)}", line)
-        for key in ("name", "extends"):
-            if key in table:
-                raise ctx.error(f"template '{name}' cannot set '{key}'", ctx.key_line(key, line),
-                                hint="templates hold shared keys; pipelines name themselves and extend one template")
-        out[name] = (table, line)
+        if "name" in table:
+            raise ctx.error(f"template '{name}' cannot set 'name'", ctx.key_line("name", line),
+                            hint="templates hold shared keys; each pipeline names itself")
+        lines[name] = line
+    out: dict[str, Template] = {}
+
+    def resolve(name: str, chain: tuple[str, ...]) -> Template:
+        if name in out:
+            return out[name]
+        table, line = raw[name], lines[name]
+        keys = {k: v for k, v in table.items() if k != "extends"}
+        origin = [(name, line)]
+        if "extends" in table:
+            parent = table["extends"]
+            if not isinstance(parent, str) or parent not in raw:
+                raise ctx.error(f"template '{name}' extends unknown template {parent!r}; "
+                                f"{did_you_mean(str(parent), tuple(raw))}", ctx.key_line("extends", line))
+            if parent in chain:
+                raise ctx.error(f"templates extend each other in a loop: {' -> '.join(chain + (name, parent))}",
+                                ctx.key_line("extends", line))
+            shared, parents = resolve(parent, chain + (name,))
+            keys = {**shared, **keys}
+            origin += parents
+        out[name] = (keys, origin)
+        return out[name]
+
+    for name in raw:
+        resolve(name, ())
     return out
 
 
@@ -768,21 +798,20 @@ def _build(ctx: _Ctx, data: dict[str, Any]) -> PipelineFile:
                 raise ctx.error(f"duplicate pipeline name '{name}' (first at line {names[name]})", line, name,
                                 "name", hint="pipeline names must be unique across graphics, compute and ray_tracing")
             names[name] = line
-            ctx.template = None
+            ctx.templates = []
             if "extends" in t:
                 parent = _typed(ctx, t, "extends", (str,), line, name)
                 if parent not in templates:
                     raise ctx.error(f"unknown template '{parent}'; "
                                     f"{did_you_mean(parent, tuple(templates)) if templates else 'no templates are declared'}",
                                     ctx.key_line("extends", line), name, "extends")
-                shared, tline = templates[parent]
+                shared, ctx.templates = templates[parent]
                 t = {**shared, **{k: v for k, v in t.items() if k != "extends"}}   # the pipeline's keys win
-                ctx.template = (parent, tline) if tline is not None else None
             try:
                 built = BUILDERS[kind](ctx, t, line, name, layouts)
                 requires = _requires(ctx, t, line, name)
             finally:
-                ctx.template = None
+                ctx.templates = []
             for p in built if isinstance(built, list) else [built]:
                 extra = tuple(k for lay in p.layouts for k in lay.requires)
                 pipelines.append(dataclasses.replace(p, group=name,
