@@ -13,7 +13,7 @@ from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
-                      remove_stale, write_if_changed)
+                      remove_stale, tree_deps, write_if_changed)
 from .plan import ShaderJob, discover, expand_permutations, scene_jobs
 
 
@@ -72,6 +72,17 @@ class BuildSettings:
     remote_read_only: bool = False
     remote_timeout: float = 1.0
     remote_namespace: str = "himalaya-shaderc"
+    werror: bool = False                  # a shader with a warning fails (keeps its last good output)
+    depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
+    stamp: Path | None = None             # touched after every successful build (make has no restat)
+    config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
+
+    def dep_path(self, path: Path | str, output: bool = False) -> str:
+        """A path as a depfile names it: as its input was given (the sources,
+        or for an ``output`` the output folder), absolute or relative to
+        the working folder."""
+        absolute = self.out_dir.is_absolute() if output else self.depfile_absolute
+        return os.path.abspath(path) if absolute else display(path)
 
 
 @dataclasses.dataclass
@@ -134,6 +145,11 @@ class BuildReport:
         return 0
 
     @property
+    def shader_warnings(self) -> int:
+        """Warning diagnostics over every shader (compiled or replayed from the cache)."""
+        return sum(1 for s in self.shaders for d in s.diagnostics if d.severity == "warning")
+
+    @property
     def bytes(self) -> int:
         return sum(s.size for s in self.shaders if s.status != "failed")
 
@@ -152,7 +168,8 @@ class BuildReport:
                             "failed": self.failed, "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
-                            "would_change": self.check_changes, "warnings": self.warnings}}
+                            "would_change": self.check_changes, "warnings": self.warnings,
+                            "shader_warnings": self.shader_warnings}}
 
 
 def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
@@ -178,9 +195,20 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
     """Every job of a full build of ``settings`` (scene, or tree + permutations)."""
     if settings.scene is not None:
-        return scene_jobs(settings.scene)
-    excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-    return expand_permutations(discover(settings.sources, excluded), settings.permutations)
+        jobs = scene_jobs(settings.scene)
+    else:
+        excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
+        jobs = expand_permutations(discover(settings.sources, excluded), settings.permutations)
+    first: dict[str, ShaderJob] = {}
+    for j in jobs:
+        other = first.setdefault(j.output_rel, j)
+        if other is not j:
+            from ..errors import UsageError
+
+            raise UsageError(f"{display(other.source)} and {display(j.source)} would both be written to "
+                             f"{display(settings.out_dir / j.output_rel)}",
+                             hint="build them into different output folders (-o), or rename one")
+    return jobs
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
@@ -206,8 +234,6 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         if not os.access(out_dir, os.W_OK):
             raise EnvironmentError_(f"output folder {display(out_dir)} is not writable",
                                     hint="fix its permissions or choose another with -o")
-    old_manifest = read_manifest(out_dir)["outputs"]
-
     stop = False
     o = settings.options
     baseline = None
@@ -225,6 +251,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         in a compile worker for a miss."""
         job = jobs[i]
         output = out_dir / job.output_rel
+        if settings.werror and result.ok and any(d.severity == "warning" for d in result.diagnostics):
+            result = dataclasses.replace(result, spirv=b"", diagnostics=[
+                dataclasses.replace(d, severity="error", message=d.message + " (--Werror)")
+                if d.severity == "warning" else d for d in result.diagnostics])
         status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
                               probes=result.probes, size=len(result.spirv), key=result.key)
@@ -241,9 +271,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             try:
                 report.changed = write_if_changed(output, result.spirv)
                 if settings.depfile:
-                    deps = [display(job.source)] + [display(i) for i in result.includes]
+                    deps = [settings.dep_path(job.source)] + [settings.dep_path(i) for i in result.includes]
                     try:
-                        text = depfile_text(display(output), deps)
+                        text = depfile_text(settings.dep_path(output, output=True), deps)
                     except ValueError as e:
                         report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
                                                              f"depfile not written: {e}"))
@@ -301,9 +331,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         output = out_dir / job.output_rel
         if index is not None:
             e = index.lookup(job, output, settings.depfile, cached._stat)
-            if e is not None:
+            if e is not None and not (settings.werror and e.get("diag")):
                 incs, probes = index.includes(e)
-                r = ShaderReport(job, "cached", 0.0, [], output, includes=incs, probes=probes,
+                r = ShaderReport(job, "cached", 0.0, index.diagnostics(e), output, includes=incs, probes=probes,
                                  size=e["size"], key=e["key"])
                 r._digest = (e["xxh3"], e["size"])  # type: ignore[attr-defined]
                 if e.get("dep") is not None:
@@ -327,39 +357,45 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         done(i, stopped(jobs[i]) if r is None else r)
     reports = [r for r in reports if r is not None]
 
-    new_manifest: dict[str, Any] = {}
-    if universe is not None:
-        rebuilt = {j.output_rel for j in jobs}
-        for j in universe:
-            rel = j.output_rel
-            if rel not in rebuilt and rel in old_manifest:
-                new_manifest[rel] = old_manifest[rel]
-    for r in reports:
-        rel = r.job.output_rel
-        digest = getattr(r, "_digest", None)
-        if digest is not None and r.status != "failed":
-            new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
-                                 "xxh3": digest[0], "size": digest[1]}
-            if r.job.defines:
-                new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
-        elif rel in old_manifest:
-            new_manifest[rel] = old_manifest[rel]   # keep the last good output and its entry
-    keep = set(new_manifest)
-    removed = remove_stale(out_dir, old_manifest, keep, settings.check)
-    mbytes = manifest_bytes(new_manifest)
+    # 3. The manifest: this build's entries merged into the one on disk,
+    #    under a lock, so builds into one folder keep each other's entries.
+    every = universe if universe is not None else jobs
+    scope, empty = _scope(settings, every)
+    warnings_extra = [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
+    produced = {j.output_rel for j in every}
+    rels_of: dict[str, set[str]] = {}
+    for j in every:
+        rels_of.setdefault(str(j.source), set()).add(j.rel)
     manifest_path = out_dir / MANIFEST
-    manifest_changed = needs_write(manifest_path, mbytes)
-    check_changes: list[str] = []
-    if settings.check:
-        check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
-                               + ([MANIFEST] if manifest_changed else []))
-    elif manifest_changed:
-        try:
-            write_if_changed(manifest_path, mbytes)
-        except OSError as e:
-            raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so far are "
-                                    "complete; the next build rewrites the manifest)",
-                                    hint="free disk space or choose another output folder with -o") from e
+    with _manifest_lock(out_dir, settings.check):
+        old_manifest = read_manifest(out_dir)["outputs"]
+        new_manifest = {rel: entry for rel, entry in old_manifest.items()
+                        if rel in produced or not _stale(cached, rel, entry, scope, rels_of, settings.scene)}
+        for r in reports:
+            rel = r.job.output_rel
+            digest = getattr(r, "_digest", None)
+            if digest is not None and r.status != "failed":
+                new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
+                                     "xxh3": digest[0], "size": digest[1]}
+                if r.job.defines:
+                    new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+            # a failed shader keeps its last good output and its entry (kept above)
+        removed = remove_stale(out_dir, old_manifest, set(new_manifest), settings.check)
+        mbytes = manifest_bytes(new_manifest)
+        manifest_changed = needs_write(manifest_path, mbytes)
+        check_changes: list[str] = []
+        if settings.check:
+            check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+                                   + ([MANIFEST] if manifest_changed else []))
+        elif manifest_changed:
+            try:
+                write_if_changed(manifest_path, mbytes)
+            except OSError as e:
+                raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so "
+                                        "far are complete; the next build rewrites the manifest)",
+                                        hint="free disk space or choose another output folder with -o") from e
+    if settings.depfile and not settings.check and jobs_override is None:
+        _write_tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     if index is not None and not settings.check:
@@ -368,15 +404,107 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             for k in served:
                 cached.disk.touch(k)
         records = [(r.job, r.output, r.key, r._digest[0], r._digest[1],  # type: ignore[attr-defined]
-                    [str(p) for p in r.includes], [str(p) for p in r.probes], getattr(r, "_dep_digest", None))
+                    [str(p) for p in r.includes], [str(p) for p in r.probes], getattr(r, "_dep_digest", None),
+                    r.diagnostics)
                    for r in reports if r.status != "failed" and r.key and getattr(r, "_digest", None)
                    and not (settings.depfile and getattr(r, "_dep_digest", None) is None)]
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
         if slow or touch or index.dirty_outputs or set(index.jobs) != {rec[0].output_rel for rec in records}:
             index.write(run_start_ns, records, touch)
-    warnings = list(dict.fromkeys(cached.warnings))
+    warnings = list(dict.fromkeys(warnings_extra + cached.warnings))
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
-    return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    if settings.stamp is not None and not settings.check and report.return_code == 0:
+        try:
+            settings.stamp.parent.mkdir(parents=True, exist_ok=True)
+            settings.stamp.touch()
+        except OSError as e:
+            raise EnvironmentError_(f"cannot touch the stamp {display(settings.stamp)}: {e.strerror}",
+                                    hint="choose a writable path with --stamp") from e
+    return report
+
+
+def _write_tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], reports: list[ShaderReport],
+                        manifest_path: Path, warnings: list[str]) -> None:
+    """``OUT/manifest.json.d``: one make/ninja rule for the whole tree."""
+    includes = [i for r in reports for i in r.includes]
+    probes = [p for r in reports for p in r.probes]
+    extra = [p for p in (settings.config_file, settings.scene) if p is not None]
+    extra += [s for s in settings.sources if s.is_dir()]
+    deps = tree_deps([(j.source, j.root) for j in jobs], includes, probes, [Path(os.path.abspath(p)) for p in extra])
+    # the stamp first: ninja wants the depfile to name the edge's first output
+    targets = ([str(settings.stamp)] if settings.stamp else []) + [settings.dep_path(manifest_path, output=True)]
+    try:
+        text = depfile_text(targets, [settings.dep_path(d) for d in deps])
+    except ValueError as e:
+        warnings.append(f"{display(manifest_path)}.d not written: {e}")
+        return
+    write_if_changed(Path(str(manifest_path) + ".d"), text.encode())
+
+
+def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[list[str], list[Path]]:
+    """The folders whose outputs this build owns (as ``/``-terminated real
+    paths): the scene's folder, or each SRC folder in which it found a
+    shader. Named files own nothing but their own outputs. Also the SRC
+    folders with no shader at all (a warning; they own nothing)."""
+    if settings.scene is not None:
+        return [str(settings.scene.resolve().parent).rstrip("/") + "/"], []
+    found = [str(j.source) for j in jobs]
+    scope, empty = [], []
+    for s in settings.sources:
+        if not s.is_dir():
+            continue
+        prefix = str(s.resolve()).rstrip("/") + "/"
+        if any(f.startswith(prefix) for f in found):
+            scope.append(prefix)
+        else:
+            empty.append(s)
+    return scope, empty
+
+
+def _stale(cached: CachedShaderCompiler, rel: str, entry: Any, scope: list[str], rels_of: dict[str, set[str]],
+           scene: Path | None) -> bool:
+    """Whether an earlier manifest entry that this build does not produce
+    goes: its source lies in the build's scope and is gone (or, for a
+    scene, is not selected), or it is a variant of a source built now that
+    this build no longer makes (a permutation dropped). A source built now
+    under another root (a subfolder named on its own) keeps its output."""
+    source = entry.get("source") if isinstance(entry, dict) else None
+    if not isinstance(source, str):
+        return False
+    path = str(cached.abs(source))
+    if not any(path.startswith(prefix) for prefix in scope):
+        return False
+    if scene is not None:
+        return True
+    rels = rels_of.get(path)
+    return not rels or any(rel.startswith(r + ".") for r in rels)
+
+
+class _manifest_lock:
+    """An exclusive lock on ``OUT/.manifest.lock`` (flock) while a build
+    merges its entries into the manifest; none for --check, which writes nothing."""
+
+    def __init__(self, out_dir: Path, check: bool) -> None:
+        self.path = None if check else out_dir / ".manifest.lock"
+        self.fd: int | None = None
+
+    def __enter__(self) -> None:
+        if self.path is None:
+            return
+        import fcntl
+
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+        except OSError as e:
+            raise EnvironmentError_(f"cannot lock {display(self.path)}: {e.strerror}",
+                                    hint="fix the output folder's permissions or choose another with -o") from e
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.fd is not None:
+            os.close(self.fd)      # closing releases the lock
+            self.fd = None
 
 
 def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
@@ -388,7 +516,7 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
                         "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
                         "defines": [list(d) for d in o.sorted_defines()],
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
-                        "depfile": settings.depfile})
+                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(), _cwd()]})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],

@@ -26,17 +26,26 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--target-env", type=click.Choice(TARGET_ENVS), help="[vulkan1.3]"),
         click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]),
                      help="glslang: in-process [default]; glslangValidator: the system binary"),
-        click.option("-j", "--jobs", type=click.IntRange(min=1), help="worker threads [number of cores]"),
+        click.option("-j", "--jobs", type=click.IntRange(min=1), help="parallel compiles: worker processes, or threads for a few misses; at most one per core "
+                          "and one per shader [number of cores]"),
         click.option("--keep-going/--fail-fast", default=None, help="attempt every shader [keep-going]"),
         click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
-        click.option("--depfile", is_flag=True, default=None, help="write OUT/<rel>.spv.d for make and ninja"),
+        click.option("--depfile", is_flag=True, default=None,
+                     help="write OUT/<rel>.spv.d and OUT/manifest.json.d (the whole tree) for make and ninja"),
+        click.option("--stamp", type=click.Path(path_type=Path),
+                     help="touch FILE after every successful build (a make target that settles)"),
         click.option("--remote", metavar="URL",
                      help="shared cache: redis://[user:password@]host:port/db, rediss:// (TLS) or file:///folder "
                           "[$HIMALAYA_SHADERC_REMOTE]"),
         click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
         click.option("--scene", type=click.Path(path_type=Path),
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
+        click.option("--config", "config_file", type=click.Path(path_type=Path),
+                     help="the config file [found upward from the sources]"),
+        click.option("--project-dir", type=click.Path(path_type=Path),
+                     help="the project folder paths in keys and the manifest are relative to [the config file's "
+                          "folder, else the VCS root, else the working folder]"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
         click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
         click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
@@ -47,7 +56,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None):
+                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
+                  werror=False, config_file=None, project_dir=None, stamp=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -59,7 +69,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
            "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
            "remote_read_only": remote_read_only}
-    cfg, _ = merged(cli, cwd)
+    start = Path(src[0]) if src else cwd
+    cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
     from ..config import parse_size, permutation_axes
 
     scene_path = Path(cfg["scene"]) if cfg["scene"] else None
@@ -72,35 +83,42 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
             from ..errors import UsageError
 
             raise UsageError(f"-I {r}: not a folder")
-    if not roots:
-        roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
-    roots = list(dict.fromkeys(roots))   # files named one by one share their folder's root once
+    # glslc's order: the source roots, then each -I in order (files named one
+    # by one share their folder's root once)
+    src_roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
+    roots = list(dict.fromkeys(src_roots + roots))
     options = CompileOptions(include_roots=tuple(roots), defines=tuple(cfg["define"]),
                              target_env=cfg["target_env"], profile=cfg["profile"], optimize=cfg["optimize"],
-                             strip=cfg["strip"], project_dir=cwd.resolve())
+                             strip=cfg["strip"], project_dir=cfg["project_dir"])
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],
                          keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]),
                          scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
                          max_size=parse_size(cfg["max_size"]), remote=cfg["remote"] or None,
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
-                         remote_namespace=cfg["remote_namespace"])
+                         remote_namespace=cfg["remote_namespace"], werror=werror,
+                         depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
+                         stamp=stamp, config_file=config_path)
 
 
 @main.command(epilog=EXIT_TABLE)
 @common_build_options
 @click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
+@click.option("--Werror", "werror", is_flag=True,
+              help="a shader with a warning fails (exit 1) and keeps its last good output")
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check, no_server):
+          optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
+          verbose, check, werror, no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only)
+                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
+                                 werror, config_file, project_dir, stamp)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:
@@ -145,18 +163,24 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
                 error(text) if colour else click.echo(text, err=True)
             if not s.diagnostics:
                 click.echo(f"{display(s.job.source)}: error: failed", err=True)
-        elif verbose:
-            click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
-            for d in s.diagnostics:
-                click.echo(d.format(), err=True)
+        else:
+            if verbose:
+                click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
+            if not quiet:       # warnings, as every compiler shows them
+                for d in s.diagnostics:
+                    text = d.format()
+                    if d.file:
+                        text = text.replace(d.file, display(d.file), 1)
+                    click.echo(text, err=True)
     for r in report.removed:
         if verbose or check:
             click.echo(f"{'would remove' if check else 'removed'} {r}", err=True)
     if check:
         for c in report.check_changes:
             click.echo(f"would change: {c}", err=True)
+    n = report.shader_warnings
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
-               f"{report.failed} failed in {report.seconds:.2f} s")
+               f"{report.failed} failed, {n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
     if report.bytes_saved is not None:
         base = report.bytes + report.bytes_saved
         pct = 100.0 * report.bytes_saved / base if base else 0.0

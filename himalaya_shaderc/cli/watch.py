@@ -28,20 +28,27 @@ CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
               help=f"run CMD (through the shell) after each batch that changed outputs; ${CHANGED_ENV} holds "
                    "them, one per line")
 def watch(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, pipelines_file, device,
+          optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
+          verbose,
+          pipelines_file, device,
           exec_cmd):
     """Build SRC, then rebuild what each change affects until Ctrl-C.
 
     A failing edit prints its diagnostic and keeps the last good output;
     the fix rebuilds it. With --json, one JSON line per event."""
     from ..errors import HimalayaError
-    from ..watch import Watcher, batches
+    from ..build.runner import plan_jobs
+    from ..watch import Event, Watcher, batches
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only)
+                                 keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
+                                 config_file=config_file, project_dir=project_dir, stamp=stamp)
+        plan_jobs(settings)      # a missing SRC, a clash or a bad scene: exit 2 now, as build does
         watcher = Watcher(settings, pipelines_file, device)
     except HimalayaError as e:
+        if as_json:
+            _print([Event("error", diagnostics=[{"severity": "error", "message": str(e)}])], True, quiet, verbose)
         fail_with(e)
         return
     stop = threading.Event()
@@ -91,8 +98,13 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
             click.echo(line + (f" ({msgs[0].get('vuid') or ''} {msgs[0]['message']})" if msgs else ""), err=True)
         elif e.event == "batch" and verbose:
             click.echo(f"batch     {len(e.extra['rebuilt'])} rebuilt in {e.seconds * 1000:.0f} ms", err=True)
-        elif e.event == "built" and (verbose or (e.changed and not quiet)):
-            click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+        elif e.event == "built":
+            if verbose or (e.changed and not quiet):
+                click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+            if not quiet:
+                for d in e.diagnostics:
+                    warn(f"{d['file']}:{d['line']}: {d['message']}" if d.get("file") and d.get("line")
+                         else d["message"])
     if built and not quiet:
         n = sum(1 for e in built if e.changed)
         click.echo(f"{len(built)} built ({n} changed)", err=True)

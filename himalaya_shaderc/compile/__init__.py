@@ -2,7 +2,6 @@
 validation, which are shared so both engines give the same bytes."""
 from __future__ import annotations
 
-import logging
 import threading
 import time
 from pathlib import Path
@@ -14,8 +13,6 @@ from .includer import FileIncluder, SourceError, read_source
 from .types import CompileOptions, CompileResult, Diagnostic
 
 __all__ = ["ShaderCompiler", "CompileOptions", "CompileResult", "Diagnostic", "FileIncluder"]
-
-log = logging.getLogger("himalaya_shaderc")
 
 
 class ShaderCompiler:
@@ -76,7 +73,8 @@ class ShaderCompiler:
         if not includer.roots:
             includer = FileIncluder([source.parent])
         fe = self.engine.compile(source, data, st, opts, includer)
-        diags = fe.diagnostics
+        # glslang repeats some messages (a shader log and a link log): each once
+        diags = list({(d.file, d.line, d.severity, d.message): d for d in fe.diagnostics}.values())
         spirv = b""
         if fe.spirv is not None:
             opt, err = self.tools.optimize(fe.spirv, opts.target_env, opts.effective_optimize)
