@@ -285,3 +285,25 @@ def test_j_1000_starts_no_more_workers_than_cores(proj: Path) -> None:
             os.kill(pid, 9)
     assert p.returncode == 0, p.stderr.read()
     assert 1 <= most <= 1 + cores
+
+
+# ---- 10. --check writes nothing ----
+
+def _tree(folder: Path) -> dict[str, tuple[int, int]]:
+    return {p.relative_to(folder).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in folder.rglob("*") if p.is_file()}
+
+
+def test_check_writes_nothing_and_sees_a_missing_depfile(proj: Path) -> None:
+    run("build", "P", "-o", "o", "--depfile", cwd=proj, rc=0)
+    f = proj / "P/fullscreen.vert"
+    f.write_text(f.read_text().replace("0.0, 1.0);", "0.5, 1.0);"))     # a miss: would store an entry
+    cache, out = _tree(proj / "cache"), _tree(proj / "o")
+    p = run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=1)
+    assert "would change: fullscreen.vert.spv" in p.stderr
+    assert _tree(proj / "cache") == cache and _tree(proj / "o") == out
+    f.write_text(f.read_text().replace("0.5, 1.0);", "0.0, 1.0);"))
+    run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=0)
+    (proj / "o/forward.frag.spv.d").unlink()
+    p = run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=1)
+    assert "would change: forward.frag.spv.d" in p.stderr

@@ -174,12 +174,15 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
-                                settings.remote_read_only)
+                                settings.remote_read_only or settings.check)
         except RemoteError as e:
             from ..cache.remote import redact
 
             compiler.warnings.append(f"remote cache {redact(settings.remote)} unusable ({e}); building locally")
-    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    cached = CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    if settings.check:      # --check writes nothing: no entry, no LRU touch, no stats.log line
+        cached.disk.writable = False
+    return cached
 
 
 def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
@@ -255,22 +258,24 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 report.baseline_size = len(b.spirv)
         if not result.ok:
             return report
+        dep_data = None
+        if settings.depfile:
+            deps = [display(job.source)] + [display(i) for i in result.includes]
+            try:
+                dep_data = depfile_text(display(output), deps).encode()
+            except ValueError as e:
+                report.diagnostics = report.diagnostics + [Diagnostic(str(job.source), None, "warning",
+                                                                      f"depfile not written: {e}")]
         if settings.check:
             report.changed = needs_write(output, result.spirv)
+            report._dep_changed = dep_data is not None and needs_write(  # type: ignore[attr-defined]
+                Path(str(output) + ".d"), dep_data)
         else:
             try:
                 report.changed = write_if_changed(output, result.spirv)
-                if settings.depfile:
-                    deps = [display(job.source)] + [display(i) for i in result.includes]
-                    try:
-                        text = depfile_text(display(output), deps)
-                    except ValueError as e:
-                        report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
-                                                             f"depfile not written: {e}"))
-                    else:
-                        data = text.encode()
-                        write_if_changed(Path(str(output) + ".d"), data)
-                        report._dep_digest = file_digest(data)  # type: ignore[attr-defined]
+                if dep_data is not None:
+                    write_if_changed(Path(str(output) + ".d"), dep_data)
+                    report._dep_digest = file_digest(dep_data)  # type: ignore[attr-defined]
             except OSError as e:
                 report.status = "failed"
                 report.diagnostics.append(Diagnostic(str(output), None, "error",
@@ -376,6 +381,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         check_changes: list[str] = []
         if settings.check:
             check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+                                   + [r.job.output_rel + ".d" for r in reports if getattr(r, "_dep_changed", False)]
                                    + ([MANIFEST] if manifest_changed else []))
         elif manifest_changed:
             try:

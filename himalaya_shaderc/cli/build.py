@@ -40,7 +40,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
         click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
-        click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
+        click.option("-v", "--verbose", is_flag=True, help="every shader, with its status and time"),
     ]
     for o in reversed(opts):
         f = o(f)
