@@ -307,3 +307,19 @@ def test_check_writes_nothing_and_sees_a_missing_depfile(proj: Path) -> None:
     (proj / "o/forward.frag.spv.d").unlink()
     p = run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=1)
     assert "would change: forward.frag.spv.d" in p.stderr
+
+
+# ---- 11. cache stats counts build-index hits ----
+
+def test_cache_stats_counts_index_hits_and_names_the_tier(proj: Path) -> None:
+    import time
+
+    time.sleep(2.1)        # sources older than the racy window: the build index may vouch for them
+    for _ in range(3):
+        run("build", "P", "-o", "o", "-q", cwd=proj, rc=0)
+    s = json.loads(run("cache", "stats", "--json", cwd=proj, rc=0).stdout)
+    assert s["misses"] == N_BUNDLED and s["index_hits"] + s["hits"] == 2 * N_BUNDLED and s["index_hits"] > 0
+    assert s["hit_rate"] == pytest.approx(2 / 3)
+    text = run("cache", "stats", cwd=proj, rc=0).stdout
+    assert (f"{2 * N_BUNDLED} hits ({s['index_hits']} build index, {s['hits']} disk, 0 remote), "
+            f"{N_BUNDLED} misses, hit rate 66.7 %") in text

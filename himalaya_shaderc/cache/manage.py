@@ -256,14 +256,15 @@ def stats(cache_dir: Path, last: int = 20) -> dict[str, Any]:
     entries = [e for e in shader if any(f.name.endswith(".meta") for f in e.files)]
     times = [e.created or e.last_use for e in entries]
     runs = read_runs(cache_dir, last)
-    sums = {k: sum(int(r.get(k, 0)) for r in runs) for k in ("hits", "misses", "rejected", "stored",
+    sums = {k: sum(int(r.get(k, 0)) for r in runs) for k in ("index_hits", "hits", "misses", "rejected", "stored",
                                                                   "store_errors", "remote_hits", "remote_misses",
                                                                   "remote_errors", "remote_rejected",
                                                                   "remote_bytes_in", "remote_bytes_out")}
-    lookups = sums["hits"] + sums["misses"]
+    # a shader served by the build index is a hit too (it never reached the disk tier's counters)
+    lookups = sums["index_hits"] + sums["hits"] + sums["misses"]
     return {"cache_dir": str(cache_dir), "entries": len(entries),
             "bytes": sum(e.size for e in shader) + sum(e.size for e in aux),
             "records": len(aux),
             "oldest": min(times) if times else None, "newest": max(times) if times else None,
-            "runs": len(runs), **sums, "hit_rate": (sums["hits"] / lookups) if lookups else None,
+            "runs": len(runs), **sums, "hit_rate": ((sums["index_hits"] + sums["hits"]) / lookups) if lookups else None,
             "last_runs": runs[-5:]}

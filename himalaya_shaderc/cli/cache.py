@@ -73,7 +73,8 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
     rate = f"{100 * s['hit_rate']:.1f} %" if s["hit_rate"] is not None else "-"
     lines = [f"cache:     {d}", f"entries:   {s['entries']} ({s['records']} pipeline and reflection records)",
              f"bytes:     {s['bytes']} ({_size(s['bytes'])})",
-             f"last runs: {s['runs']}: {s['hits']} hits, {s['misses']} misses, hit rate {rate}, "
+             f"last runs: {s['runs']}: {s['index_hits'] + s['hits']} hits ({s['index_hits']} build index, "
+             f"{s['hits'] - s['remote_hits']} disk, {s['remote_hits']} remote), {s['misses']} misses, hit rate {rate}, "
              f"{s['rejected']} rejected, {s['stored']} stored",
              f"oldest:    {_when(s['oldest'])}", f"newest:    {_when(s['newest'])}"]
     if s["remote_hits"] or s["remote_misses"] or s["remote_errors"]:
@@ -85,7 +86,7 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
 
 @cache.command()
 @cache_dir_option
-@click.option("--max-size", required=True, metavar="SIZE", help="bytes, or with a K, M or G suffix (200K, 2G)")
+@click.option("--max-size", required=True, metavar="SIZE", help="bytes, or with a K, M, G or T suffix (200K, 2G)")
 @click.option("--json", "as_json", is_flag=True)
 def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
     """Evict least recently used entries until the cache fits SIZE."""
