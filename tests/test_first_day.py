@@ -323,3 +323,40 @@ def test_cache_stats_counts_index_hits_and_names_the_tier(proj: Path) -> None:
     text = run("cache", "stats", cwd=proj, rc=0).stdout
     assert (f"{2 * N_BUNDLED} hits ({s['index_hits']} build index, {s['hits']} disk, 0 remote), "
             f"{N_BUNDLED} misses, hit rate 66.7 %") in text
+
+
+# ---- 14. the README's Python runs, and its statements hold ----
+
+def test_the_readme_python_blocks_run(tmp_path: Path, monkeypatch) -> None:
+    import re
+    import shutil
+
+    from conftest import REPO
+
+    blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+    assert blocks
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    monkeypatch.chdir(tmp_path)
+    for code in blocks:
+        scope: dict = {}
+        exec(compile(code, "README.md", "exec"), scope)
+        result = scope["result"]
+        assert result.ok and result.words[0] == 0x07230203
+        for d in result.diagnostics:          # the attributes the comment names
+            assert {"file", "line", "severity", "message", "chain"} <= set(vars(d))
+    assert re.search(r"# file, line, severity, message, chain\b", blocks[0])
+
+
+def test_the_readme_size_suffixes_are_those_parse_size_takes() -> None:
+    import re
+
+    from conftest import REPO
+    from himalaya_shaderc.config import parse_size
+    from himalaya_shaderc.errors import UsageError
+
+    listed = re.search(r"Sizes take ([A-Z, ]+) suffixes", (REPO / "README.md").read_text()).group(1)
+    suffixes = [s.strip() for s in listed.split(",")]
+    assert [parse_size("3" + s) for s in suffixes] == [3 * 1024 ** (i + 1) for i in range(len(suffixes))]
+    with pytest.raises(UsageError):
+        parse_size("3P")                     # the next one is not taken, so the list is complete
+    assert suffixes == ["K", "M", "G", "T"]
