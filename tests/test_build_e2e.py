@@ -133,11 +133,12 @@ def test_depfile_escaping(project):
     text = (project / "build/shaders/odd.comp.spv.d").read_text()
     assert text.startswith("build/shaders/odd.comp.spv: shaders/odd.comp")
     assert r"shaders/odd\ dir/a$$b\#c\:d.glsl" in text
-    # make agrees: the depfile parses and names the real file
+    # make agrees: the depfile parses and names the real files (make checks that they exist)
     mk = project / "Makefile"
-    mk.write_text("include build/shaders/odd.comp.spv.d\nprint:\n\t@echo $^\n")
-    p = subprocess.run(["make", "-s", "-f", str(mk), "-p", "-q"], cwd=project, capture_output=True, text=True)
-    assert "odd dir" in p.stdout or p.returncode in (0, 1)
+    mk.write_text("include build/shaders/odd.comp.spv.d\nbuild/shaders/odd.comp.spv:\n\t@echo '$^'\n")
+    p = subprocess.run(["make", "-s", "-B", "-f", str(mk), "build/shaders/odd.comp.spv"], cwd=project,
+                       capture_output=True, text=True)
+    assert (p.returncode, p.stdout) == (0, "shaders/odd.comp shaders/odd dir/a$b#c:d.glsl\n"), p.stderr
 
 
 def test_json_output_is_only_json(project):

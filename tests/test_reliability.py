@@ -48,8 +48,15 @@ def test_killed_writer_debris_is_cleaned_later(tmp_path: Path) -> None:
     (tmp_path / "src/a/s0.frag").write_text((tmp_path / "src/a/s0.frag").read_text().replace("0.0, 1.0", "0.5, 1.0"))
     cli_json("src", cwd=tmp_path, check_rc=0)
     assert not list((tmp_path / "build").rglob(".*.tmp"))
+    # a killed cache writer's debris too (an old temp file beside an entry): verify removes and counts it
+    key_dir = next(d for d in (tmp_path / "cache").iterdir() if len(d.name) == 2)
+    (key_dir / f".{key_dir.name}00.meta.x1y2z3.tmp").write_bytes(b'{"format"')
+    cache_debris = list((tmp_path / "cache").rglob(".*.tmp"))
+    for d in cache_debris:
+        os.utime(d, (old, old))
     got = json.loads(cli("cache", "verify", "--json", cwd=tmp_path).stdout)
-    assert not list((tmp_path / "cache").rglob(".*.tmp")) and got["reasons"].get("leftover temp file", 0) >= 0
+    assert not list((tmp_path / "cache").rglob(".*.tmp"))
+    assert got["reasons"].get("leftover temp file", 0) == len(cache_debris) >= 1
 
 
 # ---------------------------------------------------------------- extreme trees

@@ -114,12 +114,15 @@ def test_a_build_killed_in_the_server_is_reported_and_the_server_lives(server: P
     assert p.returncode == 128 + signal.SIGKILL
     assert "killed by signal 9" in p.stderr
     assert status(project) is not None
+    # the third write (-j 1: an entry's .spv and .meta, then its output) was cut half-way: only its temp file
     leftovers = [q for q in (project / "build").rglob("*") if q.is_file() and q.name.endswith(".tmp")]
+    assert len(leftovers) == 1 and leftovers[0].name.startswith(".") and leftovers[0].name.count(".spv.") == 1
+    assert not list((project / "build").rglob("*.spv"))
     ok = hs("build", "shaders", "--json", cwd=project)
     assert ok.returncode == 0, ok.stderr
     assert all(s["status"] in ("compiled", "cached") for s in json.loads(ok.stdout)["shaders"])
-    assert not [q for q in (project / "build").rglob("*.spv") if q.stat().st_size == 0]
-    del leftovers
+    spv = list((project / "build").rglob("*.spv"))
+    assert len(spv) == N_BUNDLED and all(q.read_bytes()[:4] == b"\x03\x02\x23\x07" for q in spv)
 
 
 def test_ctrl_c_reaches_the_served_build(server: Path, tmp_path: Path) -> None:

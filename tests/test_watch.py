@@ -61,9 +61,8 @@ def test_header_edit_rebuilds_exactly_its_dependents(tree: Path) -> None:
     assert len(by(start, "built")) == 21
     (tree / "src/lib.glsl").write_text("float f() { return 2.0; }\n")
     ev = w.apply({tree / "src/lib.glsl"})
-    assert {e.source for e in ev if e.event == "built"} == {f"{tree}/src/s{i}.frag".replace(str(Path.cwd()) + "/", "")
-                                                           for i in range(20)} or \
-        len([e for e in ev if e.event == "built"]) == 20
+    assert sorted(Path(e.source).resolve() for e in ev if e.event == "built") == \
+        sorted((tree / f"src/s{i}.frag").resolve() for i in range(20))
     assert all(e.changed for e in ev if e.event == "built")
     assert not [e for e in ev if e.event == "built" and "leaf" in (e.source or "")]
 
