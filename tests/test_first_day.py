@@ -360,3 +360,64 @@ def test_the_readme_size_suffixes_are_those_parse_size_takes() -> None:
     with pytest.raises(UsageError):
         parse_size("3P")                     # the next one is not taken, so the list is complete
     assert suffixes == ["K", "M", "G", "T"]
+
+
+# ---- 12. terminal output ----
+
+def on_terminal(*args: str, cwd: Path, columns: int = 80) -> tuple[int, str]:
+    """The real CLI with stderr on a pseudo-terminal (rich's fancy output): (rc, what the terminal got)."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    env = {k: v for k, v in os.environ.items() if k not in ("NO_COLOR", "FORCE_COLOR", "COLUMNS", "LINES")}
+    env["TERM"] = "xterm-256color"
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, env=env,
+                         stdout=subprocess.DEVNULL, stderr=slave, stdin=subprocess.DEVNULL)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:         # EIO: the other side closed
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    return p.wait(timeout=120), b"".join(chunks).decode("utf-8", "replace")
+
+
+def plain(text: str) -> str:
+    """Terminal output without colour and cursor sequences."""
+    import re
+
+    return re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", text).replace("\r\n", "\n")
+
+
+LONG = "an_identifier_long_enough_to_pass_eighty_columns_on_its_own_" * 2
+
+
+def test_a_terminal_gets_one_error_prefix_and_unwrapped_lines(tmp_path: Path) -> None:
+    write(tmp_path, {"s/bad.comp": f"#version 460\nlayout(local_size_x = 1) in;\nvoid main() {{ {LONG}; }}\n"})
+    rc, out = on_terminal("build", "s", "-o", "o", cwd=tmp_path)
+    assert rc == 1
+    text = plain(out)
+    line = next(ln for ln in text.splitlines() if "bad.comp:3" in ln)
+    assert line.startswith("s/bad.comp:3: error: ") and line.count("error:") == 1
+    assert LONG in line          # one line, however wide: no hard wrap at 80 columns
+
+
+def test_paths_are_relative_throughout_and_control_characters_escaped(tmp_path: Path) -> None:
+    write(tmp_path, {"s/inc/h.glsl": "// \x1b]0;owned\x07 title\nfloat f() { return undefined_name; }\n",
+                     "s/a.frag": '#version 460\n#include "inc/h.glsl"\nvoid main() {}\n'})
+    p = run("build", "s", "-o", "o", cwd=tmp_path, rc=1)
+    assert "s/inc/h.glsl:2: error:" in p.stderr and "\n  included from s/a.frag:2" in p.stderr
+    assert str(tmp_path) not in p.stderr
+    write(tmp_path, {"s/b.frag": "#version 460\nvoid main() { x\x1b]0;owned\x07; }\n"})
+    p = run("build", "s/b.frag", "-o", "o", cwd=tmp_path, rc=1)
+    assert "\x1b" not in p.stderr and "\x07" not in p.stderr
+    assert "x\\x1b]0;owned\\x07;" in p.stderr

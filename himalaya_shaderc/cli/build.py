@@ -9,7 +9,7 @@ from pathlib import Path
 import click
 
 from . import EXIT_TABLE, main
-from .output import error, fail_with, fancy, json_lines, warn
+from .output import diagnostic, fail_with, fancy, json_lines, warn
 
 
 def common_build_options(f):  # type: ignore[no-untyped-def]
@@ -141,25 +141,18 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
 
     for w in report.warnings:
         warn(w)
-    colour = fancy()
     for s in report.shaders:
         if s.status == "failed":
             for d in s.diagnostics:
-                text = d.format()
-                if d.file:
-                    text = text.replace(d.file, display(d.file), 1)
-                error(text) if colour else click.echo(text, err=True)
+                diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
             if not s.diagnostics:
-                click.echo(f"{display(s.job.source)}: error: failed", err=True)
+                diagnostic(str(s.job.source), None, "error", "failed", [])
         else:
             if verbose:
                 click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
             if not quiet:       # warnings, as every compiler shows them
                 for d in s.diagnostics:
-                    text = d.format()
-                    if d.file:
-                        text = text.replace(d.file, display(d.file), 1)
-                    click.echo(text, err=True)
+                    diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
     for r in report.removed:
         if verbose or check:
             click.echo(f"{'would remove' if check else 'removed'} {r}", err=True)

@@ -12,17 +12,58 @@ def fancy() -> bool:
     return sys.stderr.isatty() and not os.environ.get("NO_COLOR") and os.environ.get("TERM") != "dumb"
 
 
+_CONTROL = {c: f"\\x{c:02x}" for c in [*range(0x09), *range(0x0b, 0x20), 0x7f]}   # all but tab and newline
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters escaped (``\\x1b``): a shader's
+    comment must not reach the terminal as an escape sequence."""
+    return text.translate(_CONTROL)
+
+
+def _console():  # type: ignore[no-untyped-def]
+    from rich.console import Console
+
+    return Console(stderr=True, soft_wrap=True, highlight=False)   # soft wrap: a long line stays one line
+
+
 def error(message: str) -> None:
     if fancy():
-        from rich.console import Console
+        from rich.text import Text
 
-        Console(stderr=True).print(f"[bold red]error:[/] {message}", highlight=False, markup=True)
+        _console().print(Text.assemble(("error:", "bold red"), " ", printable(message)))
     else:
-        click.echo(f"error: {message}", err=True)
+        click.echo(f"error: {printable(message)}", err=True)
+
+
+def diagnostic(file: str | None, line: int | None, severity: str, message: str, chain: list[str],
+               source_line: str | None = None) -> None:
+    """One compiler message: ``file:line: severity: message``, its source
+    line and where it was included from, paths as the user types them."""
+    from ..build.runner import display
+
+    where = display(file) if file else "<unknown>"
+    if line is not None:
+        where += f":{line}"
+    rest = []
+    if source_line is not None:
+        rest.append(f"    {printable(source_line.rstrip())}")
+    for link in chain:
+        path, sep, num = link.rpartition(":")
+        rest.append(f"  included from {display(path) + sep + num if sep and num.isdigit() else display(link)}")
+    where, message = printable(where), printable(message)
+    if fancy():
+        from rich.text import Text
+
+        colour = {"error": "bold red", "warning": "bold yellow"}.get(severity, "bold")
+        _console().print(Text.assemble(f"{where}: ", (f"{severity}:", colour), f" {message}",
+                                       *(f"\n{r}" for r in rest)))
+    else:
+        click.echo("\n".join([f"{where}: {severity}: {message}", *rest]), err=True)
 
 
 def warn(message: str) -> None:
-    click.echo(f"warning: {message}", err=True)
+    click.echo(f"warning: {printable(message)}", err=True)
 
 
 def fail_with(exc: Any) -> None:

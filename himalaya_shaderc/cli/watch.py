@@ -14,7 +14,7 @@ import click
 
 from . import EXIT_TABLE, main
 from .build import common_build_options, settings_from
-from .output import error, fail_with, warn
+from .output import diagnostic, error, fail_with, warn
 
 CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
 
@@ -79,9 +79,7 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
     for e in events:
         if e.event == "failed":
             for d in e.diagnostics:
-                where = f"{d['file']}:{d['line']}: " if d.get("file") and d.get("line") else (
-                    f"{d['file']}: " if d.get("file") else "")
-                error(f"{where}{d['message']}")
+                diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []))
             click.echo(f"failed    {e.source} (kept the last good {e.output})" if e.extra.get("kept_last_good")
                        else f"failed    {e.source}", err=True)
         elif e.event == "removed":
@@ -100,8 +98,7 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
                 click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
             if not quiet:
                 for d in e.diagnostics:
-                    warn(f"{d['file']}:{d['line']}: {d['message']}" if d.get("file") and d.get("line")
-                         else d["message"])
+                    diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []))
     if built and not quiet:
         n = sum(1 for e in built if e.changed)
         click.echo(f"{len(built)} built ({n} changed)", err=True)
