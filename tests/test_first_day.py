@@ -391,11 +391,13 @@ def on_terminal(*args: str, cwd: Path, columns: int = 80) -> tuple[int, str]:
     return p.wait(timeout=120), b"".join(chunks).decode("utf-8", "replace")
 
 
-def plain(text: str) -> str:
-    """Terminal output without colour and cursor sequences."""
+def segments(text: str) -> list[str]:
+    """What a terminal shows, cut wherever the cursor leaves a line (newline,
+    carriage return, erase line, cursor up, to column), colour codes gone."""
     import re
 
-    return re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", text).replace("\r\n", "\n")
+    parts = re.split(r"\r|\n|\x1b\[2K|\x1b\[\d*[AG]", text)
+    return [re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", p) for p in parts if p]
 
 
 LONG = "an_identifier_long_enough_to_pass_eighty_columns_on_its_own_" * 2
@@ -405,8 +407,7 @@ def test_a_terminal_gets_one_error_prefix_and_unwrapped_lines(tmp_path: Path) ->
     write(tmp_path, {"s/bad.comp": f"#version 460\nlayout(local_size_x = 1) in;\nvoid main() {{ {LONG}; }}\n"})
     rc, out = on_terminal("build", "s", "-o", "o", cwd=tmp_path)
     assert rc == 1
-    text = plain(out)
-    line = next(ln for ln in text.splitlines() if "bad.comp:3" in ln)
+    line = next(ln for ln in segments(out) if "bad.comp:3" in ln)
     assert line.startswith("s/bad.comp:3: error: ") and line.count("error:") == 1
     assert LONG in line          # one line, however wide: no hard wrap at 80 columns
 
@@ -421,3 +422,71 @@ def test_paths_are_relative_throughout_and_control_characters_escaped(tmp_path: 
     p = run("build", "s/b.frag", "-o", "o", cwd=tmp_path, rc=1)
     assert "\x1b" not in p.stderr and "\x07" not in p.stderr
     assert "x\\x1b]0;owned\\x07;" in p.stderr
+
+
+def slow_validator(folder: Path, marker: str, seconds: float) -> dict[str, str]:
+    """The environment of a build whose glslangValidator (Debian's) sleeps
+    ``seconds`` on each shader whose text holds ``marker``."""
+    import shutil
+
+    fake = folder / "slow-validator"
+    fake.write_text(f'#!/bin/sh\nfor last; do :; done\nif [ -f "$last" ] && grep -q -e "{marker}" -- "$last"; then '
+                    f'sleep {seconds}; fi\nexec {shutil.which("glslangValidator")} "$@"\n')
+    fake.chmod(0o755)
+    return {"HIMALAYA_SHADERC_GLSLANG_VALIDATOR": str(fake)}
+
+
+def test_the_progress_bar_shows_count_rate_and_eta(tmp_path: Path, monkeypatch) -> None:
+    body = "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {{ float x = {k}.0; }}\n"
+    write(tmp_path, {f"s/k{k:02}.comp": body.format(k=k) for k in range(12)})
+    for k, v in slow_validator(tmp_path, "local_size_x", 0.25).items():
+        monkeypatch.setenv(k, v)
+    rc, out = on_terminal("build", "s", "-o", "o", "-j", "1", "--engine", "glslangValidator", cwd=tmp_path,
+                          columns=120)
+    assert rc == 0, out
+    text = "\n".join(segments(out))
+    import re
+
+    assert re.search(r"\b([1-9]|1[01])/12\b", text), text    # done/total, while it runs
+    assert re.search(r"\d+(\.\d+)? shaders/s", text)     # the rate
+    assert re.search(r"ETA \d+:\d\d:\d\d|ETA -:--:--", text)
+
+
+def test_a_failure_is_printed_when_it_happens(tmp_path: Path) -> None:
+    import time
+
+    write(tmp_path, {"s/a_bad.frag": "#version 460\nvoid main() { nope; }\n",
+                     "s/z_slow.frag": "#version 460\n// SLOW\nvoid main() {}\n"})
+    env = dict(os.environ, NO_COLOR="1", **slow_validator(tmp_path, "SLOW", 4))
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "-j", "1",
+                          "--engine", "glslangValidator"], cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
+    seen = None
+    for line in p.stderr:
+        if "a_bad.frag:2: error:" in line and seen is None:
+            seen = time.monotonic()
+    p.wait()
+    end = time.monotonic()
+    assert p.returncode == 1 and seen is not None
+    assert end - seen > 2.5          # printed before the slow shader finished, not with the summary
+
+
+def test_watch_stops_on_sigterm_quietly(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    write(tmp_path, {"s/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    env = dict(os.environ, NO_COLOR="1")
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "s", "-o", "o"], cwd=tmp_path, env=env,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        for line in p.stderr:
+            if line.startswith("watching "):
+                break
+        time.sleep(0.3)
+        p.send_signal(signal.SIGTERM)
+        rest = p.stderr.read()
+        assert p.wait(timeout=10) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert "KeyboardInterrupt" not in rest and "Traceback" not in rest, rest

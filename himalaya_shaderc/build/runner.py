@@ -205,7 +205,7 @@ def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
-              progress: Callable[[ShaderReport], None] | None = None,
+              progress: Callable[[ShaderReport, int, int], None] | None = None,
               jobs_override: list[ShaderJob] | None = None,
               universe: list[ShaderJob] | None = None) -> BuildReport:
     """Build every shader of ``settings`` (or only ``jobs_override``). With
@@ -299,13 +299,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     reports: list[ShaderReport | None] = [None] * len(jobs)
     served: list[str] = []          # keys served by the index (their LRU clock)
 
+    finished = 0
+
     def done(i: int, r: ShaderReport) -> None:
-        nonlocal stop
+        nonlocal stop, finished
         reports[i] = r
         if r.status == "failed" and not settings.keep_going:
             stop = True
+        finished += 1
         if progress:
-            progress(r)
+            progress(r, finished, len(jobs))
 
     from .workers import MissCompiler
 

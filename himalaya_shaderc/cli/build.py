@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import click
@@ -107,20 +108,28 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
                                  werror)
-        progress = None
-        bar = None
-        if fancy() and not as_json and not quiet:
-            from rich.progress import Progress
+        bar = _bar() if fancy() and not as_json and not quiet else None
+        task = bar.add_task("compiling", total=None, rate="") if bar is not None else None
+        started = time.perf_counter()
 
-            bar = Progress(transient=True)
+        def progress(r, done: int, total: int) -> None:  # type: ignore[no-untyped-def]
+            if r.status == "failed" and not as_json:
+                _print_failure(r)            # as it happens, not with the summary
+            if bar is not None:
+                rate = done / max(time.perf_counter() - started, 1e-6)
+                bar.update(task, completed=done, total=total, rate=f"{rate:.0f} shaders/s")
+
+        from . import output
+
+        if bar is not None:
             bar.start()
-            task = bar.add_task("compiling", total=None)
-            progress = lambda r: bar.advance(task)  # noqa: E731
+            output.live_console = bar.console
         try:
             report = run_build(settings, progress=progress)
         finally:
             if bar is not None:
                 bar.stop()
+                output.live_console = None
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
@@ -135,7 +144,26 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     sys.exit(report.return_code)
 
 
+def _bar():  # type: ignore[no-untyped-def]
+    """The terminal's progress bar: done/total, rate and time left."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .output import _console
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[rate]}"), TextColumn("ETA"), TimeRemainingColumn(),
+                    transient=True, console=_console())
+
+
+def _print_failure(s) -> None:  # type: ignore[no-untyped-def]
+    for d in s.diagnostics:
+        diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
+    if not s.diagnostics:
+        diagnostic(str(s.job.source), None, "error", "failed", [])
+
+
 def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # type: ignore[no-untyped-def]
+    """The end of a build (each failure was printed when it happened)."""
     from ..build.plan import variant_tag
     from ..build.runner import display
 
@@ -143,10 +171,7 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
         warn(w)
     for s in report.shaders:
         if s.status == "failed":
-            for d in s.diagnostics:
-                diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
-            if not s.diagnostics:
-                diagnostic(str(s.job.source), None, "error", "failed", [])
+            continue
         else:
             if verbose:
                 click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)

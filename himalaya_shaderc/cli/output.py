@@ -21,7 +21,12 @@ def printable(text: str) -> str:
     return text.translate(_CONTROL)
 
 
+live_console = None     # the console of a progress bar being shown: messages go above it
+
+
 def _console():  # type: ignore[no-untyped-def]
+    if live_console is not None:
+        return live_console
     from rich.console import Console
 
     return Console(stderr=True, soft_wrap=True, highlight=False)   # soft wrap: a long line stays one line

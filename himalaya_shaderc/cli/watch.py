@@ -51,8 +51,7 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     stop = threading.Event()
 
     def on_term(signum: int, frame: Any) -> None:
-        stop.set()
-        raise KeyboardInterrupt
+        stop.set()      # the watcher returns at its next step (or once the batch being built is done)
 
     signal.signal(signal.SIGTERM, on_term)
     exclude = [settings.out_dir, settings.cache_dir]
