@@ -48,13 +48,15 @@ def _line_of(text: str, key: str) -> int | None:
 def find_config(cwd: Path) -> tuple[Path | None, dict[str, Any]]:
     """The config file in ``cwd`` and its table (empty when none)."""
     own = cwd / "himalaya-shaderc.toml"
-    if own.exists():
-        return own, _load(own, None)
     py = cwd / "pyproject.toml"
-    if py.exists():
-        table = _load(py, ("tool", "himalaya-shaderc"))
+    table = _load(py, ("tool", "himalaya-shaderc")) if py.exists() else {}
+    if own.exists():
         if table:
-            return py, table
+            raise ConfigError(f"both {own} and the [tool.himalaya-shaderc] table of {py} configure "
+                              "himalaya-shaderc", hint="keep one of them")
+        return own, _load(own, None)
+    if table:
+        return py, table
     return None, {}
 
 
@@ -71,12 +73,29 @@ def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
     except OSError as e:
         raise ConfigError(f"cannot read: {e.strerror}", file=str(path)) from None
     if table:
+        _check_table_name(data, table, path, text)
         for part in table:
             data = data.get(part, {}) if isinstance(data, dict) else {}
         if not data:
             return {}
     validate(data, path, text)
     return data
+
+
+def _check_table_name(data: dict[str, Any], table: tuple[str, ...], path: Path, text: str) -> None:
+    """A near miss of our table's name (``[tool.himalaya_shaderc]``) is an
+    error, not a table silently ignored."""
+    parent = data.get(table[0]) if len(table) == 2 else None
+    if not isinstance(parent, dict):
+        return
+    want = table[1]
+    for name in parent:
+        if name != want and (name.replace("_", "-").lower() == want
+                             or difflib.get_close_matches(name, [want], n=1, cutoff=0.85)):
+            line = next((i for i, ln in enumerate(text.splitlines(), 1)
+                         if re.match(rf"^\s*\[+\s*{re.escape(table[0])}\s*\.\s*\"?{re.escape(name)}\b", ln)), None)
+            raise ConfigError(f"unknown table [{table[0]}.{name}]; did you mean [{table[0]}.{want}]?",
+                              file=str(path), line=line)
 
 
 def validate(data: dict[str, Any], path: Path, text: str = "") -> None:

@@ -490,3 +490,40 @@ def test_watch_stops_on_sigterm_quietly(tmp_path: Path) -> None:
         if p.poll() is None:
             p.kill()
     assert "KeyboardInterrupt" not in rest and "Traceback" not in rest, rest
+
+
+# ---- 13. no silent skips ----
+
+def test_a_misspelt_pyproject_table_is_an_error(tmp_path: Path) -> None:
+    write(tmp_path, {"pyproject.toml": '[project]\nname = "x"\n\n[tool.himalaya_shaderc]\nprofile = "debug"\n',
+                     "shaders/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = run("build", cwd=tmp_path, rc=2)
+    assert "pyproject.toml:4: unknown table [tool.himalaya_shaderc]; did you mean [tool.himalaya-shaderc]?" in p.stderr
+    assert not (tmp_path / "build").exists()
+
+
+def test_two_config_files_are_an_error_naming_both(tmp_path: Path) -> None:
+    write(tmp_path, {"pyproject.toml": '[tool.himalaya-shaderc]\nprofile = "debug"\n',
+                     "himalaya-shaderc.toml": 'profile = "release"\n',
+                     "shaders/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = run("build", cwd=tmp_path, rc=2)
+    assert (f"both {tmp_path}/himalaya-shaderc.toml and the [tool.himalaya-shaderc] table of "
+            f"{tmp_path}/pyproject.toml configure himalaya-shaderc") in p.stderr
+
+
+def test_a_symlinked_subfolder_is_warned_about(tmp_path: Path) -> None:
+    write(tmp_path, {"elsewhere/b.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n",
+                     "s/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    (tmp_path / "s/linked").symlink_to(tmp_path / "elsewhere")
+    p = run("build", "s", "-o", "o", cwd=tmp_path, rc=0)
+    assert "warning: s/linked: a symlink to a folder, not followed (name its target as a SRC to build it)" in p.stderr
+    doc = json.loads(run("build", "s", "-o", "o", "--json", cwd=tmp_path, rc=0).stdout)
+    assert doc["summary"]["warnings"] == ["s/linked: a symlink to a folder, not followed (name its target as a SRC "
+                                          "to build it)"]
+
+
+def test_junit_naming_a_folder_exits_2_before_any_work(proj: Path) -> None:
+    (proj / "reports").mkdir()
+    p = run("pipelines", "P/pipelines.toml", "--junit", "reports", cwd=proj, rc=2)
+    assert "error: --junit reports: is a folder" in p.stderr
+    assert not (proj / "cache").exists()        # nothing compiled, no device opened

@@ -198,3 +198,10 @@ def test_a_caller_loading_other_libraries_builds_in_process(server: Path, projec
     p = hs("build", "shaders", "-q", cwd=project, env={"HIMALAYA_SHADERC_GLSLANG_PREFIX": str(cmeel_prefix())})
     assert p.returncode == 0, p.stderr
     assert status(project)["builds"] == before
+
+
+def test_start_on_a_running_server_says_that_idle_is_not_changed(server: Path, tmp_path: Path) -> None:
+    p = hs("server", "start", "--idle", "3", cwd=tmp_path)
+    assert p.returncode == 0
+    assert "already running" in p.stdout
+    assert "--idle 3 not applied: it keeps the idle time it was started with" in p.stdout

@@ -75,9 +75,10 @@ def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str,
     return out
 
 
-def discover(sources: list[Path], exclude: list[Path]) -> list[ShaderJob]:
+def discover(sources: list[Path], exclude: list[Path], links: list[str] | None = None) -> list[ShaderJob]:
     """Every shader under the given folders, plus explicitly named files.
-    Raises UsageError for a missing path or an explicit file that is not a
+    Folder symlinks are not followed; ``links`` gets each one met. Raises
+    UsageError for a missing path or an explicit file that is not a
     shader."""
     jobs: dict[Path, ShaderJob] = {}
     excluded = [str(e.resolve()) for e in exclude]
@@ -95,14 +96,14 @@ def discover(sources: list[Path], exclude: list[Path]) -> list[ShaderJob]:
             jobs[path] = ShaderJob(path, root, path.name, st)
             continue
         root = src.resolve()
-        for path, rel, st in _walk(str(root), "", set(excluded)):
+        for path, rel, st in _walk(str(root), "", set(excluded), links):
             p = Path(path)
             if p not in jobs:
                 jobs[p] = ShaderJob(p, root, rel, st)
     return sorted(jobs.values(), key=lambda j: (str(j.root), j.rel))
 
 
-def _walk(folder: str, rel: str, excluded: set[str]) -> list[tuple[str, str, ShaderStage]]:
+def _walk(folder: str, rel: str, excluded: set[str], links: list[str] | None = None) -> list[tuple[str, str, ShaderStage]]:
     """(path, path relative to the root, stage) of every shader under
     ``folder``, sorted by name per folder; hidden and SKIP_DIRS folders,
     ``excluded`` folders, folder symlinks and dangling links left out."""
@@ -121,13 +122,17 @@ def _walk(folder: str, rel: str, excluded: set[str]) -> list[tuple[str, str, Sha
                     subdirs.append(e)
                 continue
             st = stage_of(e.name)
-            if st is None or (e.is_symlink() and (not os.path.exists(e.path) or e.is_dir())):
+            if e.is_symlink() and e.is_dir():
+                if links is not None and e.name not in SKIP_DIRS:
+                    links.append(e.path)
+                continue
+            if st is None or (e.is_symlink() and not os.path.exists(e.path)):
                 continue
         except OSError:
             continue
         out.append((e.path, rel + e.name, st))
     for d in subdirs:
-        out += _walk(d.path, rel + d.name + "/", excluded)
+        out += _walk(d.path, rel + d.name + "/", excluded, links)
     return out
 
 

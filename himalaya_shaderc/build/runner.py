@@ -185,13 +185,18 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
     return cached
 
 
-def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
-    """Every job of a full build of ``settings`` (scene, or tree + permutations)."""
+def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[ShaderJob]:
+    """Every job of a full build of ``settings`` (scene, or tree + permutations);
+    ``notes`` gets a warning per folder symlink left out."""
     if settings.scene is not None:
         jobs = scene_jobs(settings.scene)
     else:
         excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-        jobs = expand_permutations(discover(settings.sources, excluded), settings.permutations)
+        links: list[str] = []
+        jobs = expand_permutations(discover(settings.sources, excluded, links), settings.permutations)
+        if notes is not None:
+            notes += [f"{display(p)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
+                      for p in links]
     first: dict[str, ShaderJob] = {}
     for j in jobs:
         other = first.setdefault(j.output_rel, j)
@@ -215,7 +220,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     go into the report; only environment problems raise."""
     start = time.perf_counter()
     out_dir = settings.out_dir.resolve()
-    jobs = jobs_override if jobs_override is not None else plan_jobs(settings)
+    notes: list[str] = []
+    jobs = jobs_override if jobs_override is not None else plan_jobs(settings, notes)
     cached = cached or make_compiler(settings)
     cached.new_run()
     if not settings.check:
@@ -359,7 +365,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     #    under a lock, so builds into one folder keep each other's entries.
     every = universe if universe is not None else jobs
     scope, empty = _scope(settings, every)
-    warnings_extra = [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
+    warnings_extra = notes + [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
     produced = {j.output_rel for j in every}
     rels_of: dict[str, set[str]] = {}
     for j in every:

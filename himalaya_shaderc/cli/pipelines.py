@@ -9,7 +9,7 @@ from typing import Any
 import click
 
 from . import EXIT_TABLE, main
-from .output import fail_with, fancy, warn
+from .output import error, fail_with, fancy, warn
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -38,9 +38,11 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
 
     Results: ok, cached (passed before with the same description, SPIR-V,
     driver and tool), failed, unsupported (the device lacks a feature)."""
-    from ..errors import HimalayaError
+    from ..errors import HimalayaError, UsageError
 
     try:
+        if junit is not None and junit.is_dir():
+            raise UsageError(f"--junit {junit}: is a folder", hint="name the report file, e.g. --junit report.xml")
         report = _run(file or Path("shaders/pipelines.toml"), device, jobs, only, cache_dir, profile, target_env,
                       engine, timeout, force)
     except HimalayaError as e:
@@ -48,6 +50,7 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
             click.echo(json.dumps({"error": str(e)}))
         fail_with(e)
         return
+    junit_error = None
     if junit is not None:
         from ..cache.store import atomic_write
 
@@ -55,11 +58,14 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
             junit.parent.mkdir(parents=True, exist_ok=True)
             atomic_write(junit, report.junit().encode())
         except OSError as e:
-            warn(f"cannot write JUnit report {junit}: {e.strerror}")
+            junit_error = f"cannot write the JUnit report {junit}: {e.strerror}"
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=1))
     else:
         _print(report, quiet, verbose)
+    if junit_error:     # CI reads that report: its absence is an error, not a warning
+        error(junit_error)
+        sys.exit(2)
     sys.exit(report.return_code)
 
 

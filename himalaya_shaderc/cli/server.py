@@ -40,7 +40,10 @@ def start(idle: float, foreground: bool) -> None:
     path = srv.socket_path()
     up = srv.ask("ping")
     if up is not None and up.get("id") == srv.identity():
-        click.echo(f"already running: pid {up['pid']} on {path}")
+        given = click.get_current_context().get_parameter_source("idle") != click.core.ParameterSource.DEFAULT
+        click.echo(f"already running: pid {up['pid']} on {path}"
+                   + (f"; --idle {idle:g} not applied: it keeps the idle time it was started with (stop it "
+                      "first to change it)" if given else ""))
         return
     if up is not None:
         srv.ask("stop")
