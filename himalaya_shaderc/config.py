@@ -185,6 +185,9 @@ def parse_define(text: str) -> tuple[str, str | None]:
         raise UsageError(f"bad define '{text}': the name must be a C identifier (NAME or NAME=VALUE)")
     if "\n" in value:
         raise UsageError(f"bad define '{text}': a value cannot contain a newline")
+    if value.endswith("\\"):
+        # the preamble is one '#define NAME VALUE' line per define: a trailing backslash would splice the next
+        raise UsageError(f"bad define '{text}': a value cannot end with a backslash")
     return name, (value if eq else None)
 
 
@@ -206,7 +209,7 @@ def merged(cli: dict[str, Any], cwd: Path) -> tuple[dict[str, Any], Path | None]
             out[k] = [out[k]]
     defines = out["define"]
     if isinstance(defines, dict):
-        out["define"] = [(str(k), None if v is True else str(v)) for k, v in defines.items()]
+        out["define"] = [parse_define(str(k) if v is True else f"{k}={v}") for k, v in defines.items()]
     else:
         out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
     return out, path

@@ -160,6 +160,8 @@ class Watcher:
         for r in report.shaders:
             base = {"source": display(r.job.source), "output": display(r.output), "seconds": r.seconds,
                     "diagnostics": [_diag_json(d) for d in r.diagnostics]}
+            if r.status == "skipped":
+                continue
             if r.status == "failed":
                 events.append(Event("failed", **base, extra={"kept_last_good": r.output.exists()}))
             else:

@@ -271,7 +271,8 @@ def test_fail_fast(project):
     (project / "shaders/aaa.frag").write_text("#version 460\nvoid main() { nope; }\n")
     p = cli("build", "--fail-fast", "-j", "1", "--json", cwd=project, check_rc=1)
     doc = json.loads(p.stdout)
-    assert any("fail-fast" in json.dumps(s["diagnostics"]) for s in doc["shaders"])
+    assert [s["source"] for s in doc["shaders"] if s["status"] == "failed"] == ["shaders/aaa.frag"]
+    assert doc["summary"]["skipped"] == N_BUNDLED == sum(s["status"] == "skipped" for s in doc["shaders"])
 
 
 def test_glslang_validator_engine_end_to_end(project):

@@ -527,3 +527,36 @@ def test_junit_naming_a_folder_exits_2_before_any_work(proj: Path) -> None:
     p = run("pipelines", "P/pipelines.toml", "--junit", "reports", cwd=proj, rc=2)
     assert "error: --junit reports: is a folder" in p.stderr
     assert not (proj / "cache").exists()        # nothing compiled, no device opened
+
+
+# ---- 14. messages that say what happened ----
+
+def test_fail_fast_counts_only_the_failure(proj: Path) -> None:
+    write(proj, {"P/aaa_bad.frag": "#version 460\nvoid main() { nope; }\n"})
+    p = run("build", "P", "-o", "o", "--fail-fast", "-j", "1", cwd=proj, rc=1)
+    assert f"0 compiled, 0 cached, 1 failed, {N_BUNDLED} skipped (--fail-fast)" in p.stderr
+    doc = json.loads(run("build", "P", "-o", "o2", "--fail-fast", "-j", "1", "--json", cwd=proj, rc=1).stdout)
+    assert (doc["summary"]["failed"], doc["summary"]["skipped"]) == (1, N_BUNDLED)
+    assert {s["status"] for s in doc["shaders"] if s["source"] != "P/aaa_bad.frag"} == {"skipped"}
+
+
+@pytest.mark.parametrize("value", ["A=1\\\\", "A=x\\\\"])
+def test_a_define_ending_in_a_backslash_is_refused(tmp_path: Path, value: str) -> None:
+    write(tmp_path, {"s/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = run("build", "s", "-o", "o", "-D", value.replace("\\\\", "\\"), "-D", "B=2", cwd=tmp_path, rc=2)
+    assert "a value cannot end with a backslash" in p.stderr
+
+
+def test_an_all_cached_pipelines_run_does_not_say_on_not_started(proj: Path) -> None:
+    run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
+    p = run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
+    last = p.stderr.strip().splitlines()[-1]
+    assert " cached in " in last and "not started" not in last and last.endswith("no device needed (all cached)")
+
+
+def test_an_output_folder_that_is_a_file_is_named_a_file(proj: Path) -> None:
+    (proj / "afile").write_text("x")
+    p = run("build", "P", "-o", "afile", cwd=proj, rc=2)
+    assert "error: cannot create output folder afile: it is a file" in p.stderr
+    p = run("build", "P", "-o", "afile/sub", cwd=proj, rc=2)
+    assert "error: cannot create output folder afile/sub: afile is a file" in p.stderr

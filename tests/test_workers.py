@@ -75,6 +75,7 @@ def test_fail_fast_stops_the_workers(tmp_path: Path) -> None:
     (tmp_path / "src" / "s00.frag").write_text("#version 450\nvoid main() { int x = ; }\n")
     rc, doc = build(tmp_path, "-j2", "--fail-fast")
     assert rc == 1
-    stopped = [s for s in doc["shaders"] if s["diagnostics"] and "--fail-fast" in s["diagnostics"][0]["message"]]
+    stopped = [s for s in doc["shaders"] if s["status"] == "skipped"]
     assert stopped, "no shader was left unbuilt"
+    assert doc["summary"]["failed"] == 1 and doc["summary"]["skipped"] == len(stopped)
     assert doc["summary"]["compiled"] < n - 1

@@ -78,7 +78,7 @@ class BuildSettings:
 @dataclasses.dataclass
 class ShaderReport:
     job: ShaderJob
-    status: str                 # compiled | cached | failed
+    status: str                 # compiled | cached | failed | skipped (--fail-fast stopped before it)
     seconds: float
     diagnostics: list[Diagnostic]
     output: Path
@@ -141,7 +141,7 @@ class BuildReport:
 
     @property
     def bytes(self) -> int:
-        return sum(s.size for s in self.shaders if s.status != "failed")
+        return sum(s.size for s in self.shaders if s.status in ("compiled", "cached"))
 
     @property
     def bytes_saved(self) -> int | None:
@@ -155,7 +155,7 @@ class BuildReport:
     def to_json(self) -> dict[str, Any]:
         return {"shaders": [s.to_json() for s in self.shaders],
                 "summary": {"compiled": self.count("compiled"), "cached": self.count("cached"),
-                            "failed": self.failed, "seconds": round(self.seconds, 6),
+                            "failed": self.failed, "skipped": self.count("skipped"), "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
                             "would_change": self.check_changes, "warnings": self.warnings,
@@ -228,7 +228,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise EnvironmentError_(f"cannot create output folder {display(out_dir)}: {e.strerror}",
+            file = next((p for p in [out_dir, *out_dir.parents] if p.exists() and not p.is_dir()), None)
+            why = e.strerror if file is None else (
+                "it is a file" if file == out_dir else f"{display(file)} is a file")
+            raise EnvironmentError_(f"cannot create output folder {display(settings.out_dir)}: {why}",
                                     hint="choose a writable folder with -o") from e
         if not os.access(out_dir, os.W_OK):
             raise EnvironmentError_(f"output folder {display(out_dir)} is not writable",
@@ -291,8 +294,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         return report
 
     def stopped(job: ShaderJob) -> ShaderReport:
-        return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
-                            "not built: --fail-fast stopped the build")], out_dir / job.output_rel)
+        """A shader not attempted: --fail-fast stopped the build (not a failure of its own)."""
+        return ShaderReport(job, "skipped", 0.0, [], out_dir / job.output_rel)
 
     # 1. Served by the build index (a stat per file, nothing read), or by
     #    the content-hash cache; a miss goes to the compile workers.

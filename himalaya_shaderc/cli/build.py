@@ -170,7 +170,7 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
     for w in report.warnings:
         warn(w)
     for s in report.shaders:
-        if s.status == "failed":
+        if s.status in ("failed", "skipped"):
             continue
         else:
             if verbose:
@@ -186,7 +186,9 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
             click.echo(f"would change: {c}", err=True)
     n = report.shader_warnings
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
-               f"{report.failed} failed, {n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
+               f"{report.failed} failed, " + (f"{report.count('skipped')} skipped (--fail-fast), "
+                                               if report.count("skipped") else "")
+               + f"{n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
     if report.bytes_saved is not None:
         base = report.bytes + report.bytes_saved
         pct = 100.0 * report.bytes_saved / base if base else 0.0

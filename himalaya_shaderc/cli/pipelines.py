@@ -122,6 +122,7 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
                            err=True)
     if verbose and report.enabled:
         click.echo("enabled: " + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
-    dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
+    where = (f"on {report.device['device_name']} ({report.device['driver_name']})" if report.device
+             else "no device needed (all cached)")
     parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported") if report.count(s)]
-    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)
+    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s {where}", err=True)
