@@ -285,3 +285,278 @@ def test_j_1000_starts_no_more_workers_than_cores(proj: Path) -> None:
             os.kill(pid, 9)
     assert p.returncode == 0, p.stderr.read()
     assert 1 <= most <= 1 + cores
+
+
+# ---- 10. --check writes nothing ----
+
+def _tree(folder: Path) -> dict[str, tuple[int, int]]:
+    return {p.relative_to(folder).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in folder.rglob("*") if p.is_file()}
+
+
+def test_check_writes_nothing_and_sees_a_missing_depfile(proj: Path) -> None:
+    run("build", "P", "-o", "o", "--depfile", cwd=proj, rc=0)
+    f = proj / "P/fullscreen.vert"
+    f.write_text(f.read_text().replace("0.0, 1.0);", "0.5, 1.0);"))     # a miss: would store an entry
+    cache, out = _tree(proj / "cache"), _tree(proj / "o")
+    p = run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=1)
+    assert "would change: fullscreen.vert.spv" in p.stderr
+    assert _tree(proj / "cache") == cache and _tree(proj / "o") == out
+    f.write_text(f.read_text().replace("0.5, 1.0);", "0.0, 1.0);"))
+    run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=0)
+    (proj / "o/forward.frag.spv.d").unlink()
+    p = run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=1)
+    assert "would change: forward.frag.spv.d" in p.stderr
+
+
+# ---- 11. cache stats counts build-index hits ----
+
+def test_cache_stats_counts_index_hits_and_names_the_tier(proj: Path) -> None:
+    import time
+
+    time.sleep(2.1)        # sources older than the racy window: the build index may vouch for them
+    for _ in range(3):
+        run("build", "P", "-o", "o", "-q", cwd=proj, rc=0)
+    s = json.loads(run("cache", "stats", "--json", cwd=proj, rc=0).stdout)
+    assert s["misses"] == N_BUNDLED and s["index_hits"] + s["hits"] == 2 * N_BUNDLED and s["index_hits"] > 0
+    assert s["hit_rate"] == pytest.approx(2 / 3)
+    text = run("cache", "stats", cwd=proj, rc=0).stdout
+    assert (f"{2 * N_BUNDLED} hits ({s['index_hits']} build index, {s['hits']} disk, 0 remote), "
+            f"{N_BUNDLED} misses, hit rate 66.7 %") in text
+
+
+# ---- 14. the README's Python runs, and its statements hold ----
+
+def test_the_readme_python_blocks_run(tmp_path: Path, monkeypatch) -> None:
+    import re
+    import shutil
+
+    from conftest import REPO
+
+    blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+    assert blocks
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    monkeypatch.chdir(tmp_path)
+    for code in blocks:
+        scope: dict = {}
+        exec(compile(code, "README.md", "exec"), scope)
+        result = scope["result"]
+        assert result.ok and result.words[0] == 0x07230203
+        for d in result.diagnostics:          # the attributes the comment names
+            assert {"file", "line", "severity", "message", "chain"} <= set(vars(d))
+    assert re.search(r"# file, line, severity, message, chain\b", blocks[0])
+
+
+def test_the_readme_size_suffixes_are_those_parse_size_takes() -> None:
+    import re
+
+    from conftest import REPO
+    from himalaya_shaderc.config import parse_size
+    from himalaya_shaderc.errors import UsageError
+
+    listed = re.search(r"Sizes take ([A-Z, ]+) suffixes", (REPO / "README.md").read_text()).group(1)
+    suffixes = [s.strip() for s in listed.split(",")]
+    assert [parse_size("3" + s) for s in suffixes] == [3 * 1024 ** (i + 1) for i in range(len(suffixes))]
+    with pytest.raises(UsageError):
+        parse_size("3P")                     # the next one is not taken, so the list is complete
+    assert suffixes == ["K", "M", "G", "T"]
+
+
+# ---- 12. terminal output ----
+
+def on_terminal(*args: str, cwd: Path, columns: int = 80) -> tuple[int, str]:
+    """The real CLI with stderr on a pseudo-terminal (rich's fancy output): (rc, what the terminal got)."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, columns, 0, 0))
+    env = {k: v for k, v in os.environ.items() if k not in ("NO_COLOR", "FORCE_COLOR", "COLUMNS", "LINES")}
+    env["TERM"] = "xterm-256color"
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, env=env,
+                         stdout=subprocess.DEVNULL, stderr=slave, stdin=subprocess.DEVNULL)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            data = os.read(master, 65536)
+        except OSError:         # EIO: the other side closed
+            break
+        if not data:
+            break
+        chunks.append(data)
+    os.close(master)
+    return p.wait(timeout=120), b"".join(chunks).decode("utf-8", "replace")
+
+
+def segments(text: str) -> list[str]:
+    """What a terminal shows, cut wherever the cursor leaves a line (newline,
+    carriage return, erase line, cursor up, to column), colour codes gone."""
+    import re
+
+    parts = re.split(r"\r|\n|\x1b\[2K|\x1b\[\d*[AG]", text)
+    return [re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", p) for p in parts if p]
+
+
+LONG = "an_identifier_long_enough_to_pass_eighty_columns_on_its_own_" * 2
+
+
+def test_a_terminal_gets_one_error_prefix_and_unwrapped_lines(tmp_path: Path) -> None:
+    write(tmp_path, {"s/bad.comp": f"#version 460\nlayout(local_size_x = 1) in;\nvoid main() {{ {LONG}; }}\n"})
+    rc, out = on_terminal("build", "s", "-o", "o", cwd=tmp_path)
+    assert rc == 1
+    line = next(ln for ln in segments(out) if "bad.comp:3" in ln)
+    assert line.startswith("s/bad.comp:3: error: ") and line.count("error:") == 1
+    assert LONG in line          # one line, however wide: no hard wrap at 80 columns
+
+
+def test_paths_are_relative_throughout_and_control_characters_escaped(tmp_path: Path) -> None:
+    write(tmp_path, {"s/inc/h.glsl": "// \x1b]0;owned\x07 title\nfloat f() { return undefined_name; }\n",
+                     "s/a.frag": '#version 460\n#include "inc/h.glsl"\nvoid main() {}\n'})
+    p = run("build", "s", "-o", "o", cwd=tmp_path, rc=1)
+    assert "s/inc/h.glsl:2: error:" in p.stderr and "\n  included from s/a.frag:2" in p.stderr
+    assert str(tmp_path) not in p.stderr
+    write(tmp_path, {"s/b.frag": "#version 460\nvoid main() { x\x1b]0;owned\x07; }\n"})
+    p = run("build", "s/b.frag", "-o", "o", cwd=tmp_path, rc=1)
+    assert "\x1b" not in p.stderr and "\x07" not in p.stderr
+    assert "x\\x1b]0;owned\\x07;" in p.stderr
+
+
+def slow_validator(folder: Path, marker: str, seconds: float) -> dict[str, str]:
+    """The environment of a build whose glslangValidator (Debian's) sleeps
+    ``seconds`` on each shader whose text holds ``marker``."""
+    import shutil
+
+    fake = folder / "slow-validator"
+    fake.write_text(f'#!/bin/sh\nfor last; do :; done\nif [ -f "$last" ] && grep -q -e "{marker}" -- "$last"; then '
+                    f'sleep {seconds}; fi\nexec {shutil.which("glslangValidator")} "$@"\n')
+    fake.chmod(0o755)
+    return {"HIMALAYA_SHADERC_GLSLANG_VALIDATOR": str(fake)}
+
+
+def test_the_progress_bar_shows_count_rate_and_eta(tmp_path: Path, monkeypatch) -> None:
+    body = "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {{ float x = {k}.0; }}\n"
+    write(tmp_path, {f"s/k{k:02}.comp": body.format(k=k) for k in range(12)})
+    for k, v in slow_validator(tmp_path, "local_size_x", 0.25).items():
+        monkeypatch.setenv(k, v)
+    rc, out = on_terminal("build", "s", "-o", "o", "-j", "1", "--engine", "glslangValidator", cwd=tmp_path,
+                          columns=120)
+    assert rc == 0, out
+    text = "\n".join(segments(out))
+    import re
+
+    assert re.search(r"\b([1-9]|1[01])/12\b", text), text    # done/total, while it runs
+    assert re.search(r"\d+(\.\d+)? shaders/s", text)     # the rate
+    assert re.search(r"ETA \d+:\d\d:\d\d|ETA -:--:--", text)
+
+
+def test_a_failure_is_printed_when_it_happens(tmp_path: Path) -> None:
+    import time
+
+    write(tmp_path, {"s/a_bad.frag": "#version 460\nvoid main() { nope; }\n",
+                     "s/z_slow.frag": "#version 460\n// SLOW\nvoid main() {}\n"})
+    env = dict(os.environ, NO_COLOR="1", **slow_validator(tmp_path, "SLOW", 4))
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "-j", "1",
+                          "--engine", "glslangValidator"], cwd=tmp_path, env=env, stderr=subprocess.PIPE, text=True)
+    seen = None
+    for line in p.stderr:
+        if "a_bad.frag:2: error:" in line and seen is None:
+            seen = time.monotonic()
+    p.wait()
+    end = time.monotonic()
+    assert p.returncode == 1 and seen is not None
+    assert end - seen > 2.5          # printed before the slow shader finished, not with the summary
+
+
+def test_watch_stops_on_sigterm_quietly(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    write(tmp_path, {"s/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    env = dict(os.environ, NO_COLOR="1")
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "s", "-o", "o"], cwd=tmp_path, env=env,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        for line in p.stderr:
+            if line.startswith("watching "):
+                break
+        time.sleep(0.3)
+        p.send_signal(signal.SIGTERM)
+        rest = p.stderr.read()
+        assert p.wait(timeout=10) == 0
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert "KeyboardInterrupt" not in rest and "Traceback" not in rest, rest
+
+
+# ---- 13. no silent skips ----
+
+def test_a_misspelt_pyproject_table_is_an_error(tmp_path: Path) -> None:
+    write(tmp_path, {"pyproject.toml": '[project]\nname = "x"\n\n[tool.himalaya_shaderc]\nprofile = "debug"\n',
+                     "shaders/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = run("build", cwd=tmp_path, rc=2)
+    assert "pyproject.toml:4: unknown table [tool.himalaya_shaderc]; did you mean [tool.himalaya-shaderc]?" in p.stderr
+    assert not (tmp_path / "build").exists()
+
+
+def test_two_config_files_are_an_error_naming_both(tmp_path: Path) -> None:
+    write(tmp_path, {"pyproject.toml": '[tool.himalaya-shaderc]\nprofile = "debug"\n',
+                     "himalaya-shaderc.toml": 'profile = "release"\n',
+                     "shaders/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = run("build", cwd=tmp_path, rc=2)
+    assert (f"both {tmp_path}/himalaya-shaderc.toml and the [tool.himalaya-shaderc] table of "
+            f"{tmp_path}/pyproject.toml configure himalaya-shaderc") in p.stderr
+
+
+def test_a_symlinked_subfolder_is_warned_about(tmp_path: Path) -> None:
+    write(tmp_path, {"elsewhere/b.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n",
+                     "s/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    (tmp_path / "s/linked").symlink_to(tmp_path / "elsewhere")
+    p = run("build", "s", "-o", "o", cwd=tmp_path, rc=0)
+    assert "warning: s/linked: a symlink to a folder, not followed (name its target as a SRC to build it)" in p.stderr
+    doc = json.loads(run("build", "s", "-o", "o", "--json", cwd=tmp_path, rc=0).stdout)
+    assert doc["summary"]["warnings"] == ["s/linked: a symlink to a folder, not followed (name its target as a SRC "
+                                          "to build it)"]
+
+
+def test_junit_naming_a_folder_exits_2_before_any_work(proj: Path) -> None:
+    (proj / "reports").mkdir()
+    p = run("pipelines", "P/pipelines.toml", "--junit", "reports", cwd=proj, rc=2)
+    assert "error: --junit reports: is a folder" in p.stderr
+    assert not (proj / "cache").exists()        # nothing compiled, no device opened
+
+
+# ---- 14. messages that say what happened ----
+
+def test_fail_fast_counts_only_the_failure(proj: Path) -> None:
+    write(proj, {"P/aaa_bad.frag": "#version 460\nvoid main() { nope; }\n"})
+    p = run("build", "P", "-o", "o", "--fail-fast", "-j", "1", cwd=proj, rc=1)
+    assert f"0 compiled, 0 cached, 1 failed, {N_BUNDLED} skipped (--fail-fast)" in p.stderr
+    doc = json.loads(run("build", "P", "-o", "o2", "--fail-fast", "-j", "1", "--json", cwd=proj, rc=1).stdout)
+    assert (doc["summary"]["failed"], doc["summary"]["skipped"]) == (1, N_BUNDLED)
+    assert {s["status"] for s in doc["shaders"] if s["source"] != "P/aaa_bad.frag"} == {"skipped"}
+
+
+@pytest.mark.parametrize("value", ["A=1\\\\", "A=x\\\\"])
+def test_a_define_ending_in_a_backslash_is_refused(tmp_path: Path, value: str) -> None:
+    write(tmp_path, {"s/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = run("build", "s", "-o", "o", "-D", value.replace("\\\\", "\\"), "-D", "B=2", cwd=tmp_path, rc=2)
+    assert "a value cannot end with a backslash" in p.stderr
+
+
+def test_an_all_cached_pipelines_run_does_not_say_on_not_started(proj: Path) -> None:
+    run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
+    p = run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
+    last = p.stderr.strip().splitlines()[-1]
+    assert " cached in " in last and "not started" not in last and last.endswith("no device needed (all cached)")
+
+
+def test_an_output_folder_that_is_a_file_is_named_a_file(proj: Path) -> None:
+    (proj / "afile").write_text("x")
+    p = run("build", "P", "-o", "afile", cwd=proj, rc=2)
+    assert "error: cannot create output folder afile: it is a file" in p.stderr
+    p = run("build", "P", "-o", "afile/sub", cwd=proj, rc=2)
+    assert "error: cannot create output folder afile/sub: afile is a file" in p.stderr

@@ -88,7 +88,7 @@ class BuildSettings:
 @dataclasses.dataclass
 class ShaderReport:
     job: ShaderJob
-    status: str                 # compiled | cached | failed
+    status: str                 # compiled | cached | failed | skipped (--fail-fast stopped before it)
     seconds: float
     diagnostics: list[Diagnostic]
     output: Path
@@ -151,7 +151,7 @@ class BuildReport:
 
     @property
     def bytes(self) -> int:
-        return sum(s.size for s in self.shaders if s.status != "failed")
+        return sum(s.size for s in self.shaders if s.status in ("compiled", "cached"))
 
     @property
     def bytes_saved(self) -> int | None:
@@ -165,7 +165,7 @@ class BuildReport:
     def to_json(self) -> dict[str, Any]:
         return {"shaders": [s.to_json() for s in self.shaders],
                 "summary": {"compiled": self.count("compiled"), "cached": self.count("cached"),
-                            "failed": self.failed, "seconds": round(self.seconds, 6),
+                            "failed": self.failed, "skipped": self.count("skipped"), "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
                             "would_change": self.check_changes, "warnings": self.warnings,
@@ -184,21 +184,29 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
-                                settings.remote_read_only)
+                                settings.remote_read_only or settings.check)
         except RemoteError as e:
             from ..cache.remote import redact
 
             compiler.warnings.append(f"remote cache {redact(settings.remote)} unusable ({e}); building locally")
-    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    cached = CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    if settings.check:      # --check writes nothing: no entry, no LRU touch, no stats.log line
+        cached.disk.writable = False
+    return cached
 
 
-def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
-    """Every job of a full build of ``settings`` (scene, or tree + permutations)."""
+def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[ShaderJob]:
+    """Every job of a full build of ``settings`` (scene, or tree + permutations);
+    ``notes`` gets a warning per folder symlink left out."""
     if settings.scene is not None:
         jobs = scene_jobs(settings.scene)
     else:
         excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-        jobs = expand_permutations(discover(settings.sources, excluded), settings.permutations)
+        links: list[str] = []
+        jobs = expand_permutations(discover(settings.sources, excluded, links), settings.permutations)
+        if notes is not None:
+            notes += [f"{display(p)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
+                      for p in links]
     first: dict[str, ShaderJob] = {}
     for j in jobs:
         other = first.setdefault(j.output_rel, j)
@@ -212,7 +220,7 @@ def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
-              progress: Callable[[ShaderReport], None] | None = None,
+              progress: Callable[[ShaderReport, int, int], None] | None = None,
               jobs_override: list[ShaderJob] | None = None,
               universe: list[ShaderJob] | None = None) -> BuildReport:
     """Build every shader of ``settings`` (or only ``jobs_override``). With
@@ -222,14 +230,18 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     go into the report; only environment problems raise."""
     start = time.perf_counter()
     out_dir = settings.out_dir.resolve()
-    jobs = jobs_override if jobs_override is not None else plan_jobs(settings)
+    notes: list[str] = []
+    jobs = jobs_override if jobs_override is not None else plan_jobs(settings, notes)
     cached = cached or make_compiler(settings)
     cached.new_run()
     if not settings.check:
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise EnvironmentError_(f"cannot create output folder {display(out_dir)}: {e.strerror}",
+            file = next((p for p in [out_dir, *out_dir.parents] if p.exists() and not p.is_dir()), None)
+            why = e.strerror if file is None else (
+                "it is a file" if file == out_dir else f"{display(file)} is a file")
+            raise EnvironmentError_(f"cannot create output folder {display(settings.out_dir)}: {why}",
                                     hint="choose a writable folder with -o") from e
         if not os.access(out_dir, os.W_OK):
             raise EnvironmentError_(f"output folder {display(out_dir)} is not writable",
@@ -265,22 +277,24 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 report.baseline_size = len(b.spirv)
         if not result.ok:
             return report
+        dep_data = None
+        if settings.depfile:
+            deps = [settings.dep_path(job.source)] + [settings.dep_path(i) for i in result.includes]
+            try:
+                dep_data = depfile_text(settings.dep_path(output, output=True), deps).encode()
+            except ValueError as e:
+                report.diagnostics = report.diagnostics + [Diagnostic(str(job.source), None, "warning",
+                                                                      f"depfile not written: {e}")]
         if settings.check:
             report.changed = needs_write(output, result.spirv)
+            report._dep_changed = dep_data is not None and needs_write(  # type: ignore[attr-defined]
+                Path(str(output) + ".d"), dep_data)
         else:
             try:
                 report.changed = write_if_changed(output, result.spirv)
-                if settings.depfile:
-                    deps = [settings.dep_path(job.source)] + [settings.dep_path(i) for i in result.includes]
-                    try:
-                        text = depfile_text(settings.dep_path(output, output=True), deps)
-                    except ValueError as e:
-                        report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
-                                                             f"depfile not written: {e}"))
-                    else:
-                        data = text.encode()
-                        write_if_changed(Path(str(output) + ".d"), data)
-                        report._dep_digest = file_digest(data)  # type: ignore[attr-defined]
+                if dep_data is not None:
+                    write_if_changed(Path(str(output) + ".d"), dep_data)
+                    report._dep_digest = file_digest(dep_data)  # type: ignore[attr-defined]
             except OSError as e:
                 report.status = "failed"
                 report.diagnostics.append(Diagnostic(str(output), None, "error",
@@ -290,8 +304,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         return report
 
     def stopped(job: ShaderJob) -> ShaderReport:
-        return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
-                            "not built: --fail-fast stopped the build")], out_dir / job.output_rel)
+        """A shader not attempted: --fail-fast stopped the build (not a failure of its own)."""
+        return ShaderReport(job, "skipped", 0.0, [], out_dir / job.output_rel)
 
     # 1. Served by the build index (a stat per file, nothing read), or by
     #    the content-hash cache; a miss goes to the compile workers.
@@ -304,13 +318,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     reports: list[ShaderReport | None] = [None] * len(jobs)
     served: list[str] = []          # keys served by the index (their LRU clock)
 
+    finished = 0
+
     def done(i: int, r: ShaderReport) -> None:
-        nonlocal stop
+        nonlocal stop, finished
         reports[i] = r
         if r.status == "failed" and not settings.keep_going:
             stop = True
+        finished += 1
         if progress:
-            progress(r)
+            progress(r, finished, len(jobs))
 
     from .workers import MissCompiler
 
@@ -361,7 +378,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     #    under a lock, so builds into one folder keep each other's entries.
     every = universe if universe is not None else jobs
     scope, empty = _scope(settings, every)
-    warnings_extra = [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
+    warnings_extra = notes + [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
     produced = {j.output_rel for j in every}
     rels_of: dict[str, set[str]] = {}
     for j in every:
@@ -386,6 +403,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         check_changes: list[str] = []
         if settings.check:
             check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+                                   + [r.job.output_rel + ".d" for r in reports if getattr(r, "_dep_changed", False)]
                                    + ([MANIFEST] if manifest_changed else []))
         elif manifest_changed:
             try:

@@ -4,13 +4,14 @@ from __future__ import annotations
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import click
 
 from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
-from .output import error, fail_with, fancy, json_lines, warn
+from .output import diagnostic, fail_with, fancy, json_lines, warn
 
 
 def common_build_options(f):  # type: ignore[no-untyped-def]
@@ -48,7 +49,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
                           "folder, else the VCS root, else the working folder]"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
         click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
-        click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
+        click.option("-v", "--verbose", is_flag=True, help="every shader, with its status and time"),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -119,20 +120,28 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
                                  werror, config_file, project_dir, stamp)
-        progress = None
-        bar = None
-        if fancy() and not as_json and not quiet:
-            from rich.progress import Progress
+        bar = _bar() if fancy() and not as_json and not quiet else None
+        task = bar.add_task("compiling", total=None, rate="") if bar is not None else None
+        started = time.perf_counter()
 
-            bar = Progress(transient=True)
+        def progress(r, done: int, total: int) -> None:  # type: ignore[no-untyped-def]
+            if r.status == "failed" and not as_json:
+                _print_failure(r)            # as it happens, not with the summary
+            if bar is not None:
+                rate = done / max(time.perf_counter() - started, 1e-6)
+                bar.update(task, completed=done, total=total, rate=f"{rate:.0f} shaders/s")
+
+        from . import output
+
+        if bar is not None:
             bar.start()
-            task = bar.add_task("compiling", total=None)
-            progress = lambda r: bar.advance(task)  # noqa: E731
+            output.live_console = bar.console
         try:
             report = run_build(settings, progress=progress)
         finally:
             if bar is not None:
                 bar.stop()
+                output.live_console = None
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
@@ -147,31 +156,40 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     sys.exit(report.return_code)
 
 
+def _bar():  # type: ignore[no-untyped-def]
+    """The terminal's progress bar: done/total, rate and time left."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .output import _console
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[rate]}"), TextColumn("ETA"), TimeRemainingColumn(),
+                    transient=True, console=_console())
+
+
+def _print_failure(s) -> None:  # type: ignore[no-untyped-def]
+    for d in s.diagnostics:
+        diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
+    if not s.diagnostics:
+        diagnostic(str(s.job.source), None, "error", "failed", [])
+
+
 def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # type: ignore[no-untyped-def]
+    """The end of a build (each failure was printed when it happened)."""
     from ..build.plan import variant_tag
     from ..build.runner import display
 
     for w in report.warnings:
         warn(w)
-    colour = fancy()
     for s in report.shaders:
-        if s.status == "failed":
-            for d in s.diagnostics:
-                text = d.format()
-                if d.file:
-                    text = text.replace(d.file, display(d.file), 1)
-                error(text) if colour else click.echo(text, err=True)
-            if not s.diagnostics:
-                click.echo(f"{display(s.job.source)}: error: failed", err=True)
+        if s.status in ("failed", "skipped"):
+            continue
         else:
             if verbose:
                 click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
             if not quiet:       # warnings, as every compiler shows them
                 for d in s.diagnostics:
-                    text = d.format()
-                    if d.file:
-                        text = text.replace(d.file, display(d.file), 1)
-                    click.echo(text, err=True)
+                    diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
     for r in report.removed:
         if verbose or check:
             click.echo(f"{'would remove' if check else 'removed'} {r}", err=True)
@@ -180,7 +198,9 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
             click.echo(f"would change: {c}", err=True)
     n = report.shader_warnings
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
-               f"{report.failed} failed, {n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
+               f"{report.failed} failed, " + (f"{report.count('skipped')} skipped (--fail-fast), "
+                                               if report.count("skipped") else "")
+               + f"{n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
     if report.bytes_saved is not None:
         base = report.bytes + report.bytes_saved
         pct = 100.0 * report.bytes_saved / base if base else 0.0

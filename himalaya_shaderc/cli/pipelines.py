@@ -10,7 +10,7 @@ import click
 
 from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
-from .output import fail_with, fancy, warn
+from .output import error, fail_with, fancy, warn
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -42,9 +42,11 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
 
     `pipelines init` writes a pipeline's TOML from its shaders (see
     `pipelines init --help`)."""
-    from ..errors import HimalayaError
+    from ..errors import HimalayaError, UsageError
 
     try:
+        if junit is not None and junit.is_dir():
+            raise UsageError(f"--junit {junit}: is a folder", hint="name the report file, e.g. --junit report.xml")
         report = _run(file or Path("shaders/pipelines.toml"), device, jobs, only, cache_dir, profile, target_env,
                       engine, timeout, force)
     except HimalayaError as e:
@@ -52,6 +54,7 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
             click.echo(json.dumps({"error": str(e)}))
         fail_with(e)
         return
+    junit_error = None
     if junit is not None:
         from ..cache.store import atomic_write
 
@@ -59,11 +62,14 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
             junit.parent.mkdir(parents=True, exist_ok=True)
             atomic_write(junit, report.junit().encode())
         except OSError as e:
-            warn(f"cannot write JUnit report {junit}: {e.strerror}")
+            junit_error = f"cannot write the JUnit report {junit}: {e.strerror}"
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=1))
     else:
         _print(report, quiet, verbose)
+    if junit_error:     # CI reads that report: its absence is an error, not a warning
+        error(junit_error)
+        sys.exit(2)
     sys.exit(report.return_code)
 
 
@@ -123,6 +129,7 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
                    + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
         if report.enabled.get("note"):
             click.echo("note: " + report.enabled["note"], err=True)
-    dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
+    where = (f"on {report.device['device_name']} ({report.device['driver_name']})" if report.device
+             else "no device needed (all cached)")
     parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported", "skipped") if report.count(s)]
-    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)
+    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s {where}", err=True)
