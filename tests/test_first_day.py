@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 import subprocess
 import sys
@@ -551,7 +552,7 @@ def test_an_all_cached_pipelines_run_does_not_say_on_not_started(proj: Path) -> 
     run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
     p = run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
     last = p.stderr.strip().splitlines()[-1]
-    assert " cached in " in last and "not started" not in last and last.endswith("no device needed (all cached)")
+    assert re.fullmatch(r"\d+ cached(, \d+ skipped)? in \d+\.\d\d s no device needed \(all cached\)", last), last
 
 
 def test_an_output_folder_that_is_a_file_is_named_a_file(proj: Path) -> None:
