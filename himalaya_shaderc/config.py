@@ -22,13 +22,15 @@ KEYS: dict[str, type | tuple[type, ...]] = {
     "profile": str, "target_env": str, "engine": str, "jobs": int, "keep_going": bool, "depfile": bool,
     "optimize": str, "strip": bool, "scene": str, "permutations": dict, "max_size": (str, int),
     "remote": str, "remote_read_only": bool, "remote_timeout": (int, float), "remote_namespace": str,
+    "files": dict, "output_names": str,
 }
+OUTPUT_NAMES = ("keep", "strip-glsl")
 DEFAULTS: dict[str, Any] = {"src": ["shaders"], "out": "build/shaders", "cache_dir": "cache", "include": [],
                             "define": [], "profile": "release", "target_env": "vulkan1.3", "engine": "glslang",
                             "jobs": os.cpu_count() or 1, "keep_going": True, "depfile": False,
                             "optimize": None, "strip": None, "scene": None, "permutations": {},
                             "max_size": "2G", "remote": None, "remote_read_only": False, "remote_timeout": 1.0,
-                            "remote_namespace": "himalaya-shaderc"}
+                            "remote_namespace": "himalaya-shaderc", "files": {}, "output_names": "keep"}
 REMOTE_ENV = "HIMALAYA_SHADERC_REMOTE"
 ENGINES = ("glslang", "glslangValidator")
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -144,6 +146,12 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
                               file=str(path), line=line)
         if key == "permutations":
             validate_permutations(value, str(path), line)
+        if key == "files":
+            from .build.rules import parse_rules
+
+            parse_rules(value, path.parent, str(path), lambda g: _line_of(text, g) or line)
+        if key == "output_names" and value not in OUTPUT_NAMES:
+            raise ConfigError(f"'output_names' must be one of {', '.join(OUTPUT_NAMES)}", file=str(path), line=line)
         if key == "max_size":
             try:
                 parse_size(value)
@@ -242,4 +250,10 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     else:
         out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
     out["project_dir"] = project
+    if out["files"]:
+        from .build.rules import parse_rules
+
+        out["files"] = parse_rules(out["files"], path.parent if path is not None else project, str(path))
+    else:
+        out["files"] = None
     return out, path

@@ -25,6 +25,7 @@ import xxhash
 
 from ..errors import UsageError
 from ..stages import ShaderStage, stage_of
+from .rules import FileFlags, FileRules
 
 SKIP_DIRS = {".git", ".hg", ".svn", "__pycache__", "node_modules", ".venv"}
 
@@ -53,10 +54,14 @@ class ShaderJob:
     rel: str            # path relative to root, POSIX
     stage: ShaderStage
     defines: Defines = ()   # extra defines of this variant
+    target_env: str | None = None   # the file's own, from a config rule (None: the build's)
+    file_defines: Defines = ()      # the file's own defines, from a config rule: not in the output name
+    strip_glsl: bool = False        # output_names = "strip-glsl": bloom.comp.glsl -> bloom.comp.spv
 
     @functools.cached_property      # frozen, so computed once (cached_property bypasses __setattr__)
     def output_rel(self) -> str:
-        return self.rel + variant_tag(self.defines) + ".spv"
+        rel = self.rel[:-5] if self.strip_glsl and self.rel.endswith(".glsl") else self.rel
+        return rel + variant_tag(self.defines) + ".spv"
 
 
 def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str, list[str]]]) -> list[ShaderJob]:
@@ -75,38 +80,51 @@ def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str,
     return out
 
 
-def discover(sources: list[Path], exclude: list[Path]) -> list[ShaderJob]:
-    """Every shader under the given folders, plus explicitly named files.
-    Raises UsageError for a missing path or an explicit file that is not a
-    shader."""
+def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None" = None,
+             stage: ShaderStage | None = None, strip_glsl: bool = False) -> list[ShaderJob]:
+    """Every shader under the given folders, plus explicitly named files
+    (``stage``: the ``--stage`` of files named one by one). ``rules`` give
+    files their stage, target env and defines. Raises UsageError for a
+    missing path or an explicit file that is not a shader."""
     jobs: dict[Path, ShaderJob] = {}
     excluded = [str(e.resolve()) for e in exclude]
     for src in sources:
         if not src.exists():
             raise UsageError(f"{src}: no such file or folder", hint="pass a shader folder or file")
         if src.is_file():
-            st = stage_of(src)
+            path = src.resolve()
+            flags = rules.flags(path) if rules else None
+            st = stage or (flags.stage if flags else None) or stage_of(src)
             if st is None:
                 raise UsageError(f"{src}: unknown shader extension '{src.suffix}'",
-                                 hint="use .vert .frag .comp .geom .tesc .tese .rgen .rchit .rahit .rmiss "
-                                      ".rint .rcall .mesh .task, or <name>.<stage>.glsl")
-            root = src.parent.resolve()
-            path = src.resolve()
-            jobs[path] = ShaderJob(path, root, path.name, st)
+                                 hint="give its stage with --stage (e.g. --stage comp), or use .vert .frag .comp "
+                                      ".geom .tesc .tese .rgen .rchit .rahit .rmiss .rint .rcall .mesh .task, or "
+                                      "<name>.<stage>.glsl")
+            jobs[path] = _job(path, src.parent.resolve(), path.name, st, flags, strip_glsl)
             continue
         root = src.resolve()
-        for path, rel, st in _walk(str(root), "", set(excluded)):
+        for path, rel, st, flags in _walk(str(root), "", set(excluded), rules):
             p = Path(path)
             if p not in jobs:
-                jobs[p] = ShaderJob(p, root, rel, st)
+                jobs[p] = _job(p, root, rel, st, flags, strip_glsl)
     return sorted(jobs.values(), key=lambda j: (str(j.root), j.rel))
 
 
-def _walk(folder: str, rel: str, excluded: set[str]) -> list[tuple[str, str, ShaderStage]]:
-    """(path, path relative to the root, stage) of every shader under
-    ``folder``, sorted by name per folder; hidden and SKIP_DIRS folders,
-    ``excluded`` folders, folder symlinks and dangling links left out."""
-    out: list[tuple[str, str, ShaderStage]] = []
+def _job(path: Path, root: Path, rel: str, stage: ShaderStage, flags: "FileFlags | None",
+         strip_glsl: bool) -> ShaderJob:
+    if flags is None:
+        return ShaderJob(path, root, rel, stage, strip_glsl=strip_glsl)
+    return ShaderJob(path, root, rel, stage, target_env=flags.target_env, file_defines=flags.defines,
+                     strip_glsl=strip_glsl)
+
+
+def _walk(folder: str, rel: str, excluded: set[str],
+          rules: "FileRules | None" = None) -> list[tuple[str, str, ShaderStage, "FileFlags | None"]]:
+    """(path, path relative to the root, stage, rule flags) of every shader
+    under ``folder``, sorted by name per folder; hidden and SKIP_DIRS
+    folders, ``excluded`` folders, folder symlinks and dangling links left
+    out."""
+    out: list[tuple[str, str, ShaderStage, FileFlags | None]] = []
     try:
         entries = sorted(os.scandir(folder), key=lambda e: e.name)
     except OSError:
@@ -121,14 +139,30 @@ def _walk(folder: str, rel: str, excluded: set[str]) -> list[tuple[str, str, Sha
                     subdirs.append(e)
                 continue
             st = stage_of(e.name)
+            flags = None
+            if rules:
+                flags = rules.flags(e.path)
+                st = flags.stage or st
             if st is None or (e.is_symlink() and (not os.path.exists(e.path) or e.is_dir())):
                 continue
         except OSError:
             continue
-        out.append((e.path, rel + e.name, st))
+        out.append((e.path, rel + e.name, st, flags))
     for d in subdirs:
-        out += _walk(d.path, rel + d.name + "/", excluded)
+        out += _walk(d.path, rel + d.name + "/", excluded, rules)
     return out
+
+
+def stageless_files(folder: Path, excluded: list[Path]) -> int:
+    """How many ``.glsl`` files under ``folder`` have no stage (for the
+    warning of a folder where nothing is a shader)."""
+    n = 0
+    skip = {str(e.resolve()) for e in excluded}
+    for dirpath, dirnames, names in os.walk(folder):
+        dirnames[:] = [d for d in dirnames if not d.startswith(".") and d not in SKIP_DIRS
+                       and os.path.join(dirpath, d) not in skip]
+        n += sum(1 for f in names if f.endswith(".glsl") and stage_of(f) is None)
+    return n
 
 
 def scene_jobs(scene_file: Path) -> list[ShaderJob]:

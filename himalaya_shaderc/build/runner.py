@@ -14,7 +14,9 @@ from ..errors import EnvironmentError_
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, tree_deps, write_if_changed)
-from .plan import ShaderJob, discover, expand_permutations, scene_jobs
+from ..stages import ShaderStage
+from .plan import ShaderJob, discover, expand_permutations, scene_jobs, stageless_files
+from .rules import FileRules
 
 
 def display(path: Path | str) -> str:
@@ -75,6 +77,9 @@ class BuildSettings:
     depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
     stamp: Path | None = None             # touched after every successful build (make has no restat)
     config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
+    rules: FileRules | None = None        # the config's per-file rules ([files])
+    stage: ShaderStage | None = None      # --stage: of files named one by one
+    output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,
@@ -190,7 +195,24 @@ def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
     if settings.scene is not None:
         return scene_jobs(settings.scene)
     excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-    return expand_permutations(discover(settings.sources, excluded), settings.permutations)
+    return expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
+                                        settings.output_names == "strip-glsl"), settings.permutations)
+
+
+def stageless_warnings(settings: BuildSettings, jobs: list[ShaderJob]) -> list[str]:
+    """A warning per source folder where no file has a stage but some
+    ``.glsl`` files exist (a tree like FSR2's, of stage-less compute shaders)."""
+    out = []
+    roots = {j.root for j in jobs}
+    for src in settings.sources:
+        if not src.is_dir() or src.resolve() in roots:
+            continue
+        n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir])
+        if n:
+            out.append(f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was compiled; "
+                       "name them <name>.<stage>.glsl, or give their stage in the config, e.g. "
+                       f'[tool.himalaya-shaderc.files] "{display(src)}/*.glsl" = {{ stage = "comp" }}')
+    return out
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
@@ -226,8 +248,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         baseline = dataclasses.replace(o, optimize=None, strip=None)
 
     def options_of(job: ShaderJob) -> CompileOptions | None:
-        if job.defines:
-            return dataclasses.replace(settings.options, defines=settings.options.defines + job.defines)
+        if job.defines or job.file_defines or job.target_env:
+            o = settings.options
+            return dataclasses.replace(o, defines=o.defines + job.file_defines + job.defines,
+                                       target_env=job.target_env or o.target_env)
         return None
 
     def finish(i: int, result: CompileResult) -> ShaderReport:
@@ -352,6 +376,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                  "xxh3": digest[0], "size": digest[1]}
             if r.job.defines:
                 new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+            if r.job.target_env:
+                new_manifest[rel]["target_env"] = r.job.target_env
         elif rel in old_manifest:
             new_manifest[rel] = old_manifest[rel]   # keep the last good output and its entry
     keep = set(new_manifest)
@@ -370,7 +396,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so far are "
                                     "complete; the next build rewrites the manifest)",
                                     hint="free disk space or choose another output folder with -o") from e
-    warnings_extra: list[str] = []
+    warnings_extra: list[str] = stageless_warnings(settings, jobs) if jobs_override is None else []
     if settings.depfile and not settings.check and jobs_override is None:
         _write_tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
@@ -427,6 +453,8 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
                         "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
                         "defines": [list(d) for d in o.sorted_defines()],
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
+                        "rules": settings.rules.fingerprint() if settings.rules else None,
+                        "stage": settings.stage, "output_names": settings.output_names,
                         "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(), _cwd()]})
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from . import EXIT_TABLE, main
+from ..stages import ShaderStage
 from .output import error, fail_with, fancy, json_lines, warn
 
 
@@ -40,6 +41,10 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
         click.option("--scene", type=click.Path(path_type=Path),
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
+        click.option("--stage", type=click.Choice([s.value for s in ShaderStage]),
+                     help="the stage of shader files named on the command line (e.g. a stage-less .glsl)"),
+        click.option("--output-names", type=click.Choice(["keep", "strip-glsl"]),
+                     help="keep: x.comp.glsl -> x.comp.glsl.spv [default]; strip-glsl: x.comp.glsl -> x.comp.spv"),
         click.option("--config", "config_file", type=click.Path(path_type=Path),
                      help="the config file [found upward from the sources]"),
         click.option("--project-dir", type=click.Path(path_type=Path),
@@ -56,7 +61,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
                   optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
-                  config_file=None, project_dir=None, stamp=None):
+                  config_file=None, project_dir=None, stamp=None, stage=None, output_names=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -67,7 +72,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "define": [parse_define(d) for d in define], "profile": profile, "target_env": target_env,
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
            "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
-           "remote_read_only": remote_read_only}
+           "remote_read_only": remote_read_only, "output_names": output_names}
     start = Path(src[0]) if src else cwd
     cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
     from ..config import parse_size, permutation_axes
@@ -97,7 +102,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
                          remote_namespace=cfg["remote_namespace"],
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
-                         stamp=stamp, config_file=config_path)
+                         stamp=stamp, config_file=config_path, rules=cfg["files"],
+                         stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"])
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -106,8 +112,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
-          verbose, check, no_server):
+          optimize, strip, depfile, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
+          project_dir, as_json, quiet, verbose, check, no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
@@ -115,7 +121,7 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
-                                 config_file, project_dir, stamp)
+                                 config_file, project_dir, stamp, stage, output_names)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:

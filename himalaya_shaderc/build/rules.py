@@ -1,0 +1,125 @@
+"""Per-file rules: ``[tool.himalaya-shaderc.files]`` in the config.
+
+    "src/*_pass.glsl" = { stage = "comp", target_env = "vulkan1.1", defines = { FFX_GLSL = 1 } }
+
+Each key is a glob over the file's path relative to the config file's
+folder (``*`` and ``?`` stay inside one folder, ``**/`` spans any number).
+Every rule that matches a file applies, in file order; a later one wins key
+by key, and their defines add up. A rule's ``stage`` makes a file a shader
+(a stage-less ``.glsl`` compiled as compute) or overrides the extension's;
+its ``target_env`` and ``defines`` are that file's own flags, in the cache
+key but not in the output name.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+from ..compile.types import TARGET_ENVS
+from ..errors import ConfigError
+from ..stages import EXTENSIONS, ShaderStage
+
+RULE_KEYS = ("stage", "target_env", "defines")
+Defines = tuple[tuple[str, str | None], ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class FileFlags:
+    """What the rules say about one file."""
+    stage: ShaderStage | None = None
+    target_env: str | None = None
+    defines: Defines = ()
+
+
+def _glob_re(pattern: str) -> re.Pattern[str]:
+    out, i = [], 0
+    while i < len(pattern):
+        if pattern.startswith("**/", i):
+            out.append("(?:.*/)?")
+            i += 3
+        elif pattern.startswith("**", i):
+            out.append(".*")
+            i += 2
+        elif pattern[i] == "*":
+            out.append("[^/]*")
+            i += 1
+        elif pattern[i] == "?":
+            out.append("[^/]")
+            i += 1
+        else:
+            out.append(re.escape(pattern[i]))
+            i += 1
+    return re.compile("".join(out) + r"\Z")
+
+
+def _define_text(v: Any) -> str | None:
+    if v is True:
+        return None
+    if v is False:
+        return "0"
+    return str(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class FileRules:
+    base: Path                                       # globs are relative to it
+    rules: tuple[tuple[str, re.Pattern[str], FileFlags], ...] = ()
+
+    def __bool__(self) -> bool:
+        return bool(self.rules)
+
+    def flags(self, path: Path | str) -> FileFlags:
+        """The merged flags of every rule matching ``path`` (absolute)."""
+        if not self.rules:
+            return FileFlags()
+        rel = os.path.relpath(path, self.base).replace(os.sep, "/")
+        stage, env, defines = None, None, {}
+        for _, rx, f in self.rules:
+            if rx.match(rel):
+                stage = f.stage or stage
+                env = f.target_env or env
+                defines.update(dict(f.defines))
+        return FileFlags(stage, env, tuple(sorted(defines.items(), key=lambda d: (d[0], d[1] or ""))))
+
+    def fingerprint(self) -> list[Any]:
+        return [str(self.base)] + [[g, f.stage.value if f.stage else None, f.target_env, [list(d) for d in f.defines]]
+                                   for g, _, f in self.rules]
+
+
+def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line_of: Any = None) -> FileRules:
+    """Validate the ``files`` table into FileRules. Raises ConfigError naming
+    the glob and key."""
+    from ..config import DEFINE_RE, did_you_mean
+
+    rules = []
+    for glob, rule in table.items():
+        line = line_of(glob) if line_of else None
+        where = f"files.'{glob}'"
+        if not isinstance(rule, dict):
+            raise ConfigError(f"{where} must be a table, e.g. {{ stage = \"comp\" }}", file=file, line=line)
+        for k in rule:
+            if k not in RULE_KEYS:
+                raise ConfigError(f"{where}: unknown key '{k}'; {did_you_mean(k, RULE_KEYS)}", file=file, line=line)
+        stage = rule.get("stage")
+        if stage is not None and stage not in EXTENSIONS:
+            raise ConfigError(f"{where}: stage must be one of {', '.join(EXTENSIONS)}", file=file, line=line)
+        env = rule.get("target_env")
+        if env is not None and env not in TARGET_ENVS:
+            raise ConfigError(f"{where}: target_env must be one of {', '.join(TARGET_ENVS)}", file=file, line=line)
+        defines = rule.get("defines", {})
+        if not isinstance(defines, dict):
+            raise ConfigError(f"{where}: defines must be a table, e.g. {{ FFX_GLSL = 1 }}", file=file, line=line)
+        for name, v in defines.items():
+            if not DEFINE_RE.match(name):
+                raise ConfigError(f"{where}: define '{name}' is not a C identifier", file=file, line=line)
+            if isinstance(v, float) or not isinstance(v, (str, int)) or (isinstance(v, str) and "\n" in v):
+                raise ConfigError(f"{where}: define {name} = {v!r} is not a string, integer or boolean",
+                                  file=file, line=line)
+        flags = FileFlags(ShaderStage(stage) if stage else None, env,
+                          tuple(sorted(((n, _define_text(v)) for n, v in defines.items()),
+                                       key=lambda d: (d[0], d[1] or ""))))
+        rules.append((glob, _glob_re(glob.removeprefix("./")), flags))
+    return FileRules(base, tuple(rules))

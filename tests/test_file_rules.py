@@ -1,0 +1,106 @@
+"""Per-file rules and output names, on trees shaped like FSR2 (stage-less
+compute .glsl files), Vulkan-Samples (a few shaders at a newer SPIR-V) and
+niagara (``bloom.comp.glsl`` -> ``bloom.comp.spv``)."""
+from __future__ import annotations
+
+import json
+import struct
+
+from conftest import cli, write
+
+PASS = ("#version 450\n#include \"ffx_common.h\"\nlayout(local_size_x = 8) in;\n"
+        "layout(set = 0, binding = 0) buffer B {{ float v[]; }} b;\nvoid main() {{ b.v[0] = FFX_SCALE * {k}.0; }}\n")
+FSR2_CONFIG = """[tool.himalaya-shaderc]
+src = "src/shaders"
+[tool.himalaya-shaderc.files]
+"src/shaders/*_pass.glsl" = { stage = "comp", defines = { FFX_GLSL = 1, FFX_HALF = false } }
+"src/shaders/ffx_fsr2_rcas_pass.glsl" = { target_env = "vulkan1.1" }
+"""
+
+
+def fsr2(root):
+    return write(root, {"src/shaders/ffx_common.h": "#if !FFX_GLSL\n#error FFX_GLSL\n#endif\n#define FFX_SCALE 2.0\n",
+                        "src/shaders/ffx_fsr2_accumulate_pass.glsl": PASS.format(k=1),
+                        "src/shaders/ffx_fsr2_rcas_pass.glsl": PASS.format(k=2),
+                        "src/shaders/ffx_fsr2_callbacks.glsl": "float cb() { return 1.0; }\n"})
+
+
+def spirv_version(path):
+    return struct.unpack("<I", path.read_bytes()[4:8])[0]
+
+
+def test_rules_compile_stageless_glsl_as_compute_with_their_own_flags(tmp_path):
+    fsr2(tmp_path)
+    (tmp_path / "pyproject.toml").write_text(FSR2_CONFIG)
+    p = cli("build", "--json", cwd=tmp_path, check_rc=0)
+    doc = json.loads(p.stdout)
+    assert sorted((s["output"], s["stage"], s["status"]) for s in doc["shaders"]) == [
+        ("build/shaders/ffx_fsr2_accumulate_pass.glsl.spv", "comp", "compiled"),
+        ("build/shaders/ffx_fsr2_rcas_pass.glsl.spv", "comp", "compiled")]
+    out = tmp_path / "build/shaders"
+    assert spirv_version(out / "ffx_fsr2_rcas_pass.glsl.spv") == 0x10300          # vulkan1.1: SPIR-V 1.3
+    assert spirv_version(out / "ffx_fsr2_accumulate_pass.glsl.spv") == 0x10600    # the build's vulkan1.3
+    manifest = json.loads((out / "manifest.json").read_text())["outputs"]
+    assert manifest["ffx_fsr2_rcas_pass.glsl.spv"]["target_env"] == "vulkan1.1"
+    assert "target_env" not in manifest["ffx_fsr2_accumulate_pass.glsl.spv"]
+    # a rule's flags are in the key: changing one rebuilds exactly its files
+    (tmp_path / "pyproject.toml").write_text(FSR2_CONFIG.replace('"vulkan1.1"', '"vulkan1.2"'))
+    doc = json.loads(cli("build", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert {s["output"].rsplit("/", 1)[1]: s["status"] for s in doc["shaders"]} == {
+        "ffx_fsr2_accumulate_pass.glsl.spv": "cached", "ffx_fsr2_rcas_pass.glsl.spv": "compiled"}
+    assert spirv_version(out / "ffx_fsr2_rcas_pass.glsl.spv") == 0x10500
+
+
+def test_a_bad_rule_names_the_file_line_and_glob(tmp_path):
+    fsr2(tmp_path)
+    (tmp_path / "pyproject.toml").write_text(FSR2_CONFIG.replace('stage = "comp"', 'stage = "compute"'))
+    p = cli("build", cwd=tmp_path, check_rc=2)
+    assert "pyproject.toml:4" in p.stderr and "files.'src/shaders/*_pass.glsl'" in p.stderr, p.stderr
+    assert "stage must be one of" in p.stderr
+
+
+def test_stage_option_for_files_named_on_the_command_line(tmp_path):
+    fsr2(tmp_path)
+    p = cli("build", "src/shaders/ffx_fsr2_accumulate_pass.glsl", "-D", "FFX_GLSL=1", cwd=tmp_path, check_rc=2)
+    assert "--stage" in p.stderr
+    cli("build", "src/shaders/ffx_fsr2_accumulate_pass.glsl", "-D", "FFX_GLSL=1", "--stage", "comp",
+        cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "build/shaders/ffx_fsr2_accumulate_pass.glsl.spv").is_file()
+
+
+def test_a_folder_where_nothing_has_a_stage_says_how_to_give_one(tmp_path):
+    fsr2(tmp_path)
+    p = cli("build", "src/shaders", cwd=tmp_path)
+    assert "0 compiled" in p.stderr
+    assert "none of its 3 .glsl files has a shader stage" in p.stderr, p.stderr
+    assert '"src/shaders/*.glsl" = { stage = "comp" }' in p.stderr, p.stderr
+
+
+def test_output_names_strip_glsl(tmp_path):
+    write(tmp_path, {"src/shaders/bloom.comp.glsl": "#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n",
+                     "src/shaders/mesh.vert.glsl": "#version 450\nvoid main() { gl_Position = vec4(0.0); }\n"})
+    cli("build", "src/shaders", "--output-names", "strip-glsl", cwd=tmp_path, check_rc=0)
+    assert sorted(p.name for p in (tmp_path / "build/shaders").glob("*.spv")) == ["bloom.comp.spv", "mesh.vert.spv"]
+    (tmp_path / "himalaya-shaderc.toml").write_text('output_names = "strip-glsl"\nout = "o2"\n')
+    cli("build", "src/shaders", cwd=tmp_path, check_rc=0)
+    assert sorted(p.name for p in (tmp_path / "o2").glob("*.spv")) == ["bloom.comp.spv", "mesh.vert.spv"]
+
+
+def test_manifest_lookup_of_variants_as_documented(tmp_path):
+    """The README's lookup: (source, sorted defines) -> output, also for a
+    hashed tag."""
+    long = "X" * 100
+    write(tmp_path, {"himalaya-shaderc.toml": f'permutations = {{ "depth_prepass.frag" = {{ ALPHA_MASK = [0, 1], '
+                                              f'TAG = ["a", "{long}"] }} }}\n',
+                     "shaders/depth_prepass.frag": "#version 450\nlayout(location = 0) out vec4 o;\n"
+                                                   "void main() { o = vec4(ALPHA_MASK); }\n"})
+    cli("build", cwd=tmp_path, check_rc=0)
+    doc = json.loads((tmp_path / "build/shaders/manifest.json").read_text())
+    assert doc["format"] == 1
+    outputs = doc["outputs"]
+    lookup = {(e["source"], tuple(map(tuple, e.get("defines", [])))): rel for rel, e in outputs.items()}
+    assert lookup[("shaders/depth_prepass.frag", (("ALPHA_MASK", "1"), ("TAG", "a")))] == \
+        "depth_prepass.frag.ALPHA_MASK-1.TAG-a.spv"
+    hashed = lookup[("shaders/depth_prepass.frag", (("ALPHA_MASK", "0"), ("TAG", long)))]
+    assert hashed.startswith("depth_prepass.frag.v-") and (tmp_path / "build/shaders" / hashed).is_file()
+    assert set(outputs[hashed]) == {"source", "stage", "xxh3", "size", "defines"}
