@@ -207,10 +207,14 @@ def test_racy_window_keeps_fresh_files_out(tmp_path: Path, monkeypatch: pytest.M
 
 
 def test_flags_that_report_bytes_saved_are_not_served(tmp_path: Path) -> None:
-    """--strip / --optimize against the profile also build each shader with
-    the defaults for bytes_saved: a second build must report the same."""
+    """--report-size with --strip / --optimize against the profile also
+    builds each shader with the defaults for bytes_saved: a second build
+    must report the same. Without --report-size the index serves them."""
     tree(tmp_path)
-    first = build(tmp_path, options={"optimize": "size"})
-    second = build(tmp_path, options={"optimize": "size"})
+    first = build(tmp_path, options={"optimize": "size"}, report_size=True)
+    second = build(tmp_path, options={"optimize": "size"}, report_size=True)
     assert fast(second) == set()
     assert second.bytes_saved == first.bytes_saved is not None
+    build(tmp_path, options={"optimize": "size"})
+    third = build(tmp_path, options={"optimize": "size"})
+    assert len(fast(third)) == len(third.shaders) == 3 and third.bytes_saved is None

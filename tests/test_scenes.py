@@ -133,13 +133,24 @@ def test_unusual_define_values_get_a_hashed_name(project: Path) -> None:
 def test_strip_and_size_report_the_bytes_saved(project: Path) -> None:
     base = cli_json("shaders", "--profile", "debug", "-o", "dbg", cwd=project, check_rc=0)
     assert base["summary"]["bytes_saved"] is None
-    stripped = cli_json("shaders", "--profile", "debug", "--strip", "-o", "dbg-stripped", cwd=project, check_rc=0)
+    stripped = cli_json("shaders", "--profile", "debug", "--strip", "--report-size", "-o", "dbg-stripped",
+                        cwd=project, check_rc=0)
     assert stripped["summary"]["bytes_saved"] > 0
     assert stripped["summary"]["bytes"] + stripped["summary"]["bytes_saved"] == base["summary"]["bytes"]
-    small = cli_json("shaders", "--optimize", "size", cwd=project, check_rc=0)
+    small = cli_json("shaders", "--optimize", "size", "--report-size", cwd=project, check_rc=0)
     assert small["summary"]["bytes_saved"] > 0
-    text = cli("build", "shaders", "--optimize", "size", cwd=project, check_rc=0).stderr
+    text = cli("build", "shaders", "--optimize", "size", "--report-size", cwd=project, check_rc=0).stderr
     assert re.search(r"\d+ bytes of SPIR-V, \d+ saved \(\d+\.\d %\)", text), text
+
+
+def test_optimize_size_compiles_each_shader_once(project: Path) -> None:
+    """Without --report-size nothing is built a second time for bytes_saved."""
+    doc = cli_json("shaders", "--optimize", "size", cwd=project, check_rc=0)
+    n = doc["summary"]["compiled"]
+    assert n == len(doc["shaders"]) and doc["summary"]["bytes_saved"] is None
+    assert len(list((project / "cache").rglob("*.meta"))) == n
+    runs = [json.loads(x) for x in (project / "cache/stats.log").read_text().splitlines()]
+    assert runs[-1]["misses"] == n, runs[-1]
 
 
 def test_scene_missing_file_is_exit_2(project: Path) -> None:

@@ -80,6 +80,7 @@ class BuildSettings:
     rules: FileRules | None = None        # the config's per-file rules ([files])
     stage: ShaderStage | None = None      # --stage: of files named one by one
     output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
+    report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,
@@ -243,8 +244,11 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     stop = False
     o = settings.options
     baseline = None
-    if (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize) or \
-            (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip):
+    # --report-size: each shader is also built with the profile's default
+    # flags (through the cache), to measure what --strip/--optimize saved
+    if settings.report_size and (
+            (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize)
+            or (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip)):
         baseline = dataclasses.replace(o, optimize=None, strip=None)
 
     def options_of(job: ShaderJob) -> CompileOptions | None:
@@ -263,7 +267,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
                               probes=result.probes, size=len(result.spirv), key=result.key)
         if result.ok and baseline is not None:
-            base_opts = dataclasses.replace(baseline, defines=baseline.defines + job.defines)
+            base_opts = options_of(job) or o
+            base_opts = dataclasses.replace(base_opts, optimize=None, strip=None)
             b = cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
             if b.ok:
                 report.baseline_size = len(b.spirv)

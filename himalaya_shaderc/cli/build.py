@@ -33,6 +33,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
         click.option("--depfile", is_flag=True, default=None,
                      help="write OUT/<rel>.spv.d and OUT/manifest.json.d (the whole tree) for make and ninja"),
+        click.option("--report-size", is_flag=True, default=None,
+                     help="with --strip/--optimize: also build with the profile's defaults and report bytes saved"),
         click.option("--stamp", type=click.Path(path_type=Path),
                      help="touch FILE after every successful build (a make target that settles)"),
         click.option("--remote", metavar="URL",
@@ -61,7 +63,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
                   optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
-                  config_file=None, project_dir=None, stamp=None, stage=None, output_names=None):
+                  config_file=None, project_dir=None, stamp=None, stage=None, output_names=None, report_size=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -103,7 +105,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          remote_namespace=cfg["remote_namespace"],
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
                          stamp=stamp, config_file=config_path, rules=cfg["files"],
-                         stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"])
+                         stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
+                         report_size=bool(report_size))
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -112,7 +115,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
+          optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
           project_dir, as_json, quiet, verbose, check, no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
@@ -121,7 +124,7 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
-                                 config_file, project_dir, stamp, stage, output_names)
+                                 config_file, project_dir, stamp, stage, output_names, report_size)
         progress = None
         bar = None
         if fancy() and not as_json and not quiet:

@@ -28,7 +28,7 @@ CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
               help=f"run CMD (through the shell) after each batch that changed outputs; ${CHANGED_ENV} holds "
                    "them, one per line")
 def watch(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
+          optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
           project_dir, as_json, quiet, verbose,
           pipelines_file, device,
           exec_cmd):
@@ -42,7 +42,7 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
-                                 config_file, project_dir, stamp, stage, output_names)
+                                 config_file, project_dir, stamp, stage, output_names, report_size)
         watcher = Watcher(settings, pipelines_file, device)
     except HimalayaError as e:
         fail_with(e)
