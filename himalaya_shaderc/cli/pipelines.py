@@ -46,21 +46,29 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
+        if junit is not None:
+            from ..pipelines.check import junit_error
+
+            _write_junit(junit, junit_error(file or Path("shaders/pipelines.toml"), str(e)))
         fail_with(e)
         return
     if junit is not None:
-        from ..cache.store import atomic_write
-
-        try:
-            junit.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(junit, report.junit().encode())
-        except OSError as e:
-            warn(f"cannot write JUnit report {junit}: {e.strerror}")
+        _write_junit(junit, report.junit())
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=1))
     else:
         _print(report, quiet, verbose)
     sys.exit(report.return_code)
+
+
+def _write_junit(path: Path, text: str) -> None:
+    from ..cache.store import atomic_write
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, text.encode())
+    except OSError as e:
+        warn(f"cannot write JUnit report {path}: {e.strerror}")
 
 
 def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache_dir: Path | None,

@@ -11,11 +11,12 @@ import dataclasses
 import glob
 import json
 import os
+import re
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
-from html import escape
+from html import escape as _html_escape
 
 import xxhash
 
@@ -102,7 +103,8 @@ class CheckReport:
                     "worker_restarts": self.restarts}}
 
     def junit(self) -> str:
-        """A JUnit XML report: one testcase per pipeline."""
+        """A JUnit XML report: one testcase per pipeline; valid XML 1.0
+        whatever a name or message holds."""
         fails = self.count("failed")
         skips = self.count("unsupported")
         lines = ['<?xml version="1.0" encoding="UTF-8"?>',
@@ -118,6 +120,26 @@ class CheckReport:
             lines.append("  </testcase>")
         lines.append("</testsuite>")
         return "\n".join(lines) + "\n"
+
+
+# Characters XML 1.0 cannot hold at all, even escaped: written as \uXXXX instead.
+_NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+
+
+def escape(text: str) -> str:
+    """``text`` as XML 1.0 character data or attribute value."""
+    return _html_escape(_NOT_XML.sub(lambda m: f"\\u{ord(m.group()):04x}", text))
+
+
+def junit_error(file: Path | str, message: str) -> str:
+    """A JUnit XML report for a description that could not be checked at
+    all (exit 2): one failed testcase."""
+    name = escape(str(file))
+    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
+            '<testsuite name="himalaya-shaderc pipelines" tests="1" failures="1" skipped="0" errors="0" time="0.000">\n'
+            f'  <testcase classname="description" name="{name}" time="0.000">\n'
+            f'    <failure message="{escape(message)}">{escape(message)}</failure>\n'
+            '  </testcase>\n</testsuite>\n')
 
 
 def _msg(text: str, severity: str = "error", vuid: str = "") -> dict[str, str]:
