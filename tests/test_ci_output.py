@@ -40,3 +40,56 @@ def test_junit_is_written_for_a_description_error(tmp_path):
     assert (root.get("tests"), root.get("failures")) == ("1", "1")
     failure = next(root.iter("failure"))
     assert "TOML syntax error" in failure.get("message") and "p.toml:2" in failure.get("message"), p.stderr
+
+
+# ------------------------------------------------------------------ --check
+
+def test_check_tells_would_change_from_failed_to_compile(tmp_path):
+    tree(tmp_path)
+    cli("build", cwd=tmp_path, check_rc=0)
+    cli("build", "--check", cwd=tmp_path, check_rc=0)
+    (tmp_path / "shaders/s1.frag").write_text(FRAG.format(e="f() * 7.0"))
+    p = cli("build", "--check", cwd=tmp_path, check_rc=1)            # only would change
+    assert "would change: s1.frag.spv" in p.stderr
+    (tmp_path / "shaders/s2.frag").write_text("#version 450\nvoid main() { nope; }\n")
+    p = cli("build", "--check", cwd=tmp_path, check_rc=3)            # failed to compile
+    assert "s2.frag:2: error" in p.stderr
+    doc = json.loads(cli("build", "--check", "--json", cwd=tmp_path, check_rc=3).stdout)["summary"]
+    assert doc["failed"] == 1 and doc["would_change"] == ["manifest.json", "s1.frag.spv"]
+
+
+def test_check_lists_a_deleted_shader_once(tmp_path):
+    tree(tmp_path)
+    cli("build", cwd=tmp_path, check_rc=0)
+    (tmp_path / "shaders/alone.frag").unlink()
+    p = cli("build", "--check", cwd=tmp_path, check_rc=1)
+    assert p.stderr.count("alone.frag.spv") == 1, p.stderr
+    assert "would remove alone.frag.spv" in p.stderr
+    doc = json.loads(cli("build", "--check", "--json", cwd=tmp_path, check_rc=1).stdout)["summary"]
+    assert doc["removed"] == ["alone.frag.spv"] and doc["would_change"] == ["manifest.json"]
+
+
+# ------------------------------------------------------------------ one error, one report
+
+def test_a_header_typo_is_reported_once_with_its_dependents(tmp_path):
+    tree(tmp_path)
+    (tmp_path / "shaders/common.glsl").write_text("float f() { return 1.0 }\n")
+    p = cli("build", cwd=tmp_path, check_rc=1)
+    errors = [line for line in p.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1 and errors[0].startswith("shaders/common.glsl:1: error:"), p.stderr
+    assert "in 3 shaders: shaders/s0.frag, shaders/s1.frag, shaders/s2.frag" in p.stderr, p.stderr
+    assert "included from" not in p.stderr
+    assert p.stderr.rstrip().splitlines()[-1].startswith("1 compiled, 0 cached, 3 failed")
+
+
+# ------------------------------------------------------------------ -q
+
+def test_quiet_prints_nothing_on_success(tmp_path):
+    tree(tmp_path)
+    p = cli("build", "-q", cwd=tmp_path, check_rc=0)
+    assert (p.stdout, p.stderr) == ("", "")
+    p = cli("build", "-q", cwd=tmp_path, check_rc=0)            # a no-op too
+    assert (p.stdout, p.stderr) == ("", "")
+    (tmp_path / "shaders/s0.frag").write_text("#version 450\nvoid main() { nope; }\n")
+    p = cli("build", "-q", cwd=tmp_path, check_rc=1)            # a failure still says so
+    assert "s0.frag:2: error" in p.stderr and "1 failed" in p.stderr

@@ -131,8 +131,9 @@ class BuildReport:
     seconds: float
     removed: list[str]
     warnings: list[str]
-    check_changes: list[str]
+    check_changes: list[str]      # --check: outputs (and the manifest) that would change, removals apart
     manifest_changed: bool
+    check: bool = False
 
     def count(self, status: str) -> int:
         return sum(1 for s in self.shaders if s.status == status)
@@ -143,9 +144,12 @@ class BuildReport:
 
     @property
     def return_code(self) -> int:
+        """0 ok; 1 a shader failed, or (--check) an output would change or be
+        removed; with --check a shader that failed to compile is 3, so a
+        script tells the two apart without --json."""
         if self.failed:
-            return 1
-        if self.check_changes:
+            return 3 if self.check else 1
+        if self.check and (self.check_changes or self.removed):
             return 1
         return 0
 
@@ -392,7 +396,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     manifest_changed = needs_write(manifest_path, mbytes)
     check_changes: list[str] = []
     if settings.check:
-        check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+        check_changes = sorted([r.job.output_rel for r in reports if r.changed]
                                + ([MANIFEST] if manifest_changed else []))
     elif manifest_changed:
         try:
@@ -420,7 +424,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             index.write(run_start_ns, records, touch)
     warnings = list(dict.fromkeys(cached.warnings + warnings_extra))
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
-    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
+                         settings.check)
     if settings.stamp is not None and not settings.check and report.return_code == 0:
         try:
             settings.stamp.parent.mkdir(parents=True, exist_ok=True)

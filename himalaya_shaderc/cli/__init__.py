@@ -13,6 +13,7 @@ Exit codes:
   0  every shader (or pipeline) succeeded
   1  one or more shaders (or pipelines) failed, or --check found a change
   2  usage, configuration or environment error
+  3  build --check: a shader failed to compile (1: only changes)
   130  interrupted (Ctrl-C)"""
 
 

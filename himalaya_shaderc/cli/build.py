@@ -1,6 +1,7 @@
 """``himalaya-shaderc build``."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -53,7 +54,7 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
                      help="the project folder paths in keys and the manifest are relative to [the config file's "
                           "folder, else the VCS root, else the working folder]"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
-        click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
+        click.option("-q", "--quiet", is_flag=True, help="nothing on success; errors, warnings and the summary otherwise"),
         click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
     ]
     for o in reversed(opts):
@@ -160,12 +161,30 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
     for w in report.warnings:
         warn(w)
     colour = fancy()
+    # One error, one report: a diagnostic that several shaders share (a typo
+    # in a header they include) is printed once, with the list of them.
+    shared: dict[tuple[object, ...], list[object]] = {}
     for s in report.shaders:
         if s.status == "failed":
             for d in s.diagnostics:
+                shared.setdefault((d.file, d.line, d.severity, d.message), []).append(s)
+    printed: set[tuple[object, ...]] = set()
+    for s in report.shaders:
+        if s.status == "failed":
+            for d in s.diagnostics:
+                k = (d.file, d.line, d.severity, d.message)
+                if k in printed:
+                    continue
+                printed.add(k)
+                dependents = shared[k]
+                if len(dependents) > 1:
+                    d = dataclasses.replace(d, chain=[])
                 text = d.format()
                 if d.file:
                     text = text.replace(d.file, display(d.file), 1)
+                if len(dependents) > 1:
+                    names = [display(x.job.source) + variant_tag(x.job.defines) for x in dependents]  # type: ignore[attr-defined]
+                    text += f"\n  in {len(names)} shaders: " + ", ".join(names)
                 error(text) if colour else click.echo(text, err=True)
             if not s.diagnostics:
                 click.echo(f"{display(s.job.source)}: error: failed", err=True)
@@ -179,6 +198,8 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
     if check:
         for c in report.check_changes:
             click.echo(f"would change: {c}", err=True)
+    if quiet and report.return_code == 0:
+        return      # -q: nothing on success
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
                f"{report.failed} failed in {report.seconds:.2f} s")
     if report.bytes_saved is not None:
