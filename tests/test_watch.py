@@ -318,3 +318,31 @@ def test_cli_pipelines_revalidates_only_what_changed(project: Path) -> None:
     finally:
         rc, err = live.stop()
     assert rc == 0, err
+
+
+def test_cli_exec_hook_removed_outputs_on_start_and_debounce(project: Path) -> None:
+    """HIMALAYA_SHADERC_REMOVED holds removed outputs apart from the changed
+    ones; --no-exec-on-start keeps the start-up build from running the hook;
+    --debounce joins a save-all whose saves are 300 ms apart into one batch."""
+    log = project / "hook.log"
+    hook = (f"printf 'C=%s\\nR=%s\\n---\\n' \"$HIMALAYA_SHADERC_CHANGED\" \"$HIMALAYA_SHADERC_REMOVED\" >> {log}")
+    live = Live(project, "shaders", "--no-exec-on-start", "--debounce", "900", "--exec", hook)
+    try:
+        live.wait_for(lambda e: e["event"] == "batch")
+        time.sleep(1.0)
+        assert not log.exists()                          # the start-up build ran no hook
+        for name in ("fullscreen.vert", "skybox.frag"):  # a save-all, 300 ms between the saves
+            f = project / "shaders" / name
+            f.write_text(f.read_text().replace("void main()", "void main() //x\n", 1).replace("vec4(", "vec4(0.0 + ", 1))
+            time.sleep(0.3)
+        (project / "shaders/tonemapping.frag").unlink()
+        deadline = time.time() + 15
+        while not (log.exists() and "---" in log.read_text()) and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.5)
+    finally:
+        live.stop()
+    calls = log.read_text().split("---\n")[:-1]
+    assert len(calls) == 1, calls
+    assert calls[0] == ("C=build/shaders/fullscreen.vert.spv\nbuild/shaders/skybox.frag.spv\n"
+                        "R=build/shaders/tonemapping.frag.spv\n"), calls

@@ -17,6 +17,7 @@ from .build import common_build_options, settings_from
 from .output import error, fail_with, warn
 
 CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
+REMOVED_ENV = "HIMALAYA_SHADERC_REMOVED"
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -25,13 +26,17 @@ CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
               help="also re-validate, on lavapipe, the pipelines of this TOML whose shaders or description changed")
 @click.option("--device", default="lavapipe", show_default=True, help="device for --pipelines")
 @click.option("--exec", "exec_cmd", metavar="CMD",
-              help=f"run CMD (through the shell) after each batch that changed outputs; ${CHANGED_ENV} holds "
-                   "them, one per line")
+              help=f"run CMD (through the shell) after each batch that changed or removed outputs; ${CHANGED_ENV} "
+                   f"holds the changed ones, ${REMOVED_ENV} the removed ones, one per line")
+@click.option("--exec-on-start/--no-exec-on-start", default=True, show_default=True,
+              help="whether the start-up build runs the --exec command too")
+@click.option("--debounce", "debounce_ms", type=click.IntRange(min=1), default=50, show_default=True, metavar="MS",
+              help="changes less than MS apart are one batch (raise it for editors whose save-all takes longer)")
 def watch(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
           optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
           project_dir, as_json, quiet, verbose,
           pipelines_file, device,
-          exec_cmd):
+          exec_cmd, exec_on_start, debounce_ms):
     """Build SRC, then rebuild what each change affects until Ctrl-C.
 
     A failing edit prints its diagnostic and keeps the last good output;
@@ -56,9 +61,11 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     signal.signal(signal.SIGTERM, on_term)
     exclude = [settings.out_dir, settings.cache_dir]
     try:
-        for events in watcher.run(batches(watcher.watched_paths(), stop, exclude=exclude)):
+        source = batches(watcher.watched_paths(), stop, step_ms=debounce_ms,
+                         debounce_ms=max(1600, 20 * debounce_ms), exclude=exclude)
+        for n, events in enumerate(watcher.run(source)):
             _print(events, as_json, quiet, verbose)
-            if exec_cmd:
+            if exec_cmd and (n > 0 or exec_on_start):
                 _exec(exec_cmd, events, as_json)
             if not as_json and not quiet and events:
                 click.echo(f"watching {', '.join(str(p) for p in watcher.watched_paths())} (Ctrl-C stops)", err=True)
@@ -102,11 +109,13 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
 
 
 def _exec(cmd: str, events: list[Any], as_json: bool) -> None:
-    changed = [e.output for e in events if (e.event == "built" and e.changed) or e.event == "removed"]
-    if not changed:
+    changed = [e.output for e in events if e.event == "built" and e.changed]
+    removed = [e.output for e in events if e.event == "removed"]
+    if not changed and not removed:
         return
     env = dict(os.environ)
     env[CHANGED_ENV] = "\n".join(changed)
+    env[REMOVED_ENV] = "\n".join(removed)
     try:
         p = subprocess.run(cmd, shell=True, env=env, stdout=sys.stderr if as_json else None)
         if p.returncode != 0:
