@@ -66,14 +66,14 @@ def find_config(folder: Path) -> tuple[Path | None, dict[str, Any]]:
     return None, {}
 
 
-def find_project(start: Path, config: Path | None = None,
-                 project_dir: Path | None = None) -> tuple[Path, Path | None, dict[str, Any]]:
+def find_project(start: Path, config: Path | None = None, project_dir: Path | None = None,
+                 cwd: Path | None = None) -> tuple[Path, Path | None, dict[str, Any]]:
     """(project folder, config file or None, its table), as black and ruff
     find theirs: ``config`` when given (its folder is the project unless
     ``project_dir`` says otherwise), else the nearest folder at or above
     ``start`` (or ``project_dir`` when given) holding ``himalaya-shaderc.toml``
     or a ``pyproject.toml`` with our table, else the nearest VCS root, else
-    ``start`` itself."""
+    ``cwd`` (default ``start``)."""
     if config is not None:
         if not config.is_file():
             raise UsageError(f"--config {config}: no such file", hint="name a himalaya-shaderc.toml or pyproject.toml")
@@ -93,7 +93,7 @@ def find_project(start: Path, config: Path | None = None,
     for folder in folders:
         if any((folder / m).exists() for m in VCS_MARKERS):
             return folder, None, {}
-    return start, None, {}
+    return (cwd or start).resolve(), None, {}
 
 
 def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
@@ -221,7 +221,7 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     from the config file's folder, the command line's from ``cwd``, and the
     defaults from the project when a config file names it, else from
     ``cwd``. ``out["project_dir"]`` is the project folder."""
-    project, path, table = find_project(start or cwd, config, project_dir)
+    project, path, table = find_project(start or cwd, config, project_dir, cwd)
     out = dict(DEFAULTS)
     base = {k: (project if path is not None else cwd) for k in DEFAULTS}
     for k, v in table.items():

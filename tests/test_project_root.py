@@ -72,3 +72,13 @@ def test_vcs_root_is_the_project_without_a_config(tmp_path):
     _, keys_b = build(b / "build/cmake", "../../shaders", "-o", "../../build/shaders", "--cache-dir", "../../cache")
     assert keys_b == keys_a
     assert manifest(b) == manifest(a)
+
+
+def test_without_config_or_vcs_the_working_folder_is_the_project(tmp_path):
+    a = clone(tmp_path / "a")
+    (a / "himalaya-shaderc.toml").unlink()
+    os.rmdir(a / ".git")
+    _, keys_default = build(a)
+    _, keys_named = build(a, "shaders")
+    assert keys_named == keys_default
+    assert json.loads(manifest(a))["outputs"]["other.frag.spv"]["source"] == "shaders/other.frag"
