@@ -93,3 +93,38 @@ def test_quiet_prints_nothing_on_success(tmp_path):
     (tmp_path / "shaders/s0.frag").write_text("#version 450\nvoid main() { nope; }\n")
     p = cli("build", "-q", cwd=tmp_path, check_rc=1)            # a failure still says so
     assert "s0.frag:2: error" in p.stderr and "1 failed" in p.stderr
+
+
+# ------------------------------------------------------------------ the README's CI script
+
+def readme_ci_script() -> str:
+    from conftest import REPO
+
+    text = (REPO / "README.md").read_text()
+    block = text.split("<!-- ci-script -->\n```bash\n", 1)[1].split("```", 1)[0]
+    return block
+
+
+def test_readme_ci_script_as_written(project):
+    import os
+    import subprocess
+    import sys
+
+    script = readme_ci_script()
+    env = dict(os.environ, NO_COLOR="1")
+    bin_dir = Path(sys.executable).parent
+    env["PATH"] = f"{bin_dir}:{env['PATH']}"
+    assert (bin_dir / "himalaya-shaderc").is_file()
+    cli("build", cwd=project, check_rc=0)                       # the outputs are committed
+    p = subprocess.run(["bash", "-c", script], cwd=project, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    root = ET.parse(project / "reports/pipelines.xml").getroot()
+    assert root.get("failures") == "0" and int(root.get("tests")) > 5
+    f = project / "shaders/skybox.frag"
+    f.write_text(f.read_text().replace("void main()", "// edited\nvoid main()"))
+    f.write_text(f.read_text().replace("out_color = ", "out_color = vec4(0.5) + "))
+    p = subprocess.run(["bash", "-c", script], cwd=project, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 1 and "committed SPIR-V is out of date" in p.stdout, p.stdout + p.stderr
+    f.write_text("#version 450\nvoid main() { nope; }\n")
+    p = subprocess.run(["bash", "-c", script], cwd=project, env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 1 and "a shader does not compile" in p.stdout, p.stdout + p.stderr
