@@ -89,9 +89,8 @@ def tree_deps(sources: list[tuple[Path, Path]], includes: list[Path], probes: li
             if d == root or d == d.parent or root not in d.parents:
                 break
             d = d.parent
-    for p in probes:
-        d = p.parent
-        while not d.is_dir() and d != d.parent:
+    for d in {p.parent for p in probes}:
+        while d not in out and not d.is_dir() and d != d.parent:
             d = d.parent
         out.add(d)
     return sorted(out)

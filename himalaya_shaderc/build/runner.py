@@ -465,7 +465,8 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
                         "rules": settings.rules.fingerprint() if settings.rules else None,
                         "stage": settings.stage, "output_names": settings.output_names,
-                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(), _cwd()]})
+                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(),
+                                    _cwd() if settings.depfile else None]})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],
