@@ -152,7 +152,7 @@ def test_a_server_of_other_code_is_never_used(server: Path, project: Path, monke
         time.sleep(0.05)
     assert not srv.socket_path().exists()                      # and that server went away
     assert not (project / "build").exists()
-    p = hs("build", "shaders", "-q", cwd=project)               # so this one builds in-process
+    p = hs("build", "shaders", cwd=project)                     # so this one builds in-process
     assert p.returncode == 0 and f"{N_BUNDLED} compiled" in p.stderr
 
 
