@@ -8,6 +8,7 @@ from typing import Any
 
 import click
 
+from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
 from .output import fail_with, fancy, warn
 
@@ -22,8 +23,7 @@ from .output import fail_with, fancy, warn
 @click.option("--junit", type=click.Path(path_type=Path), help="also write a JUnit XML report here")
 @click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]")
 @click.option("--profile", type=click.Choice(["debug", "release"]), help="shader build profile [release]")
-@click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
-              help="[vulkan1.3]")
+@click.option("--target-env", type=click.Choice(TARGET_ENVS), help="[vulkan1.3]")
 @click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
 @click.option("--timeout", type=click.FloatRange(min=0.1), default=120.0, show_default=True,
               help="seconds one pipeline may take before its worker is killed")
@@ -37,7 +37,11 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     builds on a Vulkan device, with the Khronos validation layer as judge.
 
     Results: ok, cached (passed before with the same description, SPIR-V,
-    driver and tool), failed, unsupported (the device lacks a feature)."""
+    driver and tool), failed, unsupported (the device lacks a feature),
+    skipped (the device lacks what the pipeline `requires`: not a failure).
+
+    `pipelines init` writes a pipeline's TOML from its shaders (see
+    `pipelines init --help`)."""
     from ..errors import HimalayaError
 
     try:
@@ -98,7 +102,7 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
         if quiet and r.status in ("ok", "cached"):
             continue
         rows.append((r.name, r.kind, r.status, f"{r.seconds:.3f}", r.reason))
-    colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow"}
+    colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow", "skipped": "dim"}
     if fancy():
         from rich.console import Console
         from rich.table import Table
@@ -125,5 +129,5 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
     if verbose and report.enabled:
         click.echo("enabled: " + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
     dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
-    parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported") if report.count(s)]
+    parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported", "skipped") if report.count(s)]
     click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)

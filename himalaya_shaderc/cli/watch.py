@@ -30,8 +30,8 @@ REMOVED_ENV = "HIMALAYA_SHADERC_REMOVED"
                    f"holds the changed ones, ${REMOVED_ENV} the removed ones, one per line")
 @click.option("--exec-on-start/--no-exec-on-start", default=True, show_default=True,
               help="whether the start-up build runs the --exec command too")
-@click.option("--debounce", "debounce_ms", type=click.IntRange(min=1), default=50, show_default=True, metavar="MS",
-              help="changes less than MS apart are one batch (raise it for editors whose save-all takes longer)")
+@click.option("--debounce", "debounce_ms", type=click.IntRange(min=1), metavar="MS",
+              help="a batch starts once no change came for MS [8]; raise it for editors whose save-all takes longer")
 def watch(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
           optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
           project_dir, as_json, quiet, verbose,
@@ -42,14 +42,19 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     A failing edit prints its diagnostic and keeps the last good output;
     the fix rebuilds it. With --json, one JSON line per event."""
     from ..errors import HimalayaError
-    from ..watch import Watcher, batches
+    from ..build.runner import plan_jobs
+    from ..watch import QUIET_MS, Event, Watcher, batches
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
-                                 config_file, project_dir, stamp, stage, output_names, report_size)
+                                 config_file=config_file, project_dir=project_dir, stamp=stamp, stage=stage,
+                                 output_names=output_names, report_size=report_size)
+        plan_jobs(settings)      # a missing SRC, a clash or a bad scene: exit 2 now, as build does
         watcher = Watcher(settings, pipelines_file, device)
     except HimalayaError as e:
+        if as_json:
+            _print([Event("error", diagnostics=[{"severity": "error", "message": str(e)}])], True, quiet, verbose)
         fail_with(e)
         return
     stop = threading.Event()
@@ -61,8 +66,9 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     signal.signal(signal.SIGTERM, on_term)
     exclude = [settings.out_dir, settings.cache_dir]
     try:
-        source = batches(watcher.watched_paths(), stop, step_ms=debounce_ms,
-                         debounce_ms=max(1600, 20 * debounce_ms), exclude=exclude)
+        quiet_ms = debounce_ms or QUIET_MS
+        source = batches(watcher.watched_paths(), stop, quiet_ms=quiet_ms, debounce_ms=max(1600, 20 * quiet_ms),
+                         exclude=exclude)
         for n, events in enumerate(watcher.run(source)):
             _print(events, as_json, quiet, verbose)
             if exec_cmd and (n > 0 or exec_on_start):
@@ -101,8 +107,13 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
             click.echo(line + (f" ({msgs[0].get('vuid') or ''} {msgs[0]['message']})" if msgs else ""), err=True)
         elif e.event == "batch" and verbose:
             click.echo(f"batch     {len(e.extra['rebuilt'])} rebuilt in {e.seconds * 1000:.0f} ms", err=True)
-        elif e.event == "built" and (verbose or (e.changed and not quiet)):
-            click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+        elif e.event == "built":
+            if verbose or (e.changed and not quiet):
+                click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+            if not quiet:
+                for d in e.diagnostics:
+                    warn(f"{d['file']}:{d['line']}: {d['message']}" if d.get("file") and d.get("line")
+                         else d["message"])
     if built and not quiet:
         n = sum(1 for e in built if e.changed)
         click.echo(f"{len(built)} built ({n} changed)", err=True)

@@ -31,8 +31,11 @@ from .interface import check_interfaces
 from .reflect import Reflection, Reflector
 from .schema import PipelineDesc, PipelineFile, RTPipelineDesc, ShaderRef
 
-RESULT_FORMAT = 1
-STATUSES = ("ok", "cached", "failed", "unsupported")
+RESULT_FORMAT = 2
+STATUSES = ("ok", "cached", "failed", "unsupported", "skipped")
+# verdicts that depend only on the description, the SPIR-V, the driver and
+# the tool, recorded so that an unchanged pipeline never reaches the driver
+RECORDED = ("ok", "unsupported", "skipped")
 
 
 @dataclasses.dataclass
@@ -60,7 +63,7 @@ class PipelineResult:
     @property
     def reason(self) -> str:
         for m in self.messages:
-            if m.get("severity") == "error":
+            if m.get("severity") == "error" or self.status == "skipped":
                 return (m.get("vuid", "") + " " if m.get("vuid") else "") + m["message"]
         return ""
 
@@ -106,7 +109,7 @@ class CheckReport:
         """A JUnit XML report: one testcase per pipeline; valid XML 1.0
         whatever a name or message holds."""
         fails = self.count("failed")
-        skips = self.count("unsupported")
+        skips = self.count("unsupported") + self.count("skipped")
         lines = ['<?xml version="1.0" encoding="UTF-8"?>',
                  f'<testsuite name="himalaya-shaderc pipelines" tests="{len(self.results)}" failures="{fails}" '
                  f'skipped="{skips}" errors="0" time="{self.seconds:.3f}">']
@@ -115,8 +118,8 @@ class CheckReport:
             text = "\n".join((m.get("vuid", "") + " " + m["message"]).strip() for m in r.messages)
             if r.status == "failed":
                 lines.append(f'    <failure message="{escape(r.reason or "failed")}">{escape(text)}</failure>')
-            elif r.status == "unsupported":
-                lines.append(f'    <skipped message="{escape(r.reason or "unsupported")}"/>')
+            elif r.status in ("unsupported", "skipped"):
+                lines.append(f'    <skipped message="{escape(r.reason or r.status)}"/>')
             lines.append("  </testcase>")
         lines.append("</testsuite>")
         return "\n".join(lines) + "\n"
@@ -147,13 +150,15 @@ def _msg(text: str, severity: str = "error", vuid: str = "") -> dict[str, str]:
 
 
 def select(file: PipelineFile, only: tuple[str, ...]) -> list[PipelineDesc]:
+    """The pipelines ``--only`` names; a name as written selects all its
+    expansions (NAME selects NAME@1x, NAME@4x, ...)."""
     if not only:
         return list(file.pipelines)
-    names = [p.name for p in file.pipelines]
+    names = list(dict.fromkeys([p.name for p in file.pipelines] + [p.group for p in file.pipelines]))
     for n in only:
         if n not in names:
             raise UsageError(f"--only {n}: no such pipeline in {file.path.name}; {did_you_mean(n, names)}")
-    return [p for p in file.pipelines if p.name in only]
+    return [p for p in file.pipelines if p.name in only or p.group in only]
 
 
 # ------------------------------------------------------------ fingerprints
@@ -252,13 +257,15 @@ class ResultStore:
     def set_timings(self, timings: dict[str, float]) -> None:
         self._write(self.dir / "timings.json", {"timings": timings})
 
-    def passed(self, key: str) -> dict[str, Any] | None:
-        return self._read(self.dir / key[:2] / f"{key}.json")
+    def lookup(self, key: str) -> dict[str, Any] | None:
+        """The recorded verdict for ``key``: a pass or a device-decided one."""
+        d = self._read(self.dir / key[:2] / f"{key}.json")
+        return d if d is not None and d.get("status") in RECORDED else None
 
     def store(self, key: str, result: PipelineResult) -> None:
         self._write(self.dir / key[:2] / f"{key}.json",
-                    {"name": result.name, "status": "ok", "driver_seconds": result.driver_seconds,
-                     "sbt": result.sbt, "created": time.time()})
+                    {"name": result.name, "status": result.status, "driver_seconds": result.driver_seconds,
+                     "messages": result.messages, "sbt": result.sbt, "created": time.time()})
 
 
 def driver_identity(info: dict[str, Any]) -> dict[str, Any]:
@@ -344,15 +351,22 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
         static_errors[p.name] = [_msg(e, vuid="himalaya-shaderc-interface") for e in check_interfaces(p, reflections)]
         needs[p.name] = pipeline_needs(p, reflections, scalar)
 
-    # 3. skip what passed before on this driver
+    # 3. a pipeline the static check failed is invalid usage, undefined
+    # behaviour for a driver (lavapipe has crashed on it): never create it.
+    # Then skip what passed before on this driver.
     todo: list[PipelineDesc] = []
     for p in chosen:
         if p.name in results:
             continue
-        if known_driver is not None and not static_errors[p.name]:
-            hit = store.passed(result_key(p, base, digests, known_driver, needs[p.name]))
+        if static_errors[p.name]:
+            results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=static_errors[p.name])
+            continue
+        if known_driver is not None:
+            hit = store.lookup(result_key(p, base, digests, known_driver, needs[p.name]))
             if hit is not None:
-                results[p.name] = PipelineResult(p.name, p.kind, "cached", 0.0, hit.get("driver_seconds", 0.0),
+                # driver_seconds stays 0: the summary describes this run
+                status = "cached" if hit["status"] == "ok" else hit["status"]
+                results[p.name] = PipelineResult(p.name, p.kind, status, messages=list(hit.get("messages") or []),
                                                  sbt=hit.get("sbt"))
                 continue
         todo.append(p)
@@ -383,10 +397,16 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             tasks = []
             for i, p in enumerate(sorted(todo, key=lambda p: _estimate(p, hints), reverse=True)):
                 lacking = sorted(needs[p.name].keys() & unsupported)
+                required = [k for k in lacking if k in p.requires]
                 if lacking:
-                    results[p.name] = PipelineResult(
-                        p.name, p.kind, "unsupported",
-                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}") for k in lacking])
+                    # lacking something it requires: the renderer would not build it here
+                    status, keys, sev = ("skipped", required, "info") if required else ("unsupported", lacking, "error")
+                    r = PipelineResult(
+                        p.name, p.kind, status,
+                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}", sev) for k in keys])
+                    if settings.use_cache:
+                        store.store(result_key(p, base, digests, identity, needs[p.name]), r)
+                    results[p.name] = r
                     continue
                 spec_types = dict(reflections[p.shaders()[0].variant].spec_constants)
                 payload = (p, {s.variant: spirv[s.variant] for s in p.shaders()}, spec_types)
@@ -394,7 +414,7 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             by_name = {p.name: p for p in todo}
             for task, res in wp.run(tasks):
                 p = by_name[task.name]
-                r = _result(p, res, static_errors[p.name])
+                r = _result(p, res)
                 if r.status == "ok" and settings.use_cache:
                     store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                 results[p.name] = r
@@ -440,8 +460,8 @@ def _pool(settings: CheckSettings, count: int) -> Any:
     return wp
 
 
-def _result(p: PipelineDesc, res: dict[str, Any], static: list[dict[str, str]]) -> PipelineResult:
-    msgs = list(static)
+def _result(p: PipelineDesc, res: dict[str, Any]) -> PipelineResult:
+    msgs: list[dict[str, str]] = []
     seconds = float(res.get("wall", 0.0))
     if "crash" in res:
         return PipelineResult(p.name, p.kind, "failed", seconds, messages=msgs + [_msg(res["crash"])])
