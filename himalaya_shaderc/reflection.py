@@ -25,7 +25,7 @@ from typing import Any
 import xxhash
 
 from .build.index import BuildIndex, fingerprint
-from .build.plan import ShaderJob
+from .build.plan import ShaderJob, job_options
 from .build.runner import BuildSettings, _fingerprint, display, make_compiler, plan_jobs
 from .cache.store import CachedShaderCompiler, atomic_write, file_digest
 from .compile.types import CompileOptions
@@ -402,9 +402,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
 
     def one(i: int) -> tuple[dict[str, Any] | None, dict[str, Any] | None, tuple[Any, ...] | None]:
         job = jobs[i]
-        opts = settings.options
-        if job.defines:
-            opts = dataclasses.replace(opts, defines=opts.defines + job.defines)
+        opts = job_options(settings.options, job)
         try:
             core, built, declared = refl.core(job, opts)
         except _Failed as e:

@@ -104,3 +104,14 @@ def test_manifest_lookup_of_variants_as_documented(tmp_path):
     hashed = lookup[("shaders/depth_prepass.frag", (("ALPHA_MASK", "0"), ("TAG", long)))]
     assert hashed.startswith("depth_prepass.frag.v-") and (tmp_path / "build/shaders" / hashed).is_file()
     assert set(outputs[hashed]) == {"source", "stage", "xxh3", "size", "defines"}
+
+
+def test_reflect_takes_the_same_file_options(tmp_path):
+    """reflect shares build's options: --stage and the config's rules."""
+    fsr2(tmp_path)
+    p = cli("reflect", "--json", "src/shaders/ffx_fsr2_accumulate_pass.glsl", "-D", "FFX_GLSL=1", "--stage", "comp",
+            cwd=tmp_path, check_rc=0)
+    assert "comp" in p.stdout
+    (tmp_path / "pyproject.toml").write_text(FSR2_CONFIG)
+    p = cli("reflect", "--json", cwd=tmp_path, check_rc=0)
+    assert p.stdout.count("ffx_fsr2_") >= 2, p.stdout

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import xxhash
 
+from ..compile.types import CompileOptions
 from ..errors import UsageError
 from ..stages import ShaderStage, stage_of
 from .rules import FileFlags, FileRules
@@ -62,6 +63,15 @@ class ShaderJob:
     def output_rel(self) -> str:
         rel = self.rel[:-5] if self.strip_glsl and self.rel.endswith(".glsl") else self.rel
         return rel + variant_tag(self.defines) + ".spv"
+
+
+def job_options(base: "CompileOptions", job: ShaderJob) -> "CompileOptions":
+    """The compile options of ``job``: the build's, plus its file rule's
+    defines and target env and its variant's defines."""
+    if not (job.defines or job.file_defines or job.target_env):
+        return base
+    return dataclasses.replace(base, defines=base.defines + job.file_defines + job.defines,
+                               target_env=job.target_env or base.target_env)
 
 
 def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str, list[str]]]) -> list[ShaderJob]:

@@ -15,7 +15,7 @@ from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, tree_deps, write_if_changed)
 from ..stages import ShaderStage
-from .plan import ShaderJob, discover, expand_permutations, scene_jobs, stageless_files
+from .plan import ShaderJob, discover, expand_permutations, job_options, scene_jobs, stageless_files
 from .rules import FileRules
 
 
@@ -267,11 +267,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         baseline = dataclasses.replace(o, optimize=None, strip=None)
 
     def options_of(job: ShaderJob) -> CompileOptions | None:
-        if job.defines or job.file_defines or job.target_env:
-            o = settings.options
-            return dataclasses.replace(o, defines=o.defines + job.file_defines + job.defines,
-                                       target_env=job.target_env or o.target_env)
-        return None
+        opts = job_options(settings.options, job)
+        return None if opts is settings.options else opts
 
     def finish(i: int, result: CompileResult) -> ShaderReport:
         """A compiled or cached result into its output (and depfile); runs

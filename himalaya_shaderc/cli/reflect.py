@@ -17,8 +17,8 @@ from .output import error, fail_with, json_lines, warn
 @click.option("--output-file", type=click.Path(path_type=Path, dir_okay=False),
               help="write the JSON document here (-o keeps its build meaning: the output folder named in it)")
 def reflect(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-            optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
-            verbose, output_file):
+            optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names,
+            config_file, project_dir, as_json, quiet, verbose, output_file):
     """What every shader variant a build of SRC would compile needs: stage,
     descriptor bindings (used or only declared), push constants, vertex
     inputs, fragment outputs, specialization constants, capabilities and
@@ -31,7 +31,8 @@ def reflect(src, out, cache_dir, include, define, profile, target_env, engine, j
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
-                                 config_file=config_file, project_dir=project_dir)
+                                 config_file=config_file, project_dir=project_dir, stage=stage,
+                                 output_names=output_names)
         report = reflect_build(settings)
     except HimalayaError as e:
         if as_json:
