@@ -24,6 +24,7 @@ def tree(root: Path) -> Path:
 
 def test_depfiles_hold_absolute_paths_when_the_inputs_were_absolute(tmp_path):
     tree(tmp_path)
+    (tmp_path / "himalaya-shaderc.toml").write_text('profile = "release"\n')     # a prerequisite too
     cli("build", str(tmp_path / "shaders"), "-o", str(tmp_path / "out"), "--depfile", cwd=tmp_path, check_rc=0)
     text = (tmp_path / "out/sub/b.frag.spv.d").read_text()
     assert text == (f"{tmp_path}/out/sub/b.frag.spv: {tmp_path}/shaders/sub/b.frag \\\n"
@@ -32,7 +33,8 @@ def test_depfiles_hold_absolute_paths_when_the_inputs_were_absolute(tmp_path):
     names = tree_text.replace("\\\n", " ").split()
     assert names[0] == f"{tmp_path}/out/manifest.json:"
     assert set(names[1:]) == {f"{tmp_path}/shaders{x}" for x in ("", "/sub", "/a.frag", "/sub/b.frag", "/alone.frag",
-                                                                   "/common.glsl")}, tree_text
+                                                                   "/common.glsl")} | {
+        f"{tmp_path}/himalaya-shaderc.toml"}, tree_text
     # relative inputs: relative depfiles, as before
     cli("build", "shaders", "-o", "rel", "--depfile", cwd=tmp_path, check_rc=0)
     assert (tmp_path / "rel/sub/b.frag.spv.d").read_text().startswith("rel/sub/b.frag.spv: shaders/sub/b.frag")
