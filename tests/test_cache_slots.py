@@ -70,3 +70,23 @@ def test_two_branches_on_one_remote_both_hit(tmp_path):
         (fresh / "shaders/common.glsl").write_text(f"float f() {{ return {value}; }}\n")
         s = cli_json("--remote", remote, cwd=fresh, check_rc=0)["summary"]
         assert (s["compiled"], s["cached"]) == (0, 4), (branch, s)
+
+
+def test_a_miss_asks_the_remote_once(tmp_path, monkeypatch):
+    """Storing a result merges it with what the lookup fetched: one get per
+    miss, not a second one before the put."""
+    from himalaya_shaderc.build.runner import BuildSettings, run_build
+    from himalaya_shaderc.cache.remote.file_backend import FileStorage
+    from himalaya_shaderc.compile.types import CompileOptions
+
+    tree(tmp_path)
+    (tmp_path / "remote").mkdir()
+    gets: list[str] = []
+    real_get = FileStorage.get
+    monkeypatch.setattr(FileStorage, "get", lambda self, key: gets.append(key) or real_get(self, key))
+    src = (tmp_path / "shaders").resolve()
+    settings = BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
+                             options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()), jobs=1,
+                             remote=f"file://{tmp_path / 'remote'}")
+    r = run_build(settings)
+    assert r.count("compiled") == 4 and len(gets) == 4 and len(set(gets)) == 4

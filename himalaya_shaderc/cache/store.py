@@ -163,6 +163,7 @@ class RemoteTier:
         self.stats = {k: 0 for k in self.STATS}
         self.warnings: list[str] = []
         self._lock = threading.Lock()
+        self._seen: dict[str, list[bytes]] = {}   # key -> its packed entries, from a get that missed
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -196,6 +197,8 @@ class RemoteTier:
         from .remote import unpack
 
         packed = self._fetch(key)
+        with self._lock:
+            self._seen[key] = packed or []      # what put() merges into, without a second round trip
         if packed is None:
             if self.enabled:
                 self.count("remote_misses")
@@ -213,6 +216,15 @@ class RemoteTier:
             out.append((parts[1], meta))
         return out
 
+    def forget(self, key: str | None = None) -> None:
+        """Drop what get() kept of ``key`` (it was a hit: nothing to merge),
+        or of every key (a new run)."""
+        with self._lock:
+            if key is None:
+                self._seen.clear()
+            else:
+                self._seen.pop(key, None)
+
     def put(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
         """Store a result as the newest of its key, keeping up to SLOTS - 1
         older ones made from other inputs (one more round trip, on a miss)."""
@@ -221,7 +233,9 @@ class RemoteTier:
         if self.read_only or not self.enabled:
             return
         entries = [pack(json.dumps(meta, sort_keys=True).encode(), spirv)]
-        for old in self._fetch(key) or []:
+        with self._lock:
+            seen = self._seen.pop(key, None)
+        for old in (seen if seen is not None else self._fetch(key) or []):
             parts = unpack(old)
             try:
                 old_meta = json.loads(parts[0]) if parts else None
@@ -452,6 +466,8 @@ class CachedShaderCompiler:
         self._res_memo.clear()
         self._abs_memo.clear()
         self._stat_memo.clear()
+        if self.remote is not None:
+            self.remote.forget()
         self.started_ns = time.time_ns()
 
     def _inputs_unchanged(self, meta: dict[str, Any], foreign: bool = False) -> bool:
@@ -507,6 +523,7 @@ class CachedShaderCompiler:
             self.remote.count("remote_rejected")
         else:
             return None
+        self.remote.forget(key)
         self.remote.count("remote_hits")
         local = self._localise(found[1])
         entry = (found[0], local)
