@@ -14,7 +14,9 @@ from ..errors import EnvironmentError_
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, tree_deps, write_if_changed)
-from .plan import ShaderJob, discover, expand_permutations, scene_jobs
+from ..stages import ShaderStage
+from .plan import ShaderJob, discover, expand_permutations, job_options, scene_jobs, stageless_files
+from .rules import FileRules
 
 
 def display(path: Path | str) -> str:
@@ -76,6 +78,10 @@ class BuildSettings:
     depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
     stamp: Path | None = None             # touched after every successful build (make has no restat)
     config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
+    rules: FileRules | None = None        # the config's per-file rules ([files])
+    stage: ShaderStage | None = None      # --stage: of files named one by one
+    output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
+    report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,
@@ -126,8 +132,9 @@ class BuildReport:
     seconds: float
     removed: list[str]
     warnings: list[str]
-    check_changes: list[str]
+    check_changes: list[str]      # --check: outputs (and the manifest) that would change, removals apart
     manifest_changed: bool
+    check: bool = False
 
     def count(self, status: str) -> int:
         return sum(1 for s in self.shaders if s.status == status)
@@ -138,9 +145,12 @@ class BuildReport:
 
     @property
     def return_code(self) -> int:
+        """0 ok; 1 a shader failed, or (--check) an output would change or be
+        removed; with --check a shader that failed to compile is 3, so a
+        script tells the two apart without --json."""
         if self.failed:
-            return 1
-        if self.check_changes:
+            return 3 if self.check else 1
+        if self.check and (self.check_changes or self.removed):
             return 1
         return 0
 
@@ -203,7 +213,9 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
     else:
         excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
         links: list[str] = []
-        jobs = expand_permutations(discover(settings.sources, excluded, links), settings.permutations)
+        jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
+                                            settings.output_names == "strip-glsl", links),
+                                   settings.permutations)
         if notes is not None:
             notes += [f"{display(p)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
                       for p in links]
@@ -217,6 +229,17 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
                              f"{display(settings.out_dir / j.output_rel)}",
                              hint="build them into different output folders (-o), or rename one")
     return jobs
+
+
+def empty_warning(settings: BuildSettings, src: Path) -> str:
+    """The warning for a source folder where no shader was found; where it
+    holds stage-less ``.glsl`` files (a tree like FSR2's), how to give them one."""
+    n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir]) if src.is_dir() else 0
+    if not n:
+        return f"{display(src)}: no shaders found; nothing built or removed there"
+    return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
+            "there; name them <name>.<stage>.glsl, or give their stage in the config, e.g. "
+            f'[tool.himalaya-shaderc.files] "{display(src)}/*.glsl" = {{ stage = "comp" }}')
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
@@ -249,14 +272,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     stop = False
     o = settings.options
     baseline = None
-    if (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize) or \
-            (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip):
+    # --report-size: each shader is also built with the profile's default
+    # flags (through the cache), to measure what --strip/--optimize saved
+    if settings.report_size and (
+            (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize)
+            or (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip)):
         baseline = dataclasses.replace(o, optimize=None, strip=None)
 
     def options_of(job: ShaderJob) -> CompileOptions | None:
-        if job.defines:
-            return dataclasses.replace(settings.options, defines=settings.options.defines + job.defines)
-        return None
+        opts = job_options(settings.options, job)
+        return None if opts is settings.options else opts
 
     def finish(i: int, result: CompileResult) -> ShaderReport:
         """A compiled or cached result into its output (and depfile); runs
@@ -271,7 +296,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
                               probes=result.probes, size=len(result.spirv), key=result.key)
         if result.ok and baseline is not None:
-            base_opts = dataclasses.replace(baseline, defines=baseline.defines + job.defines)
+            base_opts = options_of(job) or o
+            base_opts = dataclasses.replace(base_opts, optimize=None, strip=None)
             b = cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
             if b.ok:
                 report.baseline_size = len(b.spirv)
@@ -378,7 +404,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     #    under a lock, so builds into one folder keep each other's entries.
     every = universe if universe is not None else jobs
     scope, empty = _scope(settings, every)
-    warnings_extra = notes + [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
+    warnings_extra = notes + [empty_warning(settings, s) for s in empty]
     produced = {j.output_rel for j in every}
     rels_of: dict[str, set[str]] = {}
     for j in every:
@@ -396,6 +422,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                      "xxh3": digest[0], "size": digest[1]}
                 if r.job.defines:
                     new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+                if r.job.target_env:
+                    new_manifest[rel]["target_env"] = r.job.target_env
             # a failed shader keeps its last good output and its entry (kept above)
         removed = remove_stale(out_dir, old_manifest, set(new_manifest), settings.check)
         mbytes = manifest_bytes(new_manifest)
@@ -431,7 +459,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             index.write(run_start_ns, records, touch)
     warnings = list(dict.fromkeys(warnings_extra + cached.warnings))
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
-    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
+                         settings.check)
     if settings.stamp is not None and not settings.check and report.return_code == 0:
         try:
             settings.stamp.parent.mkdir(parents=True, exist_ok=True)
@@ -534,7 +563,10 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
                         "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
                         "defines": [list(d) for d in o.sorted_defines()],
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
-                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(), _cwd()]})
+                        "rules": settings.rules.fingerprint() if settings.rules else None,
+                        "stage": settings.stage, "output_names": settings.output_names,
+                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(),
+                                    _cwd() if settings.depfile else None]})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],

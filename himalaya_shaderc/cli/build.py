@@ -1,6 +1,7 @@
 """``himalaya-shaderc build``."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
@@ -11,6 +12,7 @@ import click
 
 from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
+from ..stages import ShaderStage
 from .output import diagnostic, fail_with, fancy, json_lines, warn
 
 
@@ -34,6 +36,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
         click.option("--depfile", is_flag=True, default=None,
                      help="write OUT/<rel>.spv.d and OUT/manifest.json.d (the whole tree) for make and ninja"),
+        click.option("--report-size", is_flag=True, default=None,
+                     help="with --strip/--optimize: also build with the profile's defaults and report bytes saved"),
         click.option("--stamp", type=click.Path(path_type=Path),
                      help="touch FILE after every successful build (a make target that settles)"),
         click.option("--remote", metavar="URL",
@@ -42,14 +46,18 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
         click.option("--scene", type=click.Path(path_type=Path),
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
+        click.option("--stage", type=click.Choice([s.value for s in ShaderStage]),
+                     help="the stage of shader files named on the command line (e.g. a stage-less .glsl)"),
+        click.option("--output-names", type=click.Choice(["keep", "strip-glsl"]),
+                     help="keep: x.comp.glsl -> x.comp.glsl.spv [default]; strip-glsl: x.comp.glsl -> x.comp.spv"),
         click.option("--config", "config_file", type=click.Path(path_type=Path),
                      help="the config file [found upward from the sources]"),
         click.option("--project-dir", type=click.Path(path_type=Path),
                      help="the project folder paths in keys and the manifest are relative to [the config file's "
                           "folder, else the VCS root, else the working folder]"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
-        click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
-        click.option("-v", "--verbose", is_flag=True, help="every shader, with its status and time"),
+        click.option("-q", "--quiet", is_flag=True, help="nothing on success; errors, warnings and the summary otherwise"),
+        click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -58,7 +66,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
                   optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
-                  werror=False, config_file=None, project_dir=None, stamp=None):
+                  werror=False, config_file=None, project_dir=None, stamp=None, stage=None, output_names=None,
+                  report_size=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -69,7 +78,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "define": [parse_define(d) for d in define], "profile": profile, "target_env": target_env,
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
            "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
-           "remote_read_only": remote_read_only}
+           "remote_read_only": remote_read_only, "output_names": output_names}
     start = Path(src[0]) if src else cwd
     cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
     from ..config import parse_size, permutation_axes
@@ -99,7 +108,9 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
                          remote_namespace=cfg["remote_namespace"], werror=werror,
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
-                         stamp=stamp, config_file=config_path)
+                         stamp=stamp, config_file=config_path, rules=cfg["files"],
+                         stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
+                         report_size=bool(report_size))
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -110,8 +121,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--no-server", is_flag=True,
               help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
-          verbose, check, werror, no_server):
+          optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
+          project_dir, as_json, quiet, verbose, check, werror, no_server):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
@@ -119,14 +130,15 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
-                                 werror, config_file, project_dir, stamp)
+                                 werror, config_file, project_dir, stamp, stage, output_names, report_size)
         bar = _bar() if fancy() and not as_json and not quiet else None
         task = bar.add_task("compiling", total=None, rate="") if bar is not None else None
         started = time.perf_counter()
+        printed: set[tuple[object, ...]] = set()
 
         def progress(r, done: int, total: int) -> None:  # type: ignore[no-untyped-def]
             if r.status == "failed" and not as_json:
-                _print_failure(r)            # as it happens, not with the summary
+                _print_failure(r, printed)   # as it happens, not with the summary
             if bar is not None:
                 rate = done / max(time.perf_counter() - started, 1e-6)
                 bar.update(task, completed=done, total=total, rate=f"{rate:.0f} shaders/s")
@@ -167,8 +179,18 @@ def _bar():  # type: ignore[no-untyped-def]
                     transient=True, console=_console())
 
 
-def _print_failure(s) -> None:  # type: ignore[no-untyped-def]
+def _diagnostic_key(d) -> tuple[object, ...]:  # type: ignore[no-untyped-def]
+    return (d.file, d.line, d.severity, d.message)
+
+
+def _print_failure(s, printed: set[tuple[object, ...]]) -> None:  # type: ignore[no-untyped-def]
+    """A failed shader's diagnostics, each printed once per build: a typo
+    in a header that several shaders include is one report (print_report
+    lists the shaders it failed)."""
     for d in s.diagnostics:
+        if _diagnostic_key(d) in printed:
+            continue
+        printed.add(_diagnostic_key(d))
         diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
     if not s.diagnostics:
         diagnostic(str(s.job.source), None, "error", "failed", [])
@@ -181,6 +203,19 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
 
     for w in report.warnings:
         warn(w)
+    # One error, one report: a diagnostic that several shaders share was
+    # printed once, when it happened; say which shaders it failed.
+    shared: dict[tuple[object, ...], list[object]] = {}
+    for s in report.shaders:
+        if s.status == "failed":
+            for d in s.diagnostics:
+                shared.setdefault(_diagnostic_key(d), []).append(s)
+    for (file, line, severity, _), failed in shared.items():
+        if len(failed) > 1:
+            names = [display(x.job.source) + variant_tag(x.job.defines) for x in failed]  # type: ignore[attr-defined]
+            where = display(file) + (f":{line}" if line else "") if file else "(no file)"
+            click.echo(f"{where}: the {severity} above is in {len(names)} shaders: "
+                       + ", ".join(names), err=True)
     for s in report.shaders:
         if s.status in ("failed", "skipped"):
             continue
@@ -196,6 +231,8 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
     if check:
         for c in report.check_changes:
             click.echo(f"would change: {c}", err=True)
+    if quiet and report.return_code == 0:
+        return      # -q: nothing on success
     n = report.shader_warnings
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
                f"{report.failed} failed, " + (f"{report.count('skipped')} skipped (--fail-fast), "

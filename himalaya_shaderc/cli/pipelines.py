@@ -52,17 +52,15 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
+        if junit is not None:
+            from ..pipelines.check import junit_error
+
+            failed = _write_junit(junit, junit_error(file or Path("shaders/pipelines.toml"), str(e)))
+            if failed:
+                error(failed)
         fail_with(e)
         return
-    junit_error = None
-    if junit is not None:
-        from ..cache.store import atomic_write
-
-        try:
-            junit.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(junit, report.junit().encode())
-        except OSError as e:
-            junit_error = f"cannot write the JUnit report {junit}: {e.strerror}"
+    junit_error = _write_junit(junit, report.junit()) if junit is not None else None
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=1))
     else:
@@ -71,6 +69,18 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
         error(junit_error)
         sys.exit(2)
     sys.exit(report.return_code)
+
+
+def _write_junit(path: Path, text: str) -> str | None:
+    """Write the JUnit report; None, or why it could not be written."""
+    from ..cache.store import atomic_write
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, text.encode())
+    except OSError as e:
+        return f"cannot write the JUnit report {path}: {e.strerror}"
+    return None
 
 
 def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache_dir: Path | None,
