@@ -78,7 +78,7 @@ def test_a_header_typo_is_reported_once_with_its_dependents(tmp_path):
     errors = [line for line in p.stderr.splitlines() if "error:" in line]
     assert len(errors) == 1 and errors[0].startswith("shaders/common.glsl:1: error:"), p.stderr
     assert "in 3 shaders: shaders/s0.frag, shaders/s1.frag, shaders/s2.frag" in p.stderr, p.stderr
-    assert "included from" not in p.stderr
+    assert p.stderr.count("included from") == 1    # the first failing shader's chain, printed as it failed
     assert p.stderr.rstrip().splitlines()[-1].startswith("1 compiled, 0 cached, 3 failed")
 
 

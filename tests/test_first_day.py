@@ -88,7 +88,10 @@ def test_an_empty_src_warns_and_removes_nothing(proj: Path, empty: str) -> None:
     (proj / "emptydir").mkdir()
     write(proj, {"headers_only/a.glsl": "float f() { return 1.0; }\n"})
     p = run("build", empty, "-o", "o", cwd=proj, rc=0)
-    assert f"warning: {empty}: no shaders found" in p.stderr
+    expected = {"emptydir": "warning: emptydir: no shaders found; nothing built or removed there",
+                "headers_only": "warning: headers_only: none of its 1 .glsl files has a shader stage, so nothing "
+                                "was built or removed there"}
+    assert expected[empty] in p.stderr, p.stderr
     assert len(spv(proj / "o")) == N_BUNDLED == len(manifest(proj / "o"))
 
 
@@ -337,15 +340,26 @@ def test_the_readme_python_blocks_run(tmp_path: Path, monkeypatch) -> None:
     blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
     assert blocks
     shutil.copytree(SHADERS, tmp_path / "shaders")
+    # the manifest lookup block reads a build of the bundled tree with its permutation
+    (tmp_path / "himalaya-shaderc.toml").write_text(
+        'permutations = { "depth_prepass.frag" = { ALPHA_MASK = [0, 1] } }\n')
+    run("build", cwd=tmp_path, rc=0)
     monkeypatch.chdir(tmp_path)
+    seen = set()
     for code in blocks:
         scope: dict = {}
         exec(compile(code, "README.md", "exec"), scope)
-        result = scope["result"]
-        assert result.ok and result.words[0] == 0x07230203
-        for d in result.diagnostics:          # the attributes the comment names
-            assert {"file", "line", "severity", "message", "chain"} <= set(vars(d))
-    assert re.search(r"# file, line, severity, message, chain\b", blocks[0])
+        if "result" in scope:                 # the compile API
+            result = scope["result"]
+            assert result.ok and result.words[0] == 0x07230203
+            for d in result.diagnostics:      # the attributes the comment names
+                assert {"file", "line", "severity", "message", "chain"} <= set(vars(d))
+            seen.add("compile")
+        else:                                 # the manifest lookup, with the value its comment names
+            assert scope["rel"] == "depth_prepass.frag.ALPHA_MASK-1.spv"
+            seen.add("manifest")
+    assert seen == {"compile", "manifest"}
+    assert any(re.search(r"# file, line, severity, message, chain\b", b) for b in blocks)
 
 
 def test_the_readme_size_suffixes_are_those_parse_size_takes() -> None:

@@ -130,7 +130,6 @@ def _job(path: Path, root: Path, rel: str, stage: ShaderStage, flags: "FileFlags
                      strip_glsl=strip_glsl)
 
 
-def _walk(folder: str, rel: str, excluded: set[str],
 def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" = None,
           links: list[str] | None = None) -> list[tuple[str, str, ShaderStage, "FileFlags | None"]]:
     """(path, path relative to the root, stage, rule flags) of every shader

@@ -430,7 +430,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         manifest_changed = needs_write(manifest_path, mbytes)
         check_changes: list[str] = []
         if settings.check:
-            check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+            check_changes = sorted([r.job.output_rel for r in reports if r.changed]
                                    + [r.job.output_rel + ".d" for r in reports if getattr(r, "_dep_changed", False)]
                                    + ([MANIFEST] if manifest_changed else []))
         elif manifest_changed:
