@@ -131,19 +131,19 @@ def last_json(cmd: list[str]) -> dict:
 def served(hs: list[str], work: Path, runs: int) -> dict:
     """The build server's figures: start-up, client imports, served no-op
     and cold -j1 / -j2 (client wall, and the forked build's wall and CPU)."""
-    cli = [str(REPO / ".venv/bin/himalaya-shaderc")]
+    cli = [str(REPO / ".venv/bin/himalaya-shaderc-server")]
     t = time.perf_counter()
-    subprocess.run(cli + ["server", "start"], check=True, capture_output=True)
+    subprocess.run(cli + ["start"], check=True, capture_output=True)
     out: dict = {"start (until it answers)": time.perf_counter() - t}
 
     def status() -> dict:
-        return json.loads(subprocess.run(cli + ["server", "status", "--json"], capture_output=True,
+        return json.loads(subprocess.run(cli + ["status", "--json"], capture_output=True,
                                          text=True).stdout)
 
     try:
         out.update({f"server {k}": v for k, v in status()["start"].items()})
         out["client imports (himalaya_shaderc + client + server modules)"] = wall(
-            [PY, "-c", "import himalaya_shaderc.client, himalaya_shaderc.server"], max(9, runs))
+            [PY, "-c", "import himalaya_shaderc.server.client, himalaya_shaderc.server.daemon"], max(9, runs))
 
         def build(prepare, n: int, jobs: str = "-j2") -> dict[str, float]:
             walls, child, cpu = [], [], []
@@ -169,7 +169,7 @@ def served(hs: list[str], work: Path, runs: int) -> dict:
         subprocess.run(hs, capture_output=True)
         out["no-op"] = build(lambda: None, max(9, runs))
     finally:
-        subprocess.run(cli + ["server", "stop"], capture_output=True)
+        subprocess.run(cli + ["stop"], capture_output=True)
     return out
 
 
@@ -195,12 +195,12 @@ def main() -> None:
 
         doc["j1_cpu_split_s"] = medians(SPLIT, "-j1")
         doc["j2_cold_s"] = medians(J2, "-j2")
-        hs = [str(REPO / ".venv/bin/himalaya-shaderc"), "build", str(tree), "-o", str(work / "o"),
-              "--cache-dir", str(work / "c"), "-q"]
+        args = ["build", str(tree), "-o", str(work / "o"), "--cache-dir", str(work / "c"), "-q"]
+        hs = [str(REPO / ".venv/bin/himalaya-shaderc"), *args]
         time.sleep(2.1)                  # past the racy window of the outputs just written
         subprocess.run(hs, capture_output=True)
-        doc["noop_s"] = {"whole command": wall(hs + ["--no-server"], a.runs)}
-        doc["server"] = served(hs, work, a.runs)
+        doc["noop_s"] = {"whole command": wall(hs, a.runs)}
+        doc["server"] = served([str(REPO / ".venv/bin/himalaya-shaderc-server"), *args], work, a.runs)
         (REPO / "docs/breakdown.json").write_text(json.dumps(doc, indent=1))
         print(json.dumps(doc, indent=1))
     finally:

@@ -31,6 +31,7 @@ REPO = Path(__file__).resolve().parent.parent
 SHARED = REPO.parent / "shared"
 WORK = Path(os.environ.get("BENCH_WORK", "/tmp/himalaya-bench"))
 HS = [str(REPO / ".venv/bin/himalaya-shaderc")]
+HS_SERVER = [str(REPO / ".venv/bin/himalaya-shaderc-server")]    # the opt-in build server
 sys.path.insert(0, str(REPO))
 from himalaya_shaderc.stages import stage_of  # noqa: E402
 
@@ -89,8 +90,9 @@ class Himalaya(Contender):
         self.served = False
 
     def command(self) -> list[str]:
-        return HS + ["build", str(self.tree), "-o", str(self.out), "--cache-dir", str(self.work / "cache"),
-                     "--engine", self.engine, "-j", str(self.jobs), "--json"] + ([] if self.served else ["--no-server"])
+        return (HS_SERVER if self.served else HS) + [
+            "build", str(self.tree), "-o", str(self.out), "--cache-dir", str(self.work / "cache"),
+            "--engine", self.engine, "-j", str(self.jobs), "--json"]
 
     def rebuilt(self, result: dict) -> set[str]:
         """Compiled, or brought up to date from the cache: served under a
@@ -130,7 +132,7 @@ class Himalaya(Contender):
 
 class Served(Himalaya):
     """himalaya-shaderc (glslang) through the build server that main()
-    started before the first tree (`himalaya-shaderc server start`; its
+    started before the first tree (`himalaya-shaderc-server start`; its
     start-up is reported apart, in no row). Each build is a fresh fork of
     the warm server and keeps nothing (see server.py), so a cold build here
     still compiles every shader. The client's wall time is the build's; CPU
@@ -152,7 +154,7 @@ SERVED = "himalaya-shaderc (glslang, server)"
 
 
 def server_status() -> dict:
-    p = subprocess.run(HS + ["server", "status", "--json"], capture_output=True, text=True)
+    p = subprocess.run(HS_SERVER + ["status", "--json"], capture_output=True, text=True)
     return json.loads(p.stdout)
 
 
@@ -424,7 +426,7 @@ def markdown(doc: dict) -> str:
            f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7).", ""]
     if doc.get("server"):
         sv = doc["server"]
-        out += [f"**{SERVED}** is the same build through the build server (`himalaya-shaderc server start`, "
+        out += [f"**{SERVED}** is the same build through the build server (`himalaya-shaderc-server start`, "
                 f"run once before the first tree: {sv['start_s']:.2f} s until it answered, of which "
                 f"{sv['warm_s']:.2f} s loading glslang and building its tables; "
                 + (f"{sv['rss_mb']:.0f} MB resident at the end; " if sv.get("rss_mb") else "")
@@ -548,9 +550,9 @@ def main() -> None:
             doc["server"] = old["server"]
     # The server contender's server, in a folder of the bench's own (a user's server is left alone).
     os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = str(WORK / "server")
-    subprocess.run(HS + ["server", "stop"], capture_output=True)
+    subprocess.run(HS_SERVER + ["stop"], capture_output=True)
     t0 = time.perf_counter()
-    subprocess.run(HS + ["server", "start", "--idle", "7200"], check=True, capture_output=True)
+    subprocess.run(HS_SERVER + ["start", "--idle", "7200"], check=True, capture_output=True)
     doc["server"] = {"start_s": time.perf_counter() - t0, **server_status()["start"]}
     for name in a.trees.split(","):
         t = bench_tree(name, trees[name], a.runs, a.jobs, a.big_peer_runs,
@@ -568,7 +570,7 @@ def main() -> None:
         doc["trees"].append(t)
         (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
     doc["server"]["rss_mb"] = server_status()["rss_kb"] / 1024
-    subprocess.run(HS + ["server", "stop"], capture_output=True)
+    subprocess.run(HS_SERVER + ["stop"], capture_output=True)
     (REPO / "docs/benchmarks.json").write_text(json.dumps(doc, indent=1))
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from _doc import write_section

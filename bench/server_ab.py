@@ -27,6 +27,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
 HS = str(REPO / ".venv/bin/himalaya-shaderc")
+HS_SERVER = str(REPO / ".venv/bin/himalaya-shaderc-server")
 WORK = Path(os.environ.get("BENCH_WORK", "/tmp/himalaya-bench")) / "server-ab"
 TREES = {"bundled": (REPO / "shaders", "fullscreen.vert"),
          "corpus": (REPO.parent / "shared/corpus/saschawillems-vulkan-glsl", "base/textoverlay.frag")}
@@ -50,17 +51,17 @@ def main() -> None:
     WORK.mkdir(parents=True)
     env_dir = WORK / "server"
     os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = str(env_dir)
-    subprocess.run([HS, "server", "start", "--idle", "3600"], check=True, capture_output=True)
+    subprocess.run([HS_SERVER, "start", "--idle", "3600"], check=True, capture_output=True)
     doc: dict = {"command": "bench/server_ab.py " + " ".join(sys.argv[1:]), "runs": a.runs, "trees": {}}
     try:
         for name in a.trees.split(","):
             src, leaf = TREES[name]
-            modes = {"one-shot": ["--no-server"], "server": []}
+            modes = {"one-shot": HS, "server": HS_SERVER}
             roots = {}
             for m in modes:
                 roots[m] = WORK / name / m
                 shutil.copytree(src, roots[m] / "tree")
-                timed([HS, "build", "tree", "--json", *modes[m]], roots[m])
+                timed([modes[m], "build", "tree", "--json"], roots[m])
             time.sleep(2.5)      # outputs older than the index's racy window: a no-op only stats
             walls: dict[str, dict[str, list[float]]] = {m: {"no-op": [], "leaf edit": []} for m in modes}
             for scenario in ("no-op", "leaf edit"):
@@ -70,12 +71,12 @@ def main() -> None:
                         if scenario == "leaf edit":
                             p = roots[m] / "tree" / leaf
                             p.write_text(p.read_text() + f"\n// edit {r}\n")
-                        walls[m][scenario].append(timed([HS, "build", "tree", "--json", *modes[m]], roots[m]))
+                        walls[m][scenario].append(timed([modes[m], "build", "tree", "--json"], roots[m]))
             med = {m: {s: statistics.median(v) for s, v in sc.items()} for m, sc in walls.items()}
             doc["trees"][name] = {"median": med, "walls": walls,
                                   "speedup": {s: med["one-shot"][s] / med["server"][s] for s in ("no-op", "leaf edit")}}
     finally:
-        subprocess.run([HS, "server", "stop"], capture_output=True)
+        subprocess.run([HS_SERVER, "stop"], capture_output=True)
     doc["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     (REPO / "docs/server-ab.json").write_text(json.dumps(doc, indent=1))
     print(f"{doc['command']}, {doc['date']}, medians of {a.runs} interleaved rounds")

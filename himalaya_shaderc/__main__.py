@@ -1,3 +1,3 @@
-from .client import run
+from .cli import run
 
 run()

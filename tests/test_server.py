@@ -1,7 +1,8 @@
-"""The build server (server.py, client.py): a served build is the same
-build as an in-process one: same bytes, exit codes, messages, folder,
-environment; it survives a crashing or interrupted build; a server of other
-code is never used."""
+"""The build server (himalaya_shaderc/server/, the console script
+himalaya-shaderc-server): a served build is the same build as an
+in-process one: same bytes, exit codes, messages, folder, environment; it
+survives a crashing or interrupted build; a server of other code is never
+used; `himalaya-shaderc build` never goes to it."""
 from __future__ import annotations
 
 import json
@@ -19,14 +20,20 @@ from conftest import N_BUNDLED, SHADERS, write
 ENV = {"NO_COLOR": "1"}
 
 
-def hs(*args: str, cwd: Path, env: dict[str, str] | None = None, **kw) -> subprocess.CompletedProcess[str]:
+def hs(*args: str, cwd: Path, env: dict[str, str] | None = None, module: str = "himalaya_shaderc.server",
+       **kw) -> subprocess.CompletedProcess[str]:
+    """`himalaya-shaderc-server ARGS` (or, with module="himalaya_shaderc", `himalaya-shaderc ARGS`)."""
     e = {**os.environ, **ENV, **(env or {})}
-    return subprocess.run([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, capture_output=True,
+    return subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, capture_output=True,
                           text=True, env=e, timeout=300, **kw)
 
 
+def one_shot(*args: str, cwd: Path, **kw) -> subprocess.CompletedProcess[str]:
+    return hs(*args, cwd=cwd, module="himalaya_shaderc", **kw)
+
+
 def status(cwd: Path) -> dict | None:
-    p = hs("server", "status", "--json", cwd=cwd)
+    p = hs("status", "--json", cwd=cwd)
     doc = json.loads(p.stdout)
     return doc if doc.get("running") else None
 
@@ -35,11 +42,11 @@ def status(cwd: Path) -> dict | None:
 def server(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     d = tmp_path / "srv"
     monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(d))
-    p = hs("server", "start", "--idle", "300", cwd=tmp_path)
+    p = hs("start", "--idle", "300", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert "started" in p.stdout
     yield d
-    hs("server", "stop", cwd=tmp_path)
+    hs("stop", cwd=tmp_path)
 
 
 def spv(out: Path) -> dict[str, bytes]:
@@ -51,9 +58,9 @@ def test_served_build_is_the_in_process_build(server: Path, project: Path) -> No
     a = hs("build", "shaders", "-o", "out-a", "--cache-dir", "cache-a", "--json", cwd=project)
     assert a.returncode == 0, a.stderr
     assert status(project)["builds"] == before + 1
-    b = hs("build", "shaders", "-o", "out-b", "--cache-dir", "cache-b", "--json", "--no-server", cwd=project)
+    b = one_shot("build", "shaders", "-o", "out-b", "--cache-dir", "cache-b", "--json", cwd=project)
     assert b.returncode == 0, b.stderr
-    assert status(project)["builds"] == before + 1          # --no-server ran here
+    assert status(project)["builds"] == before + 1          # himalaya-shaderc build ran here, not there
     da, db = json.loads(a.stdout), json.loads(b.stdout)
     assert da["summary"]["compiled"] == db["summary"]["compiled"] == N_BUNDLED
     assert spv(project / "out-a") == spv(project / "out-b") and len(spv(project / "out-a")) == N_BUNDLED
@@ -70,7 +77,7 @@ def test_served_errors_exit_codes_and_messages(server: Path, tmp_path: Path) -> 
     write(tmp_path, {"s/ok.frag": "#version 450\nlayout(location=0) out vec4 o;\nvoid main() { o = vec4(1); }\n",
                      "s/bad.frag": "#version 450\nvoid main() {\n  undefined_thing();\n}\n"})
     p = hs("build", "s", cwd=tmp_path)
-    q = hs("build", "s", "--no-server", "-o", "b2", "--cache-dir", "c2", cwd=tmp_path)
+    q = one_shot("build", "s", "-o", "b2", "--cache-dir", "c2", cwd=tmp_path)
     assert p.returncode == q.returncode == 1
     assert "bad.frag:3" in p.stderr and "Traceback" not in p.stderr
     assert p.stderr.replace("c2", "cache").splitlines()[0] == q.stderr.splitlines()[0]
@@ -92,17 +99,17 @@ def test_served_build_takes_the_callers_folder_environment_and_umask(server: Pat
     assert p.returncode == 2 and "gopher" in p.stderr
     # the caller's umask
     out = {}
-    for how in ("", "--no-server"):
-        d = f"o{how}"
-        subprocess.run(f"umask 027; exec {sys.executable} -m himalaya_shaderc build s -D N=4 -o {d} "
-                       f"--cache-dir c{how} {how}", shell=True, cwd=proj, check=True, env={**os.environ, **ENV})
+    for how in ("himalaya_shaderc.server", "himalaya_shaderc"):
+        d = f"o-{how}"
+        subprocess.run(f"umask 027; exec {sys.executable} -m {how} build s -D N=4 -o {d} "
+                       f"--cache-dir c-{how}", shell=True, cwd=proj, check=True, env={**os.environ, **ENV})
         out[how] = {p.relative_to(proj / d).as_posix(): p.stat().st_mode for p in (proj / d).rglob("*")}
-    assert out[""] == out["--no-server"]
+    assert out["himalaya_shaderc.server"] == out["himalaya_shaderc"]
 
 
 def test_closed_stdin_and_stdout_to_a_file(server: Path, project: Path) -> None:
     with open(project / "report.json", "w") as f:
-        p = subprocess.run(f"exec {sys.executable} -m himalaya_shaderc build shaders --json 0<&-", shell=True,
+        p = subprocess.run(f"exec {sys.executable} -m himalaya_shaderc.server build shaders --json 0<&-", shell=True,
                            cwd=project, stdout=f, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV})
     assert p.returncode == 0, p.stderr
     assert json.loads((project / "report.json").read_text())["summary"]["compiled"] == N_BUNDLED
@@ -126,7 +133,7 @@ def test_ctrl_c_reaches_the_served_build(server: Path, tmp_path: Path) -> None:
     body = "#version 450\nlayout(local_size_x = 1) in;\nlayout(binding = 0) buffer B {{ float v[]; }};\n" \
            "void main() {{ float x = 0.0; for (int i = 0; i < 64; ++i) x += sin(float(i) * {k}.0); v[0] = x; }}\n"
     write(tmp_path, {f"s/k{k}.comp": body.format(k=k) for k in range(400)})
-    proc = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-j", "1"], cwd=tmp_path,
+    proc = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc.server", "build", "s", "-j", "1"], cwd=tmp_path,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **ENV})
     time.sleep(0.6)
     proc.send_signal(signal.SIGINT)
@@ -141,7 +148,7 @@ def test_ctrl_c_reaches_the_served_build(server: Path, tmp_path: Path) -> None:
 
 def test_a_server_of_other_code_is_never_used(server: Path, project: Path, monkeypatch: pytest.MonkeyPatch,
                                               capsys: pytest.CaptureFixture[str]) -> None:
-    from himalaya_shaderc import client, server as srv
+    from himalaya_shaderc.server import client, daemon as srv
 
     monkeypatch.setattr(srv, "identity", lambda: "not-this-code")
     monkeypatch.chdir(project)
@@ -158,18 +165,18 @@ def test_a_server_of_other_code_is_never_used(server: Path, project: Path, monke
 
 def test_start_stop_status_and_idle_exit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(tmp_path / "srv"))
-    assert hs("server", "status", cwd=tmp_path).returncode == 1
-    assert hs("server", "stop", cwd=tmp_path).stdout.strip() == "not running"
-    assert hs("server", "start", cwd=tmp_path).returncode == 0
-    again = hs("server", "start", cwd=tmp_path)
+    assert hs("status", cwd=tmp_path).returncode == 1
+    assert hs("stop", cwd=tmp_path).stdout.strip() == "not running"
+    assert hs("start", cwd=tmp_path).returncode == 0
+    again = hs("start", cwd=tmp_path)
     assert again.returncode == 0 and "already running" in again.stdout
     assert (tmp_path / "srv").stat().st_mode & 0o077 == 0
-    st = hs("server", "status", cwd=tmp_path)
+    st = hs("status", cwd=tmp_path)
     assert st.returncode == 0 and "running: pid" in st.stdout
-    stop = hs("server", "stop", cwd=tmp_path)
+    stop = hs("stop", cwd=tmp_path)
     assert stop.stdout.strip() == "stopped"
-    assert hs("server", "status", cwd=tmp_path).returncode == 1
-    assert hs("server", "start", "--idle", "1", cwd=tmp_path).returncode == 0
+    assert hs("status", cwd=tmp_path).returncode == 1
+    assert hs("start", "--idle", "1", cwd=tmp_path).returncode == 0
     deadline = time.monotonic() + 15
     while status(tmp_path) is not None and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -181,7 +188,7 @@ def test_server_folder_open_to_others_is_refused(tmp_path: Path, monkeypatch: py
     d.mkdir(mode=0o777)
     os.chmod(d, 0o777)
     monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(d))
-    p = hs("server", "start", cwd=tmp_path)
+    p = hs("start", cwd=tmp_path)
     assert p.returncode == 2 and "chmod 700" in p.stderr
 
 

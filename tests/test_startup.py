@@ -13,7 +13,7 @@ from conftest import cli
 # Modules (and their submodules) a no-op `build` must not import.
 NOOP_DENY = ("cffi", "_cffi_backend", "himalaya_shaderc.compile._native",
              "rich", "vulkan", "watchfiles", "redis",
-             "himalaya_shaderc.pipelines", "himalaya_shaderc.watch",
+             "himalaya_shaderc.pipelines", "himalaya_shaderc.watch", "himalaya_shaderc.server", "socket",
              "himalaya_shaderc.cli.pipelines", "himalaya_shaderc.cli.watch", "himalaya_shaderc.cli.cache",
              "himalaya_shaderc.cli.server")
 
@@ -66,3 +66,34 @@ def test_import_of_the_package_loads_no_submodule(tmp_path: Path) -> None:
     first, second = p.stdout.splitlines()
     assert first == "['himalaya_shaderc']"
     assert second == "vert CompileOptions"
+
+
+def test_neither_the_cli_nor_the_library_imports_the_server() -> None:
+    """The build server (himalaya_shaderc/server/) sits above the CLI: no
+    module outside it names it in an import, and `himalaya-shaderc` is the
+    CLI itself."""
+    import ast
+    import tomllib
+
+    from conftest import REPO
+
+    pkg = REPO / "himalaya_shaderc"
+    offenders = []
+    for path in pkg.rglob("*.py"):
+        rel = path.relative_to(pkg).parts
+        if rel[0] == "server":
+            continue
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom):
+                base = list(("himalaya_shaderc",) + rel[:-1])[:len(rel) - node.level + 1] if node.level else []
+                full = ".".join(base + ([node.module] if node.module else []))
+                names = [full] + [f"{full}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            if any(n == "himalaya_shaderc.server" or n.startswith("himalaya_shaderc.server.") for n in names):
+                offenders.append(f"{path.relative_to(REPO)}:{node.lineno}")
+    assert offenders == []
+    scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
+    assert scripts["himalaya-shaderc"] == "himalaya_shaderc.cli:run"

@@ -19,7 +19,7 @@ Exit codes:
 
 
 # command name -> the module of cli/ that defines it (with ``@main.command``)
-COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch", "server": "server"}
+COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch"}
 
 
 class _LazyGroup(click.Group):

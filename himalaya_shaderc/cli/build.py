@@ -90,10 +90,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @main.command(epilog=EXIT_TABLE)
 @common_build_options
 @click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
-@click.option("--no-server", is_flag=True,
-              help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check, no_server):
+          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, check):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError

@@ -1,4 +1,6 @@
-"""``himalaya-shaderc server start|stop|status``."""
+"""``himalaya-shaderc-server start|stop|status|build``: the click group of
+the build server's console script (client.py sends ``build`` to the server
+before click is imported)."""
 from __future__ import annotations
 
 import json
@@ -9,16 +11,28 @@ import time
 
 import click
 
-from . import EXIT_TABLE, main
-from .output import error
+from ..cli import EXIT_TABLE
+from ..cli.output import error
 
 
-@main.group(epilog=EXIT_TABLE)
+@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)
 def server() -> None:
-    """A warm process that runs `build` (libraries loaded, glslang's tables
-    built once): while one is up, every `build` of this installation goes to
-    it, unless given --no-server. Each build is a fresh fork of it, so no
-    result is kept between builds."""
+    """The build server of himalaya-shaderc, opt-in: a warm process (libraries
+    loaded, glslang's tables built once) that runs the builds given to
+    `himalaya-shaderc-server build`. Each build is a fresh fork of it, so
+    no result is kept between builds. `himalaya-shaderc build` never uses
+    it."""
+
+
+@server.command(context_settings={"ignore_unknown_options": True, "allow_extra_args": True,
+                                  "help_option_names": []})
+@click.argument("args", nargs=-1, type=click.UNPROCESSED)
+def build(args: tuple[str, ...]) -> None:
+    """`himalaya-shaderc build ARGS` in the build server; in this process
+    when none runs (or it runs other code)."""
+    from .client import build as forward
+
+    forward(list(args))
 
 
 def _log_tail(path: str, lines: int = 12) -> str:
@@ -35,7 +49,7 @@ def _log_tail(path: str, lines: int = 12) -> str:
 @click.option("--foreground", is_flag=True, help="run in this terminal until Ctrl-C (logs to stdout)")
 def start(idle: float, foreground: bool) -> None:
     """Start this installation's build server (restart it if it runs older code)."""
-    from .. import server as srv
+    from . import daemon as srv
 
     path = srv.socket_path()
     up = srv.ask("ping")
@@ -50,7 +64,7 @@ def start(idle: float, foreground: bool) -> None:
     path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     log = str(path.with_suffix(".log"))
     with open(log, "ab") as f:
-        proc = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc.server", "--idle", str(idle)],
+        proc = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc.server.daemon", "--idle", str(idle)],
                                 stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT,
                                 start_new_session=True, close_fds=True, env=dict(os.environ))
     deadline = time.monotonic() + 60
@@ -81,7 +95,7 @@ def _wait_gone(srv, timeout: float) -> bool:  # type: ignore[no-untyped-def]
 @server.command()
 def stop() -> None:
     """Stop the build server (builds it is running finish first)."""
-    from .. import server as srv
+    from . import daemon as srv
 
     if srv.ask("stop") is None:
         click.echo("not running")
@@ -97,7 +111,7 @@ def stop() -> None:
 def status(as_json: bool) -> None:
     """Whether the build server runs, and what it has done. Exit 1 when it
     does not run."""
-    from .. import server as srv
+    from . import daemon as srv
 
     up = srv.ask("status")
     if up is None:
@@ -113,4 +127,8 @@ def status(as_json: bool) -> None:
         return
     click.echo(f"running: pid {up['pid']} on {up['socket']}, up {up['uptime_s']:.0f} s, "
                f"{up['builds']} builds ({up['builds_cpu_s']:.2f} s CPU), {up['rss_kb'] / 1024:.0f} MB resident"
-               + ("" if up["current"] else "; runs older code (restart: himalaya-shaderc server start)"))
+               + ("" if up["current"] else "; runs older code (restart: himalaya-shaderc-server start)"))
+
+
+def run() -> None:
+    server(prog_name="himalaya-shaderc-server")

@@ -1,13 +1,13 @@
-"""The build server: one warm process per installation that runs builds.
+"""The build server's process: one warm process per installation that runs builds.
 
 A one-shot ``build`` pays, before it compiles anything, for the
 interpreter, its imports, loading glslang and SPIRV-Tools, and glslang's
 built-in symbol tables (~0.1 s for each family of stages, in every worker
-process). ``himalaya-shaderc server start`` pays that once: it imports the
+process). ``himalaya-shaderc-server start`` pays that once: it imports the
 build modules, loads both libraries, compiles a tiny shader of every stage
 to build the tables, freezes that heap, and waits on a unix socket.
 
-For each ``build`` the client (``client.py``) sends its argv, folder,
+For each ``himalaya-shaderc-server build`` the client (``client.py``) sends its argv, folder,
 environment and umask, and its stdin/stdout/stderr descriptors
 (SCM_RIGHTS). The server hands them to a child forked from it beforehand
 (the spare, forked whenever the server is idle, which has already run one
@@ -49,9 +49,9 @@ from typing import Any
 
 import xxhash
 
-from . import __version__
+from .. import __version__
 
-PACKAGE = Path(__file__).resolve().parent
+PACKAGE = Path(__file__).resolve().parent.parent     # the whole himalaya_shaderc package
 DIR_ENV = "HIMALAYA_SHADERC_SERVER_DIR"
 # Environment read when the libraries are loaded (compile/native_libs.py):
 # a client that sets it differently is not served by this process.
@@ -199,12 +199,12 @@ def warm() -> dict[str, float]:
 
     import rich.progress  # noqa: F401  (a build on a terminal shows a progress bar)
 
-    from . import cli  # noqa: F401
-    from . import config  # noqa: F401
-    from .build import index, outputs, plan, runner, workers  # noqa: F401
-    from .cache import manage  # noqa: F401
-    from .cli import build  # noqa: F401
-    from .compile import ShaderCompiler
+    from .. import cli  # noqa: F401
+    from .. import config  # noqa: F401
+    from ..build import index, outputs, plan, runner, workers  # noqa: F401
+    from ..cache import manage  # noqa: F401
+    from ..cli import build  # noqa: F401
+    from ..compile import ShaderCompiler
 
     times: dict[str, float] = {}
     start = time.perf_counter()
@@ -235,8 +235,8 @@ def warm_build(folder: Path) -> None:
     import contextlib
     import threading
 
-    from .build import runner
-    from .cli import main
+    from ..build import runner
+    from ..cli import main
 
     tree = folder / "warm-tree"
     (tree / "s").mkdir(parents=True)
@@ -532,8 +532,8 @@ class Server:
             os.environ.update(req["env"])
             os.umask(int(req["umask"]))
             sys.argv = ["himalaya-shaderc", *req["argv"]]
-            from .build import runner
-            from .cache import store
+            from ..build import runner
+            from ..cache import store
 
             store.read_test_hooks()
             runner.forget_paths()
@@ -542,7 +542,7 @@ class Server:
             except OSError as e:
                 print(f"error: cannot enter the calling folder {req['cwd']}: {e.strerror}", file=sys.stderr)
                 raise SystemExit(2) from None
-            from .cli import run
+            from ..cli import run
 
             run()
             code = 0
@@ -650,8 +650,8 @@ class Server:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
-    parser = argparse.ArgumentParser(prog="python -m himalaya_shaderc.server",
-                                     description="the himalaya-shaderc build server (use `himalaya-shaderc server start`)")
+    parser = argparse.ArgumentParser(prog="python -m himalaya_shaderc.server.daemon",
+                                     description="the himalaya-shaderc build server (use `himalaya-shaderc-server start`)")
     parser.add_argument("--idle", type=float, default=IDLE_S, help="exit after this many seconds without a request")
     args = parser.parse_args(argv)
     path = socket_path()

@@ -1,8 +1,10 @@
-"""The console script's entry point. ``build`` goes to this installation's
-build server when one is running (``himalaya-shaderc server start``; see
-server.py), everything else, ``build --no-server``, and a build the server
-refuses, run in this process. Imports nothing heavy: a served build never
-loads click, the build modules or glslang here."""
+"""The entry point of ``himalaya-shaderc-server``. ``build ARGS`` goes to
+this installation's build server when one is running (started with
+``himalaya-shaderc-server start``; see daemon.py); with none, or when it
+refuses, the build runs in this process, as ``himalaya-shaderc build
+ARGS``. Imports nothing heavy: a served build never loads click, the build
+modules or glslang here. ``start``, ``stop`` and ``status`` are
+commands.py."""
 from __future__ import annotations
 
 import json
@@ -11,18 +13,26 @@ import signal
 import socket
 import sys
 
-SERVED = ("build",)
-
 
 def run() -> None:
     argv = sys.argv[1:]
-    if argv[:1] and argv[0] in SERVED and "--no-server" not in argv:
-        code = served(argv)
-        if code is not None:
-            sys.exit(code)
-    from .cli import run as run_here
+    if argv[:1] == ["build"]:
+        build(argv[1:])
+    from .commands import run as commands
 
+    commands()
+
+
+def build(args: list[str]) -> None:
+    """``himalaya-shaderc build ARGS``, served or else in this process; exits."""
+    code = served(["build", *args])
+    if code is not None:
+        sys.exit(code)
+    from ..cli import run as run_here
+
+    sys.argv = ["himalaya-shaderc", "build", *args]
     run_here()
+    sys.exit(0)
 
 
 def _stdio() -> list[int]:
@@ -40,7 +50,7 @@ def _stdio() -> list[int]:
 def served(argv: list[str]) -> int | None:
     """Run ``argv`` in the build server. The exit code, or None when no
     server took it (nothing was run: the caller builds in-process)."""
-    from . import server
+    from . import daemon as server
 
     path = server.socket_path()
     if not path.exists():
@@ -74,7 +84,7 @@ def served(argv: list[str]) -> int | None:
     if "pid" not in first:
         if first.get("refused") == "stale":
             print("note: the build server runs older code; this build runs in-process "
-                  "(`himalaya-shaderc server start` starts a current one)", file=sys.stderr)
+                  "(`himalaya-shaderc-server start` starts a current one)", file=sys.stderr)
         sock.close()
         return None
     child = int(first["pid"])
@@ -98,9 +108,9 @@ def served(argv: list[str]) -> int | None:
         done = {}
     if "exit" not in done:
         print("error: the build server stopped before the build finished; run the build again "
-              "(or with --no-server)", file=sys.stderr)
+              "(or in-process: himalaya-shaderc build)", file=sys.stderr)
         return 2
     if done.get("signal") and done["signal"] != signal.SIGINT:
         print(f"error: the build was killed by signal {done['signal']} in the build server; "
-              "run it again with --no-server to see it in-process", file=sys.stderr)
+              "run it again with himalaya-shaderc build to see it in-process", file=sys.stderr)
     return int(done["exit"])
