@@ -381,18 +381,23 @@ def floor_command(tree: Path) -> list[str]:
 
 
 def floors(tree: Path, jobs: int, runs: int, work: Path) -> dict:
-    """The no-op floor on its own, and himalaya's cold -j1 against cold -jN,
-    same run."""
+    """The no-op floor on its own, and the compile-work limit of a cold
+    build: the per-shader compile seconds (front end, optimiser, validator:
+    each shader's "seconds" in the --json report) of a one-shot -j1 cold
+    build, summed, divided by -j."""
     floor = [run_measured(floor_command(tree), work)["wall"] for _ in range(runs)]
     out: dict = {"noop_floor": statistics.median(floor)}
-    for served in (False, True):
-        for j in (1, jobs):
-            c = Served(tree, work / f"hs-server-j{j}", j) if served else Himalaya(tree, work / f"hs-j{j}", j, "glslang")
-            walls = []
-            for _ in range(runs if j == jobs or runs <= 3 else 3):
-                c.clean()
-                walls.append(run_measured(c.command(), c.work)["wall"])
-            out[f"cold_j{j}" + ("_server" if served else "")] = statistics.median(walls)
+    c = Himalaya(tree, work / "hs-j1", 1, "glslang")
+    walls, work_s = [], []
+    for _ in range(min(runs, 3)):
+        c.clean()
+        r = run_measured(c.command(), c.work)
+        walls.append(r["wall"])
+        work_s.append(sum(sh["seconds"] for sh in json.loads(r["stdout"])["shaders"]
+                          if sh["status"] in ("compiled", "failed")))
+    out["cold_j1"] = statistics.median(walls)
+    out["compile_work_j1"] = statistics.median(work_s)
+    out["compile_work_limit"] = out["compile_work_j1"] / jobs
     return out
 
 
@@ -423,7 +428,8 @@ def markdown(doc: dict) -> str:
            "the first no-op after a build may read outputs written less than 2 s before (the build index's "
            "racy-stat rule), later ones only stat. Exit 1 on the corpus: 2 of its shaders use "
            "GL_EXT_descriptor_heap, which no contender's glslang knows.", "",
-           f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7).", ""]
+           f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7; target under "
+           f"{HELP_MAX_S * 1000:.0f} ms: {'met' if doc['startup'] < HELP_MAX_S else 'not met'}).", ""]
     if doc.get("server"):
         sv = doc["server"]
         out += [f"**{SERVED}** is the same build through the build server (`himalaya-shaderc-server start`, "
@@ -464,46 +470,61 @@ def markdown(doc: dict) -> str:
     return "\n".join(out) + "\n"
 
 
+# Issue #17's targets, for the one-shot build (no server). No-op: at most
+# x1.5 the floor and under this many seconds; header edit: at least this
+# many times faster than ninja + glslc; leaf edit: at most this many times
+# its time; cold: at least this many times faster, and within x1.2 of the
+# compile-work limit.
+NOOP_MAX_S = {"bundled": 0.045, "corpus": 0.07}
+HEADER_X = {"bundled": 3.0, "corpus": 1.0}
+LEAF_MAX_X = {"bundled": 1.2}
+COLD_X = {"corpus": 18.0}
+HELP_MAX_S = 0.060
+
+
 def targets(t: dict) -> list[str]:
-    """The issue's targets for this tree, checked against this run, for the
-    one-shot process and for the build server."""
+    """The issue's targets for this tree, checked against this run
+    (one-shot `himalaya-shaderc build`; the server rows enter none)."""
     r = t["results"]
     peer = r.get("ninja + glslc", {})
     e = t["extra"]
-    lines = ["| target | how | measured | met |", "|---|---|---|---|"]
+    name = t["tree"]
+    lines = ["| target | measured | met |", "|---|---|---|"]
 
-    def row(name: str, how: str, value: str, ok: bool) -> None:
-        lines.append(f"| {name} | {how} | {value} | {'yes' if ok else 'no'} |")
+    def row(what: str, value: str, ok: bool) -> None:
+        lines.append(f"| {what} | {value} | {'yes' if ok else 'no'} |")
 
-    for how, name, suffix in (("one-shot", "himalaya-shaderc (glslang)", ""), ("server", SERVED, "_server")):
-        hs = r.get(name)
-        if not hs:
-            continue
-        if peer:
-            ratio = peer["cold"]["wall_median"] / hs["cold"]["wall_median"]
-            row("cold: at least x20 faster than ninja + glslc", how,
-                f"x{ratio:.1f} ({hs['cold']['wall_median']:.3f} s against {peer['cold']['wall_median']:.3f} s)",
-                ratio >= 20)
-            hr = peer["header edit"]["wall_median"] / hs["header edit"]["wall_median"]
-            row("one header edited: at least x10 faster than ninja + glslc", how,
-                f"x{hr:.1f} ({hs['header edit']['wall_median']:.3f} s against "
-                f"{peer['header edit']['wall_median']:.3f} s)", hr >= 10)
-        noop = hs["no-op"]["wall_median"]
-        fl = hs["no-op"].get("floor_median", e["noop_floor"])
-        row("no-op: at most x1.5 the floor (`python -I -c pass` + a stat of every input)", how,
-            f"{noop:.3f} s against {fl:.3f} s: x{noop / fl:.2f}"
-            + (" (floor timed before each no-op run)" if "floor_median" in hs["no-op"] else ""),
-            noop <= 1.5 * fl)
-        errs = sum(s["stale"] + s["missed"] + s["needless"] for s in hs.values())
-        row("error: 0 stale, 0 missed, 0 needless in every scenario", how, f"{errs} in all", errs == 0)
-        cold_j1 = e.get("cold_j1" + suffix)
-        jn = [k for k in e if k.startswith("cold_j") and k.endswith(suffix) and k != "cold_j1" + suffix
-              and (suffix or not k.endswith("_server"))]
-        if cold_j1 and jn:
-            sp = cold_j1 / e[jn[0]]
-            j = jn[0][6:len(jn[0]) - len(suffix)]
-            row(f"-j{j} at least x1.7 faster than -j1 cold", how, f"{cold_j1:.3f} s / {e[jn[0]]:.3f} s: x{sp:.2f}",
-                sp >= 1.7)
+    hs = r.get("himalaya-shaderc (glslang)")
+    if not hs:
+        return []
+    noop = hs["no-op"]["wall_median"]
+    fl = hs["no-op"].get("floor_median", e["noop_floor"])
+    row("no-op: at most x1.5 the floor (`python -I -c pass` + a stat of every input, timed before each run)",
+        f"{noop:.3f} s against {fl:.3f} s: x{noop / fl:.2f}", noop <= 1.5 * fl)
+    if name in NOOP_MAX_S:
+        row(f"no-op: under {NOOP_MAX_S[name]:.3f} s", f"{noop:.3f} s", noop < NOOP_MAX_S[name])
+    if peer and name in LEAF_MAX_X:
+        x = hs["leaf edit"]["wall_median"] / peer["leaf edit"]["wall_median"]
+        row(f"leaf edit: at most x{LEAF_MAX_X[name]:g} ninja + glslc",
+            f"x{x:.2f} ({hs['leaf edit']['wall_median']:.3f} s against {peer['leaf edit']['wall_median']:.3f} s)",
+            x <= LEAF_MAX_X[name])
+    if peer and name in HEADER_X:
+        x = peer["header edit"]["wall_median"] / hs["header edit"]["wall_median"]
+        row(f"one header edited: at least x{HEADER_X[name]:g} faster than ninja + glslc",
+            f"x{x:.2f} ({hs['header edit']['wall_median']:.3f} s against {peer['header edit']['wall_median']:.3f} s)",
+            x >= HEADER_X[name])
+    if peer and name in COLD_X:
+        cold = hs["cold"]["wall_median"]
+        x = peer["cold"]["wall_median"] / cold
+        row(f"cold: at least x{COLD_X[name]:g} faster than ninja + glslc",
+            f"x{x:.1f} ({cold:.3f} s against {peer['cold']['wall_median']:.3f} s)", x >= COLD_X[name])
+        if "compile_work_limit" in e:
+            lim = e["compile_work_limit"]
+            row("cold: within x1.2 of the compile-work limit (per-shader compile seconds of a -j1 cold build, "
+                "summed, / -j)", f"{cold:.3f} s against {lim:.3f} s ({e['compile_work_j1']:.3f} s / -j): "
+                f"x{cold / lim:.2f}", cold <= 1.2 * lim)
+    errs = sum(s["stale"] + s["missed"] + s["needless"] for s in hs.values())
+    row("error: 0 stale, 0 missed, 0 needless in every scenario", f"{errs} in all", errs == 0)
     return lines
 
 

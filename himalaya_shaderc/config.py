@@ -6,7 +6,6 @@ options as the command line; the command line wins.
 """
 from __future__ import annotations
 
-import difflib
 import os
 import re
 import tomllib
@@ -34,6 +33,8 @@ DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
+    import difflib     # only for a bad key
+
     m = difflib.get_close_matches(word, list(choices), n=1)
     return f"did you mean '{m[0]}'?" if m else f"known keys: {', '.join(choices)}"
 

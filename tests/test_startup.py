@@ -15,7 +15,9 @@ NOOP_DENY = ("cffi", "_cffi_backend", "himalaya_shaderc.compile._native",
              "rich", "vulkan", "watchfiles", "redis",
              "himalaya_shaderc.pipelines", "himalaya_shaderc.watch", "himalaya_shaderc.server", "socket",
              "himalaya_shaderc.cli.pipelines", "himalaya_shaderc.cli.watch", "himalaya_shaderc.cli.cache",
-             "himalaya_shaderc.cli.server")
+             "himalaya_shaderc.cli.server",
+             # what only a build that compiles or writes needs
+             "ctypes", "concurrent.futures", "multiprocessing", "subprocess", "tempfile", "shutil", "logging")
 
 # Runs the console script's entry (python -m himalaya_shaderc) and writes
 # every module it imported, one a line, to the file named by argv[1].
@@ -42,6 +44,12 @@ def denied(modules: set[str]) -> list[str]:
 
 
 def test_noop_build_imports_nothing_on_the_deny_list(project: Path, tmp_path: Path) -> None:
+    import time
+
+    cli("build", "shaders", "-q", cwd=project, check_rc=0)
+    # Outputs written within the build index's racy window (2 s) are re-hashed
+    # by the next build, which rewrites the index; the builds after it only stat.
+    time.sleep(2.1)
     cli("build", "shaders", "-q", cwd=project, check_rc=0)
     mods, p = imported(project, tmp_path, "build", "shaders")
     assert p.returncode == 0, p.stderr

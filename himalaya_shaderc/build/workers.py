@@ -134,13 +134,13 @@ class MissCompiler:
         yield from self._from_processes()
 
     def _local(self, todo: list[tuple[int, Prepared]]) -> Iterator[tuple[int, Any]]:
-        from concurrent.futures import ThreadPoolExecutor
-
         def one(item: tuple[int, Prepared]) -> tuple[int, Any]:
             i, prep = item
             return i, (None if self.stop() else self.finish(i, self.cached.compile_prepared(prep)[0]))
 
         if self.workers > 1 and len(todo) > 1:
+            from concurrent.futures import ThreadPoolExecutor     # not imported by a no-op
+
             with ThreadPoolExecutor(max_workers=min(self.workers, len(todo))) as pool:
                 yield from pool.map(one, todo)
         else:

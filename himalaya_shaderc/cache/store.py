@@ -13,7 +13,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 import threading
 import time
 from pathlib import Path
@@ -51,6 +50,8 @@ read_test_hooks()
 
 def atomic_write(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a unique temp file in the same folder."""
+    import tempfile     # here: a no-op build writes nothing and need not import it
+
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:

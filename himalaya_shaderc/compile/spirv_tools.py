@@ -33,8 +33,6 @@ class SpirvTools:
     def __init__(self) -> None:
         # What is available is decided from files alone; the bindings are
         # loaded on first use, which a fully cached build never needs.
-        import shutil
-
         self._ffi: Any = None
         self._lib: Any = None
         self._contexts: dict[int, Any] = {}
@@ -42,6 +40,8 @@ class SpirvTools:
         self._native = cmeel_prefix() is not None and native_built()
         self._loaded = not self._native
         if not self._native:
+            import shutil
+
             if shutil.which("spirv-opt") is None:
                 raise EnvironmentError_("no SPIR-V optimizer: reinstall the package (scripts/setup.sh, or pip "
                                         "install .: it builds the compiled bindings) or install spirv-tools "
