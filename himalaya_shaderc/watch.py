@@ -96,6 +96,8 @@ def batches(paths: list[Path], stop: threading.Event | None = None, quiet_ms: in
         return not ignored(path) and not any((path + os.sep).startswith(e) for e in excl)
 
     roots = sorted({str(p.resolve()) for p in paths if p.exists()})
+    if not roots:
+        return      # watchfiles would watch the working directory
     stop = stop or threading.Event()
     done = threading.Event()
     changes: queue.SimpleQueue[set[Path]] = queue.SimpleQueue()

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from conftest import cli
+from vk_inprocess import create_in_process
 
 BUNDLED = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
            "gtao", "ibl_irradiance", "ibl_prefilter_specular", "path_tracing")
@@ -96,7 +97,7 @@ BREAKS = [
     ("push constant too small",
      'push_constants = [{ stages = ["compute"], offset = 0, size = 12 }]\nspecialization',
      'push_constants = [{ stages = ["compute"], offset = 0, size = 8 }]\nspecialization',
-     "gtao", "gtao.comp: the shader reads push constants at bytes 0..12 in the compute stage, but the pipeline's "
+     "gtao", "gtao.comp: the compute stage reads push constant member 2 at bytes 8..12, but the pipeline's "
              "push-constant ranges for compute cover 0..8", "VUID-VkComputePipelineCreateInfo-layout-00703"),
     ("missing vertex attribute",
      '  { location = 2, format = "r32g32b32a32_sfloat", offset = 24 }, # tangent\n', "",
@@ -124,8 +125,10 @@ def test_broken_pipeline_fails_with_the_right_message(project: Path, what: str, 
     assert res[name]["status"] == "failed"
     texts = [m["message"] for m in res[name]["messages"]]
     assert message in texts, texts
-    if vuid is not None:   # the layer, the judge, agrees
-        assert vuid in [m["vuid"] for m in res[name]["messages"]], res[name]["messages"]
+    assert res[name]["driver_seconds"] == 0.0   # known invalid: never given to the driver
+    if vuid is not None:   # the layer, the judge, agrees when it is asked anyway
+        layer = create_in_process(project, name)["messages"]
+        assert vuid in [m["vuid"] for m in layer], layer
     assert res["path_tracing"]["status"] == "ok"   # the others still pass
     text = cli("pipelines", "shaders/pipelines.toml", "--force", cwd=project, check_rc=1).stderr
     assert re.search(rf"^{name}\s+\S+\s+failed", text, re.M), text
@@ -199,7 +202,7 @@ BAD = [
     ("unknown key", lambda t: t.replace('depth_compare_op = "greater_or_equal"', 'depth_compare_opp = "less"'),
      r"pipelines\.toml:\d+: pipeline 'forward': unknown key 'depth_compare_opp' in a graphics pipeline; did you mean 'depth_compare_op'\?"),
     ("wrong type", lambda t: t.replace('name = "shadow"', 'name = "shadow"\nsamples = "four"', 1),
-     r"pipelines\.toml:\d+: pipeline 'shadow', key 'samples': must be an integer, not a string"),
+     r"pipelines\.toml:\d+: pipeline 'shadow', key 'samples': must be an integer or an array, not a string"),
     ("missing shader", lambda t: t.replace('vertex = "skybox.vert"', 'vertex = "skybox_missing.vert"'),
      r"pipeline 'skybox', key 'vertex': shader file 'skybox_missing.vert' not found"),
     ("unknown format", lambda t: t.replace('"b8g8r8a8_srgb"', '"b8g8r8a8_srbg"'),
@@ -222,6 +225,10 @@ BAD = [
      r"pipeline 'gtao', key 'shader': shader path '\.\./\.\./etc/passwd\.comp' leaves the folder"),
     ("wrong stage", lambda t: t.replace('shader = "gtao.comp"', 'shader = "forward.frag"'),
      r"pipeline 'gtao', key 'shader': 'forward.frag' is not a shader shader \(expected \.comp\)"),
+    ("depth bias key", lambda t: t.replace('cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = { constnt = 1.0 }'),
+     r"pipelines\.toml:\d+: pipeline 'shadow': unknown key 'constnt' in depth_bias; did you mean 'constant'\?"),
+    ("depth bias type", lambda t: t.replace('cull_mode = "front"', 'cull_mode = "front"\ndepth_bias = "on"'),
+     r"pipeline 'shadow', key 'depth_bias': must be true or false or a table, not a string"),
     ("not utf8", lambda t: t.replace("# Every pipeline", "# \udcff Every pipeline"), r"pipelines\.toml:1: not UTF-8 text"),
 ]
 

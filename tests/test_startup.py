@@ -15,7 +15,7 @@ NOOP_DENY = ("cffi", "_cffi_backend", "himalaya_shaderc.compile._native",
              "rich", "vulkan", "watchfiles", "redis",
              "himalaya_shaderc.pipelines", "himalaya_shaderc.watch", "himalaya_shaderc.server", "socket",
              "himalaya_shaderc.cli.pipelines", "himalaya_shaderc.cli.watch", "himalaya_shaderc.cli.cache",
-             "himalaya_shaderc.cli.server",
+             "himalaya_shaderc.cli.server", "himalaya_shaderc.cli.reflect",
              # what only a build that compiles or writes needs
              "ctypes", "concurrent.futures", "multiprocessing", "subprocess", "tempfile", "shutil", "logging")
 

@@ -259,6 +259,16 @@ class Driver:
         for kind, n in needs.sample_counts:
             if not self.info["samples"][kind] & n:
                 missing.add(f"samples:{kind}:{n}")
+        bits = {"color": lib.VK_FORMAT_FEATURE_COLOR_ATTACHMENT_BIT,
+                "depth_stencil": lib.VK_FORMAT_FEATURE_DEPTH_STENCIL_ATTACHMENT_BIT}
+        for usage, fmt in needs.formats:
+            fp = ffi.new("VkFormatProperties*")
+            lib.vkGetPhysicalDeviceFormatProperties(self.physical, enums.value("VK_FORMAT_", fmt), fp)
+            if not fp.optimalTilingFeatures & bits[usage]:
+                missing.add(f"format:{usage}:{fmt}")
+        for depth in needs.ray_recursion:
+            if depth > self.info["sbt"]["max_recursion"]:
+                missing.add(f"ray_recursion:{depth}")
         return missing
 
     def _device(self, needs: Needs) -> None:
@@ -427,7 +437,11 @@ class Driver:
                   polygonMode=enums.value("VK_POLYGON_MODE_", p.polygon_mode),
                   cullMode=enums.value("VK_CULL_MODE_", p.cull_mode),
                   frontFace=enums.value("VK_FRONT_FACE_", p.front_face),
-                  depthBiasEnable=1 if "depth_bias" in p.dynamic_states else 0, lineWidth=1.0)
+                  depthBiasEnable=int(p.depth_bias is not None), lineWidth=1.0)
+        if p.depth_bias is not None:
+            rs.depthBiasConstantFactor = p.depth_bias.constant
+            rs.depthBiasSlopeFactor = p.depth_bias.slope
+            rs.depthBiasClamp = p.depth_bias.clamp
         ms = _new(keep, "VkPipelineMultisampleStateCreateInfo", "VK_STRUCTURE_TYPE_PIPELINE_MULTISAMPLE_STATE_CREATE_INFO",
                   rasterizationSamples=p.samples)
         ds = _new(keep, "VkPipelineDepthStencilStateCreateInfo",
