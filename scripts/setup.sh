@@ -61,8 +61,10 @@ if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] \
   .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
     --config-settings editable_mode=compat -e .
   echo "$want" > "$stamp"
-  echo "setup: himalaya-shaderc installed editable (compat mode: a path in a .pth, no import finder), compiled bindings built in place"
 fi
+echo "setup: himalaya-shaderc is installed editable in .venv, in setuptools' compat mode (a path in a .pth," \
+     "no import finder), with its compiled bindings built in place; rerun this script after editing" \
+     "himalaya_shaderc/compile/native/"
 # Bytecode for the package (an editable install gets none from pip, and
 # PYTHONDONTWRITEBYTECODE keeps Python from writing it): every command
 # would otherwise compile its modules from source at start-up.
