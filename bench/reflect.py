@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark of a warm `himalaya-shaderc reflect` against a no-op `build`,
-on the shared corpus, through the console script (`--no-server` for the
-build, since reflect never goes to the server).
+on the shared corpus, through the console script (one-shot, as neither
+command goes to the opt-in build server).
 
 Both share one cache and output folder. After a cold build and a cold
 reflect, each is run once unmeasured (the first warm run after a write
@@ -49,7 +49,7 @@ def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="hs-bench-reflect-"))
     try:
         common = [str(CORPUS), "--cache-dir", "cache", "-o", "out"]
-        build = [HS, "build", *common, "-q", "--no-server"]
+        build = [HS, "build", *common, "-q"]
         reflect = [HS, "reflect", *common, "--json"]
         cold_build = wall(build, work)
         cold_reflect = wall(reflect, work)
@@ -80,7 +80,7 @@ def main() -> None:
         "| command | wall s |", "|---|---|",
         f"| cold `build` (345 compiled, 2 failed) | {cold_build:.3f} |",
         f"| cold `reflect` after it (the binding-preserving compiles, spirv-cross) | {cold_reflect:.3f} |",
-        f"| no-op `build --no-server` | {n:.3f} |",
+        f"| no-op `build` | {n:.3f} |",
         f"| warm `reflect --json` | {w:.3f} |", "",
         f"Target: a warm `reflect` costs at most x1.5 a no-op build: x{ratio:.2f}, "
         f"{'met' if ratio <= 1.5 else 'not met'}.", ""])

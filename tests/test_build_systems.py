@@ -12,7 +12,7 @@ import pytest
 from conftest import cli, write
 
 FRAG = "#version 450\n#include \"common.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({e}); }}\n"
-TOOL = f"{sys.executable} -m himalaya_shaderc build --no-server"
+TOOL = f"{sys.executable} -m himalaya_shaderc build"
 
 
 def tree(root: Path) -> Path:

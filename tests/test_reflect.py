@@ -38,8 +38,8 @@ def test_corpus_matches_spirv_cross(tmp_path: Path) -> None:
     if not CORPUS.is_dir():
         pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
     # the module an engine loads (release) and the binding-preserving one (debug), built by `build`
-    cli("build", str(CORPUS), "-o", "rel", "--cache-dir", "c", "-q", "--no-server", cwd=tmp_path, check_rc=1)
-    cli("build", str(CORPUS), "-o", "dbg", "--profile", "debug", "--cache-dir", "c", "-q", "--no-server",
+    cli("build", str(CORPUS), "-o", "rel", "--cache-dir", "c", "-q", cwd=tmp_path, check_rc=1)
+    cli("build", str(CORPUS), "-o", "dbg", "--profile", "debug", "--cache-dir", "c", "-q",
         cwd=tmp_path, check_rc=1)
     p = cli("reflect", str(CORPUS), "--json", "--cache-dir", "c", "-o", "rel", cwd=tmp_path, check_rc=1)
     doc = json.loads(p.stdout)

@@ -20,8 +20,7 @@ Exit codes:
 
 
 # command name -> the module of cli/ that defines it (with ``@main.command``)
-COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch", "server": "server",
-            "reflect": "reflect"}
+COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch", "reflect": "reflect"}
 
 
 class _LazyGroup(click.Group):

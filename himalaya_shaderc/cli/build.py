@@ -118,11 +118,9 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
 @click.option("--Werror", "werror", is_flag=True,
               help="a shader with a warning fails (exit 1) and keeps its last good output")
-@click.option("--no-server", is_flag=True,
-              help="build in this process even when `himalaya-shaderc server` is running")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
           optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
-          project_dir, as_json, quiet, verbose, check, werror, no_server):
+          project_dir, as_json, quiet, verbose, check, werror):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
