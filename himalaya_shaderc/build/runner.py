@@ -11,6 +11,7 @@ from ..cache.store import CachedShaderCompiler, Prepared, file_digest, real_path
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
+from .identical import identical_groups, share_blobs
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, write_if_changed)
@@ -117,6 +118,8 @@ class BuildReport:
     warnings: list[str]
     check_changes: list[str]
     manifest_changed: bool
+    identical: list[list[str]] = dataclasses.field(default_factory=list)   # outputs with the same SPIR-V
+    same_as: dict[str, str] = dataclasses.field(default_factory=dict)      # --scene: output -> the one written (displayed)
 
     def count(self, status: str) -> int:
         return sum(1 for s in self.shaders if s.status == status)
@@ -152,6 +155,7 @@ class BuildReport:
                             "failed": self.failed, "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
+                            "identical_variants": self.identical,
                             "would_change": self.check_changes, "warnings": self.warnings}}
 
 
@@ -299,6 +303,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             done(i, stopped(job))
             continue
         output = out_dir / job.output_rel
+        if settings.scene is not None and old_manifest.get(job.output_rel, {}).get("same_as"):
+            output = out_dir / old_manifest[job.output_rel]["same_as"]   # mapped to that output last time
         if index is not None:
             e = index.lookup(job, output, settings.depfile, cached._stat)
             if e is not None:
@@ -326,6 +332,17 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     for i, r in misses.results():
         done(i, stopped(jobs[i]) if r is None else r)
     reports = [r for r in reports if r is not None]
+    groups = identical_groups(reports)
+    same_as = {}
+    if settings.scene is not None:
+        # one output per group; the manifest maps the others to it
+        for g in groups:
+            for r in g[1:]:
+                same_as[r.job.output_rel] = g[0].job.output_rel
+                r.output = out_dir / g[0].job.output_rel
+                r.changed = False
+                if getattr(g[0], "_dep_digest", None) is not None:
+                    r._dep_digest = g[0]._dep_digest  # type: ignore[attr-defined]
 
     new_manifest: dict[str, Any] = {}
     if universe is not None:
@@ -342,16 +359,20 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                  "xxh3": digest[0], "size": digest[1]}
             if r.job.defines:
                 new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+            if rel in same_as:
+                new_manifest[rel]["same_as"] = same_as[rel]
         elif rel in old_manifest:
             new_manifest[rel] = old_manifest[rel]   # keep the last good output and its entry
+    warnings_extra: list[str] = []
     keep = set(new_manifest)
     removed = remove_stale(out_dir, old_manifest, keep, settings.check)
     mbytes = manifest_bytes(new_manifest)
     manifest_path = out_dir / MANIFEST
     manifest_changed = needs_write(manifest_path, mbytes)
+    mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
     check_changes: list[str] = []
     if settings.check:
-        check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+        check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed + mapped
                                + ([MANIFEST] if manifest_changed else []))
     elif manifest_changed:
         try:
@@ -360,6 +381,15 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so far are "
                                     "complete; the next build rewrites the manifest)",
                                     hint="free disk space or choose another output folder with -o") from e
+    if not settings.check:
+        for rel in mapped:
+            for path in (out_dir / rel, out_dir / (rel + ".d")):
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+                except OSError as e:
+                    warnings_extra.append(f"cannot remove {display(path)}: {e.strerror}")
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     if index is not None and not settings.check:
@@ -372,11 +402,15 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                    for r in reports if r.status != "failed" and r.key and getattr(r, "_digest", None)
                    and not (settings.depfile and getattr(r, "_dep_digest", None) is None)]
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
-        if slow or touch or index.dirty_outputs or set(index.jobs) != {rec[0].output_rel for rec in records}:
+        if slow or touch or index.dirty_outputs or manifest_changed or set(index.jobs) != {rec[0].output_rel for rec in records}:
             index.write(run_start_ns, records, touch)
-    warnings = list(dict.fromkeys(cached.warnings))
+    warnings = list(dict.fromkeys(cached.warnings + warnings_extra))
+    if groups and cached.disk.writable:
+        share_blobs(cached.disk.dir, groups)
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
-    return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    identical = [[display(out_dir / r.job.output_rel) for r in g] for g in groups]
+    return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
+                       identical, {display(out_dir / a): display(out_dir / b) for a, b in same_as.items()})
 
 
 def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:

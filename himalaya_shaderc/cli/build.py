@@ -168,3 +168,15 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
             summary += "; slowest: " + ", ".join(
                 f"{display(s.job.source)}{variant_tag(s.job.defines)} {s.seconds * 1000:.0f} ms" for s in slow)
     click.echo(summary, err=True)
+    if report.identical:
+        click.echo("identical SPIR-V: " + "; ".join(_identical(g, report.same_as) for g in report.identical),
+                   err=True)
+
+
+def _identical(group: list[str], same_as: dict[str, str]) -> str:
+    """One group of outputs with the same SPIR-V, and what --scene made of it."""
+    text = " = ".join(group)
+    mapped = [o for o in group if o in same_as]
+    if mapped:
+        text += f" (--scene: one output, the manifest maps {', '.join(mapped)} to it)"
+    return text

@@ -1,0 +1,57 @@
+"""Permutations that change nothing: variants of one source that compile to
+byte-identical SPIR-V (a define the shader never reads).
+
+A build reports them; the cache keeps one blob for them (the entries'
+``.spv`` files become hard links of one file); with ``--scene`` the build
+writes one output per group and the manifest maps the others to it
+(``"same_as"``)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+
+def identical_groups(reports: list[Any]) -> list[list[Any]]:
+    """Groups (two or more) of successful reports of one source and stage
+    whose SPIR-V digests are equal, each in output order, sorted by their
+    first output."""
+    by: dict[tuple[str, str, str], list[Any]] = {}
+    for r in reports:
+        digest = getattr(r, "_digest", None)
+        if r.status == "failed" or digest is None or not r.job.defines:
+            continue
+        by.setdefault((str(r.job.source), r.job.stage.value, digest[0]), []).append(r)
+    groups = [sorted(g, key=lambda r: r.job.output_rel) for g in by.values() if len(g) > 1]
+    return sorted(groups, key=lambda g: g[0].job.output_rel)
+
+
+def share_blobs(cache_dir: Path, groups: list[list[Any]]) -> None:
+    """Make the cache entries of each group share one ``.spv`` file (hard
+    links; every cache write replaces a file, so a link is never written
+    through). Best effort: a file system without hard links keeps copies."""
+    for g in groups:
+        if all(getattr(r, "_fast", False) for r in g):
+            continue        # served by the build index: shared when they were compiled
+        keys = [r.key for r in g if r.key]
+        if len(keys) < 2:
+            continue
+        first = cache_dir / keys[0][:2] / f"{keys[0]}.spv"
+        try:
+            st = os.stat(first)
+        except OSError:
+            continue
+        for k in keys[1:]:
+            other = cache_dir / k[:2] / f"{k}.spv"
+            tmp = other.with_name(f".{other.name}.{os.getpid()}.link.tmp")
+            try:
+                ost = os.stat(other)
+                if (ost.st_dev, ost.st_ino) == (st.st_dev, st.st_ino) or ost.st_size != st.st_size:
+                    continue
+                os.link(first, tmp)
+                os.replace(tmp, other)
+            except OSError:
+                try:
+                    os.unlink(tmp)
+                except OSError:
+                    pass
