@@ -11,7 +11,6 @@ from ..cache.store import CachedShaderCompiler, Prepared, file_digest, real_path
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
-from .identical import identical_groups, share_blobs
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, write_if_changed)
@@ -332,7 +331,11 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     for i, r in misses.results():
         done(i, stopped(jobs[i]) if r is None else r)
     reports = [r for r in reports if r is not None]
-    groups = identical_groups(reports)
+    groups: list[list[ShaderReport]] = []
+    if any(r.job.defines for r in reports):     # only variants can be identical
+        from .identical import identical_groups
+
+        groups = identical_groups(reports)
     same_as = {}
     if settings.scene is not None:
         # one output per group; the manifest maps the others to it
@@ -406,6 +409,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             index.write(run_start_ns, records, touch)
     warnings = list(dict.fromkeys(cached.warnings + warnings_extra))
     if groups and cached.disk.writable:
+        from .identical import share_blobs
+
         share_blobs(cached.disk.dir, groups)
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
     identical = [[display(out_dir / r.job.output_rel) for r in g] for g in groups]
