@@ -32,13 +32,12 @@ from .compile.types import CompileOptions
 from .errors import EnvironmentError_
 from .pipelines import enums
 from .pipelines.features import CAPABILITY_EXTENSIONS, CAPABILITY_NEEDS, FEATURE_STRUCTS
-from .pipelines.reflect import RESOURCE_TYPES, Reflection, Reflector, _type_size, header_info
+from .pipelines.reflect import RESOURCE_TYPES, InterfaceVar, Reflection, Reflector, _type_size, header_info
+from .stages import ShaderStage
 
 FORMAT = 1
 CROSS_FORMAT = 1   # the memo of spirv-cross's JSON under <cache>/reflect/
 ENTRY_FORMAT = 1   # a variant's entry under <cache>/reflect/entries/
-
-RT_MODES = ("rgen", "rint", "rahit", "rchit", "rmiss", "rcall")
 
 # GLSL scalar type of an interface variable -> VkFormat component suffix and size
 _COMPONENT = {"float": ("sfloat", 4), "int": ("sint", 4), "uint": ("uint", 4), "double": ("sfloat", 8)}
@@ -62,12 +61,10 @@ def vertex_format(glsl_type: str) -> tuple[str, int] | None:
 
 
 def format_class(glsl_type: str) -> str:
-    """float | int | uint: the attachment format class a fragment output needs."""
-    if glsl_type.startswith(("ivec", "int")):
-        return "int"
-    if glsl_type.startswith(("uvec", "uint")):
-        return "uint"
-    return "float"
+    """float | int | uint: the attachment format class a fragment output of
+    GLSL type ``glsl_type`` needs."""
+    base = InterfaceVar(0, glsl_type).base
+    return base if base in ("int", "uint") else "float"
 
 
 def descriptor_type(key: str, resource: dict[str, Any]) -> str:
@@ -248,7 +245,7 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         features.add("v12.scalarBlockLayout")
     if any(b["type"] == "acceleration_structure" for b in bindings):
         features.add("as.accelerationStructure")
-    if entry.get("mode") in RT_MODES:
+    if ShaderStage(stage_ext).is_ray_tracing:
         features.add("rtp.rayTracingPipeline")
     for f in features:
         ext = FEATURE_STRUCTS.get(f.split(".", 1)[0], ("", "", None))[2]
@@ -258,7 +255,7 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         "entry_point": entry.get("name", "main"),
         "bindings": bindings, "push_constants": push, "inputs": inputs, "outputs": outputs,
         "specialization": specs, "workgroup": workgroup,
-        "ray_interfaces": ray_interfaces(declared) if entry.get("mode") in RT_MODES else [],
+        "ray_interfaces": ray_interfaces(declared) if ShaderStage(stage_ext).is_ray_tracing else [],
         "capabilities": sorted(caps), "extensions": sorted(exts),
         "features": {"features": sorted(features), "extensions": sorted(device_exts)},
     }
