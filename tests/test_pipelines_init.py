@@ -99,3 +99,29 @@ def test_usage_errors_leave_the_file_alone(project: Path) -> None:
     err = init(project, *FORWARD, "--output-file", f"{S}/rt/x.toml", rc=2)
     assert "is outside" in err and not (project / S / "rt" / "x.toml").exists()
     assert toml.read_text() == before
+
+
+def test_every_bundled_pipeline_rewritten_by_init_passes(project: Path) -> None:
+    """The init command of each pipeline of the bundled file, derived from
+    that file (its shaders and defines), into a new file: all pass."""
+    from himalaya_shaderc.pipelines import load_pipeline_file
+
+    bundled = load_pipeline_file(project / S / "pipelines.toml")
+    flags = {"vertex": "--vertex", "fragment": "--fragment", "shader": "--shader", "raygen": "--raygen"}
+    for p in bundled.pipelines:
+        args = [f"--{p.kind.replace('_', '-')}", p.name]
+        for role, flag in flags.items():
+            ref = getattr(p, role, None)
+            if ref is not None:
+                args += [flag, f"{S}/{ref.rel}"]
+        for m in getattr(p, "miss", ()):
+            args += ["--miss", f"{S}/{m.rel}"]
+        for g in getattr(p, "hit_groups", ()):
+            for role in ("closest_hit", "any_hit", "intersection"):
+                if getattr(g, role) is not None:
+                    args += [f"--{role.replace('_', '-')}", f"{S}/{getattr(g, role).rel}"]
+        for n, v in sorted({d for s in p.shaders() for d in s.defines}):
+            args += ["-D", n if v is None else f"{n}={v}"]
+        init(project, *args, "--output-file", f"{S}/all.toml")
+    assert check(project, f"{S}/all.toml") == {p.name: "ok" for p in bundled.pipelines}
+    assert len(bundled.pipelines) == 11
