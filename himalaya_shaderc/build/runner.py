@@ -135,6 +135,8 @@ class BuildReport:
     check_changes: list[str]      # --check: outputs (and the manifest) that would change, removals apart
     manifest_changed: bool
     check: bool = False
+    identical: list[list[str]] = dataclasses.field(default_factory=list)   # outputs with the same SPIR-V
+    same_as: dict[str, str] = dataclasses.field(default_factory=dict)      # --scene: output -> the one written (displayed)
 
     def count(self, status: str) -> int:
         return sum(1 for s in self.shaders if s.status == status)
@@ -178,6 +180,7 @@ class BuildReport:
                             "failed": self.failed, "skipped": self.count("skipped"), "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
+                            "identical_variants": self.identical,
                             "would_change": self.check_changes, "warnings": self.warnings,
                             "shader_warnings": self.shader_warnings}}
 
@@ -367,11 +370,15 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         return cached.cached_result(prep) or prep
 
     misses = MissCompiler(cached, finish, lookup, settings.jobs, stop=lambda: stop, total=len(jobs))
+    # --scene maps identical variants to one output: last time's mapping
+    prior = read_manifest(out_dir)["outputs"] if settings.scene is not None else {}
     for i, job in enumerate(jobs):
         if stop:
             done(i, stopped(job))
             continue
         output = out_dir / job.output_rel
+        if prior.get(job.output_rel, {}).get("same_as"):
+            output = out_dir / prior[job.output_rel]["same_as"]   # mapped to that output last time
         if index is not None:
             e = index.lookup(job, output, settings.depfile, cached._stat)
             if e is not None and not (settings.werror and e.get("diag")):
@@ -399,6 +406,21 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     for i, r in misses.results():
         done(i, stopped(jobs[i]) if r is None else r)
     reports = [r for r in reports if r is not None]
+    groups: list[list[ShaderReport]] = []
+    if any(r.job.defines for r in reports):     # only variants can be identical
+        from .identical import identical_groups
+
+        groups = identical_groups(reports)
+    same_as = {}
+    if settings.scene is not None:
+        # one output per group; the manifest maps the others to it
+        for g in groups:
+            for r in g[1:]:
+                same_as[r.job.output_rel] = g[0].job.output_rel
+                r.output = out_dir / g[0].job.output_rel
+                r.changed = False
+                if getattr(g[0], "_dep_digest", None) is not None:
+                    r._dep_digest = g[0]._dep_digest  # type: ignore[attr-defined]
 
     # 3. The manifest: this build's entries merged into the one on disk,
     #    under a lock, so builds into one folder keep each other's entries.
@@ -422,15 +444,18 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                      "xxh3": digest[0], "size": digest[1]}
                 if r.job.defines:
                     new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+                if rel in same_as:
+                    new_manifest[rel]["same_as"] = same_as[rel]
                 if r.job.target_env:
                     new_manifest[rel]["target_env"] = r.job.target_env
             # a failed shader keeps its last good output and its entry (kept above)
         removed = remove_stale(out_dir, old_manifest, set(new_manifest), settings.check)
         mbytes = manifest_bytes(new_manifest)
         manifest_changed = needs_write(manifest_path, mbytes)
+        mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
         check_changes: list[str] = []
         if settings.check:
-            check_changes = sorted([r.job.output_rel for r in reports if r.changed]
+            check_changes = sorted([r.job.output_rel for r in reports if r.changed] + mapped
                                    + [r.job.output_rel + ".d" for r in reports if getattr(r, "_dep_changed", False)]
                                    + ([MANIFEST] if manifest_changed else []))
         elif manifest_changed:
@@ -442,6 +467,15 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                         hint="free disk space or choose another output folder with -o") from e
     if settings.depfile and not settings.check and jobs_override is None:
         _write_tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
+    if not settings.check:
+        for rel in mapped:
+            for path in (out_dir / rel, out_dir / (rel + ".d")):
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+                except OSError as e:
+                    warnings_extra.append(f"cannot remove {display(path)}: {e.strerror}")
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     if index is not None and not settings.check:
@@ -455,12 +489,18 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                    for r in reports if r.status != "failed" and r.key and getattr(r, "_digest", None)
                    and not (settings.depfile and getattr(r, "_dep_digest", None) is None)]
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
-        if slow or touch or index.dirty_outputs or set(index.jobs) != {rec[0].output_rel for rec in records}:
+        if slow or touch or index.dirty_outputs or manifest_changed or set(index.jobs) != {rec[0].output_rel for rec in records}:
             index.write(run_start_ns, records, touch)
     warnings = list(dict.fromkeys(warnings_extra + cached.warnings))
+    if groups and cached.disk.writable:
+        from .identical import share_blobs
+
+        share_blobs(cached.disk.dir, groups)
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
+    identical = [[display(out_dir / r.job.output_rel) for r in g] for g in groups]
     report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
-                         settings.check)
+                         settings.check, identical,
+                         {display(out_dir / a): display(out_dir / b) for a, b in same_as.items()})
     if settings.stamp is not None and not settings.check and report.return_code == 0:
         try:
             settings.stamp.parent.mkdir(parents=True, exist_ok=True)
