@@ -127,6 +127,7 @@ def _check_table_name(data: dict[str, Any], table: tuple[str, ...], path: Path, 
     parent = data.get(table[0]) if len(table) == 2 else None
     if not isinstance(parent, dict):
         return
+    import difflib     # only for a [tool] table with other names in it
     want = table[1]
     for name in parent:
         if name != want and (name.replace("_", "-").lower() == want

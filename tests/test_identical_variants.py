@@ -28,10 +28,10 @@ def tree(root: Path) -> None:
 
 def test_dead_axis_reported_and_stored_once_real_axis_not(tmp_path: Path) -> None:
     tree(tmp_path)
-    p = cli("build", "src", "-o", "out", "--cache-dir", "c", "--no-server", cwd=tmp_path, check_rc=0)
+    p = cli("build", "src", "-o", "out", "--cache-dir", "c", cwd=tmp_path, check_rc=0)
     assert ("identical SPIR-V: out/a.frag.DEAD-0.QUALITY-1.spv = out/a.frag.DEAD-1.QUALITY-1.spv; "
             "out/a.frag.DEAD-0.QUALITY-2.spv = out/a.frag.DEAD-1.QUALITY-2.spv") in p.stderr
-    doc = cli_json("src", "-o", "out", "--cache-dir", "c", "--no-server", cwd=tmp_path, check_rc=0)
+    doc = cli_json("src", "-o", "out", "--cache-dir", "c", cwd=tmp_path, check_rc=0)
     assert doc["summary"]["identical_variants"] == [
         ["out/a.frag.DEAD-0.QUALITY-1.spv", "out/a.frag.DEAD-1.QUALITY-1.spv"],
         ["out/a.frag.DEAD-0.QUALITY-2.spv", "out/a.frag.DEAD-1.QUALITY-2.spv"]]
@@ -56,7 +56,7 @@ def test_scene_maps_identical_variants_to_one_output(tmp_path: Path) -> None:
                      '[layouts.l]\nbindings = [{ binding = 0, type = "storage_buffer", stages = ["compute"] }]\n'
                      '[[compute]]\nname = "a"\nshader = { path = "c.comp", defines = { DEAD = 0 } }\nlayouts = ["l"]\n'
                      '[[compute]]\nname = "b"\nshader = { path = "c.comp", defines = { DEAD = 1 } }\nlayouts = ["l"]\n'})
-    p = cli("build", "--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c", "--no-server", cwd=tmp_path,
+    p = cli("build", "--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c", cwd=tmp_path,
             check_rc=0)
     assert ("identical SPIR-V: out/c.comp.DEAD-0.spv = out/c.comp.DEAD-1.spv (--scene: one output, "
             "the manifest maps out/c.comp.DEAD-1.spv to it)") in p.stderr
@@ -66,14 +66,14 @@ def test_scene_maps_identical_variants_to_one_output(tmp_path: Path) -> None:
     assert manifest["c.comp.DEAD-1.spv"]["xxh3"] == manifest["c.comp.DEAD-0.spv"]["xxh3"]
     assert "same_as" not in manifest["c.comp.DEAD-0.spv"]
     before = (tmp_path / "out" / "manifest.json").stat().st_mtime_ns
-    doc = cli_json("--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c", "--no-server", cwd=tmp_path,
+    doc = cli_json("--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c", cwd=tmp_path,
                    check_rc=0)
     assert {s["output"] for s in doc["shaders"]} == {"out/c.comp.DEAD-0.spv"}   # where the SPIR-V is
     assert (tmp_path / "out" / "manifest.json").stat().st_mtime_ns == before
     assert sorted(f.name for f in (tmp_path / "out").glob("*.spv")) == ["c.comp.DEAD-0.spv"]
-    cli("build", "--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c", "--no-server", "--check",
+    cli("build", "--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c", "--check",
         cwd=tmp_path, check_rc=0)
     # a plain build of the tree writes both files again, and no entry maps
-    cli("build", "src", "-o", "out", "--cache-dir", "c", "-D", "DEAD=0", "--no-server", cwd=tmp_path, check_rc=0)
+    cli("build", "src", "-o", "out", "--cache-dir", "c", "-D", "DEAD=0", cwd=tmp_path, check_rc=0)
     manifest = json.loads((tmp_path / "out" / "manifest.json").read_text())["outputs"]
     assert not any("same_as" in e for e in manifest.values())
