@@ -171,3 +171,32 @@ def test_swapchain_colour_format_gives_one_result_per_format(classic: Path) -> N
     assert list(res) == ["tonemapping@b8g8r8a8_unorm", "tonemapping@b8g8r8a8_srgb", "tonemapping@r8g8b8a8_unorm",
                          "tonemapping@r8g8b8a8_srgb", "tonemapping@a2b10g10r10_unorm_pack32"]
     assert {r["status"] for r in res.values()} == {"ok"}, res
+
+
+def test_a_template_may_extend_a_template_and_errors_name_the_chain(classic: Path) -> None:
+    from himalaya_shaderc.pipelines import load_pipeline_file
+
+    project = classic
+    chained = TEMPLATE.replace("[templates.opaque]\n", '[templates.opaque]\nextends = "base"\n').replace(
+        'cull_mode = "back"\n', "") + '\n[templates.base]\ncull_mode = "front"\ntopology = "triangle_strip"\n'
+    append(project, chained)
+    desc = load_pipeline_file(project / "shaders" / "pipelines.toml")
+    plain, masked = desc.pipeline("prepass_from_template"), desc.pipeline("prepass_masked_from_template")
+    assert (plain.cull_mode, plain.topology) == ("front", "triangle_strip")   # from base, through opaque
+    assert (masked.cull_mode, masked.topology) == ("none", "triangle_strip")  # its own key wins
+    assert len(plain.vertex_attributes) == 4                                 # from opaque
+    text = (project / "shaders" / "pipelines.toml").read_text()
+    (project / "shaders" / "pipelines.toml").write_text(text.replace('topology = "triangle_strip"',
+                                                                     'topology = "triangle_strp"'))
+    lines = (project / "shaders" / "pipelines.toml").read_text().splitlines()
+    bline = lines.index("[templates.base]") + 1
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert f"pipelines.toml:{bline + 2}: pipeline 'prepass_from_template' (from template 'base' at line {bline}), " \
+           f"key 'topology': unknown value 'triangle_strp'; did you mean 'triangle_strip'?" in p.stderr, p.stderr
+
+
+def test_templates_extending_each_other_in_a_loop_is_an_error(classic: Path) -> None:
+    project = classic
+    append(project, '[templates.a]\nextends = "b"\ncull_mode = "none"\n\n[templates.b]\nextends = "a"\n')
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert re.search(r"pipelines\.toml:\d+: templates extend each other in a loop: a -> b -> a", p.stderr), p.stderr
