@@ -6,7 +6,8 @@
 #   bash scripts/device_pipelines.sh prepare      here, with the package clients:
 #       .device/wheels  the pinned Python dependencies as cp312 manylinux wheels (pip download)
 #       .device/debs    libvulkan1, vulkan-validationlayers, spirv-cross (apt-get download)
-#   bash scripts/device_pipelines.sh run OUT.json   there, with .device carried along:
+#   bash scripts/device_pipelines.sh run OUT.json   there, with .device and the compiled
+#       bindings himalaya_shaderc/compile/_native.abi3.so (abi3: built here, loads on 3.12) carried:
 #       the loader goes into / (as the device notes say), the layer and spirv-cross into
 #       .device/root; a venv from the wheels (the package itself runs from the repo root);
 #       then `pipelines --device auto --json` on
@@ -21,12 +22,13 @@ prepare)
   python3 -m pip download -q --disable-pip-version-check --only-binary=:all: --python-version 3.12 \
     --platform manylinux2014_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux_2_28_x86_64 \
     --implementation cp -d "$D/wheels" \
-    $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers)==' requirements.lock)
+    $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers|cmake|build|pyproject_hooks|setuptools)==' requirements.lock)
   (cd "$D/debs" && apt-get download libvulkan1 vulkan-validationlayers spirv-cross)
   du -sh "$D"
   ;;
 run)
   out=${2:?usage: device_pipelines.sh run OUT.json}
+  ls himalaya_shaderc/compile/_native*.so >/dev/null || { echo "carry himalaya_shaderc/compile/_native.abi3.so" >&2; exit 2; }
   for f in "$D"/debs/libvulkan1_*.deb; do dpkg -x "$f" /; done
   ldconfig
   mkdir -p "$D/root"
@@ -40,8 +42,7 @@ run)
   if [ ! -x "$D/venv/bin/python" ]; then
     python3 -m venv "$D/venv"
     "$D/venv/bin/python" -m pip install -q --disable-pip-version-check --no-index --find-links "$D/wheels" \
-      $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers)==' requirements.lock)
-    "$D/venv/bin/python" -m himalaya_shaderc.compile.native || echo "no optimizer shim: spirv-opt is used" >&2
+      $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers|cmake|build|pyproject_hooks|setuptools)==' requirements.lock)
   fi
   rc=0
   "$D/venv/bin/python" -m himalaya_shaderc pipelines shaders/pipelines.toml --device auto --cache-dir "$D/cache" \
