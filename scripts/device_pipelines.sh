@@ -9,7 +9,7 @@
 #   bash scripts/device_pipelines.sh run OUT.json   there, with .device and the compiled
 #       bindings himalaya_shaderc/compile/_native.abi3.so (abi3: built here, loads on 3.12) carried:
 #       the loader goes into / (as the device notes say), the layer and spirv-cross into
-#       .device/root; a venv from the wheels (the package itself runs from the repo root);
+#       .device/root; the wheels into .device/site (the package itself runs from the repo root);
 #       then `pipelines --device auto --json` on
 #       shaders/pipelines.toml into OUT.json, and the table on stderr.
 set -euo pipefail
@@ -39,15 +39,16 @@ run)
   export VK_LAYER_PATH="$root/usr/share/vulkan/explicit_layer.d"
   icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
   if [ -f "$icd" ] && [ -z "${VK_DRIVER_FILES:-}" ]; then export VK_DRIVER_FILES=$icd; fi
-  if [ ! -x "$D/venv/bin/python" ]; then
-    python3 -m venv "$D/venv"
-    "$D/venv/bin/python" -m pip install -q --disable-pip-version-check --no-index --find-links "$D/wheels" \
+  # the wheels into a folder of their own, ahead of the image's packages on sys.path
+  if [ ! -d "$D/site" ]; then
+    python3 -m pip install -q --disable-pip-version-check --no-index --find-links "$D/wheels" --target "$D/site" \
       $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers|cmake|build|pyproject_hooks|setuptools)==' requirements.lock)
   fi
+  export PYTHONPATH="$(pwd)/$D/site:$(pwd)"
   rc=0
-  "$D/venv/bin/python" -m himalaya_shaderc pipelines shaders/pipelines.toml --device auto --cache-dir "$D/cache" \
+  python3 -m himalaya_shaderc pipelines shaders/pipelines.toml --device auto --cache-dir "$D/cache" \
     --json > "$out" || rc=$?
-  "$D/venv/bin/python" -m himalaya_shaderc pipelines shaders/pipelines.toml --device auto --cache-dir "$D/cache" \
+  python3 -m himalaya_shaderc pipelines shaders/pipelines.toml --device auto --cache-dir "$D/cache" \
     --force -v || true
   exit $rc
   ;;
