@@ -538,7 +538,8 @@ def _common(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str,
     return tuple(sets), tuple(ranges)
 
 
-def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts: dict[str, SetLayoutDesc]) -> GraphicsPipelineDesc:
+def _graphics(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str,
+              layouts: dict[str, SetLayoutDesc]) -> list[GraphicsPipelineDesc]:
     _check_keys(ctx, t, GRAPHICS_KEYS, line, name, "a graphics pipeline")
     sets, ranges = _common(ctx, t, line, name, layouts)
     if "vertex" not in t:
@@ -723,8 +724,9 @@ def _rt(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str, layouts: dict
     return RTPipelineDesc(name, "ray_tracing", sets, ranges, line, raygen, miss, tuple(groups), callables, depth)
 
 
-BUILDERS: dict[str, Callable[..., PipelineDesc]] = {"graphics": _graphics, "compute": _compute,
-                                                    "ray_tracing": _rt}
+# a builder returns one pipeline, or the expansions of one table (graphics)
+BUILDERS: dict[str, Callable[..., PipelineDesc | list[GraphicsPipelineDesc]]] = {
+    "graphics": _graphics, "compute": _compute, "ray_tracing": _rt}
 
 
 Template = tuple[dict[str, Any], list[tuple[str, int]]]   # merged keys, (name, line) nearest first
