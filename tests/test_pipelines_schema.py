@@ -200,3 +200,17 @@ def test_templates_extending_each_other_in_a_loop_is_an_error(classic: Path) -> 
     append(project, '[templates.a]\nextends = "b"\ncull_mode = "none"\n\n[templates.b]\nextends = "a"\n')
     p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
     assert re.search(r"pipelines\.toml:\d+: templates extend each other in a loop: a -> b -> a", p.stderr), p.stderr
+
+
+def test_expansions_require_what_they_were_expanded_for(classic: Path) -> None:
+    from himalaya_shaderc.pipelines import load_pipeline_file
+
+    project = classic
+    edit(project, 'color_formats = ["b8g8r8a8_srgb"]\ncull_mode = "none"',
+         'color_formats = ["swapchain"]\ncull_mode = "none"\nsamples = [1, 4]')
+    desc = load_pipeline_file(project / "shaders" / "pipelines.toml")
+    got = {p.name: (p.samples, p.color_formats, p.requires) for p in desc.pipelines if p.group == "tonemapping"}
+    assert len(got) == 10
+    assert got["tonemapping@1x@b8g8r8a8_srgb"] == (1, ("b8g8r8a8_srgb",), ("format:color:b8g8r8a8_srgb",))
+    assert got["tonemapping@4x@a2b10g10r10_unorm_pack32"] == (
+        4, ("a2b10g10r10_unorm_pack32",), ("samples:color:4", "format:color:a2b10g10r10_unorm_pack32"))
