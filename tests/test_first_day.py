@@ -560,3 +560,25 @@ def test_an_output_folder_that_is_a_file_is_named_a_file(proj: Path) -> None:
     assert "error: cannot create output folder afile: it is a file" in p.stderr
     p = run("build", "P", "-o", "afile/sub", cwd=proj, rc=2)
     assert "error: cannot create output folder afile/sub: afile is a file" in p.stderr
+
+
+# ---- the first day, end to end ----
+
+def test_readme_command_then_one_file_keeps_every_output_0644(tmp_path: Path) -> None:
+    import shutil
+
+    from conftest import REPO
+
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")     # its permutations too
+    run("build", "shaders/", cwd=tmp_path, rc=0)
+    out = tmp_path / "build/shaders"
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert len([p for p in before if p.suffix == ".spv"]) == N_BUNDLED + 1      # depth prepass: 2 variants
+    p = run("build", "shaders/forward.frag", "-o", "build/shaders", "-v", cwd=tmp_path, rc=0)
+    assert "removed" not in p.stderr
+    after = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before
+    files = [p for p in (tmp_path / "build").rglob("*") if p.is_file()] + \
+        [p for p in (tmp_path / "cache").rglob("*") if p.is_file()]
+    assert {oct(stat.S_IMODE(p.stat().st_mode)) for p in files} == {"0o644"}
