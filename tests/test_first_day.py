@@ -582,3 +582,8 @@ def test_readme_command_then_one_file_keeps_every_output_0644(tmp_path: Path) ->
     files = [p for p in (tmp_path / "build").rglob("*") if p.is_file()] + \
         [p for p in (tmp_path / "cache").rglob("*") if p.is_file()]
     assert {oct(stat.S_IMODE(p.stat().st_mode)) for p in files} == {"0o644"}
+
+
+def test_the_junit_report_is_0644_under_umask_022(proj: Path) -> None:
+    run("pipelines", "P/pipelines.toml", "-q", "--junit", "reports/junit.xml", cwd=proj, umask=0o022, rc=0)
+    assert oct(stat.S_IMODE((proj / "reports/junit.xml").stat().st_mode)) == "0o644"
