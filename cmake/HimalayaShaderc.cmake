@@ -18,7 +18,10 @@
 # EXECUTABLE defaults to the cache variable HIMALAYA_SHADERC_EXECUTABLE, else
 # himalaya-shaderc found on the PATH.
 
-cmake_minimum_required(VERSION 3.20)   # DEPFILE under the Makefile generators
+# (not cmake_minimum_required: a module must leave the including project's policies alone)
+if(CMAKE_VERSION VERSION_LESS 3.20)
+  message(FATAL_ERROR "HimalayaShaderc.cmake needs CMake 3.20 or newer (DEPFILE under the Makefile generators)")
+endif()
 
 function(himalaya_add_shaders target)
   cmake_parse_arguments(PARSE_ARGV 1 ARG "ALL" "SRC;OUT;CACHE_DIR;EXECUTABLE" "INCLUDE;DEFINES;OPTIONS")
