@@ -1,8 +1,9 @@
 """Project config file + command line, precedence in one place.
 
-``himalaya-shaderc.toml`` in the working directory, or the
-``[tool.himalaya-shaderc]`` table of ``pyproject.toml``, sets the same
-options as the command line; the command line wins.
+``himalaya-shaderc.toml``, or the ``[tool.himalaya-shaderc]`` table of
+``pyproject.toml``, in the project folder (found upward from the sources,
+see ``find_project``) sets the same options as the command line; the
+command line wins.
 """
 from __future__ import annotations
 
@@ -21,13 +22,15 @@ KEYS: dict[str, type | tuple[type, ...]] = {
     "profile": str, "target_env": str, "engine": str, "jobs": int, "keep_going": bool, "depfile": bool,
     "optimize": str, "strip": bool, "scene": str, "permutations": dict, "max_size": (str, int),
     "remote": str, "remote_read_only": bool, "remote_timeout": (int, float), "remote_namespace": str,
+    "files": dict, "output_names": str,
 }
+OUTPUT_NAMES = ("keep", "strip-glsl")
 DEFAULTS: dict[str, Any] = {"src": ["shaders"], "out": "build/shaders", "cache_dir": "cache", "include": [],
                             "define": [], "profile": "release", "target_env": "vulkan1.3", "engine": "glslang",
                             "jobs": os.cpu_count() or 1, "keep_going": True, "depfile": False,
                             "optimize": None, "strip": None, "scene": None, "permutations": {},
                             "max_size": "2G", "remote": None, "remote_read_only": False, "remote_timeout": 1.0,
-                            "remote_namespace": "himalaya-shaderc"}
+                            "remote_namespace": "himalaya-shaderc", "files": {}, "output_names": "keep"}
 REMOTE_ENV = "HIMALAYA_SHADERC_REMOTE"
 ENGINES = ("glslang", "glslangValidator")
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -45,17 +48,54 @@ def _line_of(text: str, key: str) -> int | None:
     return None
 
 
-def find_config(cwd: Path) -> tuple[Path | None, dict[str, Any]]:
-    """The config file in ``cwd`` and its table (empty when none)."""
-    own = cwd / "himalaya-shaderc.toml"
+CONFIG_NAME = "himalaya-shaderc.toml"
+VCS_MARKERS = (".git", ".hg", ".svn")
+PATH_KEYS = ("src", "out", "cache_dir", "include", "scene")
+
+
+def find_config(folder: Path) -> tuple[Path | None, dict[str, Any]]:
+    """The config file in ``folder`` and its table (empty when none)."""
+    own = folder / CONFIG_NAME
+    py = folder / "pyproject.toml"
+    table = _load(py, ("tool", "himalaya-shaderc")) if py.exists() else {}
     if own.exists():
-        return own, _load(own, None)
-    py = cwd / "pyproject.toml"
-    if py.exists():
-        table = _load(py, ("tool", "himalaya-shaderc"))
         if table:
-            return py, table
+            raise ConfigError(f"both {own} and the [tool.himalaya-shaderc] table of {py} configure "
+                              "himalaya-shaderc", hint="keep one of them")
+        return own, _load(own, None)
+    if table:
+        return py, table
     return None, {}
+
+
+def find_project(start: Path, config: Path | None = None, project_dir: Path | None = None,
+                 fallback: Path | None = None) -> tuple[Path, Path | None, dict[str, Any]]:
+    """(project folder, config file or None, its table), as black and ruff
+    find theirs: ``config`` when given (its folder is the project unless
+    ``project_dir`` says otherwise), else the nearest folder at or above
+    ``start`` (or ``project_dir`` when given) holding ``himalaya-shaderc.toml``
+    or a ``pyproject.toml`` with our table, else the nearest VCS root, else
+    ``fallback`` (the working folder; ``start`` when not given)."""
+    if config is not None:
+        if not config.is_file():
+            raise UsageError(f"--config {config}: no such file", hint="name a himalaya-shaderc.toml or pyproject.toml")
+        table = _load(config, ("tool", "himalaya-shaderc") if config.name == "pyproject.toml" else None)
+        return (project_dir or config.parent).resolve(), config.resolve(), table
+    if project_dir is not None:
+        if not project_dir.is_dir():
+            raise UsageError(f"--project-dir {project_dir}: not a folder")
+        path, table = find_config(project_dir.resolve())
+        return project_dir.resolve(), path, table
+    start = start.resolve()
+    folders = [start, *start.parents]
+    for folder in folders:
+        path, table = find_config(folder)
+        if path is not None:
+            return folder, path, table
+    for folder in folders:
+        if any((folder / m).exists() for m in VCS_MARKERS):
+            return folder, None, {}
+    return (fallback or start).resolve(), None, {}
 
 
 def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
@@ -71,12 +111,29 @@ def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
     except OSError as e:
         raise ConfigError(f"cannot read: {e.strerror}", file=str(path)) from None
     if table:
+        _check_table_name(data, table, path, text)
         for part in table:
             data = data.get(part, {}) if isinstance(data, dict) else {}
         if not data:
             return {}
     validate(data, path, text)
     return data
+
+
+def _check_table_name(data: dict[str, Any], table: tuple[str, ...], path: Path, text: str) -> None:
+    """A near miss of our table's name (``[tool.himalaya_shaderc]``) is an
+    error, not a table silently ignored."""
+    parent = data.get(table[0]) if len(table) == 2 else None
+    if not isinstance(parent, dict):
+        return
+    want = table[1]
+    for name in parent:
+        if name != want and (name.replace("_", "-").lower() == want
+                             or difflib.get_close_matches(name, [want], n=1, cutoff=0.85)):
+            line = next((i for i, ln in enumerate(text.splitlines(), 1)
+                         if re.match(rf"^\s*\[+\s*{re.escape(table[0])}\s*\.\s*\"?{re.escape(name)}\b", ln)), None)
+            raise ConfigError(f"unknown table [{table[0]}.{name}]; did you mean [{table[0]}.{want}]?",
+                              file=str(path), line=line)
 
 
 def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
@@ -108,6 +165,12 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
                               file=str(path), line=line)
         if key == "permutations":
             validate_permutations(value, str(path), line)
+        if key == "files":
+            from .build.rules import parse_rules
+
+            parse_rules(value, path.parent, str(path), lambda g: _line_of(text, g) or line)
+        if key == "output_names" and value not in OUTPUT_NAMES:
+            raise ConfigError(f"'output_names' must be one of {', '.join(OUTPUT_NAMES)}", file=str(path), line=line)
         if key == "max_size":
             try:
                 parse_size(value)
@@ -166,28 +229,53 @@ def parse_define(text: str) -> tuple[str, str | None]:
         raise UsageError(f"bad define '{text}': the name must be a C identifier (NAME or NAME=VALUE)")
     if "\n" in value:
         raise UsageError(f"bad define '{text}': a value cannot contain a newline")
+    if value.endswith("\\"):
+        # the preamble is one '#define NAME VALUE' line per define: a trailing backslash would splice the next
+        raise UsageError(f"bad define '{text}': a value cannot end with a backslash")
     return name, (value if eq else None)
 
 
-def merged(cli: dict[str, Any], cwd: Path) -> tuple[dict[str, Any], Path | None]:
+def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Path | None = None,
+           project_dir: Path | None = None) -> tuple[dict[str, Any], Path | None]:
     """Defaults < config file < command line. ``cli`` holds only the options
-    the user passed (None or empty means not passed)."""
-    path, table = find_config(cwd)
+    the user passed (None or empty means not passed). The config is found
+    from ``start`` (default ``cwd``) by ``find_project``; its paths are taken
+    from the config file's folder, the command line's from ``cwd``, and the
+    defaults from the project when a config file names it, else from
+    ``cwd``. ``out["project_dir"]`` is the project folder."""
+    project, path, table = find_project(start or cwd, config, project_dir, fallback=cwd)
     out = dict(DEFAULTS)
+    base = {k: (project if path is not None else cwd) for k in DEFAULTS}
     for k, v in table.items():
         out[k] = v
+        base[k] = path.parent if path is not None else cwd
     if os.environ.get(REMOTE_ENV):
         out["remote"] = os.environ[REMOTE_ENV]      # the environment beats the file, the command line both
     for k, v in cli.items():
         if v is None or v == () or v == []:
             continue
         out[k] = v
+        base[k] = cwd
     for k in ("src", "include"):
         if isinstance(out[k], str):
             out[k] = [out[k]]
+    for k in PATH_KEYS:
+        if base[k] == cwd:
+            continue                    # as given: the process resolves them from cwd
+        if isinstance(out[k], list):
+            out[k] = [os.path.join(base[k], v) for v in out[k]]
+        elif out[k] is not None:
+            out[k] = os.path.join(base[k], out[k])
     defines = out["define"]
     if isinstance(defines, dict):
-        out["define"] = [(str(k), None if v is True else str(v)) for k, v in defines.items()]
+        out["define"] = [parse_define(str(k) if v is True else f"{k}={v}") for k, v in defines.items()]
     else:
         out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
+    out["project_dir"] = project
+    if out["files"]:
+        from .build.rules import parse_rules
+
+        out["files"] = parse_rules(out["files"], path.parent if path is not None else project, str(path))
+    else:
+        out["files"] = None
     return out, path

@@ -133,11 +133,12 @@ def test_depfile_escaping(project):
     text = (project / "build/shaders/odd.comp.spv.d").read_text()
     assert text.startswith("build/shaders/odd.comp.spv: shaders/odd.comp")
     assert r"shaders/odd\ dir/a$$b\#c\:d.glsl" in text
-    # make agrees: the depfile parses and names the real file
+    # make agrees: the depfile parses and names the real files (make checks that they exist)
     mk = project / "Makefile"
-    mk.write_text("include build/shaders/odd.comp.spv.d\nprint:\n\t@echo $^\n")
-    p = subprocess.run(["make", "-s", "-f", str(mk), "-p", "-q"], cwd=project, capture_output=True, text=True)
-    assert "odd dir" in p.stdout or p.returncode in (0, 1)
+    mk.write_text("include build/shaders/odd.comp.spv.d\nbuild/shaders/odd.comp.spv:\n\t@echo '$^'\n")
+    p = subprocess.run(["make", "-s", "-B", "-f", str(mk), "build/shaders/odd.comp.spv"], cwd=project,
+                       capture_output=True, text=True)
+    assert (p.returncode, p.stdout) == (0, "shaders/odd.comp shaders/odd dir/a$b#c:d.glsl\n"), p.stderr
 
 
 def test_json_output_is_only_json(project):
@@ -195,7 +196,7 @@ def _break_after_good_build(project: Path, rel: str, content: bytes | str) -> tu
     ("shaders/forward.frag", "#version 460\n#include \"common/missing.glsl\"\nvoid main() {}\n",
      'cannot find include "common/missing.glsl"', 2),
     ("shaders/common/brdf.glsl", '#include "cycle_b.glsl"\n', "include cycle without an include guard", 1),
-    ("shaders/skybox.frag", "#version 460\n#include \"../../outside.glsl\"\nvoid main() {}\n",
+    ("shaders/skybox.frag", "#version 460\n#include \"../outside.glsl\"\nvoid main() {}\n",
      "outside the include roots", 2),
     ("shaders/skybox.frag", b"#version 460\n// caf\xe9\nvoid main() {}\n", "not UTF-8", 2),
     ("shaders/skybox.frag", "", "empty file", 1),
@@ -270,7 +271,8 @@ def test_fail_fast(project):
     (project / "shaders/aaa.frag").write_text("#version 460\nvoid main() { nope; }\n")
     p = cli("build", "--fail-fast", "-j", "1", "--json", cwd=project, check_rc=1)
     doc = json.loads(p.stdout)
-    assert any("fail-fast" in json.dumps(s["diagnostics"]) for s in doc["shaders"])
+    assert [s["source"] for s in doc["shaders"] if s["status"] == "failed"] == ["shaders/aaa.frag"]
+    assert doc["summary"]["skipped"] == N_BUNDLED == sum(s["status"] == "skipped" for s in doc["shaders"])
 
 
 def test_glslang_validator_engine_end_to_end(project):

@@ -61,9 +61,8 @@ def test_header_edit_rebuilds_exactly_its_dependents(tree: Path) -> None:
     assert len(by(start, "built")) == 21
     (tree / "src/lib.glsl").write_text("float f() { return 2.0; }\n")
     ev = w.apply({tree / "src/lib.glsl"})
-    assert {e.source for e in ev if e.event == "built"} == {f"{tree}/src/s{i}.frag".replace(str(Path.cwd()) + "/", "")
-                                                           for i in range(20)} or \
-        len([e for e in ev if e.event == "built"]) == 20
+    assert sorted(Path(e.source).resolve() for e in ev if e.event == "built") == \
+        sorted((tree / f"src/s{i}.frag").resolve() for i in range(20))
     assert all(e.changed for e in ev if e.event == "built")
     assert not [e for e in ev if e.event == "built" and "leaf" in (e.source or "")]
 
@@ -185,6 +184,76 @@ def test_a_burst_of_a_thousand_changes_is_one_batch(tmp_path: Path) -> None:
     t.join(10)
     assert len(got) == 1, [len(b) for b in got]
     assert len(got[0]) == 1000
+
+
+def _collect(root: Path, stop: threading.Event, got: list[tuple[float, set[Path]]],
+             busy: threading.Event | None = None) -> threading.Thread:
+    def run() -> None:
+        for b in batches([root], stop):
+            got.append((time.perf_counter(), b))
+            while busy is not None and busy.is_set():     # a build in progress
+                time.sleep(0.01)
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    time.sleep(0.5)
+    return t
+
+
+def _wait(got: list, n: int, timeout: float = 5.0) -> None:
+    deadline = time.time() + timeout
+    while len(got) < n and time.time() < deadline:
+        time.sleep(0.001)
+
+
+def test_a_save_starts_its_batch_after_a_short_quiet_gap(tmp_path: Path) -> None:
+    """The batch comes a few ms after the write (a quiet gap of about 8 ms),
+    not after a fixed 50 ms step."""
+    (tmp_path / "src").mkdir()
+    stop = threading.Event()
+    got: list[tuple[float, set[Path]]] = []
+    t = _collect(tmp_path / "src", stop, got)
+    delays = []
+    try:
+        for i in range(9):
+            n = len(got)
+            t0 = time.perf_counter()
+            (tmp_path / "src" / f"a{i}.frag").write_text("x")
+            _wait(got, n + 1)
+            assert len(got) == n + 1
+            delays.append(got[n][0] - t0)
+            time.sleep(0.1)
+    finally:
+        stop.set()
+        t.join(10)
+    delays.sort()
+    assert delays[len(delays) // 2] < 0.035, delays
+
+
+def test_what_changes_during_a_build_is_the_next_batch(tmp_path: Path) -> None:
+    """Three saves 60 ms apart while the consumer builds come as one batch
+    when it asks for the next one."""
+    (tmp_path / "src").mkdir()
+    stop = threading.Event()
+    busy = threading.Event()
+    got: list[tuple[float, set[Path]]] = []
+    t = _collect(tmp_path / "src", stop, got, busy)
+    try:
+        busy.set()
+        (tmp_path / "src" / "first.frag").write_text("x")
+        _wait(got, 1)
+        for i in range(3):
+            time.sleep(0.06)
+            (tmp_path / "src" / f"during{i}.frag").write_text("x")
+        time.sleep(0.1)
+        busy.clear()
+        _wait(got, 2)
+        time.sleep(0.3)
+    finally:
+        stop.set()
+        t.join(10)
+    assert [sorted(p.name for p in b) for _, b in got] == [["first.frag"],
+                                                           ["during0.frag", "during1.frag", "during2.frag"]]
 
 
 # ---------------------------------------------------------------- the real CLI
@@ -318,3 +387,31 @@ def test_cli_pipelines_revalidates_only_what_changed(project: Path) -> None:
     finally:
         rc, err = live.stop()
     assert rc == 0, err
+
+
+def test_cli_exec_hook_removed_outputs_on_start_and_debounce(project: Path) -> None:
+    """HIMALAYA_SHADERC_REMOVED holds removed outputs apart from the changed
+    ones; --no-exec-on-start keeps the start-up build from running the hook;
+    --debounce joins a save-all whose saves are 300 ms apart into one batch."""
+    log = project / "hook.log"
+    hook = (f"printf 'C=%s\\nR=%s\\n---\\n' \"$HIMALAYA_SHADERC_CHANGED\" \"$HIMALAYA_SHADERC_REMOVED\" >> {log}")
+    live = Live(project, "shaders", "--no-exec-on-start", "--debounce", "900", "--exec", hook)
+    try:
+        live.wait_for(lambda e: e["event"] == "batch")
+        time.sleep(1.0)
+        assert not log.exists()                          # the start-up build ran no hook
+        for name in ("fullscreen.vert", "skybox.frag"):  # a save-all, 300 ms between the saves
+            f = project / "shaders" / name
+            f.write_text(f.read_text().replace("void main()", "void main() //x\n", 1).replace("vec4(", "vec4(0.0 + ", 1))
+            time.sleep(0.3)
+        (project / "shaders/tonemapping.frag").unlink()
+        deadline = time.time() + 15
+        while not (log.exists() and "---" in log.read_text()) and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.5)
+    finally:
+        live.stop()
+    calls = log.read_text().split("---\n")[:-1]
+    assert len(calls) == 1, calls
+    assert calls[0] == ("C=build/shaders/fullscreen.vert.spv\nbuild/shaders/skybox.frag.spv\n"
+                        "R=build/shaders/tonemapping.frag.spv\n"), calls

@@ -13,8 +13,10 @@ from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
-                      remove_stale, write_if_changed)
-from .plan import ShaderJob, discover, expand_permutations, scene_jobs
+                      remove_stale, tree_deps, write_if_changed)
+from ..stages import ShaderStage
+from .plan import ShaderJob, discover, expand_permutations, job_options, scene_jobs, stageless_files
+from .rules import FileRules
 
 
 def display(path: Path | str) -> str:
@@ -72,12 +74,27 @@ class BuildSettings:
     remote_read_only: bool = False
     remote_timeout: float = 1.0
     remote_namespace: str = "himalaya-shaderc"
+    werror: bool = False                  # a shader with a warning fails (keeps its last good output)
+    depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
+    stamp: Path | None = None             # touched after every successful build (make has no restat)
+    config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
+    rules: FileRules | None = None        # the config's per-file rules ([files])
+    stage: ShaderStage | None = None      # --stage: of files named one by one
+    output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
+    report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
+
+    def dep_path(self, path: Path | str, output: bool = False) -> str:
+        """A path as a depfile names it: as its input was given (the sources,
+        or for an ``output`` the output folder), absolute or relative to
+        the working folder."""
+        absolute = self.out_dir.is_absolute() if output else self.depfile_absolute
+        return os.path.abspath(path) if absolute else display(path)
 
 
 @dataclasses.dataclass
 class ShaderReport:
     job: ShaderJob
-    status: str                 # compiled | cached | failed
+    status: str                 # compiled | cached | failed | skipped (--fail-fast stopped before it)
     seconds: float
     diagnostics: list[Diagnostic]
     output: Path
@@ -115,8 +132,9 @@ class BuildReport:
     seconds: float
     removed: list[str]
     warnings: list[str]
-    check_changes: list[str]
+    check_changes: list[str]      # --check: outputs (and the manifest) that would change, removals apart
     manifest_changed: bool
+    check: bool = False
     identical: list[list[str]] = dataclasses.field(default_factory=list)   # outputs with the same SPIR-V
     same_as: dict[str, str] = dataclasses.field(default_factory=dict)      # --scene: output -> the one written (displayed)
 
@@ -129,15 +147,23 @@ class BuildReport:
 
     @property
     def return_code(self) -> int:
+        """0 ok; 1 a shader failed, or (--check) an output would change or be
+        removed; with --check a shader that failed to compile is 3, so a
+        script tells the two apart without --json."""
         if self.failed:
-            return 1
-        if self.check_changes:
+            return 3 if self.check else 1
+        if self.check and (self.check_changes or self.removed):
             return 1
         return 0
 
     @property
+    def shader_warnings(self) -> int:
+        """Warning diagnostics over every shader (compiled or replayed from the cache)."""
+        return sum(1 for s in self.shaders for d in s.diagnostics if d.severity == "warning")
+
+    @property
     def bytes(self) -> int:
-        return sum(s.size for s in self.shaders if s.status != "failed")
+        return sum(s.size for s in self.shaders if s.status in ("compiled", "cached"))
 
     @property
     def bytes_saved(self) -> int | None:
@@ -151,11 +177,12 @@ class BuildReport:
     def to_json(self) -> dict[str, Any]:
         return {"shaders": [s.to_json() for s in self.shaders],
                 "summary": {"compiled": self.count("compiled"), "cached": self.count("cached"),
-                            "failed": self.failed, "seconds": round(self.seconds, 6),
+                            "failed": self.failed, "skipped": self.count("skipped"), "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
                             "identical_variants": self.identical,
-                            "would_change": self.check_changes, "warnings": self.warnings}}
+                            "would_change": self.check_changes, "warnings": self.warnings,
+                            "shader_warnings": self.shader_warnings}}
 
 
 def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
@@ -170,24 +197,56 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
-                                settings.remote_read_only)
+                                settings.remote_read_only or settings.check)
         except RemoteError as e:
             from ..cache.remote import redact
 
             compiler.warnings.append(f"remote cache {redact(settings.remote)} unusable ({e}); building locally")
-    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    cached = CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    if settings.check:      # --check writes nothing: no entry, no LRU touch, no stats.log line
+        cached.disk.writable = False
+    return cached
 
 
-def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
-    """Every job of a full build of ``settings`` (scene, or tree + permutations)."""
+def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[ShaderJob]:
+    """Every job of a full build of ``settings`` (scene, or tree + permutations);
+    ``notes`` gets a warning per folder symlink left out."""
     if settings.scene is not None:
-        return scene_jobs(settings.scene)
-    excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-    return expand_permutations(discover(settings.sources, excluded), settings.permutations)
+        jobs = scene_jobs(settings.scene)
+    else:
+        excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
+        links: list[str] = []
+        jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
+                                            settings.output_names == "strip-glsl", links),
+                                   settings.permutations)
+        if notes is not None:
+            notes += [f"{display(p)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
+                      for p in links]
+    first: dict[str, ShaderJob] = {}
+    for j in jobs:
+        other = first.setdefault(j.output_rel, j)
+        if other is not j:
+            from ..errors import UsageError
+
+            raise UsageError(f"{display(other.source)} and {display(j.source)} would both be written to "
+                             f"{display(settings.out_dir / j.output_rel)}",
+                             hint="build them into different output folders (-o), or rename one")
+    return jobs
+
+
+def empty_warning(settings: BuildSettings, src: Path) -> str:
+    """The warning for a source folder where no shader was found; where it
+    holds stage-less ``.glsl`` files (a tree like FSR2's), how to give them one."""
+    n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir]) if src.is_dir() else 0
+    if not n:
+        return f"{display(src)}: no shaders found; nothing built or removed there"
+    return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
+            "there; name them <name>.<stage>.glsl, or give their stage in the config, e.g. "
+            f'[tool.himalaya-shaderc.files] "{display(src)}/*.glsl" = {{ stage = "comp" }}')
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
-              progress: Callable[[ShaderReport], None] | None = None,
+              progress: Callable[[ShaderReport, int, int], None] | None = None,
               jobs_override: list[ShaderJob] | None = None,
               universe: list[ShaderJob] | None = None) -> BuildReport:
     """Build every shader of ``settings`` (or only ``jobs_override``). With
@@ -197,63 +256,74 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     go into the report; only environment problems raise."""
     start = time.perf_counter()
     out_dir = settings.out_dir.resolve()
-    jobs = jobs_override if jobs_override is not None else plan_jobs(settings)
+    notes: list[str] = []
+    jobs = jobs_override if jobs_override is not None else plan_jobs(settings, notes)
     cached = cached or make_compiler(settings)
     cached.new_run()
     if not settings.check:
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise EnvironmentError_(f"cannot create output folder {display(out_dir)}: {e.strerror}",
+            file = next((p for p in [out_dir, *out_dir.parents] if p.exists() and not p.is_dir()), None)
+            why = e.strerror if file is None else (
+                "it is a file" if file == out_dir else f"{display(file)} is a file")
+            raise EnvironmentError_(f"cannot create output folder {display(settings.out_dir)}: {why}",
                                     hint="choose a writable folder with -o") from e
         if not os.access(out_dir, os.W_OK):
             raise EnvironmentError_(f"output folder {display(out_dir)} is not writable",
                                     hint="fix its permissions or choose another with -o")
-    old_manifest = read_manifest(out_dir)["outputs"]
-
     stop = False
     o = settings.options
     baseline = None
-    if (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize) or \
-            (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip):
+    # --report-size: each shader is also built with the profile's default
+    # flags (through the cache), to measure what --strip/--optimize saved
+    if settings.report_size and (
+            (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize)
+            or (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip)):
         baseline = dataclasses.replace(o, optimize=None, strip=None)
 
     def options_of(job: ShaderJob) -> CompileOptions | None:
-        if job.defines:
-            return dataclasses.replace(settings.options, defines=settings.options.defines + job.defines)
-        return None
+        opts = job_options(settings.options, job)
+        return None if opts is settings.options else opts
 
     def finish(i: int, result: CompileResult) -> ShaderReport:
         """A compiled or cached result into its output (and depfile); runs
         in a compile worker for a miss."""
         job = jobs[i]
         output = out_dir / job.output_rel
+        if settings.werror and result.ok and any(d.severity == "warning" for d in result.diagnostics):
+            result = dataclasses.replace(result, spirv=b"", diagnostics=[
+                dataclasses.replace(d, severity="error", message=d.message + " (--Werror)")
+                if d.severity == "warning" else d for d in result.diagnostics])
         status = "failed" if not result.ok else ("cached" if result.cached else "compiled")
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
                               probes=result.probes, size=len(result.spirv), key=result.key)
         if result.ok and baseline is not None:
-            base_opts = dataclasses.replace(baseline, defines=baseline.defines + job.defines)
+            base_opts = options_of(job) or o
+            base_opts = dataclasses.replace(base_opts, optimize=None, strip=None)
             b = cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
             if b.ok:
                 report.baseline_size = len(b.spirv)
         if not result.ok:
             return report
+        dep_data = None
+        if settings.depfile:
+            deps = [settings.dep_path(job.source)] + [settings.dep_path(i) for i in result.includes]
+            try:
+                dep_data = depfile_text(settings.dep_path(output, output=True), deps).encode()
+            except ValueError as e:
+                report.diagnostics = report.diagnostics + [Diagnostic(str(job.source), None, "warning",
+                                                                      f"depfile not written: {e}")]
         if settings.check:
             report.changed = needs_write(output, result.spirv)
+            report._dep_changed = dep_data is not None and needs_write(  # type: ignore[attr-defined]
+                Path(str(output) + ".d"), dep_data)
         else:
             try:
                 report.changed = write_if_changed(output, result.spirv)
-                if settings.depfile:
-                    deps = [display(job.source)] + [display(i) for i in result.includes]
-                    try:
-                        text = depfile_text(display(output), deps)
-                    except ValueError as e:
-                        report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
-                                                             f"depfile not written: {e}"))
-                    else:
-                        data = text.encode()
-                        write_if_changed(Path(str(output) + ".d"), data)
-                        report._dep_digest = file_digest(data)  # type: ignore[attr-defined]
+                if dep_data is not None:
+                    write_if_changed(Path(str(output) + ".d"), dep_data)
+                    report._dep_digest = file_digest(dep_data)  # type: ignore[attr-defined]
             except OSError as e:
                 report.status = "failed"
                 report.diagnostics.append(Diagnostic(str(output), None, "error",
@@ -263,8 +333,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         return report
 
     def stopped(job: ShaderJob) -> ShaderReport:
-        return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
-                            "not built: --fail-fast stopped the build")], out_dir / job.output_rel)
+        """A shader not attempted: --fail-fast stopped the build (not a failure of its own)."""
+        return ShaderReport(job, "skipped", 0.0, [], out_dir / job.output_rel)
 
     # 1. Served by the build index (a stat per file, nothing read), or by
     #    the content-hash cache; a miss goes to the compile workers.
@@ -277,13 +347,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     reports: list[ShaderReport | None] = [None] * len(jobs)
     served: list[str] = []          # keys served by the index (their LRU clock)
 
+    finished = 0
+
     def done(i: int, r: ShaderReport) -> None:
-        nonlocal stop
+        nonlocal stop, finished
         reports[i] = r
         if r.status == "failed" and not settings.keep_going:
             stop = True
+        finished += 1
         if progress:
-            progress(r)
+            progress(r, finished, len(jobs))
 
     from .workers import MissCompiler
 
@@ -297,18 +370,19 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         return cached.cached_result(prep) or prep
 
     misses = MissCompiler(cached, finish, lookup, settings.jobs, stop=lambda: stop, total=len(jobs))
+    prior = read_manifest(out_dir)["outputs"] if settings.scene is not None else {}
     for i, job in enumerate(jobs):
         if stop:
             done(i, stopped(job))
             continue
         output = out_dir / job.output_rel
-        if settings.scene is not None and old_manifest.get(job.output_rel, {}).get("same_as"):
-            output = out_dir / old_manifest[job.output_rel]["same_as"]   # mapped to that output last time
+        if prior.get(job.output_rel, {}).get("same_as"):
+            output = out_dir / prior[job.output_rel]["same_as"]   # --scene mapped it to that output last time
         if index is not None:
             e = index.lookup(job, output, settings.depfile, cached._stat)
-            if e is not None:
+            if e is not None and not (settings.werror and e.get("diag")):
                 incs, probes = index.includes(e)
-                r = ShaderReport(job, "cached", 0.0, [], output, includes=incs, probes=probes,
+                r = ShaderReport(job, "cached", 0.0, index.diagnostics(e), output, includes=incs, probes=probes,
                                  size=e["size"], key=e["key"])
                 r._digest = (e["xxh3"], e["size"])  # type: ignore[attr-defined]
                 if e.get("dep") is not None:
@@ -346,44 +420,50 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 r.changed = False
                 if getattr(g[0], "_dep_digest", None) is not None:
                     r._dep_digest = g[0]._dep_digest  # type: ignore[attr-defined]
-
-    new_manifest: dict[str, Any] = {}
-    if universe is not None:
-        rebuilt = {j.output_rel for j in jobs}
-        for j in universe:
-            rel = j.output_rel
-            if rel not in rebuilt and rel in old_manifest:
-                new_manifest[rel] = old_manifest[rel]
-    for r in reports:
-        rel = r.job.output_rel
-        digest = getattr(r, "_digest", None)
-        if digest is not None and r.status != "failed":
-            new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
-                                 "xxh3": digest[0], "size": digest[1]}
-            if r.job.defines:
-                new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
-            if rel in same_as:
-                new_manifest[rel]["same_as"] = same_as[rel]
-        elif rel in old_manifest:
-            new_manifest[rel] = old_manifest[rel]   # keep the last good output and its entry
-    warnings_extra: list[str] = []
-    keep = set(new_manifest)
-    removed = remove_stale(out_dir, old_manifest, keep, settings.check)
-    mbytes = manifest_bytes(new_manifest)
-    manifest_path = out_dir / MANIFEST
-    manifest_changed = needs_write(manifest_path, mbytes)
     mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
-    check_changes: list[str] = []
-    if settings.check:
-        check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed + mapped
-                               + ([MANIFEST] if manifest_changed else []))
-    elif manifest_changed:
-        try:
-            write_if_changed(manifest_path, mbytes)
-        except OSError as e:
-            raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so far are "
-                                    "complete; the next build rewrites the manifest)",
-                                    hint="free disk space or choose another output folder with -o") from e
+
+    # 3. The manifest: this build's entries merged into the one on disk,
+    #    under a lock, so builds into one folder keep each other's entries.
+    every = universe if universe is not None else jobs
+    scope, empty = _scope(settings, every)
+    warnings_extra = notes + [empty_warning(settings, s) for s in empty]
+    produced = {j.output_rel for j in every}
+    rels_of: dict[str, set[str]] = {}
+    for j in every:
+        rels_of.setdefault(str(j.source), set()).add(j.rel)
+    manifest_path = out_dir / MANIFEST
+    with _manifest_lock(out_dir, settings.check):
+        old_manifest = read_manifest(out_dir)["outputs"]
+        new_manifest = {rel: entry for rel, entry in old_manifest.items()
+                        if rel in produced or not _stale(cached, rel, entry, scope, rels_of, settings.scene)}
+        for r in reports:
+            rel = r.job.output_rel
+            digest = getattr(r, "_digest", None)
+            if digest is not None and r.status != "failed":
+                new_manifest[rel] = {"source": cached.rel(r.job.source), "stage": r.job.stage.value,
+                                     "xxh3": digest[0], "size": digest[1]}
+                if r.job.defines:
+                    new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+                if r.job.target_env:
+                    new_manifest[rel]["target_env"] = r.job.target_env
+                if rel in same_as:
+                    new_manifest[rel]["same_as"] = same_as[rel]
+            # a failed shader keeps its last good output and its entry (kept above)
+        removed = remove_stale(out_dir, old_manifest, set(new_manifest), settings.check)
+        mbytes = manifest_bytes(new_manifest)
+        manifest_changed = needs_write(manifest_path, mbytes)
+        check_changes: list[str] = []
+        if settings.check:
+            check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed + mapped
+                                   + [r.job.output_rel + ".d" for r in reports if getattr(r, "_dep_changed", False)]
+                                   + ([MANIFEST] if manifest_changed else []))
+        elif manifest_changed:
+            try:
+                write_if_changed(manifest_path, mbytes)
+            except OSError as e:
+                raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so "
+                                        "far are complete; the next build rewrites the manifest)",
+                                        hint="free disk space or choose another output folder with -o") from e
     if not settings.check:
         for rel in mapped:
             for path in (out_dir / rel, out_dir / (rel + ".d")):
@@ -393,6 +473,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                     pass
                 except OSError as e:
                     warnings_extra.append(f"cannot remove {display(path)}: {e.strerror}")
+    if settings.depfile and not settings.check and jobs_override is None:
+        _write_tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     if index is not None and not settings.check:
@@ -401,21 +483,114 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
             for k in served:
                 cached.disk.touch(k)
         records = [(r.job, r.output, r.key, r._digest[0], r._digest[1],  # type: ignore[attr-defined]
-                    [str(p) for p in r.includes], [str(p) for p in r.probes], getattr(r, "_dep_digest", None))
+                    [str(p) for p in r.includes], [str(p) for p in r.probes], getattr(r, "_dep_digest", None),
+                    r.diagnostics)
                    for r in reports if r.status != "failed" and r.key and getattr(r, "_digest", None)
                    and not (settings.depfile and getattr(r, "_dep_digest", None) is None)]
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
         if slow or touch or index.dirty_outputs or manifest_changed or set(index.jobs) != {rec[0].output_rel for rec in records}:
             index.write(run_start_ns, records, touch)
-    warnings = list(dict.fromkeys(cached.warnings + warnings_extra))
+    warnings = list(dict.fromkeys(warnings_extra + cached.warnings))
     if groups and cached.disk.writable:
         from .identical import share_blobs
 
         share_blobs(cached.disk.dir, groups)
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
     identical = [[display(out_dir / r.job.output_rel) for r in g] for g in groups]
-    return BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
-                       identical, {display(out_dir / a): display(out_dir / b) for a, b in same_as.items()})
+    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
+                         settings.check, identical,
+                         {display(out_dir / a): display(out_dir / b) for a, b in same_as.items()})
+    if settings.stamp is not None and not settings.check and report.return_code == 0:
+        try:
+            settings.stamp.parent.mkdir(parents=True, exist_ok=True)
+            settings.stamp.touch()
+        except OSError as e:
+            raise EnvironmentError_(f"cannot touch the stamp {display(settings.stamp)}: {e.strerror}",
+                                    hint="choose a writable path with --stamp") from e
+    return report
+
+
+def _write_tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], reports: list[ShaderReport],
+                        manifest_path: Path, warnings: list[str]) -> None:
+    """``OUT/manifest.json.d``: one make/ninja rule for the whole tree."""
+    includes = [i for r in reports for i in r.includes]
+    probes = [p for r in reports for p in r.probes]
+    extra = [p for p in (settings.config_file, settings.scene) if p is not None]
+    extra += [s for s in settings.sources if s.is_dir()]
+    deps = tree_deps([(j.source, j.root) for j in jobs], includes, probes, [Path(os.path.abspath(p)) for p in extra])
+    # the stamp first: ninja wants the depfile to name the edge's first output
+    targets = ([str(settings.stamp)] if settings.stamp else []) + [settings.dep_path(manifest_path, output=True)]
+    try:
+        text = depfile_text(targets, [settings.dep_path(d) for d in deps])
+    except ValueError as e:
+        warnings.append(f"{display(manifest_path)}.d not written: {e}")
+        return
+    write_if_changed(Path(str(manifest_path) + ".d"), text.encode())
+
+
+def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[list[str], list[Path]]:
+    """The folders whose outputs this build owns (as ``/``-terminated real
+    paths): the scene's folder, or each SRC folder in which it found a
+    shader. Named files own nothing but their own outputs. Also the SRC
+    folders with no shader at all (a warning; they own nothing)."""
+    if settings.scene is not None:
+        return [str(settings.scene.resolve().parent).rstrip("/") + "/"], []
+    found = [str(j.source) for j in jobs]
+    scope, empty = [], []
+    for s in settings.sources:
+        if not s.is_dir():
+            continue
+        prefix = str(s.resolve()).rstrip("/") + "/"
+        if any(f.startswith(prefix) for f in found):
+            scope.append(prefix)
+        else:
+            empty.append(s)
+    return scope, empty
+
+
+def _stale(cached: CachedShaderCompiler, rel: str, entry: Any, scope: list[str], rels_of: dict[str, set[str]],
+           scene: Path | None) -> bool:
+    """Whether an earlier manifest entry that this build does not produce
+    goes: its source lies in the build's scope and is gone (or, for a
+    scene, is not selected), or it is a variant of a source built now that
+    this build no longer makes (a permutation dropped). A source built now
+    under another root (a subfolder named on its own) keeps its output."""
+    source = entry.get("source") if isinstance(entry, dict) else None
+    if not isinstance(source, str):
+        return False
+    path = str(cached.abs(source))
+    if not any(path.startswith(prefix) for prefix in scope):
+        return False
+    if scene is not None:
+        return True
+    rels = rels_of.get(path)
+    return not rels or any(rel.startswith(r + ".") for r in rels)
+
+
+class _manifest_lock:
+    """An exclusive lock on ``OUT/.manifest.lock`` (flock) while a build
+    merges its entries into the manifest; none for --check, which writes nothing."""
+
+    def __init__(self, out_dir: Path, check: bool) -> None:
+        self.path = None if check else out_dir / ".manifest.lock"
+        self.fd: int | None = None
+
+    def __enter__(self) -> None:
+        if self.path is None:
+            return
+        import fcntl
+
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+        except OSError as e:
+            raise EnvironmentError_(f"cannot lock {display(self.path)}: {e.strerror}",
+                                    hint="fix the output folder's permissions or choose another with -o") from e
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.fd is not None:
+            os.close(self.fd)      # closing releases the lock
+            self.fd = None
 
 
 def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
@@ -427,7 +602,10 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
                         "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
                         "defines": [list(d) for d in o.sorted_defines()],
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
-                        "depfile": settings.depfile})
+                        "rules": settings.rules.fingerprint() if settings.rules else None,
+                        "stage": settings.stage, "output_names": settings.output_names,
+                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(),
+                                    _cwd() if settings.depfile else None]})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import gc
 import os
+import sys
 from typing import TYPE_CHECKING, Any, Callable, Generator, Iterator
 
 from ..cache.store import CachedShaderCompiler, Prepared
@@ -76,6 +77,21 @@ def _work(batch: list[tuple[int, Prepared | None]]) -> list[tuple[int, Any, byte
     return out
 
 
+def _die_with(parent: int) -> None:
+    """Worker initializer: the kernel SIGKILLs this worker when the build
+    that forked it dies, however it dies (``kill -9`` included), so no
+    worker outlives it holding its stdout and stderr open."""
+    import signal
+
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:      # it died before the signal was armed
+        os._exit(1)
+
+
 def _fork_pool(workers: int) -> Any:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -83,7 +99,8 @@ def _fork_pool(workers: int) -> Any:
     gc.collect()
     gc.freeze()      # the workers' collections then leave the inherited heap (and its pages) alone
     try:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"))
+        return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_die_with, initargs=(os.getpid(),))
     finally:
         gc.unfreeze()
 
@@ -117,9 +134,18 @@ class MissCompiler:
         self.waiting.append((i, prep))
         if self.pool is None and self.forkable and len(self.waiting) >= FORK_AT:
             self._inherit()
-            self.pool = _fork_pool(self.workers)
+            self.pool = _fork_pool(self.pool_size())
         if self.pool is not None and len(self.waiting) >= CHUNK:
             self._send()
+
+    def pool_size(self) -> int:
+        """-j, but no more processes than cores (a compile is CPU-bound:
+        more only cost forks and memory) nor than jobs left to compile."""
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except (AttributeError, OSError):
+            cores = os.cpu_count() or 1
+        return max(1, min(self.workers, cores, self.total))
 
     def _send(self) -> None:
         batch, self.waiting = self.waiting, []
@@ -141,7 +167,7 @@ class MissCompiler:
             return i, (None if self.stop() else self.finish(i, self.cached.compile_prepared(prep)[0]))
 
         if self.workers > 1 and len(todo) > 1:
-            with ThreadPoolExecutor(max_workers=min(self.workers, len(todo))) as pool:
+            with ThreadPoolExecutor(max_workers=min(self.pool_size(), len(todo))) as pool:
                 yield from pool.map(one, todo)
         else:
             for item in todo:
@@ -199,7 +225,7 @@ class MissCompiler:
             if rest:
                 for i, _ in rest:
                     state[i] = 0
-                self.pool = _fork_pool(self.workers)
+                self.pool = _fork_pool(min(self.pool_size(), len(rest)))
                 for k in range(0, len(rest), CHUNK):
                     self._submit(rest[k:k + CHUNK])
                 try:

@@ -8,8 +8,9 @@ from typing import Any
 
 import click
 
+from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
-from .output import fail_with, fancy, warn
+from .output import error, fail_with, fancy, warn
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -22,8 +23,7 @@ from .output import fail_with, fancy, warn
 @click.option("--junit", type=click.Path(path_type=Path), help="also write a JUnit XML report here")
 @click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]")
 @click.option("--profile", type=click.Choice(["debug", "release"]), help="shader build profile [release]")
-@click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
-              help="[vulkan1.3]")
+@click.option("--target-env", type=click.Choice(TARGET_ENVS), help="[vulkan1.3]")
 @click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
 @click.option("--timeout", type=click.FloatRange(min=0.1), default=120.0, show_default=True,
               help="seconds one pipeline may take before its worker is killed")
@@ -37,33 +37,50 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     builds on a Vulkan device, with the Khronos validation layer as judge.
 
     Results: ok, cached (passed before with the same description, SPIR-V,
-    driver and tool), failed, unsupported (the device lacks a feature).
+    driver and tool), failed, unsupported (the device lacks a feature),
+    skipped (the device lacks what the pipeline `requires`: not a failure).
 
     `pipelines init` writes a pipeline's TOML from its shaders (see
     `pipelines init --help`)."""
-    from ..errors import HimalayaError
+    from ..errors import HimalayaError, UsageError
 
     try:
+        if junit is not None and junit.is_dir():
+            raise UsageError(f"--junit {junit}: is a folder", hint="name the report file, e.g. --junit report.xml")
         report = _run(file or Path("shaders/pipelines.toml"), device, jobs, only, cache_dir, profile, target_env,
                       engine, timeout, force)
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
+        if junit is not None:
+            from ..pipelines.check import junit_error
+
+            failed = _write_junit(junit, junit_error(file or Path("shaders/pipelines.toml"), str(e)))
+            if failed:
+                error(failed)
         fail_with(e)
         return
-    if junit is not None:
-        from ..cache.store import atomic_write
-
-        try:
-            junit.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(junit, report.junit().encode())
-        except OSError as e:
-            warn(f"cannot write JUnit report {junit}: {e.strerror}")
+    junit_error = _write_junit(junit, report.junit()) if junit is not None else None
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=1))
     else:
         _print(report, quiet, verbose)
+    if junit_error:     # CI reads that report: its absence is an error, not a warning
+        error(junit_error)
+        sys.exit(2)
     sys.exit(report.return_code)
+
+
+def _write_junit(path: Path, text: str) -> str | None:
+    """Write the JUnit report; None, or why it could not be written."""
+    from ..cache.store import atomic_write
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, text.encode())
+    except OSError as e:
+        return f"cannot write the JUnit report {path}: {e.strerror}"
+    return None
 
 
 def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache_dir: Path | None,
@@ -75,11 +92,11 @@ def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache
     desc = load_pipeline_file(file)
     cwd = Path.cwd()
     cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None, "profile": profile,
-                     "target_env": target_env, "engine": engine, "jobs": jobs}, cwd)
+                     "target_env": target_env, "engine": engine, "jobs": jobs}, cwd, desc.path.parent)
     root = desc.path.parent
     options = CompileOptions(include_roots=(root,), defines=tuple(cfg["define"]), target_env=cfg["target_env"],
                              profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
-                             project_dir=cwd.resolve())
+                             project_dir=cfg["project_dir"])
     settings = CheckSettings(options, Path(cfg["cache_dir"]), cfg["engine"], device, cfg["jobs"], only, timeout,
                              use_cache=not force)
     return check_pipelines(desc, settings)
@@ -93,7 +110,7 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
         if quiet and r.status in ("ok", "cached"):
             continue
         rows.append((r.name, r.kind, r.status, f"{r.seconds:.3f}", r.reason))
-    colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow"}
+    colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow", "skipped": "dim"}
     if fancy():
         from rich.console import Console
         from rich.table import Table
@@ -118,7 +135,11 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
                 click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
                            err=True)
     if verbose and report.enabled:
-        click.echo("enabled: " + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
-    dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
-    parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported") if report.count(s)]
-    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)
+        click.echo(f"enabled (Vulkan {report.enabled['vulkan']}): "
+                   + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
+        if report.enabled.get("note"):
+            click.echo("note: " + report.enabled["note"], err=True)
+    where = (f"on {report.device['device_name']} ({report.device['driver_name']})" if report.device
+             else "no device needed (all cached)")
+    parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported", "skipped") if report.count(s)]
+    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s {where}", err=True)

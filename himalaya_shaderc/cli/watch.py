@@ -14,9 +14,10 @@ import click
 
 from . import EXIT_TABLE, main
 from .build import common_build_options, settings_from
-from .output import error, fail_with, warn
+from .output import diagnostic, error, fail_with, warn
 
 CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
+REMOVED_ENV = "HIMALAYA_SHADERC_REMOVED"
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -25,37 +26,51 @@ CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
               help="also re-validate, on lavapipe, the pipelines of this TOML whose shaders or description changed")
 @click.option("--device", default="lavapipe", show_default=True, help="device for --pipelines")
 @click.option("--exec", "exec_cmd", metavar="CMD",
-              help=f"run CMD (through the shell) after each batch that changed outputs; ${CHANGED_ENV} holds "
-                   "them, one per line")
+              help=f"run CMD (through the shell) after each batch that changed or removed outputs; ${CHANGED_ENV} "
+                   f"holds the changed ones, ${REMOVED_ENV} the removed ones, one per line")
+@click.option("--exec-on-start/--no-exec-on-start", default=True, show_default=True,
+              help="whether the start-up build runs the --exec command too")
+@click.option("--debounce", "debounce_ms", type=click.IntRange(min=1), metavar="MS",
+              help="a batch starts once no change came for MS [8]; raise it for editors whose save-all takes longer")
 def watch(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, remote, remote_read_only, scene, as_json, quiet, verbose, pipelines_file, device,
-          exec_cmd):
+          optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
+          project_dir, as_json, quiet, verbose,
+          pipelines_file, device,
+          exec_cmd, exec_on_start, debounce_ms):
     """Build SRC, then rebuild what each change affects until Ctrl-C.
 
     A failing edit prints its diagnostic and keeps the last good output;
     the fix rebuilds it. With --json, one JSON line per event."""
     from ..errors import HimalayaError
-    from ..watch import Watcher, batches
+    from ..build.runner import plan_jobs
+    from ..watch import QUIET_MS, Event, Watcher, batches
 
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only)
+                                 keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
+                                 config_file=config_file, project_dir=project_dir, stamp=stamp, stage=stage,
+                                 output_names=output_names, report_size=report_size)
+        plan_jobs(settings)      # a missing SRC, a clash or a bad scene: exit 2 now, as build does
         watcher = Watcher(settings, pipelines_file, device)
     except HimalayaError as e:
+        if as_json:
+            _print([Event("error", diagnostics=[{"severity": "error", "message": str(e)}])], True, quiet, verbose)
         fail_with(e)
         return
     stop = threading.Event()
 
     def on_term(signum: int, frame: Any) -> None:
-        stop.set()
-        raise KeyboardInterrupt
+        stop.set()      # the watcher returns at its next step (or once the batch being built is done)
 
     signal.signal(signal.SIGTERM, on_term)
     exclude = [settings.out_dir, settings.cache_dir]
     try:
-        for events in watcher.run(batches(watcher.watched_paths(), stop, exclude=exclude)):
+        quiet_ms = debounce_ms or QUIET_MS
+        source = batches(watcher.watched_paths(), stop, quiet_ms=quiet_ms, debounce_ms=max(1600, 20 * quiet_ms),
+                         exclude=exclude)
+        for n, events in enumerate(watcher.run(source)):
             _print(events, as_json, quiet, verbose)
-            if exec_cmd:
+            if exec_cmd and (n > 0 or exec_on_start):
                 _exec(exec_cmd, events, as_json)
             if not as_json and not quiet and events:
                 click.echo(f"watching {', '.join(str(p) for p in watcher.watched_paths())} (Ctrl-C stops)", err=True)
@@ -75,9 +90,7 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
     for e in events:
         if e.event == "failed":
             for d in e.diagnostics:
-                where = f"{d['file']}:{d['line']}: " if d.get("file") and d.get("line") else (
-                    f"{d['file']}: " if d.get("file") else "")
-                error(f"{where}{d['message']}")
+                diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []))
             click.echo(f"failed    {e.source} (kept the last good {e.output})" if e.extra.get("kept_last_good")
                        else f"failed    {e.source}", err=True)
         elif e.event == "removed":
@@ -91,19 +104,25 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
             click.echo(line + (f" ({msgs[0].get('vuid') or ''} {msgs[0]['message']})" if msgs else ""), err=True)
         elif e.event == "batch" and verbose:
             click.echo(f"batch     {len(e.extra['rebuilt'])} rebuilt in {e.seconds * 1000:.0f} ms", err=True)
-        elif e.event == "built" and (verbose or (e.changed and not quiet)):
-            click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+        elif e.event == "built":
+            if verbose or (e.changed and not quiet):
+                click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
+            if not quiet:
+                for d in e.diagnostics:
+                    diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []))
     if built and not quiet:
         n = sum(1 for e in built if e.changed)
         click.echo(f"{len(built)} built ({n} changed)", err=True)
 
 
 def _exec(cmd: str, events: list[Any], as_json: bool) -> None:
-    changed = [e.output for e in events if (e.event == "built" and e.changed) or e.event == "removed"]
-    if not changed:
+    changed = [e.output for e in events if e.event == "built" and e.changed]
+    removed = [e.output for e in events if e.event == "removed"]
+    if not changed and not removed:
         return
     env = dict(os.environ)
     env[CHANGED_ENV] = "\n".join(changed)
+    env[REMOVED_ENV] = "\n".join(removed)
     try:
         p = subprocess.run(cmd, shell=True, env=env, stdout=sys.stderr if as_json else None)
         if p.returncode != 0:

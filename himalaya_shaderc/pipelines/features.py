@@ -11,6 +11,8 @@ Features are named ``<struct>.<member>``; the struct keys are in
 from __future__ import annotations
 
 import dataclasses
+import functools
+import re
 
 from . import enums
 from .reflect import Reflection
@@ -21,6 +23,8 @@ FEATURE_STRUCTS: dict[str, tuple[str, str, str | None]] = {
     "v11": ("VkPhysicalDeviceVulkan11Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_1_FEATURES", None),
     "v12": ("VkPhysicalDeviceVulkan12Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES", None),
     "v13": ("VkPhysicalDeviceVulkan13Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES", None),
+    # not in the vulkan package's headers: declared in vulkan/vk14.py, only on Vulkan 1.4 devices
+    "v14": ("VkPhysicalDeviceVulkan14Features", "", None),
     "rtp": ("VkPhysicalDeviceRayTracingPipelineFeaturesKHR",
             "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_FEATURES_KHR", "VK_KHR_ray_tracing_pipeline"),
     "as": ("VkPhysicalDeviceAccelerationStructureFeaturesKHR",
@@ -126,20 +130,27 @@ class Needs:
     extensions: frozenset[str] = frozenset()
     subgroup_ops: frozenset[str] = frozenset()      # (stage, op) as "stage:op"
     sample_counts: frozenset[tuple[str, int]] = frozenset()  # ("color"|"depth"|"stencil", n)
+    ray_recursion: frozenset[int] = frozenset()     # maxPipelineRayRecursionDepth values
+    formats: frozenset[tuple[str, str]] = frozenset()  # ("color"|"depth_stencil", format) attachments
 
     def __or__(self, other: "Needs") -> "Needs":
         return Needs(self.features | other.features, self.extensions | other.extensions,
-                     self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts)
+                     self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts,
+                     self.ray_recursion | other.ray_recursion, self.formats | other.formats)
 
     def keys(self) -> set[str]:
         """Every requirement as one string, as the driver reports what it lacks."""
         return (set(self.features) | set(self.extensions) | {f"subgroup:{s}" for s in self.subgroup_ops}
-                | {f"samples:{k}:{n}" for k, n in self.sample_counts})
+                | {f"samples:{k}:{n}" for k, n in self.sample_counts}
+                | {f"ray_recursion:{n}" for n in self.ray_recursion}
+                | {f"format:{u}:{f}" for u, f in self.formats})
 
     def to_json(self) -> dict[str, list[object]]:
         return {"features": sorted(self.features), "extensions": sorted(self.extensions),
                 "subgroup_ops": sorted(self.subgroup_ops),
-                "sample_counts": sorted([list(s) for s in self.sample_counts])}
+                "sample_counts": sorted([list(s) for s in self.sample_counts]),
+                "ray_recursion": sorted(self.ray_recursion),
+                "formats": sorted([list(f) for f in self.formats])}
 
 
 def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: set[str]) -> Needs:
@@ -149,6 +160,13 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
     exts: set[str] = set()
     sub: set[str] = set()
     samples: set[tuple[str, int]] = set()
+    recursion: set[int] = set()
+    formats: set[tuple[str, str]] = set()
+    for key in p.requires:
+        if key.startswith("VK_"):
+            exts.add(key)
+        elif "." in key:
+            feats.add(key)
     for s in p.shaders():
         r = reflections[s.variant]
         for cap in r.capabilities:
@@ -175,11 +193,17 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 feats.add("v12.descriptorBindingUpdateUnusedWhilePending")
     if isinstance(p, GraphicsPipelineDesc):
         feats.add("v13.dynamicRendering")
+        if p.fragment is not None and any("input_attachment" in r.kinds
+                                          for r in reflections[p.fragment.variant].resources):
+            # input attachments under dynamic rendering: Vulkan 1.4 core (dynamic rendering local read)
+            feats.add("v14.dynamicRenderingLocalRead")
         for d in p.dynamic_states:
             if d in enums.DYNAMIC_STATE_NEEDS:
                 ext, feat = enums.DYNAMIC_STATE_NEEDS[d]
                 exts.add(ext)
                 feats.add(feat)
+        formats.update(("color", f) for f in p.color_formats)
+        formats.update(("depth_stencil", f) for f in (p.depth_format, p.stencil_format) if f != "undefined")
         if p.polygon_mode != "fill":
             feats.add("core.fillModeNonSolid")
         if p.samples > 1:
@@ -189,16 +213,54 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 samples.add(("depth", p.samples))
             if p.stencil_format != "undefined":
                 samples.add(("stencil", p.samples))
+        if p.depth_bias is not None and p.depth_bias.clamp != 0.0 and "depth_bias" not in p.dynamic_states:
+            feats.add("core.depthBiasClamp")
         if any(b.enable and b.src_color.startswith("src1") for b in p.blend):
             feats.add("core.dualSrcBlend")
     if isinstance(p, RTPipelineDesc):
         feats.update(("rtp.rayTracingPipeline", "as.accelerationStructure", "v12.bufferDeviceAddress"))
         exts.update(RT_EXTENSIONS)
+        recursion.add(p.max_recursion_depth)
     for f in list(feats):
         ext = FEATURE_STRUCTS.get(f.split(".", 1)[0], ("", "", None))[2]
         if ext:
             exts.add(ext)
-    return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples))
+    return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples), frozenset(recursion),
+                 frozenset(formats))
+
+
+@functools.lru_cache(maxsize=1)
+def requirement_names() -> dict[str, str]:
+    """Names a pipeline or layout may list in ``requires`` -> feature key:
+    every member of the feature structs above and of VkPhysicalDeviceFeatures,
+    in snake case (``ray_tracing_pipeline`` -> ``rtp.rayTracingPipeline``)."""
+    import vulkan
+
+    ffi = vulkan.ffi
+    out: dict[str, str] = {}
+    structs = [("core", "VkPhysicalDeviceFeatures")] + [(k, v[0]) for k, v in FEATURE_STRUCTS.items()]
+    for key, ctype in structs:
+        if key == "v14":
+            from .vulkan.vk14 import V14_FEATURES
+
+            members = list(V14_FEATURES)
+        else:
+            members = [m for m, _ in ffi.typeof(ctype).fields if m not in ("sType", "pNext")]
+        for member in members:
+            out.setdefault(snake(member), f"{key}.{member}")
+    return out
+
+
+def snake(name: str) -> str:
+    return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).lower()
+
+
+def requirement_key(name: str) -> str | None:
+    """The requirement key for a ``requires`` entry: a feature name or a
+    device extension (VK_...); None when unknown."""
+    if re.fullmatch(r"VK_[A-Z0-9]+_\w+", name):
+        return name
+    return requirement_names().get(snake(name))
 
 
 def label(key: str) -> str:
@@ -208,6 +270,11 @@ def label(key: str) -> str:
     if key.startswith("subgroup:"):
         _, stage, op = key.split(":")
         return f"subgroup {op} operations in {stage} shaders"
+    if key.startswith("format:"):
+        _, usage, fmt = key.split(":")
+        return f"format {fmt} as a {usage.replace('_', '-')} attachment"
+    if key.startswith("ray_recursion:"):
+        return f"ray recursion depth {key.split(':')[1]} (maxRayRecursionDepth)"
     if key.startswith("samples:"):
         _, kind, n = key.split(":")
         return f"{n}x multisampling of {kind} attachments"
