@@ -130,3 +130,27 @@ def test_every_bundled_pipeline_rewritten_by_init_passes(project: Path) -> None:
         init(project, *args, "--output-file", f"{S}/all.toml")
     assert check(project, f"{S}/all.toml") == {name: "ok" for name in firsts}
     assert {p.kind for p in firsts.values()} == {"graphics", "compute", "ray_tracing"}
+
+
+def test_callables_of_the_corpus_and_their_recursion_depth(tmp_path: Path) -> None:
+    """A ray tracing pipeline this repository did not write: the corpus's
+    callable-shader sample (closest-hit calls executeCallableEXT)."""
+    import shutil
+
+    import pytest
+
+    from conftest import CORPUS
+
+    if not CORPUS.is_dir():
+        pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
+    shutil.copytree(CORPUS / "raytracingcallable", tmp_path / "rc")
+    init(tmp_path, "--ray-tracing", "callable", "--raygen", "rc/raygen.rgen", "--miss", "rc/miss.rmiss",
+         "--closest-hit", "rc/closesthit.rchit", *[a for i in (1, 2, 3) for a in ("--callable", f"rc/callable{i}.rcall")],
+         "--output-file", "rc/p.toml")
+    text = (tmp_path / "rc" / "p.toml").read_text()
+    doc = tomllib.loads(text)
+    rt = doc["ray_tracing"][0]
+    assert rt["callable"] == ["callable1.rcall", "callable2.rcall", "callable3.rcall"]
+    assert rt["max_recursion_depth"] == 2
+    assert "# raygen.rgen (traceRayEXT) -> closesthit.rchit (executeCallableEXT)" in text
+    assert check(tmp_path, "rc/p.toml") == {"callable": "ok"}

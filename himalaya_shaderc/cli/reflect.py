@@ -92,7 +92,8 @@ def _print_shader(s: dict, verbose: bool) -> None:  # type: ignore[type-arg]
 @click.option("--graphics", metavar="NAME", help="a graphics pipeline named NAME (with --vertex, --fragment)")
 @click.option("--compute", metavar="NAME", help="a compute pipeline named NAME (with --shader)")
 @click.option("--ray-tracing", metavar="NAME",
-              help="a ray tracing pipeline named NAME (with --raygen, --miss, --closest-hit, --any-hit, --intersection)")
+              help="a ray tracing pipeline named NAME (with --raygen, --miss, --closest-hit, --any-hit, --intersection, "
+                   "--callable)")
 @click.option("--vertex", type=click.Path(path_type=Path), help="vertex shader")
 @click.option("--fragment", type=click.Path(path_type=Path), help="fragment shader")
 @click.option("--shader", type=click.Path(path_type=Path), help="compute shader")
@@ -101,6 +102,8 @@ def _print_shader(s: dict, verbose: bool) -> None:  # type: ignore[type-arg]
 @click.option("--closest-hit", type=click.Path(path_type=Path), help="closest-hit shader of the hit group")
 @click.option("--any-hit", type=click.Path(path_type=Path), help="any-hit shader of the hit group")
 @click.option("--intersection", type=click.Path(path_type=Path), help="intersection shader of the hit group")
+@click.option("--callable", "callables", multiple=True, type=click.Path(path_type=Path),
+              help="callable shader (repeatable, in order)")
 @click.option("--output-file", type=click.Path(path_type=Path, dir_okay=False),
               help="append to this pipelines TOML (created if absent), reusing its layouts where they fit; "
                    "shader paths are written relative to its folder [stdout, paths relative to here]")
@@ -115,7 +118,7 @@ def _print_shader(s: dict, verbose: bool) -> None:  # type: ignore[type-arg]
               help="[vulkan1.3]")
 @click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
 def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, raygen, miss, closest_hit,  # type: ignore[no-untyped-def]
-                   any_hit, intersection, output_file, define, root, cache_dir, profile, target_env, engine):
+                   any_hit, intersection, callables, output_file, define, root, cache_dir, profile, target_env, engine):
     """Write the pipelines.toml entry of one pipeline from its shaders:
     layouts merged across stages, push-constant ranges per stage, packed
     vertex attributes, one colour attachment per fragment output (format
@@ -134,7 +137,8 @@ def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, ray
         kind, name = kinds[0]
         given = {"vertex": vertex, "fragment": fragment, "shader": shader, "raygen": raygen,
                  "closest_hit": closest_hit, "any_hit": any_hit, "intersection": intersection}
-        shaders = [(role, p) for role, p in given.items() if p is not None] + [("miss", m) for m in miss]
+        shaders = ([(role, p) for role, p in given.items() if p is not None] + [("miss", m) for m in miss]
+                   + [("callable", c) for c in callables])
         from ..pipelines.init import ROLES
 
         wrong = sorted({role for role, _ in shaders} - set(ROLES[kind]))

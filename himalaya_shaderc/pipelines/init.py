@@ -11,8 +11,8 @@ its shaders' reflections (reflection.py's documents).
 - vertex attributes: the vertex shader's inputs packed into binding 0;
 - colour attachments: one per fragment output, the format guessed from the
   output's type and marked ``# check``;
-- ray tracing: the recursion depth is 2 when a miss or hit shader traces
-  rays itself, else 1.
+- ray tracing: the recursion depth from the shaders' calls
+  (interface.ray_recursion, as ``pipelines`` checks it).
 
 The TOML is written by hand: its shape is fixed and small, and the file it is
 appended to keeps its own text and comments.
@@ -31,17 +31,15 @@ from .schema import SetLayoutDesc, load_pipeline_file
 _COLOR_GUESS = {"float": {1: "r16_sfloat", 2: "r16g16_sfloat", 3: "r8g8b8a8_unorm", 4: "r8g8b8a8_unorm"},
                 "int": {1: "r32_sint", 2: "r32g32_sint", 3: "r32g32b32a32_sint", 4: "r32g32b32a32_sint"},
                 "uint": {1: "r32_uint", 2: "r32g32_uint", 3: "r32g32b32a32_uint", 4: "r32g32b32a32_uint"}}
-OP_TRACE_RAY = (4445, 5337)   # OpTraceRayKHR, OpTraceNV
 
 
 @dataclasses.dataclass
 class Stage:
     """One shader of the pipeline: its role key in the TOML, its path as the
-    TOML writes it, its reflection, and whether it traces rays."""
+    TOML writes it, its reflection (reflection.py's entry) and defines."""
     role: str
     path: str
     doc: dict[str, Any]
-    traces_rays: bool = False
     defines: tuple[tuple[str, str | None], ...] = ()
 
     @property
@@ -66,20 +64,6 @@ class _Binding:
     @property
     def stages(self) -> list[str]:
         return self.used_by or self.declared_by
-
-
-def traces_rays(spirv: bytes) -> bool:
-    """Whether a module contains OpTraceRayKHR (or OpTraceNV)."""
-    words = memoryview(spirv).cast("I")
-    i, n = 5, len(words)
-    while i < n:
-        count = words[i] >> 16
-        if (words[i] & 0xFFFF) in OP_TRACE_RAY:
-            return True
-        if count == 0:
-            break
-        i += count
-    return False
 
 
 def _merge_sets(stages: list[Stage]) -> dict[int, dict[int, _Binding]]:
@@ -211,11 +195,13 @@ def _color_formats(fs: Stage) -> list[tuple[str, str]]:
     return formats
 
 
-def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | None = None) -> str:
+def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | None = None,
+                  recursion: tuple[int, str] = (1, "")) -> str:
     """The TOML text of one pipeline (and the layouts it adds) of kind
     ``graphics``, ``compute`` or ``ray_tracing``. With ``existing`` (a
     pipelines file), its layouts are reused where they fit, and names it
-    holds are not taken again."""
+    holds are not taken again. ``recursion``: a ray tracing pipeline's
+    depth and the call chain that needs it."""
     layouts: dict[str, SetLayoutDesc] = {}
     if existing is not None:
         file = load_pipeline_file(existing)
@@ -260,9 +246,10 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
                  if role in by_role]
         if group:
             body.append("hit_groups = [{ " + ", ".join(group) + " }]")
-        deep = [s.path for s in stages if s.role != "raygen" and s.traces_rays]
-        note = f"# {', '.join(deep)} traces rays" if deep else "# only raygen traces rays"
-        body.append(f"max_recursion_depth = {2 if deep else 1}   {note}")
+        if "callable" in by_role:
+            body.append("callable = [" + ", ".join(s.ref for s in by_role["callable"]) + "]")
+        depth, chain = recursion
+        body.append(f"max_recursion_depth = {depth}   # {chain or 'no shader calls'}")
     body.append(f"layouts = {_list(chosen)}")
     ranges = _push_ranges(stages)
     if ranges:
@@ -283,7 +270,7 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
 
 ROLES = {"graphics": {"vertex": "vert", "fragment": "frag"}, "compute": {"shader": "comp"},
          "ray_tracing": {"raygen": "rgen", "miss": "rmiss", "closest_hit": "rchit", "any_hit": "rahit",
-                         "intersection": "rint"}}
+                         "intersection": "rint", "callable": "rcall"}}
 
 
 def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options: Any, cache_dir: Path,
@@ -299,6 +286,7 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     from ..compile import ShaderCompiler
     from ..reflection import ShaderReflector, _Failed
     from ..stages import ShaderStage
+    from .schema import ShaderRef
 
     cached = CachedShaderCompiler(ShaderCompiler(options, engine=engine), cache_dir, options.project_dir)
     refl = ShaderReflector(cached, cache_dir)
@@ -306,7 +294,9 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     if defines:
         options = dataclasses.replace(options, defines=options.defines + defines)
     stages = []
+    refs: dict[str, list[tuple[Any, Any]]] = {}
     for role, path in shaders:
+        refs.setdefault(role, [])
         flag = f"--{role.replace('_', '-')} {path}"
         source = path.resolve()
         if not source.is_file():
@@ -325,12 +315,26 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
         except _Failed as e:
             text = "\n".join(d.format() for d in e.diagnostics) or f"{path}: failed"
             raise CompileError(f"{path} does not compile:\n{text}") from None
-        deep = False
         if stage.is_ray_tracing:
             built = cached.compile_from_file(source, stage, root=base, options=options)
-            deep = traces_rays(built.spirv)
-        stages.append(Stage(role, rel, doc, deep, defines))
-    return pipeline_toml(kind, name, stages, existing)
+            refs[role].append((ShaderRef(source, rel, stage, defines), refl.used(built.spirv, options)))
+        stages.append(Stage(role, rel, doc, defines))
+    recursion = _recursion(name, refs) if kind == "ray_tracing" else (1, "")
+    return pipeline_toml(kind, name, stages, existing, recursion)
+
+
+def _recursion(name: str, refs: dict[str, list[tuple[Any, Any]]]) -> tuple[int, str]:
+    """The recursion depth of a ray tracing pipeline made of ``refs`` (role
+    -> (ShaderRef, Reflection)), and the chain of calls that needs it."""
+    from .interface import CALL_NAMES, ray_recursion
+    from .schema import HitGroup, RTPipelineDesc
+
+    one = {role: [r for r, _ in pairs] for role, pairs in refs.items()}
+    group = HitGroup(*(one[role][0] if one.get(role) else None for role in ("closest_hit", "any_hit", "intersection")))
+    p = RTPipelineDesc(name, "ray_tracing", (), (), None, one["raygen"][0], tuple(one.get("miss", ())),
+                       (group,) if group.shaders() else (), tuple(one.get("callable", ())), 1)
+    depth, chain = ray_recursion(p, {r.variant: refl for pairs in refs.values() for r, refl in pairs})
+    return depth, " -> ".join(f"{s.rel} ({CALL_NAMES[call]})" for s, call in chain)
 
 
 def append_to(path: Path, text: str) -> None:
