@@ -111,8 +111,10 @@ def test_every_bundled_pipeline_rewritten_by_init_passes(project: Path) -> None:
 
     bundled = load_pipeline_file(project / S / "pipelines.toml")
     flags = {"vertex": "--vertex", "fragment": "--fragment", "shader": "--shader", "raygen": "--raygen"}
-    for p in bundled.pipelines:
-        args = [f"--{p.kind.replace('_', '-')}", p.name]
+    # a template's expansions (NAME@4x, NAME@<format>) share their shaders: one init each
+    firsts = {p.name.split("@")[0]: p for p in reversed(bundled.pipelines)}
+    for name, p in sorted(firsts.items()):
+        args = [f"--{p.kind.replace('_', '-')}", name]
         for role, flag in flags.items():
             ref = getattr(p, role, None)
             if ref is not None:
@@ -126,5 +128,29 @@ def test_every_bundled_pipeline_rewritten_by_init_passes(project: Path) -> None:
         for n, v in sorted({d for s in p.shaders() for d in s.defines}):
             args += ["-D", n if v is None else f"{n}={v}"]
         init(project, *args, "--output-file", f"{S}/all.toml")
-    assert check(project, f"{S}/all.toml") == {p.name: "ok" for p in bundled.pipelines}
-    assert len(bundled.pipelines) == 11
+    assert check(project, f"{S}/all.toml") == {name: "ok" for name in firsts}
+    assert {p.kind for p in firsts.values()} == {"graphics", "compute", "ray_tracing"}
+
+
+def test_callables_of_the_corpus_and_their_recursion_depth(tmp_path: Path) -> None:
+    """A ray tracing pipeline this repository did not write: the corpus's
+    callable-shader sample (closest-hit calls executeCallableEXT)."""
+    import shutil
+
+    import pytest
+
+    from conftest import CORPUS
+
+    if not CORPUS.is_dir():
+        pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
+    shutil.copytree(CORPUS / "raytracingcallable", tmp_path / "rc")
+    init(tmp_path, "--ray-tracing", "callable", "--raygen", "rc/raygen.rgen", "--miss", "rc/miss.rmiss",
+         "--closest-hit", "rc/closesthit.rchit", *[a for i in (1, 2, 3) for a in ("--callable", f"rc/callable{i}.rcall")],
+         "--output-file", "rc/p.toml")
+    text = (tmp_path / "rc" / "p.toml").read_text()
+    doc = tomllib.loads(text)
+    rt = doc["ray_tracing"][0]
+    assert rt["callable"] == ["callable1.rcall", "callable2.rcall", "callable3.rcall"]
+    assert rt["max_recursion_depth"] == 2
+    assert "# raygen.rgen (traceRayEXT) -> closesthit.rchit (executeCallableEXT)" in text
+    assert check(tmp_path, "rc/p.toml") == {"callable": "ok"}

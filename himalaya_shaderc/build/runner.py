@@ -421,6 +421,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 r.changed = False
                 if getattr(g[0], "_dep_digest", None) is not None:
                     r._dep_digest = g[0]._dep_digest  # type: ignore[attr-defined]
+    mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
 
     # 3. The manifest: this build's entries merged into the one on disk,
     #    under a lock, so builds into one folder keep each other's entries.
