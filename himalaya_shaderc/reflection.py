@@ -33,6 +33,7 @@ from .errors import EnvironmentError_
 from .pipelines import enums
 from .pipelines.features import CAPABILITY_EXTENSIONS, CAPABILITY_NEEDS, FEATURE_STRUCTS
 from .pipelines.reflect import RESOURCE_TYPES, InterfaceVar, Reflection, Reflector, _type_size, header_info
+from .pipelines.spirv import ray_interfaces, workgroup_size
 from .stages import ShaderStage
 
 FORMAT = 1
@@ -265,98 +266,6 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         "features": {"features": sorted(features), "extensions": sorted(device_exts)},
     }
     return doc
-
-
-def workgroup_size(spirv: bytes) -> dict[str, list[int | None]] | None:
-    """The workgroup size behind a ``WorkgroupSize`` built-in composite or
-    a ``LocalSizeId`` execution mode: literal sizes and the spec-constant
-    ids of the others. Read from the
-    module by hand, since spirv-cross reports only the ids."""
-    words = memoryview(spirv).cast("I")
-    spec_id: dict[int, int] = {}
-    builtin_wg: int | None = None
-    values: dict[int, int] = {}
-    composites: dict[int, list[int]] = {}
-    local_size_id: list[int] | None = None
-    i, n = 5, len(words)
-    while i < n:
-        op, count = words[i] & 0xFFFF, words[i] >> 16
-        if count == 0:
-            break
-        if op == 71 and count >= 4:          # OpDecorate target decoration literal
-            if words[i + 2] == 1:            # SpecId
-                spec_id[words[i + 1]] = words[i + 3]
-            elif words[i + 2] == 11 and words[i + 3] == 25:   # BuiltIn WorkgroupSize
-                builtin_wg = words[i + 1]
-        elif op in (43, 50) and count >= 4:  # OpConstant, OpSpecConstant: type id value
-            values[words[i + 2]] = words[i + 3]
-        elif op in (44, 51):                 # OpConstantComposite, OpSpecConstantComposite
-            composites[words[i + 2]] = list(words[i + 3:i + count])
-        elif op == 331 and count == 6 and words[i + 2] == 38:   # OpExecutionModeId entry LocalSizeId x y z
-            local_size_id = list(words[i + 3:i + 6])
-        i += count
-    parts = composites.get(builtin_wg) if builtin_wg is not None else local_size_id
-    if not parts or len(parts) != 3:
-        return None
-    return {"size": [None if p in spec_id else values.get(p) for p in parts],
-            "spec_ids": [spec_id.get(p) for p in parts]}
-
-
-# storage classes of the ray tracing interfaces (SPIR-V spec, section 3.7)
-RAY_STORAGE = {5328: "callable_data", 5329: "incoming_callable_data", 5338: "ray_payload",
-               5339: "hit_attribute", 5342: "incoming_ray_payload"}
-
-
-def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
-    """The ray payloads, callable data and hit attributes a module declares:
-    ``{"kind", "size"}``, size in bytes with members packed without padding
-    (the interfaces carry no explicit layout; GLSL's locations do not reach
-    SPIR-V). Read from the module by hand, since spirv-cross does not
-    report them."""
-    words = memoryview(spirv).cast("I")
-    scalars: dict[int, int] = {}                 # type id -> bytes
-    composite: dict[int, tuple[str, list[int]]] = {}
-    constants: dict[int, int] = {}
-    pointers: dict[int, int] = {}                # pointer type id -> pointee
-    found: list[tuple[int, int, int]] = []       # (variable, storage class, pointer type)
-    i, n = 5, len(words)
-    while i < n:
-        op, count = words[i] & 0xFFFF, words[i] >> 16
-        if count == 0:
-            break
-        w = words[i + 1:i + count]
-        if op in (21, 22):                                  # OpTypeInt / OpTypeFloat: width in bits
-            scalars[w[0]] = w[1] // 8
-        elif op == 20:                                        # OpTypeBool
-            scalars[w[0]] = 4
-        elif op in (23, 24):                                  # OpTypeVector / OpTypeMatrix: of n
-            composite[w[0]] = ("repeat", [w[1], w[2]])
-        elif op == 28:                                        # OpTypeArray elem length-constant
-            composite[w[0]] = ("array", [w[1], w[2]])
-        elif op == 30:                                        # OpTypeStruct members
-            composite[w[0]] = ("struct", list(w[1:]))
-        elif op == 32:                                        # OpTypePointer storage type
-            pointers[w[0]] = w[2]
-        elif op == 43 and len(w) >= 3:                        # OpConstant type id value
-            constants[w[1]] = w[2]
-        elif op == 59 and len(w) >= 3 and w[2] in RAY_STORAGE:   # OpVariable type id storage
-            found.append((w[1], w[2], w[0]))
-        i += count
-
-    def size(t: int, depth: int = 0) -> int:
-        if t in scalars:
-            return scalars[t]
-        kind, parts = composite.get(t, ("", []))
-        if depth > 32 or not parts:
-            return 0
-        if kind == "repeat":
-            return size(parts[0], depth + 1) * parts[1]
-        if kind == "array":
-            return size(parts[0], depth + 1) * constants.get(parts[1], 0)
-        return sum(size(m, depth + 1) for m in parts)
-
-    out = [{"kind": RAY_STORAGE[sc], "size": size(pointers.get(ptr, 0))} for _, sc, ptr in found]
-    return sorted(out, key=lambda d: (d["kind"], d["size"]))
 
 
 def reflect_build(settings: BuildSettings) -> ReflectReport:

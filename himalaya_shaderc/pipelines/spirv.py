@@ -1,13 +1,15 @@
 """What a SPIR-V module statically uses, read from its instructions: which
 push-constant members it accesses, and the shader calls (OpTraceRayKHR,
-OpExecuteCallableKHR) it makes. spirv-cross reports neither.
+OpExecuteCallableKHR) it makes; and for ``reflect``, its workgroup size
+behind spec constants and its ray tracing interfaces. spirv-cross reports
+none of these (or, for the workgroup size, only the spec ids).
 
 Only the instructions that matter here are decoded (SPIR-V spec, section 3).
 """
 from __future__ import annotations
 
 import dataclasses
-from typing import Iterator
+from typing import Any, Iterator
 
 OP_NAME, OP_MEMBER_NAME = 5, 6
 OP_CONSTANT = 43
@@ -85,3 +87,80 @@ def static_use(spirv: bytes) -> StaticUse:
         elif op == OP_EXECUTE_CALLABLE_KHR and len(w) >= 1:
             calls.append(ShaderCall("callable", callable_index=constants.get(w[0])))
     return StaticUse(tuple(sorted(members)) if used else None, whole, tuple(calls))
+
+
+def workgroup_size(spirv: bytes) -> dict[str, list[int | None]] | None:
+    """The workgroup size behind a ``WorkgroupSize`` built-in composite or a
+    ``LocalSizeId`` execution mode: ``{"size", "spec_ids"}``, each dimension
+    a literal size or the id of the spec constant that sets it."""
+    spec_id: dict[int, int] = {}
+    builtin_wg: int | None = None
+    values: dict[int, int] = {}
+    composites: dict[int, list[int]] = {}
+    local_size_id: list[int] | None = None
+    for op, w in instructions(spirv):
+        if op == 71 and len(w) >= 3:            # OpDecorate target decoration literal
+            if w[1] == 1:                       # SpecId
+                spec_id[w[0]] = w[2]
+            elif w[1] == 11 and w[2] == 25:     # BuiltIn WorkgroupSize
+                builtin_wg = w[0]
+        elif op in (43, 50) and len(w) >= 3:    # OpConstant, OpSpecConstant: type id value
+            values[w[1]] = w[2]
+        elif op in (44, 51):                    # OpConstantComposite, OpSpecConstantComposite: type id parts
+            composites[w[1]] = list(w[2:])
+        elif op == 331 and len(w) == 5 and w[1] == 38:   # OpExecutionModeId entry LocalSizeId x y z
+            local_size_id = list(w[2:5])
+    parts = composites.get(builtin_wg) if builtin_wg is not None else local_size_id
+    if not parts or len(parts) != 3:
+        return None
+    return {"size": [None if p in spec_id else values.get(p) for p in parts],
+            "spec_ids": [spec_id.get(p) for p in parts]}
+
+
+# storage classes of the ray tracing interfaces (SPIR-V spec, section 3.7)
+RAY_STORAGE = {5328: "callable_data", 5329: "incoming_callable_data", 5338: "ray_payload",
+               5339: "hit_attribute", 5342: "incoming_ray_payload"}
+
+
+def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
+    """The ray payloads, callable data and hit attributes a module declares:
+    ``{"kind", "size"}``, the size in bytes with members packed without
+    padding (these interfaces carry no explicit layout, and GLSL's payload
+    locations do not reach SPIR-V)."""
+    scalars: dict[int, int] = {}                 # type id -> bytes
+    composite: dict[int, tuple[str, list[int]]] = {}
+    constants: dict[int, int] = {}
+    pointers: dict[int, int] = {}                # pointer type id -> pointee
+    found: list[tuple[int, int]] = []            # (storage class, pointer type) of each variable
+    for op, w in instructions(spirv):
+        if op in (21, 22):                       # OpTypeInt / OpTypeFloat: width in bits
+            scalars[w[0]] = w[1] // 8
+        elif op == 20:                           # OpTypeBool
+            scalars[w[0]] = 4
+        elif op in (23, 24):                     # OpTypeVector / OpTypeMatrix: of n
+            composite[w[0]] = ("repeat", [w[1], w[2]])
+        elif op == 28:                           # OpTypeArray elem length-constant
+            composite[w[0]] = ("array", [w[1], w[2]])
+        elif op == 30:                           # OpTypeStruct members
+            composite[w[0]] = ("struct", list(w[1:]))
+        elif op == 32:                           # OpTypePointer storage type
+            pointers[w[0]] = w[2]
+        elif op == OP_CONSTANT and len(w) >= 3:  # type id value
+            constants[w[1]] = w[2]
+        elif op == OP_VARIABLE and len(w) >= 3 and w[2] in RAY_STORAGE:   # type id storage
+            found.append((w[2], w[0]))
+
+    def size(t: int, depth: int = 0) -> int:
+        if t in scalars:
+            return scalars[t]
+        kind, parts = composite.get(t, ("", []))
+        if depth > 32 or not parts:
+            return 0
+        if kind == "repeat":
+            return size(parts[0], depth + 1) * parts[1]
+        if kind == "array":
+            return size(parts[0], depth + 1) * constants.get(parts[1], 0)
+        return sum(size(m, depth + 1) for m in parts)
+
+    out = [{"kind": RAY_STORAGE[sc], "size": size(pointers.get(ptr, 0))} for sc, ptr in found]
+    return sorted(out, key=lambda d: (d["kind"], d["size"]))
