@@ -155,7 +155,8 @@ class SpirvTools:
                 lib.spvDiagnosticDestroy(diag[0])
             return msg
         flags = ["--scalar-block-layout"] if scalar else []
-        return _run_tool(["spirv-val", *flags, f"--target-env={target_env}"], data, output=False)[1]
+        # spirv-val takes "--target-env ENV" (spirv-opt takes "--target-env=ENV")
+        return _run_tool(["spirv-val", *flags, "--target-env", target_env], data, output=False)[1]
 
     def optimize(self, data: bytes, target_env: str, mode: str) -> tuple[bytes | None, str | None]:
         """Run the performance or size passes. Returns (module, None) or (None, error)."""

@@ -1,0 +1,53 @@
+"""Without the compiled bindings, validation and optimisation run Debian's
+spirv-val and spirv-opt: their command lines must be ones those accept."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+
+from himalaya_shaderc.compile import spirv_tools
+
+
+@pytest.fixture
+def fallback(monkeypatch: pytest.MonkeyPatch) -> spirv_tools.SpirvTools:
+    if shutil.which("spirv-val") is None or shutil.which("spirv-opt") is None:
+        pytest.skip("spirv-tools (Debian) not installed")
+    monkeypatch.setattr(spirv_tools, "native_built", lambda: False)
+    return spirv_tools.SpirvTools()
+
+
+def module(tmp_path, text: str) -> bytes:
+    src = tmp_path / "m.spvasm"
+    src.write_text(text)
+    subprocess.run(["spirv-as", "--target-env", "vulkan1.3", str(src), "-o", str(tmp_path / "m.spv")], check=True)
+    return (tmp_path / "m.spv").read_bytes()
+
+
+COMPUTE = """
+OpCapability Shader
+OpMemoryModel Logical GLSL450
+OpEntryPoint GLCompute %main "main"
+OpExecutionMode %main LocalSize 1 1 1
+%void = OpTypeVoid
+%fn = OpTypeFunction %void
+%main = OpFunction %void None %fn
+%entry = OpLabel
+OpReturn
+OpFunctionEnd
+"""
+
+
+def test_fallback_validates_and_optimises_a_valid_module(fallback, tmp_path) -> None:
+    data = module(tmp_path, COMPUTE)
+    assert fallback.validate(data, "vulkan1.3") is None
+    out, err = fallback.optimize(data, "vulkan1.3", "performance")
+    assert err is None and out is not None and spirv_tools.is_spirv(out)
+
+
+def test_fallback_names_what_is_wrong_with_an_invalid_module(fallback, tmp_path) -> None:
+    # a compute entry point without its LocalSize: invalid for Vulkan
+    data = module(tmp_path, COMPUTE.replace('OpExecutionMode %main LocalSize 1 1 1\n', ''))
+    msg = fallback.validate(data, "vulkan1.3")
+    assert msg is not None and "VUID-StandaloneSpirv-LocalSize-06426" in msg and "USAGE" not in msg, msg
