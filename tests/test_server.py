@@ -208,7 +208,7 @@ def test_a_caller_loading_other_libraries_builds_in_process(server: Path, projec
 
 
 def test_start_on_a_running_server_says_that_idle_is_not_changed(server: Path, tmp_path: Path) -> None:
-    p = hs("server", "start", "--idle", "3", cwd=tmp_path)
+    p = hs("start", "--idle", "3", cwd=tmp_path)
     assert p.returncode == 0
     assert "already running" in p.stdout
     assert "--idle 3 not applied: it keeps the idle time it was started with" in p.stdout
