@@ -115,3 +115,20 @@ def test_reflect_takes_the_same_file_options(tmp_path):
     (tmp_path / "pyproject.toml").write_text(FSR2_CONFIG)
     p = cli("reflect", "--json", cwd=tmp_path, check_rc=0)
     assert p.stdout.count("ffx_fsr2_") >= 2, p.stdout
+
+
+def test_a_scene_build_names_and_flags_outputs_as_the_full_build(tmp_path):
+    """--scene takes the same output names and file rules as a build of the tree."""
+    write(tmp_path, {"himalaya-shaderc.toml": 'src = "shaders"\noutput_names = "strip-glsl"\n'
+                                              '[files]\n"shaders/bloom.comp.glsl" = { target_env = "vulkan1.1", '
+                                              'defines = { SCALE = 2 } }\n',
+                     "shaders/bloom.comp.glsl": "#version 450\nlayout(local_size_x = 1) in;\n"
+                                                "layout(set = 0, binding = 0) buffer B { float v[]; } b;\n"
+                                                "void main() { b.v[0] = SCALE; }\n",
+                     "shaders/scene.toml": '[[compute]]\nname = "bloom"\nshader = "bloom.comp.glsl"\n'})
+    cli("build", cwd=tmp_path, check_rc=0)
+    full = (tmp_path / "build/shaders/bloom.comp.spv").read_bytes()
+    assert spirv_version(tmp_path / "build/shaders/bloom.comp.spv") == 0x10300
+    cli("build", "--scene", "shaders/scene.toml", "-o", "scene-out", cwd=tmp_path, check_rc=0)
+    assert [p.name for p in (tmp_path / "scene-out").glob("*.spv")] == ["bloom.comp.spv"]
+    assert (tmp_path / "scene-out/bloom.comp.spv").read_bytes() == full

@@ -181,9 +181,11 @@ def stageless_files(folder: Path, excluded: list[Path]) -> int:
     return n
 
 
-def scene_jobs(scene_file: Path) -> list[ShaderJob]:
+def scene_jobs(scene_file: Path, rules: "FileRules | None" = None, strip_glsl: bool = False) -> list[ShaderJob]:
     """Exactly the shader variants the pipelines of ``scene_file`` use,
-    rooted at the scene file's folder. Raises ConfigError for a bad file."""
+    rooted at the scene file's folder, with the file rules' target env and
+    defines (the stage is the description's) and the build's output names.
+    Raises ConfigError for a bad file."""
     from ..pipelines.schema import load_pipeline_file
 
     desc = load_pipeline_file(scene_file)
@@ -191,5 +193,7 @@ def scene_jobs(scene_file: Path) -> list[ShaderJob]:
     jobs = []
     for ref in desc.shaders():
         rel = ref.path.relative_to(root).as_posix()
-        jobs.append(ShaderJob(ref.path, root, rel, ref.stage, ref.defines))
+        flags = rules.flags(ref.path) if rules else FileFlags()
+        jobs.append(ShaderJob(ref.path, root, rel, ref.stage, ref.defines, target_env=flags.target_env,
+                              file_defines=flags.defines, strip_glsl=strip_glsl))
     return sorted(jobs, key=lambda j: (j.rel, j.defines))

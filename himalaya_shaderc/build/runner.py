@@ -212,7 +212,7 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
     """Every job of a full build of ``settings`` (scene, or tree + permutations);
     ``notes`` gets a warning per folder symlink left out."""
     if settings.scene is not None:
-        jobs = scene_jobs(settings.scene)
+        jobs = scene_jobs(settings.scene, settings.rules, settings.output_names == "strip-glsl")
     else:
         excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
         links: list[str] = []
