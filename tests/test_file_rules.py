@@ -132,3 +132,16 @@ def test_a_scene_build_names_and_flags_outputs_as_the_full_build(tmp_path):
     cli("build", "--scene", "shaders/scene.toml", "-o", "scene-out", cwd=tmp_path, check_rc=0)
     assert [p.name for p in (tmp_path / "scene-out").glob("*.spv")] == ["bloom.comp.spv"]
     assert (tmp_path / "scene-out/bloom.comp.spv").read_bytes() == full
+
+
+def test_pipelines_compile_with_the_file_rules(tmp_path):
+    write(tmp_path, {"himalaya-shaderc.toml": '[files]\n"shaders/bloom.comp.glsl" = { defines = { SCALE = 2 } }\n',
+                     "shaders/bloom.comp.glsl": "#version 450\nlayout(local_size_x = 1) in;\n"
+                                                "layout(set = 0, binding = 0) buffer B { float v[]; } b;\n"
+                                                "void main() { b.v[0] = SCALE; }\n",
+                     "shaders/scene.toml": '[layouts.l]\nbindings = [{ binding = 0, type = "storage_buffer", '
+                                           'stages = ["compute"] }]\n'
+                                           '[[compute]]\nname = "bloom"\nshader = "bloom.comp.glsl"\nlayouts = ["l"]\n'})
+    p = cli("pipelines", "shaders/scene.toml", "--json", cwd=tmp_path)
+    doc = json.loads(p.stdout)
+    assert [r["status"] for r in doc["pipelines"]] == ["ok"], p.stdout + p.stderr

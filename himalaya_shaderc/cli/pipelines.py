@@ -98,7 +98,7 @@ def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache
                              profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
                              project_dir=cfg["project_dir"])
     settings = CheckSettings(options, Path(cfg["cache_dir"]), cfg["engine"], device, cfg["jobs"], only, timeout,
-                             use_cache=not force)
+                             use_cache=not force, rules=cfg["files"])
     return check_pipelines(desc, settings)
 
 

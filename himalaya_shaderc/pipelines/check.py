@@ -48,6 +48,7 @@ class CheckSettings:
     only: tuple[str, ...] = ()
     timeout: float = 120.0
     use_cache: bool = True
+    rules: Any = None              # the config's per-file rules (build.rules.FileRules): their defines, target env
 
 
 @dataclasses.dataclass
@@ -310,6 +311,10 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
 
     def one(ref: ShaderRef) -> None:
         opts = dataclasses.replace(settings.options, defines=settings.options.defines + ref.defines)
+        if settings.rules:
+            flags = settings.rules.flags(ref.path)
+            opts = dataclasses.replace(opts, defines=settings.options.defines + flags.defines + ref.defines,
+                                       target_env=flags.target_env or opts.target_env)
         res = cached.compile_from_file(ref.path, ref.stage, root=base, options=opts)
         if not res.ok:
             compile_errors[ref.variant] = [_msg(d.format()) for d in res.diagnostics] or [_msg(f"{ref.rel}: failed")]
