@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator
 
 from .build.plan import ShaderJob
+from .build.rules import with_flags
 from .build.runner import BuildReport, BuildSettings, ShaderReport, _diag_json, display, make_compiler, plan_jobs, run_build
 from .cache.store import CachedShaderCompiler
 
@@ -256,7 +257,8 @@ class Watcher:
             digests = []
             for s in p.shaders():
                 # change detection only: the build's own roots, so key and includer agree
-                opts = dataclasses.replace(self.settings.options, defines=self.settings.options.defines + s.defines)
+                rules = self.settings.rules
+                opts = with_flags(self.settings.options, rules.flags(s.path) if rules else None, s.defines)
                 res = self.cached.compile_from_file(s.path, s.stage, root=base, options=opts)
                 digests.append(xxhash.xxh3_64_hexdigest(res.spirv) if res.ok else "failed")
             prints[p.name] = (p, tuple(digests))

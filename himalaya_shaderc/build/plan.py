@@ -26,7 +26,7 @@ import xxhash
 from ..compile.types import CompileOptions
 from ..errors import UsageError
 from ..stages import ShaderStage, stage_of
-from .rules import FileFlags, FileRules
+from .rules import FileFlags, FileRules, with_flags
 
 SKIP_DIRS = {".git", ".hg", ".svn", "__pycache__", "node_modules", ".venv"}
 
@@ -68,10 +68,7 @@ class ShaderJob:
 def job_options(base: "CompileOptions", job: ShaderJob) -> "CompileOptions":
     """The compile options of ``job``: the build's, plus its file rule's
     defines and target env and its variant's defines."""
-    if not (job.defines or job.file_defines or job.target_env):
-        return base
-    return dataclasses.replace(base, defines=base.defines + job.file_defines + job.defines,
-                               target_env=job.target_env or base.target_env)
+    return with_flags(base, FileFlags(None, job.target_env, job.file_defines), job.defines)
 
 
 def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str, list[str]]]) -> list[ShaderJob]:

@@ -89,6 +89,17 @@ class FileRules:
                                    for g, _, f in self.rules]
 
 
+def with_flags(options: Any, flags: FileFlags | None, variant: Defines = ()) -> Any:
+    """``options`` (CompileOptions) with a file's rule flags and a variant's
+    defines: the one place they are combined (build, reflect, pipelines)."""
+    file_defines = flags.defines if flags else ()
+    env = flags.target_env if flags else None
+    if not (file_defines or env or variant):
+        return options
+    return dataclasses.replace(options, defines=options.defines + file_defines + variant,
+                               target_env=env or options.target_env)
+
+
 def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line_of: Any = None) -> FileRules:
     """Validate the ``files`` table into FileRules. Raises ConfigError naming
     the glob and key."""

@@ -310,11 +310,9 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     scalar: set[str] = set()
 
     def one(ref: ShaderRef) -> None:
-        opts = dataclasses.replace(settings.options, defines=settings.options.defines + ref.defines)
-        if settings.rules:
-            flags = settings.rules.flags(ref.path)
-            opts = dataclasses.replace(opts, defines=settings.options.defines + flags.defines + ref.defines,
-                                       target_env=flags.target_env or opts.target_env)
+        from ..build.rules import with_flags
+
+        opts = with_flags(settings.options, settings.rules.flags(ref.path) if settings.rules else None, ref.defines)
         res = cached.compile_from_file(ref.path, ref.stage, root=base, options=opts)
         if not res.ok:
             compile_errors[ref.variant] = [_msg(d.format()) for d in res.diagnostics] or [_msg(f"{ref.rel}: failed")]
