@@ -26,7 +26,7 @@ import xxhash
 from ..compile.types import CompileOptions
 from ..errors import UsageError
 from ..stages import ShaderStage, stage_of
-from .rules import FileFlags, FileRules
+from .rules import FileFlags, FileRules, with_flags
 
 SKIP_DIRS = {".git", ".hg", ".svn", "__pycache__", "node_modules", ".venv"}
 
@@ -68,10 +68,7 @@ class ShaderJob:
 def job_options(base: "CompileOptions", job: ShaderJob) -> "CompileOptions":
     """The compile options of ``job``: the build's, plus its file rule's
     defines and target env and its variant's defines."""
-    if not (job.defines or job.file_defines or job.target_env):
-        return base
-    return dataclasses.replace(base, defines=base.defines + job.file_defines + job.defines,
-                               target_env=job.target_env or base.target_env)
+    return with_flags(base, FileFlags(None, job.target_env, job.file_defines), job.defines)
 
 
 def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str, list[str]]]) -> list[ShaderJob]:
@@ -181,9 +178,11 @@ def stageless_files(folder: Path, excluded: list[Path]) -> int:
     return n
 
 
-def scene_jobs(scene_file: Path) -> list[ShaderJob]:
+def scene_jobs(scene_file: Path, rules: "FileRules | None" = None, strip_glsl: bool = False) -> list[ShaderJob]:
     """Exactly the shader variants the pipelines of ``scene_file`` use,
-    rooted at the scene file's folder. Raises ConfigError for a bad file."""
+    rooted at the scene file's folder, with the file rules' target env and
+    defines (the stage is the description's) and the build's output names.
+    Raises ConfigError for a bad file."""
     from ..pipelines.schema import load_pipeline_file
 
     desc = load_pipeline_file(scene_file)
@@ -191,5 +190,7 @@ def scene_jobs(scene_file: Path) -> list[ShaderJob]:
     jobs = []
     for ref in desc.shaders():
         rel = ref.path.relative_to(root).as_posix()
-        jobs.append(ShaderJob(ref.path, root, rel, ref.stage, ref.defines))
+        flags = rules.flags(ref.path) if rules else FileFlags()
+        jobs.append(ShaderJob(ref.path, root, rel, ref.stage, ref.defines, target_env=flags.target_env,
+                              file_defines=flags.defines, strip_glsl=strip_glsl))
     return sorted(jobs, key=lambda j: (j.rel, j.defines))

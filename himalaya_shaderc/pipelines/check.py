@@ -48,6 +48,7 @@ class CheckSettings:
     only: tuple[str, ...] = ()
     timeout: float = 120.0
     use_cache: bool = True
+    rules: Any = None              # the config's per-file rules (build.rules.FileRules): their defines, target env
 
 
 @dataclasses.dataclass
@@ -309,7 +310,9 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     scalar: set[str] = set()
 
     def one(ref: ShaderRef) -> None:
-        opts = dataclasses.replace(settings.options, defines=settings.options.defines + ref.defines)
+        from ..build.rules import with_flags
+
+        opts = with_flags(settings.options, settings.rules.flags(ref.path) if settings.rules else None, ref.defines)
         res = cached.compile_from_file(ref.path, ref.stage, root=base, options=opts)
         if not res.ok:
             compile_errors[ref.variant] = [_msg(d.format()) for d in res.diagnostics] or [_msg(f"{ref.rel}: failed")]
