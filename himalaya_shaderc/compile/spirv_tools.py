@@ -23,23 +23,6 @@ SPV_ENVS = {"vulkan1.0": 1, "vulkan1.1": 18, "vulkan1.2": 23, "vulkan1.3": 25, "
 NEW_ENVS = ("vulkan1.4",)
 OPT_ENV = {"vulkan1.4": "vulkan1.3"}
 SPIRV_MAGIC = 0x07230203
-# The part of the SPIRV-Tools C API the validator needs, for the newer
-# library that only vulkan1.4 builds load (ABI mode: it is not in the
-# compiled bindings, whose libSPIRV.so exports the same names).
-NEW_CDEF = """
-typedef struct spv_position_t { size_t line; size_t column; size_t index; } spv_position_t;
-typedef struct spv_diagnostic_t { spv_position_t position; char* error; bool isTextSource; } spv_diagnostic_t;
-typedef spv_diagnostic_t* spv_diagnostic;
-typedef struct spv_context_t spv_context_t;
-spv_context_t* spvContextCreate(int env);
-typedef struct spv_const_binary_t { const uint32_t* code; const size_t wordCount; } spv_const_binary_t;
-typedef struct spv_validator_options_t spv_validator_options_t;
-spv_validator_options_t* spvValidatorOptionsCreate(void);
-void spvValidatorOptionsSetScalarBlockLayout(spv_validator_options_t* options, bool val);
-int spvValidateWithOptions(const spv_context_t* context, const spv_validator_options_t* options,
-                           const spv_const_binary_t* binary, spv_diagnostic* diagnostic);
-void spvDiagnosticDestroy(spv_diagnostic diagnostic);
-"""
 
 _lock = threading.Lock()
 _tools: "SpirvTools | None" = None
@@ -108,7 +91,8 @@ class SpirvTools:
                 import cffi
 
                 ffi = cffi.FFI()
-                ffi.cdef(NEW_CDEF)
+                header = Path(__file__).resolve().parent / "native" / "spirv_validator.h"
+                ffi.cdef(header.read_text().split("*/", 1)[1])
                 # DEEPBIND: its calls to its own exported names must not bind to
                 # the same names of libSPIRV.so, loaded globally for the bindings.
                 flags = os.RTLD_NOW | os.RTLD_LOCAL | getattr(os, "RTLD_DEEPBIND", 0)

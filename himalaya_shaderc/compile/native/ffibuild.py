@@ -74,19 +74,8 @@ const char* glslang_program_SPIRV_get_messages(glslang_program_t* program);
 const glslang_resource_t* glslang_default_resource(void);
 """
 
-SPIRV_CDEF = """
-typedef struct spv_position_t { size_t line; size_t column; size_t index; } spv_position_t;
-typedef struct spv_diagnostic_t { spv_position_t position; char* error; bool isTextSource; } spv_diagnostic_t;
-typedef spv_diagnostic_t* spv_diagnostic;
-typedef struct spv_context_t spv_context_t;
-spv_context_t* spvContextCreate(int env);
-typedef struct spv_const_binary_t { const uint32_t* code; const size_t wordCount; } spv_const_binary_t;
-typedef struct spv_validator_options_t spv_validator_options_t;
-spv_validator_options_t* spvValidatorOptionsCreate(void);
-void spvValidatorOptionsSetScalarBlockLayout(spv_validator_options_t* options, bool val);
-int spvValidateWithOptions(const spv_context_t* context, const spv_validator_options_t* options,
-                           const spv_const_binary_t* binary, spv_diagnostic* diagnostic);
-void spvDiagnosticDestroy(spv_diagnostic diagnostic);
+# SPIRV-Tools' validator (shared with spirv_tools.py's vulkan1.4 path) and the optimizer shim
+SPIRV_CDEF = (Path(__file__).resolve().parent / "spirv_validator.h").read_text().split("*/", 1)[1] + """
 int hs_optimize(int env, int size_passes, const uint32_t* words, size_t n, uint32_t** out,
                 size_t* out_n, char* err, size_t err_len);
 void hs_free(void* p);
