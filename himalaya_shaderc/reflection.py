@@ -31,14 +31,14 @@ from .cache.store import CachedShaderCompiler, atomic_write, file_digest
 from .compile.types import CompileOptions
 from .errors import EnvironmentError_
 from .pipelines import enums
-from .pipelines.features import CAPABILITY_EXTENSIONS, CAPABILITY_NEEDS, FEATURE_STRUCTS
+from .pipelines.features import FEATURE_STRUCTS, module_needs
 from .pipelines.reflect import RESOURCE_TYPES, InterfaceVar, Reflection, Reflector, _type_size, header_info
 from .pipelines.spirv import ray_interfaces, workgroup_size
 from .stages import ShaderStage
 
 FORMAT = 1
 CROSS_FORMAT = 1   # the memo of spirv-cross's JSON under <cache>/reflect/
-ENTRY_FORMAT = 1   # a variant's entry under <cache>/reflect/entries/
+ENTRY_FORMAT = 2   # a variant's entry under <cache>/reflect/entries/
 
 # GLSL scalar type of an interface variable -> VkFormat component suffix and size
 _COMPONENT = {"float": ("sfloat", 4), "int": ("sint", 4), "uint": ("uint", 4), "double": ("sfloat", 8)}
@@ -244,9 +244,8 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
             # spirv-cross gives 0 for the literal sizes beside a spec constant
             workgroup = workgroup_size(built) or workgroup
 
-    caps, exts = header_info(built)
-    features = {f for c in caps for f in CAPABILITY_NEEDS.get(c, ())}
-    device_exts = {e for c in caps for e in CAPABILITY_EXTENSIONS.get(c, ())}
+    caps, exts, modes = header_info(built)
+    features, device_exts = module_needs(caps, modes)
     if used.scalar_layout:
         features.add("v12.scalarBlockLayout")
     if any(b["type"] == "acceleration_structure" for b in bindings):

@@ -154,3 +154,24 @@ def test_callables_of_the_corpus_and_their_recursion_depth(tmp_path: Path) -> No
     assert rt["max_recursion_depth"] == 2
     assert "# raygen.rgen (traceRayEXT) -> closesthit.rchit (executeCallableEXT)" in text
     assert check(tmp_path, "rc/p.toml") == {"callable": "ok"}
+
+
+LOCAL_SIZE_ID = """#version 460
+layout(local_size_x_id = 0, local_size_y = 4, local_size_z_id = 2) in;
+layout(set = 0, binding = 0) buffer B { uint v[]; } b;
+void main() { b.v[gl_GlobalInvocationID.x] = gl_WorkGroupSize.x; }
+"""
+
+
+def test_local_size_id_compute_passes_unchanged(tmp_path: Path) -> None:
+    """Spec-constant workgroup sizes at vulkan1.3 compile to OpExecutionModeId
+    LocalSizeId (SPIR-V 1.6), which needs maintenance4
+    (VUID-RuntimeSpirv-LocalSizeId-06434)."""
+    from conftest import write
+
+    write(tmp_path, {"s/ls.comp": LOCAL_SIZE_ID})
+    init(tmp_path, "--compute", "ls", "--shader", "s/ls.comp", "--output-file", "s/p.toml")
+    assert check(tmp_path, "s/p.toml") == {"ls": "ok"}
+    doc = json.loads(cli("reflect", "s", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert doc["shaders"][0]["features"] == {"features": ["v13.maintenance4"], "extensions": []}
+    assert doc["shaders"][0]["workgroup"] == {"size": [None, 4, None], "spec_ids": [0, None, 2]}

@@ -119,7 +119,8 @@ def test_fields_of_a_small_tree(tmp_path: Path) -> None:
                               {"location": 1, "name": "bone", "type": "ivec2", "format": "r32g32_sint"}]
     comp = shaders["src/c.comp"]
     assert comp["workgroup"] == {"size": [8, None, 1], "spec_ids": [None, 2, None]}
-    assert comp["features"]["features"] == ["core.shaderStorageImageExtendedFormats"]
+    # local_size_y_id at SPIR-V 1.6 is OpExecutionModeId LocalSizeId, which needs maintenance4
+    assert comp["features"]["features"] == ["core.shaderStorageImageExtendedFormats", "v13.maintenance4"]
 
 
 def test_stable_under_reordering_and_output_file(tmp_path: Path) -> None:

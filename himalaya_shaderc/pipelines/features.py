@@ -105,6 +105,11 @@ CAPABILITY_EXTENSIONS: dict[str, tuple[str, ...]] = {
     "FragmentShadingRateKHR": ("VK_KHR_fragment_shading_rate",),
     "FragmentBarycentricKHR": ("VK_KHR_fragment_shader_barycentric",),
 }
+# execution modes -> features (Vulkan spec, VUID-RuntimeSpirv-LocalSizeId-06434: LocalSizeId, which
+# glslang emits for spec-constant workgroup sizes at SPIR-V 1.6, needs maintenance4; the hint is its sibling)
+EXECUTION_MODE_NEEDS: dict[str, tuple[str, ...]] = {
+    "LocalSizeId": ("v13.maintenance4",), "LocalSizeHintId": ("v13.maintenance4",),
+}
 # GroupNonUniform* capabilities -> subgroup operation bit names (checked against device properties)
 SUBGROUP_OPS = {"GroupNonUniform": "basic", "GroupNonUniformVote": "vote",
                 "GroupNonUniformArithmetic": "arithmetic", "GroupNonUniformBallot": "ballot",
@@ -153,6 +158,14 @@ class Needs:
                 "formats": sorted([list(f) for f in self.formats])}
 
 
+def module_needs(capabilities: tuple[str, ...], execution_modes: tuple[str, ...]) -> tuple[set[str], set[str]]:
+    """(features, extensions) a module needs for its capabilities and execution modes."""
+    feats = {f for c in capabilities for f in CAPABILITY_NEEDS.get(c, ())}
+    feats.update(f for m in execution_modes for f in EXECUTION_MODE_NEEDS.get(m, ()))
+    exts = {e for c in capabilities for e in CAPABILITY_EXTENSIONS.get(c, ())}
+    return feats, exts
+
+
 def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: set[str]) -> Needs:
     """Features and extensions pipeline ``p`` needs. ``reflections`` and
     ``scalar`` are keyed by shader variant."""
@@ -169,9 +182,10 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
             feats.add(key)
     for s in p.shaders():
         r = reflections[s.variant]
+        f, e = module_needs(r.capabilities, r.execution_modes)
+        feats |= f
+        exts |= e
         for cap in r.capabilities:
-            feats.update(CAPABILITY_NEEDS.get(cap, ()))
-            exts.update(CAPABILITY_EXTENSIONS.get(cap, ()))
             if cap in SUBGROUP_OPS:
                 sub.add(f"{enums.STAGE_OF_EXT[s.stage.value]}:{SUBGROUP_OPS[cap]}")
         if s.variant in scalar:

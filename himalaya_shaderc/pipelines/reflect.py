@@ -24,7 +24,7 @@ from ..cache.store import atomic_write
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, static_use
 
-REFLECT_FORMAT = 3
+REFLECT_FORMAT = 4
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {
@@ -100,6 +100,7 @@ class Reflection:
     extensions: tuple[str, ...]
     scalar_layout: bool = False   # valid only with scalar block layout
     calls: tuple[ShaderCall, ...] = ()   # traceRayEXT / executeCallableEXT calls
+    execution_modes: tuple[str, ...] = ()   # those in EXECUTION_MODE_NAMES
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -112,7 +113,7 @@ class Reflection:
                    tuple(InterfaceVar(**v) for v in d["inputs"]), tuple(InterfaceVar(**v) for v in d["outputs"]),
                    tuple((int(a), str(b)) for a, b in d["spec_constants"]), tuple(d["capabilities"]),
                    tuple(d["extensions"]), bool(d.get("scalar_layout", False)),
-                   tuple(ShaderCall(**c) for c in d.get("calls", [])))
+                   tuple(ShaderCall(**c) for c in d.get("calls", [])), tuple(d.get("execution_modes", ())))
 
 
 # ------------------------------------------------------------ SPIR-V header
@@ -147,17 +148,23 @@ CAPABILITY_NAMES = {
 }
 
 
-def header_info(spirv: bytes) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """(capabilities, extensions) declared by a SPIR-V module."""
+# Execution modes that decide device features (SPIR-V spec, section 3.6)
+EXECUTION_MODE_NAMES = {38: "LocalSizeId", 39: "LocalSizeHintId"}
+
+
+def header_info(spirv: bytes) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...]]:
+    """(capabilities, extensions, execution modes of EXECUTION_MODE_NAMES)
+    declared by a SPIR-V module."""
     words = memoryview(spirv).cast("I")
     caps: list[str] = []
     exts: list[str] = []
+    modes: list[str] = []
     i = 5
     n = len(words)
     while i < n:
         op = words[i] & 0xFFFF
         count = words[i] >> 16
-        if count == 0:
+        if count == 0 or i + count > n:
             break
         if op == 17:        # OpCapability
             c = words[i + 1]
@@ -165,11 +172,13 @@ def header_info(spirv: bytes) -> tuple[tuple[str, ...], tuple[str, ...]]:
         elif op == 10:      # OpExtension
             raw = bytes(words[i + 1:i + count]).split(b"\0", 1)[0]
             exts.append(raw.decode("ascii", "replace"))
-        elif op in (11, 14, 15):   # OpExtInstImport, OpMemoryModel, OpEntryPoint: capabilities are done
-            if op != 11:
-                break
+        elif op in (16, 331) and count >= 3:   # OpExecutionMode, OpExecutionModeId: entry mode ...
+            if words[i + 2] in EXECUTION_MODE_NAMES:
+                modes.append(EXECUTION_MODE_NAMES[words[i + 2]])
+        elif op not in (11, 14, 15):   # past OpExtInstImport, OpMemoryModel, OpEntryPoint: the header is done
+            break
         i += count
-    return tuple(dict.fromkeys(caps)), tuple(dict.fromkeys(exts))
+    return tuple(dict.fromkeys(caps)), tuple(dict.fromkeys(exts)), tuple(dict.fromkeys(modes))
 
 
 # ------------------------------------------------------------- spirv-cross
@@ -231,10 +240,11 @@ def _parse(data: dict[str, Any], spirv: bytes) -> Reflection:
     outputs = tuple(InterfaceVar(int(v["location"]), v["type"]) for v in data.get("outputs", [])
                     if "location" in v)
     specs = tuple((int(s["id"]), str(s.get("type", ""))) for s in data.get("specialization_constants", []))
-    caps, exts = header_info(spirv)
+    caps, exts, modes = header_info(spirv)
     return Reflection(entry.get("mode", ""), tuple(sorted(resources, key=lambda r: (r.set, r.binding))),
                       tuple(push), tuple(sorted(inputs, key=lambda v: v.location)),
-                      tuple(sorted(outputs, key=lambda v: v.location)), specs, caps, exts, calls=use.calls)
+                      tuple(sorted(outputs, key=lambda v: v.location)), specs, caps, exts, calls=use.calls,
+                      execution_modes=modes)
 
 
 class Reflector:
