@@ -287,6 +287,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
     index = BuildIndex.load(settings.cache_dir.resolve(), entries, fp)
     run_start_ns = time.time_ns()
     results: list[tuple[dict[str, Any] | None, dict[str, Any] | None]] = [(None, None)] * len(jobs)
+    spirv: dict[int, str] = {}          # job index -> digest of its built SPIR-V
     records: list[tuple[Any, ...]] = []
     misses: list[int] = []
     for i, job in enumerate(jobs):
@@ -294,8 +295,9 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
         e = index.lookup(job, path, False, cached._stat)
         if e is not None:
             try:
-                core = json.loads(path.read_bytes())
-            except (OSError, ValueError):
+                stored = json.loads(path.read_bytes())
+                core, spirv[i] = stored["entry"], stored["spirv"]
+            except (OSError, ValueError, KeyError, TypeError):
                 misses.append(i)
                 continue
             results[i] = (with_job(core, job, display(out_dir / job.output_rel)), None)
@@ -305,7 +307,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
         else:
             misses.append(i)
 
-    def one(i: int) -> tuple[dict[str, Any] | None, dict[str, Any] | None, tuple[Any, ...] | None]:
+    def one(i: int) -> tuple[dict[str, Any] | None, dict[str, Any] | None, tuple[Any, ...] | None, str | None]:
         job = jobs[i]
         opts = job_options(settings.options, job)
         try:
@@ -316,8 +318,9 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
                 if d.get("file"):
                     d["file"] = display(d["file"])
             return None, {"source": display(job.source), "defines": {n: v for n, v in job.defines},
-                          "diagnostics": diags or [{"message": "failed"}]}, None
-        data = json.dumps(core, separators=(",", ":")).encode()
+                          "diagnostics": diags or [{"message": "failed"}]}, None, None
+        digest = file_digest(built.spirv)
+        data = json.dumps({"spirv": digest, "entry": core}, separators=(",", ":")).encode()
         path = entries / (job.output_rel + ".json")
         record = None
         try:
@@ -328,16 +331,25 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
             record = (job, path, built.key, file_digest(data), len(data), incs, probes, None, [])
         except OSError:
             pass     # a read-only cache: the next run goes through the build cache again
-        return with_job(core, job, display(out_dir / job.output_rel)), None, record
+        return with_job(core, job, display(out_dir / job.output_rel)), None, record, digest
 
     if misses:
         with ThreadPoolExecutor(max_workers=max(1, min(settings.jobs, len(misses)))) as pool:
-            for i, (entry, error, record) in zip(misses, pool.map(one, misses)):
+            for i, (entry, error, record, digest) in zip(misses, pool.map(one, misses)):
                 results[i] = (entry, error)
+                if digest is not None:
+                    spirv[i] = digest
                 if record is not None:
                     records.append(record)
     if misses or index.dirty_outputs or set(index.jobs) != {r[0].output_rel for r in records}:
         index.write(run_start_ns, records, False)
+    if settings.scene is not None:
+        # `build --scene` writes one output per group of identical variants (manifest `same_as`)
+        from .build.identical import identical_groups
+
+        for g in identical_groups(sorted(spirv), digest=spirv.get, job=jobs.__getitem__):
+            for i in g[1:]:
+                results[i][0]["output"] = display(out_dir / jobs[g[0]].output_rel)   # type: ignore[index]
     order = lambda d: (d["source"], sorted(d["defines"].items(), key=lambda kv: (kv[0], kv[1] or "")))  # noqa: E731
     shaders = sorted((s for s, _ in results if s is not None), key=order)
     errors = sorted((e for _, e in results if e is not None), key=order)

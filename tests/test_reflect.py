@@ -177,3 +177,27 @@ def test_warm_run_is_served_by_the_index_and_never_stale(tmp_path: Path) -> None
         "layout(set = 0, binding = 0) uniform U { vec4 c; } u;\nlayout(set = 3, binding = 1) uniform sampler2D t;\n")
     doc = json.loads(cli("reflect", "src", "--json", "--cache-dir", "c", cwd=tmp_path, check_rc=0).stdout)
     assert [(b["set"], b["binding"], b["used"]) for b in doc["shaders"][0]["bindings"]] == [(0, 0, True), (3, 1, False)]
+
+
+def test_scene_output_is_the_file_build_writes(tmp_path: Path) -> None:
+    """A variant that `build --scene` maps to an identical one (manifest
+    `same_as`) is reported with the output build writes for it."""
+    write(tmp_path, {"src/c.comp": "#version 450\nlayout(local_size_x = 1) in;\n"
+                                   "layout(set = 0, binding = 0) buffer B { float x[]; } b;\n"
+                                   "void main() { b.x[0] = float(REAL); }\n",
+                     "src/scene.toml":
+                     '[layouts.l]\nbindings = [{ binding = 0, type = "storage_buffer", stages = ["compute"] }]\n'
+                     + "".join(f'[[compute]]\nname = "p{i}"\nshader = {{ path = "c.comp", defines = {{ '
+                               f'DEAD = {d}, REAL = {r} }} }}\nlayouts = ["l"]\n'
+                               for i, (d, r) in enumerate([(0, 1), (1, 1), (0, 2)]))})
+    args = ("--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c")
+    cold = cli("reflect", *args, "--json", cwd=tmp_path, check_rc=0).stdout
+    warm = cli("reflect", *args, "--json", cwd=tmp_path, check_rc=0).stdout   # served by the index
+    assert warm == cold
+    outputs = {tuple(sorted(s["defines"].items())): s["output"] for s in json.loads(cold)["shaders"]}
+    assert outputs == {(("DEAD", "0"), ("REAL", "1")): "out/c.comp.DEAD-0.REAL-1.spv",
+                       (("DEAD", "1"), ("REAL", "1")): "out/c.comp.DEAD-0.REAL-1.spv",
+                       (("DEAD", "0"), ("REAL", "2")): "out/c.comp.DEAD-0.REAL-2.spv"}
+    cli("build", *args, cwd=tmp_path, check_rc=0)
+    assert sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "out").glob("*.spv")) == sorted(
+        set(outputs.values()))

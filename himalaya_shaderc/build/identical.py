@@ -9,21 +9,31 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 
-def identical_groups(reports: list[Any]) -> list[list[Any]]:
-    """Groups (two or more) of successful reports of one source and stage
+def identical_groups(items: list[Any], digest: Callable[[Any], str | None] | None = None,
+                     job: Callable[[Any], Any] | None = None) -> list[list[Any]]:
+    """Groups (two or more) of successful variants of one source and stage
     whose SPIR-V digests are equal, each in output order, sorted by their
-    first output."""
+    first output. By default ``items`` are a build's ShaderReports; else
+    ``digest`` gives an item's SPIR-V digest (None: it failed) and ``job``
+    its ShaderJob."""
+    job_of = job or (lambda r: r.job)
     by: dict[tuple[str, str, str], list[Any]] = {}
-    for r in reports:
-        digest = getattr(r, "_digest", None)
-        if r.status == "failed" or digest is None or not r.job.defines:
+    for r in items:
+        d = digest(r) if digest is not None else _report_digest(r)
+        j = job_of(r)
+        if d is None or not j.defines:
             continue
-        by.setdefault((str(r.job.source), r.job.stage.value, digest[0]), []).append(r)
-    groups = [sorted(g, key=lambda r: r.job.output_rel) for g in by.values() if len(g) > 1]
-    return sorted(groups, key=lambda g: g[0].job.output_rel)
+        by.setdefault((str(j.source), j.stage.value, d), []).append(r)
+    groups = [sorted(g, key=lambda r: job_of(r).output_rel) for g in by.values() if len(g) > 1]
+    return sorted(groups, key=lambda g: job_of(g[0]).output_rel)
+
+
+def _report_digest(r: Any) -> str | None:
+    d = getattr(r, "_digest", None)
+    return None if r.status == "failed" or d is None else d[0]
 
 
 def share_blobs(cache_dir: Path, groups: list[list[Any]]) -> None:
