@@ -243,6 +243,8 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         if any(is_spec):
             # spirv-cross gives 0 for the literal sizes beside a spec constant
             workgroup = workgroup_size(built) or workgroup
+    elif stage in ("mesh", "task"):
+        workgroup = workgroup_size(built)    # spirv-cross reports none for them
 
     caps, exts, modes = header_info(built)
     features, device_exts = module_needs(caps, modes)

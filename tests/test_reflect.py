@@ -201,3 +201,30 @@ def test_scene_output_is_the_file_build_writes(tmp_path: Path) -> None:
     cli("build", *args, cwd=tmp_path, check_rc=0)
     assert sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "out").glob("*.spv")) == sorted(
         set(outputs.values()))
+
+
+MESH = """#version 460
+#extension GL_EXT_mesh_shader : require
+layout(local_size_x = 32) in;
+layout(triangles, max_vertices = 3, max_primitives = 1) out;
+void main() {
+  SetMeshOutputsEXT(3, 1);
+  gl_MeshVerticesEXT[gl_LocalInvocationIndex % 3].gl_Position = vec4(0.0);
+  gl_PrimitiveTriangleIndicesEXT[0] = uvec3(0, 1, 2);
+}
+"""
+TASK = """#version 460
+#extension GL_EXT_mesh_shader : require
+layout(local_size_x_id = 3, local_size_y = 2) in;
+void main() { EmitMeshTasksEXT(1, 1, 1); }
+"""
+
+
+def test_workgroup_of_mesh_and_task_shaders(tmp_path: Path) -> None:
+    write(tmp_path, {"src/m.mesh": MESH, "src/t.task": TASK})
+    # vulkan1.3: OpExecutionModeId LocalSizeId; vulkan1.2: OpExecutionMode LocalSize with literals
+    for env in ("vulkan1.3", "vulkan1.2"):
+        doc = json.loads(cli("reflect", "src", "--json", "--target-env", env, cwd=tmp_path, check_rc=0).stdout)
+        wg = {s["stage"]: s["workgroup"] for s in doc["shaders"]}
+        assert wg == {"mesh": {"size": [32, 1, 1], "spec_ids": [None, None, None]},
+                      "task": {"size": [None, 2, 1], "spec_ids": [3, None, None]}}, env

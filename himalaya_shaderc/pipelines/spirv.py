@@ -90,14 +90,16 @@ def static_use(spirv: bytes) -> StaticUse:
 
 
 def workgroup_size(spirv: bytes) -> dict[str, list[int | None]] | None:
-    """The workgroup size behind a ``WorkgroupSize`` built-in composite or a
-    ``LocalSizeId`` execution mode: ``{"size", "spec_ids"}``, each dimension
-    a literal size or the id of the spec constant that sets it."""
+    """The workgroup size behind a ``WorkgroupSize`` built-in composite, a
+    ``LocalSizeId`` or a ``LocalSize`` execution mode: ``{"size",
+    "spec_ids"}``, each dimension a literal size or the id of the spec
+    constant that sets it. None for a module with none of them."""
     spec_id: dict[int, int] = {}
     builtin_wg: int | None = None
     values: dict[int, int] = {}
     composites: dict[int, list[int]] = {}
     local_size_id: list[int] | None = None
+    local_size: list[int] | None = None
     for op, w in instructions(spirv):
         if op == 71 and len(w) >= 3:            # OpDecorate target decoration literal
             if w[1] == 1:                       # SpecId
@@ -110,6 +112,10 @@ def workgroup_size(spirv: bytes) -> dict[str, list[int | None]] | None:
             composites[w[1]] = list(w[2:])
         elif op == 331 and len(w) == 5 and w[1] == 38:   # OpExecutionModeId entry LocalSizeId x y z
             local_size_id = list(w[2:5])
+        elif op == 16 and len(w) == 5 and w[1] == 17:    # OpExecutionMode entry LocalSize x y z (literals)
+            local_size = list(w[2:5])
+    if builtin_wg is None and local_size_id is None and local_size is not None:
+        return {"size": local_size, "spec_ids": [None, None, None]}
     parts = composites.get(builtin_wg) if builtin_wg is not None else local_size_id
     if not parts or len(parts) != 3:
         return None
