@@ -38,7 +38,7 @@ from .stages import ShaderStage
 
 FORMAT = 1
 CROSS_FORMAT = 1   # the memo of spirv-cross's JSON under <cache>/reflect/
-ENTRY_FORMAT = 2   # a variant's entry under <cache>/reflect/entries/
+ENTRY_FORMAT = 3   # a variant's entry under <cache>/reflect/entries/
 
 # GLSL scalar type of an interface variable -> VkFormat component suffix and size
 _COMPONENT = {"float": ("sfloat", 4), "int": ("sint", 4), "uint": ("uint", 4), "double": ("sfloat", 8)}
@@ -180,6 +180,19 @@ class _Failed(Exception):
         self.diagnostics = diagnostics
 
 
+def glsl_type(name: str, types: dict[str, Any]) -> str:
+    """The GLSL name of a spirv-cross type: a struct or block is listed
+    under an id (``_74``) in ``types``, with its GLSL name."""
+    t = types.get(name)
+    return str(t.get("name") or name) if name.startswith("_") and isinstance(t, dict) else name
+
+
+def glsl_array(v: dict[str, Any]) -> list[int]:
+    """A variable's or member's array sizes in GLSL order (``float w[2][3]``:
+    [2, 3]; spirv-cross lists them innermost first), 0 for runtime-sized."""
+    return [int(n) for n in reversed(v.get("array") or [])]
+
+
 def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ext: str,
                  declared: bytes) -> dict[str, Any]:
     """One variant's reflection, without its source, defines and output:
@@ -204,7 +217,8 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
     for pc in cross.get("push_constants", []):
         members = []
         for m in types.get(pc["type"], {}).get("members", []):
-            members.append({"name": m.get("name", ""), "type": m["type"], "offset": m.get("offset", 0),
+            members.append({"name": m.get("name", ""), "type": glsl_type(m["type"], types),
+                            "array": glsl_array(m), "offset": m.get("offset", 0),
                             "size": _type_size(m["type"], m, types)})
         size = max((m["offset"] + m["size"] for m in members), default=0)
         ranges: list[list[int]] = []        # the bytes this stage reads: its used members, merged
@@ -216,7 +230,8 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         push = {"name": pc.get("name", ""), "size": size, "members": members, "used_ranges": ranges}
 
     def interface(v: dict[str, Any], out: bool) -> dict[str, Any]:
-        d: dict[str, Any] = {"location": int(v["location"]), "name": v.get("name", ""), "type": v["type"]}
+        d: dict[str, Any] = {"location": int(v["location"]), "name": v.get("name", ""),
+                             "type": glsl_type(v["type"], types), "array": glsl_array(v)}
         if out and stage == "fragment":
             d["format_class"] = format_class(v["type"])
         elif not out and stage == "vertex":

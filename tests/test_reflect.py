@@ -108,15 +108,15 @@ def test_fields_of_a_small_tree(tmp_path: Path) -> None:
         (1, 3, "storage_buffer", 1, False, "Items", True),
         (2, 0, "combined_image_sampler", 0, True, "bindless", True)]
     assert frag["push_constants"] == {"name": "pc", "size": 68, "used_ranges": [[64, 68]], "members": [   # the fragment stage reads only pc.index
-        {"name": "model", "type": "mat4", "offset": 0, "size": 64},
-        {"name": "index", "type": "uint", "offset": 64, "size": 4}]}
+        {"name": "model", "type": "mat4", "array": [], "offset": 0, "size": 64},
+        {"name": "index", "type": "uint", "array": [], "offset": 64, "size": 4}]}
     assert frag["specialization"] == [{"id": 7, "name": "MODE", "type": "int", "default": 3}]
-    assert frag["outputs"] == [{"location": 0, "name": "color", "type": "vec4", "format_class": "float"},
-                               {"location": 1, "name": "ids", "type": "uvec2", "format_class": "uint"}]
+    assert frag["outputs"] == [{"location": 0, "name": "color", "type": "vec4", "array": [], "format_class": "float"},
+                               {"location": 1, "name": "ids", "type": "uvec2", "array": [], "format_class": "uint"}]
     assert "v12.runtimeDescriptorArray" in frag["features"]["features"]
     vert = shaders["src/a.vert"]
-    assert vert["inputs"] == [{"location": 0, "name": "position", "type": "vec3", "format": "r32g32b32_sfloat"},
-                              {"location": 1, "name": "bone", "type": "ivec2", "format": "r32g32_sint"}]
+    assert vert["inputs"] == [{"location": 0, "name": "position", "type": "vec3", "array": [], "format": "r32g32b32_sfloat"},
+                              {"location": 1, "name": "bone", "type": "ivec2", "array": [], "format": "r32g32_sint"}]
     comp = shaders["src/c.comp"]
     assert comp["workgroup"] == {"size": [8, None, 1], "spec_ids": [None, 2, None]}
     # local_size_y_id at SPIR-V 1.6 is OpExecutionModeId LocalSizeId, which needs maintenance4
@@ -228,3 +228,46 @@ def test_workgroup_of_mesh_and_task_shaders(tmp_path: Path) -> None:
         wg = {s["stage"]: s["workgroup"] for s in doc["shaders"]}
         assert wg == {"mesh": {"size": [32, 1, 1], "spec_ids": [None, None, None]},
                       "task": {"size": [None, 2, 1], "spec_ids": [3, None, None]}}, env
+
+
+ARRAYS_VERT = """#version 460
+#extension GL_EXT_buffer_reference : require
+layout(buffer_reference, std430) buffer Verts { vec4 p[]; };
+struct Light { vec4 pos; vec4 color; };
+layout(push_constant) uniform Push { vec4 frustum[6]; Light light; Verts verts; float w[2][3]; } pc;
+layout(location = 0) in vec4 pos;
+layout(location = 1) in vec2 uvs[2];
+layout(location = 0) out VS_OUT { vec3 n; vec2 uv; } vs_out;
+void main() {
+  vs_out.n = pc.frustum[2].xyz + pc.light.pos.xyz + pc.verts.p[0].xyz;
+  vs_out.uv = uvs[1] * pc.w[1][2];
+  gl_Position = pos;
+}
+"""
+ARRAYS_GEOM = """#version 460
+layout(triangles) in;
+layout(triangle_strip, max_vertices = 3) out;
+layout(location = 0) in VS_OUT { vec3 n; vec2 uv; } gs_in[];
+layout(location = 0) out vec3 n;
+void main() { for (int i = 0; i < 3; i++) { n = gs_in[i].n; gl_Position = gl_in[i].gl_Position; EmitVertex(); } }
+"""
+
+
+def test_block_types_and_array_sizes(tmp_path: Path) -> None:
+    """Blocks and structs are named by their GLSL names, not spirv-cross's
+    ids; arrays keep their sizes (GLSL order) and sizes count every element."""
+    write(tmp_path, {"src/a.vert": ARRAYS_VERT, "src/a.geom": ARRAYS_GEOM})
+    doc = json.loads(cli("reflect", "src", "--json", cwd=tmp_path, check_rc=0).stdout)
+    shaders = {s["stage"]: s for s in doc["shaders"]}
+    vert, geom = shaders["vertex"], shaders["geometry"]
+    assert vert["push_constants"]["members"] == [
+        {"name": "frustum", "type": "vec4", "array": [6], "offset": 0, "size": 96},
+        {"name": "light", "type": "Light", "array": [], "offset": 96, "size": 32},
+        {"name": "verts", "type": "Verts", "array": [], "offset": 128, "size": 8},    # a buffer_reference pointer
+        {"name": "w", "type": "float", "array": [2, 3], "offset": 136, "size": 24}]
+    assert vert["push_constants"]["size"] == 160
+    assert vert["inputs"] == [
+        {"location": 0, "name": "pos", "type": "vec4", "array": [], "format": "r32g32b32a32_sfloat"},
+        {"location": 1, "name": "uvs", "type": "vec2", "array": [2], "format": "r32g32_sfloat"}]
+    assert vert["outputs"] == [{"location": 0, "name": "VS_OUT", "type": "VS_OUT", "array": []}]
+    assert geom["inputs"] == [{"location": 0, "name": "VS_OUT", "type": "VS_OUT", "array": [3]}]

@@ -24,7 +24,7 @@ from ..cache.store import atomic_write
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, static_use
 
-REFLECT_FORMAT = 4
+REFLECT_FORMAT = 5
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {
@@ -186,9 +186,11 @@ def header_info(spirv: bytes) -> tuple[tuple[str, ...], tuple[str, ...], tuple[s
 def _type_size(type_name: str, member: dict[str, Any], types: dict[str, Any], depth: int = 0) -> int:
     arrays = member.get("array") or []
     if arrays:
-        stride = member.get("array_stride", 0)
-        n = math.prod(a for a in arrays if a) if all(arrays) else 1
-        return stride * n
+        # spirv-cross lists the dimensions innermost first, and array_stride is the outermost one's;
+        # a runtime-sized array counts one element
+        return member.get("array_stride", 0) * (arrays[-1] or 1)
+    if member.get("physical_pointer"):
+        return 8     # a buffer_reference pointer
     if type_name in SCALAR_SIZES:
         return SCALAR_SIZES[type_name]
     m = re.fullmatch(r"([a-z0-9]*?)vec([234])", type_name)
