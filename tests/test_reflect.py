@@ -271,3 +271,13 @@ def test_block_types_and_array_sizes(tmp_path: Path) -> None:
         {"location": 1, "name": "uvs", "type": "vec2", "array": [2], "format": "r32g32_sfloat"}]
     assert vert["outputs"] == [{"location": 0, "name": "VS_OUT", "type": "VS_OUT", "array": []}]
     assert geom["inputs"] == [{"location": 0, "name": "VS_OUT", "type": "VS_OUT", "array": [3]}]
+
+
+def test_usage_errors_with_json_give_an_error_document(tmp_path: Path) -> None:
+    """docs/reflect.md: exit 2 for usage errors, with --json an {"error"} on stdout."""
+    for args, words in ((("--bogus",), "--bogus"), (("--target-env", "vulkan9"), "vulkan9")):
+        p = cli("reflect", "--json", *args, cwd=tmp_path, check_rc=2)
+        assert words in json.loads(p.stdout)["error"]
+        assert "Error: " in p.stderr and words in p.stderr      # click's usage message stays on stderr
+    p = cli("reflect", "--bogus", cwd=tmp_path, check_rc=2)
+    assert p.stdout == ""                                       # no JSON unless asked for

@@ -50,6 +50,16 @@ def main() -> None:
     """A GLSL to SPIR-V build and cache tool for Vulkan renderers."""
 
 
+def _wants_json(e: click.ClickException) -> bool:
+    """Whether a usage error's command takes --json and the command line
+    asked for it: its JSON document is then ``{"error": ...}``."""
+    ctx = getattr(e, "ctx", None)
+    if ctx is None or not any("--json" in getattr(p, "opts", ()) for p in ctx.command.params):
+        return False
+    args = sys.argv[1:]
+    return "--json" in (args[:args.index("--")] if "--" in args else args)
+
+
 def run() -> None:
     """Console-script entry point: click usage errors exit 2 as documented,
     an interrupt (Ctrl-C) exits 130."""
@@ -64,6 +74,10 @@ def run() -> None:
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
     except click.ClickException as e:
+        if _wants_json(e):
+            import json
+
+            click.echo(json.dumps({"error": e.format_message()}))
         e.show()
         sys.exit(e.exit_code)
     except BrokenPipeError:
