@@ -3,6 +3,7 @@ on lavapipe with the validation layer (never skipped: CI installs both)."""
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from pathlib import Path
 
@@ -41,6 +42,10 @@ def test_init_graphics_compute_ray_tracing_pass_on_lavapipe(project: Path) -> No
     assert fwd["push_constants"] == [{"stages": ["vertex"], "offset": 0, "size": 64},
                                      {"stages": ["fragment"], "offset": 64, "size": 4}]
     assert fwd["color_formats"] == ["r8g8b8a8_unorm"] and "# check: guessed from out_color (vec4)" in text
+    # every guess carries the literal marker the README tells users to grep for
+    runtime = [line for line in text.splitlines() if "runtime-sized" in line]   # one per pipeline's layout
+    assert len(runtime) == 4 and all(
+        re.search(r"# check: bindless_\w+: runtime-sized in the shader, count 1 written", line) for line in runtime)
     assert fwd["layouts"] == ["forward_set0", "forward_set1"]
     set0 = {b["binding"]: b for b in doc["layouts"]["forward_set0"]["bindings"]}
     assert set0[0]["stages"] == ["vertex", "fragment"] and set0[1]["stages"] == ["fragment"]

@@ -118,8 +118,8 @@ def _layout_text(name: str, bindings: dict[int, _Binding]) -> str:
     for b in sorted(bindings.values(), key=lambda b: b.binding):
         count = "" if b.count == 1 and not b.runtime else f", count = {1 if b.runtime else b.count}"
         note = ", ".join(b.names)
-        if b.runtime:
-            note += ": runtime-sized in the shader; check the count"
+        if b.runtime:    # the literal marker users grep for, as for guessed formats
+            note = f"check: {note}: runtime-sized in the shader, count 1 written"
         if not b.used_by:
             note += " (declared, not used)"
         entry = f"  {{ binding = {b.binding}, type = {_q(b.type)}{count}, stages = {_list(b.stages)} }},"
