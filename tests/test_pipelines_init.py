@@ -180,3 +180,15 @@ def test_local_size_id_compute_passes_unchanged(tmp_path: Path) -> None:
     doc = json.loads(cli("reflect", "s", "--json", cwd=tmp_path, check_rc=0).stdout)
     assert doc["shaders"][0]["features"] == {"features": ["v13.maintenance4"], "extensions": []}
     assert doc["shaders"][0]["workgroup"] == {"size": [None, 4, None], "spec_ids": [0, None, 2]}
+
+
+def test_failing_shader_named_as_build_names_it(tmp_path: Path) -> None:
+    from conftest import write
+
+    write(tmp_path, {"s/inc.glsl": "void helper() { nope(); }\n",
+                     "s/a.comp": '#version 460\n#include "inc.glsl"\nlayout(local_size_x = 1) in;\nvoid main() {}\n'})
+    err = init(tmp_path, "--compute", "c", "--shader", "s/a.comp", "--output-file", "s/p.toml", rc=1)
+    built = cli("build", "s", "-o", "out", cwd=tmp_path, check_rc=1).stderr
+    for line in ("s/inc.glsl:1: error: 'nope' : no matching overloaded function found", "  included from s/a.comp:2"):
+        assert line in built.splitlines() and line in err.splitlines(), (line, err)
+    assert not (tmp_path / "s" / "p.toml").exists()

@@ -117,13 +117,17 @@ class ShaderReport:
         return out
 
 
+def displayed(d: Diagnostic) -> Diagnostic:
+    """``d`` with its file and included-from chain as the user types them."""
+    def link(text: str) -> str:
+        path, sep, num = text.rpartition(":")
+        return display(path) + sep + num if sep and num.isdigit() else display(text)
+
+    return dataclasses.replace(d, file=display(d.file) if d.file else d.file, chain=[link(c) for c in d.chain])
+
+
 def _diag_json(d: Diagnostic) -> dict[str, Any]:
-    j = d.to_json()
-    if d.file:
-        j["file"] = display(d.file)
-    j["included_from"] = [display(link.rsplit(":", 1)[0]) + (":" + link.rsplit(":", 1)[1] if ":" in link else "")
-                          for link in d.chain]
-    return j
+    return displayed(d).to_json()
 
 
 @dataclasses.dataclass

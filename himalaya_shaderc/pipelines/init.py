@@ -282,6 +282,7 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     import os
 
     from ..build.plan import ShaderJob
+    from ..build.runner import displayed
     from ..cache.store import CachedShaderCompiler
     from ..compile import ShaderCompiler
     from ..reflection import ShaderReflector, _Failed
@@ -313,7 +314,7 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
         try:
             doc = refl.variant(job, options, "")
         except _Failed as e:
-            text = "\n".join(d.format() for d in e.diagnostics) or f"{path}: failed"
+            text = "\n".join(displayed(d).format() for d in e.diagnostics) or f"{path}: failed"
             raise CompileError(f"{path} does not compile:\n{text}") from None
         if stage.is_ray_tracing:
             built = cached.compile_from_file(source, stage, root=base, options=options)
