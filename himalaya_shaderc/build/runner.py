@@ -470,8 +470,14 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                 raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so "
                                         "far are complete; the next build rewrites the manifest)",
                                         hint="free disk space or choose another output folder with -o") from e
-    if settings.depfile and not settings.check and jobs_override is None:
-        _write_tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
+    if settings.depfile and jobs_override is None:
+        tree = _tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
+        tree_path = Path(str(manifest_path) + ".d")
+        if tree is not None and settings.check:
+            if needs_write(tree_path, tree):
+                check_changes = sorted(check_changes + [MANIFEST + ".d"])
+        elif tree is not None:
+            write_if_changed(tree_path, tree)
     if not settings.check:
         for rel in mapped:
             for path in (out_dir / rel, out_dir / (rel + ".d")):
@@ -516,9 +522,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     return report
 
 
-def _write_tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], reports: list[ShaderReport],
-                        manifest_path: Path, warnings: list[str]) -> None:
-    """``OUT/manifest.json.d``: one make/ninja rule for the whole tree."""
+def _tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], reports: list[ShaderReport],
+                  manifest_path: Path, warnings: list[str]) -> bytes | None:
+    """The text of ``OUT/manifest.json.d``: one make/ninja rule for the
+    whole tree (None, with a warning, when a path cannot be written in it)."""
     includes = [i for r in reports for i in r.includes]
     probes = [p for r in reports for p in r.probes]
     extra = [p for p in (settings.config_file, settings.scene) if p is not None]
@@ -530,8 +537,8 @@ def _write_tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], reports:
         text = depfile_text(targets, [settings.dep_path(d) for d in deps])
     except ValueError as e:
         warnings.append(f"{display(manifest_path)}.d not written: {e}")
-        return
-    write_if_changed(Path(str(manifest_path) + ".d"), text.encode())
+        return None
+    return text.encode()
 
 
 def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[list[str], list[Path]]:
