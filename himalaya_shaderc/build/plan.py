@@ -89,11 +89,14 @@ def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str,
 
 def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None" = None,
              stage: ShaderStage | None = None, strip_glsl: bool = False,
-             links: list[str] | None = None) -> list[ShaderJob]:
+             links: list[tuple[str, str]] | None = None) -> list[ShaderJob]:
     """Every shader under the given folders, plus explicitly named files
     (``stage``: the ``--stage`` of files named one by one). ``rules`` give
     files their stage, target env and defines. Folder symlinks are not
-    followed; ``links`` gets each one met. Raises UsageError for a missing
+    followed; ``links`` gets (path, kind) of each entry left out that a
+    user may have meant: "link" (a folder symlink), "dangling" (a symlink
+    named like a shader, to nothing) or "folder" (a folder named like a
+    shader, whose contents are searched). Raises UsageError for a missing
     path or an explicit file that is not a shader."""
     jobs: dict[Path, ShaderJob] = {}
     excluded = [str(e.resolve()) for e in exclude]
@@ -128,11 +131,11 @@ def _job(path: Path, root: Path, rel: str, stage: ShaderStage, flags: "FileFlags
 
 
 def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" = None,
-          links: list[str] | None = None) -> list[tuple[str, str, ShaderStage, "FileFlags | None"]]:
+          links: list[tuple[str, str]] | None = None) -> list[tuple[str, str, ShaderStage, "FileFlags | None"]]:
     """(path, path relative to the root, stage, rule flags) of every shader
     under ``folder``, sorted by name per folder; hidden and SKIP_DIRS
-    folders, ``excluded`` folders, folder symlinks (``links`` gets each)
-    and dangling links left out."""
+    folders, ``excluded`` folders, folder symlinks and dangling links left
+    out (``links`` gets those a user may have meant, as for discover)."""
     out: list[tuple[str, str, ShaderStage, FileFlags | None]] = []
     try:
         entries = sorted(os.scandir(folder), key=lambda e: e.name)
@@ -146,17 +149,23 @@ def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" =
             if e.is_dir(follow_symlinks=False):
                 if e.name not in SKIP_DIRS and e.path not in excluded:
                     subdirs.append(e)
+                    if links is not None and stage_of(e.name) is not None:
+                        links.append((e.path, "folder"))
                 continue
             st = stage_of(e.name)
             if e.is_symlink() and e.is_dir():
                 if links is not None and e.name not in SKIP_DIRS:
-                    links.append(e.path)
+                    links.append((e.path, "link"))
                 continue
             flags = None
             if rules:
                 flags = rules.flags(e.path)
                 st = flags.stage or st
-            if st is None or (e.is_symlink() and not os.path.exists(e.path)):
+            if st is None:
+                continue
+            if e.is_symlink() and not os.path.exists(e.path):
+                if links is not None:
+                    links.append((e.path, "dangling"))
                 continue
         except OSError:
             continue

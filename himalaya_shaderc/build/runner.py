@@ -219,13 +219,12 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
         jobs = scene_jobs(settings.scene, settings.rules, settings.output_names == "strip-glsl")
     else:
         excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-        links: list[str] = []
+        links: list[tuple[str, str]] = []
         jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
                                             settings.output_names == "strip-glsl", links),
                                    settings.permutations)
         if notes is not None:
-            notes += [f"{display(p)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
-                      for p in links]
+            notes += [_left_out(p, kind) for p, kind in links]
     first: dict[str, ShaderJob] = {}
     for j in jobs:
         other = first.setdefault(j.output_rel, j)
@@ -236,6 +235,19 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
                              f"{display(settings.out_dir / j.output_rel)}",
                              hint="build them into different output folders (-o), or rename one")
     return jobs
+
+
+def _left_out(path: str, kind: str) -> str:
+    """The warning for an entry named like a shader (or a folder symlink) that the walk left out."""
+    if kind == "link":
+        return f"{display(path)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
+    if kind == "folder":
+        return f"{display(path)}: a folder named like a shader; searched for shaders, not built"
+    try:
+        target = os.readlink(path)
+    except OSError:
+        target = "?"
+    return f"{display(path)}: a symlink to {target}, which does not exist; not built"
 
 
 def empty_warning(settings: BuildSettings, src: Path) -> str:
