@@ -121,7 +121,7 @@ def test_check_mode(project):
     f.write_text(f.read_text().replace("0.0, 1.0);", "0.5, 1.0);"))
     before = outputs(project)
     p = cli("build", "--check", cwd=project, check_rc=1)
-    assert "would change: fullscreen.vert.spv" in p.stderr
+    assert "would change: build/shaders/fullscreen.vert.spv" in p.stderr
     assert outputs(project) == before
 
 

@@ -50,7 +50,7 @@ def test_check_tells_would_change_from_failed_to_compile(tmp_path):
     cli("build", "--check", cwd=tmp_path, check_rc=0)
     (tmp_path / "shaders/s1.frag").write_text(FRAG.format(e="f() * 7.0"))
     p = cli("build", "--check", cwd=tmp_path, check_rc=1)            # only would change
-    assert "would change: s1.frag.spv" in p.stderr
+    assert "would change: build/shaders/s1.frag.spv" in p.stderr
     (tmp_path / "shaders/s2.frag").write_text("#version 450\nvoid main() { nope; }\n")
     p = cli("build", "--check", cwd=tmp_path, check_rc=3)            # failed to compile
     assert "s2.frag:2: error" in p.stderr
@@ -64,7 +64,7 @@ def test_check_lists_a_deleted_shader_once(tmp_path):
     (tmp_path / "shaders/alone.frag").unlink()
     p = cli("build", "--check", cwd=tmp_path, check_rc=1)
     assert p.stderr.count("alone.frag.spv") == 1, p.stderr
-    assert "would remove alone.frag.spv" in p.stderr
+    assert "would remove build/shaders/alone.frag.spv" in p.stderr
     doc = json.loads(cli("build", "--check", "--json", cwd=tmp_path, check_rc=1).stdout)["summary"]
     assert doc["removed"] == ["alone.frag.spv"] and doc["would_change"] == ["manifest.json"]
 

@@ -304,13 +304,13 @@ def test_check_writes_nothing_and_sees_a_missing_depfile(proj: Path) -> None:
     f.write_text(f.read_text().replace("0.0, 1.0);", "0.5, 1.0);"))     # a miss: would store an entry
     cache, out = _tree(proj / "cache"), _tree(proj / "o")
     p = run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=1)
-    assert "would change: fullscreen.vert.spv" in p.stderr
+    assert "would change: o/fullscreen.vert.spv" in p.stderr
     assert _tree(proj / "cache") == cache and _tree(proj / "o") == out
     f.write_text(f.read_text().replace("0.5, 1.0);", "0.0, 1.0);"))
     run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=0)
     (proj / "o/forward.frag.spv.d").unlink()
     p = run("build", "P", "-o", "o", "--depfile", "--check", cwd=proj, rc=1)
-    assert "would change: forward.frag.spv.d" in p.stderr
+    assert "would change: o/forward.frag.spv.d" in p.stderr
 
 
 # ---- 11. cache stats counts build-index hits ----

@@ -52,3 +52,38 @@ def test_a_broken_symlink_and_a_folder_named_like_shaders_are_warned_of(tmp_path
     assert sorted(j["summary"]["warnings"]) == [
         "s/broken.frag: a symlink to nowhere.frag, which does not exist; not built",
         "s/dir.frag: a folder named like a shader; searched for shaders, not built"]
+
+
+# ---- the summary counts every warning it printed ----
+
+WARN_COMP = "#version 460\n#extension GL_EXT_nonexistent : warn\nlayout(local_size_x = 1) in;\nvoid main() {}\n"
+
+
+def test_the_summary_counts_the_tool_warnings_it_printed(tmp_path: Path) -> None:
+    write(tmp_path, {"s/w.comp": WARN_COMP})
+    (tmp_path / "emptydir").mkdir()
+    p = cli("build", "emptydir", "s", "-o", "o", cwd=tmp_path, check_rc=0)
+    assert p.stderr.count("warning: ") == 2, p.stderr
+    assert "warning: emptydir: no shaders found" in p.stderr
+    assert "1 compiled, 0 cached, 0 failed, 2 warnings in " in p.stderr
+    s = json.loads(cli("build", "emptydir", "s", "-o", "o", "--json", cwd=tmp_path, check_rc=0).stdout)["summary"]
+    assert (len(s["warnings"]), s["shader_warnings"]) == (1, 1)
+    (tmp_path / "s/w.comp").write_text(WARN_COMP.replace("#extension GL_EXT_nonexistent : warn\n", ""))
+    p = cli("build", "emptydir", "s", "-o", "o", cwd=tmp_path, check_rc=0)
+    assert "1 compiled, 0 cached, 0 failed, 1 warning in " in p.stderr
+
+
+# ---- outputs in text messages as the user would type them ----
+
+def test_would_change_and_removed_name_outputs_as_typed(proj: Path) -> None:
+    cli("build", "P", "-o", "o2", "--depfile", cwd=proj, check_rc=0)
+    (proj / "P/rt/miss.rmiss").unlink()
+    (proj / "P/forward.frag").write_text((proj / "P/forward.frag").read_text() + "\n// edited\n")
+    p = cli("build", "P", "-o", "o2", "--depfile", "--check", cwd=proj, check_rc=1)
+    assert "would remove o2/rt/miss.rmiss.spv\n" in p.stderr
+    assert "would change: o2/manifest.json\n" in p.stderr
+    doc = json.loads(cli("build", "P", "-o", "o2", "--depfile", "--check", "--json", cwd=proj, check_rc=1).stdout)
+    assert doc["summary"]["removed"] == ["rt/miss.rmiss.spv"]      # --json: relative to OUT, as the manifest
+    assert "manifest.json" in doc["summary"]["would_change"]
+    p = cli("build", "P", "-o", "o2", "-v", cwd=proj, check_rc=0)
+    assert "removed o2/rt/miss.rmiss.spv\n" in p.stderr

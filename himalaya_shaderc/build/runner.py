@@ -141,6 +141,11 @@ class BuildReport:
     check: bool = False
     identical: list[list[str]] = dataclasses.field(default_factory=list)   # outputs with the same SPIR-V
     same_as: dict[str, str] = dataclasses.field(default_factory=dict)      # --scene: output -> the one written (displayed)
+    out_dir: Path | None = None   # removed and check_changes are relative to it
+
+    def output_shown(self, rel: str) -> str:
+        """An output named relative to OUT (removed, check_changes) as the user types it."""
+        return display(self.out_dir / rel) if self.out_dir is not None else rel
 
     def count(self, status: str) -> int:
         return sum(1 for s in self.shaders if s.status == status)
@@ -183,7 +188,7 @@ class BuildReport:
                 "summary": {"compiled": self.count("compiled"), "cached": self.count("cached"),
                             "failed": self.failed, "skipped": self.count("skipped"), "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
-                            "removed": [display(r) for r in self.removed],
+                            "removed": self.removed,
                             "identical_variants": self.identical,
                             "would_change": self.check_changes, "warnings": self.warnings,
                             "shader_warnings": self.shader_warnings}}
@@ -523,7 +528,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     identical = [[display(out_dir / r.job.output_rel) for r in g] for g in groups]
     report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
                          settings.check, identical,
-                         {display(out_dir / a): display(out_dir / b) for a, b in same_as.items()})
+                         {display(out_dir / a): display(out_dir / b) for a, b in same_as.items()}, out_dir)
     if settings.stamp is not None and not settings.check and report.return_code == 0:
         try:
             settings.stamp.parent.mkdir(parents=True, exist_ok=True)

@@ -225,13 +225,16 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
                     diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
     for r in report.removed:
         if verbose or check:
-            click.echo(f"{'would remove' if check else 'removed'} {r}", err=True)
+            click.echo(f"{'would remove' if check else 'removed'} {report.output_shown(r)}", err=True)
     if check:
         for c in report.check_changes:
-            click.echo(f"would change: {c}", err=True)
+            click.echo(f"would change: {report.output_shown(c)}", err=True)
     if quiet and report.return_code == 0:
         return      # -q: nothing on success
-    n = report.shader_warnings
+    # every warning printed above: the tool's own, then the compiler's
+    # (a failed shader's were printed when it failed; the others' unless -q)
+    n = len(report.warnings) + sum(1 for s in report.shaders for d in s.diagnostics if d.severity == "warning"
+                                   and (s.status == "failed" or not quiet))
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
                f"{report.failed} failed, " + (f"{report.count('skipped')} skipped (--fail-fast), "
                                                if report.count("skipped") else "")
