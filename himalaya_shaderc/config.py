@@ -43,8 +43,12 @@ def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
 
 
 def _line_of(text: str, key: str) -> int | None:
+    """The line of ``key = ...``, or of a table header ending in it (``[tool.himalaya-shaderc.key]``)."""
     for i, line in enumerate(text.splitlines(), 1):
         if re.match(rf"^\s*\"?{re.escape(key)}\"?\s*=", line):
+            return i
+        header = re.match(r"^\s*\[+([^\]]+)\]", line)
+        if header and header.group(1).rsplit(".", 1)[-1].strip().strip('"') == key:
             return i
     return None
 

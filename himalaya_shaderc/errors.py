@@ -29,9 +29,12 @@ class HimalayaError(Exception):
         self.hint = hint
 
     def __str__(self) -> str:
+        """``file:line: message`` and the hint, paths as the user types them."""
+        from .paths import display, display_text
+
         where = ""
         if self.file:
-            where = self.file
+            where = display(self.file)
             if self.line is not None:
                 where += f":{self.line}"
                 if self.col is not None:
@@ -40,7 +43,7 @@ class HimalayaError(Exception):
         text = f"{where}{self.message}"
         if self.hint:
             text += f"\n  hint: {self.hint}"
-        return text
+        return display_text(text)
 
 
 class UsageError(HimalayaError):

@@ -522,8 +522,8 @@ def test_two_config_files_are_an_error_naming_both(tmp_path: Path) -> None:
                      "himalaya-shaderc.toml": 'profile = "release"\n',
                      "shaders/a.comp": "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
     p = run("build", cwd=tmp_path, rc=2)
-    assert (f"both {tmp_path}/himalaya-shaderc.toml and the [tool.himalaya-shaderc] table of "
-            f"{tmp_path}/pyproject.toml configure himalaya-shaderc") in p.stderr
+    assert ("both himalaya-shaderc.toml and the [tool.himalaya-shaderc] table of "
+            "pyproject.toml configure himalaya-shaderc") in p.stderr
 
 
 def test_a_symlinked_subfolder_is_warned_about(tmp_path: Path) -> None:

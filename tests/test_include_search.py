@@ -50,7 +50,7 @@ def test_missing_include_names_each_folder_once_and_no_resolution(tmp_path):
     line = next(x for x in p.stderr.splitlines() if "error:" in x)
     assert "resolves to" not in line, line
     looked = line.split("looked in ", 1)[1].split(")", 1)[0].split(", ")
-    assert looked == [str(tmp_path / "a"), str(tmp_path / "inc")], line
+    assert looked == ["a", "inc"], line
 
 
 def test_header_outside_src_names_the_I_that_makes_it_work(tmp_path):
@@ -58,5 +58,5 @@ def test_header_outside_src_names_the_I_that_makes_it_work(tmp_path):
     write(tmp_path, {"engine/config.h": "#define SCALE 2.0\n",
                      "engine/shaders/s.frag": FRAG.format(inc='#include "../config.h"\n', expr="SCALE")})
     p = cli("build", "engine/shaders", cwd=tmp_path, check_rc=1)
-    assert f"add its folder with -I {tmp_path / 'engine'}" in p.stderr, p.stderr
+    assert "add its folder with -I engine\n" in p.stderr, p.stderr
     cli("build", "engine/shaders", "-I", "engine", cwd=tmp_path, check_rc=0)

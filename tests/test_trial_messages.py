@@ -87,3 +87,64 @@ def test_would_change_and_removed_name_outputs_as_typed(proj: Path) -> None:
     assert "manifest.json" in doc["summary"]["would_change"]
     p = cli("build", "P", "-o", "o2", "-v", cwd=proj, check_rc=0)
     assert "removed o2/rt/miss.rmiss.spv\n" in p.stderr
+
+
+# ---- paths in messages as the user would type them ----
+
+OK_COMP = "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {}\n"
+
+
+@pytest.mark.parametrize("files,expected", [
+    ({"himalaya-shaderc.toml": 'profil = "debug"\n'},
+     "error: himalaya-shaderc.toml:1: unknown key 'profil'; did you mean 'profile'?\n"),
+    ({"pyproject.toml": '[project]\nname = "x"\n\n[tool.himalaya_shaderc]\nprofile = "debug"\n'},
+     "error: pyproject.toml:4: unknown table [tool.himalaya_shaderc]; did you mean [tool.himalaya-shaderc]?\n"),
+    ({"pyproject.toml": '[tool.himalaya-shaderc]\nprofile = "debug"\n', "himalaya-shaderc.toml": 'profile = "release"\n'},
+     "error: both himalaya-shaderc.toml and the [tool.himalaya-shaderc] table of pyproject.toml configure "
+     "himalaya-shaderc\n"),
+    ({"pyproject.toml": '[tool.himalaya-shaderc]\nprofile = "debug"\n\n[tool.himalaya-shaderc.file]\n"a.comp" = 1\n'},
+     "error: pyproject.toml:4: unknown key 'file'; did you mean 'files'?\n"),
+])
+def test_config_errors_name_the_file_as_typed(tmp_path: Path, files: dict[str, str], expected: str) -> None:
+    write(tmp_path, {"shaders/a.comp": OK_COMP, **files})
+    p = cli("build", cwd=tmp_path, check_rc=2)
+    assert p.stderr.startswith(expected), p.stderr
+    assert str(tmp_path) not in p.stderr + p.stdout
+    doc = json.loads(cli("build", "--json", cwd=tmp_path, check_rc=2).stdout)
+    assert doc["error"].split("\n")[0] == expected.removeprefix("error: ").rstrip("\n")
+
+
+def test_include_errors_name_folders_as_typed(tmp_path: Path) -> None:
+    write(tmp_path, {"s/a.frag": '#version 450\n#include "nosuch.glsl"\nvoid main() {}\n',
+                     "s/b.frag": '#version 450\n#include "../outside.glsl"\nvoid main() {}\n',
+                     "outside.glsl": "float f() { return 1.0; }\n"})
+    for _ in range(2):          # compiled, then the failures replayed from the cache
+        p = cli("build", "s", "-o", "o", cwd=tmp_path, check_rc=1)
+        assert ('s/a.frag:2: error: cannot find include "nosuch.glsl" ("..."; looked in s); fix the name or add '
+                'the folder with -I\n') in p.stderr
+        assert ('s/b.frag:2: error: include "../outside.glsl" resolves to outside.glsl, outside the include roots '
+                '(s); move the file under a root, or add its folder with -I .\n') in p.stderr
+        assert str(tmp_path) not in p.stderr
+    doc = json.loads(cli("build", "s", "-o", "o", "--json", cwd=tmp_path, check_rc=1).stdout)
+    assert str(tmp_path) not in json.dumps(doc)
+    # from another folder, the same cached failure names the paths from there
+    (tmp_path / "sub").mkdir()
+    p = cli("build", "../s", "-o", "../o", "--cache-dir", "../cache", cwd=tmp_path / "sub", check_rc=1)
+    assert f"looked in {tmp_path}/s)" in p.stderr
+
+
+def test_watch_banner_names_the_folder_as_typed(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    write(tmp_path, {"P/a.comp": OK_COMP})
+    env = dict(os.environ, NO_COLOR="1")
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "P", "-o", "o"], cwd=tmp_path, env=env,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        banner = next(line for line in p.stderr if line.startswith("watching "))
+    finally:
+        p.terminate()
+        p.wait(timeout=10)
+    assert banner == "watching P (Ctrl-C stops)\n"

@@ -7,53 +7,17 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from ..cache.store import CachedShaderCompiler, Prepared, file_digest, real_path
+from ..cache.store import CachedShaderCompiler, Prepared, file_digest
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..errors import EnvironmentError_
+from ..paths import _cwd, display, display_text, forget_paths  # noqa: F401  (the build server calls runner.forget_paths)
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, tree_deps, write_if_changed)
 from ..stages import ShaderStage
 from .plan import ShaderJob, discover, expand_permutations, job_options, scene_jobs, stageless_files
 from .rules import FileRules
-
-
-def display(path: Path | str) -> str:
-    """A path as the user would type it: relative to the cwd when inside it."""
-    text = os.fspath(path)
-    if not os.path.isabs(text):
-        try:
-            text = os.path.realpath(text)
-        except OSError:
-            return str(path)
-    cwd = _cwd()
-    if text.startswith(cwd) and text[len(cwd):len(cwd) + 1] == "/":
-        return text[len(cwd) + 1:]
-    real = real_path(text, _dir_memo)          # a path through a symlink to inside the cwd
-    if real != text and real.startswith(cwd) and real[len(cwd):len(cwd) + 1] == "/":
-        return real[len(cwd) + 1:]
-    return text if text != cwd else "."
-
-
-_cwd_memo: dict[str, str] = {}
-_dir_memo: dict[str, str] = {}     # folder -> its realpath, for display()
-
-
-def forget_paths() -> None:
-    """Drop what display() learnt of the file system (the build server
-    does, before each build it forks)."""
-    _cwd_memo.clear()
-    _dir_memo.clear()
-
-
-def _cwd() -> str:
-    """The real cwd, once per os.getcwd() value."""
-    here = os.getcwd()
-    real = _cwd_memo.get(here)
-    if real is None:
-        real = _cwd_memo[here] = os.path.realpath(here)
-    return real
 
 
 @dataclasses.dataclass
@@ -123,7 +87,8 @@ def displayed(d: Diagnostic) -> Diagnostic:
         path, sep, num = text.rpartition(":")
         return display(path) + sep + num if sep and num.isdigit() else display(text)
 
-    return dataclasses.replace(d, file=display(d.file) if d.file else d.file, chain=[link(c) for c in d.chain])
+    return dataclasses.replace(d, file=display(d.file) if d.file else d.file, chain=[link(c) for c in d.chain],
+                               message=display_text(d.message))
 
 
 def _diag_json(d: Diagnostic) -> dict[str, Any]:

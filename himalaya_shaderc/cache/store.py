@@ -26,6 +26,7 @@ from ..compile.spirv_tools import is_spirv
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..stages import ShaderStage, stage_of
 from .key import FORMAT_VERSION, cache_key
+from ..paths import real_path
 
 RACY_NS = 2_000_000_000  # stat results are trusted only for files older than this
 
@@ -83,19 +84,6 @@ def atomic_write(path: Path, data: bytes) -> None:
         except OSError:
             pass
         raise
-
-
-def real_path(text: str, dirs: dict[str, str]) -> str:
-    """os.path.realpath(text), with each folder's answer memoised in ``dirs``
-    (files share folders: one realpath per folder, not per file). A file
-    that is itself a link, or a path with ``.`` parts, is resolved whole."""
-    if os.path.isabs(text) and "/." not in text and not os.path.islink(text):
-        head, tail = os.path.split(text)
-        real = dirs.get(head)
-        if real is None:
-            real = dirs[head] = os.path.realpath(head)
-        return real.rstrip("/") + "/" + tail
-    return os.path.realpath(text)
 
 
 def file_digest(data: bytes) -> str:

@@ -45,8 +45,9 @@ def diagnostic(file: str | None, line: int | None, severity: str, message: str, 
                source_line: str | None = None) -> None:
     """One compiler message: ``file:line: severity: message``, its source
     line and where it was included from, paths as the user types them."""
-    from ..build.runner import display
+    from ..paths import display, display_text
 
+    message = display_text(message)
     where = display(file) if file else "<unknown>"
     if line is not None:
         where += f":{line}"

@@ -43,6 +43,7 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     the fix rebuilds it. With --json, one JSON line per event."""
     from ..errors import HimalayaError
     from ..build.runner import plan_jobs
+    from ..paths import display
     from ..watch import QUIET_MS, Event, Watcher, batches
 
     try:
@@ -73,7 +74,7 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
             if exec_cmd and (n > 0 or exec_on_start):
                 _exec(exec_cmd, events, as_json)
             if not as_json and not quiet and events:
-                click.echo(f"watching {', '.join(str(p) for p in watcher.watched_paths())} (Ctrl-C stops)", err=True)
+                click.echo(f"watching {', '.join(display(p) for p in watcher.watched_paths())} (Ctrl-C stops)", err=True)
     except KeyboardInterrupt:
         pass
     stop.set()

@@ -1,0 +1,77 @@
+"""Paths as the user would type them: the one owner of that style, for
+build output, diagnostics and every error message."""
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+
+
+def real_path(text: str, dirs: dict[str, str]) -> str:
+    """os.path.realpath(text), with each folder's answer memoised in ``dirs``
+    (files share folders: one realpath per folder, not per file). A file
+    that is itself a link, or a path with ``.`` parts, is resolved whole."""
+    if os.path.isabs(text) and "/." not in text and not os.path.islink(text):
+        head, tail = os.path.split(text)
+        real = dirs.get(head)
+        if real is None:
+            real = dirs[head] = os.path.realpath(head)
+        return real.rstrip("/") + "/" + tail
+    return os.path.realpath(text)
+
+
+def display(path: Path | str) -> str:
+    """A path as the user would type it: relative to the cwd when inside it."""
+    text = os.fspath(path)
+    if not os.path.isabs(text):
+        try:
+            text = os.path.realpath(text)
+        except OSError:
+            return str(path)
+    cwd = _cwd()
+    if text.startswith(cwd) and text[len(cwd):len(cwd) + 1] == "/":
+        return text[len(cwd) + 1:]
+    real = real_path(text, _dir_memo)          # a path through a symlink to inside the cwd
+    if real != text and real.startswith(cwd) and real[len(cwd):len(cwd) + 1] == "/":
+        return real[len(cwd) + 1:]
+    return text if text != cwd else "."
+
+
+_cwd_memo: dict[str, str] = {}
+_dir_memo: dict[str, str] = {}     # folder -> its realpath, for display()
+
+
+def forget_paths() -> None:
+    """Drop what display() learnt of the file system (the build server
+    does, before each build it forks)."""
+    _cwd_memo.clear()
+    _dir_memo.clear()
+
+
+def _cwd() -> str:
+    """The real cwd, once per os.getcwd() value."""
+    here = os.getcwd()
+    real = _cwd_memo.get(here)
+    if real is None:
+        real = _cwd_memo[here] = os.path.realpath(here)
+    return real
+
+
+def display_text(text: str) -> str:
+    """``text`` (a message) with each absolute path inside the working
+    folder written as the user types it: ``/w/s/a.glsl`` as ``s/a.glsl``,
+    ``/w`` itself as ``.``. Messages keep absolute paths where they are
+    made (a cached diagnostic is replayed from other folders); this is
+    applied where they are shown."""
+    cwd = _cwd()
+    if cwd == "/" or cwd not in text:
+        return text
+    pattern = _cwd_patterns.get(cwd)
+    if pattern is None:
+        # the cwd at a path's start, then "/name" or the path's end
+        pattern = _cwd_patterns[cwd] = re.compile(
+            r"(?<![\w./~-])" + re.escape(cwd) + r"(?:(/)(?=[^\s/])|(?![\w./~-]))")
+    return pattern.sub(lambda m: "" if m.group(1) else ".", text)
+
+
+_cwd_patterns: dict[str, re.Pattern[str]] = {}
