@@ -564,7 +564,7 @@ def test_a_define_ending_in_a_backslash_is_refused(tmp_path: Path, value: str) -
 
 def test_an_all_cached_pipelines_run_does_not_say_on_not_started(proj: Path) -> None:
     run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
-    p = run("pipelines", "P/pipelines.toml", "-q", cwd=proj, rc=0)
+    p = run("pipelines", "P/pipelines.toml", cwd=proj, rc=0)
     last = p.stderr.strip().splitlines()[-1]
     assert re.fullmatch(r"\d+ cached(, \d+ skipped)? in \d+\.\d\d s no device needed \(all cached\)", last), last
 

@@ -148,3 +148,31 @@ def test_watch_banner_names_the_folder_as_typed(tmp_path: Path) -> None:
         p.terminate()
         p.wait(timeout=10)
     assert banner == "watching P (Ctrl-C stops)\n"
+
+
+# ---- pipelines: --junit errors once, and -q is nothing on success ----
+
+def test_junit_naming_a_folder_is_one_error(proj: Path) -> None:
+    (proj / "reports").mkdir()
+    p = cli("pipelines", "P/pipelines.toml", "--junit", "reports", cwd=proj, check_rc=2)
+    assert p.stderr.count("error:") == 1, p.stderr
+    assert p.stderr.startswith("error: --junit reports: is a folder\n"), p.stderr
+
+
+def test_junit_under_a_file_names_the_file(proj: Path) -> None:
+    p = cli("pipelines", "P/pipelines.toml", "--junit", "P/forward.frag/x.xml", cwd=proj, check_rc=2)
+    assert p.stderr.count("error:") == 1, p.stderr
+    assert p.stderr.startswith("error: --junit P/forward.frag/x.xml: P/forward.frag is a file, not a folder\n"), p.stderr
+    assert not (proj / "cache").exists()        # refused before any work
+
+
+def test_pipelines_quiet_prints_nothing_on_success(proj: Path) -> None:
+    p = cli("pipelines", "P/pipelines.toml", "-q", cwd=proj, check_rc=0)
+    assert p.stderr == "" and p.stdout == ""
+    p = cli("pipelines", "P/pipelines.toml", cwd=proj, check_rc=0)      # without -q: the table and the summary
+    assert "skipped" in p.stderr and " cached" in p.stderr.splitlines()[-1]
+    write(proj, {"P/skybox.frag": "#version 460\nvoid main() { nope; }\n"})
+    p = cli("pipelines", "P/pipelines.toml", "-q", cwd=proj, check_rc=1)
+    lines = p.stderr.splitlines()
+    assert any(" failed " in line for line in lines) and " failed" in lines[-1], p.stderr
+    assert not any(" skipped " in line for line in lines[:-1]) and not any(" cached " in x for x in lines[:-1])

@@ -28,7 +28,7 @@ from .output import error, fail_with, fancy, warn
 @click.option("--timeout", type=click.FloatRange(min=0.1), default=120.0, show_default=True,
               help="seconds one pipeline may take before its worker is killed")
 @click.option("--force", is_flag=True, help="ignore earlier passes: create every pipeline again")
-@click.option("-q", "--quiet", is_flag=True, help="only failures and the summary")
+@click.option("-q", "--quiet", is_flag=True, help="nothing on success; failures and the summary otherwise")
 @click.option("-v", "--verbose", is_flag=True, help="layer warnings and enabled features too")
 def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str, ...], as_json: bool,
               junit: Path | None, cache_dir: Path | None, profile: str | None, target_env: str | None,
@@ -44,15 +44,16 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     `pipelines init --help`)."""
     from ..errors import HimalayaError, UsageError
 
+    junit_bad = _junit_problem(junit) if junit is not None else None
     try:
-        if junit is not None and junit.is_dir():
-            raise UsageError(f"--junit {junit}: is a folder", hint="name the report file, e.g. --junit report.xml")
+        if junit_bad is not None:       # refused before any work, and no report written there
+            raise UsageError(f"--junit {junit}: {junit_bad}", hint="name the report file, e.g. --junit report.xml")
         report = _run(file or Path("shaders/pipelines.toml"), device, jobs, only, cache_dir, profile, target_env,
                       engine, timeout, force)
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
-        if junit is not None:
+        if junit is not None and junit_bad is None:
             from ..pipelines.check import junit_error
 
             failed = _write_junit(junit, junit_error(file or Path("shaders/pipelines.toml"), str(e)))
@@ -69,6 +70,19 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
         error(junit_error)
         sys.exit(2)
     sys.exit(report.return_code)
+
+
+def _junit_problem(path: Path) -> str | None:
+    """Why the JUnit report cannot be written at ``path`` (a folder there,
+    or a file where a folder above it should be), else None."""
+    from ..paths import display
+
+    if path.is_dir():
+        return "is a folder"
+    parent = next((p for p in path.parents if p.exists()), None)
+    if parent is not None and not parent.is_dir():
+        return f"{display(parent)} is a file, not a folder"
+    return None
 
 
 def _write_junit(path: Path, text: str) -> str | None:
@@ -103,11 +117,15 @@ def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache
 
 
 def _print(report: Any, quiet: bool, verbose: bool) -> None:
+    """The table, each failure's messages and the summary; with ``quiet``
+    nothing on success (as build -q), else only failed and unsupported rows."""
     for w in report.warnings:
         warn(w)
+    if quiet and report.return_code == 0:
+        return
     rows = []
     for r in report.results:
-        if quiet and r.status in ("ok", "cached"):
+        if quiet and r.status in ("ok", "cached", "skipped"):
             continue
         rows.append((r.name, r.kind, r.status, f"{r.seconds:.3f}", r.reason))
     colours = {"ok": "green", "cached": "cyan", "failed": "bold red", "unsupported": "yellow", "skipped": "dim"}
