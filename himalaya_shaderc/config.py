@@ -211,21 +211,23 @@ def permutation_axes(value: dict[str, Any]) -> dict[str, dict[str, list[str]]]:
             for rel, axes in value.items()}
 
 
-SIZE_RE = re.compile(r"^\s*(\d+(?:\.\d+)?)\s*([KMGT]?)(?:i?B)?\s*$", re.I)
+SIZE_RE = re.compile(r"([0-9]+)([KMGT]?)")      # the README's form: 4096, 200K, 2G (powers of 1024)
+SIZE_FORM = "use a whole number of bytes, or one with a K, M, G or T suffix (powers of 1024), e.g. 200K or 2G"
 
 
 def parse_size(text: str | int) -> int:
-    """Bytes from ``200K``, ``2G``, ``1.5M`` or a plain number (powers of 1024)."""
+    """Bytes from ``4096``, ``200K``, ``2G`` (K, M, G, T: powers of 1024),
+    or a TOML integer; anything else is refused."""
     if isinstance(text, bool):
-        raise UsageError(f"bad size {text!r}")
+        raise UsageError(f"bad size {text!r}: {SIZE_FORM}")
     if isinstance(text, int):
         if text < 0:
             raise UsageError(f"bad size {text}: cannot be negative")
         return text
-    m = SIZE_RE.match(text)
+    m = SIZE_RE.fullmatch(text)
     if not m:
-        raise UsageError(f"bad size '{text}': use a number with an optional K, M, G or T suffix (e.g. 200K, 2G)")
-    return int(float(m.group(1)) * 1024 ** " KMGT".index(m.group(2).upper() or " "))
+        raise UsageError(f"bad size '{text}': {SIZE_FORM}")
+    return int(m.group(1)) * 1024 ** " KMGT".index(m.group(2) or " ")
 
 
 def parse_define(text: str) -> tuple[str, str | None]:

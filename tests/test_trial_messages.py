@@ -176,3 +176,33 @@ def test_pipelines_quiet_prints_nothing_on_success(proj: Path) -> None:
     lines = p.stderr.splitlines()
     assert any(" failed " in line for line in lines) and " failed" in lines[-1], p.stderr
     assert not any(" skipped " in line for line in lines[:-1]) and not any(" cached " in x for x in lines[:-1])
+
+
+# ---- sizes: exactly the README's form ----
+
+@pytest.mark.parametrize("size", ["200KB", "200KiB", "1.5M", " 2G", "2 G", "2g", "-1K", "K", ""])
+def test_a_size_the_readme_does_not_document_is_refused(tmp_path: Path, size: str) -> None:
+    p = cli("cache", "trim", "--max-size", size, cwd=tmp_path, check_rc=2)
+    assert p.stderr.startswith(f"error: bad size '{size}': use a whole number of bytes, or one with a K, M, G or T "
+                               "suffix (powers of 1024), e.g. 200K or 2G\n"), p.stderr
+    write(tmp_path, {"shaders/a.comp": OK_COMP, "himalaya-shaderc.toml": f'profile = "debug"\nmax_size = "{size}"\n'})
+    p = cli("build", cwd=tmp_path, check_rc=2)
+    assert p.stderr.startswith(f"error: himalaya-shaderc.toml:2: 'max_size': bad size '{size}': use a whole number"), \
+        p.stderr
+    assert not (tmp_path / "build").exists()
+
+
+@pytest.mark.parametrize("size,limit", [("0", 0), ("4096", 4096), ("200K", 200 << 10), ("3M", 3 << 20), ("2G", 2 << 30),
+                                        ("1T", 1 << 40)])
+def test_the_readme_sizes_are_taken(size: str, limit: int) -> None:
+    from himalaya_shaderc.config import parse_size
+
+    assert parse_size(size) == limit
+
+
+def test_trim_takes_a_plain_byte_count_and_a_suffix(tmp_path: Path) -> None:
+    write(tmp_path, {"shaders/a.comp": OK_COMP})
+    cli("build", "-q", cwd=tmp_path, check_rc=0)
+    assert json.loads(cli("cache", "trim", "--max-size", "1T", "--json", cwd=tmp_path, check_rc=0).stdout)["removed"] == 0
+    doc = json.loads(cli("cache", "trim", "--max-size", "0", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert doc["removed"] > 0 and doc["size"] == 0
