@@ -206,3 +206,28 @@ def test_trim_takes_a_plain_byte_count_and_a_suffix(tmp_path: Path) -> None:
     assert json.loads(cli("cache", "trim", "--max-size", "1T", "--json", cwd=tmp_path, check_rc=0).stdout)["removed"] == 0
     doc = json.loads(cli("cache", "trim", "--max-size", "0", "--json", cwd=tmp_path, check_rc=0).stdout)
     assert doc["removed"] > 0 and doc["size"] == 0
+
+
+# ---- cache messages ----
+
+def test_the_eviction_warning_names_the_folder_once_and_sizes_in_units(tmp_path: Path) -> None:
+    import re
+
+    write(tmp_path, {f"shaders/s{i}.comp": OK_COMP.replace("main() {}", f"main() {{ float x{i} = 1.0; }}")
+                     for i in range(4)} | {"himalaya-shaderc.toml": 'max_size = "1K"\n'})
+    p = cli("build", cwd=tmp_path, check_rc=0)
+    w = [line for line in p.stderr.splitlines() if "max_size" in line]
+    assert len(w) == 1 and re.fullmatch(r"warning: cache: the cache held \d+\.\d KiB, over max_size 1\.0 KiB; "
+                                        r"evicted \d+ least recently used entr(y|ies)", w[0]), p.stderr
+
+
+def test_cache_stats_counts_records_in_good_english(tmp_path: Path) -> None:
+    write(tmp_path, {"shaders/a.comp": OK_COMP})
+    cli("build", "-q", cwd=tmp_path, check_rc=0)         # one record: the build index
+    line = next(x for x in cli("cache", "stats", cwd=tmp_path, check_rc=0).stdout.splitlines()
+                if x.startswith("entries:"))
+    assert line == "entries:   1 (plus 1 record of build indexes, pipeline verdicts and reflection)", line
+    cli("build", "-q", "-o", "o2", cwd=tmp_path, check_rc=0)   # a second build index
+    line = next(x for x in cli("cache", "stats", cwd=tmp_path, check_rc=0).stdout.splitlines()
+                if x.startswith("entries:"))
+    assert line == "entries:   1 (plus 2 records of build indexes, pipeline verdicts and reflection)", line

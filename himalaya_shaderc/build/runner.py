@@ -619,5 +619,7 @@ def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports:
         size = manage.total_size(disk.dir)
         if size > settings.max_size:
             got = manage.trim(disk.dir, settings.max_size)
-            warnings.append(f"cache {disk.dir} held {size} bytes, over max_size {settings.max_size}: "
-                            f"evicted {got['removed']} least recently used entries")
+            n = got["removed"]
+            warnings.append(f"{display(disk.dir)}: the cache held {manage.human_size(size)}, over max_size "
+                            f"{manage.human_size(settings.max_size)}; evicted {n} least recently used "
+                            f"entr{'y' if n == 1 else 'ies'}")

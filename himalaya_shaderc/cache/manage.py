@@ -265,6 +265,16 @@ def _trim_log(cache_dir: Path) -> None:
         pass
 
 
+def human_size(n: int) -> str:
+    """``n`` bytes for a person: 512 B, 72.7 KiB, 1.9 GiB."""
+    size = float(n)
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if size < 1024 or unit == "GiB":
+            return f"{size:.0f} {unit}" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return str(n)
+
+
 def stats(cache_dir: Path, last: int = 20) -> dict[str, Any]:
     """Entries, bytes, oldest and newest entry, and the counters of the
     last ``last`` runs with their hit rate."""

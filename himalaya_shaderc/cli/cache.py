@@ -44,14 +44,6 @@ def _when(t: float | None) -> str:
     return datetime.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S") if t else "-"
 
 
-def _size(n: int) -> str:
-    for unit in ("B", "KiB", "MiB", "GiB"):
-        if n < 1024 or unit == "GiB":
-            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024  # type: ignore[assignment]
-    return str(n)
-
-
 @main.group(epilog=EXIT_TABLE)
 def cache() -> None:
     """Inspect and bound the shader cache."""
@@ -71,8 +63,9 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
         click.echo(json.dumps(s, indent=1))
         return
     rate = f"{100 * s['hit_rate']:.1f} %" if s["hit_rate"] is not None else "-"
-    lines = [f"cache:     {d}", f"entries:   {s['entries']} ({s['records']} pipeline and reflection records)",
-             f"bytes:     {s['bytes']} ({_size(s['bytes'])})",
+    lines = [f"cache:     {d}", f"entries:   {s['entries']} (plus {s['records']} record{'' if s['records'] == 1 else 's'} of build "
+             "indexes, pipeline verdicts and reflection)",
+             f"bytes:     {s['bytes']} ({manage.human_size(s['bytes'])})",
              f"last runs: {s['runs']}: {s['index_hits'] + s['hits']} hits ({s['index_hits']} build index, "
              f"{s['hits'] - s['remote_hits']} disk, {s['remote_hits']} remote), {s['misses']} misses, hit rate {rate}, "
              f"{s['rejected']} rejected, {s['stored']} stored",
@@ -96,8 +89,8 @@ def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
     with _clean_errors():
         limit = parse_size(max_size)
         got = manage.trim(_dir(cache_dir), limit)
-    _out(got, as_json, f"removed {got['removed']} entries, freed {_size(got['freed'])}; "
-                       f"the cache now holds {_size(got['size'])}")
+    _out(got, as_json, f"removed {got['removed']} entries, freed {manage.human_size(got['freed'])}; "
+                       f"the cache now holds {manage.human_size(got['size'])}")
 
 
 @cache.command()
@@ -109,7 +102,7 @@ def clear(cache_dir: Path | None, as_json: bool) -> None:
 
     with _clean_errors():
         got = manage.clear(_dir(cache_dir))
-    _out(got, as_json, f"removed {got['removed']} entries, freed {_size(got['freed'])}")
+    _out(got, as_json, f"removed {got['removed']} entries, freed {manage.human_size(got['freed'])}")
 
 
 @cache.command()
