@@ -39,9 +39,11 @@ mesa_is_backports() {
 NEED_UPDATE=0
 add_backports
 if [ "$NEED_UPDATE" = 1 ] || ! have_all_pkgs || ! mesa_is_backports; then
-  $SUDO apt-get update -qq
-  $SUDO apt-get install -y -qq --no-install-recommends "${APT_PKGS[@]}" >/dev/null
-  $SUDO apt-get install -y -qq --no-install-recommends -t bookworm-backports mesa-vulkan-drivers >/dev/null
+  # (another apt-get, e.g. unattended-upgrades, may hold the lock: wait for it)
+  $SUDO bash scripts/apt-get-waiting update -qq
+  $SUDO bash scripts/apt-get-waiting install -y -qq --no-install-recommends "${APT_PKGS[@]}" >/dev/null
+  $SUDO bash scripts/apt-get-waiting install -y -qq --no-install-recommends -t bookworm-backports \
+    mesa-vulkan-drivers >/dev/null
 fi
 
 # Python environment: pinned versions, reinstalled only when the pins or the
