@@ -192,3 +192,12 @@ def test_failing_shader_named_as_build_names_it(tmp_path: Path) -> None:
     for line in ("s/inc.glsl:1: error: 'nope' : no matching overloaded function found", "  included from s/a.comp:2"):
         assert line in built.splitlines() and line in err.splitlines(), (line, err)
     assert not (tmp_path / "s" / "p.toml").exists()
+
+
+def test_output_file_under_a_file(tmp_path: Path) -> None:
+    from conftest import write
+
+    write(tmp_path, {"s/c.comp": LOCAL_SIZE_ID, "f": "a file\n"})
+    err = init(tmp_path, "--compute", "c", "--shader", "s/c.comp", "--output-file", "f/p.toml", rc=2)
+    assert "--output-file f/p.toml: f is a file, not a folder" in err
+    assert (tmp_path / "f").read_text() == "a file\n"

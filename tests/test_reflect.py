@@ -281,3 +281,13 @@ def test_usage_errors_with_json_give_an_error_document(tmp_path: Path) -> None:
         assert "Error: " in p.stderr and words in p.stderr      # click's usage message stays on stderr
     p = cli("reflect", "--bogus", cwd=tmp_path, check_rc=2)
     assert p.stdout == ""                                       # no JSON unless asked for
+
+
+def test_output_file_under_a_file(tmp_path: Path) -> None:
+    small_tree(tmp_path)
+    (tmp_path / "f").write_text("a file\n")
+    p = cli("reflect", "src", "--output-file", "f/sub/refl.json", cwd=tmp_path, check_rc=2)
+    assert "--output-file f/sub/refl.json: f is a file, not a folder" in p.stderr
+    p = cli("reflect", "src", "--json", "--output-file", "f/refl.json", cwd=tmp_path, check_rc=2)
+    assert json.loads(p.stdout) == {"error": "--output-file f/refl.json: f is a file, not a folder"}
+    assert (tmp_path / "f").read_text() == "a file\n"

@@ -9,7 +9,7 @@ import click
 
 from . import EXIT_TABLE, main
 from .build import common_build_options
-from .output import error, fail_with, json_lines, warn
+from .output import check_output_file, error, fail_with, json_lines, warn
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -29,6 +29,8 @@ def reflect(src, out, cache_dir, include, define, profile, target_env, engine, j
     from .build import settings_from
 
     try:
+        if output_file is not None:
+            check_output_file(output_file)
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
                                  config_file=config_file, project_dir=project_dir, stage=stage,
@@ -148,6 +150,8 @@ def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, ray
         required = {"graphics": "vertex", "compute": "shader", "ray_tracing": "raygen"}[kind]
         if given[required] is None:
             raise UsageError(f"a {kind.replace('_', ' ')} pipeline needs --{required}")
+        if output_file is not None:
+            check_output_file(output_file)
         if root is not None and output_file is not None and root.resolve() != output_file.parent.resolve():
             raise UsageError(f"--root {root} is not the folder of --output-file {output_file}",
                              hint="leave --root out: the output file's folder is the root")
