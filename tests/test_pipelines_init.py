@@ -51,6 +51,8 @@ def test_init_graphics_compute_ray_tracing_pass_on_lavapipe(project: Path) -> No
     assert set0[0]["stages"] == ["vertex", "fragment"] and set0[1]["stages"] == ["fragment"]
     rt = doc["ray_tracing"][0]
     assert rt["max_recursion_depth"] == 2      # closest-hit traces the shadow ray
+    assert rt["requires"] == ["ray_tracing_pipeline"]   # skipped, not unsupported, on a device without it
+    assert "requires" not in fwd and "requires" not in doc["compute"][0]
     assert rt["miss"] == ["rt/miss.rmiss", "rt/shadow.rmiss"]
     assert rt["hit_groups"] == [{"closest_hit": "rt/closesthit.rchit", "any_hit": "rt/anyhit.rahit"}]
     # an earlier pipeline's layouts are reused only where their stages fit: compute sees none of them

@@ -239,6 +239,8 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
     elif kind == "compute":
         body.append(f"shader = {by_role['shader'][0].ref}")
     else:
+        # a device without ray tracing then reports the pipeline skipped, not unsupported
+        body.append('requires = ["ray_tracing_pipeline"]')
         body.append(f"raygen = {by_role['raygen'][0].ref}")
         if "miss" in by_role:
             body.append("miss = [" + ", ".join(s.ref for s in by_role["miss"]) + "]")
