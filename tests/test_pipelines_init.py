@@ -203,3 +203,23 @@ def test_output_file_under_a_file(tmp_path: Path) -> None:
     err = init(tmp_path, "--compute", "c", "--shader", "s/c.comp", "--output-file", "f/p.toml", rc=2)
     assert "--output-file f/p.toml: f is a file, not a folder" in err
     assert (tmp_path / "f").read_text() == "a file\n"
+
+
+def test_array_vertex_inputs_and_fragment_outputs(tmp_path: Path) -> None:
+    """An array takes one location per element: one attribute (one colour
+    attachment) each, or the validation layer finds inputs not provided."""
+    from conftest import write
+
+    write(tmp_path, {
+        "s/a.vert": "#version 460\nlayout(location = 0) in vec4 pos;\nlayout(location = 1) in vec2 uvs[2];\n"
+                    "layout(location = 3) in mat2 m[2];\nlayout(location = 0) out vec2 uv;\n"
+                    "void main() { uv = uvs[1] + m[1][0]; gl_Position = pos; }\n",
+        "s/a.frag": "#version 460\nlayout(location = 0) in vec2 uv;\nlayout(location = 0) out vec4 o[2];\n"
+                    "void main() { o[0] = vec4(uv, 0, 1); o[1] = vec4(1); }\n"})
+    init(tmp_path, "--graphics", "g", "--vertex", "s/a.vert", "--fragment", "s/a.frag", "--output-file", "s/p.toml")
+    g = tomllib.loads((tmp_path / "s" / "p.toml").read_text())["graphics"][0]
+    assert [(a["location"], a["format"], a["offset"]) for a in g["vertex_attributes"]] == [
+        (0, "r32g32b32a32_sfloat", 0), (1, "r32g32_sfloat", 16), (2, "r32g32_sfloat", 24),
+        (3, "r32g32_sfloat", 32), (4, "r32g32_sfloat", 40), (5, "r32g32_sfloat", 48), (6, "r32g32_sfloat", 56)]
+    assert g["color_formats"] == ["r8g8b8a8_unorm"] * 2
+    assert check(tmp_path, "s/p.toml") == {"g": "ok"}

@@ -152,24 +152,30 @@ def _vertex_attributes(vs: Stage) -> tuple[list[str], int]:
     offset = 0
     for v in vs.doc["inputs"]:
         fmt = v.get("format")
-        parts: list[tuple[int, str, int]] = []
         if fmt is None:
             col = _matrix_column(v["type"])
             if col is None:
                 raise UsageError(f"{vs.path}: vertex input location {v['location']} is a {v['type']}, which has no "
                                  "vertex format", hint="write this pipeline's vertex_attributes by hand")
             cols, vec = col
-            f = vertex_format(vec)
-            assert f is not None
-            parts = [(v["location"] + c, f[0], f[1]) for c in range(cols)]
         else:
-            f = vertex_format(v["type"])
-            assert f is not None
-            parts = [(v["location"], f[0], f[1])]
+            cols, vec = 1, v["type"]
+        f = vertex_format(vec)
+        assert f is not None
+        # an array takes one location per element (a matrix one per column of each)
+        parts = [(v["location"] + c, f[0], f[1]) for c in range(cols * _elements(v))]
         for loc, f0, size in parts:
             lines.append(f"  {{ location = {loc}, format = {_q(f0)}, offset = {offset} }},   # {v['name']}")
             offset += size
     return lines, offset
+
+
+def _elements(v: dict[str, Any]) -> int:
+    """How many elements an interface variable of the reflect document has."""
+    n = 1
+    for size in v.get("array", []):
+        n *= size or 1
+    return n
 
 
 def _matrix_column(glsl_type: str) -> tuple[int, str] | None:
@@ -183,7 +189,7 @@ def _matrix_column(glsl_type: str) -> tuple[int, str] | None:
 
 def _color_formats(fs: Stage) -> list[tuple[str, str]]:
     """(format, note) for each colour attachment the fragment shader writes."""
-    outs = {v["location"]: v for v in fs.doc["outputs"]}
+    outs = {v["location"] + i: v for v in fs.doc["outputs"] for i in range(_elements(v))}   # an array: one each
     formats = []
     for loc in range(max(outs) + 1 if outs else 0):
         v = outs.get(loc)
