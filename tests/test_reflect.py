@@ -291,3 +291,7 @@ def test_output_file_under_a_file(tmp_path: Path) -> None:
     p = cli("reflect", "src", "--json", "--output-file", "f/refl.json", cwd=tmp_path, check_rc=2)
     assert json.loads(p.stdout) == {"error": "--output-file f/refl.json: f is a file, not a folder"}
     assert (tmp_path / "f").read_text() == "a file\n"
+    long = "x" * 300 + ".json"     # a write that fails: its error is the document too
+    p = cli("reflect", "src", "--json", "--output-file", long, cwd=tmp_path, check_rc=2)
+    assert json.loads(p.stdout) == {"error": f"cannot write {long}: File name too long"}
+    assert f"error: cannot write {long}: File name too long" in p.stderr

@@ -46,7 +46,10 @@ def reflect(src, out, cache_dir, include, define, profile, target_env, engine, j
         try:
             write_document(output_file, doc)
         except OSError as e:
-            error(f"cannot write {output_file}: {e.strerror}")
+            message = f"cannot write {output_file}: {e.strerror}"
+            if as_json:
+                click.echo(json.dumps({"error": message}))
+            error(message)
             sys.exit(2)
     if as_json:
         click.echo(json_lines(doc))
