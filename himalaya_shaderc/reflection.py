@@ -32,7 +32,8 @@ from .compile.types import CompileOptions
 from .errors import EnvironmentError_
 from .pipelines import enums
 from .pipelines.features import FEATURE_STRUCTS, module_needs
-from .pipelines.reflect import RESOURCE_TYPES, InterfaceVar, Reflection, Reflector, _type_size, header_info
+from .pipelines.reflect import (RESOURCE_TYPES, InterfaceVar, Reflection, Reflector, _type_size, glsl_type,
+                                header_info)
 from .pipelines.spirv import ray_interfaces, workgroup_size
 from .stages import ShaderStage
 
@@ -178,13 +179,6 @@ def with_job(core: dict[str, Any], job: ShaderJob, output: str) -> dict[str, Any
 class _Failed(Exception):
     def __init__(self, diagnostics: list[Any]) -> None:
         self.diagnostics = diagnostics
-
-
-def glsl_type(name: str, types: dict[str, Any]) -> str:
-    """The GLSL name of a spirv-cross type: a struct or block is listed
-    under an id (``_74``) in ``types``, with its GLSL name."""
-    t = types.get(name)
-    return str(t.get("name") or name) if name.startswith("_") and isinstance(t, dict) else name
 
 
 def glsl_array(v: dict[str, Any]) -> list[int]:

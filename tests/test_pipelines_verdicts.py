@@ -199,3 +199,21 @@ def test_the_no_device_hook_fails_a_run_that_opens_the_device(classic: Path) -> 
     project = classic
     p = cli("pipelines", "shaders/pipelines.toml", "--only", "gtao", cwd=project, env=NO_DEVICE, check_rc=2)
     assert "test hook: the device was opened" in p.stderr
+
+
+def test_interface_messages_never_name_spirv_cross_ids(tmp_path: Path) -> None:
+    """A block's type is its GLSL name; in a stripped module (the release
+    profile) it has none left, and spirv-cross's id (_11) means nothing."""
+    from conftest import write
+
+    write(tmp_path, {"s/a.vert": "#version 460\nvoid main() { gl_Position = vec4(0.0); }\n",
+                     "s/a.frag": "#version 460\nlayout(location = 0) in VS_OUT { vec2 uv; } fs_in;\n"
+                                 "layout(location = 0) out vec4 o;\nvoid main() { o = vec4(fs_in.uv, 0, 1); }\n",
+                     "s/p.toml": '[[graphics]]\nname = "g"\nvertex = "a.vert"\nfragment = "a.frag"\n'
+                                 'color_formats = ["r8g8b8a8_unorm"]\n'})
+    doc = json.loads(cli("pipelines", "s/p.toml", "--json", cwd=tmp_path, check_rc=1).stdout)
+    assert [m["message"] for m in doc["pipelines"][0]["messages"]] == [
+        "a.frag: fragment input location 0 (struct) is not written by a.vert"]
+    doc = json.loads(cli("pipelines", "s/p.toml", "--json", "--profile", "debug", cwd=tmp_path, check_rc=1).stdout)
+    assert [m["message"] for m in doc["pipelines"][0]["messages"]] == [
+        "a.frag: fragment input location 0 (VS_OUT) is not written by a.vert"]

@@ -24,7 +24,7 @@ from ..cache.store import atomic_write
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, static_use
 
-REFLECT_FORMAT = 5
+REFLECT_FORMAT = 6
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {
@@ -210,6 +210,17 @@ def _type_size(type_name: str, member: dict[str, Any], types: dict[str, Any], de
     return 8 if type_name.startswith("_") else 4   # a buffer_reference pointer, or unknown
 
 
+def glsl_type(name: str, types: dict[str, Any]) -> str:
+    """The GLSL name of a spirv-cross type: a struct or block is listed
+    under an id (``_74``) in ``types``, with its GLSL name; ``struct`` when
+    the module's names are stripped (spirv-cross then names it ``_74`` too)."""
+    t = types.get(name)
+    if not name.startswith("_") or not isinstance(t, dict):
+        return name
+    glsl = str(t.get("name") or "")
+    return "struct" if not glsl or re.fullmatch(r"_\d+", glsl) else glsl
+
+
 def _parse(data: dict[str, Any], spirv: bytes) -> Reflection:
     types = data.get("types", {})
     entry = (data.get("entryPoints") or [{}])[0]
@@ -238,8 +249,9 @@ def _parse(data: dict[str, Any], spirv: bytes) -> Reflection:
                 if re.fullmatch(r"_m\d+", name):   # spirv-cross's name for a stripped member
                     name = ""
                 push.append(PushMember(i, name, off, off + _type_size(m["type"], m, types)))
-    inputs = tuple(InterfaceVar(int(v["location"]), v["type"]) for v in data.get("inputs", []) if "location" in v)
-    outputs = tuple(InterfaceVar(int(v["location"]), v["type"]) for v in data.get("outputs", [])
+    inputs = tuple(InterfaceVar(int(v["location"]), glsl_type(v["type"], types)) for v in data.get("inputs", [])
+                   if "location" in v)
+    outputs = tuple(InterfaceVar(int(v["location"]), glsl_type(v["type"], types)) for v in data.get("outputs", [])
                     if "location" in v)
     specs = tuple((int(s["id"]), str(s.get("type", ""))) for s in data.get("specialization_constants", []))
     caps, exts, modes = header_info(spirv)
