@@ -113,11 +113,11 @@ BREAKS = [
      '  { location = 2, format = "r32g32b32a32_sfloat", offset = 24 }, # tangent\n', "",
      "forward", "forward.vert: vertex input location 2 (vec4) has no vertex attribute (attributes: 0, 1, 3)",
      None),
-    ("colour-format count mismatch",
+    # (an output without an attachment is legal: test_pipelines_trial)
+    ("colour-format class mismatch",
      'color_formats = ["b8g8r8a8_srgb"]\ncull_mode = "none"',
-     'color_formats = []\ncull_mode = "none"',
-     "tonemapping", "tonemapping.frag: writes colour output location 0 (vec4), but the pipeline has 0 colour "
-                    "attachment(s)", None),
+     'color_formats = ["r8g8b8a8_uint"]\ncull_mode = "none"',
+     "tonemapping", "tonemapping.frag: colour output 0 is vec4, but attachment format r8g8b8a8_uint is uint", None),
     ("stage not visible",
      '{ binding = 4, type = "storage_image", stages = ["compute"] },                        # GTAO output',
      '{ binding = 4, type = "storage_image", stages = ["fragment"] },                       # GTAO output',
@@ -198,10 +198,12 @@ def test_junit_report(classic: Path) -> None:
 
 def test_specialization_constants(classic: Path) -> None:
     project = classic
-    edit(project, "specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 3, 7 = 6 }")
+    # an undeclared id is ignored by Vulkan (a warning: test_pipelines_trial); a wrong type is not
+    edit(project, "specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 3, 1 = true }")
     res = by_name(run_json(project, "--force", rc=1))["gtao"]
-    assert "gtao.comp: specialization constant 7 is not declared by the shader (it declares ids: 0, 1)" in \
-        [m["message"] for m in res["messages"]]
+    assert res["status"] == "failed"
+    assert [m["message"] for m in res["messages"]] == [
+        "gtao.comp: specialization constant 1 is a int in the shader, but the pipeline gives True"], res
 
 
 def test_per_shader_defines_and_debug_profile(classic: Path) -> None:

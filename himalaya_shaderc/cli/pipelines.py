@@ -128,12 +128,19 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
         for row in rows:
             click.echo(f"{row[0]:{w}}  {row[1]:11}  {row[2]:11}  {row[3]:>7}  {row[4]}", err=True)
     for r in report.results:
+        # the first error is the table's reason; this tool's own warnings
+        # (legal, but ignored by Vulkan) show without -v too
         errors = [m for m in r.messages if m["severity"] == "error"]
-        shown = r.messages if verbose else errors
-        if r.status in ("failed", "unsupported") or verbose:
-            for m in shown[1:] if r.status == "failed" and not verbose else shown:
-                click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
-                           err=True)
+        ours = [m for m in r.messages if m["severity"] == "warning" and m["vuid"] == "himalaya-shaderc-interface"]
+        if verbose:
+            shown = r.messages
+        elif r.status in ("failed", "unsupported"):
+            shown = (errors[1:] if r.status == "failed" else errors) + ours
+        else:
+            shown = [] if quiet else ours
+        for m in shown:
+            click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
+                       err=True)
     if verbose and report.enabled:
         click.echo(f"enabled (Vulkan {report.enabled['vulkan']}): "
                    + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)

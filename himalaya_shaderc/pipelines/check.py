@@ -346,12 +346,17 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     results: dict[str, PipelineResult] = {}
     needs: dict[str, Needs] = {}
     static_errors: dict[str, list[dict[str, str]]] = {}
+    static_notes: dict[str, list[dict[str, str]]] = {}     # legal but ignored by Vulkan: kept with the result
     for p in chosen:
         errs = [m for s in p.shaders() for m in compile_errors.get(s.variant, [])]
         if errs:
             results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=errs)
             continue
-        static_errors[p.name] = [_msg(e, vuid="himalaya-shaderc-interface") for e in check_interfaces(p, reflections)]
+        findings = check_interfaces(p, reflections)
+        static_errors[p.name] = [_msg(f.message, vuid="himalaya-shaderc-interface")
+                                 for f in findings if f.severity == "error"]
+        static_notes[p.name] = [_msg(f.message, f.severity, vuid="himalaya-shaderc-interface")
+                                for f in findings if f.severity != "error"]
         needs[p.name] = pipeline_needs(p, reflections, scalar)
 
     # 3. a pipeline the static check failed is invalid usage, undefined
@@ -362,7 +367,8 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
         if p.name in results:
             continue
         if static_errors[p.name]:
-            results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=static_errors[p.name])
+            results[p.name] = PipelineResult(p.name, p.kind, "failed",
+                                             messages=static_errors[p.name] + static_notes[p.name])
             continue
         if known_driver is not None:
             hit = store.lookup(result_key(p, base, digests, known_driver, needs[p.name]))
@@ -408,7 +414,8 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
                     status, keys, sev = ("skipped", required, "info") if required else ("unsupported", lacking, "error")
                     r = PipelineResult(
                         p.name, p.kind, status,
-                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}", sev) for k in keys])
+                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}", sev) for k in keys]
+                        + static_notes[p.name])
                     if settings.use_cache:
                         store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                     results[p.name] = r
@@ -420,6 +427,7 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             for task, res in wp.run(tasks):
                 p = by_name[task.name]
                 r = _result(p, res)
+                r.messages += static_notes[p.name]
                 if r.status == "ok" and settings.use_cache:
                     store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                 results[p.name] = r

@@ -7,6 +7,8 @@ uses and what the layout says.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from . import enums
 from .reflect import InterfaceVar, Reflection
 from .schema import ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc, ShaderRef
@@ -40,9 +42,16 @@ def _covered(first: int, end: int, ranges: list[tuple[int, int]]) -> bool:
     return pos >= end
 
 
-def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[str]:
-    """Every mismatch between pipeline ``p`` and its shaders' reflections."""
+class Finding(NamedTuple):
+    severity: str      # error: invalid usage, never created; warning, info: legal, reported with the result
+    message: str
+
+
+def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[Finding]:
+    """Every mismatch between pipeline ``p`` and its shaders' reflections,
+    and what Vulkan accepts but ignores (warnings, notes)."""
     errors: list[str] = []
+    notes: list[Finding] = []
     for s in p.shaders():
         r = refl[s.variant]
         stage = enums.STAGE_OF_EXT[s.stage.value]
@@ -83,18 +92,18 @@ def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[str]:
         for cid, v in p.specialization:
             if cid not in declared:
                 ids = ", ".join(str(i) for i in sorted(declared)) or "none"
-                errors.append(f"{p.shader.rel}: specialization constant {cid} is not declared by the shader "
-                              f"(it declares ids: {ids})")
+                notes.append(Finding("warning", f"{p.shader.rel}: specialization constant {cid} is not declared "
+                                                f"by the shader (it declares ids: {ids}): Vulkan ignores it"))
                 continue
             t = declared[cid]
             if isinstance(v, bool) != (t == "bool") or (isinstance(v, float) and t not in ("float", "double")):
                 errors.append(f"{p.shader.rel}: specialization constant {cid} is a {t} in the shader, "
                               f"but the pipeline gives {v!r}")
     if isinstance(p, GraphicsPipelineDesc):
-        errors += _graphics(p, refl)
+        errors += _graphics(p, refl, notes)
     if isinstance(p, RTPipelineDesc):
         errors += _recursion(p, refl)
-    return errors
+    return [Finding("error", e) for e in errors] + notes
 
 
 CALL_NAMES = {"trace": "traceRayEXT", "callable": "executeCallableEXT"}
@@ -145,7 +154,7 @@ def _recursion(p: RTPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
             f"but max_recursion_depth is {p.max_recursion_depth}: the pipeline needs max_recursion_depth = {need}"]
 
 
-def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
+def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[Finding]) -> list[str]:
     errors = []
     vs = refl[p.vertex.variant]
     attrs = {a.location: a for a in p.vertex_attributes}
@@ -164,11 +173,17 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]
         fs = refl[p.fragment.variant]
         for o in fs.outputs:
             if o.location >= len(p.color_formats):
-                errors.append(f"{p.fragment.rel}: writes colour output location {o.location} ({o.type}), but the "
-                              f"pipeline has {len(p.color_formats)} colour attachment(s)")
+                notes.append(Finding("warning", f"{p.fragment.rel}: writes colour output location {o.location} "
+                                                f"({o.type}), but the pipeline has {len(p.color_formats)} colour "
+                                                f"attachment(s): Vulkan discards that write"))
             elif format_class(p.color_formats[o.location]) != _out_class(o):
                 errors.append(f"{p.fragment.rel}: colour output {o.location} is {o.type}, but attachment format "
                               f"{p.color_formats[o.location]} is {format_class(p.color_formats[o.location])}")
+        written = {o.location for o in fs.outputs}
+        for i, fmt in enumerate(p.color_formats):
+            if i not in written:
+                notes.append(Finding("info", f"{p.fragment.rel}: colour attachment {i} ({fmt}) is not written "
+                                             f"by the shader"))
         produced = {v.location: v for v in vs.outputs}
         for i in fs.inputs:
             src = produced.get(i.location)

@@ -1,0 +1,72 @@
+"""What a new user's description of a real renderer found in `pipelines`:
+verdicts stricter than Vulkan, line numbers, messages and paths. Each test
+here failed before its fix. Runs on lavapipe with the validation layer
+(CI installs both; nothing skips)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from conftest import cli
+
+
+def run_json(project: Path, *args: str, rc: int | None = None) -> dict:
+    p = cli("pipelines", "shaders/pipelines.toml", "--json", *args, cwd=project, check_rc=rc)
+    return json.loads(p.stdout)
+
+
+def by_name(doc: dict) -> dict[str, dict]:
+    return {p["name"]: p for p in doc["pipelines"]}
+
+
+def edit(project: Path, old: str, new: str) -> None:
+    path = project / "shaders" / "pipelines.toml"
+    text = path.read_text()
+    assert text.count(old) == 1, old
+    path.write_text(text.replace(old, new))
+
+
+def messages(res: dict, severity: str) -> list[str]:
+    return [m["message"] for m in res["messages"] if m["severity"] == severity]
+
+
+GBUFFER = 'color_formats = ["r8g8b8a8_srgb", "r16g16b16a16_sfloat", "r16g16b16a16_sfloat"]'
+
+
+def test_specialization_of_an_undeclared_constant_is_a_warning(project: Path) -> None:
+    # Vulkan ignores map entries whose id the shader does not declare
+    edit(project, "specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 3, 1 = 6, 7 = 3 }")
+    res = by_name(run_json(project, "--only", "gtao", rc=0))["gtao"]
+    assert res["status"] == "ok", res
+    assert messages(res, "warning") == [
+        "gtao.comp: specialization constant 7 is not declared by the shader (it declares ids: 0, 1): "
+        "Vulkan ignores it"], res
+    assert messages(res, "error") == []
+
+
+def test_fragment_output_without_an_attachment_is_a_warning(project: Path) -> None:
+    # gbuffer.frag writes locations 0..2; a write without an attachment is discarded
+    edit(project, GBUFFER, 'color_formats = ["r8g8b8a8_srgb", "r16g16b16a16_sfloat"]')
+    res = by_name(run_json(project, "--only", "gbuffer", rc=0))["gbuffer"]
+    assert res["status"] == "ok", res           # created, and the validation layer reported no error
+    assert messages(res, "warning") == [
+        "gbuffer.frag: writes colour output location 2 (vec4), but the pipeline has 2 colour attachment(s): "
+        "Vulkan discards that write"], res
+    assert messages(res, "error") == []
+
+
+def test_an_attachment_no_output_writes_is_accepted_with_a_note(project: Path) -> None:
+    edit(project, GBUFFER, GBUFFER.replace('"]', '", "r16g16b16a16_sfloat"]'))
+    res = by_name(run_json(project, "--only", "gbuffer", rc=0))["gbuffer"]
+    assert res["status"] == "ok", res
+    assert messages(res, "info") == [
+        "gbuffer.frag: colour attachment 3 (r16g16b16a16_sfloat) is not written by the shader"], res
+    assert messages(res, "error") == []
+
+
+def test_this_tools_warnings_show_without_verbose(project: Path) -> None:
+    edit(project, "specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 3, 1 = 6, 7 = 3 }")
+    err = cli("pipelines", "--only", "gtao", cwd=project, check_rc=0).stderr
+    assert ("  gtao: warning: himalaya-shaderc-interface gtao.comp: specialization constant 7 is not declared by "
+            "the shader (it declares ids: 0, 1): Vulkan ignores it\n") in err, err
+    assert "warning" not in cli("pipelines", "--only", "gtao", "-q", cwd=project, check_rc=0).stderr
