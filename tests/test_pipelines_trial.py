@@ -5,6 +5,7 @@ here failed before its fix. Runs on lavapipe with the validation layer
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 from conftest import cli
@@ -70,3 +71,31 @@ def test_this_tools_warnings_show_without_verbose(project: Path) -> None:
     assert ("  gtao: warning: himalaya-shaderc-interface gtao.comp: specialization constant 7 is not declared by "
             "the shader (it declares ids: 0, 1): Vulkan ignores it\n") in err, err
     assert "warning" not in cli("pipelines", "--only", "gtao", "-q", cwd=project, check_rc=0).stderr
+
+
+def _append(project: Path, text: str) -> int:
+    """Append ``text`` to the bundled description; the line it starts on."""
+    path = project / "shaders" / "pipelines.toml"
+    old = path.read_text()
+    path.write_text(old + "\n" + text)
+    return len(old.splitlines()) + 2
+
+
+def test_an_unknown_top_level_table_is_reported_at_its_own_line(project: Path) -> None:
+    for text, key, hint in [
+        ('[[computes]]\nname = "x"\nshader = "gtao.comp"\n', "computes", "compute"),
+        ('[template.x]\nvertex = "forward.vert"\n', "template", "templates"),
+        ('[ "templatez" . x ]\nvertex = "forward.vert"\n', "templatez", "templates"),
+    ]:
+        fresh = project.parent / f"p_{key}"
+        shutil.copytree(project, fresh)
+        line = _append(fresh, text)
+        p = cli("pipelines", "shaders/pipelines.toml", cwd=fresh, check_rc=2)
+        assert p.stderr == (f"error: shaders/pipelines.toml:{line}: unknown key '{key}' in the pipelines file; "
+                            f"did you mean '{hint}'?\n"), p.stderr
+    # a plain key above the first table: its own line too
+    path = project / "shaders" / "pipelines.toml"
+    path.write_text('\n\nversion = 2\n' + path.read_text())
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert p.stderr.startswith("error: shaders/pipelines.toml:3: unknown key 'version' in the pipelines file"), \
+        p.stderr

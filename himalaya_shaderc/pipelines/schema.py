@@ -260,6 +260,15 @@ class _Ctx:
                 found = self._find_key(key, tline)
         return found or start
 
+    def top_line(self, key: str) -> int | None:
+        """Line of top-level ``key``: set before the first table, or the
+        first table header it starts (``[key]``, ``[key.x]``, ``[[key]]``)."""
+        header = re.compile(rf"""^\s*\[\[?\s*(["']?){re.escape(key)}\1\s*[.\]]""")
+        for i, line in enumerate(self.lines, 1):
+            if header.match(line):
+                return i
+        return self._find_key(key, 1)
+
     def _find_key(self, key: str, start: int | None) -> int | None:
         pat = re.compile(rf"(^|[{{,\s])\"?{re.escape(key)}\"?\s*=")
         begin = (start or 1) - 1
@@ -776,7 +785,9 @@ def _templates(ctx: _Ctx, data: dict[str, Any]) -> dict[str, Template]:
 
 
 def _build(ctx: _Ctx, data: dict[str, Any]) -> PipelineFile:
-    _check_keys(ctx, data, TOP_KEYS, 1, None, "the pipelines file")
+    for k in data:
+        if k not in TOP_KEYS:
+            raise ctx.error(f"unknown key '{k}' in the pipelines file; {did_you_mean(k, TOP_KEYS)}", ctx.top_line(k))
     layouts = _layouts(ctx, data)
     templates = _templates(ctx, data)
     pipelines: list[PipelineDesc] = []
