@@ -5,6 +5,7 @@ here failed before its fix. Runs on lavapipe with the validation layer
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -99,3 +100,21 @@ def test_an_unknown_top_level_table_is_reported_at_its_own_line(project: Path) -
     p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
     assert p.stderr.startswith("error: shaders/pipelines.toml:3: unknown key 'version' in the pipelines file"), \
         p.stderr
+
+
+def _summary(project: Path, *args: str, rc: int) -> str:
+    return cli("pipelines", "shaders/pipelines.toml", *args, cwd=project, check_rc=rc).stderr.splitlines()[-1]
+
+
+def test_the_summary_says_why_no_device_was_needed(project: Path) -> None:
+    cli("pipelines", "shaders/pipelines.toml", "--only", "ibl_irradiance", cwd=project, check_rc=0)
+    assert re.fullmatch(r"1 cached in \d+\.\d\d s no device needed \(all cached\)",
+                        _summary(project, "--only", "ibl_irradiance", rc=0))
+    # a set the shader uses is missing: failed by the static check, never created
+    edit(project, 'shader = "gtao.comp"\nlayouts = ["global", "bindless", "render_targets"]',
+         'shader = "gtao.comp"\nlayouts = ["global", "bindless"]')
+    assert re.fullmatch(r"1 failed in \d+\.\d\d s no device needed \(all failed before creation\)",
+                        _summary(project, "--only", "gtao", rc=1))
+    last = _summary(project, "--only", "gtao", "--only", "ibl_irradiance", rc=1)
+    assert re.fullmatch(r"1 cached, 1 failed in \d+\.\d\d s no device needed \(all cached or failed before "
+                        r"creation\)", last), last

@@ -146,7 +146,12 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
                    + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
         if report.enabled.get("note"):
             click.echo("note: " + report.enabled["note"], err=True)
-    where = (f"on {report.device['device_name']} ({report.device['driver_name']})" if report.device
-             else "no device needed (all cached)")
+    if report.device:
+        where = f" on {report.device['device_name']} ({report.device['driver_name']})"
+    else:
+        # without a device, a failure is one found before creation
+        why = [w for w, n in (("cached", len(report.results) - report.count("failed")),
+                              ("failed before creation", report.count("failed"))) if n]
+        where = f" no device needed (all {' or '.join(why)})" if why else ""
     parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported", "skipped") if report.count(s)]
-    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s {where}", err=True)
+    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s{where}", err=True)
