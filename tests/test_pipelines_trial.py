@@ -118,3 +118,20 @@ def test_the_summary_says_why_no_device_was_needed(project: Path) -> None:
     last = _summary(project, "--only", "gtao", "--only", "ibl_irradiance", rc=1)
     assert re.fullmatch(r"1 cached, 1 failed in \d+\.\d\d s no device needed \(all cached or failed before "
                         r"creation\)", last), last
+
+
+def test_compile_errors_name_files_as_build_does(project: Path) -> None:
+    (project / "shaders" / "gtao.comp").write_text(
+        "#version 460\nlayout(local_size_x = 8) in;\nvoid main() { undefined_fn(); }\n")
+    build = cli("build", "shaders/gtao.comp", cwd=project, check_rc=1).stderr
+    assert build.splitlines()[:2] == ["shaders/gtao.comp:3: error: 'undefined_fn' : no matching overloaded "
+                                      "function found", "    void main() { undefined_fn(); }"], build
+    assert "compilation terminated" not in build
+    res = by_name(run_json(project, "--only", "gtao", rc=1))["gtao"]
+    assert [m["message"] for m in res["messages"]] == [
+        "shaders/gtao.comp:3: error: 'undefined_fn' : no matching overloaded function found\n"
+        "    void main() { undefined_fn(); }"], res
+    # from elsewhere, relative to where it is run, as build names it
+    res = json.loads(cli("pipelines", "pipelines.toml", "--json", "--only", "gtao", cwd=project / "shaders",
+                         check_rc=1).stdout)["pipelines"][0]
+    assert res["messages"][0]["message"].startswith("gtao.comp:3: error: 'undefined_fn'"), res

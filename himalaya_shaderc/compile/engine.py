@@ -70,7 +70,8 @@ def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
             continue
         sev, name, line, msg = m.groups()
         msg = msg.strip()
-        if re.match(r"^\d+ compilation errors?\.", msg) or msg.startswith("compilation terminated"):
+        # glslang's closing lines repeat that an error happened: no news
+        if re.match(r"^\d+ compilation errors?\.", msg) or re.match(r"^(''\s*:\s*)?compilation terminated", msg):
             continue
         path: Path | None = top
         if name is not None:

@@ -311,11 +311,14 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
 
     def one(ref: ShaderRef) -> None:
         from ..build.rules import with_flags
+        from ..build.runner import display, displayed
 
         opts = with_flags(settings.options, settings.rules.flags(ref.path) if settings.rules else None, ref.defines)
         res = cached.compile_from_file(ref.path, ref.stage, root=base, options=opts)
         if not res.ok:
-            compile_errors[ref.variant] = [_msg(d.format()) for d in res.diagnostics] or [_msg(f"{ref.rel}: failed")]
+            # paths as build names them: relative to the working folder
+            compile_errors[ref.variant] = ([_msg(displayed(d).format()) for d in res.diagnostics]
+                                           or [_msg(f"{display(ref.path)}: failed")])
             return
         spirv[ref.variant] = res.spirv
         env = opts.target_env
