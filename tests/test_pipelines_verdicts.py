@@ -115,9 +115,10 @@ def test_ray_recursion_depth_zero_fails_on_the_raygen_trace(classic: Path) -> No
     project = classic
     edit(project, "max_recursion_depth = 2", "max_recursion_depth = 0")
     res = by_name(run_json(project, "--only", "path_tracing", rc=1))["path_tracing"]
-    assert res["messages"][0]["message"].startswith(
-        "rt/raygen.rgen calls traceRayEXT at recursion depth 1 (rt/raygen.rgen -> rt/closesthit.rchit), but "
-        "max_recursion_depth is 0"), res
+    # the failing call is raygen's own; the deepest chain explains the depth needed
+    assert res["messages"][0]["message"] == (
+        "rt/raygen.rgen calls traceRayEXT at recursion depth 1, but max_recursion_depth is 0: the pipeline needs "
+        "max_recursion_depth = 2 (rt/raygen.rgen -> rt/closesthit.rchit)"), res
 
 
 def test_ray_recursion_deeper_than_the_device_allows_is_unsupported(classic: Path) -> None:

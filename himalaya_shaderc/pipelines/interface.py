@@ -148,10 +148,13 @@ def _recursion(p: RTPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
     need, chain = ray_recursion(p, refl)
     if need <= p.max_recursion_depth:
         return []
-    shader, kind = chain[p.max_recursion_depth]
-    path = " -> ".join(s.rel for s, _ in chain)
-    return [f"{shader.rel} calls {CALL_NAMES[kind]} at recursion depth {p.max_recursion_depth + 1} ({path}), "
-            f"but max_recursion_depth is {p.max_recursion_depth}: the pipeline needs max_recursion_depth = {need}"]
+    depth = p.max_recursion_depth
+    shader, kind = chain[depth]
+    # the chain that reaches the failing call, then the deepest one where it goes further
+    reach = f" ({' -> '.join(s.rel for s, _ in chain[:depth + 1])})" if depth else ""
+    deepest = f" ({' -> '.join(s.rel for s, _ in chain)})" if len(chain) > depth + 1 else ""
+    return [f"{shader.rel} calls {CALL_NAMES[kind]} at recursion depth {depth + 1}{reach}, but "
+            f"max_recursion_depth is {depth}: the pipeline needs max_recursion_depth = {need}{deepest}"]
 
 
 def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[Finding]) -> list[str]:
