@@ -35,11 +35,12 @@ ENGINES = ("glslang", "glslangValidator")
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
+def did_you_mean(word: str, choices: list[str] | tuple[str, ...], what: str = "keys") -> str:
+    """The closest of ``choices`` to ``word``, else all of them, as ``known WHAT: ...``."""
     import difflib     # only for a bad key
 
     m = difflib.get_close_matches(word, list(choices), n=1)
-    return f"did you mean '{m[0]}'?" if m else f"known keys: {', '.join(choices)}"
+    return f"did you mean '{m[0]}'?" if m else f"known {what}: {', '.join(choices)}"
 
 
 def _line_of(text: str, key: str) -> int | None:

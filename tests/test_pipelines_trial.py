@@ -135,3 +135,13 @@ def test_compile_errors_name_files_as_build_does(project: Path) -> None:
     res = json.loads(cli("pipelines", "pipelines.toml", "--json", "--only", "gtao", cwd=project / "shaders",
                          check_rc=1).stdout)["pipelines"][0]
     assert res["messages"][0]["message"].startswith("gtao.comp:3: error: 'undefined_fn'"), res
+
+
+def test_only_names_the_known_pipelines(project: Path) -> None:
+    err = cli("pipelines", "--only", "nosuch", cwd=project, check_rc=2).stderr
+    assert err.startswith("error: --only nosuch: no such pipeline in pipelines.toml; known pipelines: forward, "), err
+    # the schema's other lists say what they list too
+    edit(project, 'extends = "lit"\nfragment = "gbuffer.frag"', 'extends = "zzz"\nfragment = "gbuffer.frag"')
+    err = cli("pipelines", cwd=project, check_rc=2).stderr
+    assert "unknown template 'zzz'; known templates: mesh, lit" in err, err
+

@@ -158,7 +158,8 @@ def select(file: PipelineFile, only: tuple[str, ...]) -> list[PipelineDesc]:
     names = list(dict.fromkeys([p.name for p in file.pipelines] + [p.group for p in file.pipelines]))
     for n in only:
         if n not in names:
-            raise UsageError(f"--only {n}: no such pipeline in {file.path.name}; {did_you_mean(n, names)}")
+            raise UsageError(f"--only {n}: no such pipeline in {file.path.name}; "
+                             f"{did_you_mean(n, names, 'pipelines')}")
     return [p for p in file.pipelines if p.name in only or p.group in only]
 
 

@@ -377,7 +377,7 @@ def _enum_value(ctx: _Ctx, v: str, key: str, choices: tuple[str, ...], line: int
                 pipeline: str | None) -> str:
     norm = v.lower()
     if norm not in choices:
-        hint = did_you_mean(norm, choices)
+        hint = did_you_mean(norm, choices, "values")
         if len(choices) > 40 and not hint.startswith("did"):
             hint = "names are Vulkan enumerants without their prefix, in lower case"
         raise ctx.error(f"unknown value '{v}'; {hint}", ctx.key_line(key, line), pipeline, key)
@@ -508,7 +508,7 @@ def _requires(ctx: _Ctx, t: dict[str, Any], line: int | None, pipeline: str | No
                             pipeline, "requires")
         key = requirement_key(item)
         if key is None:
-            raise ctx.error(f"unknown device feature '{item}'; {did_you_mean(item, tuple(requirement_names()))}",
+            raise ctx.error(f"unknown device feature '{item}'; {did_you_mean(item, tuple(requirement_names()), 'features')}",
                             ctx.key_line("requires", line), pipeline, "requires",
                             hint="name a Vulkan feature in snake case (ray_tracing_pipeline) or an extension "
                                  "(VK_EXT_mesh_shader)")
@@ -525,7 +525,7 @@ def _common(ctx: _Ctx, t: dict[str, Any], line: int | None, name: str,
             raise ctx.error(f"layouts are named by strings, not {_tname(n)}", ctx.key_line("layouts", line),
                             name, "layouts")
         if n not in layouts:
-            raise ctx.error(f"unknown layout '{n}'; {did_you_mean(n, tuple(layouts)) if layouts else 'no layouts are declared'}",
+            raise ctx.error(f"unknown layout '{n}'; {did_you_mean(n, tuple(layouts), 'layouts') if layouts else 'no layouts are declared'}",
                             ctx.key_line("layouts", line), name, "layouts")
         sets.append(layouts[n])
     if sum(1 for s in sets if s.push_descriptor) > 1:
@@ -769,7 +769,7 @@ def _templates(ctx: _Ctx, data: dict[str, Any]) -> dict[str, Template]:
             parent = table["extends"]
             if not isinstance(parent, str) or parent not in raw:
                 raise ctx.error(f"template '{name}' extends unknown template {parent!r}; "
-                                f"{did_you_mean(str(parent), tuple(raw))}", ctx.key_line("extends", line))
+                                f"{did_you_mean(str(parent), tuple(raw), 'templates')}", ctx.key_line("extends", line))
             if parent in chain:
                 raise ctx.error(f"templates extend each other in a loop: {' -> '.join(chain + (name, parent))}",
                                 ctx.key_line("extends", line))
@@ -816,7 +816,7 @@ def _build(ctx: _Ctx, data: dict[str, Any]) -> PipelineFile:
                 parent = _typed(ctx, t, "extends", (str,), line, name)
                 if parent not in templates:
                     raise ctx.error(f"unknown template '{parent}'; "
-                                    f"{did_you_mean(parent, tuple(templates)) if templates else 'no templates are declared'}",
+                                    f"{did_you_mean(parent, tuple(templates), 'templates') if templates else 'no templates are declared'}",
                                     ctx.key_line("extends", line), name, "extends")
                 shared, ctx.templates = templates[parent]
                 t = {**shared, **{k: v for k, v in t.items() if k != "extends"}}   # the pipeline's keys win
