@@ -145,3 +145,18 @@ def test_only_names_the_known_pipelines(project: Path) -> None:
     err = cli("pipelines", cwd=project, check_rc=2).stderr
     assert "unknown template 'zzz'; known templates: mesh, lit" in err, err
 
+
+
+def test_verbose_says_none_when_nothing_is_enabled(tmp_path: Path) -> None:
+    # a compute pipeline that needs no feature, extension or Vulkan 1.x core feature
+    (tmp_path / "sh").mkdir()
+    (tmp_path / "sh" / "fill.comp").write_text(
+        "#version 450\nlayout(local_size_x = 64) in;\n"
+        "layout(set = 0, binding = 0) buffer Out { uint v[]; } o;\n"
+        "void main() { o.v[gl_GlobalInvocationID.x] = 1u; }\n")
+    (tmp_path / "p.toml").write_text(
+        '[layouts.out]\nbindings = [{ binding = 0, type = "storage_buffer", stages = ["compute"] }]\n\n'
+        '[[compute]]\nname = "fill"\nshader = "sh/fill.comp"\nlayouts = ["out"]\n')
+    err = cli("pipelines", "p.toml", "-v", "--target-env", "vulkan1.0", cwd=tmp_path, check_rc=0).stderr
+    lines = [x for x in err.splitlines() if x.startswith("enabled (Vulkan ")]
+    assert len(lines) == 1 and lines[0].endswith("): none"), err

@@ -143,7 +143,7 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
                        err=True)
     if verbose and report.enabled:
         click.echo(f"enabled (Vulkan {report.enabled['vulkan']}): "
-                   + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
+                   + (", ".join(report.enabled["extensions"] + report.enabled["features"]) or "none"), err=True)
         if report.enabled.get("note"):
             click.echo("note: " + report.enabled["note"], err=True)
     if report.device:
