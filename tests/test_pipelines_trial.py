@@ -160,3 +160,45 @@ def test_verbose_says_none_when_nothing_is_enabled(tmp_path: Path) -> None:
     err = cli("pipelines", "p.toml", "-v", "--target-env", "vulkan1.0", cwd=tmp_path, check_rc=0).stderr
     lines = [x for x in err.splitlines() if x.startswith("enabled (Vulkan ")]
     assert len(lines) == 1 and lines[0].endswith("): none"), err
+
+
+def _skybox_reads(project: Path, decl: str) -> None:
+    path = project / "shaders" / "skybox.frag"
+    text = path.read_text()
+    assert "layout(location = 0) in vec3 in_direction;" in text
+    path.write_text(text.replace("layout(location = 0) in vec3 in_direction;",
+                                 f"layout(location = 0) in {decl} in_dir;\n#define in_direction in_dir.xyz"))
+
+
+def test_a_fragment_input_wider_than_the_vertex_output_fails_before_creation(project: Path) -> None:
+    # skybox.vert writes a vec3 at location 0
+    _skybox_reads(project, "vec4")
+    res = by_name(run_json(project, "--only", "skybox", rc=1))["skybox"]
+    assert res["status"] == "failed" and res["driver_seconds"] == 0.0, res   # never created
+    assert messages(res, "error") == [
+        "skybox.frag: fragment input location 0 is vec4 (4 components), but skybox.vert writes vec3 (3): "
+        "the fragment shader reads a component nothing writes"], res
+
+
+def test_a_fragment_input_narrower_than_the_vertex_output_is_legal(project: Path) -> None:
+    _skybox_reads(project, "vec3")
+    path = project / "shaders" / "skybox.vert"
+    text = path.read_text()
+    assert text.count("out_direction") >= 2 and "out vec3 out_direction;" in text
+    path.write_text(text.replace("out vec3 out_direction;", "out vec4 out_dir4;\n#define out_direction out_dir4.xyz"))
+    res = by_name(run_json(project, "--only", "skybox", rc=0))["skybox"]
+    assert res["status"] == "ok", res           # the validation layer agrees: no error
+
+
+def test_outputs_packed_into_one_location_feed_a_wider_input(tmp_path: Path) -> None:
+    (tmp_path / "sh").mkdir()
+    (tmp_path / "sh" / "p.vert").write_text(
+        "#version 460\nlayout(location = 0, component = 0) out vec2 a;\n"
+        "layout(location = 0, component = 2) out vec2 b;\n"
+        "void main() { a = vec2(1); b = vec2(2); gl_Position = vec4(0); }\n")
+    (tmp_path / "sh" / "p.frag").write_text(
+        "#version 460\nlayout(location = 0) in vec4 c;\nlayout(location = 0) out vec4 o;\nvoid main() { o = c; }\n")
+    (tmp_path / "p.toml").write_text('[[graphics]]\nname = "packed"\nvertex = "sh/p.vert"\nfragment = "sh/p.frag"\n'
+                                     'color_formats = ["r8g8b8a8_unorm"]\n')
+    doc = json.loads(cli("pipelines", "p.toml", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert doc["pipelines"][0]["status"] == "ok", doc

@@ -7,6 +7,7 @@ uses and what the layout says.
 """
 from __future__ import annotations
 
+import re
 from typing import NamedTuple
 
 from . import enums
@@ -188,6 +189,10 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[
                 notes.append(Finding("info", f"{p.fragment.rel}: colour attachment {i} ({fmt}) is not written "
                                              f"by the shader"))
         produced = {v.location: v for v in vs.outputs}
+        # components written per location: several outputs may share one (layout(component = N))
+        width: dict[int, int] = {}
+        for v in vs.outputs:
+            width[v.location] = width.get(v.location, 0) + (components(v.type) or 4)
         for i in fs.inputs:
             src = produced.get(i.location)
             if src is None:
@@ -196,7 +201,23 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[
             elif src.base != i.base:
                 errors.append(f"{p.fragment.rel}: fragment input location {i.location} is {i.type}, but "
                               f"{p.vertex.rel} writes {src.type}")
+            elif (components(i.type) or 0) > width[i.location]:
+                # an output may be wider than its input (the rest is unused), never narrower
+                errors.append(f"{p.fragment.rel}: fragment input location {i.location} is {i.type} "
+                              f"({components(i.type)} components), but {p.vertex.rel} writes {src.type} "
+                              f"({width[i.location]}): the fragment shader reads a component nothing writes")
     return errors
+
+
+def components(glsl_type: str) -> int | None:
+    """Components of a scalar or vector type (vec3: 3, uint: 1); None for
+    matrices, arrays and structs, which this check leaves to the layer."""
+    m = re.fullmatch(r"[a-z0-9]*vec([234])", glsl_type)
+    if m:
+        return int(m.group(1))
+    if re.fullmatch(r"float|double|int|uint|bool|u?int(8|16|64)_t|float16_t", glsl_type):
+        return 1
+    return None
 
 
 def _out_class(v: InterfaceVar) -> str:
