@@ -202,3 +202,16 @@ def test_outputs_packed_into_one_location_feed_a_wider_input(tmp_path: Path) -> 
                                      'color_formats = ["r8g8b8a8_unorm"]\n')
     doc = json.loads(cli("pipelines", "p.toml", "--json", cwd=tmp_path, check_rc=0).stdout)
     assert doc["pipelines"][0]["status"] == "ok", doc
+
+
+def test_the_table_goes_to_stderr_and_json_errors_to_stdout(project: Path) -> None:
+    # as README's pipelines section says
+    p = cli("pipelines", "--only", "gtao", cwd=project, check_rc=0)
+    assert p.stdout == "" and p.stderr.startswith("pipeline "), p
+    path = project / "shaders" / "pipelines.toml"
+    path.write_text(path.read_text() + '\n[[computes]]\nname = "x"\n')
+    p = cli("pipelines", "--json", cwd=project, check_rc=2)
+    doc = json.loads(p.stdout)
+    assert list(doc) == ["error"] and doc["error"].endswith("unknown key 'computes' in the pipelines file; "
+                                                            "did you mean 'compute'?"), doc
+    assert p.stderr == f"error: {doc['error']}\n", p.stderr
