@@ -158,7 +158,8 @@ def select(file: PipelineFile, only: tuple[str, ...]) -> list[PipelineDesc]:
     names = list(dict.fromkeys([p.name for p in file.pipelines] + [p.group for p in file.pipelines]))
     for n in only:
         if n not in names:
-            raise UsageError(f"--only {n}: no such pipeline in {file.path.name}; {did_you_mean(n, names)}")
+            raise UsageError(f"--only {n}: no such pipeline in {file.path.name}; "
+                             f"{did_you_mean(n, names, 'pipelines')}")
     return [p for p in file.pipelines if p.name in only or p.group in only]
 
 
@@ -311,11 +312,14 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
 
     def one(ref: ShaderRef) -> None:
         from ..build.rules import with_flags
+        from ..build.runner import display, displayed
 
         opts = with_flags(settings.options, settings.rules.flags(ref.path) if settings.rules else None, ref.defines)
         res = cached.compile_from_file(ref.path, ref.stage, root=base, options=opts)
         if not res.ok:
-            compile_errors[ref.variant] = [_msg(d.format()) for d in res.diagnostics] or [_msg(f"{ref.rel}: failed")]
+            # paths as build names them: relative to the working folder
+            compile_errors[ref.variant] = ([_msg(displayed(d).format()) for d in res.diagnostics]
+                                           or [_msg(f"{display(ref.path)}: failed")])
             return
         spirv[ref.variant] = res.spirv
         env = opts.target_env
@@ -346,12 +350,17 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     results: dict[str, PipelineResult] = {}
     needs: dict[str, Needs] = {}
     static_errors: dict[str, list[dict[str, str]]] = {}
+    static_notes: dict[str, list[dict[str, str]]] = {}     # legal but ignored by Vulkan: kept with the result
     for p in chosen:
         errs = [m for s in p.shaders() for m in compile_errors.get(s.variant, [])]
         if errs:
             results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=errs)
             continue
-        static_errors[p.name] = [_msg(e, vuid="himalaya-shaderc-interface") for e in check_interfaces(p, reflections)]
+        findings = check_interfaces(p, reflections)
+        static_errors[p.name] = [_msg(f.message, vuid="himalaya-shaderc-interface")
+                                 for f in findings if f.severity == "error"]
+        static_notes[p.name] = [_msg(f.message, f.severity, vuid="himalaya-shaderc-interface")
+                                for f in findings if f.severity != "error"]
         needs[p.name] = pipeline_needs(p, reflections, scalar)
 
     # 3. a pipeline the static check failed is invalid usage, undefined
@@ -362,7 +371,8 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
         if p.name in results:
             continue
         if static_errors[p.name]:
-            results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=static_errors[p.name])
+            results[p.name] = PipelineResult(p.name, p.kind, "failed",
+                                             messages=static_errors[p.name] + static_notes[p.name])
             continue
         if known_driver is not None:
             hit = store.lookup(result_key(p, base, digests, known_driver, needs[p.name]))
@@ -408,7 +418,8 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
                     status, keys, sev = ("skipped", required, "info") if required else ("unsupported", lacking, "error")
                     r = PipelineResult(
                         p.name, p.kind, status,
-                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}", sev) for k in keys])
+                        messages=[_msg(f"device '{device_info['device_name']}' lacks {label(k)}", sev) for k in keys]
+                        + static_notes[p.name])
                     if settings.use_cache:
                         store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                     results[p.name] = r
@@ -420,6 +431,7 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
             for task, res in wp.run(tasks):
                 p = by_name[task.name]
                 r = _result(p, res)
+                r.messages += static_notes[p.name]
                 if r.status == "ok" and settings.use_cache:
                     store.store(result_key(p, base, digests, identity, needs[p.name]), r)
                 results[p.name] = r

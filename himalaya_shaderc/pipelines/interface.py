@@ -7,6 +7,9 @@ uses and what the layout says.
 """
 from __future__ import annotations
 
+import re
+from typing import NamedTuple
+
 from . import enums
 from .reflect import InterfaceVar, Reflection
 from .schema import ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc, ShaderRef
@@ -40,9 +43,16 @@ def _covered(first: int, end: int, ranges: list[tuple[int, int]]) -> bool:
     return pos >= end
 
 
-def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[str]:
-    """Every mismatch between pipeline ``p`` and its shaders' reflections."""
+class Finding(NamedTuple):
+    severity: str      # error: invalid usage, never created; warning, info: legal, reported with the result
+    message: str
+
+
+def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[Finding]:
+    """Every mismatch between pipeline ``p`` and its shaders' reflections,
+    and what Vulkan accepts but ignores (warnings, notes)."""
     errors: list[str] = []
+    notes: list[Finding] = []
     for s in p.shaders():
         r = refl[s.variant]
         stage = enums.STAGE_OF_EXT[s.stage.value]
@@ -83,18 +93,18 @@ def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[str]:
         for cid, v in p.specialization:
             if cid not in declared:
                 ids = ", ".join(str(i) for i in sorted(declared)) or "none"
-                errors.append(f"{p.shader.rel}: specialization constant {cid} is not declared by the shader "
-                              f"(it declares ids: {ids})")
+                notes.append(Finding("warning", f"{p.shader.rel}: specialization constant {cid} is not declared "
+                                                f"by the shader (it declares ids: {ids}): Vulkan ignores it"))
                 continue
             t = declared[cid]
             if isinstance(v, bool) != (t == "bool") or (isinstance(v, float) and t not in ("float", "double")):
                 errors.append(f"{p.shader.rel}: specialization constant {cid} is a {t} in the shader, "
                               f"but the pipeline gives {v!r}")
     if isinstance(p, GraphicsPipelineDesc):
-        errors += _graphics(p, refl)
+        errors += _graphics(p, refl, notes)
     if isinstance(p, RTPipelineDesc):
         errors += _recursion(p, refl)
-    return errors
+    return [Finding("error", e) for e in errors] + notes
 
 
 CALL_NAMES = {"trace": "traceRayEXT", "callable": "executeCallableEXT"}
@@ -139,13 +149,16 @@ def _recursion(p: RTPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
     need, chain = ray_recursion(p, refl)
     if need <= p.max_recursion_depth:
         return []
-    shader, kind = chain[p.max_recursion_depth]
-    path = " -> ".join(s.rel for s, _ in chain)
-    return [f"{shader.rel} calls {CALL_NAMES[kind]} at recursion depth {p.max_recursion_depth + 1} ({path}), "
-            f"but max_recursion_depth is {p.max_recursion_depth}: the pipeline needs max_recursion_depth = {need}"]
+    depth = p.max_recursion_depth
+    shader, kind = chain[depth]
+    # the chain that reaches the failing call, then the deepest one where it goes further
+    reach = f" ({' -> '.join(s.rel for s, _ in chain[:depth + 1])})" if depth else ""
+    deepest = f" ({' -> '.join(s.rel for s, _ in chain)})" if len(chain) > depth + 1 else ""
+    return [f"{shader.rel} calls {CALL_NAMES[kind]} at recursion depth {depth + 1}{reach}, but "
+            f"max_recursion_depth is {depth}: the pipeline needs max_recursion_depth = {need}{deepest}"]
 
 
-def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
+def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[Finding]) -> list[str]:
     errors = []
     vs = refl[p.vertex.variant]
     attrs = {a.location: a for a in p.vertex_attributes}
@@ -164,12 +177,22 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]
         fs = refl[p.fragment.variant]
         for o in fs.outputs:
             if o.location >= len(p.color_formats):
-                errors.append(f"{p.fragment.rel}: writes colour output location {o.location} ({o.type}), but the "
-                              f"pipeline has {len(p.color_formats)} colour attachment(s)")
+                notes.append(Finding("warning", f"{p.fragment.rel}: writes colour output location {o.location} "
+                                                f"({o.type}), but the pipeline has {len(p.color_formats)} colour "
+                                                f"attachment(s): Vulkan discards that write"))
             elif format_class(p.color_formats[o.location]) != _out_class(o):
                 errors.append(f"{p.fragment.rel}: colour output {o.location} is {o.type}, but attachment format "
                               f"{p.color_formats[o.location]} is {format_class(p.color_formats[o.location])}")
+        written = {o.location for o in fs.outputs}
+        for i, fmt in enumerate(p.color_formats):
+            if i not in written:
+                notes.append(Finding("info", f"{p.fragment.rel}: colour attachment {i} ({fmt}) is not written "
+                                             f"by the shader"))
         produced = {v.location: v for v in vs.outputs}
+        # components written per location: several outputs may share one (layout(component = N))
+        width: dict[int, int] = {}
+        for v in vs.outputs:
+            width[v.location] = width.get(v.location, 0) + (components(v.type) or 4)
         for i in fs.inputs:
             src = produced.get(i.location)
             if src is None:
@@ -178,7 +201,23 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]
             elif src.base != i.base:
                 errors.append(f"{p.fragment.rel}: fragment input location {i.location} is {i.type}, but "
                               f"{p.vertex.rel} writes {src.type}")
+            elif (components(i.type) or 0) > width[i.location]:
+                # an output may be wider than its input (the rest is unused), never narrower
+                errors.append(f"{p.fragment.rel}: fragment input location {i.location} is {i.type} "
+                              f"({components(i.type)} components), but {p.vertex.rel} writes {src.type} "
+                              f"({width[i.location]}): the fragment shader reads a component nothing writes")
     return errors
+
+
+def components(glsl_type: str) -> int | None:
+    """Components of a scalar or vector type (vec3: 3, uint: 1); None for
+    matrices, arrays and structs, which this check leaves to the layer."""
+    m = re.fullmatch(r"[a-z0-9]*vec([234])", glsl_type)
+    if m:
+        return int(m.group(1))
+    if re.fullmatch(r"float|double|int|uint|bool|u?int(8|16|64)_t|float16_t", glsl_type):
+        return 1
+    return None
 
 
 def _out_class(v: InterfaceVar) -> str:
