@@ -51,6 +51,8 @@ def test_init_graphics_compute_ray_tracing_pass_on_lavapipe(project: Path) -> No
     assert set0[0]["stages"] == ["vertex", "fragment"] and set0[1]["stages"] == ["fragment"]
     rt = doc["ray_tracing"][0]
     assert rt["max_recursion_depth"] == 2      # closest-hit traces the shadow ray
+    assert rt["requires"] == ["ray_tracing_pipeline"]   # skipped, not unsupported, on a device without it
+    assert "requires" not in fwd and "requires" not in doc["compute"][0]
     assert rt["miss"] == ["rt/miss.rmiss", "rt/shadow.rmiss"]
     assert rt["hit_groups"] == [{"closest_hit": "rt/closesthit.rchit", "any_hit": "rt/anyhit.rahit"}]
     # an earlier pipeline's layouts are reused only where their stages fit: compute sees none of them
@@ -192,3 +194,32 @@ def test_failing_shader_named_as_build_names_it(tmp_path: Path) -> None:
     for line in ("s/inc.glsl:1: error: 'nope' : no matching overloaded function found", "  included from s/a.comp:2"):
         assert line in built.splitlines() and line in err.splitlines(), (line, err)
     assert not (tmp_path / "s" / "p.toml").exists()
+
+
+def test_output_file_under_a_file(tmp_path: Path) -> None:
+    from conftest import write
+
+    write(tmp_path, {"s/c.comp": LOCAL_SIZE_ID, "f": "a file\n"})
+    err = init(tmp_path, "--compute", "c", "--shader", "s/c.comp", "--output-file", "f/p.toml", rc=2)
+    assert "--output-file f/p.toml: f is a file, not a folder" in err
+    assert (tmp_path / "f").read_text() == "a file\n"
+
+
+def test_array_vertex_inputs_and_fragment_outputs(tmp_path: Path) -> None:
+    """An array takes one location per element: one attribute (one colour
+    attachment) each, or the validation layer finds inputs not provided."""
+    from conftest import write
+
+    write(tmp_path, {
+        "s/a.vert": "#version 460\nlayout(location = 0) in vec4 pos;\nlayout(location = 1) in vec2 uvs[2];\n"
+                    "layout(location = 3) in mat2 m[2];\nlayout(location = 0) out vec2 uv;\n"
+                    "void main() { uv = uvs[1] + m[1][0]; gl_Position = pos; }\n",
+        "s/a.frag": "#version 460\nlayout(location = 0) in vec2 uv;\nlayout(location = 0) out vec4 o[2];\n"
+                    "void main() { o[0] = vec4(uv, 0, 1); o[1] = vec4(1); }\n"})
+    init(tmp_path, "--graphics", "g", "--vertex", "s/a.vert", "--fragment", "s/a.frag", "--output-file", "s/p.toml")
+    g = tomllib.loads((tmp_path / "s" / "p.toml").read_text())["graphics"][0]
+    assert [(a["location"], a["format"], a["offset"]) for a in g["vertex_attributes"]] == [
+        (0, "r32g32b32a32_sfloat", 0), (1, "r32g32_sfloat", 16), (2, "r32g32_sfloat", 24),
+        (3, "r32g32_sfloat", 32), (4, "r32g32_sfloat", 40), (5, "r32g32_sfloat", 48), (6, "r32g32_sfloat", 56)]
+    assert g["color_formats"] == ["r8g8b8a8_unorm"] * 2
+    assert check(tmp_path, "s/p.toml") == {"g": "ok"}
