@@ -32,9 +32,9 @@ def _console():  # type: ignore[no-untyped-def]
     return Console(stderr=True, soft_wrap=True, highlight=False)   # soft wrap: a long line stays one line
 
 
-def check_output_file(path: Any) -> None:
-    """A usage error when a folder of ``--output-file`` PATH is a file
-    (mkdir would say only "File exists")."""
+def check_output_file(path: Any, option: str = "--output-file") -> None:
+    """A usage error when a folder of ``option``'s PATH (``--output-file``,
+    ``--junit``) is a file (mkdir would say only "File exists")."""
     from pathlib import Path
 
     from ..errors import UsageError
@@ -42,7 +42,7 @@ def check_output_file(path: Any) -> None:
     for parent in Path(path).parents:
         if parent.exists():
             if not parent.is_dir():
-                raise UsageError(f"--output-file {path}: {parent} is a file, not a folder")
+                raise UsageError(f"{option} {path}: {parent} is a file, not a folder")
             return
 
 

@@ -10,7 +10,7 @@ import click
 
 from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
-from .output import error, fail_with, fancy, warn
+from .output import check_output_file, error, fail_with, fancy, warn
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -44,16 +44,19 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
     `pipelines init --help`)."""
     from ..errors import HimalayaError, UsageError
 
-    junit_bad = _junit_problem(junit) if junit is not None else None
+    junit_ok = junit is None
     try:
-        if junit_bad is not None:       # refused before any work, and no report written there
-            raise UsageError(f"--junit {junit}: {junit_bad}", hint="name the report file, e.g. --junit report.xml")
+        if junit is not None:           # a bad path is refused before any work, and no report written there
+            if junit.is_dir():
+                raise UsageError(f"--junit {junit}: is a folder", hint="name the report file, e.g. --junit report.xml")
+            check_output_file(junit, "--junit")
+            junit_ok = True
         report = _run(file or Path("shaders/pipelines.toml"), device, jobs, only, cache_dir, profile, target_env,
                       engine, timeout, force)
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
-        if junit is not None and junit_bad is None:
+        if junit is not None and junit_ok:
             from ..pipelines.check import junit_error
 
             failed = _write_junit(junit, junit_error(file or Path("shaders/pipelines.toml"), str(e)))
@@ -70,19 +73,6 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
         error(junit_error)
         sys.exit(2)
     sys.exit(report.return_code)
-
-
-def _junit_problem(path: Path) -> str | None:
-    """Why the JUnit report cannot be written at ``path`` (a folder there,
-    or a file where a folder above it should be), else None."""
-    from ..paths import display
-
-    if path.is_dir():
-        return "is a folder"
-    parent = next((p for p in path.parents if p.exists()), None)
-    if parent is not None and not parent.is_dir():
-        return f"{display(parent)} is a file, not a folder"
-    return None
 
 
 def _write_junit(path: Path, text: str) -> str | None:
