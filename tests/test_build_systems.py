@@ -28,9 +28,10 @@ def test_depfiles_hold_absolute_paths_when_the_inputs_were_absolute(tmp_path):
     cli("build", str(tmp_path / "shaders"), "-o", str(tmp_path / "out"), "--depfile", cwd=tmp_path, check_rc=0)
     text = (tmp_path / "out/sub/b.frag.spv.d").read_text()
     assert text == (f"{tmp_path}/out/sub/b.frag.spv: {tmp_path}/shaders/sub/b.frag \\\n"
-                    f"  {tmp_path}/shaders/common.glsl\n"), text
+                    f"  {tmp_path}/shaders/common.glsl\n"
+                    f"{tmp_path}/shaders/sub/b.frag:\n{tmp_path}/shaders/common.glsl:\n"), text
     tree_text = (tmp_path / "out/manifest.json.d").read_text()
-    names = tree_text.replace("\\\n", " ").split()
+    names = tree_text.replace("\\\n", " ").splitlines()[0].split()
     assert names[0] == f"{tmp_path}/out/manifest.json:"
     assert set(names[1:]) == {f"{tmp_path}/shaders{x}" for x in ("", "/sub", "/a.frag", "/sub/b.frag", "/alone.frag",
                                                                    "/common.glsl")} | {
@@ -88,3 +89,45 @@ def test_stamp_only_after_success(tmp_path):
     cli("build", "shaders", "--stamp", str(stamp), cwd=tmp_path, check_rc=1)
     assert stamp.stat().st_mtime_ns == second
     os.utime(stamp, ns=(second, second))
+
+
+@pytest.mark.parametrize("tool", ["ninja", "make"])
+def test_deleted_prerequisites_rerun_the_tool(tmp_path, tool):
+    """The README's rules survive a deleted shader and a deleted shadowing
+    header: the depfiles carry gcc -MP-style empty rules, so make treats a
+    vanished prerequisite as changed instead of stopping, and ninja (1.11)
+    reads them too. Outputs follow: the removed shader's output goes, the
+    shader that used the shadowing header gets the value of the next root."""
+    write(tmp_path, {"shaders/a.frag": FRAG.format(e="f()"), "shaders/d.frag": FRAG.format(e="f() * 2.0"),
+                     "shaders/alone.frag": "#version 450\nlayout(location = 0) out vec4 o;\n"
+                                           "void main() { o = vec4(1.0); }\n",
+                     "inc0/common.glsl": "float f() { return 1.0; }\n",
+                     "inc1/common.glsl": "float f() { return 5.0; }\n"})
+    cmd = (f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache -I {tmp_path}/inc0 "
+           f"-I {tmp_path}/inc1 --depfile")
+    if tool == "ninja":
+        (tmp_path / "build.ninja").write_text(
+            f"rule shaders\n  command = {cmd} -q && echo RAN\n  depfile = $out.d\n  restat = 1\n"
+            f"build {tmp_path}/out/manifest.json: shaders\n")
+    else:
+        (tmp_path / "Makefile").write_text(f"out/stamp:\n\t@{cmd} --stamp out/stamp -q && echo RAN\n"
+                                           "-include out/manifest.json.d\n")
+    time.sleep(0.02)
+    assert "RAN" in run(tool, tmp_path)
+    assert "RAN" not in run(tool, tmp_path)
+    # a deleted shader: the tool runs, its output goes
+    (tmp_path / "shaders/d.frag").unlink()
+    assert "RAN" in run(tool, tmp_path)
+    assert not (tmp_path / "out/d.frag.spv").exists() and (tmp_path / "out/a.frag.spv").is_file()
+    assert "RAN" not in run(tool, tmp_path)
+    # a deleted shadowing header: the tool runs, a.frag now uses inc1's f()
+    (tmp_path / "inc0/common.glsl").unlink()
+    assert "RAN" in run(tool, tmp_path)
+    cli("build", "shaders", "-o", "fresh", "--cache-dir", "cache2", "-I", "inc1", cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "out/a.frag.spv").read_bytes() == (tmp_path / "fresh/a.frag.spv").read_bytes()
+    assert "RAN" not in run(tool, tmp_path)
+    # every prerequisite of both depfiles has its own empty rule, after the rules that name it
+    for d in (tmp_path / "out/manifest.json.d", tmp_path / "out/a.frag.spv.d"):
+        rules = d.read_text().replace("\\\n", " ").splitlines()
+        head, deps = rules[0].split(": ", 1)
+        assert rules[1:] == [f"{p}:" for p in deps.split()], d.read_text()

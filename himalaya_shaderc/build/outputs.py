@@ -66,10 +66,15 @@ def escape_make(path: str) -> str:
 
 
 def depfile_text(target: str | list[str], deps: list[str]) -> str:
-    """A make/ninja depfile for one target (or several). Raises ValueError
-    for a name that no depfile can hold for both tools."""
+    """A make/ninja depfile for one target (or several), then an empty rule
+    per prerequisite, as gcc -MP writes them: make treats a prerequisite
+    that was deleted or renamed as changed instead of stopping with "No
+    rule to make target"; ninja skips them. Raises ValueError for a name
+    that no depfile can hold for both tools."""
     targets = [target] if isinstance(target, str) else target
-    return " ".join(escape_make(t) for t in targets) + ": " + " \\\n  ".join(escape_make(d) for d in deps) + "\n"
+    names = [escape_make(d) for d in deps]
+    return (" ".join(escape_make(t) for t in targets) + ": " + " \\\n  ".join(names) + "\n"
+            + "".join(f"{n}:\n" for n in names))
 
 
 def tree_deps(sources: list[tuple[Path, Path]], includes: list[Path], probes: list[Path],
