@@ -199,11 +199,18 @@ def validate_permutations(value: dict[str, Any], file: str | None, line: int | N
                                       file=file, line=line)
 
 
+def toml_define(v: str | int | float | bool) -> str:
+    """A define value written in TOML (the config's ``define`` table, a file
+    rule's ``defines``, ``permutations``, a scene's ``defines``) as its
+    preamble text: true is 1 and false is 0, so ``#if NAME`` works for both."""
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    return repr(v) if isinstance(v, float) else str(v)
+
+
 def permutation_axes(value: dict[str, Any]) -> dict[str, dict[str, list[str]]]:
-    """Normalised axes: values as define strings (true -> 1, false -> 0)."""
-    def text(v: Any) -> str:
-        return ("1" if v else "0") if isinstance(v, bool) else str(v)
-    return {rel.removeprefix("./"): {n: [text(v) for v in vals] for n, vals in axes.items()}
+    """Normalised axes: values as define strings (see toml_define)."""
+    return {rel.removeprefix("./"): {n: [toml_define(v) for v in vals] for n, vals in axes.items()}
             for rel, axes in value.items()}
 
 
@@ -270,7 +277,7 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
             out[k] = os.path.join(base[k], out[k])
     defines = out["define"]
     if isinstance(defines, dict):
-        out["define"] = [parse_define(str(k) if v is True else f"{k}={v}") for k, v in defines.items()]
+        out["define"] = [parse_define(f"{k}={toml_define(v)}") for k, v in defines.items()]
     else:
         out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
     out["project_dir"] = project

@@ -145,3 +145,29 @@ def test_pipelines_compile_with_the_file_rules(tmp_path):
     p = cli("pipelines", "shaders/scene.toml", "--json", cwd=tmp_path)
     doc = json.loads(p.stdout)
     assert [r["status"] for r in doc["pipelines"]] == ["ok"], p.stdout + p.stderr
+
+
+BOOL_SHADER = ("#version 450\nlayout(local_size_x = 1) in;\nlayout(set = 0, binding = 0) buffer B { int v[]; } b;\n"
+               "#if USE_A != 1 || USE_B != 0 || USE_C != 1 || USE_D != 0 || USE_E > 1\n#error booleans\n#endif\n"
+               "void main() { b.v[0] = USE_A + USE_B * 2 + USE_C * 4 + USE_D * 8 + USE_E * 16; }\n")
+
+
+def test_booleans_are_1_and_0_wherever_a_define_comes_from_toml(tmp_path):
+    """The config's define table, a file rule's defines, permutations and a
+    scene's defines: true is 1 and false is 0 in each (an empty define or
+    the text False would fail the #if or the expression)."""
+    write(tmp_path, {"himalaya-shaderc.toml": 'src = "shaders"\ndefine = { USE_A = true, USE_B = false }\n'
+                                              'permutations = { "c.comp" = { USE_E = [true, false] } }\n'
+                                              '[files]\n"shaders/c.comp" = { defines = { USE_C = true, USE_D = false } }\n',
+                     "shaders/c.comp": BOOL_SHADER,
+                     "shaders/s.toml": '[[compute]]\nname = "c"\nshader = { path = "c.comp", defines = { USE_E = true } }\n'})
+    doc = json.loads(cli("build", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert sorted(s["output"] for s in doc["shaders"]) == ["build/shaders/c.comp.USE_E-0.spv",
+                                                           "build/shaders/c.comp.USE_E-1.spv"], doc
+    manifest = json.loads((tmp_path / "build/shaders/manifest.json").read_text())["outputs"]
+    assert manifest["c.comp.USE_E-1.spv"]["defines"] == [["USE_E", "1"]]
+    # the scene's true names the same variant as the permutation's true
+    doc = json.loads(cli("build", "--json", "--scene", "shaders/s.toml", "-o", "scene", cwd=tmp_path, check_rc=0).stdout)
+    assert [s["output"] for s in doc["shaders"]] == ["scene/c.comp.USE_E-1.spv"], doc
+    assert ((tmp_path / "scene/c.comp.USE_E-1.spv").read_bytes()
+            == (tmp_path / "build/shaders/c.comp.USE_E-1.spv").read_bytes())

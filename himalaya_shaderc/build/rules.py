@@ -55,14 +55,6 @@ def _glob_re(pattern: str) -> re.Pattern[str]:
     return re.compile("".join(out) + r"\Z")
 
 
-def _define_text(v: Any) -> str | None:
-    if v is True:
-        return None
-    if v is False:
-        return "0"
-    return str(v)
-
-
 @dataclasses.dataclass(frozen=True)
 class FileRules:
     base: Path                                       # globs are relative to it
@@ -103,7 +95,7 @@ def with_flags(options: Any, flags: FileFlags | None, variant: Defines = ()) -> 
 def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line_of: Any = None) -> FileRules:
     """Validate the ``files`` table into FileRules. Raises ConfigError naming
     the glob and key."""
-    from ..config import DEFINE_RE, did_you_mean
+    from ..config import DEFINE_RE, did_you_mean, toml_define
 
     rules = []
     for glob, rule in table.items():
@@ -130,7 +122,7 @@ def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line
                 raise ConfigError(f"{where}: define {name} = {v!r} is not a string, integer or boolean",
                                   file=file, line=line)
         flags = FileFlags(ShaderStage(stage) if stage else None, env,
-                          tuple(sorted(((n, _define_text(v)) for n, v in defines.items()),
+                          tuple(sorted(((n, toml_define(v)) for n, v in defines.items()),
                                        key=lambda d: (d[0], d[1] or ""))))
         rules.append((glob, _glob_re(glob.removeprefix("./")), flags))
     return FileRules(base, tuple(rules))

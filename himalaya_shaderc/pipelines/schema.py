@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
-from ..config import DEFINE_RE, did_you_mean
+from ..config import DEFINE_RE, did_you_mean, toml_define
 from ..errors import ConfigError
 from ..stages import ShaderStage, stage_of
 from . import enums
@@ -411,14 +411,8 @@ def _shader(ctx: _Ctx, value: Any, key: str, line: int | None, pipeline: str,
         for n, v in raw_defs.items():
             if not DEFINE_RE.match(n):
                 raise ctx.error(f"bad define name '{n}': must be a C identifier", kline, pipeline, key)
-            if isinstance(v, bool):
-                defs.append((n, None) if v else (n, "0"))
-            elif isinstance(v, int):
-                defs.append((n, str(v)))
-            elif isinstance(v, float) and math.isfinite(v):
-                defs.append((n, repr(v)))
-            elif isinstance(v, str) and "\n" not in v:
-                defs.append((n, v))
+            if (isinstance(v, (int, str)) or (isinstance(v, float) and math.isfinite(v))) and "\n" not in str(v):
+                defs.append((n, toml_define(v)))
             else:
                 raise ctx.error(f"define '{n}' must be a string, integer, finite number or boolean", kline,
                                 pipeline, key)
