@@ -171,3 +171,46 @@ def test_booleans_are_1_and_0_wherever_a_define_comes_from_toml(tmp_path):
     assert [s["output"] for s in doc["shaders"]] == ["scene/c.comp.USE_E-1.spv"], doc
     assert ((tmp_path / "scene/c.comp.USE_E-1.spv").read_bytes()
             == (tmp_path / "build/shaders/c.comp.USE_E-1.spv").read_bytes())
+
+
+def suggested_rule(stderr):
+    """The table line and rule the "no stage" warning suggests."""
+    line = next(x for x in stderr.splitlines() if "has a shader stage" in x)
+    return line.split("e.g. ", 1)[1]
+
+
+def test_the_no_stage_warning_suggests_a_rule_that_works_in_the_config_in_use(tmp_path):
+    """The suggested table is the one of the config file in use, its glob
+    relative to that file's folder (as rules match), wherever the build runs
+    from: pasting it into the config makes the folder build."""
+    fsr2(tmp_path / "game")
+    (tmp_path / "game/himalaya-shaderc.toml").write_text('out = "o"\ndefine = { FFX_GLSL = 1 }\n')
+    p = cli("build", "shaders", cwd=tmp_path / "game/src", check_rc=0)
+    where, rule = suggested_rule(p.stderr).split(", ", 1)
+    assert where.startswith("in ") and (tmp_path / "game/src" / where[3:]).resolve() == (
+        tmp_path / "game/himalaya-shaderc.toml"), p.stderr
+    assert rule == '[files] "src/shaders/*.glsl" = { stage = "comp" }', p.stderr
+    table, glob_rule = rule.split(" ", 1)
+    with open(tmp_path / "game/himalaya-shaderc.toml", "a") as f:
+        f.write(f"{table}\n{glob_rule}\n")
+    (tmp_path / "game/src/shaders/ffx_fsr2_callbacks.glsl").unlink()     # a header: not for a "*.glsl" rule
+    doc = json.loads(cli("build", "shaders", "--json", cwd=tmp_path / "game/src", check_rc=0).stdout)
+    assert doc["summary"]["compiled"] == 2, doc
+    # a pyproject.toml with our table: its own table name
+    fsr2(tmp_path / "py")
+    (tmp_path / "py/pyproject.toml").write_text('[tool.himalaya-shaderc]\nout = "o"\n')
+    p = cli("build", "src/shaders", cwd=tmp_path / "py", check_rc=0)
+    assert suggested_rule(p.stderr) == ('in pyproject.toml, [tool.himalaya-shaderc.files] '
+                                        '"src/shaders/*.glsl" = { stage = "comp" }'), p.stderr
+
+
+def test_stage_on_a_folder_is_a_warning(tmp_path):
+    """--stage gives the stage of files named on the command line; given a
+    folder, it says so instead of being ignored in silence."""
+    fsr2(tmp_path)
+    p = cli("build", "src/shaders", "--stage", "comp", "-D", "FFX_GLSL=1", cwd=tmp_path, check_rc=0)
+    assert ("warning: --stage comp applies only to shader files named on the command line, not to the folder "
+            "src/shaders; give a folder's files a stage with a [files] rule") in p.stderr, p.stderr
+    p = cli("build", "src/shaders/ffx_fsr2_rcas_pass.glsl", "--stage", "comp", "-D", "FFX_GLSL=1", cwd=tmp_path,
+            check_rc=0)
+    assert "--stage" not in p.stderr, p.stderr

@@ -244,9 +244,14 @@ def empty_warning(settings: BuildSettings, src: Path) -> str:
     n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir]) if src.is_dir() else 0
     if not n:
         return f"{display(src)}: no shaders found; nothing built or removed there"
+    # a rule as the config in use spells it, its glob relative to that file's folder (where rules match)
+    config = settings.config_file or settings.options.project_dir / "himalaya-shaderc.toml"
+    table = "[tool.himalaya-shaderc.files]" if config.name == "pyproject.toml" else "[files]"
+    glob = Path(os.path.relpath(src.resolve(), config.resolve().parent)).as_posix() + "/*.glsl"
+    where = display(config) + ("" if settings.config_file else " (a new file)")
     return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
-            "there; name them <name>.<stage>.glsl, or give their stage in the config, e.g. "
-            f'[tool.himalaya-shaderc.files] "{display(src)}/*.glsl" = {{ stage = "comp" }}')
+            "there; name them <name>.<stage>.glsl, or give their stage in a rule of the config, e.g. "
+            f'in {where}, {table} "{glob}" = {{ stage = "comp" }}')
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
@@ -432,6 +437,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     every = universe if universe is not None else jobs
     scope, empty = _scope(settings, every)
     warnings_extra = notes + [empty_warning(settings, s) for s in empty]
+    if settings.stage is not None and settings.scene is None:
+        warnings_extra += [f"--stage {settings.stage.value} applies only to shader files named on the command "
+                           f"line, not to the folder {display(s)}; give a folder's files a stage with a [files] "
+                           "rule in the config" for s in settings.sources if s.is_dir()]
     produced = {j.output_rel for j in every}
     rels_of: dict[str, set[str]] = {}
     for j in every:
