@@ -173,3 +173,20 @@ def test_bundled_scene_from_repo_root_config_matches_the_full_build(tmp_path: Pa
     assert built(tmp_path) == expected_outputs(tmp_path / "shaders" / "pipelines.toml") | {
         p.relative_to(SHADERS).as_posix() + ".spv" for p in SHADERS.rglob("*")
         if p.suffix in (".vert", ".frag", ".comp", ".rgen", ".rmiss", ".rchit", ".rahit") and p.name != "depth_prepass.frag"}
+
+
+def test_a_failing_variant_is_named_in_the_text_diagnostics(tmp_path: Path) -> None:
+    """One variant of a permutation fails: its error says which defines it
+    was built with, as one line after the diagnostics."""
+    write(tmp_path, {"himalaya-shaderc.toml": 'permutations = { "bloom.comp" = { QUALITY = [1, 2], FAST = [true, false] } }\n',
+                     "shaders/bloom.comp": "#version 450\nlayout(local_size_x = 1) in;\n"
+                                           "layout(set = 0, binding = 0) buffer B { int v[]; } b;\n"
+                                           "void main() {\n#if QUALITY == 2 && FAST\n  b.v[0] = nope;\n#endif\n}\n"})
+    p = cli("build", cwd=tmp_path, check_rc=1)
+    lines = p.stderr.splitlines()
+    assert lines[0].startswith("shaders/bloom.comp:6: error: 'nope'"), p.stderr
+    j = lines.index("  in the variant FAST=1 QUALITY=2 of shaders/bloom.comp")      # after its diagnostics
+    assert all(x.startswith(("shaders/bloom.comp:6: error:", "      b.v[0]")) for x in lines[:j]), p.stderr
+    assert lines[j + 1].startswith("3 compiled"), p.stderr
+    assert p.stderr.count("in the variant") == 1, p.stderr
+    assert "1 failed" in p.stderr

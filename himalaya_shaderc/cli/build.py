@@ -13,7 +13,7 @@ import click
 from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
 from ..stages import ShaderStage
-from .output import diagnostic, fail_with, fancy, json_lines, warn
+from .output import diagnostic, fail_with, fancy, json_lines, printable, warn
 
 
 def common_build_options(f):  # type: ignore[no-untyped-def]
@@ -185,13 +185,18 @@ def _print_failure(s, printed: set[tuple[object, ...]]) -> None:  # type: ignore
     """A failed shader's diagnostics, each printed once per build: a typo
     in a header that several shaders include is one report (print_report
     lists the shaders it failed)."""
-    for d in s.diagnostics:
-        if _diagnostic_key(d) in printed:
-            continue
+    from ..build.runner import display
+
+    new = [d for d in s.diagnostics if _diagnostic_key(d) not in printed]
+    for d in new:
         printed.add(_diagnostic_key(d))
         diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
     if not s.diagnostics:
         diagnostic(str(s.job.source), None, "error", "failed", [])
+    if s.job.defines and (new or not s.diagnostics):     # a variant: which defines it was built with
+        defines = " ".join(n if v is None else f"{n}={json.dumps(v) if not v or v.split() != [v] else v}"
+                           for n, v in s.job.defines)
+        click.echo(printable(f"  in the variant {defines} of {display(s.job.source)}"), err=True)
 
 
 def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # type: ignore[no-untyped-def]
