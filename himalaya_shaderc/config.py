@@ -99,6 +99,27 @@ def find_project(start: Path, config: Path | None = None, project_dir: Path | No
     return (fallback or start).resolve(), None, {}
 
 
+def _project_holding(project: Path, sources: list[Path], notes: list[str]) -> Path:
+    """The project for a config file in ``project`` whose sources lie
+    outside it (``--config conf/shaders.toml`` with ``src = "../shaders"``):
+    the nearest VCS root above it when that holds every source, so no
+    absolute path enters a key; else ``project``, with a note in ``notes``."""
+    outside = [s for s in sources if s != project and project not in s.parents]
+    if not outside:
+        return project
+    for folder in [project, *project.parents]:
+        if any((folder / m).exists() for m in VCS_MARKERS):
+            if all(s == folder or folder in s.parents for s in sources):
+                return folder
+            break
+    from .build.runner import display
+
+    notes.append(f"{display(outside[0])} lies outside the project {display(project)} (the config file's folder), "
+                 "so its absolute path enters cache keys and the manifest; pass --project-dir with a folder that "
+                 "holds both")
+    return project
+
+
 def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
     try:
         text = path.read_text("utf-8")
@@ -253,6 +274,11 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     defaults from the project when a config file names it, else from
     ``cwd``. ``out["project_dir"]`` is the project folder."""
     project, path, table = find_project(start or cwd, config, project_dir, fallback=cwd)
+    notes: list[str] = []
+    if project_dir is None and path is not None:
+        given = [(cwd, s) for s in cli.get("src") or []] or [
+            (path.parent, s) for s in ([table["src"]] if isinstance(table.get("src"), str) else table.get("src", []))]
+        project = _project_holding(project, [Path(os.path.join(b, s)).resolve() for b, s in given], notes)
     out = dict(DEFAULTS)
     base = {k: (project if path is not None else cwd) for k in DEFAULTS}
     for k, v in table.items():
@@ -281,6 +307,7 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     else:
         out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
     out["project_dir"] = project
+    out["notes"] = notes
     if out["files"]:
         from .build.rules import parse_rules
 

@@ -82,3 +82,29 @@ def test_without_config_or_vcs_the_working_folder_is_the_project(tmp_path):
     _, keys_named = build(a, "shaders")
     assert keys_named == keys_default
     assert json.loads(manifest(a))["outputs"]["other.frag.spv"]["source"] == "shaders/other.frag"
+
+
+def test_a_config_beside_the_sources_takes_the_vcs_root_as_the_project(tmp_path):
+    """``--config conf/shaders.toml`` with ``src = "../shaders"``: the
+    sources lie outside the config's folder, so the project is the nearest
+    VCS root above it that holds them, and no absolute path enters a key or
+    the manifest. Without one, a warning names --project-dir."""
+    a = clone(tmp_path / "a")
+    _, keys_a = build(a)
+    b = clone(tmp_path / "b")
+    (b / "himalaya-shaderc.toml").unlink()
+    write(b, {"conf/shaders.toml": CONFIG.replace('"shaders"', '"../shaders"').replace('"build/', '"../build/')})
+    p = cli("build", "--json", "--config", str(b / "conf/shaders.toml"), "--cache-dir", str(b / "cache"),
+            cwd=tmp_path, check_rc=0)
+    doc = json.loads(p.stdout)
+    assert {s["output"].rsplit("/", 1)[-1]: s["key"] for s in doc["shaders"]} == keys_a
+    assert manifest(b) == manifest(a) and str(tmp_path) not in manifest(b).decode()
+    assert not doc["summary"]["warnings"], doc["summary"]["warnings"]
+    metas = [m.read_text() for m in (b / "cache").rglob("*.meta")]
+    assert metas and not any(str(tmp_path) in m for m in metas)
+    # no VCS root holds both: the config's folder stays the project, and a warning says what to do
+    os.rmdir(b / ".git")
+    p = cli("build", "--config", str(b / "conf/shaders.toml"), cwd=tmp_path, check_rc=0)
+    assert ("warning: b/shaders lies outside the project b/conf (the config file's folder), so its "
+            f"absolute path enters cache keys and the manifest; pass --project-dir with a folder that holds "
+            "both") in p.stderr, p.stderr

@@ -82,6 +82,7 @@ class BuildSettings:
     stage: ShaderStage | None = None      # --stage: of files named one by one
     output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
     report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
+    notes: list[str] = dataclasses.field(default_factory=list)   # warnings from reading the config
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,
@@ -436,7 +437,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     #    under a lock, so builds into one folder keep each other's entries.
     every = universe if universe is not None else jobs
     scope, empty = _scope(settings, every)
-    warnings_extra = notes + [empty_warning(settings, s) for s in empty]
+    warnings_extra = settings.notes + notes + [empty_warning(settings, s) for s in empty]
     if settings.stage is not None and settings.scene is None:
         warnings_extra += [f"--stage {settings.stage.value} applies only to shader files named on the command "
                            f"line, not to the folder {display(s)}; give a folder's files a stage with a [files] "

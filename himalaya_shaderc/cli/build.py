@@ -110,7 +110,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
                          stamp=stamp, config_file=config_path, rules=cfg["files"],
                          stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
-                         report_size=bool(report_size))
+                         report_size=bool(report_size), notes=cfg["notes"])
 
 
 @main.command(epilog=EXIT_TABLE)
