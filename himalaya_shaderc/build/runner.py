@@ -46,6 +46,7 @@ class BuildSettings:
     stage: ShaderStage | None = None      # --stage: of files named one by one
     output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
     report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
+    notes: list[str] = dataclasses.field(default_factory=list)   # warnings from reading the config
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,
@@ -226,9 +227,14 @@ def empty_warning(settings: BuildSettings, src: Path) -> str:
     n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir]) if src.is_dir() else 0
     if not n:
         return f"{display(src)}: no shaders found; nothing built or removed there"
+    # a rule as the config in use spells it, its glob relative to that file's folder (where rules match)
+    config = settings.config_file or settings.options.project_dir / "himalaya-shaderc.toml"
+    table = "[tool.himalaya-shaderc.files]" if config.name == "pyproject.toml" else "[files]"
+    glob = Path(os.path.relpath(src.resolve(), config.resolve().parent)).as_posix() + "/*.glsl"
+    where = display(config) + ("" if settings.config_file else " (a new file)")
     return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
-            "there; name them <name>.<stage>.glsl, or give their stage in the config, e.g. "
-            f'[tool.himalaya-shaderc.files] "{display(src)}/*.glsl" = {{ stage = "comp" }}')
+            "there; name them <name>.<stage>.glsl, or give their stage in a rule of the config, e.g. "
+            f'in {where}, {table} "{glob}" = {{ stage = "comp" }}')
 
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
@@ -413,7 +419,11 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     #    under a lock, so builds into one folder keep each other's entries.
     every = universe if universe is not None else jobs
     scope, empty = _scope(settings, every)
-    warnings_extra = notes + [empty_warning(settings, s) for s in empty]
+    warnings_extra = settings.notes + notes + [empty_warning(settings, s) for s in empty]
+    if settings.stage is not None and settings.scene is None:
+        warnings_extra += [f"--stage {settings.stage.value} applies only to shader files named on the command "
+                           f"line, not to the folder {display(s)}; give a folder's files a stage with a [files] "
+                           "rule in the config" for s in settings.sources if s.is_dir()]
     produced = {j.output_rel for j in every}
     rels_of: dict[str, set[str]] = {}
     for j in every:
