@@ -178,6 +178,8 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
         if not ok:
             names = " or ".join(t.__name__ for t in types)
             raise ConfigError(f"'{key}' must be {names}, not {type(value).__name__}", file=str(path), line=line)
+        if key in ("src", "include") and isinstance(value, list) and not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"'{key}' must be a path or an array of paths (strings)", file=str(path), line=line)
         if key == "profile" and value not in PROFILES:
             raise ConfigError(f"'profile' must be one of {', '.join(PROFILES)}", file=str(path), line=line)
         if key == "target_env" and value not in TARGET_ENVS:

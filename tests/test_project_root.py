@@ -108,3 +108,10 @@ def test_a_config_beside_the_sources_takes_the_vcs_root_as_the_project(tmp_path)
     assert ("warning: b/shaders lies outside the project b/conf (the config file's folder), so its "
             f"absolute path enters cache keys and the manifest; pass --project-dir with a folder that holds "
             "both") in p.stderr, p.stderr
+
+
+def test_a_config_src_array_of_non_paths_is_a_config_error(tmp_path):
+    # found by tests/test_fuzz.py: the project search read src before its elements were checked
+    (tmp_path / "himalaya-shaderc.toml").write_text('\nsrc = [false]\n')
+    p = cli("build", cwd=tmp_path, check_rc=2)
+    assert "himalaya-shaderc.toml:2: 'src' must be a path or an array of paths (strings)" in p.stderr, p.stderr
