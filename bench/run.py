@@ -200,7 +200,7 @@ def dependents(tree: Path, header: Path) -> set[str]:
     subprocess.run(HS + ["build", str(tree), "-o", str(ref / "out"), "--cache-dir", str(ref / "cache"),
                          "--depfile", "-q"], cwd=ref.parent, capture_output=True)
     out = set()
-    for d in (ref / "out").rglob("*.d"):
+    for d in (ref / "out").rglob("*.spv.d"):       # not the tree's manifest.json.d
         text = d.read_text().replace("\\\n", " ")
         _, _, deps = text.partition(": ")
         for tok in re.split(r"(?<!\\)\s+", deps.strip()):
