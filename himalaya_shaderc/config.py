@@ -21,13 +21,15 @@ KEYS: dict[str, type | tuple[type, ...]] = {
     "profile": str, "target_env": str, "engine": str, "jobs": int, "keep_going": bool, "depfile": bool,
     "optimize": str, "strip": bool, "scene": str, "permutations": dict, "max_size": (str, int),
     "remote": str, "remote_read_only": bool, "remote_timeout": (int, float), "remote_namespace": str,
+    "files": dict, "output_names": str,
 }
+OUTPUT_NAMES = ("keep", "strip-glsl")
 DEFAULTS: dict[str, Any] = {"src": ["shaders"], "out": "build/shaders", "cache_dir": "cache", "include": [],
                             "define": [], "profile": "release", "target_env": "vulkan1.3", "engine": "glslang",
                             "jobs": os.cpu_count() or 1, "keep_going": True, "depfile": False,
                             "optimize": None, "strip": None, "scene": None, "permutations": {},
                             "max_size": "2G", "remote": None, "remote_read_only": False, "remote_timeout": 1.0,
-                            "remote_namespace": "himalaya-shaderc"}
+                            "remote_namespace": "himalaya-shaderc", "files": {}, "output_names": "keep"}
 REMOTE_ENV = "HIMALAYA_SHADERC_REMOTE"
 ENGINES = ("glslang", "glslangValidator")
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -55,13 +57,15 @@ PATH_KEYS = ("src", "out", "cache_dir", "include", "scene")
 def find_config(folder: Path) -> tuple[Path | None, dict[str, Any]]:
     """The config file in ``folder`` and its table (empty when none)."""
     own = folder / CONFIG_NAME
-    if own.exists():
-        return own, _load(own, None)
     py = folder / "pyproject.toml"
-    if py.exists():
-        table = _load(py, ("tool", "himalaya-shaderc"))
+    table = _load(py, ("tool", "himalaya-shaderc")) if py.exists() else {}
+    if own.exists():
         if table:
-            return py, table
+            raise ConfigError(f"both {own} and the [tool.himalaya-shaderc] table of {py} configure "
+                              "himalaya-shaderc", hint="keep one of them")
+        return own, _load(own, None)
+    if table:
+        return py, table
     return None, {}
 
 
@@ -108,12 +112,30 @@ def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
     except OSError as e:
         raise ConfigError(f"cannot read: {e.strerror}", file=str(path)) from None
     if table:
+        _check_table_name(data, table, path, text)
         for part in table:
             data = data.get(part, {}) if isinstance(data, dict) else {}
         if not data:
             return {}
     validate(data, path, text)
     return data
+
+
+def _check_table_name(data: dict[str, Any], table: tuple[str, ...], path: Path, text: str) -> None:
+    """A near miss of our table's name (``[tool.himalaya_shaderc]``) is an
+    error, not a table silently ignored."""
+    parent = data.get(table[0]) if len(table) == 2 else None
+    if not isinstance(parent, dict):
+        return
+    import difflib     # only for a [tool] table with other names in it
+    want = table[1]
+    for name in parent:
+        if name != want and (name.replace("_", "-").lower() == want
+                             or difflib.get_close_matches(name, [want], n=1, cutoff=0.85)):
+            line = next((i for i, ln in enumerate(text.splitlines(), 1)
+                         if re.match(rf"^\s*\[+\s*{re.escape(table[0])}\s*\.\s*\"?{re.escape(name)}\b", ln)), None)
+            raise ConfigError(f"unknown table [{table[0]}.{name}]; did you mean [{table[0]}.{want}]?",
+                              file=str(path), line=line)
 
 
 def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
@@ -145,6 +167,12 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
                               file=str(path), line=line)
         if key == "permutations":
             validate_permutations(value, str(path), line)
+        if key == "files":
+            from .build.rules import parse_rules
+
+            parse_rules(value, path.parent, str(path), lambda g: _line_of(text, g) or line)
+        if key == "output_names" and value not in OUTPUT_NAMES:
+            raise ConfigError(f"'output_names' must be one of {', '.join(OUTPUT_NAMES)}", file=str(path), line=line)
         if key == "max_size":
             try:
                 parse_size(value)
@@ -203,6 +231,9 @@ def parse_define(text: str) -> tuple[str, str | None]:
         raise UsageError(f"bad define '{text}': the name must be a C identifier (NAME or NAME=VALUE)")
     if "\n" in value:
         raise UsageError(f"bad define '{text}': a value cannot contain a newline")
+    if value.endswith("\\"):
+        # the preamble is one '#define NAME VALUE' line per define: a trailing backslash would splice the next
+        raise UsageError(f"bad define '{text}': a value cannot end with a backslash")
     return name, (value if eq else None)
 
 
@@ -239,8 +270,14 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
             out[k] = os.path.join(base[k], out[k])
     defines = out["define"]
     if isinstance(defines, dict):
-        out["define"] = [(str(k), None if v is True else str(v)) for k, v in defines.items()]
+        out["define"] = [parse_define(str(k) if v is True else f"{k}={v}") for k, v in defines.items()]
     else:
         out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
     out["project_dir"] = project
+    if out["files"]:
+        from .build.rules import parse_rules
+
+        out["files"] = parse_rules(out["files"], path.parent if path is not None else project, str(path))
+    else:
+        out["files"] = None
     return out, path

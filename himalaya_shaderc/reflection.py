@@ -25,20 +25,20 @@ from typing import Any
 import xxhash
 
 from .build.index import BuildIndex, fingerprint
-from .build.plan import ShaderJob
+from .build.plan import ShaderJob, job_options
 from .build.runner import BuildSettings, _fingerprint, display, make_compiler, plan_jobs
 from .cache.store import CachedShaderCompiler, atomic_write, file_digest
 from .compile.types import CompileOptions
 from .errors import EnvironmentError_
 from .pipelines import enums
-from .pipelines.features import CAPABILITY_EXTENSIONS, CAPABILITY_NEEDS, FEATURE_STRUCTS
-from .pipelines.reflect import RESOURCE_TYPES, Reflection, Reflector, _type_size, header_info
+from .pipelines.features import FEATURE_STRUCTS, module_needs
+from .pipelines.reflect import RESOURCE_TYPES, InterfaceVar, Reflection, Reflector, _type_size, header_info
+from .pipelines.spirv import ray_interfaces, workgroup_size
+from .stages import ShaderStage
 
 FORMAT = 1
 CROSS_FORMAT = 1   # the memo of spirv-cross's JSON under <cache>/reflect/
-ENTRY_FORMAT = 1   # a variant's entry under <cache>/reflect/entries/
-
-RT_MODES = ("rgen", "rint", "rahit", "rchit", "rmiss", "rcall")
+ENTRY_FORMAT = 3   # a variant's entry under <cache>/reflect/entries/
 
 # GLSL scalar type of an interface variable -> VkFormat component suffix and size
 _COMPONENT = {"float": ("sfloat", 4), "int": ("sint", 4), "uint": ("uint", 4), "double": ("sfloat", 8)}
@@ -62,12 +62,10 @@ def vertex_format(glsl_type: str) -> tuple[str, int] | None:
 
 
 def format_class(glsl_type: str) -> str:
-    """float | int | uint: the attachment format class a fragment output needs."""
-    if glsl_type.startswith(("ivec", "int")):
-        return "int"
-    if glsl_type.startswith(("uvec", "uint")):
-        return "uint"
-    return "float"
+    """float | int | uint: the attachment format class a fragment output of
+    GLSL type ``glsl_type`` needs."""
+    base = InterfaceVar(0, glsl_type).base
+    return base if base in ("int", "uint") else "float"
 
 
 def descriptor_type(key: str, resource: dict[str, Any]) -> str:
@@ -182,6 +180,19 @@ class _Failed(Exception):
         self.diagnostics = diagnostics
 
 
+def glsl_type(name: str, types: dict[str, Any]) -> str:
+    """The GLSL name of a spirv-cross type: a struct or block is listed
+    under an id (``_74``) in ``types``, with its GLSL name."""
+    t = types.get(name)
+    return str(t.get("name") or name) if name.startswith("_") and isinstance(t, dict) else name
+
+
+def glsl_array(v: dict[str, Any]) -> list[int]:
+    """A variable's or member's array sizes in GLSL order (``float w[2][3]``:
+    [2, 3]; spirv-cross lists them innermost first), 0 for runtime-sized."""
+    return [int(n) for n in reversed(v.get("array") or [])]
+
+
 def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ext: str,
                  declared: bytes) -> dict[str, Any]:
     """One variant's reflection, without its source, defines and output:
@@ -206,7 +217,8 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
     for pc in cross.get("push_constants", []):
         members = []
         for m in types.get(pc["type"], {}).get("members", []):
-            members.append({"name": m.get("name", ""), "type": m["type"], "offset": m.get("offset", 0),
+            members.append({"name": m.get("name", ""), "type": glsl_type(m["type"], types),
+                            "array": glsl_array(m), "offset": m.get("offset", 0),
                             "size": _type_size(m["type"], m, types)})
         size = max((m["offset"] + m["size"] for m in members), default=0)
         ranges: list[list[int]] = []        # the bytes this stage reads: its used members, merged
@@ -218,7 +230,8 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         push = {"name": pc.get("name", ""), "size": size, "members": members, "used_ranges": ranges}
 
     def interface(v: dict[str, Any], out: bool) -> dict[str, Any]:
-        d: dict[str, Any] = {"location": int(v["location"]), "name": v.get("name", ""), "type": v["type"]}
+        d: dict[str, Any] = {"location": int(v["location"]), "name": v.get("name", ""),
+                             "type": glsl_type(v["type"], types), "array": glsl_array(v)}
         if out and stage == "fragment":
             d["format_class"] = format_class(v["type"])
         elif not out and stage == "vertex":
@@ -245,15 +258,16 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         if any(is_spec):
             # spirv-cross gives 0 for the literal sizes beside a spec constant
             workgroup = workgroup_size(built) or workgroup
+    elif stage in ("mesh", "task"):
+        workgroup = workgroup_size(built)    # spirv-cross reports none for them
 
-    caps, exts = header_info(built)
-    features = {f for c in caps for f in CAPABILITY_NEEDS.get(c, ())}
-    device_exts = {e for c in caps for e in CAPABILITY_EXTENSIONS.get(c, ())}
+    caps, exts, modes = header_info(built)
+    features, device_exts = module_needs(caps, modes)
     if used.scalar_layout:
         features.add("v12.scalarBlockLayout")
     if any(b["type"] == "acceleration_structure" for b in bindings):
         features.add("as.accelerationStructure")
-    if entry.get("mode") in RT_MODES:
+    if ShaderStage(stage_ext).is_ray_tracing:
         features.add("rtp.rayTracingPipeline")
     for f in features:
         ext = FEATURE_STRUCTS.get(f.split(".", 1)[0], ("", "", None))[2]
@@ -263,103 +277,11 @@ def shader_entry(cross: dict[str, Any], used: Reflection, built: bytes, stage_ex
         "entry_point": entry.get("name", "main"),
         "bindings": bindings, "push_constants": push, "inputs": inputs, "outputs": outputs,
         "specialization": specs, "workgroup": workgroup,
-        "ray_interfaces": ray_interfaces(declared) if entry.get("mode") in RT_MODES else [],
+        "ray_interfaces": ray_interfaces(declared) if ShaderStage(stage_ext).is_ray_tracing else [],
         "capabilities": sorted(caps), "extensions": sorted(exts),
         "features": {"features": sorted(features), "extensions": sorted(device_exts)},
     }
     return doc
-
-
-def workgroup_size(spirv: bytes) -> dict[str, list[int | None]] | None:
-    """The workgroup size behind a ``WorkgroupSize`` built-in composite or
-    a ``LocalSizeId`` execution mode: literal sizes and the spec-constant
-    ids of the others. Read from the
-    module by hand, since spirv-cross reports only the ids."""
-    words = memoryview(spirv).cast("I")
-    spec_id: dict[int, int] = {}
-    builtin_wg: int | None = None
-    values: dict[int, int] = {}
-    composites: dict[int, list[int]] = {}
-    local_size_id: list[int] | None = None
-    i, n = 5, len(words)
-    while i < n:
-        op, count = words[i] & 0xFFFF, words[i] >> 16
-        if count == 0:
-            break
-        if op == 71 and count >= 4:          # OpDecorate target decoration literal
-            if words[i + 2] == 1:            # SpecId
-                spec_id[words[i + 1]] = words[i + 3]
-            elif words[i + 2] == 11 and words[i + 3] == 25:   # BuiltIn WorkgroupSize
-                builtin_wg = words[i + 1]
-        elif op in (43, 50) and count >= 4:  # OpConstant, OpSpecConstant: type id value
-            values[words[i + 2]] = words[i + 3]
-        elif op in (44, 51):                 # OpConstantComposite, OpSpecConstantComposite
-            composites[words[i + 2]] = list(words[i + 3:i + count])
-        elif op == 331 and count == 6 and words[i + 2] == 38:   # OpExecutionModeId entry LocalSizeId x y z
-            local_size_id = list(words[i + 3:i + 6])
-        i += count
-    parts = composites.get(builtin_wg) if builtin_wg is not None else local_size_id
-    if not parts or len(parts) != 3:
-        return None
-    return {"size": [None if p in spec_id else values.get(p) for p in parts],
-            "spec_ids": [spec_id.get(p) for p in parts]}
-
-
-# storage classes of the ray tracing interfaces (SPIR-V spec, section 3.7)
-RAY_STORAGE = {5328: "callable_data", 5329: "incoming_callable_data", 5338: "ray_payload",
-               5339: "hit_attribute", 5342: "incoming_ray_payload"}
-
-
-def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
-    """The ray payloads, callable data and hit attributes a module declares:
-    ``{"kind", "size"}``, size in bytes with members packed without padding
-    (the interfaces carry no explicit layout; GLSL's locations do not reach
-    SPIR-V). Read from the module by hand, since spirv-cross does not
-    report them."""
-    words = memoryview(spirv).cast("I")
-    scalars: dict[int, int] = {}                 # type id -> bytes
-    composite: dict[int, tuple[str, list[int]]] = {}
-    constants: dict[int, int] = {}
-    pointers: dict[int, int] = {}                # pointer type id -> pointee
-    found: list[tuple[int, int, int]] = []       # (variable, storage class, pointer type)
-    i, n = 5, len(words)
-    while i < n:
-        op, count = words[i] & 0xFFFF, words[i] >> 16
-        if count == 0:
-            break
-        w = words[i + 1:i + count]
-        if op in (21, 22):                                  # OpTypeInt / OpTypeFloat: width in bits
-            scalars[w[0]] = w[1] // 8
-        elif op == 20:                                        # OpTypeBool
-            scalars[w[0]] = 4
-        elif op in (23, 24):                                  # OpTypeVector / OpTypeMatrix: of n
-            composite[w[0]] = ("repeat", [w[1], w[2]])
-        elif op == 28:                                        # OpTypeArray elem length-constant
-            composite[w[0]] = ("array", [w[1], w[2]])
-        elif op == 30:                                        # OpTypeStruct members
-            composite[w[0]] = ("struct", list(w[1:]))
-        elif op == 32:                                        # OpTypePointer storage type
-            pointers[w[0]] = w[2]
-        elif op == 43 and len(w) >= 3:                        # OpConstant type id value
-            constants[w[1]] = w[2]
-        elif op == 59 and len(w) >= 3 and w[2] in RAY_STORAGE:   # OpVariable type id storage
-            found.append((w[1], w[2], w[0]))
-        i += count
-
-    def size(t: int, depth: int = 0) -> int:
-        if t in scalars:
-            return scalars[t]
-        kind, parts = composite.get(t, ("", []))
-        if depth > 32 or not parts:
-            return 0
-        if kind == "repeat":
-            return size(parts[0], depth + 1) * parts[1]
-        if kind == "array":
-            return size(parts[0], depth + 1) * constants.get(parts[1], 0)
-        return sum(size(m, depth + 1) for m in parts)
-
-    out = [{"kind": RAY_STORAGE[sc], "size": size(pointers.get(ptr, 0))} for _, sc, ptr in found]
-    return sorted(out, key=lambda d: (d["kind"], d["size"]))
 
 
 def reflect_build(settings: BuildSettings) -> ReflectReport:
@@ -382,6 +304,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
     index = BuildIndex.load(settings.cache_dir.resolve(), entries, fp)
     run_start_ns = time.time_ns()
     results: list[tuple[dict[str, Any] | None, dict[str, Any] | None]] = [(None, None)] * len(jobs)
+    spirv: dict[int, str] = {}          # job index -> digest of its built SPIR-V
     records: list[tuple[Any, ...]] = []
     misses: list[int] = []
     for i, job in enumerate(jobs):
@@ -389,8 +312,9 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
         e = index.lookup(job, path, False, cached._stat)
         if e is not None:
             try:
-                core = json.loads(path.read_bytes())
-            except (OSError, ValueError):
+                stored = json.loads(path.read_bytes())
+                core, spirv[i] = stored["entry"], stored["spirv"]
+            except (OSError, ValueError, KeyError, TypeError):
                 misses.append(i)
                 continue
             results[i] = (with_job(core, job, display(out_dir / job.output_rel)), None)
@@ -400,11 +324,9 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
         else:
             misses.append(i)
 
-    def one(i: int) -> tuple[dict[str, Any] | None, dict[str, Any] | None, tuple[Any, ...] | None]:
+    def one(i: int) -> tuple[dict[str, Any] | None, dict[str, Any] | None, tuple[Any, ...] | None, str | None]:
         job = jobs[i]
-        opts = settings.options
-        if job.defines:
-            opts = dataclasses.replace(opts, defines=opts.defines + job.defines)
+        opts = job_options(settings.options, job)
         try:
             core, built, declared = refl.core(job, opts)
         except _Failed as e:
@@ -413,8 +335,9 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
                 if d.get("file"):
                     d["file"] = display(d["file"])
             return None, {"source": display(job.source), "defines": {n: v for n, v in job.defines},
-                          "diagnostics": diags or [{"message": "failed"}]}, None
-        data = json.dumps(core, separators=(",", ":")).encode()
+                          "diagnostics": diags or [{"message": "failed"}]}, None, None
+        digest = file_digest(built.spirv)
+        data = json.dumps({"spirv": digest, "entry": core}, separators=(",", ":")).encode()
         path = entries / (job.output_rel + ".json")
         record = None
         try:
@@ -425,16 +348,25 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
             record = (job, path, built.key, file_digest(data), len(data), incs, probes, None, [])
         except OSError:
             pass     # a read-only cache: the next run goes through the build cache again
-        return with_job(core, job, display(out_dir / job.output_rel)), None, record
+        return with_job(core, job, display(out_dir / job.output_rel)), None, record, digest
 
     if misses:
         with ThreadPoolExecutor(max_workers=max(1, min(settings.jobs, len(misses)))) as pool:
-            for i, (entry, error, record) in zip(misses, pool.map(one, misses)):
+            for i, (entry, error, record, digest) in zip(misses, pool.map(one, misses)):
                 results[i] = (entry, error)
+                if digest is not None:
+                    spirv[i] = digest
                 if record is not None:
                     records.append(record)
     if misses or index.dirty_outputs or set(index.jobs) != {r[0].output_rel for r in records}:
         index.write(run_start_ns, records, False)
+    if settings.scene is not None:
+        # `build --scene` writes one output per group of identical variants (manifest `same_as`)
+        from .build.identical import identical_groups
+
+        for g in identical_groups(sorted(spirv), digest=spirv.get, job=jobs.__getitem__):
+            for i in g[1:]:
+                results[i][0]["output"] = display(out_dir / jobs[g[0]].output_rel)   # type: ignore[index]
     order = lambda d: (d["source"], sorted(d["defines"].items(), key=lambda kv: (kv[0], kv[1] or "")))  # noqa: E731
     shaders = sorted((s for s, _ in results if s is not None), key=order)
     errors = sorted((e for _, e in results if e is not None), key=order)

@@ -3,6 +3,7 @@ on lavapipe with the validation layer (never skipped: CI installs both)."""
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from pathlib import Path
 
@@ -37,8 +38,14 @@ def test_init_graphics_compute_ray_tracing_pass_on_lavapipe(project: Path) -> No
     assert [(a["location"], a["format"], a["offset"]) for a in fwd["vertex_attributes"]] == [
         (0, "r32g32b32_sfloat", 0), (1, "r32g32b32_sfloat", 12), (2, "r32g32b32a32_sfloat", 24),
         (3, "r32g32_sfloat", 40)]
-    assert fwd["push_constants"] == [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]
+    # per stage, the bytes it reads: the model matrix, the material index
+    assert fwd["push_constants"] == [{"stages": ["vertex"], "offset": 0, "size": 64},
+                                     {"stages": ["fragment"], "offset": 64, "size": 4}]
     assert fwd["color_formats"] == ["r8g8b8a8_unorm"] and "# check: guessed from out_color (vec4)" in text
+    # every guess carries the literal marker the README tells users to grep for
+    runtime = [line for line in text.splitlines() if "runtime-sized" in line]   # one per pipeline's layout
+    assert len(runtime) == 4 and all(
+        re.search(r"# check: bindless_\w+: runtime-sized in the shader, count 1 written", line) for line in runtime)
     assert fwd["layouts"] == ["forward_set0", "forward_set1"]
     set0 = {b["binding"]: b for b in doc["layouts"]["forward_set0"]["bindings"]}
     assert set0[0]["stages"] == ["vertex", "fragment"] and set0[1]["stages"] == ["fragment"]
@@ -78,7 +85,8 @@ def test_defines_are_written_and_used(project: Path) -> None:
         {"path": "depth_prepass.frag", "defines": {"ALPHA_MASK": "1"}}]
     # only the masked variant's fragment shader reads the push constants (the material index)
     assert [p["push_constants"] for p in doc["graphics"]] == [
-        [{"stages": ["vertex"], "offset": 0, "size": 68}], [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]]
+        [{"stages": ["vertex"], "offset": 0, "size": 64}],
+        [{"stages": ["vertex"], "offset": 0, "size": 64}, {"stages": ["fragment"], "offset": 64, "size": 4}]]
     # and the second pipeline reuses the first one's layouts, which already fit it
     assert [p["layouts"] for p in doc["graphics"]] == [["prepass_set0", "prepass_set1"]] * 2
     assert set(doc["layouts"]) == {"prepass_set0", "prepass_set1"}
@@ -99,3 +107,88 @@ def test_usage_errors_leave_the_file_alone(project: Path) -> None:
     err = init(project, *FORWARD, "--output-file", f"{S}/rt/x.toml", rc=2)
     assert "is outside" in err and not (project / S / "rt" / "x.toml").exists()
     assert toml.read_text() == before
+
+
+def test_every_bundled_pipeline_rewritten_by_init_passes(project: Path) -> None:
+    """The init command of each pipeline of the bundled file, derived from
+    that file (its shaders and defines), into a new file: all pass."""
+    from himalaya_shaderc.pipelines import load_pipeline_file
+
+    bundled = load_pipeline_file(project / S / "pipelines.toml")
+    flags = {"vertex": "--vertex", "fragment": "--fragment", "shader": "--shader", "raygen": "--raygen"}
+    # a template's expansions (NAME@4x, NAME@<format>) share their shaders: one init each
+    firsts = {p.name.split("@")[0]: p for p in reversed(bundled.pipelines)}
+    for name, p in sorted(firsts.items()):
+        args = [f"--{p.kind.replace('_', '-')}", name]
+        for role, flag in flags.items():
+            ref = getattr(p, role, None)
+            if ref is not None:
+                args += [flag, f"{S}/{ref.rel}"]
+        for m in getattr(p, "miss", ()):
+            args += ["--miss", f"{S}/{m.rel}"]
+        for g in getattr(p, "hit_groups", ()):
+            for role in ("closest_hit", "any_hit", "intersection"):
+                if getattr(g, role) is not None:
+                    args += [f"--{role.replace('_', '-')}", f"{S}/{getattr(g, role).rel}"]
+        for n, v in sorted({d for s in p.shaders() for d in s.defines}):
+            args += ["-D", n if v is None else f"{n}={v}"]
+        init(project, *args, "--output-file", f"{S}/all.toml")
+    assert check(project, f"{S}/all.toml") == {name: "ok" for name in firsts}
+    assert {p.kind for p in firsts.values()} == {"graphics", "compute", "ray_tracing"}
+
+
+def test_callables_of_the_corpus_and_their_recursion_depth(tmp_path: Path) -> None:
+    """A ray tracing pipeline this repository did not write: the corpus's
+    callable-shader sample (closest-hit calls executeCallableEXT)."""
+    import shutil
+
+    import pytest
+
+    from conftest import CORPUS
+
+    if not CORPUS.is_dir():
+        pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
+    shutil.copytree(CORPUS / "raytracingcallable", tmp_path / "rc")
+    init(tmp_path, "--ray-tracing", "callable", "--raygen", "rc/raygen.rgen", "--miss", "rc/miss.rmiss",
+         "--closest-hit", "rc/closesthit.rchit", *[a for i in (1, 2, 3) for a in ("--callable", f"rc/callable{i}.rcall")],
+         "--output-file", "rc/p.toml")
+    text = (tmp_path / "rc" / "p.toml").read_text()
+    doc = tomllib.loads(text)
+    rt = doc["ray_tracing"][0]
+    assert rt["callable"] == ["callable1.rcall", "callable2.rcall", "callable3.rcall"]
+    assert rt["max_recursion_depth"] == 2
+    assert "# raygen.rgen (traceRayEXT) -> closesthit.rchit (executeCallableEXT)" in text
+    assert check(tmp_path, "rc/p.toml") == {"callable": "ok"}
+
+
+LOCAL_SIZE_ID = """#version 460
+layout(local_size_x_id = 0, local_size_y = 4, local_size_z_id = 2) in;
+layout(set = 0, binding = 0) buffer B { uint v[]; } b;
+void main() { b.v[gl_GlobalInvocationID.x] = gl_WorkGroupSize.x; }
+"""
+
+
+def test_local_size_id_compute_passes_unchanged(tmp_path: Path) -> None:
+    """Spec-constant workgroup sizes at vulkan1.3 compile to OpExecutionModeId
+    LocalSizeId (SPIR-V 1.6), which needs maintenance4
+    (VUID-RuntimeSpirv-LocalSizeId-06434)."""
+    from conftest import write
+
+    write(tmp_path, {"s/ls.comp": LOCAL_SIZE_ID})
+    init(tmp_path, "--compute", "ls", "--shader", "s/ls.comp", "--output-file", "s/p.toml")
+    assert check(tmp_path, "s/p.toml") == {"ls": "ok"}
+    doc = json.loads(cli("reflect", "s", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert doc["shaders"][0]["features"] == {"features": ["v13.maintenance4"], "extensions": []}
+    assert doc["shaders"][0]["workgroup"] == {"size": [None, 4, None], "spec_ids": [0, None, 2]}
+
+
+def test_failing_shader_named_as_build_names_it(tmp_path: Path) -> None:
+    from conftest import write
+
+    write(tmp_path, {"s/inc.glsl": "void helper() { nope(); }\n",
+                     "s/a.comp": '#version 460\n#include "inc.glsl"\nlayout(local_size_x = 1) in;\nvoid main() {}\n'})
+    err = init(tmp_path, "--compute", "c", "--shader", "s/a.comp", "--output-file", "s/p.toml", rc=1)
+    built = cli("build", "s", "-o", "out", cwd=tmp_path, check_rc=1).stderr
+    for line in ("s/inc.glsl:1: error: 'nope' : no matching overloaded function found", "  included from s/a.comp:2"):
+        assert line in built.splitlines() and line in err.splitlines(), (line, err)
+    assert not (tmp_path / "s" / "p.toml").exists()

@@ -108,18 +108,19 @@ def test_fields_of_a_small_tree(tmp_path: Path) -> None:
         (1, 3, "storage_buffer", 1, False, "Items", True),
         (2, 0, "combined_image_sampler", 0, True, "bindless", True)]
     assert frag["push_constants"] == {"name": "pc", "size": 68, "used_ranges": [[64, 68]], "members": [   # the fragment stage reads only pc.index
-        {"name": "model", "type": "mat4", "offset": 0, "size": 64},
-        {"name": "index", "type": "uint", "offset": 64, "size": 4}]}
+        {"name": "model", "type": "mat4", "array": [], "offset": 0, "size": 64},
+        {"name": "index", "type": "uint", "array": [], "offset": 64, "size": 4}]}
     assert frag["specialization"] == [{"id": 7, "name": "MODE", "type": "int", "default": 3}]
-    assert frag["outputs"] == [{"location": 0, "name": "color", "type": "vec4", "format_class": "float"},
-                               {"location": 1, "name": "ids", "type": "uvec2", "format_class": "uint"}]
+    assert frag["outputs"] == [{"location": 0, "name": "color", "type": "vec4", "array": [], "format_class": "float"},
+                               {"location": 1, "name": "ids", "type": "uvec2", "array": [], "format_class": "uint"}]
     assert "v12.runtimeDescriptorArray" in frag["features"]["features"]
     vert = shaders["src/a.vert"]
-    assert vert["inputs"] == [{"location": 0, "name": "position", "type": "vec3", "format": "r32g32b32_sfloat"},
-                              {"location": 1, "name": "bone", "type": "ivec2", "format": "r32g32_sint"}]
+    assert vert["inputs"] == [{"location": 0, "name": "position", "type": "vec3", "array": [], "format": "r32g32b32_sfloat"},
+                              {"location": 1, "name": "bone", "type": "ivec2", "array": [], "format": "r32g32_sint"}]
     comp = shaders["src/c.comp"]
     assert comp["workgroup"] == {"size": [8, None, 1], "spec_ids": [None, 2, None]}
-    assert comp["features"]["features"] == ["core.shaderStorageImageExtendedFormats"]
+    # local_size_y_id at SPIR-V 1.6 is OpExecutionModeId LocalSizeId, which needs maintenance4
+    assert comp["features"]["features"] == ["core.shaderStorageImageExtendedFormats", "v13.maintenance4"]
 
 
 def test_stable_under_reordering_and_output_file(tmp_path: Path) -> None:
@@ -176,3 +177,107 @@ def test_warm_run_is_served_by_the_index_and_never_stale(tmp_path: Path) -> None
         "layout(set = 0, binding = 0) uniform U { vec4 c; } u;\nlayout(set = 3, binding = 1) uniform sampler2D t;\n")
     doc = json.loads(cli("reflect", "src", "--json", "--cache-dir", "c", cwd=tmp_path, check_rc=0).stdout)
     assert [(b["set"], b["binding"], b["used"]) for b in doc["shaders"][0]["bindings"]] == [(0, 0, True), (3, 1, False)]
+
+
+def test_scene_output_is_the_file_build_writes(tmp_path: Path) -> None:
+    """A variant that `build --scene` maps to an identical one (manifest
+    `same_as`) is reported with the output build writes for it."""
+    write(tmp_path, {"src/c.comp": "#version 450\nlayout(local_size_x = 1) in;\n"
+                                   "layout(set = 0, binding = 0) buffer B { float x[]; } b;\n"
+                                   "void main() { b.x[0] = float(REAL); }\n",
+                     "src/scene.toml":
+                     '[layouts.l]\nbindings = [{ binding = 0, type = "storage_buffer", stages = ["compute"] }]\n'
+                     + "".join(f'[[compute]]\nname = "p{i}"\nshader = {{ path = "c.comp", defines = {{ '
+                               f'DEAD = {d}, REAL = {r} }} }}\nlayouts = ["l"]\n'
+                               for i, (d, r) in enumerate([(0, 1), (1, 1), (0, 2)]))})
+    args = ("--scene", "src/scene.toml", "-o", "out", "--cache-dir", "c")
+    cold = cli("reflect", *args, "--json", cwd=tmp_path, check_rc=0).stdout
+    warm = cli("reflect", *args, "--json", cwd=tmp_path, check_rc=0).stdout   # served by the index
+    assert warm == cold
+    outputs = {tuple(sorted(s["defines"].items())): s["output"] for s in json.loads(cold)["shaders"]}
+    assert outputs == {(("DEAD", "0"), ("REAL", "1")): "out/c.comp.DEAD-0.REAL-1.spv",
+                       (("DEAD", "1"), ("REAL", "1")): "out/c.comp.DEAD-0.REAL-1.spv",
+                       (("DEAD", "0"), ("REAL", "2")): "out/c.comp.DEAD-0.REAL-2.spv"}
+    cli("build", *args, cwd=tmp_path, check_rc=0)
+    assert sorted(str(p.relative_to(tmp_path)) for p in (tmp_path / "out").glob("*.spv")) == sorted(
+        set(outputs.values()))
+
+
+MESH = """#version 460
+#extension GL_EXT_mesh_shader : require
+layout(local_size_x = 32) in;
+layout(triangles, max_vertices = 3, max_primitives = 1) out;
+void main() {
+  SetMeshOutputsEXT(3, 1);
+  gl_MeshVerticesEXT[gl_LocalInvocationIndex % 3].gl_Position = vec4(0.0);
+  gl_PrimitiveTriangleIndicesEXT[0] = uvec3(0, 1, 2);
+}
+"""
+TASK = """#version 460
+#extension GL_EXT_mesh_shader : require
+layout(local_size_x_id = 3, local_size_y = 2) in;
+void main() { EmitMeshTasksEXT(1, 1, 1); }
+"""
+
+
+def test_workgroup_of_mesh_and_task_shaders(tmp_path: Path) -> None:
+    write(tmp_path, {"src/m.mesh": MESH, "src/t.task": TASK})
+    # vulkan1.3: OpExecutionModeId LocalSizeId; vulkan1.2: OpExecutionMode LocalSize with literals
+    for env in ("vulkan1.3", "vulkan1.2"):
+        doc = json.loads(cli("reflect", "src", "--json", "--target-env", env, cwd=tmp_path, check_rc=0).stdout)
+        wg = {s["stage"]: s["workgroup"] for s in doc["shaders"]}
+        assert wg == {"mesh": {"size": [32, 1, 1], "spec_ids": [None, None, None]},
+                      "task": {"size": [None, 2, 1], "spec_ids": [3, None, None]}}, env
+
+
+ARRAYS_VERT = """#version 460
+#extension GL_EXT_buffer_reference : require
+layout(buffer_reference, std430) buffer Verts { vec4 p[]; };
+struct Light { vec4 pos; vec4 color; };
+layout(push_constant) uniform Push { vec4 frustum[6]; Light light; Verts verts; float w[2][3]; } pc;
+layout(location = 0) in vec4 pos;
+layout(location = 1) in vec2 uvs[2];
+layout(location = 0) out VS_OUT { vec3 n; vec2 uv; } vs_out;
+void main() {
+  vs_out.n = pc.frustum[2].xyz + pc.light.pos.xyz + pc.verts.p[0].xyz;
+  vs_out.uv = uvs[1] * pc.w[1][2];
+  gl_Position = pos;
+}
+"""
+ARRAYS_GEOM = """#version 460
+layout(triangles) in;
+layout(triangle_strip, max_vertices = 3) out;
+layout(location = 0) in VS_OUT { vec3 n; vec2 uv; } gs_in[];
+layout(location = 0) out vec3 n;
+void main() { for (int i = 0; i < 3; i++) { n = gs_in[i].n; gl_Position = gl_in[i].gl_Position; EmitVertex(); } }
+"""
+
+
+def test_block_types_and_array_sizes(tmp_path: Path) -> None:
+    """Blocks and structs are named by their GLSL names, not spirv-cross's
+    ids; arrays keep their sizes (GLSL order) and sizes count every element."""
+    write(tmp_path, {"src/a.vert": ARRAYS_VERT, "src/a.geom": ARRAYS_GEOM})
+    doc = json.loads(cli("reflect", "src", "--json", cwd=tmp_path, check_rc=0).stdout)
+    shaders = {s["stage"]: s for s in doc["shaders"]}
+    vert, geom = shaders["vertex"], shaders["geometry"]
+    assert vert["push_constants"]["members"] == [
+        {"name": "frustum", "type": "vec4", "array": [6], "offset": 0, "size": 96},
+        {"name": "light", "type": "Light", "array": [], "offset": 96, "size": 32},
+        {"name": "verts", "type": "Verts", "array": [], "offset": 128, "size": 8},    # a buffer_reference pointer
+        {"name": "w", "type": "float", "array": [2, 3], "offset": 136, "size": 24}]
+    assert vert["push_constants"]["size"] == 160
+    assert vert["inputs"] == [
+        {"location": 0, "name": "pos", "type": "vec4", "array": [], "format": "r32g32b32a32_sfloat"},
+        {"location": 1, "name": "uvs", "type": "vec2", "array": [2], "format": "r32g32_sfloat"}]
+    assert vert["outputs"] == [{"location": 0, "name": "VS_OUT", "type": "VS_OUT", "array": []}]
+    assert geom["inputs"] == [{"location": 0, "name": "VS_OUT", "type": "VS_OUT", "array": [3]}]
+
+
+def test_usage_errors_with_json_give_an_error_document(tmp_path: Path) -> None:
+    """docs/reflect.md: exit 2 for usage errors, with --json an {"error"} on stdout."""
+    for args, words in ((("--bogus",), "--bogus"), (("--target-env", "vulkan9"), "vulkan9")):
+        p = cli("reflect", "--json", *args, cwd=tmp_path, check_rc=2)
+        assert words in json.loads(p.stdout)["error"]
+        assert "Error: " in p.stderr and words in p.stderr      # click's usage message stays on stderr
+    p = cli("reflect", "--bogus", cwd=tmp_path, check_rc=2)
+    assert p.stdout == ""                                       # no JSON unless asked for

@@ -121,12 +121,15 @@ def test_a_build_killed_in_the_server_is_reported_and_the_server_lives(server: P
     assert p.returncode == 128 + signal.SIGKILL
     assert "killed by signal 9" in p.stderr
     assert status(project) is not None
+    # the third write (-j 1: an entry's .spv and .meta, then its output) was cut half-way: only its temp file
     leftovers = [q for q in (project / "build").rglob("*") if q.is_file() and q.name.endswith(".tmp")]
+    assert len(leftovers) == 1 and leftovers[0].name.startswith(".") and leftovers[0].name.count(".spv.") == 1
+    assert not list((project / "build").rglob("*.spv"))
     ok = hs("build", "shaders", "--json", cwd=project)
     assert ok.returncode == 0, ok.stderr
     assert all(s["status"] in ("compiled", "cached") for s in json.loads(ok.stdout)["shaders"])
-    assert not [q for q in (project / "build").rglob("*.spv") if q.stat().st_size == 0]
-    del leftovers
+    spv = list((project / "build").rglob("*.spv"))
+    assert len(spv) == N_BUNDLED and all(q.read_bytes()[:4] == b"\x03\x02\x23\x07" for q in spv)
 
 
 def test_ctrl_c_reaches_the_served_build(server: Path, tmp_path: Path) -> None:
@@ -159,7 +162,7 @@ def test_a_server_of_other_code_is_never_used(server: Path, project: Path, monke
         time.sleep(0.05)
     assert not srv.socket_path().exists()                      # and that server went away
     assert not (project / "build").exists()
-    p = hs("build", "shaders", "-q", cwd=project)               # so this one builds in-process
+    p = hs("build", "shaders", cwd=project)                     # so this one builds in-process
     assert p.returncode == 0 and f"{N_BUNDLED} compiled" in p.stderr
 
 
@@ -202,3 +205,10 @@ def test_a_caller_loading_other_libraries_builds_in_process(server: Path, projec
     p = hs("build", "shaders", "-q", cwd=project, env={"HIMALAYA_SHADERC_GLSLANG_PREFIX": str(cmeel_prefix())})
     assert p.returncode == 0, p.stderr
     assert status(project)["builds"] == before
+
+
+def test_start_on_a_running_server_says_that_idle_is_not_changed(server: Path, tmp_path: Path) -> None:
+    p = hs("start", "--idle", "3", cwd=tmp_path)
+    assert p.returncode == 0
+    assert "already running" in p.stdout
+    assert "--idle 3 not applied: it keeps the idle time it was started with" in p.stdout

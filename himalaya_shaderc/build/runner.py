@@ -14,7 +14,9 @@ from ..errors import EnvironmentError_
 from .index import BuildIndex, fingerprint
 from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
                       remove_stale, tree_deps, write_if_changed)
-from .plan import ShaderJob, discover, expand_permutations, scene_jobs
+from ..stages import ShaderStage
+from .plan import ShaderJob, discover, expand_permutations, job_options, scene_jobs, stageless_files
+from .rules import FileRules
 
 
 def display(path: Path | str) -> str:
@@ -76,6 +78,10 @@ class BuildSettings:
     depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
     stamp: Path | None = None             # touched after every successful build (make has no restat)
     config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
+    rules: FileRules | None = None        # the config's per-file rules ([files])
+    stage: ShaderStage | None = None      # --stage: of files named one by one
+    output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
+    report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,
@@ -88,7 +94,7 @@ class BuildSettings:
 @dataclasses.dataclass
 class ShaderReport:
     job: ShaderJob
-    status: str                 # compiled | cached | failed
+    status: str                 # compiled | cached | failed | skipped (--fail-fast stopped before it)
     seconds: float
     diagnostics: list[Diagnostic]
     output: Path
@@ -111,13 +117,17 @@ class ShaderReport:
         return out
 
 
+def displayed(d: Diagnostic) -> Diagnostic:
+    """``d`` with its file and included-from chain as the user types them."""
+    def link(text: str) -> str:
+        path, sep, num = text.rpartition(":")
+        return display(path) + sep + num if sep and num.isdigit() else display(text)
+
+    return dataclasses.replace(d, file=display(d.file) if d.file else d.file, chain=[link(c) for c in d.chain])
+
+
 def _diag_json(d: Diagnostic) -> dict[str, Any]:
-    j = d.to_json()
-    if d.file:
-        j["file"] = display(d.file)
-    j["included_from"] = [display(link.rsplit(":", 1)[0]) + (":" + link.rsplit(":", 1)[1] if ":" in link else "")
-                          for link in d.chain]
-    return j
+    return displayed(d).to_json()
 
 
 @dataclasses.dataclass
@@ -126,8 +136,11 @@ class BuildReport:
     seconds: float
     removed: list[str]
     warnings: list[str]
-    check_changes: list[str]
+    check_changes: list[str]      # --check: outputs (and the manifest) that would change, removals apart
     manifest_changed: bool
+    check: bool = False
+    identical: list[list[str]] = dataclasses.field(default_factory=list)   # outputs with the same SPIR-V
+    same_as: dict[str, str] = dataclasses.field(default_factory=dict)      # --scene: output -> the one written (displayed)
 
     def count(self, status: str) -> int:
         return sum(1 for s in self.shaders if s.status == status)
@@ -138,9 +151,12 @@ class BuildReport:
 
     @property
     def return_code(self) -> int:
+        """0 ok; 1 a shader failed, or (--check) an output would change or be
+        removed; with --check a shader that failed to compile is 3, so a
+        script tells the two apart without --json."""
         if self.failed:
-            return 1
-        if self.check_changes:
+            return 3 if self.check else 1
+        if self.check and (self.check_changes or self.removed):
             return 1
         return 0
 
@@ -151,7 +167,7 @@ class BuildReport:
 
     @property
     def bytes(self) -> int:
-        return sum(s.size for s in self.shaders if s.status != "failed")
+        return sum(s.size for s in self.shaders if s.status in ("compiled", "cached"))
 
     @property
     def bytes_saved(self) -> int | None:
@@ -165,9 +181,10 @@ class BuildReport:
     def to_json(self) -> dict[str, Any]:
         return {"shaders": [s.to_json() for s in self.shaders],
                 "summary": {"compiled": self.count("compiled"), "cached": self.count("cached"),
-                            "failed": self.failed, "seconds": round(self.seconds, 6),
+                            "failed": self.failed, "skipped": self.count("skipped"), "seconds": round(self.seconds, 6),
                             "bytes": self.bytes, "bytes_saved": self.bytes_saved,
                             "removed": [display(r) for r in self.removed],
+                            "identical_variants": self.identical,
                             "would_change": self.check_changes, "warnings": self.warnings,
                             "shader_warnings": self.shader_warnings}}
 
@@ -184,21 +201,31 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
-                                settings.remote_read_only)
+                                settings.remote_read_only or settings.check)
         except RemoteError as e:
             from ..cache.remote import redact
 
             compiler.warnings.append(f"remote cache {redact(settings.remote)} unusable ({e}); building locally")
-    return CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    cached = CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, remote, memory=memory)
+    if settings.check:      # --check writes nothing: no entry, no LRU touch, no stats.log line
+        cached.disk.writable = False
+    return cached
 
 
-def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
-    """Every job of a full build of ``settings`` (scene, or tree + permutations)."""
+def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[ShaderJob]:
+    """Every job of a full build of ``settings`` (scene, or tree + permutations);
+    ``notes`` gets a warning per folder symlink left out."""
     if settings.scene is not None:
-        jobs = scene_jobs(settings.scene)
+        jobs = scene_jobs(settings.scene, settings.rules, settings.output_names == "strip-glsl")
     else:
         excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
-        jobs = expand_permutations(discover(settings.sources, excluded), settings.permutations)
+        links: list[str] = []
+        jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
+                                            settings.output_names == "strip-glsl", links),
+                                   settings.permutations)
+        if notes is not None:
+            notes += [f"{display(p)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
+                      for p in links]
     first: dict[str, ShaderJob] = {}
     for j in jobs:
         other = first.setdefault(j.output_rel, j)
@@ -211,8 +238,19 @@ def plan_jobs(settings: BuildSettings) -> list[ShaderJob]:
     return jobs
 
 
+def empty_warning(settings: BuildSettings, src: Path) -> str:
+    """The warning for a source folder where no shader was found; where it
+    holds stage-less ``.glsl`` files (a tree like FSR2's), how to give them one."""
+    n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir]) if src.is_dir() else 0
+    if not n:
+        return f"{display(src)}: no shaders found; nothing built or removed there"
+    return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
+            "there; name them <name>.<stage>.glsl, or give their stage in the config, e.g. "
+            f'[tool.himalaya-shaderc.files] "{display(src)}/*.glsl" = {{ stage = "comp" }}')
+
+
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
-              progress: Callable[[ShaderReport], None] | None = None,
+              progress: Callable[[ShaderReport, int, int], None] | None = None,
               jobs_override: list[ShaderJob] | None = None,
               universe: list[ShaderJob] | None = None) -> BuildReport:
     """Build every shader of ``settings`` (or only ``jobs_override``). With
@@ -222,14 +260,18 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     go into the report; only environment problems raise."""
     start = time.perf_counter()
     out_dir = settings.out_dir.resolve()
-    jobs = jobs_override if jobs_override is not None else plan_jobs(settings)
+    notes: list[str] = []
+    jobs = jobs_override if jobs_override is not None else plan_jobs(settings, notes)
     cached = cached or make_compiler(settings)
     cached.new_run()
     if not settings.check:
         try:
             out_dir.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise EnvironmentError_(f"cannot create output folder {display(out_dir)}: {e.strerror}",
+            file = next((p for p in [out_dir, *out_dir.parents] if p.exists() and not p.is_dir()), None)
+            why = e.strerror if file is None else (
+                "it is a file" if file == out_dir else f"{display(file)} is a file")
+            raise EnvironmentError_(f"cannot create output folder {display(settings.out_dir)}: {why}",
                                     hint="choose a writable folder with -o") from e
         if not os.access(out_dir, os.W_OK):
             raise EnvironmentError_(f"output folder {display(out_dir)} is not writable",
@@ -237,14 +279,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     stop = False
     o = settings.options
     baseline = None
-    if (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize) or \
-            (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip):
+    # --report-size: each shader is also built with the profile's default
+    # flags (through the cache), to measure what --strip/--optimize saved
+    if settings.report_size and (
+            (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize)
+            or (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip)):
         baseline = dataclasses.replace(o, optimize=None, strip=None)
 
     def options_of(job: ShaderJob) -> CompileOptions | None:
-        if job.defines:
-            return dataclasses.replace(settings.options, defines=settings.options.defines + job.defines)
-        return None
+        opts = job_options(settings.options, job)
+        return None if opts is settings.options else opts
 
     def finish(i: int, result: CompileResult) -> ShaderReport:
         """A compiled or cached result into its output (and depfile); runs
@@ -259,28 +303,31 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
                               probes=result.probes, size=len(result.spirv), key=result.key)
         if result.ok and baseline is not None:
-            base_opts = dataclasses.replace(baseline, defines=baseline.defines + job.defines)
+            base_opts = options_of(job) or o
+            base_opts = dataclasses.replace(base_opts, optimize=None, strip=None)
             b = cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
             if b.ok:
                 report.baseline_size = len(b.spirv)
         if not result.ok:
             return report
+        dep_data = None
+        if settings.depfile:
+            deps = [settings.dep_path(job.source)] + [settings.dep_path(i) for i in result.includes]
+            try:
+                dep_data = depfile_text(settings.dep_path(output, output=True), deps).encode()
+            except ValueError as e:
+                report.diagnostics = report.diagnostics + [Diagnostic(str(job.source), None, "warning",
+                                                                      f"depfile not written: {e}")]
         if settings.check:
             report.changed = needs_write(output, result.spirv)
+            report._dep_changed = dep_data is not None and needs_write(  # type: ignore[attr-defined]
+                Path(str(output) + ".d"), dep_data)
         else:
             try:
                 report.changed = write_if_changed(output, result.spirv)
-                if settings.depfile:
-                    deps = [settings.dep_path(job.source)] + [settings.dep_path(i) for i in result.includes]
-                    try:
-                        text = depfile_text(settings.dep_path(output, output=True), deps)
-                    except ValueError as e:
-                        report.diagnostics.append(Diagnostic(str(job.source), None, "warning",
-                                                             f"depfile not written: {e}"))
-                    else:
-                        data = text.encode()
-                        write_if_changed(Path(str(output) + ".d"), data)
-                        report._dep_digest = file_digest(data)  # type: ignore[attr-defined]
+                if dep_data is not None:
+                    write_if_changed(Path(str(output) + ".d"), dep_data)
+                    report._dep_digest = file_digest(dep_data)  # type: ignore[attr-defined]
             except OSError as e:
                 report.status = "failed"
                 report.diagnostics.append(Diagnostic(str(output), None, "error",
@@ -290,8 +337,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         return report
 
     def stopped(job: ShaderJob) -> ShaderReport:
-        return ShaderReport(job, "failed", 0.0, [Diagnostic(str(job.source), None, "error",
-                            "not built: --fail-fast stopped the build")], out_dir / job.output_rel)
+        """A shader not attempted: --fail-fast stopped the build (not a failure of its own)."""
+        return ShaderReport(job, "skipped", 0.0, [], out_dir / job.output_rel)
 
     # 1. Served by the build index (a stat per file, nothing read), or by
     #    the content-hash cache; a miss goes to the compile workers.
@@ -304,13 +351,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     reports: list[ShaderReport | None] = [None] * len(jobs)
     served: list[str] = []          # keys served by the index (their LRU clock)
 
+    finished = 0
+
     def done(i: int, r: ShaderReport) -> None:
-        nonlocal stop
+        nonlocal stop, finished
         reports[i] = r
         if r.status == "failed" and not settings.keep_going:
             stop = True
+        finished += 1
         if progress:
-            progress(r)
+            progress(r, finished, len(jobs))
 
     from .workers import MissCompiler
 
@@ -324,11 +374,15 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         return cached.cached_result(prep) or prep
 
     misses = MissCompiler(cached, finish, lookup, settings.jobs, stop=lambda: stop, total=len(jobs))
+    # --scene maps identical variants to one output: last time's mapping
+    prior = read_manifest(out_dir)["outputs"] if settings.scene is not None else {}
     for i, job in enumerate(jobs):
         if stop:
             done(i, stopped(job))
             continue
         output = out_dir / job.output_rel
+        if prior.get(job.output_rel, {}).get("same_as"):
+            output = out_dir / prior[job.output_rel]["same_as"]   # mapped to that output last time
         if index is not None:
             e = index.lookup(job, output, settings.depfile, cached._stat)
             if e is not None and not (settings.werror and e.get("diag")):
@@ -356,12 +410,28 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     for i, r in misses.results():
         done(i, stopped(jobs[i]) if r is None else r)
     reports = [r for r in reports if r is not None]
+    groups: list[list[ShaderReport]] = []
+    if any(r.job.defines for r in reports):     # only variants can be identical
+        from .identical import identical_groups
+
+        groups = identical_groups(reports)
+    same_as = {}
+    if settings.scene is not None:
+        # one output per group; the manifest maps the others to it
+        for g in groups:
+            for r in g[1:]:
+                same_as[r.job.output_rel] = g[0].job.output_rel
+                r.output = out_dir / g[0].job.output_rel
+                r.changed = False
+                if getattr(g[0], "_dep_digest", None) is not None:
+                    r._dep_digest = g[0]._dep_digest  # type: ignore[attr-defined]
+    mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
 
     # 3. The manifest: this build's entries merged into the one on disk,
     #    under a lock, so builds into one folder keep each other's entries.
     every = universe if universe is not None else jobs
     scope, empty = _scope(settings, every)
-    warnings_extra = [f"{display(s)}: no shaders found; nothing built or removed there" for s in empty]
+    warnings_extra = notes + [empty_warning(settings, s) for s in empty]
     produced = {j.output_rel for j in every}
     rels_of: dict[str, set[str]] = {}
     for j in every:
@@ -379,13 +449,19 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                      "xxh3": digest[0], "size": digest[1]}
                 if r.job.defines:
                     new_manifest[rel]["defines"] = [list(d) for d in r.job.defines]
+                if rel in same_as:
+                    new_manifest[rel]["same_as"] = same_as[rel]
+                if r.job.target_env:
+                    new_manifest[rel]["target_env"] = r.job.target_env
             # a failed shader keeps its last good output and its entry (kept above)
         removed = remove_stale(out_dir, old_manifest, set(new_manifest), settings.check)
         mbytes = manifest_bytes(new_manifest)
         manifest_changed = needs_write(manifest_path, mbytes)
+        mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
         check_changes: list[str] = []
         if settings.check:
-            check_changes = sorted([r.job.output_rel for r in reports if r.changed] + removed
+            check_changes = sorted([r.job.output_rel for r in reports if r.changed] + mapped
+                                   + [r.job.output_rel + ".d" for r in reports if getattr(r, "_dep_changed", False)]
                                    + ([MANIFEST] if manifest_changed else []))
         elif manifest_changed:
             try:
@@ -396,6 +472,15 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                                         hint="free disk space or choose another output folder with -o") from e
     if settings.depfile and not settings.check and jobs_override is None:
         _write_tree_depfile(settings, jobs, reports, manifest_path, warnings_extra)
+    if not settings.check:
+        for rel in mapped:
+            for path in (out_dir / rel, out_dir / (rel + ".d")):
+                try:
+                    path.unlink()
+                except FileNotFoundError:
+                    pass
+                except OSError as e:
+                    warnings_extra.append(f"cannot remove {display(path)}: {e.strerror}")
     if not settings.check and (manifest_changed or any(r.changed for r in reports)):
         remove_debris(out_dir, {out_dir} | {(out_dir / r.job.output_rel).parent for r in reports})
     if index is not None and not settings.check:
@@ -409,11 +494,18 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
                    for r in reports if r.status != "failed" and r.key and getattr(r, "_digest", None)
                    and not (settings.depfile and getattr(r, "_dep_digest", None) is None)]
         slow = any(not getattr(r, "_fast", False) for r in reports if r.status != "failed")
-        if slow or touch or index.dirty_outputs or set(index.jobs) != {rec[0].output_rel for rec in records}:
+        if slow or touch or index.dirty_outputs or manifest_changed or set(index.jobs) != {rec[0].output_rel for rec in records}:
             index.write(run_start_ns, records, touch)
     warnings = list(dict.fromkeys(warnings_extra + cached.warnings))
+    if groups and cached.disk.writable:
+        from .identical import share_blobs
+
+        share_blobs(cached.disk.dir, groups)
     _after_build(settings, cached, reports, time.perf_counter() - start, warnings)
-    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed)
+    identical = [[display(out_dir / r.job.output_rel) for r in g] for g in groups]
+    report = BuildReport(reports, time.perf_counter() - start, removed, warnings, check_changes, manifest_changed,
+                         settings.check, identical,
+                         {display(out_dir / a): display(out_dir / b) for a, b in same_as.items()})
     if settings.stamp is not None and not settings.check and report.return_code == 0:
         try:
             settings.stamp.parent.mkdir(parents=True, exist_ok=True)
@@ -516,7 +608,10 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
                         "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
                         "defines": [list(d) for d in o.sorted_defines()],
                         "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
-                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(), _cwd()]})
+                        "rules": settings.rules.fingerprint() if settings.rules else None,
+                        "stage": settings.stage, "output_names": settings.output_names,
+                        "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(),
+                                    _cwd() if settings.depfile else None]})
 
 
 def _after_build(settings: BuildSettings, cached: CachedShaderCompiler, reports: list[ShaderReport],

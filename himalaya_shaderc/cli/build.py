@@ -1,16 +1,19 @@
 """``himalaya-shaderc build``."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import click
 
 from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
-from .output import error, fail_with, fancy, json_lines, warn
+from ..stages import ShaderStage
+from .output import diagnostic, fail_with, fancy, json_lines, warn
 
 
 def common_build_options(f):  # type: ignore[no-untyped-def]
@@ -33,6 +36,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
         click.option("--depfile", is_flag=True, default=None,
                      help="write OUT/<rel>.spv.d and OUT/manifest.json.d (the whole tree) for make and ninja"),
+        click.option("--report-size", is_flag=True, default=None,
+                     help="with --strip/--optimize: also build with the profile's defaults and report bytes saved"),
         click.option("--stamp", type=click.Path(path_type=Path),
                      help="touch FILE after every successful build (a make target that settles)"),
         click.option("--remote", metavar="URL",
@@ -41,13 +46,17 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
         click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
         click.option("--scene", type=click.Path(path_type=Path),
                      help="a pipelines TOML: build exactly the shader variants its pipelines use"),
+        click.option("--stage", type=click.Choice([s.value for s in ShaderStage]),
+                     help="the stage of shader files named on the command line (e.g. a stage-less .glsl)"),
+        click.option("--output-names", type=click.Choice(["keep", "strip-glsl"]),
+                     help="keep: x.comp.glsl -> x.comp.glsl.spv [default]; strip-glsl: x.comp.glsl -> x.comp.spv"),
         click.option("--config", "config_file", type=click.Path(path_type=Path),
                      help="the config file [found upward from the sources]"),
         click.option("--project-dir", type=click.Path(path_type=Path),
                      help="the project folder paths in keys and the manifest are relative to [the config file's "
                           "folder, else the VCS root, else the working folder]"),
         click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
-        click.option("-q", "--quiet", is_flag=True, help="only errors and the summary"),
+        click.option("-q", "--quiet", is_flag=True, help="nothing on success; errors, warnings and the summary otherwise"),
         click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
     ]
     for o in reversed(opts):
@@ -57,7 +66,8 @@ def common_build_options(f):  # type: ignore[no-untyped-def]
 
 def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
                   optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
-                  werror=False, config_file=None, project_dir=None, stamp=None):
+                  werror=False, config_file=None, project_dir=None, stamp=None, stage=None, output_names=None,
+                  report_size=None):
     from ..build.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
@@ -68,7 +78,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
            "define": [parse_define(d) for d in define], "profile": profile, "target_env": target_env,
            "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
            "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
-           "remote_read_only": remote_read_only}
+           "remote_read_only": remote_read_only, "output_names": output_names}
     start = Path(src[0]) if src else cwd
     cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
     from ..config import parse_size, permutation_axes
@@ -98,7 +108,9 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
                          remote_namespace=cfg["remote_namespace"], werror=werror,
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
-                         stamp=stamp, config_file=config_path)
+                         stamp=stamp, config_file=config_path, rules=cfg["files"],
+                         stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
+                         report_size=bool(report_size))
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -107,8 +119,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--Werror", "werror", is_flag=True,
               help="a shader with a warning fails (exit 1) and keeps its last good output")
 def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, stamp, remote, remote_read_only, scene, config_file, project_dir, as_json, quiet,
-          verbose, check, werror):
+          optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
+          project_dir, as_json, quiet, verbose, check, werror):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..build.runner import display, run_build
     from ..errors import HimalayaError
@@ -116,21 +128,30 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     try:
         settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
                                  keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
-                                 werror, config_file, project_dir, stamp)
-        progress = None
-        bar = None
-        if fancy() and not as_json and not quiet:
-            from rich.progress import Progress
+                                 werror, config_file, project_dir, stamp, stage, output_names, report_size)
+        bar = _bar() if fancy() and not as_json and not quiet else None
+        task = bar.add_task("compiling", total=None, rate="") if bar is not None else None
+        started = time.perf_counter()
+        printed: set[tuple[object, ...]] = set()
 
-            bar = Progress(transient=True)
+        def progress(r, done: int, total: int) -> None:  # type: ignore[no-untyped-def]
+            if r.status == "failed" and not as_json:
+                _print_failure(r, printed)   # as it happens, not with the summary
+            if bar is not None:
+                rate = done / max(time.perf_counter() - started, 1e-6)
+                bar.update(task, completed=done, total=total, rate=f"{rate:.0f} shaders/s")
+
+        from . import output
+
+        if bar is not None:
             bar.start()
-            task = bar.add_task("compiling", total=None)
-            progress = lambda r: bar.advance(task)  # noqa: E731
+            output.live_console = bar.console
         try:
             report = run_build(settings, progress=progress)
         finally:
             if bar is not None:
                 bar.stop()
+                output.live_console = None
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
@@ -145,40 +166,76 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
     sys.exit(report.return_code)
 
 
+def _bar():  # type: ignore[no-untyped-def]
+    """The terminal's progress bar: done/total, rate and time left."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from .output import _console
+
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("{task.fields[rate]}"), TextColumn("ETA"), TimeRemainingColumn(),
+                    transient=True, console=_console())
+
+
+def _diagnostic_key(d) -> tuple[object, ...]:  # type: ignore[no-untyped-def]
+    return (d.file, d.line, d.severity, d.message)
+
+
+def _print_failure(s, printed: set[tuple[object, ...]]) -> None:  # type: ignore[no-untyped-def]
+    """A failed shader's diagnostics, each printed once per build: a typo
+    in a header that several shaders include is one report (print_report
+    lists the shaders it failed)."""
+    for d in s.diagnostics:
+        if _diagnostic_key(d) in printed:
+            continue
+        printed.add(_diagnostic_key(d))
+        diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
+    if not s.diagnostics:
+        diagnostic(str(s.job.source), None, "error", "failed", [])
+
+
 def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # type: ignore[no-untyped-def]
+    """The end of a build (each failure was printed when it happened)."""
     from ..build.plan import variant_tag
     from ..build.runner import display
 
     for w in report.warnings:
         warn(w)
-    colour = fancy()
+    # One error, one report: a diagnostic that several shaders share was
+    # printed once, when it happened; say which shaders it failed.
+    shared: dict[tuple[object, ...], list[object]] = {}
     for s in report.shaders:
         if s.status == "failed":
             for d in s.diagnostics:
-                text = d.format()
-                if d.file:
-                    text = text.replace(d.file, display(d.file), 1)
-                error(text) if colour else click.echo(text, err=True)
-            if not s.diagnostics:
-                click.echo(f"{display(s.job.source)}: error: failed", err=True)
+                shared.setdefault(_diagnostic_key(d), []).append(s)
+    for (file, line, severity, _), failed in shared.items():
+        if len(failed) > 1:
+            names = [display(x.job.source) + variant_tag(x.job.defines) for x in failed]  # type: ignore[attr-defined]
+            where = display(file) + (f":{line}" if line else "") if file else "(no file)"
+            click.echo(f"{where}: the {severity} above is in {len(names)} shaders: "
+                       + ", ".join(names), err=True)
+    for s in report.shaders:
+        if s.status in ("failed", "skipped"):
+            continue
         else:
             if verbose:
                 click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
             if not quiet:       # warnings, as every compiler shows them
                 for d in s.diagnostics:
-                    text = d.format()
-                    if d.file:
-                        text = text.replace(d.file, display(d.file), 1)
-                    click.echo(text, err=True)
+                    diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
     for r in report.removed:
         if verbose or check:
             click.echo(f"{'would remove' if check else 'removed'} {r}", err=True)
     if check:
         for c in report.check_changes:
             click.echo(f"would change: {c}", err=True)
+    if quiet and report.return_code == 0:
+        return      # -q: nothing on success
     n = report.shader_warnings
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
-               f"{report.failed} failed, {n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
+               f"{report.failed} failed, " + (f"{report.count('skipped')} skipped (--fail-fast), "
+                                               if report.count("skipped") else "")
+               + f"{n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
     if report.bytes_saved is not None:
         base = report.bytes + report.bytes_saved
         pct = 100.0 * report.bytes_saved / base if base else 0.0
@@ -190,3 +247,15 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
             summary += "; slowest: " + ", ".join(
                 f"{display(s.job.source)}{variant_tag(s.job.defines)} {s.seconds * 1000:.0f} ms" for s in slow)
     click.echo(summary, err=True)
+    if report.identical:
+        click.echo("identical SPIR-V: " + "; ".join(_identical(g, report.same_as) for g in report.identical),
+                   err=True)
+
+
+def _identical(group: list[str], same_as: dict[str, str]) -> str:
+    """One group of outputs with the same SPIR-V, and what --scene made of it."""
+    text = " = ".join(group)
+    mapped = [o for o in group if o in same_as]
+    if mapped:
+        text += f" (--scene: one output, the manifest maps {', '.join(mapped)} to it)"
+    return text

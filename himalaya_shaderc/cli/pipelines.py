@@ -10,7 +10,7 @@ import click
 
 from ..compile.types import TARGET_ENVS
 from . import EXIT_TABLE, main
-from .output import fail_with, fancy, warn
+from .output import error, fail_with, fancy, warn
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -42,29 +42,45 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
 
     `pipelines init` writes a pipeline's TOML from its shaders (see
     `pipelines init --help`)."""
-    from ..errors import HimalayaError
+    from ..errors import HimalayaError, UsageError
 
     try:
+        if junit is not None and junit.is_dir():
+            raise UsageError(f"--junit {junit}: is a folder", hint="name the report file, e.g. --junit report.xml")
         report = _run(file or Path("shaders/pipelines.toml"), device, jobs, only, cache_dir, profile, target_env,
                       engine, timeout, force)
     except HimalayaError as e:
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
+        if junit is not None:
+            from ..pipelines.check import junit_error
+
+            failed = _write_junit(junit, junit_error(file or Path("shaders/pipelines.toml"), str(e)))
+            if failed:
+                error(failed)
         fail_with(e)
         return
-    if junit is not None:
-        from ..cache.store import atomic_write
-
-        try:
-            junit.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(junit, report.junit().encode())
-        except OSError as e:
-            warn(f"cannot write JUnit report {junit}: {e.strerror}")
+    junit_error = _write_junit(junit, report.junit()) if junit is not None else None
     if as_json:
         click.echo(json.dumps(report.to_json(), indent=1))
     else:
         _print(report, quiet, verbose)
+    if junit_error:     # CI reads that report: its absence is an error, not a warning
+        error(junit_error)
+        sys.exit(2)
     sys.exit(report.return_code)
+
+
+def _write_junit(path: Path, text: str) -> str | None:
+    """Write the JUnit report; None, or why it could not be written."""
+    from ..cache.store import atomic_write
+
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, text.encode())
+    except OSError as e:
+        return f"cannot write the JUnit report {path}: {e.strerror}"
+    return None
 
 
 def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache_dir: Path | None,
@@ -82,7 +98,7 @@ def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache
                              profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
                              project_dir=cfg["project_dir"])
     settings = CheckSettings(options, Path(cfg["cache_dir"]), cfg["engine"], device, cfg["jobs"], only, timeout,
-                             use_cache=not force)
+                             use_cache=not force, rules=cfg["files"])
     return check_pipelines(desc, settings)
 
 
@@ -119,7 +135,11 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
                 click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
                            err=True)
     if verbose and report.enabled:
-        click.echo("enabled: " + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
-    dev = report.device["device_name"] + " (" + report.device["driver_name"] + ")" if report.device else "not started (all cached)"
+        click.echo(f"enabled (Vulkan {report.enabled['vulkan']}): "
+                   + ", ".join(report.enabled["extensions"] + report.enabled["features"]), err=True)
+        if report.enabled.get("note"):
+            click.echo("note: " + report.enabled["note"], err=True)
+    where = (f"on {report.device['device_name']} ({report.device['driver_name']})" if report.device
+             else "no device needed (all cached)")
     parts = [f"{report.count(s)} {s}" for s in ("ok", "cached", "failed", "unsupported", "skipped") if report.count(s)]
-    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s on {dev}", err=True)
+    click.echo(f"{', '.join(parts) or 'no pipelines'} in {report.seconds:.2f} s {where}", err=True)

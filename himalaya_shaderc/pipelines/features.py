@@ -23,6 +23,8 @@ FEATURE_STRUCTS: dict[str, tuple[str, str, str | None]] = {
     "v11": ("VkPhysicalDeviceVulkan11Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_1_FEATURES", None),
     "v12": ("VkPhysicalDeviceVulkan12Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES", None),
     "v13": ("VkPhysicalDeviceVulkan13Features", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES", None),
+    # not in the vulkan package's headers: declared in vulkan/vk14.py, only on Vulkan 1.4 devices
+    "v14": ("VkPhysicalDeviceVulkan14Features", "", None),
     "rtp": ("VkPhysicalDeviceRayTracingPipelineFeaturesKHR",
             "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_FEATURES_KHR", "VK_KHR_ray_tracing_pipeline"),
     "as": ("VkPhysicalDeviceAccelerationStructureFeaturesKHR",
@@ -103,6 +105,11 @@ CAPABILITY_EXTENSIONS: dict[str, tuple[str, ...]] = {
     "FragmentShadingRateKHR": ("VK_KHR_fragment_shading_rate",),
     "FragmentBarycentricKHR": ("VK_KHR_fragment_shader_barycentric",),
 }
+# execution modes -> features (Vulkan spec, VUID-RuntimeSpirv-LocalSizeId-06434: LocalSizeId, which
+# glslang emits for spec-constant workgroup sizes at SPIR-V 1.6, needs maintenance4; the hint is its sibling)
+EXECUTION_MODE_NEEDS: dict[str, tuple[str, ...]] = {
+    "LocalSizeId": ("v13.maintenance4",), "LocalSizeHintId": ("v13.maintenance4",),
+}
 # GroupNonUniform* capabilities -> subgroup operation bit names (checked against device properties)
 SUBGROUP_OPS = {"GroupNonUniform": "basic", "GroupNonUniformVote": "vote",
                 "GroupNonUniformArithmetic": "arithmetic", "GroupNonUniformBallot": "ballot",
@@ -151,6 +158,14 @@ class Needs:
                 "formats": sorted([list(f) for f in self.formats])}
 
 
+def module_needs(capabilities: tuple[str, ...], execution_modes: tuple[str, ...]) -> tuple[set[str], set[str]]:
+    """(features, extensions) a module needs for its capabilities and execution modes."""
+    feats = {f for c in capabilities for f in CAPABILITY_NEEDS.get(c, ())}
+    feats.update(f for m in execution_modes for f in EXECUTION_MODE_NEEDS.get(m, ()))
+    exts = {e for c in capabilities for e in CAPABILITY_EXTENSIONS.get(c, ())}
+    return feats, exts
+
+
 def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: set[str]) -> Needs:
     """Features and extensions pipeline ``p`` needs. ``reflections`` and
     ``scalar`` are keyed by shader variant."""
@@ -167,9 +182,10 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
             feats.add(key)
     for s in p.shaders():
         r = reflections[s.variant]
+        f, e = module_needs(r.capabilities, r.execution_modes)
+        feats |= f
+        exts |= e
         for cap in r.capabilities:
-            feats.update(CAPABILITY_NEEDS.get(cap, ()))
-            exts.update(CAPABILITY_EXTENSIONS.get(cap, ()))
             if cap in SUBGROUP_OPS:
                 sub.add(f"{enums.STAGE_OF_EXT[s.stage.value]}:{SUBGROUP_OPS[cap]}")
         if s.variant in scalar:
@@ -191,6 +207,10 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 feats.add("v12.descriptorBindingUpdateUnusedWhilePending")
     if isinstance(p, GraphicsPipelineDesc):
         feats.add("v13.dynamicRendering")
+        if p.fragment is not None and any("input_attachment" in r.kinds
+                                          for r in reflections[p.fragment.variant].resources):
+            # input attachments under dynamic rendering: Vulkan 1.4 core (dynamic rendering local read)
+            feats.add("v14.dynamicRenderingLocalRead")
         for d in p.dynamic_states:
             if d in enums.DYNAMIC_STATE_NEEDS:
                 ext, feat = enums.DYNAMIC_STATE_NEEDS[d]
@@ -234,9 +254,14 @@ def requirement_names() -> dict[str, str]:
     out: dict[str, str] = {}
     structs = [("core", "VkPhysicalDeviceFeatures")] + [(k, v[0]) for k, v in FEATURE_STRUCTS.items()]
     for key, ctype in structs:
-        for member, _ in ffi.typeof(ctype).fields:
-            if member not in ("sType", "pNext"):
-                out.setdefault(snake(member), f"{key}.{member}")
+        if key == "v14":
+            from .vulkan.vk14 import V14_FEATURES
+
+            members = list(V14_FEATURES)
+        else:
+            members = [m for m, _ in ffi.typeof(ctype).fields if m not in ("sType", "pNext")]
+        for member in members:
+            out.setdefault(snake(member), f"{key}.{member}")
     return out
 
 

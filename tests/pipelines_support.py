@@ -1,10 +1,23 @@
-"""Create one pipeline of a project's description on lavapipe inside the
-test process, bypassing the static checks: for tests that ask the
+"""Shared by the `pipelines` tests: the ``classic`` project fixture and
+``create_in_process``, which creates one pipeline on lavapipe inside the
+test process, bypassing the static checks, for tests that ask the
 validation layer itself."""
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Any
+
+import pytest
+
+CLASSIC = Path(__file__).parent / "data" / "pipelines_classic.toml"
+
+
+@pytest.fixture
+def classic(project: Path) -> Path:
+    """The bundled shaders with tests/data/pipelines_classic.toml as shaders/pipelines.toml."""
+    shutil.copyfile(CLASSIC, project / "shaders" / "pipelines.toml")
+    return project
 
 # what `pipelines` enables for the bundled raster and compute pipelines on lavapipe
 BUNDLED_FEATURES = frozenset({
@@ -14,8 +27,9 @@ BUNDLED_FEATURES = frozenset({
     "v12.shaderSampledImageArrayNonUniformIndexing", "v13.dynamicRendering"})
 
 
-def create_in_process(project: Path, name: str) -> dict[str, Any]:
-    """The driver's result for pipeline ``name``: {"seconds", "messages", ...}."""
+def create_in_process(project: Path, name: str, validation: bool = True) -> dict[str, Any]:
+    """The driver's result for pipeline ``name``: {"seconds", "messages", ...,
+    "enabled": what the device was created with}."""
     from himalaya_shaderc.compile import ShaderCompiler
     from himalaya_shaderc.compile.types import CompileOptions
     from himalaya_shaderc.pipelines import load_pipeline_file
@@ -33,9 +47,9 @@ def create_in_process(project: Path, name: str) -> dict[str, Any]:
         res = compiler.compile_from_file(s.path, s.stage, options=opts)
         assert res.ok, res.diagnostics
         spirv[s.variant] = res.spirv
-    drv = driver.Driver("lavapipe")
+    drv = driver.Driver("lavapipe", validation)
     try:
         drv.open(Needs(BUNDLED_FEATURES, frozenset({"VK_KHR_push_descriptor"})))
-        return drv.create(p, spirv, {})
+        return drv.create(p, spirv, {}) | {"enabled": drv.enabled}
     finally:
         drv.close()
