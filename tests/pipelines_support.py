@@ -4,11 +4,14 @@ test process, bypassing the static checks, for tests that ask the
 validation layer itself."""
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from conftest import cli
 
 CLASSIC = Path(__file__).parent / "data" / "pipelines_classic.toml"
 
@@ -53,3 +56,20 @@ def create_in_process(project: Path, name: str, validation: bool = True) -> dict
         return drv.create(p, spirv, {}) | {"enabled": drv.enabled}
     finally:
         drv.close()
+
+
+# The project's shaders/pipelines.toml through the real CLI, and edits of it.
+def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
+    p = cli("pipelines", "shaders/pipelines.toml", "--json", *args, cwd=project, env=env, check_rc=rc)
+    return json.loads(p.stdout)
+
+
+def by_name(doc: dict) -> dict[str, dict]:
+    return {p["name"]: p for p in doc["pipelines"]}
+
+
+def edit(project: Path, old: str, new: str, count: int = 1) -> None:
+    path = project / "shaders" / "pipelines.toml"
+    text = path.read_text()
+    assert old in text, old
+    path.write_text(text.replace(old, new, count))

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from conftest import cli
-from pipelines_support import classic, create_in_process  # noqa: F401  (a fixture)
+from pipelines_support import by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
 
 # tests/data/pipelines_classic.toml
 CLASSIC = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
@@ -25,22 +25,6 @@ BUNDLED = {"forward": "ok", "forward_msaa@1x": "ok", "forward_msaa@2x": "skipped
            "forward_msaa@8x": "skipped", "gbuffer": "ok", "depth_prepass": "ok", "depth_prepass_masked": "ok",
            "shadow": "ok", "shadow_masked": "ok", "skybox": "ok"} | {f"tonemapping@{f}": "ok" for f in SWAPCHAIN} | {
            "gtao": "ok", "ibl_irradiance": "ok", "ibl_prefilter_specular": "ok", "path_tracing": "ok"}
-
-
-def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
-    p = cli("pipelines", "shaders/pipelines.toml", "--json", *args, cwd=project, env=env, check_rc=rc)
-    return json.loads(p.stdout)
-
-
-def by_name(doc: dict) -> dict[str, dict]:
-    return {p["name"]: p for p in doc["pipelines"]}
-
-
-def edit(project: Path, old: str, new: str, count: int = 1) -> None:
-    path = project / "shaders" / "pipelines.toml"
-    text = path.read_text()
-    assert old in text, old
-    path.write_text(text.replace(old, new, count))
 
 
 def test_bundled_scene_all_ok_then_cached(project: Path) -> None:

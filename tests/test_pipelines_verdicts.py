@@ -8,23 +8,7 @@ import re
 from pathlib import Path
 
 from conftest import cli
-from pipelines_support import classic, create_in_process  # noqa: F401  (a fixture)
-
-
-def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
-    p = cli("pipelines", "shaders/pipelines.toml", "--json", *args, cwd=project, env=env, check_rc=rc)
-    return json.loads(p.stdout)
-
-
-def by_name(doc: dict) -> dict[str, dict]:
-    return {p["name"]: p for p in doc["pipelines"]}
-
-
-def edit(project: Path, old: str, new: str, count: int = 1) -> None:
-    path = project / "shaders" / "pipelines.toml"
-    text = path.read_text()
-    assert old in text, old
-    path.write_text(text.replace(old, new, count))
+from pipelines_support import by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
 
 
 FORWARD_PUSH = 'push_constants = [{ stages = ["vertex", "fragment"], offset = 0, size = 68 }]\nvertex_bindings'
