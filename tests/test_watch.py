@@ -312,6 +312,9 @@ def test_cli_editor_save_patterns_and_ctrl_c(project: Path) -> None:
         ev = live.wait_for(lambda e: e["source"] == "shaders/skybox.frag" and e["event"] == "built"
                            and e["changed"] and live.events.index(e) >= n)
         assert ev
+        # the batch of that build closes with its "batch" event (with an 8 ms quiet gap the
+        # truncate and the write may also be two batches, the first failing on an empty file)
+        live.wait_for(lambda e: e["event"] == "batch" and live.events.index(e) > live.events.index(ev[-1]))
         # 3. swap and backup files alone: no build
         n = len(live.events)
         (project / "shaders/.skybox.frag.swp").write_text("swap")
