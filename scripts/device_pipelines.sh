@@ -5,7 +5,9 @@
 #
 #   bash scripts/device_pipelines.sh prepare      here, with the package clients:
 #       .device/wheels  the pinned Python dependencies as cp312 manylinux wheels (pip download)
-#       .device/debs    libvulkan1, vulkan-validationlayers, spirv-cross (apt-get download)
+#       .device/debs    libvulkan1 and the GL dispatch libraries the NVIDIA driver's Vulkan ICD
+#                       loads (libglvnd0, libgl1, libglx0, libegl1, libopengl0, libgles2), then
+#                       vulkan-validationlayers and spirv-cross (apt-get download)
 #   bash scripts/device_pipelines.sh run OUT.json   there, with .device and the compiled
 #       bindings himalaya_shaderc/compile/_native.abi3.so (abi3: built here, loads on 3.12) carried:
 #       the loader goes into / (as the device notes say), the layer and spirv-cross into
@@ -23,13 +25,16 @@ prepare)
     --platform manylinux2014_x86_64 --platform manylinux_2_17_x86_64 --platform manylinux_2_28_x86_64 \
     --implementation cp -d "$D/wheels" \
     $(grep -Ev '^(hypothesis|pytest|iniconfig|pluggy|pyinstrument|sortedcontainers|cmake|build|pyproject_hooks|setuptools)==' requirements.lock)
-  (cd "$D/debs" && apt-get download libvulkan1 vulkan-validationlayers spirv-cross)
+  (cd "$D/debs" && apt-get download libvulkan1 libglvnd0 libgl1 libglx0 libegl1 libopengl0 libgles2 \
+     vulkan-validationlayers spirv-cross)
   du -sh "$D"
   ;;
 run)
   out=${2:?usage: device_pipelines.sh run OUT.json}
   ls himalaya_shaderc/compile/_native*.so >/dev/null || { echo "carry himalaya_shaderc/compile/_native.abi3.so" >&2; exit 2; }
-  for f in "$D"/debs/libvulkan1_*.deb; do dpkg -x "$f" /; done
+  # the loader and GL dispatch into / (the device notes say so); without libglvnd the NVIDIA ICD
+  # does not load and vkCreateInstance answers VK_ERROR_INCOMPATIBLE_DRIVER
+  for f in "$D"/debs/lib{vulkan1,glvnd0,gl1,glx0,egl1,opengl0,gles2}_*.deb; do dpkg -x "$f" /; done
   ldconfig
   mkdir -p "$D/root"
   for f in "$D"/debs/vulkan-validationlayers_*.deb "$D"/debs/spirv-cross_*.deb; do dpkg -x "$f" "$D/root"; done
@@ -39,6 +44,8 @@ run)
   export VK_LAYER_PATH="$root/usr/share/vulkan/explicit_layer.d"
   icd=/usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json
   if [ -f "$icd" ] && [ -z "${VK_DRIVER_FILES:-}" ]; then export VK_DRIVER_FILES=$icd; fi
+  egl=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+  if [ -f "$egl" ] && [ -z "${__EGL_VENDOR_LIBRARY_FILENAMES:-}" ]; then export __EGL_VENDOR_LIBRARY_FILENAMES=$egl; fi
   # the wheels into a folder of their own, ahead of the image's packages on sys.path
   if [ ! -d "$D/site" ]; then
     python3 -m pip install -q --disable-pip-version-check --no-index --find-links "$D/wheels" --target "$D/site" \
