@@ -41,6 +41,18 @@ def test_depfiles_hold_absolute_paths_when_the_inputs_were_absolute(tmp_path):
     assert (tmp_path / "rel/sub/b.frag.spv.d").read_text().startswith("rel/sub/b.frag.spv: shaders/sub/b.frag")
 
 
+def one_rule(tool: str, root: Path, cmd: str) -> None:
+    """The README's one rule per tree: ninja (restat) on OUT/manifest.json.d, make on a --stamp.
+    The rule echoes RAN when it runs the tool."""
+    if tool == "ninja":
+        (root / "build.ninja").write_text(
+            f"rule shaders\n  command = {cmd} && echo RAN\n  depfile = $out.d\n  restat = 1\n"
+            f"build {root}/out/manifest.json: shaders\n")   # named as the tool was given it
+    else:
+        (root / "Makefile").write_text(f"out/stamp:\n\t@{cmd} --stamp out/stamp && echo RAN\n"
+                                       "-include out/manifest.json.d\n")
+
+
 def run(tool: str, cwd: Path) -> str:
     p = subprocess.run([tool] if tool == "ninja" else ["make", "--no-print-directory"], cwd=cwd,
                        capture_output=True, text=True, timeout=300)
@@ -54,13 +66,7 @@ def test_one_rule_per_tree_settles(tmp_path, tool):
     run does nothing, a header edit or a new shader runs the tool once."""
     tree(tmp_path)
     cmd = f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache --depfile"
-    if tool == "ninja":
-        (tmp_path / "build.ninja").write_text(
-            f"rule shaders\n  command = {cmd} && echo RAN\n  depfile = $out.d\n  restat = 1\n"
-            f"build {tmp_path}/out/manifest.json: shaders\n")   # named as the tool was given it
-    else:
-        (tmp_path / "Makefile").write_text(f"out/stamp:\n\t@{cmd} --stamp out/stamp && echo RAN\n"
-                                           "-include out/manifest.json.d\n")
+    one_rule(tool, tmp_path, cmd)
     time.sleep(0.02)
     assert "RAN" in run(tool, tmp_path)
     assert "RAN" not in run(tool, tmp_path)
@@ -105,13 +111,7 @@ def test_deleted_prerequisites_rerun_the_tool(tmp_path, tool):
                      "inc1/common.glsl": "float f() { return 5.0; }\n"})
     cmd = (f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache -I {tmp_path}/inc0 "
            f"-I {tmp_path}/inc1 --depfile")
-    if tool == "ninja":
-        (tmp_path / "build.ninja").write_text(
-            f"rule shaders\n  command = {cmd} -q && echo RAN\n  depfile = $out.d\n  restat = 1\n"
-            f"build {tmp_path}/out/manifest.json: shaders\n")
-    else:
-        (tmp_path / "Makefile").write_text(f"out/stamp:\n\t@{cmd} --stamp out/stamp -q && echo RAN\n"
-                                           "-include out/manifest.json.d\n")
+    one_rule(tool, tmp_path, cmd + " -q")
     time.sleep(0.02)
     assert "RAN" in run(tool, tmp_path)
     assert "RAN" not in run(tool, tmp_path)
