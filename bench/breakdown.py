@@ -49,8 +49,8 @@ def startup(runs: int) -> dict[str, float]:
     return {what: wall([PY, "-c", code], runs) for what, code in (
         ("python -c pass", "pass"), ("import himalaya_shaderc", "import himalaya_shaderc"),
         ("import himalaya_shaderc.cli (click)", "import himalaya_shaderc.cli"),
-        ("+ build command modules", "import himalaya_shaderc.cli.build, himalaya_shaderc.build.runner, "
-                                    "himalaya_shaderc.build.index, himalaya_shaderc.build.workers"))}
+        ("+ build command modules", "import himalaya_shaderc.cli.build, himalaya_shaderc.builder.runner, "
+                                    "himalaya_shaderc.builder.index, himalaya_shaderc.builder.workers"))}
 
 
 FIRST = r'''
@@ -84,7 +84,7 @@ wrap(st.SpirvTools, "optimize", "optimiser (SPIRV-Tools -O)")
 wrap(st.SpirvTools, "validate", "validator (SPIRV-Tools)")
 wrap(store.DiskCache, "write", "cache write (.spv + .meta)")
 wrap(store.CachedShaderCompiler, "compile_prepared", "one miss, all of it")
-import himalaya_shaderc.build.runner as R
+import himalaya_shaderc.builder.runner as R
 orig = R.run_build
 def rb(*a, **k):
     t = time.process_time(); r = orig(*a, **k); acc["run_build (whole build)"] = time.process_time() - t; return r
@@ -94,7 +94,7 @@ result = acc
 
 J2 = r'''
 import json, resource, sys, time
-import himalaya_shaderc.build.runner as R
+import himalaya_shaderc.builder.runner as R
 out = {}
 orig = R.run_build
 def rb(*a, **k):

@@ -117,7 +117,7 @@ def _project_holding(project: Path, sources: list[Path], notes: list[str]) -> Pa
             if all(s == folder or folder in s.parents for s in sources):
                 return folder
             break
-    from .build.runner import display
+    from .builder.runner import display
 
     notes.append(f"{display(outside[0])} lies outside the project {display(project)} (the config file's folder), "
                  "so its absolute path enters cache keys and the manifest; pass --project-dir with a folder that "
@@ -196,7 +196,7 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
         if key == "permutations":
             validate_permutations(value, str(path), line)
         if key == "files":
-            from .build.rules import parse_rules
+            from .builder.rules import parse_rules
 
             parse_rules(value, path.parent, str(path), lambda g: _line_of(text, g) or line)
         if key == "output_names" and value not in OUTPUT_NAMES:
@@ -318,7 +318,7 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     out["project_dir"] = project
     out["notes"] = notes
     if out["files"]:
-        from .build.rules import parse_rules
+        from .builder.rules import parse_rules
 
         out["files"] = parse_rules(out["files"], path.parent if path is not None else project, str(path))
     else:

@@ -24,9 +24,9 @@ from typing import Any
 
 import xxhash
 
-from .build.index import BuildIndex, fingerprint
-from .build.plan import ShaderJob, job_options
-from .build.runner import BuildSettings, _fingerprint, display, make_compiler, plan_jobs
+from .builder.index import BuildIndex, fingerprint
+from .builder.plan import ShaderJob, job_options
+from .builder.runner import BuildSettings, _fingerprint, display, make_compiler, plan_jobs
 from .cache.store import CachedShaderCompiler, atomic_write, file_digest
 from .compile.types import CompileOptions
 from .errors import EnvironmentError_
@@ -284,7 +284,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
 
     Like a no-op build, a warm run costs a stat per file: each variant's
     entry is kept in ``<cache>/reflect/entries/`` and the build index
-    (build/index.py, keyed by that folder) serves it while its source,
+    (builder/index.py, keyed by that folder) serves it while its source,
     includes and probes keep their recorded stats. Anything else goes
     through the build cache."""
     jobs = plan_jobs(settings)
@@ -356,7 +356,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
         index.write(run_start_ns, records, False)
     if settings.scene is not None:
         # `build --scene` writes one output per group of identical variants (manifest `same_as`)
-        from .build.identical import identical_groups
+        from .builder.identical import identical_groups
 
         for g in identical_groups(sorted(spirv), digest=spirv.get, job=jobs.__getitem__):
             for i in g[1:]:

@@ -25,9 +25,9 @@ import time
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-from .build.plan import ShaderJob
-from .build.rules import with_flags
-from .build.runner import BuildReport, BuildSettings, ShaderReport, _diag_json, display, make_compiler, plan_jobs, run_build
+from .builder.plan import ShaderJob
+from .builder.rules import with_flags
+from .builder.runner import BuildReport, BuildSettings, ShaderReport, _diag_json, display, make_compiler, plan_jobs, run_build
 from .cache.store import CachedShaderCompiler
 
 # editor and tool debris that never triggers a build

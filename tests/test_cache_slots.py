@@ -75,7 +75,7 @@ def test_two_branches_on_one_remote_both_hit(tmp_path):
 def test_a_miss_asks_the_remote_once(tmp_path, monkeypatch):
     """Storing a result merges it with what the lookup fetched: one get per
     miss, not a second one before the put."""
-    from himalaya_shaderc.build.runner import BuildSettings, run_build
+    from himalaya_shaderc.builder.runner import BuildSettings, run_build
     from himalaya_shaderc.cache.remote.file_backend import FileStorage
     from himalaya_shaderc.compile.types import CompileOptions
 

@@ -1,4 +1,4 @@
-"""The build index (build/index.py): a no-op costs a stat per file, and the
+"""The build index (builder/index.py): a no-op costs a stat per file, and the
 index never serves an output whose inputs changed.
 
 The index trusts a stat only for files older than RACY_NS at the time it
@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from himalaya_shaderc.build import index as index_mod
-from himalaya_shaderc.build.runner import BuildSettings, run_build
+from himalaya_shaderc.builder import index as index_mod
+from himalaya_shaderc.builder.runner import BuildSettings, run_build
 from himalaya_shaderc.compile.types import CompileOptions
 
 HEADER = b"#ifndef H\n#define H\nconst float K = 1.0;\n#endif\n"

@@ -127,7 +127,7 @@ def test_bad_permutations_config_is_exit_2(project: Path) -> None:
 
 
 def test_unusual_define_values_get_a_hashed_name(project: Path) -> None:
-    from himalaya_shaderc.build.plan import variant_tag
+    from himalaya_shaderc.builder.plan import variant_tag
 
     assert variant_tag((("A", "1"),)) == ".A-1"
     assert variant_tag((("B", None), ("A", "x"))) == ".A-x.B"

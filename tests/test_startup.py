@@ -54,7 +54,7 @@ def test_noop_build_imports_nothing_on_the_deny_list(project: Path, tmp_path: Pa
     mods, p = imported(project, tmp_path, "build", "shaders")
     assert p.returncode == 0, p.stderr
     assert "0 compiled" in p.stderr, p.stderr          # it was a no-op
-    assert "himalaya_shaderc.build.runner" in mods      # and the listing is of a real build
+    assert "himalaya_shaderc.builder.runner" in mods      # and the listing is of a real build
     assert denied(mods) == []
 
 

@@ -21,7 +21,7 @@ SHADER = "#version 450\n#include \"lib.glsl\"\nlayout(location = 0) out vec4 o;\
 
 
 def settings_for(root: Path, **kw):  # type: ignore[no-untyped-def]
-    from himalaya_shaderc.build.runner import BuildSettings
+    from himalaya_shaderc.builder.runner import BuildSettings
     from himalaya_shaderc.compile.types import CompileOptions
 
     src = (root / "src").resolve()

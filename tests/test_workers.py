@@ -1,4 +1,4 @@
-"""Compile worker processes (build/workers.py): same bytes as one process,
+"""Compile worker processes (builder/workers.py): same bytes as one process,
 a crash fails one shader, --fail-fast stops them."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from himalaya_shaderc.build.workers import CRASH_HOOK, FORK_AT
+from himalaya_shaderc.builder.workers import CRASH_HOOK, FORK_AT
 
 REPO = Path(__file__).resolve().parent.parent
 

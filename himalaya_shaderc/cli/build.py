@@ -68,7 +68,7 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                   optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
                   werror=False, config_file=None, project_dir=None, stamp=None, stage=None, output_names=None,
                   report_size=None):
-    from ..build.runner import BuildSettings
+    from ..builder.runner import BuildSettings
     from ..compile.types import CompileOptions
     from ..config import merged, parse_define
 
@@ -122,7 +122,7 @@ def build(src, out, cache_dir, include, define, profile, target_env, engine, job
           optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
           project_dir, as_json, quiet, verbose, check, werror):
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
-    from ..build.runner import display, run_build
+    from ..builder.runner import display, run_build
     from ..errors import HimalayaError
 
     try:
@@ -185,7 +185,7 @@ def _print_failure(s, printed: set[tuple[object, ...]]) -> None:  # type: ignore
     """A failed shader's diagnostics, each printed once per build: a typo
     in a header that several shaders include is one report (print_report
     lists the shaders it failed)."""
-    from ..build.runner import display
+    from ..builder.runner import display
 
     new = [d for d in s.diagnostics if _diagnostic_key(d) not in printed]
     for d in new:
@@ -201,8 +201,8 @@ def _print_failure(s, printed: set[tuple[object, ...]]) -> None:  # type: ignore
 
 def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # type: ignore[no-untyped-def]
     """The end of a build (each failure was printed when it happened)."""
-    from ..build.plan import variant_tag
-    from ..build.runner import display
+    from ..builder.plan import variant_tag
+    from ..builder.runner import display
 
     for w in report.warnings:
         warn(w)

@@ -13,7 +13,7 @@ from typing import Any
 import click
 
 from . import EXIT_TABLE, main
-from .build import common_build_options, settings_from
+from .builder import common_build_options, settings_from
 from .output import diagnostic, error, fail_with, warn
 
 CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
@@ -42,7 +42,7 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     A failing edit prints its diagnostic and keeps the last good output;
     the fix rebuilds it. With --json, one JSON line per event."""
     from ..errors import HimalayaError
-    from ..build.runner import plan_jobs
+    from ..builder.runner import plan_jobs
     from ..paths import display
     from ..watch import QUIET_MS, Event, Watcher, batches
 

@@ -48,7 +48,7 @@ class CheckSettings:
     only: tuple[str, ...] = ()
     timeout: float = 120.0
     use_cache: bool = True
-    rules: Any = None              # the config's per-file rules (build.rules.FileRules): their defines, target env
+    rules: Any = None              # the config's per-file rules (builder.rules.FileRules): their defines, target env
 
 
 @dataclasses.dataclass
@@ -311,8 +311,8 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
     scalar: set[str] = set()
 
     def one(ref: ShaderRef) -> None:
-        from ..build.rules import with_flags
-        from ..build.runner import display, displayed
+        from ..builder.rules import with_flags
+        from ..builder.runner import display, displayed
 
         opts = with_flags(settings.options, settings.rules.flags(ref.path) if settings.rules else None, ref.defines)
         res = cached.compile_from_file(ref.path, ref.stage, root=base, options=opts)

@@ -289,8 +289,8 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     ``base``, and return the TOML of their pipeline."""
     import os
 
-    from ..build.plan import ShaderJob
-    from ..build.runner import displayed
+    from ..builder.plan import ShaderJob
+    from ..builder.runner import displayed
     from ..cache.store import CachedShaderCompiler
     from ..compile import ShaderCompiler
     from ..reflection import ShaderReflector, _Failed

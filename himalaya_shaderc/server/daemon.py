@@ -201,7 +201,7 @@ def warm() -> dict[str, float]:
 
     from .. import cli  # noqa: F401
     from .. import config  # noqa: F401
-    from ..build import index, outputs, plan, runner, workers  # noqa: F401
+    from ..builder import index, outputs, plan, runner, workers  # noqa: F401
     from ..cache import manage  # noqa: F401
     from ..cli import build  # noqa: F401
     from ..compile import ShaderCompiler
@@ -235,7 +235,7 @@ def warm_build(folder: Path) -> None:
     import contextlib
     import threading
 
-    from ..build import runner
+    from ..builder import runner
     from ..cli import main
 
     tree = folder / "warm-tree"
@@ -532,7 +532,7 @@ class Server:
             os.environ.update(req["env"])
             os.umask(int(req["umask"]))
             sys.argv = ["himalaya-shaderc", *req["argv"]]
-            from ..build import runner
+            from ..builder import runner
             from ..cache import store
 
             store.read_test_hooks()
