@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from . import EXIT_TABLE, main
-from .builder import common_build_options
+from .build import common_build_options
 from .output import check_output_file, error, fail_with, json_lines, warn
 
 
@@ -26,7 +26,7 @@ def reflect(src, out, cache_dir, include, define, profile, target_env, engine, j
     nothing. The JSON schema is in docs/reflect.md."""
     from ..errors import HimalayaError
     from ..reflection import reflect_build, write_document
-    from .builder import settings_from
+    from .build import settings_from
 
     try:
         if output_file is not None:

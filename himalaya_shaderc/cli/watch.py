@@ -13,7 +13,7 @@ from typing import Any
 import click
 
 from . import EXIT_TABLE, main
-from .builder import common_build_options, settings_from
+from .build import common_build_options, settings_from
 from .output import diagnostic, error, fail_with, warn
 
 CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
