@@ -1,0 +1,76 @@
+"""The compile flags' on-disk forms are pinned: the cache key bytes, the
+``.meta`` flags and the build index fingerprint for one fixed input. The
+expected values were computed before the option table existed, so a change
+here means the cache format moved (bump FORMAT_VERSION on purpose instead)."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from himalaya_shaderc.cache.store import CachedShaderCompiler
+from himalaya_shaderc.compile.types import CompileOptions, CompileResult
+from himalaya_shaderc.stages import ShaderStage
+
+IDENTITY = "glslang|13.1.1|spirv-tools-test"
+SOURCE = b"#version 460\nvoid main() {}\n"
+PINNED_KEY = "3a084b4acde994b5766f530e0364166a"
+PINNED_FLAGS: dict[str, Any] = {
+    "target_env": "vulkan1.2", "profile": "debug", "optimize": "size", "strip": False,
+    "defines": [["A", None], ["A", ""], ["B", "2"], ["C", "x y"]], "include_roots": ["shaders", "extra"]}
+PINNED_FINGERPRINT = "a20257e182ad195c53356e0ef9992138"
+
+
+def _options(project: Path, **over: Any) -> CompileOptions:
+    fields: dict[str, Any] = dict(
+        include_roots=(project / "shaders", project / "extra"),
+        defines=(("B", "2"), ("A", None), ("A", ""), ("C", "x y")),
+        target_env="vulkan1.2", profile="debug", optimize="size", strip=None, project_dir=project)
+    return CompileOptions(**(fields | over))
+
+
+def _cached(project: Path, cache_dir: Path, options: CompileOptions) -> CachedShaderCompiler:
+    compiler: Any = SimpleNamespace(options=options, identity=IDENTITY, warnings=[])
+    return CachedShaderCompiler(compiler, cache_dir, project_dir=project)
+
+
+@pytest.fixture
+def tree(tmp_path: Path) -> Path:
+    project = tmp_path / "proj"
+    (project / "shaders" / "sub").mkdir(parents=True)
+    (project / "extra").mkdir()
+    (project / "shaders" / "sub" / "a.frag").write_bytes(SOURCE)
+    return project
+
+
+def test_the_cache_key_is_pinned(tree: Path) -> None:
+    cached = _cached(tree, tree / "cache", _options(tree))
+    source = tree / "shaders" / "sub" / "a.frag"
+    key = cached.key_for(source, ShaderStage.FRAGMENT, SOURCE, tree / "shaders")
+    assert key == PINNED_KEY
+
+
+def test_the_meta_flags_are_pinned(tree: Path) -> None:
+    options = _options(tree)
+    cached = _cached(tree, tree / "cache", options)
+    source = tree / "shaders" / "sub" / "a.frag"
+    result = CompileResult(source, ShaderStage.FRAGMENT, b"\x03\x02\x23\x07", [], [], [])
+    meta = cached._meta("k" * 32, source, ShaderStage.FRAGMENT, result, time.time_ns() + 10**12, options)
+    assert meta is not None
+    assert meta["flags"] == PINNED_FLAGS
+
+
+def test_the_index_fingerprint_is_pinned(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import himalaya_shaderc
+    from himalaya_shaderc.builder.runner import BuildSettings, _fingerprint
+
+    monkeypatch.setattr(himalaya_shaderc, "__version__", "0.1.0")
+    project = Path("/nonexistent-himalaya-project")     # a fixed path: the fingerprint holds absolute roots
+    options = _options(project)
+    cached = _cached(project, tmp_path / "cache", options)
+    settings = BuildSettings(sources=[project / "shaders"], out_dir=Path("build/shaders"),
+                             cache_dir=tmp_path / "cache", options=options)
+    assert _fingerprint(settings, cached) == PINNED_FINGERPRINT
