@@ -4,20 +4,40 @@
     ├── UsageError           bad command line or option value       (exit 2)
     ├── ConfigError          bad config file or pipelines TOML      (exit 2)
     ├── EnvironmentError_    a compiler, driver or folder unusable  (exit 2)
-    └── CompileError         one shader failed (raised only by the
-                             *_or_raise helpers; builds collect these
-                             as diagnostics instead)                (exit 1)
+    ├── CompileError         one shader failed (raised only by the
+    │                        *_or_raise helpers; builds collect these
+    │                        as diagnostics instead)                (exit 1)
+    └── SBTError             the device limits make a shader binding
+                             table impossible                       (exit 1)
 
 Per-shader failures are collected into results and reports, never raised
-through a build.
+through a build. Foreign exceptions are converted to these at the boundary
+(``raise ... from e``). ``EXIT_CODES`` below is the one exit-code table:
+the CLI's ``--help`` prints it and exits with its codes.
 """
 from __future__ import annotations
+
+
+# The exit-code table, written once: the codes the CLI exits with, and the
+# text its --help (and the README) shows for each.
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_CHECK_COMPILE_FAILED = 3
+EXIT_INTERRUPTED = 130
+EXIT_CODES = {
+    EXIT_OK: "every shader (or pipeline) succeeded",
+    EXIT_FAILED: "one or more shaders (or pipelines) failed, or --check found a change",
+    EXIT_USAGE: "usage, configuration or environment error",
+    EXIT_CHECK_COMPILE_FAILED: "build --check: a shader failed to compile (1: only changes)",
+    EXIT_INTERRUPTED: "interrupted (Ctrl-C)",
+}
 
 
 class HimalayaError(Exception):
     """Root of every error the tool reports to a user."""
 
-    exit_code = 2
+    exit_code = EXIT_USAGE
 
     def __init__(self, message: str, file: str | None = None, line: int | None = None,
                  col: int | None = None, hint: str | None = None) -> None:
@@ -61,15 +81,10 @@ class EnvironmentError_(HimalayaError):
 class CompileError(HimalayaError):
     """A shader failed to compile."""
 
-    exit_code = 1
+    exit_code = EXIT_FAILED
 
 
-# Exit-code table, written once (README and --help quote it).
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_USAGE = 2
-EXIT_CODES = {
-    EXIT_OK: "every shader (or pipeline) succeeded",
-    EXIT_FAILED: "one or more shaders (or pipelines) failed, or --check found a change",
-    EXIT_USAGE: "usage, configuration or environment error",
-}
+class SBTError(HimalayaError):
+    """The device limits make the requested shader binding table impossible."""
+
+    exit_code = EXIT_FAILED

@@ -9,14 +9,10 @@ import sys
 import click
 
 from .. import __version__
+from ..errors import EXIT_CODES, EXIT_FAILED, EXIT_INTERRUPTED
 
-EXIT_TABLE = """\b
-Exit codes:
-  0  every shader (or pipeline) succeeded
-  1  one or more shaders (or pipelines) failed, or --check found a change
-  2  usage, configuration or environment error
-  3  build --check: a shader failed to compile (1: only changes)
-  130  interrupted (Ctrl-C)"""
+# every command's --help epilog; "\b" keeps click from rewrapping it
+EXIT_TABLE = "\b\nExit codes:\n" + "\n".join(f"  {code}  {text}" for code, text in EXIT_CODES.items())
 
 
 # command name -> the module of cli/ that defines it (with ``@main.command``)
@@ -67,10 +63,10 @@ def run() -> None:
         main(standalone_mode=False)
     except click.exceptions.Abort as e:
         click.echo("Aborted!", err=True)
-        sys.exit(130 if isinstance(e.__cause__, KeyboardInterrupt) else 1)
+        sys.exit(EXIT_INTERRUPTED if isinstance(e.__cause__, KeyboardInterrupt) else EXIT_FAILED)
     except KeyboardInterrupt:
         click.echo("Aborted!", err=True)
-        sys.exit(130)
+        sys.exit(EXIT_INTERRUPTED)
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
     except click.ClickException as e:
@@ -83,4 +79,4 @@ def run() -> None:
     except BrokenPipeError:
         # the reader went away (``| head``): say nothing more, as click's standalone mode does
         sys.stderr.close()
-        sys.exit(1)
+        sys.exit(EXIT_FAILED)

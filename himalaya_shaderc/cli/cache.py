@@ -10,6 +10,7 @@ from typing import Any
 
 import click
 
+from ..errors import EXIT_FAILED, EXIT_OK
 from . import EXIT_TABLE, main
 from .output import fail_with
 
@@ -116,7 +117,7 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
         got = manage.verify(_dir(cache_dir))
     why = "".join(f"\n  {n} x {r}" for r, n in sorted(got["reasons"].items()))
     _out(got, as_json, f"checked {got['checked']} entries, removed {got['removed']} bad ones{why}")
-    sys.exit(1 if got["removed"] else 0)
+    sys.exit(EXIT_FAILED if got["removed"] else EXIT_OK)
 
 
 def _out(got: dict[str, Any], as_json: bool, text: str) -> None:

@@ -9,6 +9,7 @@ from typing import Any
 import click
 
 from ..compile.types import TARGET_ENVS
+from ..errors import EXIT_USAGE
 from . import EXIT_TABLE, main
 from .output import check_output_file, error, fail_with, fancy, warn
 
@@ -71,7 +72,7 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
         _print(report, quiet, verbose)
     if junit_error:     # CI reads that report: its absence is an error, not a warning
         error(junit_error)
-        sys.exit(2)
+        sys.exit(EXIT_USAGE)
     sys.exit(report.return_code)
 
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from ..errors import EXIT_USAGE
 from . import EXIT_TABLE, main
 from .build import common_build_options
 from .output import check_output_file, error, fail_with, json_lines, warn
@@ -50,7 +51,7 @@ def reflect(src, out, cache_dir, include, define, profile, target_env, engine, j
             if as_json:
                 click.echo(json.dumps({"error": message}))
             error(message)
-            sys.exit(2)
+            sys.exit(EXIT_USAGE)
     if as_json:
         click.echo(json_lines(doc))
     for w in report.warnings:

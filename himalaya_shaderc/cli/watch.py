@@ -12,6 +12,7 @@ from typing import Any
 
 import click
 
+from ..errors import EXIT_OK
 from . import EXIT_TABLE, main
 from .build import common_build_options, settings_from
 from .output import diagnostic, error, fail_with, warn
@@ -78,7 +79,7 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     except KeyboardInterrupt:
         pass
     stop.set()
-    sys.exit(0)
+    sys.exit(EXIT_OK)
 
 
 def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None:

@@ -11,15 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 
-from ..errors import HimalayaError
+from ..errors import SBTError
 
 REGIONS = ("raygen", "miss", "hit", "callable")
-
-
-class SBTError(HimalayaError):
-    """The device limits make the requested table impossible."""
-
-    exit_code = 1
 
 
 @dataclasses.dataclass(frozen=True)
