@@ -5,12 +5,15 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import EnvironmentError_
 from ..stages import ShaderStage, stage_of
-from .engine import Engine, load_engine
 from .includer import FileIncluder, SourceError, read_source
 from .types import CompileOptions, CompileResult, Diagnostic
+
+if TYPE_CHECKING:
+    from .engine import Engine
 
 __all__ = ["ShaderCompiler", "CompileOptions", "CompileResult", "Diagnostic", "FileIncluder"]
 
@@ -25,6 +28,10 @@ class ShaderCompiler:
 
     def __init__(self, options: CompileOptions | None = None, engine: str = "glslang",
                  fallback: bool = True) -> None:
+        # imported here, not at module level: engine imports this package's
+        # modules, so a module-level import would be an import-time cycle
+        from .engine import load_engine
+
         self.options = options or CompileOptions()
         self.warnings: list[str] = []
         try:
