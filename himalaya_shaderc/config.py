@@ -14,24 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from .errors import ConfigError, UsageError
-from .compile.types import PROFILES, TARGET_ENVS
+from .options import BY_KEY, CONFIG_KEYS, PATH_KEYS, REMOTE_ENV, defaults
 
-KEYS: dict[str, type | tuple[type, ...]] = {
-    "src": (str, list), "out": str, "cache_dir": str, "include": (str, list), "define": (list, dict),
-    "profile": str, "target_env": str, "engine": str, "jobs": int, "keep_going": bool, "depfile": bool,
-    "optimize": str, "strip": bool, "scene": str, "permutations": dict, "max_size": (str, int),
-    "remote": str, "remote_read_only": bool, "remote_timeout": (int, float), "remote_namespace": str,
-    "files": dict, "output_names": str,
-}
-OUTPUT_NAMES = ("keep", "strip-glsl")
-DEFAULTS: dict[str, Any] = {"src": ["shaders"], "out": "build/shaders", "cache_dir": "cache", "include": [],
-                            "define": [], "profile": "release", "target_env": "vulkan1.3", "engine": "glslang",
-                            "jobs": os.cpu_count() or 1, "keep_going": True, "depfile": False,
-                            "optimize": None, "strip": None, "scene": None, "permutations": {},
-                            "max_size": "2G", "remote": None, "remote_read_only": False, "remote_timeout": 1.0,
-                            "remote_namespace": "himalaya-shaderc", "files": {}, "output_names": "keep"}
-REMOTE_ENV = "HIMALAYA_SHADERC_REMOTE"
-ENGINES = ("glslang", "glslangValidator")
+DEFAULTS: dict[str, Any] = defaults()
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -56,7 +41,6 @@ def _line_of(text: str, key: str) -> int | None:
 
 CONFIG_NAME = "himalaya-shaderc.toml"
 VCS_MARKERS = (".git", ".hg", ".svn")
-PATH_KEYS = ("src", "out", "cache_dir", "include", "scene")
 
 
 def find_config(folder: Path) -> tuple[Path | None, dict[str, Any]]:
@@ -165,47 +149,41 @@ def _check_table_name(data: dict[str, Any], table: tuple[str, ...], path: Path, 
 
 
 def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
+    """Every key of a config table against the option table: known, of its
+    TOML type, one of its choices, its own rule; then the structured keys."""
     for key, value in data.items():
         line = _line_of(text, key)
-        if key not in KEYS:
-            raise ConfigError(f"unknown key '{key}'; {did_you_mean(key, tuple(KEYS))}", file=str(path), line=line)
-        want = KEYS[key]
-        types = want if isinstance(want, tuple) else (want,)
-        if isinstance(value, bool) and bool not in types:
-            ok = False
-        else:
-            ok = isinstance(value, types)
+        option = BY_KEY.get(key)
+        if option is None or not option.in_config:
+            raise ConfigError(f"unknown key '{key}'; {did_you_mean(key, CONFIG_KEYS)}", file=str(path), line=line)
+        types = option.types
+        ok = bool in types if isinstance(value, bool) else isinstance(value, types)
         if not ok:
             names = " or ".join(t.__name__ for t in types)
             raise ConfigError(f"'{key}' must be {names}, not {type(value).__name__}", file=str(path), line=line)
-        if key in ("src", "include") and isinstance(value, list) and not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"'{key}' must be a path or an array of paths (strings)", file=str(path), line=line)
-        if key == "profile" and value not in PROFILES:
-            raise ConfigError(f"'profile' must be one of {', '.join(PROFILES)}", file=str(path), line=line)
-        if key == "target_env" and value not in TARGET_ENVS:
-            raise ConfigError(f"'target_env' must be one of {', '.join(TARGET_ENVS)}", file=str(path), line=line)
-        if key == "engine" and value not in ENGINES:
-            raise ConfigError(f"'engine' must be one of {', '.join(ENGINES)}", file=str(path), line=line)
-        if key == "jobs" and value < 1:
-            raise ConfigError("'jobs' must be at least 1", file=str(path), line=line)
-        if key == "remote_timeout" and not value > 0:
-            raise ConfigError("'remote_timeout' must be a positive number of seconds", file=str(path), line=line)
-        if key == "remote_namespace" and not re.match(r"^[A-Za-z0-9_.:-]{1,64}$", value):
-            raise ConfigError("'remote_namespace' must be 1 to 64 letters, digits, '_', '.', ':' or '-'",
-                              file=str(path), line=line)
-        if key == "permutations":
-            validate_permutations(value, str(path), line)
-        if key == "files":
-            from .builder.rules import parse_rules
+        if option.choices and value not in option.choices:
+            raise ConfigError(f"'{key}' must be one of {', '.join(option.choices)}", file=str(path), line=line)
+        why = option.check(value) if option.check is not None else None
+        if why is not None:
+            raise ConfigError(f"'{key}' {why}", file=str(path), line=line)
+        _validate_structure(key, value, path, text, line)
 
-            parse_rules(value, path.parent, str(path), lambda g: _line_of(text, g) or line)
-        if key == "output_names" and value not in OUTPUT_NAMES:
-            raise ConfigError(f"'output_names' must be one of {', '.join(OUTPUT_NAMES)}", file=str(path), line=line)
-        if key == "max_size":
-            try:
-                parse_size(value)
-            except UsageError as e:
-                raise ConfigError(f"'max_size': {e.message}", file=str(path), line=line) from None
+
+def _validate_structure(key: str, value: Any, path: Path, text: str, line: int | None) -> None:
+    """The keys whose values have a shape of their own."""
+    if key in ("src", "include") and isinstance(value, list) and not all(isinstance(v, str) for v in value):
+        raise ConfigError(f"'{key}' must be a path or an array of paths (strings)", file=str(path), line=line)
+    if key == "permutations":
+        validate_permutations(value, str(path), line)
+    if key == "files":
+        from .builder.rules import parse_rules
+
+        parse_rules(value, path.parent, str(path), lambda g: _line_of(text, g) or line)
+    if key == "max_size":
+        try:
+            parse_size(value)
+        except UsageError as e:
+            raise ConfigError(f"'max_size': {e.message}", file=str(path), line=line) from None
 
 
 def validate_permutations(value: dict[str, Any], file: str | None, line: int | None) -> None:

@@ -74,3 +74,26 @@ def test_the_index_fingerprint_is_pinned(tmp_path: Path, monkeypatch: pytest.Mon
     settings = BuildSettings(sources=[project / "shaders"], out_dir=Path("build/shaders"),
                              cache_dir=tmp_path / "cache", options=options)
     assert _fingerprint(settings, cached) == PINNED_FINGERPRINT
+
+
+def test_every_compile_option_of_the_table_changes_the_flags(tmp_path: Path) -> None:
+    """A row marked ``compile`` reaches CompileOptions and its flags(), so
+    the cache key, the .meta and the index all see it."""
+    from himalaya_shaderc.options import BY_KEY, COMPILE_KEYS
+
+    base = CompileOptions(project_dir=tmp_path, strip=True, optimize="performance")
+    for key in COMPILE_KEYS:
+        option = BY_KEY[key]
+        values = list(option.choices) if option.choices else [True, False]
+        changed = [v for v in values if CompileOptions(**{**vars(base), key: v}).flags() != base.flags()]
+        assert changed, f"no value of {key} changes CompileOptions.flags()"
+
+
+def test_from_config_takes_the_compile_rows(tmp_path: Path) -> None:
+    from himalaya_shaderc.config import DEFAULTS
+
+    cfg = {**DEFAULTS, "profile": "debug", "target_env": "vulkan1.4", "optimize": "size", "strip": True,
+           "define": [("A", "1")]}
+    o = CompileOptions.from_config(cfg, [tmp_path], tmp_path)
+    assert o == CompileOptions(include_roots=(tmp_path,), defines=(("A", "1"),), target_env="vulkan1.4",
+                               profile="debug", optimize="size", strip=True, project_dir=tmp_path)

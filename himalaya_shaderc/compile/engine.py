@@ -7,14 +7,10 @@ import re
 from pathlib import Path
 
 from ..errors import EnvironmentError_
+from ..options import ENGINES  # name -> "module:class", the factory's one table
 from ..stages import ShaderStage
 from .includer import FileIncluder
 from .types import CompileOptions, Diagnostic, FrontEndResult
-
-ENGINES = {
-    "glslang": "himalaya_shaderc.compile.glslang_lib:GlslangLibEngine",
-    "glslangValidator": "himalaya_shaderc.compile.glslang_validator:GlslangValidatorEngine",
-}
 
 SPV_ENV = {"vulkan1.0": (1 << 22, 1 << 16),
            "vulkan1.1": ((1 << 22) | (1 << 12), (1 << 16) | (3 << 8)),

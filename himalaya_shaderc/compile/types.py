@@ -3,10 +3,13 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping
 
+from ..options import COMPILE_KEYS, OPTIMIZE, PROFILES, TARGET_ENVS
 from ..stages import ShaderStage
 
-TARGET_ENVS = ("vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3", "vulkan1.4")
+__all__ = ["CompileOptions", "CompileResult", "Diagnostic", "FrontEndResult", "IncludeRecord", "MAX_INCLUDE_DEPTH",
+           "OPTIMIZE", "PROFILES", "TARGET_ENVS", "front_end_env"]
 # The environment the GLSL front end compiles for: glslang 13.1.1 has no
 # Vulkan 1.4 client, and 1.4 adds no SPIR-V version (both are SPIR-V 1.6),
 # so vulkan1.4 compiles as vulkan1.3 and is then optimised and validated in
@@ -16,14 +19,17 @@ FRONT_END_ENV = {"vulkan1.4": "vulkan1.3"}
 
 def front_end_env(target_env: str) -> str:
     return FRONT_END_ENV.get(target_env, target_env)
-PROFILES = ("debug", "release")
-OPTIMIZE = ("performance", "size", "none")
+
+
 MAX_INCLUDE_DEPTH = 64
 
 
 @dataclasses.dataclass(frozen=True)
 class CompileOptions:
-    """Everything besides the source that decides the SPIR-V bytes."""
+    """Everything besides the source that decides the SPIR-V bytes.
+
+    The fields besides include_roots, defines and project_dir are the rows
+    of the option table (``himalaya_shaderc.options``) marked ``compile``."""
 
     include_roots: tuple[Path, ...] = ()
     defines: tuple[tuple[str, str | None], ...] = ()
@@ -51,6 +57,24 @@ class CompileOptions:
 
     def sorted_defines(self) -> tuple[tuple[str, str | None], ...]:
         return tuple(sorted(self.defines, key=lambda d: (d[0], d[1] or "")))
+
+    def flags(self, root: Callable[[Path], str] = str) -> dict[str, Any]:
+        """The flags that decide the SPIR-V bytes, as JSON values: what the
+        cache key hashes, the ``.meta`` records and the build index
+        fingerprints. ``root`` writes an include root (project-relative in
+        keys and ``.meta``, so a cache travels between checkouts). The
+        profile's choices are resolved, so equal bytes get equal flags."""
+        return {"target_env": self.target_env, "profile": self.profile, "optimize": self.effective_optimize,
+                "strip": self.effective_strip, "defines": [list(d) for d in self.sorted_defines()],
+                "include_roots": [root(r) for r in self.include_roots]}
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any], include_roots: Iterable[Path], project_dir: Path,
+                    defines: Iterable[tuple[str, str | None]] | None = None) -> "CompileOptions":
+        """The options a merged config (``config.merged``) sets: every
+        compile row of the option table, and its defines unless given."""
+        return cls(include_roots=tuple(include_roots), defines=tuple(cfg["define"] if defines is None else defines),
+                   project_dir=project_dir, **{k: cfg[k] for k in COMPILE_KEYS})
 
 
 @dataclasses.dataclass

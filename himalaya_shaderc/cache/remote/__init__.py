@@ -21,10 +21,11 @@ import re
 import struct
 from urllib.parse import urlsplit
 
+from ...options import DEFAULT_NAMESPACE
+
 BLOB_MAGIC = b"HSC1"
 BACKENDS = {"redis": "redis_backend:RedisStorage", "rediss": "redis_backend:RedisStorage",
             "file": "file_backend:FileStorage"}
-DEFAULT_NAMESPACE = "himalaya-shaderc"
 
 
 class RemoteError(Exception):
