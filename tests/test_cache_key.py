@@ -5,11 +5,13 @@ import dataclasses
 
 from himalaya_shaderc.cache import key as keymod
 
-BASE = dict(identity="glslang|13.1.1|opt", stage="frag", target_env="vulkan1.3", profile="release",
-            optimize="performance", strip=True, defines=(("A", "1"),), include_roots=["shaders"],
+FLAGS = dict(target_env="vulkan1.3", profile="release", optimize="performance", strip=True,
+             defines=[["A", "1"]], include_roots=["shaders"])
+FLAG_VARIANTS = dict(target_env="vulkan1.2", profile="debug", optimize="size", strip=False,
+                     defines=[["A", "2"]], include_roots=["shaders", "extra"])
+BASE = dict(identity="glslang|13.1.1|opt", stage="frag", flags=FLAGS,
             source_path="forward.frag", source=b"#version 460\nvoid main(){}\n")
-VARIANTS = dict(identity="glslang|13.1.2|opt", stage="vert", target_env="vulkan1.2", profile="debug",
-                optimize="size", strip=False, defines=(("A", "2"),), include_roots=["shaders", "extra"],
+VARIANTS = dict(identity="glslang|13.1.2|opt", stage="vert",
                 source_path="sub/forward.frag", source=b"#version 460\nvoid main(){ }\n")
 
 
@@ -17,21 +19,31 @@ def test_each_input_changes_the_key():
     base = keymod.cache_key(**BASE)
     assert len(base) == 32  # XXH3-128
     seen = {base}
-    for name, value in VARIANTS.items():
-        k = keymod.cache_key(**{**BASE, name: value})
-        assert k not in seen, f"changing {name} did not change the key"
+    changes = [{name: value} for name, value in VARIANTS.items()]
+    changes += [{"flags": {**FLAGS, name: value}} for name, value in FLAG_VARIANTS.items()]
+    for change in changes:
+        k = keymod.cache_key(**{**BASE, **change})
+        assert k not in seen, f"changing {change} did not change the key"
         seen.add(k)
 
 
+def _flags(**over):
+    from pathlib import Path
+
+    from himalaya_shaderc.compile.types import CompileOptions
+
+    return CompileOptions(project_dir=Path("/p"), **over).flags()
+
+
 def test_define_without_value_differs_from_empty_value():
-    a = keymod.cache_key(**{**BASE, "defines": (("A", None),)})
-    b = keymod.cache_key(**{**BASE, "defines": (("A", ""),)})
+    a = keymod.cache_key(**{**BASE, "flags": _flags(defines=(("A", None),))})
+    b = keymod.cache_key(**{**BASE, "flags": _flags(defines=(("A", ""),))})
     assert a != b
 
 
 def test_define_order_does_not_matter():
-    a = keymod.cache_key(**{**BASE, "defines": (("A", "1"), ("B", "2"))})
-    b = keymod.cache_key(**{**BASE, "defines": (("B", "2"), ("A", "1"))})
+    a = keymod.cache_key(**{**BASE, "flags": _flags(defines=(("A", "1"), ("B", "2")))})
+    b = keymod.cache_key(**{**BASE, "flags": _flags(defines=(("B", "2"), ("A", "1")))})
     assert a == b
 
 

@@ -603,10 +603,8 @@ def _fingerprint(settings: BuildSettings, cached: CachedShaderCompiler) -> str:
     from .. import __version__
 
     o = settings.options
-    return fingerprint({"version": __version__, "identity": cached.compiler.identity, "target_env": o.target_env,
-                        "profile": o.profile, "optimize": o.effective_optimize, "strip": o.effective_strip,
-                        "defines": [list(d) for d in o.sorted_defines()],
-                        "include_roots": [str(r) for r in o.include_roots], "project": str(cached.project_dir),
+    return fingerprint({"version": __version__, "identity": cached.compiler.identity, **o.flags(),
+                        "project": str(cached.project_dir),
                         "rules": settings.rules.fingerprint() if settings.rules else None,
                         "stage": settings.stage, "output_names": settings.output_names,
                         "depfile": [settings.depfile, settings.depfile_absolute, settings.out_dir.is_absolute(),

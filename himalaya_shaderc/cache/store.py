@@ -434,9 +434,7 @@ class CachedShaderCompiler:
                 rel_source = source.resolve().relative_to(self._resolved(root)).as_posix()
             except ValueError:
                 rel_source = source.name
-        return cache_key(identity=self.compiler.identity, stage=stage.value, target_env=o.target_env,
-                         profile=o.profile, optimize=o.effective_optimize, strip=o.effective_strip,
-                         defines=o.defines, include_roots=[self.rel(r) for r in o.include_roots],
+        return cache_key(identity=self.compiler.identity, stage=stage.value, flags=o.flags(self.rel),
                          source_path=rel_source, source=text)
 
     def _resolved(self, p: Path) -> Path:
@@ -654,9 +652,7 @@ class CachedShaderCompiler:
             meta["failed"] = True
         return meta | {"format": FORMAT_VERSION, "key": key, "source": self.rel(source), "stage": stage.value,
                 "engine": self.compiler.identity,
-                "flags": {"target_env": o.target_env, "profile": o.profile, "optimize": o.effective_optimize,
-                          "strip": o.effective_strip, "defines": [list(d) for d in o.sorted_defines()],
-                          "include_roots": [self.rel(r) for r in o.include_roots]},
+                "flags": o.flags(self.rel),
                 "includes": includes, "probes": sorted({self.rel(p) for p in result.probes}),
                 "spv_xxh3": file_digest(result.spirv) if result.ok else None, "spv_size": len(result.spirv),
                 "hashed_at_ns": hashed_at, "created": time.time(), "tool_version": __version__}
