@@ -1,88 +1,36 @@
 """``himalaya-shaderc build``."""
 from __future__ import annotations
 
-import dataclasses
 import json
-import os
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import click
 
-from ..compile.types import TARGET_ENVS
-from . import EXIT_TABLE, main
+from ..options import BUILD_CLI
 from ..stages import ShaderStage
+from . import EXIT_TABLE, main
+from .options import common_build_options
 from .output import diagnostic, fail_with, fancy, json_lines, printable, warn
 
 
-def common_build_options(f):  # type: ignore[no-untyped-def]
-    opts = [
-        click.argument("src", nargs=-1, type=click.Path(path_type=Path)),
-        click.option("-o", "--out", type=click.Path(path_type=Path), help="output folder [build/shaders]"),
-        click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]"),
-        click.option("-I", "include", multiple=True, type=click.Path(path_type=Path),
-                     help="include root (repeatable; default: the source root)"),
-        click.option("-D", "define", multiple=True, help="NAME[=VALUE] (repeatable)"),
-        click.option("--profile", type=click.Choice(["debug", "release"]),
-                     help="release: optimised, debug info stripped [default]; debug: unoptimised with debug info"),
-        click.option("--target-env", type=click.Choice(TARGET_ENVS), help="[vulkan1.3]"),
-        click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]),
-                     help="glslang: in-process [default]; glslangValidator: the system binary"),
-        click.option("-j", "--jobs", type=click.IntRange(min=1), help="parallel compiles: worker processes, or threads for a few misses; at most one per core "
-                          "and one per shader [number of cores]"),
-        click.option("--keep-going/--fail-fast", default=None, help="attempt every shader [keep-going]"),
-        click.option("--optimize", type=click.Choice(["performance", "size", "none"]), help="override the profile"),
-        click.option("--strip/--no-strip", default=None, help="strip debug info (override the profile)"),
-        click.option("--depfile", is_flag=True, default=None,
-                     help="write OUT/<rel>.spv.d and OUT/manifest.json.d (the whole tree) for make and ninja"),
-        click.option("--report-size", is_flag=True, default=None,
-                     help="with --strip/--optimize: also build with the profile's defaults and report bytes saved"),
-        click.option("--stamp", type=click.Path(path_type=Path),
-                     help="touch FILE after every successful build (a make target that settles)"),
-        click.option("--remote", metavar="URL",
-                     help="shared cache: redis://[user:password@]host:port/db, rediss:// (TLS) or file:///folder "
-                          "[$HIMALAYA_SHADERC_REMOTE]"),
-        click.option("--remote-read-only", is_flag=True, default=None, help="read the remote cache, never write it"),
-        click.option("--scene", type=click.Path(path_type=Path),
-                     help="a pipelines TOML: build exactly the shader variants its pipelines use"),
-        click.option("--stage", type=click.Choice([s.value for s in ShaderStage]),
-                     help="the stage of shader files named on the command line (e.g. a stage-less .glsl)"),
-        click.option("--output-names", type=click.Choice(["keep", "strip-glsl"]),
-                     help="keep: x.comp.glsl -> x.comp.glsl.spv [default]; strip-glsl: x.comp.glsl -> x.comp.spv"),
-        click.option("--config", "config_file", type=click.Path(path_type=Path),
-                     help="the config file [found upward from the sources]"),
-        click.option("--project-dir", type=click.Path(path_type=Path),
-                     help="the project folder paths in keys and the manifest are relative to [the config file's "
-                          "folder, else the VCS root, else the working folder]"),
-        click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else"),
-        click.option("-q", "--quiet", is_flag=True, help="nothing on success; errors, warnings and the summary otherwise"),
-        click.option("-v", "--verbose", is_flag=True, help="every shader, and warnings"),
-    ]
-    for o in reversed(opts):
-        f = o(f)
-    return f
-
-
-def settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-                  optimize, strip, depfile, check=False, scene=None, remote=None, remote_read_only=None,
-                  werror=False, config_file=None, project_dir=None, stamp=None, stage=None, output_names=None,
-                  report_size=None):
+def settings_from(given: dict[str, Any], check: bool = False, werror: bool = False) -> Any:
+    """The BuildSettings of a build, watch or reflect command line: ``given``
+    holds the command's values of the option table's rows (None or empty
+    when not passed), merged over the config file and the defaults."""
     from ..builder.runner import BuildSettings
     from ..compile.types import CompileOptions
-    from ..config import merged, parse_define
+    from ..config import merged, parse_define, parse_size, permutation_axes
 
     cwd = Path.cwd()
-    cli = {"src": [str(s) for s in src], "out": str(out) if out else None,
-           "cache_dir": str(cache_dir) if cache_dir else None, "include": [str(i) for i in include],
-           "define": [parse_define(d) for d in define], "profile": profile, "target_env": target_env,
-           "engine": engine, "jobs": jobs, "keep_going": keep_going, "optimize": optimize, "strip": strip,
-           "depfile": depfile, "scene": str(scene) if scene else None, "remote": remote,
-           "remote_read_only": remote_read_only, "output_names": output_names}
+    src = given["src"]
+    cli = {o.key: _as_config(given.get(o.key)) for o in BUILD_CLI if o.in_config}
+    cli["define"] = [parse_define(d) for d in given["define"]]
     start = Path(src[0]) if src else cwd
-    cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, config_file, project_dir)
-    from ..config import parse_size, permutation_axes
-
+    cfg, config_path = merged(cli, cwd, start if start.is_dir() else start.parent, given["config_file"],
+                              given["project_dir"])
     scene_path = Path(cfg["scene"]) if cfg["scene"] else None
     sources = [Path(s) for s in cfg["src"]]
     if scene_path is not None and not src:
@@ -96,10 +44,8 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
     # glslc's order: the source roots, then each -I in order (files named one
     # by one share their folder's root once)
     src_roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
-    roots = list(dict.fromkeys(src_roots + roots))
-    options = CompileOptions(include_roots=tuple(roots), defines=tuple(cfg["define"]),
-                             target_env=cfg["target_env"], profile=cfg["profile"], optimize=cfg["optimize"],
-                             strip=cfg["strip"], project_dir=cfg["project_dir"])
+    options = CompileOptions.from_config(cfg, dict.fromkeys(src_roots + roots), cfg["project_dir"])
+    stage = given["stage"]
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],
                          keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]),
@@ -108,9 +54,17 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
                          remote_namespace=cfg["remote_namespace"], werror=werror,
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
-                         stamp=stamp, config_file=config_path, rules=cfg["files"],
+                         stamp=given["stamp"], config_file=config_path, rules=cfg["files"],
                          stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
-                         report_size=bool(report_size), notes=cfg["notes"])
+                         report_size=bool(given["report_size"]), notes=cfg["notes"])
+
+
+def _as_config(value: Any) -> Any:
+    """A click value as config.merged takes the command line's: paths as
+    text, repeated options as lists."""
+    if isinstance(value, tuple):
+        return [_as_config(v) for v in value]
+    return str(value) if isinstance(value, Path) else value
 
 
 @main.command(epilog=EXIT_TABLE)
@@ -118,17 +72,13 @@ def settings_from(src, out, cache_dir, include, define, profile, target_env, eng
 @click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
 @click.option("--Werror", "werror", is_flag=True,
               help="a shader with a warning fails (exit 1) and keeps its last good output")
-def build(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
-          project_dir, as_json, quiet, verbose, check, werror):
+def build(as_json: bool, quiet: bool, verbose: bool, check: bool, werror: bool, **given: Any) -> None:
     """Compile every shader under SRC (default shaders/) to SPIR-V."""
     from ..builder.runner import display, run_build
     from ..errors import HimalayaError
 
     try:
-        settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, check, scene, remote, remote_read_only,
-                                 werror, config_file, project_dir, stamp, stage, output_names, report_size)
+        settings = settings_from(given, check, werror)
         bar = _bar() if fancy() and not as_json and not quiet else None
         task = bar.add_task("compiling", total=None, rate="") if bar is not None else None
         started = time.perf_counter()

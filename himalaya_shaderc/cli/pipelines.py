@@ -8,24 +8,23 @@ from typing import Any
 
 import click
 
-from ..compile.types import TARGET_ENVS
 from ..errors import EXIT_USAGE
+from ..options import DEFAULT_DEVICE
 from . import EXIT_TABLE, main
+from .options import table_options
 from .output import check_output_file, error, fail_with, fancy, warn
 
 
 @main.command(epilog=EXIT_TABLE)
 @click.argument("file", required=False, type=click.Path(path_type=Path))
-@click.option("--device", default="lavapipe", show_default=True,
-              help="lavapipe, auto (prefer a discrete GPU), or part of a device or driver name")
+@click.option("--device", default=DEFAULT_DEVICE, show_default=True,
+              help=f"{DEFAULT_DEVICE}, auto (prefer a discrete GPU), or part of a device or driver name")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), help="worker processes [number of cores]")
 @click.option("--only", multiple=True, metavar="NAME", help="validate only this pipeline (repeatable)")
 @click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout, nothing else")
 @click.option("--junit", type=click.Path(path_type=Path), help="also write a JUnit XML report here")
-@click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]")
-@click.option("--profile", type=click.Choice(["debug", "release"]), help="shader build profile [release]")
-@click.option("--target-env", type=click.Choice(TARGET_ENVS), help="[vulkan1.3]")
-@click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
+@table_options("cache_dir", "profile", "target_env", "engine", profile="shader build profile [{default}]",
+               engine="[{default}]")
 @click.option("--timeout", type=click.FloatRange(min=0.1), default=120.0, show_default=True,
               help="seconds one pipeline may take before its worker is killed")
 @click.option("--force", is_flag=True, help="ignore earlier passes: create every pipeline again")
@@ -99,9 +98,7 @@ def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache
     cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None, "profile": profile,
                      "target_env": target_env, "engine": engine, "jobs": jobs}, cwd, desc.path.parent)
     root = desc.path.parent
-    options = CompileOptions(include_roots=(root,), defines=tuple(cfg["define"]), target_env=cfg["target_env"],
-                             profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
-                             project_dir=cfg["project_dir"])
+    options = CompileOptions.from_config(cfg, (root,), cfg["project_dir"])
     settings = CheckSettings(options, Path(cfg["cache_dir"]), cfg["engine"], device, cfg["jobs"], only, timeout,
                              use_cache=not force, rules=cfg["files"])
     return check_pipelines(desc, settings)

@@ -4,12 +4,13 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 import click
 
 from ..errors import EXIT_USAGE
 from . import EXIT_TABLE, main
-from .build import common_build_options
+from .options import common_build_options, table_options
 from .output import check_output_file, error, fail_with, json_lines, warn
 
 
@@ -17,9 +18,7 @@ from .output import check_output_file, error, fail_with, json_lines, warn
 @common_build_options
 @click.option("--output-file", type=click.Path(path_type=Path, dir_okay=False),
               help="write the JSON document here (-o keeps its build meaning: the output folder named in it)")
-def reflect(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-            optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names,
-            config_file, project_dir, as_json, quiet, verbose, output_file):
+def reflect(as_json: bool, quiet: bool, verbose: bool, output_file: Path | None, **given: Any) -> None:
     """What every shader variant a build of SRC would compile needs: stage,
     descriptor bindings (used or only declared), push constants, vertex
     inputs, fragment outputs, specialization constants, capabilities and
@@ -32,10 +31,8 @@ def reflect(src, out, cache_dir, include, define, profile, target_env, engine, j
     try:
         if output_file is not None:
             check_output_file(output_file)
-        settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
-                                 config_file=config_file, project_dir=project_dir, stage=stage,
-                                 output_names=output_names)
+        # a reflection writes no outputs: --stamp and --report-size mean nothing here
+        settings = settings_from({**given, "stamp": None, "report_size": None})
         report = reflect_build(settings)
     except HimalayaError as e:
         if as_json:
@@ -118,11 +115,8 @@ def _print_shader(s: dict, verbose: bool) -> None:  # type: ignore[type-arg]
 @click.option("--root", type=click.Path(path_type=Path, file_okay=False, exists=True),
               help="the folder of the pipelines file the text is for: shader paths are written relative to it "
                    "and includes are found from it, as `pipelines` does [the --output-file's folder, else here]")
-@click.option("--cache-dir", type=click.Path(path_type=Path), help="cache folder [cache]")
-@click.option("--profile", type=click.Choice(["debug", "release"]), help="shader build profile [release]")
-@click.option("--target-env", type=click.Choice(["vulkan1.0", "vulkan1.1", "vulkan1.2", "vulkan1.3"]),
-              help="[vulkan1.3]")
-@click.option("--engine", type=click.Choice(["glslang", "glslangValidator"]), help="[glslang]")
+@table_options("cache_dir", "profile", "target_env", "engine", profile="shader build profile [{default}]",
+               engine="[{default}]")
 def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, raygen, miss, closest_hit,  # type: ignore[no-untyped-def]
                    any_hit, intersection, callables, output_file, define, root, cache_dir, profile, target_env, engine):
     """Write the pipelines.toml entry of one pipeline from its shaders:
@@ -178,9 +172,7 @@ def print_or_append(kind, name, shaders, output_file, root, defines, cache_dir, 
                      "target_env": target_env, "engine": engine}, cwd)
     base = (output_file.parent if output_file is not None else root or cwd).resolve()
     # the options `pipelines` compiles a file in `base` with, so its check hits the same cache entries
-    options = CompileOptions(include_roots=(base,), defines=tuple(cfg["define"]), target_env=cfg["target_env"],
-                             profile=cfg["profile"], optimize=cfg["optimize"], strip=cfg["strip"],
-                             project_dir=cwd.resolve())
+    options = CompileOptions.from_config(cfg, (base,), cwd.resolve())
     existing = output_file if output_file is not None and output_file.exists() else None
     text = init_pipeline(kind, name, shaders, options, Path(cfg["cache_dir"]), cfg["engine"], base, existing, defines)
     if output_file is None:

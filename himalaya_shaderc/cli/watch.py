@@ -13,8 +13,10 @@ from typing import Any
 import click
 
 from ..errors import EXIT_OK
+from ..options import DEFAULT_DEVICE
 from . import EXIT_TABLE, main
-from .build import common_build_options, settings_from
+from .build import settings_from
+from .options import common_build_options
 from .output import diagnostic, error, fail_with, warn
 
 CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
@@ -24,8 +26,8 @@ REMOVED_ENV = "HIMALAYA_SHADERC_REMOVED"
 @main.command(epilog=EXIT_TABLE)
 @common_build_options
 @click.option("--pipelines", "pipelines_file", type=click.Path(path_type=Path),
-              help="also re-validate, on lavapipe, the pipelines of this TOML whose shaders or description changed")
-@click.option("--device", default="lavapipe", show_default=True, help="device for --pipelines")
+              help=f"also re-validate, on {DEFAULT_DEVICE}, the pipelines of this TOML whose shaders or description changed")
+@click.option("--device", default=DEFAULT_DEVICE, show_default=True, help="device for --pipelines")
 @click.option("--exec", "exec_cmd", metavar="CMD",
               help=f"run CMD (through the shell) after each batch that changed or removed outputs; ${CHANGED_ENV} "
                    f"holds the changed ones, ${REMOVED_ENV} the removed ones, one per line")
@@ -33,11 +35,8 @@ REMOVED_ENV = "HIMALAYA_SHADERC_REMOVED"
               help="whether the start-up build runs the --exec command too")
 @click.option("--debounce", "debounce_ms", type=click.IntRange(min=1), metavar="MS",
               help="a batch starts once no change came for MS [8]; raise it for editors whose save-all takes longer")
-def watch(src, out, cache_dir, include, define, profile, target_env, engine, jobs, keep_going,  # type: ignore[no-untyped-def]
-          optimize, strip, depfile, report_size, stamp, remote, remote_read_only, scene, stage, output_names, config_file,
-          project_dir, as_json, quiet, verbose,
-          pipelines_file, device,
-          exec_cmd, exec_on_start, debounce_ms):
+def watch(as_json: bool, quiet: bool, verbose: bool, pipelines_file: Path | None, device: str, exec_cmd: str | None,
+          exec_on_start: bool, debounce_ms: int | None, **given: Any) -> None:
     """Build SRC, then rebuild what each change affects until Ctrl-C.
 
     A failing edit prints its diagnostic and keeps the last good output;
@@ -48,10 +47,7 @@ def watch(src, out, cache_dir, include, define, profile, target_env, engine, job
     from ..watch import QUIET_MS, Event, Watcher, batches
 
     try:
-        settings = settings_from(src, out, cache_dir, include, define, profile, target_env, engine, jobs,
-                                 keep_going, optimize, strip, depfile, False, scene, remote, remote_read_only,
-                                 config_file=config_file, project_dir=project_dir, stamp=stamp, stage=stage,
-                                 output_names=output_names, report_size=report_size)
+        settings = settings_from(given)
         plan_jobs(settings)      # a missing SRC, a clash or a bad scene: exit 2 now, as build does
         watcher = Watcher(settings, pipelines_file, device)
     except HimalayaError as e:
