@@ -198,3 +198,19 @@ def test_expansions_require_what_they_were_expanded_for(classic: Path) -> None:
     assert got["tonemapping@1x@b8g8r8a8_srgb"] == (1, ("b8g8r8a8_srgb",), ("format:color:b8g8r8a8_srgb",))
     assert got["tonemapping@4x@a2b10g10r10_unorm_pack32"] == (
         4, ("a2b10g10r10_unorm_pack32",), ("samples:color:4", "format:color:a2b10g10r10_unorm_pack32"))
+
+
+def test_the_package_public_names_import_on_first_use() -> None:
+    import importlib
+    import subprocess
+    import sys
+
+    pipelines = importlib.import_module("himalaya_shaderc.pipelines")
+    for name in pipelines.__all__:
+        assert getattr(pipelines, name).__name__ == name
+    assert set(pipelines.__all__) <= set(dir(pipelines))
+    # importing the package alone loads none of its modules
+    code = ("import sys, himalaya_shaderc.pipelines; "
+            "print(sorted(m for m in sys.modules if m.startswith('himalaya_shaderc.pipelines.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

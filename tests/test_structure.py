@@ -17,8 +17,6 @@ MAX_FUNCTION_LINES = 80
 # when its module is cut, and an entry that no longer offends fails the test.
 KNOWN_CYCLES = [
     ["himalaya_shaderc.cache", "himalaya_shaderc.cache.store"],
-    ["himalaya_shaderc.pipelines", "himalaya_shaderc.pipelines.check", "himalaya_shaderc.pipelines.features",
-     "himalaya_shaderc.pipelines.interface", "himalaya_shaderc.pipelines.reflect", "himalaya_shaderc.pipelines.schema"],
 ]
 KNOWN_LONG_MODULES = {"himalaya_shaderc.builder.runner", "himalaya_shaderc.cache.store",
                       "himalaya_shaderc.pipelines.check", "himalaya_shaderc.pipelines.schema",

@@ -7,10 +7,36 @@
     sbt.py        shader binding table arithmetic
     check.py      the whole check, with the incremental result cache
     vulkan/       driver.py (create_* on the device), pool.py (crash-isolating workers)
+
+The public names are imported on first use (PEP 562), so the submodules
+never need this file and importing one of them imports only what it uses.
 """
-from .check import CheckReport, CheckSettings, PipelineResult, check_pipelines
-from .schema import (ComputePipelineDesc, GraphicsPipelineDesc, PipelineFile, RTPipelineDesc,
-                     load_pipeline_file)
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+_PUBLIC = {"CheckReport": ".check", "PipelineResult": ".check", "CheckSettings": ".check",
+           "check_pipelines": ".check", "ComputePipelineDesc": ".schema", "GraphicsPipelineDesc": ".schema",
+           "PipelineFile": ".schema", "RTPipelineDesc": ".schema", "load_pipeline_file": ".schema"}
 
 __all__ = ["CheckReport", "CheckSettings", "PipelineResult", "check_pipelines", "ComputePipelineDesc",
            "GraphicsPipelineDesc", "PipelineFile", "RTPipelineDesc", "load_pipeline_file"]
+
+if TYPE_CHECKING:
+    from .check import CheckReport, CheckSettings, PipelineResult, check_pipelines
+    from .schema import (ComputePipelineDesc, GraphicsPipelineDesc, PipelineFile, RTPipelineDesc,
+                         load_pipeline_file)
+
+
+def __getattr__(name: str) -> Any:
+    module = _PUBLIC.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))
