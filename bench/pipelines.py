@@ -32,7 +32,7 @@ import sys
 import vulkan
 from himalaya_shaderc.pipelines.vulkan.driver import Driver
 from himalaya_shaderc.pipelines.features import Needs
-from himalaya_shaderc.pipelines.schema import ComputePipelineDesc, SetLayoutDesc, BindingDesc, ShaderRef
+from himalaya_shaderc.pipelines.model import ComputePipelineDesc, SetLayoutDesc, BindingDesc, ShaderRef
 from himalaya_shaderc.stages import ShaderStage
 from pathlib import Path
 spv = Path(sys.argv[1]).read_bytes()

@@ -101,7 +101,8 @@ def scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @given(doc=pipeline_docs())
 def test_pipelines_loader_never_crashes(scene_dir: Path, doc: str) -> None:
     from himalaya_shaderc.errors import ConfigError
-    from himalaya_shaderc.pipelines.schema import PipelineFile, load_pipeline_file
+    from himalaya_shaderc.pipelines.model import PipelineFile
+    from himalaya_shaderc.pipelines.schema import load_pipeline_file
 
     path = scene_dir / "fuzz.toml"
     path.write_bytes(doc.encode("utf-8", "surrogatepass"))

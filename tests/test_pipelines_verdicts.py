@@ -118,7 +118,7 @@ def test_ray_recursion_deeper_than_the_device_allows_is_unsupported(classic: Pat
 def test_ray_recursion_counts_callables_and_stops_at_cycles() -> None:
     from himalaya_shaderc.pipelines.interface import ray_recursion
     from himalaya_shaderc.pipelines.reflect import Reflection
-    from himalaya_shaderc.pipelines.schema import HitGroup, RTPipelineDesc, ShaderRef
+    from himalaya_shaderc.pipelines.model import HitGroup, RTPipelineDesc, ShaderRef
     from himalaya_shaderc.pipelines.spirv import ShaderCall
     from himalaya_shaderc.stages import ShaderStage
 

@@ -1,6 +1,7 @@
 """Pipeline descriptions (pipelines.toml) and their proof on a Vulkan device.
 
-    schema.py     raw TOML -> frozen GraphicsPipelineDesc / ComputePipelineDesc / RTPipelineDesc
+    model.py      the frozen GraphicsPipelineDesc / ComputePipelineDesc / RTPipelineDesc
+    schema.py     raw TOML -> the model (raw.py: typed reads of one key; readers.py: one table kind each)
     reflect.py    what each SPIR-V module uses (spirv-cross --reflect + its capabilities)
     interface.py  shader interfaces against the declared layouts, before the driver
     features.py   device features and extensions each pipeline needs
@@ -17,16 +18,16 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 _PUBLIC = {"CheckReport": ".check", "PipelineResult": ".check", "CheckSettings": ".check",
-           "check_pipelines": ".check", "ComputePipelineDesc": ".schema", "GraphicsPipelineDesc": ".schema",
-           "PipelineFile": ".schema", "RTPipelineDesc": ".schema", "load_pipeline_file": ".schema"}
+           "check_pipelines": ".check", "ComputePipelineDesc": ".model", "GraphicsPipelineDesc": ".model",
+           "PipelineFile": ".model", "RTPipelineDesc": ".model", "load_pipeline_file": ".schema"}
 
 __all__ = ["CheckReport", "CheckSettings", "PipelineResult", "check_pipelines", "ComputePipelineDesc",
            "GraphicsPipelineDesc", "PipelineFile", "RTPipelineDesc", "load_pipeline_file"]
 
 if TYPE_CHECKING:
     from .check import CheckReport, CheckSettings, PipelineResult, check_pipelines
-    from .schema import (ComputePipelineDesc, GraphicsPipelineDesc, PipelineFile, RTPipelineDesc,
-                         load_pipeline_file)
+    from .model import ComputePipelineDesc, GraphicsPipelineDesc, PipelineFile, RTPipelineDesc
+    from .schema import load_pipeline_file
 
 
 def __getattr__(name: str) -> Any:

@@ -29,7 +29,7 @@ from ..config import did_you_mean
 from .features import Needs, label, pipeline_needs
 from .interface import check_interfaces
 from .reflect import Reflection, Reflector
-from .schema import PipelineDesc, PipelineFile, RTPipelineDesc, ShaderRef
+from .model import PipelineDesc, PipelineFile, RTPipelineDesc, ShaderRef
 
 RESULT_FORMAT = 2
 STATUSES = ("ok", "cached", "failed", "unsupported", "skipped")

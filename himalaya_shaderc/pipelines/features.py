@@ -16,7 +16,7 @@ import re
 
 from . import enums
 from .reflect import Reflection
-from .schema import GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc
+from .model import GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc
 
 # struct key -> (C type, sType constant, extension that provides it or None for core)
 FEATURE_STRUCTS: dict[str, tuple[str, str, str | None]] = {

@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CompileError, ConfigError, UsageError
-from .schema import SetLayoutDesc, load_pipeline_file
+from .model import SetLayoutDesc
+from .schema import load_pipeline_file
 
 # fragment output type -> guessed colour attachment format
 _COLOR_GUESS = {"float": {1: "r16_sfloat", 2: "r16g16_sfloat", 3: "r8g8b8a8_unorm", 4: "r8g8b8a8_unorm"},
@@ -295,7 +296,7 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     from ..compile import ShaderCompiler
     from ..reflection import ShaderReflector, _Failed
     from ..stages import ShaderStage
-    from .schema import ShaderRef
+    from .model import ShaderRef
 
     cached = CachedShaderCompiler(ShaderCompiler(options, engine=engine), cache_dir, options.project_dir)
     refl = ShaderReflector(cached, cache_dir)
@@ -336,7 +337,7 @@ def _recursion(name: str, refs: dict[str, list[tuple[Any, Any]]]) -> tuple[int, 
     """The recursion depth of a ray tracing pipeline made of ``refs`` (role
     -> (ShaderRef, Reflection)), and the chain of calls that needs it."""
     from .interface import CALL_NAMES, ray_recursion
-    from .schema import HitGroup, RTPipelineDesc
+    from .model import HitGroup, RTPipelineDesc
 
     one = {role: [r for r, _ in pairs] for role, pairs in refs.items()}
     group = HitGroup(*(one[role][0] if one.get(role) else None for role in ("closest_hit", "any_hit", "intersection")))

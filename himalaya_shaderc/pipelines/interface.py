@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 from . import enums
 from .reflect import InterfaceVar, Reflection
-from .schema import ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc, ShaderRef
+from .model import ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc, ShaderRef
 from .spirv import ShaderCall
 
 

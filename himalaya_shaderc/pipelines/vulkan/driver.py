@@ -21,8 +21,8 @@ from .. import enums
 from ..features import FEATURE_STRUCTS, Needs
 from ..sbt import SBTError, SBTLimits, fill_sbt, layout_sbt
 from . import vk14
-from ..schema import (BindingDesc, ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc,
-                      SetLayoutDesc)
+from ..model import (BindingDesc, ComputePipelineDesc, GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc,
+                     SetLayoutDesc)
 
 ffi: Any = _vk.ffi
 lib: Any = _vk.lib

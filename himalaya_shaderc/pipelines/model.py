@@ -1,0 +1,188 @@
+"""The pipeline model: frozen descriptions of what pipelines.toml declares.
+
+schema.py validates a file into these; everything after it (the checks,
+the driver, ``init``) reads only them.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from ..stages import ShaderStage
+
+Defines = tuple[tuple[str, str | None], ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class ShaderRef:
+    path: Path              # absolute
+    rel: str                # as written, relative to the TOML file
+    stage: ShaderStage
+    defines: Defines = ()
+
+    @property
+    def variant(self) -> str:
+        """A stable name for this source + defines combination."""
+        if not self.defines:
+            return self.rel
+        return self.rel + "[" + ",".join(n if v is None else f"{n}={v}" for n, v in self.defines) + "]"
+
+
+@dataclasses.dataclass(frozen=True)
+class BindingDesc:
+    binding: int
+    type: str
+    count: int
+    stages: tuple[str, ...]
+    flags: tuple[str, ...] = ()
+
+
+@dataclasses.dataclass(frozen=True)
+class SetLayoutDesc:
+    name: str
+    bindings: tuple[BindingDesc, ...]
+    push_descriptor: bool = False
+    requires: tuple[str, ...] = ()   # requirement keys (features.requirement_key)
+
+    def binding(self, n: int) -> BindingDesc | None:
+        return next((b for b in self.bindings if b.binding == n), None)
+
+    @property
+    def update_after_bind(self) -> bool:
+        return any("update_after_bind" in b.flags for b in self.bindings)
+
+
+@dataclasses.dataclass(frozen=True)
+class PushConstantRange:
+    stages: tuple[str, ...]
+    offset: int
+    size: int
+
+
+@dataclasses.dataclass(frozen=True)
+class VertexBinding:
+    binding: int
+    stride: int
+    input_rate: str = "vertex"
+
+
+@dataclasses.dataclass(frozen=True)
+class VertexAttribute:
+    location: int
+    binding: int
+    format: str
+    offset: int
+
+
+@dataclasses.dataclass(frozen=True)
+class BlendAttachment:
+    enable: bool = False
+    src_color: str = "one"
+    dst_color: str = "zero"
+    color_op: str = "add"
+    src_alpha: str = "one"
+    dst_alpha: str = "zero"
+    alpha_op: str = "add"
+    write_mask: str = "rgba"
+
+
+@dataclasses.dataclass(frozen=True)
+class DepthBias:
+    """Static depth-bias values; with the depth_bias dynamic state the
+    command buffer sets them instead."""
+    constant: float = 0.0
+    slope: float = 0.0
+    clamp: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class HitGroup:
+    closest_hit: ShaderRef | None = None
+    any_hit: ShaderRef | None = None
+    intersection: ShaderRef | None = None
+
+    def shaders(self) -> tuple[ShaderRef, ...]:
+        return tuple(s for s in (self.closest_hit, self.any_hit, self.intersection) if s is not None)
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineDesc:
+    name: str
+    kind: str                                   # graphics | compute | ray_tracing
+    layouts: tuple[SetLayoutDesc, ...]
+    push_constants: tuple[PushConstantRange, ...]
+    line: int | None = dataclasses.field(compare=False)   # where it is written, not what it is
+    # requirement keys: on a device lacking one the pipeline is skipped, not failed (its own
+    # `requires`, its layouts', and the sample count or format it was expanded for)
+    requires: tuple[str, ...] = dataclasses.field(default=(), kw_only=True)
+    group: str = dataclasses.field(default="", kw_only=True)   # the name as written, before expansion
+
+    def shaders(self) -> tuple[ShaderRef, ...]:
+        raise NotImplementedError
+
+
+@dataclasses.dataclass(frozen=True)
+class GraphicsPipelineDesc(PipelineDesc):
+    vertex: ShaderRef
+    fragment: ShaderRef | None
+    vertex_bindings: tuple[VertexBinding, ...]
+    vertex_attributes: tuple[VertexAttribute, ...]
+    topology: str
+    samples: int
+    color_formats: tuple[str, ...]
+    depth_format: str
+    stencil_format: str
+    blend: tuple[BlendAttachment, ...]
+    dynamic_states: tuple[str, ...]
+    cull_mode: str
+    front_face: str
+    polygon_mode: str
+    depth_test: bool
+    depth_write: bool
+    depth_compare_op: str
+    depth_bias: DepthBias | None = None   # None: depthBiasEnable is false
+
+    def shaders(self) -> tuple[ShaderRef, ...]:
+        return (self.vertex,) + ((self.fragment,) if self.fragment else ())
+
+
+@dataclasses.dataclass(frozen=True)
+class ComputePipelineDesc(PipelineDesc):
+    shader: ShaderRef
+    specialization: tuple[tuple[int, int | float | bool], ...]
+
+    def shaders(self) -> tuple[ShaderRef, ...]:
+        return (self.shader,)
+
+
+@dataclasses.dataclass(frozen=True)
+class RTPipelineDesc(PipelineDesc):
+    raygen: ShaderRef
+    miss: tuple[ShaderRef, ...]
+    hit_groups: tuple[HitGroup, ...]
+    callable: tuple[ShaderRef, ...]
+    max_recursion_depth: int
+
+    def shaders(self) -> tuple[ShaderRef, ...]:
+        out = [self.raygen, *self.miss]
+        for g in self.hit_groups:
+            out += g.shaders()
+        return tuple(out) + self.callable
+
+
+@dataclasses.dataclass(frozen=True)
+class PipelineFile:
+    path: Path
+    layouts: dict[str, SetLayoutDesc]
+    pipelines: tuple[PipelineDesc, ...]
+
+    def pipeline(self, name: str) -> PipelineDesc | None:
+        return next((p for p in self.pipelines if p.name == name), None)
+
+    def shaders(self) -> list[ShaderRef]:
+        """Every distinct shader variant the pipelines use, in first-use order."""
+        seen: dict[tuple[Path, Defines], ShaderRef] = {}
+        for p in self.pipelines:
+            for s in p.shaders():
+                seen.setdefault((s.path, s.defines), s)
+        return list(seen.values())
