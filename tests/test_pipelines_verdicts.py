@@ -50,10 +50,10 @@ def test_push_constant_member_outside_its_stage_range_fails(classic: Path) -> No
 
 def _bias_seen(project: Path, name: str, monkeypatch) -> dict:
     """The rasterization state's depth-bias fields the driver gets for ``name``."""
-    from himalaya_shaderc.pipelines.vulkan import driver
+    from himalaya_shaderc.pipelines.vulkan import graphics
 
     seen: dict = {}
-    real = driver._timed_create
+    real = graphics.timed_create
 
     def spy(call, fn, *args):
         rs = args[-1].pRasterizationState
@@ -61,7 +61,7 @@ def _bias_seen(project: Path, name: str, monkeypatch) -> dict:
                     slope=rs.depthBiasSlopeFactor, clamp=rs.depthBiasClamp)
         return real(call, fn, *args)
 
-    monkeypatch.setattr(driver, "_timed_create", spy)
+    monkeypatch.setattr(graphics, "timed_create", spy)
     res = create_in_process(project, name)
     assert [m for m in res["messages"] if m["severity"] == "error"] == []
     return seen

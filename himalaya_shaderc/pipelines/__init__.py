@@ -7,7 +7,9 @@
     features.py   device features and extensions each pipeline needs
     sbt.py        shader binding table arithmetic
     check.py      the whole check, with the incremental result cache
-    vulkan/       driver.py (create_* on the device), pool.py (crash-isolating workers)
+    vulkan/       api.py (the raw cffi layer), device.py (instance, device, features),
+                  driver.py (set layouts; create dispatches to graphics.py, compute.py and
+                  ray_tracing.py), pool.py (crash-isolating workers)
 
 The public names are imported on first use (PEP 562), so the submodules
 never need this file and importing one of them imports only what it uses.
