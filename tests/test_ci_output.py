@@ -7,7 +7,7 @@ import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from conftest import cli, write
-from himalaya_shaderc.pipelines.check import CheckReport, PipelineResult
+from himalaya_shaderc.pipelines.report import CheckReport, PipelineResult
 
 FRAG = "#version 450\n#include \"common.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({e}); }}\n"
 

@@ -19,9 +19,8 @@ KNOWN_CYCLES = [
     ["himalaya_shaderc.cache", "himalaya_shaderc.cache.store"],
 ]
 KNOWN_LONG_MODULES = {"himalaya_shaderc.builder.runner", "himalaya_shaderc.cache.store",
-                      "himalaya_shaderc.pipelines.check",
                       "himalaya_shaderc.server.daemon"}
-KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.builder.runner.run_build", "himalaya_shaderc.pipelines.check.check_pipelines",
+KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.builder.runner.run_build",
                         "himalaya_shaderc.reflection.reflect_build",
                         "himalaya_shaderc.reflection.shader_entry", "himalaya_shaderc.server.daemon.child"}
 

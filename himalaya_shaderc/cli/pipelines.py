@@ -57,7 +57,7 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
         if as_json:
             click.echo(json.dumps({"error": str(e)}))
         if junit is not None and junit_ok:
-            from ..pipelines.check import junit_error
+            from ..pipelines.junit import junit_error
 
             failed = _write_junit(junit, junit_error(file or Path("shaders/pipelines.toml"), str(e)))
             if failed:

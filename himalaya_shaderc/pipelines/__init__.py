@@ -6,7 +6,9 @@
     interface.py  shader interfaces against the declared layouts, before the driver
     features.py   device features and extensions each pipeline needs
     sbt.py        shader binding table arithmetic
-    check.py      the whole check, with the incremental result cache
+    check.py      the whole check, phase by phase: compile, static checks, cache, device
+    report.py     PipelineResult and CheckReport (JSON); junit.py their JUnit XML
+    results.py    the result cache; environment.py the fingerprint that trusts it
     vulkan/       api.py (the raw cffi layer), device.py (instance, device, features),
                   driver.py (set layouts; create dispatches to graphics.py, compute.py and
                   ray_tracing.py), pool.py (crash-isolating workers)
@@ -19,7 +21,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-_PUBLIC = {"CheckReport": ".check", "PipelineResult": ".check", "CheckSettings": ".check",
+_PUBLIC = {"CheckReport": ".report", "PipelineResult": ".report", "CheckSettings": ".check",
            "check_pipelines": ".check", "ComputePipelineDesc": ".model", "GraphicsPipelineDesc": ".model",
            "PipelineFile": ".model", "RTPipelineDesc": ".model", "load_pipeline_file": ".schema"}
 
@@ -27,8 +29,9 @@ __all__ = ["CheckReport", "CheckSettings", "PipelineResult", "check_pipelines", 
            "GraphicsPipelineDesc", "PipelineFile", "RTPipelineDesc", "load_pipeline_file"]
 
 if TYPE_CHECKING:
-    from .check import CheckReport, CheckSettings, PipelineResult, check_pipelines
+    from .check import CheckSettings, check_pipelines
     from .model import ComputePipelineDesc, GraphicsPipelineDesc, PipelineFile, RTPipelineDesc
+    from .report import CheckReport, PipelineResult
     from .schema import load_pipeline_file
 
 

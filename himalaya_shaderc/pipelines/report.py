@@ -1,0 +1,77 @@
+"""What a pipelines check returns: one PipelineResult per pipeline and the
+CheckReport around them, with the JSON document ``pipelines --json``
+prints and the exit status."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from .junit import junit_report
+
+STATUSES = ("ok", "cached", "failed", "unsupported", "skipped")
+
+
+@dataclasses.dataclass
+class PipelineResult:
+    name: str
+    kind: str
+    status: str
+    seconds: float = 0.0          # wall time in this run (compile excluded)
+    driver_seconds: float = 0.0   # inside vkCreate*Pipelines
+    messages: list[dict[str, str]] = dataclasses.field(default_factory=list)
+    sbt: dict[str, Any] | None = None
+
+    @property
+    def reason(self) -> str:
+        for m in self.messages:
+            if m.get("severity") == "error" or self.status == "skipped":
+                return (m.get("vuid", "") + " " if m.get("vuid") else "") + m["message"]
+        return ""
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"name": self.name, "kind": self.kind, "status": self.status,
+                               "seconds": round(self.seconds, 6), "driver_seconds": round(self.driver_seconds, 6),
+                               "messages": self.messages}
+        if self.sbt is not None:
+            out["sbt"] = self.sbt
+        return out
+
+
+@dataclasses.dataclass
+class CheckReport:
+    file: Path
+    results: list[PipelineResult]
+    seconds: float
+    device: dict[str, Any] | None
+    enabled: dict[str, Any] | None
+    warnings: list[str]
+    restarts: int = 0
+
+    def count(self, status: str) -> int:
+        return sum(1 for r in self.results if r.status == status)
+
+    @property
+    def return_code(self) -> int:
+        return 1 if self.count("failed") or self.count("unsupported") else 0
+
+    def to_json(self) -> dict[str, Any]:
+        dev = None
+        if self.device:
+            dev = {k: self.device[k] for k in ("device_name", "driver_name", "driver_info", "api_version")
+                   if k in self.device}
+        return {"pipelines": [r.to_json() for r in self.results],
+                "summary": {s: self.count(s) for s in STATUSES} | {
+                    "seconds": round(self.seconds, 6),
+                    "driver_seconds": round(sum(r.driver_seconds for r in self.results), 6),
+                    "device": dev, "enabled": self.enabled, "warnings": self.warnings,
+                    "worker_restarts": self.restarts}}
+
+    def junit(self) -> str:
+        """A JUnit XML report: one testcase per pipeline."""
+        return junit_report(self)
+
+
+def message(text: str, severity: str = "error", vuid: str = "") -> dict[str, str]:
+    """One entry of a result's ``messages``, shaped as the layer's are."""
+    return {"severity": severity, "vuid": vuid, "message": text}
