@@ -20,9 +20,7 @@ KNOWN_CYCLES = [
 ]
 KNOWN_LONG_MODULES = {"himalaya_shaderc.builder.runner", "himalaya_shaderc.cache.store",
                       "himalaya_shaderc.server.daemon"}
-KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.builder.runner.run_build",
-                        "himalaya_shaderc.reflection.reflect_build",
-                        "himalaya_shaderc.reflection.shader_entry", "himalaya_shaderc.server.daemon.child"}
+KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.builder.runner.run_build", "himalaya_shaderc.server.daemon.child"}
 
 
 def module_name(path: Path) -> str:

@@ -147,7 +147,7 @@ def _push_ranges(stages: list[Stage]) -> list[tuple[list[str], int, int]]:
 
 def _vertex_attributes(vs: Stage) -> tuple[list[str], int]:
     """Lines of vertex_attributes, and the stride of binding 0."""
-    from ..reflection import vertex_format
+    from .shader_entry import vertex_format
 
     lines = []
     offset = 0
