@@ -26,6 +26,7 @@ import xxhash
 
 from .builder.index import BuildIndex, fingerprint
 from .builder.plan import ShaderJob, job_options
+from .variant import define_key
 from .builder.runner import BuildSettings, _fingerprint, display, make_compiler, plan_jobs
 from .cache.store import CachedShaderCompiler, atomic_write, file_digest
 from .compile.types import CompileOptions
@@ -184,7 +185,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
         for g in identical_groups(sorted(spirv), digest=spirv.get, job=jobs.__getitem__):
             for i in g[1:]:
                 results[i][0]["output"] = display(out_dir / jobs[g[0]].output_rel)   # type: ignore[index]
-    order = lambda d: (d["source"], sorted(d["defines"].items(), key=lambda kv: (kv[0], kv[1] or "")))  # noqa: E731
+    order = lambda d: (d["source"], sorted(d["defines"].items(), key=define_key))  # noqa: E731
     shaders = sorted((s for s, _ in results if s is not None), key=order)
     errors = sorted((e for _, e in results if e is not None), key=order)
     return ReflectReport(shaders, errors, list(dict.fromkeys(cached.warnings)))

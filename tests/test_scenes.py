@@ -127,13 +127,13 @@ def test_bad_permutations_config_is_exit_2(project: Path) -> None:
 
 
 def test_unusual_define_values_get_a_hashed_name(project: Path) -> None:
-    from himalaya_shaderc.builder.plan import variant_tag
+    from himalaya_shaderc.variant import output_tag
 
-    assert variant_tag((("A", "1"),)) == ".A-1"
-    assert variant_tag((("B", None), ("A", "x"))) == ".A-x.B"
-    a, b = variant_tag((("A", "a.b"),)), variant_tag((("A", "a_b"),))
+    assert output_tag((("A", "1"),)) == ".A-1"
+    assert output_tag((("B", None), ("A", "x"))) == ".A-x.B"
+    a, b = output_tag((("A", "a.b"),)), output_tag((("A", "a_b"),))
     assert a.startswith(".v-") and a != b          # no collision with the readable form
-    assert variant_tag((("A", "1" * 200),)).startswith(".v-")
+    assert output_tag((("A", "1" * 200),)).startswith(".v-")
 
 
 def test_strip_and_size_report_the_bytes_saved(project: Path) -> None:

@@ -1,7 +1,7 @@
 """Which shaders a build compiles, and where their outputs go.
 
 A job is one source with one set of extra defines (a variant). Output
-naming rule, documented in the README:
+naming rule, documented in the README (``variant.output_tag`` makes the tag):
 
     <rel>.spv                                   no extra defines
     <rel>.<NAME>-<VALUE>[.<NAME>-<VALUE>...].spv  defines sorted by name;
@@ -18,34 +18,19 @@ import dataclasses
 import functools
 import itertools
 import os
-import re
 from pathlib import Path
-
-import xxhash
 
 from ..compile.types import CompileOptions
 from ..errors import UsageError
 from ..stages import ShaderStage, stage_of
+from ..variant import Defines, ordered, output_tag
 from .rules import FileFlags, FileRules, with_flags
 
 SKIP_DIRS = {".git", ".hg", ".svn", "__pycache__", "node_modules", ".venv"}
 
 
-Defines = tuple[tuple[str, str | None], ...]
-PLAIN = re.compile(r"^[A-Za-z0-9_]*$")
-
-
-def variant_tag(defines: Defines) -> str:
-    """The part of an output name that tells variants apart ('' for none)."""
-    if not defines:
-        return ""
-    ordered = sorted(defines, key=lambda d: (d[0], d[1] or ""))
-    if all(v is None or PLAIN.match(v) for _, v in ordered):
-        tag = ".".join(n if v is None else f"{n}-{v}" for n, v in ordered)
-        if len(tag) <= 96:
-            return "." + tag
-    blob = "\0".join(f"{n}={'' if v is None else v}" for n, v in ordered).encode()
-    return ".v-" + xxhash.xxh3_64_hexdigest(blob)
+# cli/build.py names a failed variant with it
+variant_tag = output_tag
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +47,7 @@ class ShaderJob:
     @functools.cached_property      # frozen, so computed once (cached_property bypasses __setattr__)
     def output_rel(self) -> str:
         rel = self.rel[:-5] if self.strip_glsl and self.rel.endswith(".glsl") else self.rel
-        return rel + variant_tag(self.defines) + ".spv"
+        return rel + output_tag(self.defines) + ".spv"
 
 
 def job_options(base: "CompileOptions", job: ShaderJob) -> "CompileOptions":
@@ -82,7 +67,7 @@ def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str,
             continue
         names = sorted(axes)
         for values in itertools.product(*(axes[n] for n in names)):
-            defs = tuple(sorted(set(j.defines) | set(zip(names, values)), key=lambda d: (d[0], d[1] or "")))
+            defs = ordered(set(j.defines) | set(zip(names, values)))
             out.append(dataclasses.replace(j, defines=defs))
     return out
 

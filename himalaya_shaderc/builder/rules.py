@@ -21,9 +21,9 @@ from typing import Any
 from ..compile.types import TARGET_ENVS
 from ..errors import ConfigError
 from ..stages import EXTENSIONS, ShaderStage
+from ..variant import Defines, ordered
 
 RULE_KEYS = ("stage", "target_env", "defines")
-Defines = tuple[tuple[str, str | None], ...]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,7 +74,7 @@ class FileRules:
                 stage = f.stage or stage
                 env = f.target_env or env
                 defines.update(dict(f.defines))
-        return FileFlags(stage, env, tuple(sorted(defines.items(), key=lambda d: (d[0], d[1] or ""))))
+        return FileFlags(stage, env, ordered(defines.items()))
 
     def fingerprint(self) -> list[Any]:
         return [str(self.base)] + [[g, f.stage.value if f.stage else None, f.target_env, [list(d) for d in f.defines]]
@@ -122,7 +122,6 @@ def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line
                 raise ConfigError(f"{where}: define {name} = {v!r} is not a string, integer or boolean",
                                   file=file, line=line)
         flags = FileFlags(ShaderStage(stage) if stage else None, env,
-                          tuple(sorted(((n, toml_define(v)) for n, v in defines.items()),
-                                       key=lambda d: (d[0], d[1] or ""))))
+                          ordered((n, toml_define(v)) for n, v in defines.items()))
         rules.append((glob, _glob_re(glob.removeprefix("./")), flags))
     return FileRules(base, tuple(rules))

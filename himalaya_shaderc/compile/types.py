@@ -7,6 +7,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 from ..options import COMPILE_KEYS, OPTIMIZE, PROFILES, TARGET_ENVS
 from ..stages import ShaderStage
+from ..variant import ordered
 
 __all__ = ["CompileOptions", "CompileResult", "Diagnostic", "FrontEndResult", "IncludeRecord", "MAX_INCLUDE_DEPTH",
            "OPTIMIZE", "PROFILES", "TARGET_ENVS", "front_end_env"]
@@ -56,7 +57,7 @@ class CompileOptions:
         return self.profile == "debug" and not self.effective_strip
 
     def sorted_defines(self) -> tuple[tuple[str, str | None], ...]:
-        return tuple(sorted(self.defines, key=lambda d: (d[0], d[1] or "")))
+        return ordered(self.defines)
 
     def flags(self, root: Callable[[Path], str] = str) -> dict[str, Any]:
         """The flags that decide the SPIR-V bytes, as JSON values: what the

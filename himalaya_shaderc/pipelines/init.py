@@ -296,11 +296,12 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     from ..compile import ShaderCompiler
     from ..reflection import ShaderReflector, _Failed
     from ..stages import ShaderStage
+    from ..variant import ordered
     from .model import ShaderRef
 
     cached = CachedShaderCompiler(ShaderCompiler(options, engine=engine), cache_dir, options.project_dir)
     refl = ShaderReflector(cached, cache_dir)
-    defines = tuple(sorted(defines, key=lambda d: (d[0], d[1] or "")))
+    defines = ordered(defines)
     if defines:
         options = dataclasses.replace(options, defines=options.defines + defines)
     stages = []

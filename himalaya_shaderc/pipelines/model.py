@@ -9,6 +9,7 @@ import dataclasses
 from pathlib import Path
 
 from ..stages import ShaderStage
+from ..variant import label
 
 Defines = tuple[tuple[str, str | None], ...]
 
@@ -23,9 +24,7 @@ class ShaderRef:
     @property
     def variant(self) -> str:
         """A stable name for this source + defines combination."""
-        if not self.defines:
-            return self.rel
-        return self.rel + "[" + ",".join(n if v is None else f"{n}={v}" for n, v in self.defines) + "]"
+        return label(self.rel, self.defines)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,6 +14,7 @@ from typing import Any
 from ..config import DEFINE_RE, did_you_mean, toml_define
 from ..errors import ConfigError
 from ..stages import ShaderStage, stage_of
+from ..variant import ordered
 from .model import BlendAttachment, DepthBias, Defines, ShaderRef
 
 TOP_KEYS = ("layouts", "templates", "graphics", "compute", "ray_tracing")
@@ -214,7 +215,7 @@ def read_shader(ctx: Ctx, value: Any, key: str, line: int | None, pipeline: str,
             else:
                 raise ctx.error(f"define '{n}' must be a string, integer, finite number or boolean", kline,
                                 pipeline, key)
-        defines = tuple(sorted(defs, key=lambda d: (d[0], d[1] or "")))
+        defines = ordered(defs)
     elif isinstance(value, str):
         rel = value
     else:
