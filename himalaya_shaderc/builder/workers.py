@@ -120,7 +120,7 @@ class MissCompiler:
         self.pool: Any = None
         # A long-lived process (watch) keeps threads: its glslang is warm already, and it runs the
         # file watcher's own thread, which a fork would copy in whatever state it is in.
-        self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.name == "glslang"
+        self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.in_process
                          and not cached.use_memory)
 
     @property

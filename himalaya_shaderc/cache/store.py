@@ -593,9 +593,8 @@ class CachedShaderCompiler:
         # A failure is cached too (the same inputs give the same diagnostics),
         # but only from the in-process engine, whose includer sees every file
         # the compile read, so the entry is invalidated like a success.
-        if result.ok or (result.diagnostics and self.compiler.engine.name == "glslang"
-                         and not any(d.message.startswith(("SPIR-V optimizer failed", "invalid SPIR-V"))
-                                     for d in result.diagnostics)):
+        if result.ok or (result.diagnostics and self.compiler.engine.sees_every_read
+                         and not result.back_end_failed):
             meta = self._meta(prep.key, prep.source, prep.stage, result, compile_start, prep.options)
             if meta is not None:
                 self.disk.write(prep.key, result.spirv, meta)

@@ -83,6 +83,7 @@ class ShaderCompiler:
         # glslang repeats some messages (a shader log and a link log): each once
         diags = list({(d.file, d.line, d.severity, d.message): d for d in fe.diagnostics}.values())
         spirv = b""
+        back_end_failed = fe.spirv is not None
         if fe.spirv is not None:
             opt, err = self.tools.optimize(fe.spirv, opts.target_env, opts.effective_optimize)
             if opt is None:
@@ -92,9 +93,10 @@ class ShaderCompiler:
                 if bad:
                     diags.append(Diagnostic(str(source), None, "error", f"invalid SPIR-V: {bad}"))
                 else:
-                    spirv = opt
+                    spirv, back_end_failed = opt, False
         _attach_source_lines(diags)
-        return CompileResult(source, st, spirv, diags, fe.includes, fe.probes, time.perf_counter() - start)
+        return CompileResult(source, st, spirv, diags, fe.includes, fe.probes, time.perf_counter() - start,
+                             back_end_failed=back_end_failed)
 
     def _fail(self, source: Path, stage: ShaderStage, start: float, message: str,
               line: int | None = None) -> CompileResult:

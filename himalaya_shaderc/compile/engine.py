@@ -5,6 +5,7 @@ import abc
 import importlib
 import re
 from pathlib import Path
+from typing import ClassVar
 
 from ..errors import EnvironmentError_
 from ..options import ENGINES  # name -> "module:class", the factory's one table
@@ -22,6 +23,13 @@ class Engine(abc.ABC):
     """A GLSL front end: source + includes in, unoptimised SPIR-V out."""
 
     name: str
+    # What a build may rely on, declared by each engine:
+    # in_process: it compiles in this process (a library), so forked workers
+    #   run it in parallel; one that runs a program is parallel on threads.
+    # sees_every_read: its includer sees every file a compile reads, so a
+    #   failure's inputs are known and its diagnostics can be cached.
+    in_process: ClassVar[bool] = False
+    sees_every_read: ClassVar[bool] = False
 
     @property
     @abc.abstractmethod

@@ -242,6 +242,8 @@ class _IncludeContext:
 
 class GlslangLibEngine(Engine):
     name = "glslang"
+    in_process = True
+    sees_every_read = True
 
     def __init__(self) -> None:
         self._version = _identity()

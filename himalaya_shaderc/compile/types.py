@@ -139,6 +139,7 @@ class CompileResult:
     seconds: float = 0.0
     cached: bool = False
     key: str | None = None        # the cache key, when it went through a cache
+    back_end_failed: bool = False  # the optimizer or validator rejected the front end's SPIR-V
 
     @property
     def ok(self) -> bool:
