@@ -28,7 +28,7 @@ def display(path: Path | str) -> str:
             text = os.path.realpath(text)
         except OSError:
             return str(path)
-    cwd = _cwd()
+    cwd = cwd_real()
     if text.startswith(cwd) and text[len(cwd):len(cwd) + 1] == "/":
         return text[len(cwd) + 1:]
     real = real_path(text, _dir_memo)          # a path through a symlink to inside the cwd
@@ -48,7 +48,7 @@ def forget_paths() -> None:
     _dir_memo.clear()
 
 
-def _cwd() -> str:
+def cwd_real() -> str:
     """The real cwd, once per os.getcwd() value."""
     here = os.getcwd()
     real = _cwd_memo.get(here)
@@ -63,7 +63,7 @@ def display_text(text: str) -> str:
     ``/w`` itself as ``.``. Messages keep absolute paths where they are
     made (a cached diagnostic is replayed from other folders); this is
     applied where they are shown."""
-    cwd = _cwd()
+    cwd = cwd_real()
     if cwd == "/" or cwd not in text:
         return text
     pattern = _cwd_patterns.get(cwd)
@@ -75,3 +75,14 @@ def display_text(text: str) -> str:
 
 
 _cwd_patterns: dict[str, re.Pattern[str]] = {}
+
+
+def depfile_of(output: Path) -> Path:
+    """The depfile beside an output (or beside the manifest): its name plus ``.d``."""
+    return output.with_name(output.name + ".d")
+
+
+def folder_prefix(folder: Path) -> str:
+    """A real folder as a ``/``-terminated string: the test "is this path
+    inside it" is then a prefix match on path strings."""
+    return str(folder).rstrip("/") + "/"

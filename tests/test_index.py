@@ -54,7 +54,7 @@ def build(root: Path, **kw):  # type: ignore[no-untyped-def]
 
 
 def fast(report) -> set[str]:  # type: ignore[no-untyped-def]
-    return {r.job.rel for r in report.shaders if getattr(r, "_fast", False)}
+    return {r.job.rel for r in report.shaders if r.from_index}
 
 
 def outputs(root: Path) -> dict[str, bytes]:

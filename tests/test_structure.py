@@ -18,9 +18,8 @@ MAX_FUNCTION_LINES = 80
 KNOWN_CYCLES = [
     ["himalaya_shaderc.cache", "himalaya_shaderc.cache.store"],
 ]
-KNOWN_LONG_MODULES = {"himalaya_shaderc.builder.runner", "himalaya_shaderc.cache.store",
-                      "himalaya_shaderc.server.daemon"}
-KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.builder.runner.run_build", "himalaya_shaderc.server.daemon.child"}
+KNOWN_LONG_MODULES = {"himalaya_shaderc.cache.store", "himalaya_shaderc.server.daemon"}
+KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.server.daemon.child"}
 
 
 def module_name(path: Path) -> str:

@@ -9,41 +9,41 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Callable, TypeVar
+
+from .plan import ShaderJob
+
+if TYPE_CHECKING:
+    from .outcome import ShaderOutcome
+
+T = TypeVar("T")
 
 
-def identical_groups(items: list[Any], digest: Callable[[Any], str | None] | None = None,
-                     job: Callable[[Any], Any] | None = None) -> list[list[Any]]:
+def identical_groups(items: list[T], digest: Callable[[T], str | None],
+                     job: Callable[[T], ShaderJob]) -> list[list[T]]:
     """Groups (two or more) of successful variants of one source and stage
     whose SPIR-V digests are equal, each in output order, sorted by their
-    first output. By default ``items`` are a build's ShaderReports; else
-    ``digest`` gives an item's SPIR-V digest (None: it failed) and ``job``
-    its ShaderJob."""
-    job_of = job or (lambda r: r.job)
-    by: dict[tuple[str, str, str], list[Any]] = {}
+    first output. ``digest`` gives an item's SPIR-V digest (None: it
+    failed) and ``job`` its ShaderJob."""
+    by: dict[tuple[str, str, str], list[T]] = {}
     for r in items:
-        d = digest(r) if digest is not None else _report_digest(r)
-        j = job_of(r)
+        d = digest(r)
+        j = job(r)
         if d is None or not j.defines:
             continue
         by.setdefault((str(j.source), j.stage.value, d), []).append(r)
-    groups = [sorted(g, key=lambda r: job_of(r).output_rel) for g in by.values() if len(g) > 1]
-    return sorted(groups, key=lambda g: job_of(g[0]).output_rel)
+    groups = [sorted(g, key=lambda r: job(r).output_rel) for g in by.values() if len(g) > 1]
+    return sorted(groups, key=lambda g: job(g[0]).output_rel)
 
 
-def _report_digest(r: Any) -> str | None:
-    d = getattr(r, "_digest", None)
-    return None if r.status == "failed" or d is None else d[0]
-
-
-def share_blobs(cache_dir: Path, groups: list[list[Any]]) -> None:
+def share_blobs(cache_dir: Path, groups: list[list["ShaderOutcome"]]) -> None:
     """Make the cache entries of each group share one ``.spv`` file (hard
     links; every cache write replaces a file, so a link is never written
     through). Best effort: a file system without hard links keeps copies."""
     for g in groups:
-        if all(getattr(r, "_fast", False) for r in g):
+        if all(o.report.from_index for o in g):
             continue        # served by the build index: shared when they were compiled
-        keys = [r.key for r in g if r.key]
+        keys = [o.key for o in g if o.key]
         if len(keys) < 2:
             continue
         first = cache_dir / keys[0][:2] / f"{keys[0]}.spv"

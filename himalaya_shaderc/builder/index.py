@@ -38,6 +38,9 @@ from ..compile.types import Diagnostic
 from .plan import ShaderJob
 
 FORMAT = 2       # 2: jobs record their warnings ("diag")
+# One shader whose output is in place: (job, output, key, xxh3, size,
+# includes, probes, depfile digest or None, diagnostics).
+IndexRecord = tuple[ShaderJob, Path, str, str, int, list[str], list[str], str | None, list[Diagnostic]]
 TOUCH_EVERY_NS = 3600 * 10**9   # refresh the cache entries' LRU clock at most hourly
 
 
@@ -57,6 +60,7 @@ class BuildIndex:
         self._ok: dict[int, bool] = {}     # path id -> stat still as recorded and trusted (this run)
         self._as_path: dict[int, Path] = {}
         self.dirty_outputs = False          # an output was verified by its bytes: record its settled stat
+        self.out_dir = ""                   # the output folder it is of (recorded, and checked on load)
 
     @classmethod
     def load(cls, cache_dir: Path, out_dir: Path, fingerprint: str) -> "BuildIndex":
@@ -161,8 +165,7 @@ class BuildIndex:
             p = self._as_path[i] = Path(self.paths[i][0])
         return p
 
-    def write(self, run_start_ns: int, records: list[tuple[ShaderJob, Path, str, str, int, list[str], list[str],
-                                                            str | None, list[Diagnostic]]], touched: bool) -> None:
+    def write(self, run_start_ns: int, records: list[IndexRecord], touched: bool) -> None:
         """Record this run: one (job, output, key, xxh3, size, includes,
         probes, depfile digest, diagnostics) per shader whose output is in place. Paths
         modified since ``run_start_ns`` leave their jobs out."""

@@ -19,12 +19,17 @@ import functools
 import itertools
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..compile.types import CompileOptions
 from ..errors import UsageError
+from ..paths import display
 from ..stages import ShaderStage, stage_of
 from ..variant import Defines, ordered, output_tag
 from .rules import FileFlags, FileRules, with_flags
+
+if TYPE_CHECKING:
+    from .settings import BuildSettings
 
 SKIP_DIRS = {".git", ".hg", ".svn", "__pycache__", "node_modules", ".venv"}
 
@@ -100,8 +105,8 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
             jobs[path] = _job(path, src.parent.resolve(), path.name, st, flags, strip_glsl)
             continue
         root = src.resolve()
-        for path, rel, st, flags in _walk(str(root), "", set(excluded), rules, links):
-            p = Path(path)
+        for found, rel, st, flags in _walk(str(root), "", set(excluded), rules, links):
+            p = Path(found)         # the walk's strings become Paths once, here
             if p not in jobs:
                 jobs[p] = _job(p, root, rel, st, flags, strip_glsl)
     return sorted(jobs.values(), key=lambda j: (str(j.root), j.rel))
@@ -188,3 +193,55 @@ def scene_jobs(scene_file: Path, rules: "FileRules | None" = None, strip_glsl: b
         jobs.append(ShaderJob(ref.path, root, rel, ref.stage, ref.defines, target_env=flags.target_env,
                               file_defines=flags.defines, strip_glsl=strip_glsl))
     return sorted(jobs, key=lambda j: (j.rel, j.defines))
+
+
+def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[ShaderJob]:
+    """Every job of a full build of ``settings`` (scene, or tree + permutations);
+    ``notes`` gets a warning per folder symlink left out."""
+    if settings.scene is not None:
+        jobs = scene_jobs(settings.scene, settings.rules, settings.output_names == "strip-glsl")
+    else:
+        excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
+        links: list[tuple[str, str]] = []
+        jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
+                                            settings.output_names == "strip-glsl", links),
+                                   settings.permutations)
+        if notes is not None:
+            notes += [left_out(p, kind) for p, kind in links]
+    first: dict[str, ShaderJob] = {}
+    for j in jobs:
+        other = first.setdefault(j.output_rel, j)
+        if other is not j:
+            raise UsageError(f"{display(other.source)} and {display(j.source)} would both be written to "
+                             f"{display(settings.out_dir / j.output_rel)}",
+                             hint="build them into different output folders (-o), or rename one")
+    return jobs
+
+
+def left_out(path: str, kind: str) -> str:
+    """The warning for an entry named like a shader (or a folder symlink) that the walk left out."""
+    if kind == "link":
+        return f"{display(path)}: a symlink to a folder, not followed (name its target as a SRC to build it)"
+    if kind == "folder":
+        return f"{display(path)}: a folder named like a shader; searched for shaders, not built"
+    try:
+        target = os.readlink(path)
+    except OSError:
+        target = "?"
+    return f"{display(path)}: a symlink to {target}, which does not exist; not built"
+
+
+def empty_warning(settings: BuildSettings, src: Path) -> str:
+    """The warning for a source folder where no shader was found; where it
+    holds stage-less ``.glsl`` files (a tree like FSR2's), how to give them one."""
+    n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir]) if src.is_dir() else 0
+    if not n:
+        return f"{display(src)}: no shaders found; nothing built or removed there"
+    # a rule as the config in use spells it, its glob relative to that file's folder (where rules match)
+    config = settings.config_file or settings.options.project_dir / "himalaya-shaderc.toml"
+    table = "[tool.himalaya-shaderc.files]" if config.name == "pyproject.toml" else "[files]"
+    glob = Path(os.path.relpath(src.resolve(), config.resolve().parent)).as_posix() + "/*.glsl"
+    where = display(config) + ("" if settings.config_file else " (a new file)")
+    return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
+            "there; name them <name>.<stage>.glsl, or give their stage in a rule of the config, e.g. "
+            f'in {where}, {table} "{glob}" = {{ stage = "comp" }}')

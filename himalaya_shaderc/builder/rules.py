@@ -18,7 +18,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from ..compile.types import TARGET_ENVS
+from ..compile.types import TARGET_ENVS, CompileOptions
 from ..errors import ConfigError
 from ..stages import EXTENSIONS, ShaderStage
 from ..variant import Defines, ordered
@@ -68,7 +68,9 @@ class FileRules:
         if not self.rules:
             return FileFlags()
         rel = os.path.relpath(path, self.base).replace(os.sep, "/")
-        stage, env, defines = None, None, {}
+        stage: ShaderStage | None = None
+        env: str | None = None
+        defines: dict[str, str | None] = {}
         for _, rx, f in self.rules:
             if rx.match(rel):
                 stage = f.stage or stage
@@ -81,7 +83,7 @@ class FileRules:
                                    for g, _, f in self.rules]
 
 
-def with_flags(options: Any, flags: FileFlags | None, variant: Defines = ()) -> Any:
+def with_flags(options: CompileOptions, flags: FileFlags | None, variant: Defines = ()) -> CompileOptions:
     """``options`` (CompileOptions) with a file's rule flags and a variant's
     defines: the one place they are combined (build, reflect, pipelines)."""
     file_defines = flags.defines if flags else ()

@@ -1,0 +1,131 @@
+"""Phase 2 of a build, compile: each shader's result (compiled, or found
+in the cache) into its output file and depfile, and the build's cache
+misses compiled on the workers (workers.py)."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+from ..cache.store import CachedShaderCompiler, Prepared, file_digest
+from ..compile.types import CompileOptions, CompileResult, Diagnostic
+from ..paths import depfile_of
+from .outcome import Outcomes, ShaderOutcome
+from .outputs import depfile_text, needs_write, write_if_changed
+from .plan import ShaderJob, job_options
+from .report import ShaderReport, ShaderStatus
+from .settings import BuildSettings
+from .workers import MissCompiler
+
+
+def baseline_options(settings: BuildSettings) -> CompileOptions | None:
+    """--report-size: the options with the profile's default flags, to build
+    each shader with as well and measure what --strip/--optimize saved;
+    None when they change nothing."""
+    o = settings.options
+    if settings.report_size and (
+            (o.optimize is not None and o.optimize != dataclasses.replace(o, optimize=None).effective_optimize)
+            or (o.strip is not None and o.strip != dataclasses.replace(o, strip=None).effective_strip)):
+        return dataclasses.replace(o, optimize=None, strip=None)
+    return None
+
+
+class OutputWriter:
+    """Turns a shader's CompileResult into its output and its outcome; in a
+    forked compile worker for a miss, so it holds nothing a worker's
+    result must send back but the outcome."""
+
+    def __init__(self, settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path) -> None:
+        self.settings, self.cached, self.out_dir = settings, cached, out_dir
+        self.baseline = baseline_options(settings)
+
+    def options_of(self, job: ShaderJob) -> CompileOptions | None:
+        """The job's own options, or None where they are the build's."""
+        opts = job_options(self.settings.options, job)
+        return None if opts is self.settings.options else opts
+
+    def lookup(self, job: ShaderJob) -> Prepared | CompileResult:
+        """A job's cached result (or the result of a source that cannot be
+        read), else the prepared miss."""
+        prep = self.cached.prepare(job.source, job.stage, root=job.root, options=self.options_of(job))
+        if isinstance(prep, CompileResult):
+            return prep
+        return self.cached.cached_result(prep) or prep
+
+    def finish(self, job: ShaderJob, result: CompileResult) -> ShaderOutcome:
+        """The result written to the job's output (and depfile), or with
+        --check compared with it."""
+        output = self.out_dir / job.output_rel
+        result = self._werror(result)
+        status = ShaderStatus.FAILED if not result.ok else (
+            ShaderStatus.CACHED if result.cached else ShaderStatus.COMPILED)
+        report = ShaderReport(job, status, result.seconds, result.diagnostics, output, includes=result.includes,
+                              probes=result.probes, size=len(result.spirv), key=result.key)
+        outcome = ShaderOutcome(report)
+        if not result.ok:
+            return outcome
+        if self.baseline is not None:
+            report.baseline_size = self._baseline_size(job)
+        dep_data = self._depfile(job, output, result, report)
+        if self.settings.check:
+            report.changed = needs_write(output, result.spirv)
+            outcome.dep_changed = dep_data is not None and needs_write(depfile_of(output), dep_data)
+        else:
+            self._write(outcome, output, result.spirv, dep_data)
+        # the manifest needs only the digest: holding every module until the end costs memory
+        outcome.digest = (file_digest(result.spirv), len(result.spirv))
+        return outcome
+
+    def _werror(self, result: CompileResult) -> CompileResult:
+        """--Werror: a result with a warning fails, its warnings as errors."""
+        if not (self.settings.werror and result.ok and any(d.severity == "warning" for d in result.diagnostics)):
+            return result
+        return dataclasses.replace(result, spirv=b"", diagnostics=[
+            dataclasses.replace(d, severity="error", message=d.message + " (--Werror)")
+            if d.severity == "warning" else d for d in result.diagnostics])
+
+    def _baseline_size(self, job: ShaderJob) -> int | None:
+        assert self.baseline is not None
+        base_opts = dataclasses.replace(self.options_of(job) or self.settings.options, optimize=None, strip=None)
+        b = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
+        return len(b.spirv) if b.ok else None
+
+    def _depfile(self, job: ShaderJob, output: Path, result: CompileResult, report: ShaderReport) -> bytes | None:
+        """The shader's depfile (None without --depfile, or with a warning
+        when a path cannot be written in one)."""
+        s = self.settings
+        if not s.depfile:
+            return None
+        deps = [s.dep_path(job.source)] + [s.dep_path(i) for i in result.includes]
+        try:
+            return depfile_text(s.dep_path(output, output=True), deps).encode()
+        except ValueError as e:
+            report.diagnostics = report.diagnostics + [Diagnostic(str(job.source), None, "warning",
+                                                                  f"depfile not written: {e}")]
+            return None
+
+    def _write(self, outcome: ShaderOutcome, output: Path, spirv: bytes, dep_data: bytes | None) -> None:
+        report = outcome.report
+        try:
+            report.changed = write_if_changed(output, spirv)
+            if dep_data is not None:
+                write_if_changed(depfile_of(output), dep_data)
+                outcome.dep_digest = file_digest(dep_data)
+        except OSError as e:
+            report.status = ShaderStatus.FAILED
+            report.diagnostics.append(Diagnostic(str(output), None, "error", f"cannot write output: {e.strerror}"))
+
+
+def miss_compiler(writer: OutputWriter, outcomes: Outcomes) -> MissCompiler:
+    """The workers that compile the build's misses, each through ``writer``."""
+    jobs = outcomes.jobs
+    return MissCompiler(writer.cached, lambda i, result: writer.finish(jobs[i], result),
+                        lambda i: writer.lookup(jobs[i]), writer.settings.jobs, stop=lambda: outcomes.stop,
+                        total=len(jobs))
+
+
+def compile_misses(misses: MissCompiler, outcomes: Outcomes, out_dir: Path) -> None:
+    """Compile every miss handed to ``misses`` (forked processes once there
+    are enough of them, else threads); a miss that --fail-fast kept from
+    starting is skipped."""
+    for i, outcome in misses.results():
+        outcomes.done(i, ShaderOutcome.skipped(outcomes.jobs[i], out_dir) if outcome is None else outcome)

@@ -1,0 +1,229 @@
+"""Phase 3 of a build, reconcile the output folder with what it built: the
+manifest (this build's entries merged into the one on disk, under a lock,
+so builds into one folder keep each other's entries), removal of outputs
+whose shader is gone, the tree depfile, and --scene's one output per group
+of identical variants."""
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+from ..cache.store import CachedShaderCompiler
+from ..errors import EnvironmentError_
+from ..paths import depfile_of, display, folder_prefix
+from .identical import identical_groups
+from .outcome import ShaderOutcome
+from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
+                      remove_stale, tree_deps, write_if_changed)
+from .plan import ShaderJob, empty_warning
+from .settings import BuildSettings
+
+
+@dataclasses.dataclass
+class Reconciled:
+    """What reconciling the output folder did (or, with --check, would do)."""
+    removed: list[str]                  # outputs removed, relative to OUT
+    check_changes: list[str]            # --check: outputs (and the manifest) that would change
+    manifest_changed: bool
+    groups: list[list[ShaderOutcome]]   # identical variants, each in output order
+    same_as: dict[str, str]             # --scene: output -> the output written for it (relative to OUT)
+    warnings: list[str]
+
+
+@dataclasses.dataclass(frozen=True)
+class Scope:
+    """Which manifest entries this build may drop: those whose source lies
+    under one of ``prefixes`` (real, ``/``-terminated folders)."""
+    prefixes: list[str]
+    rels_of: dict[str, set[str]]        # source -> the rels built of it now
+    scene: bool
+
+
+def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path, outcomes: list[ShaderOutcome],
+              every: list[ShaderJob], notes: list[str], tree_depfile: bool) -> Reconciled:
+    """Bring ``out_dir`` in line with ``outcomes``. ``every`` is every job
+    that exists now (for a partial build, more than it built); ``notes``
+    are the plan's warnings."""
+    groups = identical_groups(outcomes, digest=lambda o: o.digest[0] if o.ok and o.digest else None,
+                              job=lambda o: o.job) if any(o.job.defines for o in outcomes) else []
+    same_as = _map_identical(groups, out_dir) if settings.scene is not None else {}
+    scope, empty = _scope(settings, every)
+    warnings = settings.notes + notes + [empty_warning(settings, s) for s in empty]
+    if settings.stage is not None and settings.scene is None:
+        warnings += [f"--stage {settings.stage.value} applies only to shader files named on the command "
+                     f"line, not to the folder {display(s)}; give a folder's files a stage with a [files] "
+                     "rule in the config" for s in settings.sources if s.is_dir()]
+    done = _merge_manifest(settings, cached, out_dir, outcomes, every, scope, same_as)
+    if tree_depfile:
+        _tree_depfile(settings, every, outcomes, out_dir / MANIFEST, done, warnings)
+    mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
+    if not settings.check:
+        _remove_mapped(out_dir, mapped, warnings)
+        if done.manifest_changed or any(o.report.changed for o in outcomes):
+            remove_debris(out_dir, {out_dir} | {(out_dir / o.job.output_rel).parent for o in outcomes})
+    return dataclasses.replace(done, groups=groups, same_as=same_as, warnings=warnings)
+
+
+def _map_identical(groups: list[list[ShaderOutcome]], out_dir: Path) -> dict[str, str]:
+    """--scene: one output per group; the others' reports name it."""
+    same_as: dict[str, str] = {}
+    for g in groups:
+        first = g[0]
+        for o in g[1:]:
+            same_as[o.job.output_rel] = first.job.output_rel
+            o.report.output = out_dir / first.job.output_rel
+            o.report.changed = False
+            if first.dep_digest is not None:
+                o.dep_digest = first.dep_digest
+    return same_as
+
+
+def _entry(cached: CachedShaderCompiler, o: ShaderOutcome, digest: tuple[str, int],
+           same_as: str | None) -> dict[str, Any]:
+    job = o.job
+    entry: dict[str, Any] = {"source": cached.rel(job.source), "stage": job.stage.value,
+                             "xxh3": digest[0], "size": digest[1]}
+    if job.defines:
+        entry["defines"] = [list(d) for d in job.defines]
+    if same_as is not None:
+        entry["same_as"] = same_as
+    if job.target_env:
+        entry["target_env"] = job.target_env
+    return entry
+
+
+def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path,
+                    outcomes: list[ShaderOutcome], every: list[ShaderJob], scope: Scope,
+                    same_as: dict[str, str]) -> Reconciled:
+    """Merge this build's entries into the manifest on disk, under its lock;
+    remove the outputs of entries that go. A failed shader keeps its last
+    good output and its entry."""
+    produced = {j.output_rel for j in every}
+    manifest_path = out_dir / MANIFEST
+    with _manifest_lock(out_dir, settings.check):
+        old = read_manifest(out_dir)["outputs"]
+        new = {rel: entry for rel, entry in old.items() if rel in produced or not _stale(cached, rel, entry, scope)}
+        for o in outcomes:
+            if o.ok and o.digest is not None:
+                new[o.job.output_rel] = _entry(cached, o, o.digest, same_as.get(o.job.output_rel))
+        removed = remove_stale(out_dir, old, set(new), settings.check)
+        data = manifest_bytes(new)
+        changed = needs_write(manifest_path, data)
+        check_changes: list[str] = []
+        if settings.check:
+            mapped = [rel for rel in same_as if (out_dir / rel).exists()]
+            check_changes = sorted([o.job.output_rel for o in outcomes if o.report.changed] + mapped
+                                   + [o.job.output_rel + ".d" for o in outcomes if o.dep_changed]
+                                   + ([MANIFEST] if changed else []))
+        elif changed:
+            try:
+                write_if_changed(manifest_path, data)
+            except OSError as e:
+                raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so "
+                                        "far are complete; the next build rewrites the manifest)",
+                                        hint="free disk space or choose another output folder with -o") from e
+    return Reconciled(removed, check_changes, changed, [], {}, [])
+
+
+def _tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], outcomes: list[ShaderOutcome],
+                  manifest_path: Path, done: Reconciled, warnings: list[str]) -> None:
+    """Write ``OUT/manifest.json.d`` (--check: say whether it would change):
+    one make/ninja rule for the whole tree; none, with a warning, when a
+    path cannot be written in it."""
+    reports = [o.report for o in outcomes]
+    extra = [p for p in (settings.config_file, settings.scene) if p is not None]
+    extra += [s for s in settings.sources if s.is_dir()]
+    deps = tree_deps([(j.source, j.root) for j in jobs], [i for r in reports for i in r.includes],
+                     [p for r in reports for p in r.probes], [Path(os.path.abspath(p)) for p in extra])
+    # the stamp first: ninja wants the depfile to name the edge's first output
+    targets = ([str(settings.stamp)] if settings.stamp else []) + [settings.dep_path(manifest_path, output=True)]
+    try:
+        text = depfile_text(targets, [settings.dep_path(d) for d in deps]).encode()
+    except ValueError as e:
+        warnings.append(f"{display(manifest_path)}.d not written: {e}")
+        return
+    if not settings.check:
+        write_if_changed(depfile_of(manifest_path), text)
+    elif needs_write(depfile_of(manifest_path), text):
+        done.check_changes = sorted(done.check_changes + [MANIFEST + ".d"])
+
+
+def _remove_mapped(out_dir: Path, mapped: list[str], warnings: list[str]) -> None:
+    """--scene: remove the outputs (and depfiles) written before their variant was mapped to another."""
+    for rel in mapped:
+        for path in (out_dir / rel, depfile_of(out_dir / rel)):
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                pass
+            except OSError as e:
+                warnings.append(f"cannot remove {display(path)}: {e.strerror}")
+
+
+def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[Scope, list[Path]]:
+    """The folders whose outputs this build owns: the scene's folder, or
+    each SRC folder in which it found a shader. Named files own nothing but
+    their own outputs. Also the SRC folders with no shader at all (a
+    warning; they own nothing)."""
+    rels_of: dict[str, set[str]] = {}
+    for j in jobs:
+        rels_of.setdefault(str(j.source), set()).add(j.rel)
+    if settings.scene is not None:
+        return Scope([folder_prefix(settings.scene.resolve().parent)], rels_of, True), []
+    found = list(rels_of)
+    prefixes, empty = [], []
+    for s in settings.sources:
+        if not s.is_dir():
+            continue
+        prefix = folder_prefix(s.resolve())
+        if any(f.startswith(prefix) for f in found):
+            prefixes.append(prefix)
+        else:
+            empty.append(s)
+    return Scope(prefixes, rels_of, False), empty
+
+
+def _stale(cached: CachedShaderCompiler, rel: str, entry: Any, scope: Scope) -> bool:
+    """Whether an earlier manifest entry that this build does not produce
+    goes: its source lies in the build's scope and is gone (or, for a
+    scene, is not selected), or it is a variant of a source built now that
+    this build no longer makes (a permutation dropped). A source built now
+    under another root (a subfolder named on its own) keeps its output."""
+    source = entry.get("source") if isinstance(entry, dict) else None
+    if not isinstance(source, str):
+        return False
+    path = str(cached.abs(source))
+    if not any(path.startswith(prefix) for prefix in scope.prefixes):
+        return False
+    if scope.scene:
+        return True
+    rels = scope.rels_of.get(path)
+    return not rels or any(rel.startswith(r + ".") for r in rels)
+
+
+class _manifest_lock:
+    """An exclusive lock on ``OUT/.manifest.lock`` (flock) while a build
+    merges its entries into the manifest; none for --check, which writes nothing."""
+
+    def __init__(self, out_dir: Path, check: bool) -> None:
+        self.path = None if check else out_dir / ".manifest.lock"
+        self.fd: int | None = None
+
+    def __enter__(self) -> None:
+        if self.path is None:
+            return
+        import fcntl
+
+        try:
+            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
+            fcntl.flock(self.fd, fcntl.LOCK_EX)
+        except OSError as e:
+            raise EnvironmentError_(f"cannot lock {display(self.path)}: {e.strerror}",
+                                    hint="fix the output folder's permissions or choose another with -o") from e
+
+    def __exit__(self, *exc: object) -> None:
+        if self.fd is not None:
+            os.close(self.fd)      # closing releases the lock
+            self.fd = None

@@ -1,0 +1,48 @@
+"""What one build is asked to do: the sources, the output and cache folders,
+the compile options and how outputs, depfiles and the report are made."""
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from ..compile.types import CompileOptions
+from ..paths import display
+from ..stages import ShaderStage
+from .rules import FileRules
+
+
+@dataclasses.dataclass
+class BuildSettings:
+    sources: list[Path]
+    out_dir: Path
+    cache_dir: Path
+    options: CompileOptions
+    engine: str = "glslang"
+    jobs: int = os.cpu_count() or 1
+    keep_going: bool = True
+    check: bool = False
+    depfile: bool = False
+    scene: Path | None = None
+    permutations: dict[str, dict[str, list[str]]] = dataclasses.field(default_factory=dict)
+    max_size: int | None = 2 << 30
+    remote: str | None = None             # redis://..., rediss://..., file://...
+    remote_read_only: bool = False
+    remote_timeout: float = 1.0
+    remote_namespace: str = "himalaya-shaderc"
+    werror: bool = False                  # a shader with a warning fails (keeps its last good output)
+    depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
+    stamp: Path | None = None             # touched after every successful build (make has no restat)
+    config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
+    rules: FileRules | None = None        # the config's per-file rules ([files])
+    stage: ShaderStage | None = None      # --stage: of files named one by one
+    output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
+    report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
+    notes: list[str] = dataclasses.field(default_factory=list)   # warnings from reading the config
+
+    def dep_path(self, path: Path | str, output: bool = False) -> str:
+        """A path as a depfile names it: as its input was given (the sources,
+        or for an ``output`` the output folder), absolute or relative to
+        the working folder."""
+        absolute = self.out_dir.is_absolute() if output else self.depfile_absolute
+        return os.path.abspath(path) if absolute else display(path)
