@@ -68,6 +68,7 @@ def _work(batch: list[tuple[int, Prepared | None]]) -> list[tuple[int, Any, byte
 
                 os.kill(os.getpid(), signal.SIGSEGV)
             result, meta = cached.compile_prepared(prep, share=False)
+        assert result is not None       # a lookup gives a miss or its result
         report = finish(i, result)
         delta = {k: v - before.get(k, 0) for k, v in cached.disk.stats.items()}
         spirv = result.spirv if (meta is not None and _child["share"]) else None
@@ -159,9 +160,10 @@ class MissCompiler:
             self._send()
         yield from self._from_processes()
 
-    def _local(self, todo: list[tuple[int, Prepared]]) -> Iterator[tuple[int, Any]]:
-        def one(item: tuple[int, Prepared]) -> tuple[int, Any]:
+    def _local(self, todo: list[tuple[int, Prepared | None]]) -> Iterator[tuple[int, Any]]:
+        def one(item: tuple[int, Prepared | None]) -> tuple[int, Any]:
             i, prep = item
+            assert prep is not None     # without a pool every miss was looked up (takes_unlooked)
             return i, (None if self.stop() else self.finish(i, self.cached.compile_prepared(prep)[0]))
 
         if self.workers > 1 and len(todo) > 1:
