@@ -1,5 +1,10 @@
-"""Paths as the user would type them: the one owner of that style, for
-build output, diagnostics and every error message."""
+"""The path helpers, one set for the package.
+
+A build holds every path as an absolute pathlib.Path: the folders it owns
+(sources, output, cache) resolved once, where they enter; a path becomes a
+string only in a record (manifest, index, ``.meta``: real_path), in a
+prefix test (folder_prefix) and, as the user types it, in output,
+diagnostics and every error message (display, display_text)."""
 from __future__ import annotations
 
 import os

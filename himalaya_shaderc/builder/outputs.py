@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from ..cache.store import atomic_write, file_digest
+from ..paths import depfile_of, folder_prefix
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
@@ -141,17 +142,18 @@ def manifest_bytes(outputs: dict[str, dict[str, Any]]) -> bytes:
 
 def remove_stale(out_dir: Path, old: dict[str, Any], keep: set[str], check: bool) -> list[str]:
     """Remove outputs (and their depfiles) that the previous manifest listed
-    and this build no longer produces. Only files the manifest names are
-    ever removed."""
+    and this build no longer produces, from ``out_dir`` (real). Only files
+    the manifest names are ever removed."""
     removed = []
+    inside = folder_prefix(out_dir)
     for rel in sorted(set(old) - keep):
-        target = (out_dir / rel).resolve()
-        if not str(target).startswith(str(out_dir.resolve()) + os.sep):
+        target = (out_dir / rel).resolve()     # a name from the manifest may hold ".." or pass a link
+        if not str(target).startswith(inside):
             continue  # a hostile manifest cannot make us delete outside OUT
         removed.append(rel)
         if check:
             continue
-        for p in (target, Path(str(target) + ".d")):
+        for p in (target, depfile_of(target)):
             try:
                 p.unlink()
             except FileNotFoundError:

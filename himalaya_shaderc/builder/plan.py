@@ -86,10 +86,11 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
     followed; ``links`` gets (path, kind) of each entry left out that a
     user may have meant: "link" (a folder symlink), "dangling" (a symlink
     named like a shader, to nothing) or "folder" (a folder named like a
-    shader, whose contents are searched). Raises UsageError for a missing
-    path or an explicit file that is not a shader."""
+    shader, whose contents are searched). ``exclude``: real folders to
+    leave out (the output and cache folders). Raises UsageError for a
+    missing path or an explicit file that is not a shader."""
     jobs: dict[Path, ShaderJob] = {}
-    excluded = [str(e.resolve()) for e in exclude]
+    excluded = {str(e) for e in exclude}
     for src in sources:
         if not src.exists():
             raise UsageError(f"{src}: no such file or folder", hint="pass a shader folder or file")
@@ -105,7 +106,7 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
             jobs[path] = _job(path, src.parent.resolve(), path.name, st, flags, strip_glsl)
             continue
         root = src.resolve()
-        for found, rel, st, flags in _walk(str(root), "", set(excluded), rules, links):
+        for found, rel, st, flags in _walk(str(root), "", excluded, rules, links):
             p = Path(found)         # the walk's strings become Paths once, here
             if p not in jobs:
                 jobs[p] = _job(p, root, rel, st, flags, strip_glsl)
@@ -166,10 +167,11 @@ def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" =
 
 
 def stageless_files(folder: Path, excluded: list[Path]) -> int:
-    """How many ``.glsl`` files under ``folder`` have no stage (for the
-    warning of a folder where nothing is a shader)."""
+    """How many ``.glsl`` files under ``folder`` (real) have no stage, not
+    counting ``excluded`` real folders (for the warning of a folder where
+    nothing is a shader)."""
     n = 0
-    skip = {str(e.resolve()) for e in excluded}
+    skip = {str(e) for e in excluded}
     for dirpath, dirnames, names in os.walk(folder):
         dirnames[:] = [d for d in dirnames if not d.startswith(".") and d not in SKIP_DIRS
                        and os.path.join(dirpath, d) not in skip]
@@ -234,13 +236,14 @@ def left_out(path: str, kind: str) -> str:
 def empty_warning(settings: BuildSettings, src: Path) -> str:
     """The warning for a source folder where no shader was found; where it
     holds stage-less ``.glsl`` files (a tree like FSR2's), how to give them one."""
-    n = stageless_files(src.resolve(), [settings.out_dir, settings.cache_dir]) if src.is_dir() else 0
+    real = src.resolve()
+    n = stageless_files(real, [settings.out_dir.resolve(), settings.cache_dir.resolve()]) if src.is_dir() else 0
     if not n:
         return f"{display(src)}: no shaders found; nothing built or removed there"
     # a rule as the config in use spells it, its glob relative to that file's folder (where rules match)
     config = settings.config_file or settings.options.project_dir / "himalaya-shaderc.toml"
     table = "[tool.himalaya-shaderc.files]" if config.name == "pyproject.toml" else "[files]"
-    glob = Path(os.path.relpath(src.resolve(), config.resolve().parent)).as_posix() + "/*.glsl"
+    glob = Path(os.path.relpath(real, config.resolve().parent)).as_posix() + "/*.glsl"
     where = display(config) + ("" if settings.config_file else " (a new file)")
     return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
             "there; name them <name>.<stage>.glsl, or give their stage in a rule of the config, e.g. "
