@@ -27,7 +27,7 @@ import xxhash
 from .builder.index import BuildIndex, fingerprint
 from .builder.plan import ShaderJob, job_options
 from .variant import define_key
-from .builder.runner import BuildSettings, _fingerprint, display, make_compiler, plan_jobs
+from .builder.runner import BuildSettings, display, index_fingerprint, make_compiler, plan_jobs
 from .cache.store import CachedShaderCompiler, atomic_write, file_digest
 from .compile.types import CompileOptions
 from .errors import EnvironmentError_
@@ -156,7 +156,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
     cached.new_run()
     refl = ShaderReflector(cached, settings.cache_dir)
     out_dir = settings.out_dir
-    fp = fingerprint({"build": _fingerprint(settings, cached), "format": FORMAT, "entry": ENTRY_FORMAT,
+    fp = fingerprint({"build": index_fingerprint(settings, cached), "format": FORMAT, "entry": ENTRY_FORMAT,
                       "spirv-cross": _exe_sig(refl.exe)})
     entries = (settings.cache_dir / "reflect" / "entries" / fp[:16]).resolve()
     index = BuildIndex.load(settings.cache_dir.resolve(), entries, fp)

@@ -27,7 +27,7 @@ from typing import Any, Iterable, Iterator
 
 from .builder.plan import ShaderJob
 from .builder.rules import with_flags
-from .builder.runner import BuildReport, BuildSettings, ShaderReport, _diag_json, display, make_compiler, plan_jobs, run_build
+from .builder.runner import BuildReport, BuildSettings, ShaderReport, diag_json, display, make_compiler, plan_jobs, run_build
 from .cache.store import CachedShaderCompiler
 
 # editor and tool debris that never triggers a build
@@ -220,7 +220,7 @@ class Watcher:
         self._record(report.shaders)
         for r in report.shaders:
             base = {"source": display(r.job.source), "output": display(r.output), "seconds": r.seconds,
-                    "diagnostics": [_diag_json(d) for d in r.diagnostics]}
+                    "diagnostics": [diag_json(d) for d in r.diagnostics]}
             if r.status == "skipped":
                 continue
             if r.status == "failed":

@@ -65,7 +65,8 @@ def test_the_meta_flags_are_pinned(tree: Path) -> None:
 
 def test_the_index_fingerprint_is_pinned(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import himalaya_shaderc
-    from himalaya_shaderc.builder.runner import BuildSettings, _fingerprint
+    from himalaya_shaderc.builder.serve import index_fingerprint
+    from himalaya_shaderc.builder.settings import BuildSettings
 
     monkeypatch.setattr(himalaya_shaderc, "__version__", "0.1.0")
     project = Path("/nonexistent-himalaya-project")     # a fixed path: the fingerprint holds absolute roots
@@ -73,7 +74,7 @@ def test_the_index_fingerprint_is_pinned(tmp_path: Path, monkeypatch: pytest.Mon
     cached = _cached(project, tmp_path / "cache", options)
     settings = BuildSettings(sources=[project / "shaders"], out_dir=Path("build/shaders"),
                              cache_dir=tmp_path / "cache", options=options)
-    assert _fingerprint(settings, cached) == PINNED_FINGERPRINT
+    assert index_fingerprint(settings, cached) == PINNED_FINGERPRINT
 
 
 def test_every_compile_option_of_the_table_changes_the_flags(tmp_path: Path) -> None:

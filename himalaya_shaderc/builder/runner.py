@@ -31,8 +31,6 @@ from .settings import BuildSettings
 # The names the rest of the package (watch, reflection, cli/, the build server) takes from here.
 __all__ = ["BuildReport", "BuildSettings", "ShaderReport", "ShaderStatus", "diag_json", "display", "displayed",
            "empty_warning", "forget_paths", "index_fingerprint", "make_compiler", "plan_jobs", "run_build"]
-_diag_json = diag_json              # watch.py's name for it
-_fingerprint = index_fingerprint    # reflection.py's name for it
 
 
 def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
