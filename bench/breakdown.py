@@ -78,12 +78,12 @@ def wrap(cls, name, label):
         t = time.process_time(); r = orig(*a, **k); acc[label] += time.process_time() - t; return r
     setattr(cls, name, f)
 import himalaya_shaderc.compile.glslang_lib as gl, himalaya_shaderc.compile.spirv_tools as st
-import himalaya_shaderc.cache.store as store
+import himalaya_shaderc.cache.compiler as cached, himalaya_shaderc.cache.disk as disk
 wrap(gl.GlslangLibEngine, "compile", "front end (glslang, with the includer)")
 wrap(st.SpirvTools, "optimize", "optimiser (SPIRV-Tools -O)")
 wrap(st.SpirvTools, "validate", "validator (SPIRV-Tools)")
-wrap(store.DiskCache, "write", "cache write (.spv + .meta)")
-wrap(store.CachedShaderCompiler, "compile_prepared", "one miss, all of it")
+wrap(disk.DiskCache, "write", "cache write (.spv + .meta)")
+wrap(cached.CachedShaderCompiler, "compile_prepared", "one miss, all of it")
 import himalaya_shaderc.builder.runner as R
 orig = R.run_build
 def rb(*a, **k):

@@ -11,13 +11,13 @@ from typing import TYPE_CHECKING, Any
 __version__ = "0.1.0"
 
 _PUBLIC = {"ShaderCompiler": ".compile", "CompileOptions": ".compile.types", "CompileResult": ".compile.types",
-           "Diagnostic": ".compile.types", "CachedShaderCompiler": ".cache.store", "ShaderStage": ".stages"}
+           "Diagnostic": ".compile.types", "CachedShaderCompiler": ".cache.compiler", "ShaderStage": ".stages"}
 
 __all__ = ["ShaderCompiler", "CachedShaderCompiler", "CompileOptions", "CompileResult", "Diagnostic",
            "ShaderStage", "__version__"]
 
 if TYPE_CHECKING:
-    from .cache.store import CachedShaderCompiler
+    from .cache.compiler import CachedShaderCompiler
     from .compile import ShaderCompiler
     from .compile.types import CompileOptions, CompileResult, Diagnostic
     from .stages import ShaderStage

@@ -28,7 +28,8 @@ from .builder.index import BuildIndex, fingerprint
 from .builder.plan import ShaderJob, job_options
 from .variant import define_key
 from .builder.runner import BuildSettings, display, index_fingerprint, make_compiler, plan_jobs
-from .cache.store import CachedShaderCompiler, atomic_write, file_digest
+from .cache.compiler import CachedShaderCompiler
+from .cache.files import atomic_write, file_digest
 from .compile.types import CompileOptions
 from .errors import EnvironmentError_
 from .pipelines import enums

@@ -28,7 +28,7 @@ from typing import Any, Iterable, Iterator
 from .builder.plan import ShaderJob
 from .builder.rules import with_flags
 from .builder.runner import BuildReport, BuildSettings, ShaderReport, diag_json, display, make_compiler, plan_jobs, run_build
-from .cache.store import CachedShaderCompiler
+from .cache.compiler import CachedShaderCompiler
 
 # editor and tool debris that never triggers a build
 IGNORED_NAME = re.compile(r"(^\.#|^#.*#$|~$|\.sw[a-p]$|\.swx$|^4913$|\.tmp$|\.bak$|\.orig$|^\.DS_Store$|"

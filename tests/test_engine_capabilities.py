@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from himalaya_shaderc.cache.store import CachedShaderCompiler
+from himalaya_shaderc.cache.compiler import CachedShaderCompiler
 from himalaya_shaderc.compile import ShaderCompiler
 from himalaya_shaderc.compile.engine import Engine
 from himalaya_shaderc.compile.includer import FileIncluder

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from himalaya_shaderc.cache.store import CachedShaderCompiler
+from himalaya_shaderc.cache.compiler import CachedShaderCompiler
 from himalaya_shaderc.compile.types import CompileOptions, CompileResult
 from himalaya_shaderc.stages import ShaderStage
 

@@ -15,10 +15,8 @@ MAX_FUNCTION_LINES = 80
 
 # What is still over the limits while issue #18 splits it; each entry goes
 # when its module is cut, and an entry that no longer offends fails the test.
-KNOWN_CYCLES = [
-    ["himalaya_shaderc.cache", "himalaya_shaderc.cache.store"],
-]
-KNOWN_LONG_MODULES = {"himalaya_shaderc.cache.store", "himalaya_shaderc.server.daemon"}
+KNOWN_CYCLES: list[list[str]] = []
+KNOWN_LONG_MODULES = {"himalaya_shaderc.server.daemon"}
 KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.server.daemon.child"}
 
 

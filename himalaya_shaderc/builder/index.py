@@ -33,7 +33,7 @@ from typing import Any, Callable
 
 import xxhash
 
-from ..cache.store import RACY_NS, atomic_write, file_digest
+from ..cache.files import RACY_NS, atomic_write, file_digest
 from ..compile.types import Diagnostic
 from .plan import ShaderJob
 

@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..cache.store import atomic_write, file_digest
+from ..cache.files import atomic_write, file_digest
 from ..paths import depfile_of, folder_prefix
 
 MANIFEST = "manifest.json"

@@ -6,7 +6,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from ..cache.store import CachedShaderCompiler, Prepared, file_digest
+from ..cache.compiler import CachedShaderCompiler, Prepared
+from ..cache.files import file_digest
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..paths import depfile_of
 from .outcome import Outcomes, ShaderOutcome

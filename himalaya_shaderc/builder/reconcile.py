@@ -10,7 +10,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..cache.store import CachedShaderCompiler
+from ..cache.compiler import CachedShaderCompiler
 from ..errors import EnvironmentError_
 from ..paths import depfile_of, display, folder_prefix
 from .identical import identical_groups

@@ -3,7 +3,7 @@ no-op build stats instead of reading), the shared blobs of identical
 variants, the cache's run log and its trim to max_size, and the stamp."""
 from __future__ import annotations
 
-from ..cache.store import CachedShaderCompiler
+from ..cache.compiler import CachedShaderCompiler
 from ..errors import EnvironmentError_
 from ..paths import display
 from .identical import share_blobs

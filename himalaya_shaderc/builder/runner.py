@@ -15,7 +15,7 @@ import os
 import time
 from pathlib import Path
 
-from ..cache.store import CachedShaderCompiler
+from ..cache.compiler import CachedShaderCompiler
 from ..compile import ShaderCompiler
 from ..errors import EnvironmentError_
 from ..paths import display, forget_paths
@@ -40,7 +40,7 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
     remote = None
     if settings.remote:
         from ..cache.remote import RemoteError, open_remote
-        from ..cache.store import RemoteTier
+        from ..cache.remote_tier import RemoteTier
 
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from ..cache.store import CachedShaderCompiler, Prepared
+from ..cache.compiler import CachedShaderCompiler, Prepared
 from ..paths import cwd_real
 from .index import BuildIndex, fingerprint
 from .outcome import Outcomes, ShaderOutcome

@@ -21,7 +21,7 @@ import os
 import sys
 from typing import TYPE_CHECKING, Any, Callable, Generator, Iterator
 
-from ..cache.store import CachedShaderCompiler, Prepared
+from ..cache.compiler import CachedShaderCompiler, Prepared
 from ..compile.types import CompileResult, Diagnostic
 
 if TYPE_CHECKING:

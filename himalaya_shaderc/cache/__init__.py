@@ -1,5 +1,9 @@
-"""The content-hash cache: key, .meta sidecars, memory and disk tiers."""
-from .key import FORMAT_VERSION, cache_key
-from .store import CachedShaderCompiler, DiskCache
+"""The content-hash cache.
 
-__all__ = ["FORMAT_VERSION", "cache_key", "CachedShaderCompiler", "DiskCache"]
+``key`` (the key), ``entry`` (what a ``.meta`` and ``.spv`` are), ``layout``
+(every path inside a cache folder), ``files`` (atomic writes, digests),
+``disk`` and ``remote_tier`` (the tiers), ``compiler``
+(CachedShaderCompiler), ``manage`` (stats, trim, clear, verify) and
+``remote/`` (the backends). Import from the module that owns a name; this
+package imports none of them, so importing one never imports the rest.
+"""

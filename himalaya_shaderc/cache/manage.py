@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any, Iterator
 
 from ..compile.spirv_tools import is_spirv
+from .files import atomic_write, file_digest
 from .key import FORMAT_VERSION
-from .store import file_digest
 
 STATS_LOG = "stats.log"
 STATS_KEEP = 1000          # lines kept in stats.log by trim
@@ -144,7 +144,7 @@ def clear(cache_dir: Path) -> dict[str, int]:
 
 def _check_entry(e: Entry) -> str | None:
     """Why entry ``e`` (a key's newest result and its older slots) is bad, or None."""
-    from .store import SLOTS
+    from .disk import SLOTS
 
     stems = [e.key] + [f"{e.key}.{n}" for n in range(1, SLOTS)]
     slotted = {f"{stem}.{ext}" for stem in stems[1:] for ext in ("meta", "spv")}
@@ -254,8 +254,6 @@ def read_runs(cache_dir: Path, last: int = 20) -> list[dict[str, Any]]:
 
 
 def _trim_log(cache_dir: Path) -> None:
-    from .store import atomic_write
-
     path = cache_dir / STATS_LOG
     try:
         lines = path.read_bytes().splitlines(keepends=True)

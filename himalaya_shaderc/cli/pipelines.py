@@ -77,7 +77,7 @@ def pipelines(file: Path | None, device: str, jobs: int | None, only: tuple[str,
 
 def _write_junit(path: Path, text: str) -> str | None:
     """Write the JUnit report; None, or why it could not be written."""
-    from ..cache.store import atomic_write
+    from ..cache.files import atomic_write
 
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

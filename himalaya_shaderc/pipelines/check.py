@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import xxhash
 
-from ..cache.store import CachedShaderCompiler
+from ..cache.compiler import CachedShaderCompiler
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions
 from ..config import did_you_mean

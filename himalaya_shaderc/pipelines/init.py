@@ -292,7 +292,7 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
 
     from ..builder.plan import ShaderJob
     from ..builder.runner import displayed
-    from ..cache.store import CachedShaderCompiler
+    from ..cache.compiler import CachedShaderCompiler
     from ..compile import ShaderCompiler
     from ..reflection import ShaderReflector, _Failed
     from ..stages import ShaderStage
@@ -353,7 +353,7 @@ def append_to(path: Path, text: str) -> None:
     only when the result still parses; the file is replaced whole."""
     import os
 
-    from ..cache.store import atomic_write
+    from ..cache.files import atomic_write
 
     old = path.read_text() if path.exists() else ""
     new = (old.rstrip("\n") + "\n\n" + text) if old.strip() else text

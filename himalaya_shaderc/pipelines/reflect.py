@@ -20,7 +20,7 @@ from typing import Any, Callable
 
 import xxhash
 
-from ..cache.store import atomic_write
+from ..cache.files import atomic_write
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, static_use
 

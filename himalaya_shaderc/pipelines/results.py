@@ -12,7 +12,7 @@ from typing import Any
 import xxhash
 
 from .. import __version__
-from ..cache.store import atomic_write
+from ..cache.files import atomic_write
 from .features import Needs
 from .model import PipelineDesc
 from .report import PipelineResult

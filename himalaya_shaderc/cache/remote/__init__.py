@@ -6,7 +6,8 @@ An entry travels as one blob: ``HSC1`` + 4-byte little-endian length of the
 so a get is one round trip and never half an entry. A key's value holds up
 to SLOTS such entries, newest first (``pack_all``), one per header state, so
 two branches sharing a remote both hit. Everything a
-backend returns is verified by the caller before use (see store.py).
+backend returns is verified by the caller before use (RemoteTier, in
+cache/remote_tier.py).
 
 A backend raises RemoteError for anything that goes wrong; the caller turns
 the first one into a warning, counts it, and stops asking that remote for
