@@ -30,6 +30,7 @@ from .variant import define_key
 from .builder.runner import BuildSettings, display, index_fingerprint, make_compiler, plan_jobs
 from .cache.compiler import CachedShaderCompiler
 from .cache.files import atomic_write, file_digest
+from .cache.layout import CacheLayout
 from .compile.types import CompileOptions
 from .errors import EnvironmentError_
 from .pipelines import enums
@@ -66,7 +67,7 @@ class ShaderReflector:
     def __init__(self, cached: CachedShaderCompiler, cache_dir: Path) -> None:
         self.cached = cached
         self.reflector = Reflector(cache_dir)
-        self.dir = cache_dir / "reflect"
+        self.dir = CacheLayout(cache_dir).reflect
         self.exe = self.reflector.exe
 
     def cross_json(self, spirv: bytes) -> dict[str, Any]:
@@ -159,7 +160,7 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
     out_dir = settings.out_dir
     fp = fingerprint({"build": index_fingerprint(settings, cached), "format": FORMAT, "entry": ENTRY_FORMAT,
                       "spirv-cross": _exe_sig(refl.exe)})
-    entries = (settings.cache_dir / "reflect" / "entries" / fp[:16]).resolve()
+    entries = (CacheLayout(settings.cache_dir).reflect / "entries" / fp[:16]).resolve()
     index = BuildIndex.load(settings.cache_dir.resolve(), entries, fp)
     run_start_ns = time.time_ns()
     results: list[tuple[dict[str, Any] | None, dict[str, Any] | None]] = [(None, None)] * len(jobs)

@@ -38,7 +38,7 @@ def test_header_restored_with_cp_p_is_a_cache_hit(tmp_path):
 
 
 def test_slots_are_bounded_and_verify_keeps_them(tmp_path):
-    from himalaya_shaderc.cache.disk import SLOTS
+    from himalaya_shaderc.cache.layout import SLOTS
 
     tree(tmp_path)
     for v in range(SLOTS + 3):

@@ -18,6 +18,9 @@ if TYPE_CHECKING:
 
 T = TypeVar("T")
 
+from ..cache.files import temp_path
+from ..cache.layout import CacheLayout
+
 
 def identical_groups(items: list[T], digest: Callable[[T], str | None],
                      job: Callable[[T], ShaderJob]) -> list[list[T]]:
@@ -46,14 +49,15 @@ def share_blobs(cache_dir: Path, groups: list[list["ShaderOutcome"]]) -> None:
         keys = [o.key for o in g if o.key]
         if len(keys) < 2:
             continue
-        first = cache_dir / keys[0][:2] / f"{keys[0]}.spv"
+        layout = CacheLayout(cache_dir)
+        first = layout.spv(keys[0])
         try:
             st = os.stat(first)
         except OSError:
             continue
         for k in keys[1:]:
-            other = cache_dir / k[:2] / f"{k}.spv"
-            tmp = other.with_name(f".{other.name}.{os.getpid()}.link.tmp")
+            other = layout.spv(k)
+            tmp = temp_path(other, f"{os.getpid()}.link")
             try:
                 ost = os.stat(other)
                 if (ost.st_dev, ost.st_ino) == (st.st_dev, st.st_ino) or ost.st_size != st.st_size:

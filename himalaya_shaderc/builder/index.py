@@ -34,6 +34,7 @@ from typing import Any, Callable
 import xxhash
 
 from ..cache.files import RACY_NS, atomic_write, file_digest
+from ..cache.layout import CacheLayout
 from ..compile.types import Diagnostic
 from .plan import ShaderJob
 
@@ -65,7 +66,7 @@ class BuildIndex:
     @classmethod
     def load(cls, cache_dir: Path, out_dir: Path, fingerprint: str) -> "BuildIndex":
         name = xxhash.xxh3_64_hexdigest(str(out_dir).encode()) + ".json"
-        index = cls(cache_dir / "builds" / name, fingerprint)
+        index = cls(CacheLayout(cache_dir).builds / name, fingerprint)
         try:
             data = json.loads(index.path.read_bytes())
             if (isinstance(data, dict) and data.get("format") == FORMAT and data.get("fingerprint") == fingerprint

@@ -24,6 +24,7 @@ from ..stages import ShaderStage, stage_of
 from .disk import DiskCache
 from .files import RACY_NS, FileHashes, file_digest
 from .key import FORMAT_VERSION, cache_key
+from .layout import default_cache_dir
 
 if TYPE_CHECKING:
     from .remote_tier import RemoteTier
@@ -54,7 +55,7 @@ class CachedShaderCompiler:
         self.compiler = compiler
         self.remote = remote
         self.project_dir = Path(project_dir or compiler.options.project_dir).resolve()
-        self.disk = DiskCache(Path(cache_dir or self.project_dir / "cache"))
+        self.disk = DiskCache(Path(cache_dir or default_cache_dir(self.project_dir)))
         self.memory: dict[str, tuple[bytes, dict[str, Any]]] = {}
         self.use_memory = memory
         self.hashes = FileHashes()

@@ -16,6 +16,7 @@ from typing import Any
 from ..compile.spirv_tools import is_spirv
 from .files import atomic_write, file_digest
 from .key import FORMAT_VERSION
+from .layout import SLOTS, CacheLayout
 
 
 def entry_intact(key: str, spirv: bytes, meta: Any) -> bool:
@@ -30,9 +31,6 @@ def entry_intact(key: str, spirv: bytes, meta: Any) -> bool:
     return is_spirv(spirv) and meta.get("spv_xxh3") == file_digest(spirv) and meta.get("spv_size") == len(spirv)
 
 
-SLOTS = 4   # results kept per key: one per include set, newest first (ccache's direct-mode manifest)
-
-
 def inputs_of(meta: dict[str, Any]) -> tuple[Any, ...]:
     """What tells two results of one key apart: the included files' paths
     and digests, and the probes."""
@@ -41,22 +39,22 @@ def inputs_of(meta: dict[str, Any]) -> tuple[Any, ...]:
 
 
 class DiskCache:
-    """The on-disk tier: ``<dir>/<key[:2]>/<key>.spv`` and ``.meta``, the
+    """The on-disk tier: ``<key>.spv`` and ``.meta`` (CacheLayout.entry), the
     newest result of a key; ``<key>.<n>.spv`` and ``.meta`` (n < SLOTS) hold
     older results of the same key made with other header contents, so a
     branch switch back to them is a hit."""
 
     def __init__(self, directory: Path) -> None:
         self.dir = Path(directory)
+        self.layout = CacheLayout(self.dir)
         self.writable = True
         self.warnings: list[str] = []
         self.stats = {"hits": 0, "misses": 0, "rejected": 0, "stored": 0, "store_errors": 0}
         self._lock = threading.Lock()
 
     def paths(self, key: str, slot: int = 0) -> tuple[Path, Path]:
-        d = self.dir / key[:2]
-        name = key if slot == 0 else f"{key}.{slot}"
-        return d / f"{name}.spv", d / f"{name}.meta"
+        """The ``.spv`` and ``.meta`` of ``key``'s result in ``slot``."""
+        return self.layout.entry(key, slot)
 
     def count(self, name: str) -> None:
         with self._lock:

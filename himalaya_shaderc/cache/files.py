@@ -35,13 +35,19 @@ def read_test_hooks() -> None:
 read_test_hooks()
 
 
+def temp_path(path: Path, tag: str) -> Path:
+    """The temp file ``.<name>.<tag>.tmp`` beside ``path``: hidden, and
+    swept as a killed writer's debris once old."""
+    return path.with_name(f".{path.name}.{tag}.tmp")
+
+
 def _create_temp(path: Path) -> tuple[int, str]:
     """A new, unique ``.<name>.<random>.tmp`` beside ``path``, created with
     mode 0666 less the umask, as any tool creates its files (mkstemp's 0600
     would hide outputs and a shared cache from other users)."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
     for _ in range(100):
-        tmp = os.path.join(path.parent, f".{path.name}.{os.urandom(6).hex()}.tmp")
+        tmp = str(temp_path(path, os.urandom(6).hex()))
         try:
             return os.open(tmp, flags, 0o666), tmp
         except FileExistsError:

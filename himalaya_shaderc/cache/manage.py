@@ -19,11 +19,10 @@ from typing import Any, Iterator
 from ..compile.spirv_tools import is_spirv
 from .files import atomic_write, file_digest
 from .key import FORMAT_VERSION
+from .layout import AUX_DIRS, SLOTS, TMP_SUFFIX, CacheLayout, is_key_dir, slot_stem
 
-STATS_LOG = "stats.log"
 STATS_KEEP = 1000          # lines kept in stats.log by trim
 TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
-AUX_DIRS = ("builds", "pipelines", "reflect", "remote")   # small JSON records, trimmed by age with the rest
 
 
 @dataclasses.dataclass
@@ -35,10 +34,6 @@ class Entry:
     created: float | None = None
 
 
-def _is_key_dir(name: str) -> bool:
-    return len(name) == 2 and all(c in "0123456789abcdef" for c in name)
-
-
 def iter_entries(cache_dir: Path) -> Iterator[Entry]:
     """Every shader entry (``.meta`` + ``.spv``, or an orphan file) and every
     auxiliary record, with its size and last use."""
@@ -47,7 +42,7 @@ def iter_entries(cache_dir: Path) -> Iterator[Entry]:
     except OSError:
         return
     for d in top:
-        if d.is_dir(follow_symlinks=False) and _is_key_dir(d.name):
+        if d.is_dir(follow_symlinks=False) and is_key_dir(d.name):
             groups: dict[str, list[os.DirEntry[str]]] = {}
             try:
                 for f in os.scandir(d.path):
@@ -124,11 +119,11 @@ def clear(cache_dir: Path) -> dict[str, int]:
         freed += _remove(e)
         removed += 1
     try:
-        os.unlink(cache_dir / STATS_LOG)
+        os.unlink(CacheLayout(cache_dir).stats_log)
     except FileNotFoundError:
         pass
     for d in list(cache_dir.iterdir()) if cache_dir.is_dir() else []:
-        if d.is_dir() and (_is_key_dir(d.name) or d.name in AUX_DIRS):
+        if d.is_dir() and (is_key_dir(d.name) or d.name in AUX_DIRS):
             for root, dirs, _ in os.walk(d, topdown=False):
                 for sub in dirs:
                     try:
@@ -144,9 +139,7 @@ def clear(cache_dir: Path) -> dict[str, int]:
 
 def _check_entry(e: Entry) -> str | None:
     """Why entry ``e`` (a key's newest result and its older slots) is bad, or None."""
-    from .disk import SLOTS
-
-    stems = [e.key] + [f"{e.key}.{n}" for n in range(1, SLOTS)]
+    stems = [slot_stem(e.key, n) for n in range(SLOTS)]
     slotted = {f"{stem}.{ext}" for stem in stems[1:] for ext in ("meta", "spv")}
     for stem in stems[1:]:
         files = [f for f in e.files if f.name.startswith(stem + ".") and f.name in slotted]
@@ -164,7 +157,7 @@ def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
     if not files:
         return None
     if others:
-        tmp = [f for f in others if f.name.endswith(".tmp")]
+        tmp = [f for f in others if f.name.endswith(TMP_SUFFIX)]
         if tmp and all(time.time() - f.stat().st_mtime > TMP_AGE_S for f in tmp if f.exists()):
             return "leftover temp file"
         if len(tmp) != len(others):
@@ -228,7 +221,7 @@ def log_run(cache_dir: Path, record: dict[str, Any]) -> None:
     """Append one run's counters to stats.log (one write, O_APPEND)."""
     line = (json.dumps({"time": time.time(), **record}, sort_keys=True) + "\n").encode()
     try:
-        fd = os.open(cache_dir / STATS_LOG, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        fd = os.open(CacheLayout(cache_dir).stats_log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:
             os.write(fd, line)
         finally:
@@ -239,7 +232,7 @@ def log_run(cache_dir: Path, record: dict[str, Any]) -> None:
 
 def read_runs(cache_dir: Path, last: int = 20) -> list[dict[str, Any]]:
     try:
-        lines = (cache_dir / STATS_LOG).read_bytes().splitlines()[-last:]
+        lines = CacheLayout(cache_dir).stats_log.read_bytes().splitlines()[-last:]
     except OSError:
         return []
     runs = []
@@ -254,7 +247,7 @@ def read_runs(cache_dir: Path, last: int = 20) -> list[dict[str, Any]]:
 
 
 def _trim_log(cache_dir: Path) -> None:
-    path = cache_dir / STATS_LOG
+    path = CacheLayout(cache_dir).stats_log
     try:
         lines = path.read_bytes().splitlines(keepends=True)
         if len(lines) > STATS_KEEP:

@@ -8,7 +8,8 @@ import json
 import threading
 from typing import Any
 
-from .disk import SLOTS, entry_intact, inputs_of
+from .disk import entry_intact, inputs_of
+from .layout import SLOTS
 from .remote import RemoteError, RemoteStorage, pack, pack_all, unpack, unpack_all
 
 

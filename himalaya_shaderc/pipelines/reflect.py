@@ -21,6 +21,7 @@ from typing import Any, Callable
 import xxhash
 
 from ..cache.files import atomic_write
+from ..cache.layout import CacheLayout
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, static_use
 
@@ -266,7 +267,7 @@ class Reflector:
 
     def __init__(self, cache_dir: Path | None = None) -> None:
         self.exe = shutil.which("spirv-cross")
-        self.dir = cache_dir / "reflect" if cache_dir else None
+        self.dir = CacheLayout(cache_dir).reflect if cache_dir else None
         self._memo: dict[str, Reflection] = {}
         self._lock = threading.Lock()
         self._version: str | None = None

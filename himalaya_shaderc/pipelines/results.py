@@ -13,6 +13,7 @@ import xxhash
 
 from .. import __version__
 from ..cache.files import atomic_write
+from ..cache.layout import CacheLayout
 from .features import Needs
 from .model import PipelineDesc
 from .report import PipelineResult
@@ -56,7 +57,8 @@ class ResultStore:
     seen for an environment fingerprint."""
 
     def __init__(self, cache_dir: Path) -> None:
-        self.dir = cache_dir / "pipelines"
+        self.layout = CacheLayout(cache_dir)
+        self.dir = self.layout.pipelines
 
     def _read(self, path: Path) -> dict[str, Any] | None:
         try:
@@ -90,11 +92,11 @@ class ResultStore:
 
     def lookup(self, key: str) -> dict[str, Any] | None:
         """The recorded verdict for ``key``: a pass or a device-decided one."""
-        d = self._read(self.dir / key[:2] / f"{key}.json")
+        d = self._read(self.layout.pipeline_verdict(key))
         return d if d is not None and d.get("status") in RECORDED else None
 
     def store(self, key: str, result: PipelineResult) -> None:
-        self._write(self.dir / key[:2] / f"{key}.json",
+        self._write(self.layout.pipeline_verdict(key),
                     {"name": result.name, "status": result.status, "driver_seconds": result.driver_seconds,
                      "messages": result.messages, "sbt": result.sbt, "created": time.time()})
 

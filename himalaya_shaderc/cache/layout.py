@@ -1,0 +1,95 @@
+"""Where everything lives inside a cache folder: the one owner of its layout.
+
+::
+
+    <cache>/<key[:2]>/<key>.spv, <key>.meta      a key's newest result
+    <cache>/<key[:2]>/<key>.<n>.spv, .meta       its older results (n < SLOTS)
+    <cache>/<key[:2]>/.<name>.<random>.tmp       a write in progress (or a killed writer's debris)
+    <cache>/stats.log                            one JSON line per build
+    <cache>/builds/<name>                        build indexes
+    <cache>/pipelines/<key[:2]>/<key>.json       a pipeline's verdict
+    <cache>/pipelines/...                        device fingerprints, timings
+    <cache>/reflect/...                          reflection records
+    <cache>/remote/...                           records of the remote tier
+
+The auxiliary folders hold small JSON records that ``cache trim`` ages out
+with the entries and ``cache clear`` removes.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+SLOTS = 4   # results kept per key: one per include set, newest first (ccache's direct-mode manifest)
+STATS_LOG = "stats.log"
+TMP_SUFFIX = ".tmp"
+ENTRY_SUFFIXES = ("meta", "spv")
+AUX_DIRS = ("builds", "pipelines", "reflect", "remote")
+DEFAULT_DIR = "cache"     # the cache folder's name inside a project, when none is given
+
+
+def is_key_dir(name: str) -> bool:
+    """Whether ``name`` is a folder of entries (the key's first two hex digits)."""
+    return len(name) == 2 and all(c in "0123456789abcdef" for c in name)
+
+
+def slot_stem(key: str, slot: int = 0) -> str:
+    """The file name, less its suffix, of ``key``'s result in ``slot``."""
+    return key if slot == 0 else f"{key}.{slot}"
+
+
+class CacheLayout:
+    """The paths inside one cache folder ``root``."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root)
+
+    def key_dir(self, key: str) -> Path:
+        return self.root / key[:2]
+
+    def entry(self, key: str, slot: int = 0) -> tuple[Path, Path]:
+        """The ``.spv`` and ``.meta`` of ``key``'s result in ``slot``."""
+        d = self.key_dir(key)
+        stem = slot_stem(key, slot)
+        return d / f"{stem}.spv", d / f"{stem}.meta"
+
+    def spv(self, key: str, slot: int = 0) -> Path:
+        return self.entry(key, slot)[0]
+
+    def meta(self, key: str, slot: int = 0) -> Path:
+        return self.entry(key, slot)[1]
+
+    @property
+    def stats_log(self) -> Path:
+        return self.root / STATS_LOG
+
+    @property
+    def builds(self) -> Path:
+        """The folder of build indexes."""
+        return self.root / "builds"
+
+    @property
+    def pipelines(self) -> Path:
+        """The folder of pipeline verdicts, device fingerprints and timings."""
+        return self.root / "pipelines"
+
+    def pipeline_verdict(self, key: str) -> Path:
+        """The recorded verdict of the pipeline whose key is ``key``."""
+        return self.pipelines / key[:2] / f"{key}.json"
+
+    @property
+    def reflect(self) -> Path:
+        """The folder of reflection records."""
+        return self.root / "reflect"
+
+    @property
+    def remote(self) -> Path:
+        """The folder of the remote tier's records."""
+        return self.root / "remote"
+
+    def aux_dirs(self) -> list[Path]:
+        return [self.root / name for name in AUX_DIRS]
+
+
+def default_cache_dir(project_dir: Path) -> Path:
+    """The cache folder of a project that names none."""
+    return Path(project_dir) / DEFAULT_DIR
