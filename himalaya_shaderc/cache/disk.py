@@ -1,9 +1,9 @@
 """The on-disk tier: a key's newest result and up to SLOTS - 1 older ones.
 
-Per result ``<key>.spv`` and ``<key>.meta`` (JSON). Anything missing,
-unreadable, mismatched or of a newer format is a miss. Writes are atomic,
-``.spv`` before ``.meta``; the ``.meta`` names the ``.spv`` hash, so a
-``.spv`` and ``.meta`` from two different writers never pass as a pair.
+Each result is a ``.spv`` and a ``.meta`` (JSON) at the paths CacheLayout
+gives. Writes are atomic, ``.spv`` before ``.meta``; the ``.meta`` names the
+``.spv`` hash, so a ``.spv`` and ``.meta`` from two different writers never
+pass as a pair. What a stored result is, ``entry.judge`` decides.
 """
 from __future__ import annotations
 
@@ -13,29 +13,20 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from ..compile.spirv_tools import is_spirv
-from .files import atomic_write, file_digest
+from .entry import EntryState, Verdict, inputs_of, judge
+from .files import atomic_write
 from .key import FORMAT_VERSION
 from .layout import SLOTS, CacheLayout
 
-
-def entry_intact(key: str, spirv: bytes, meta: Any) -> bool:
-    """The entry's own consistency: format, key, and for a success the
-    SPIR-V magic, size and XXH3 the ``.meta`` records."""
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT_VERSION or meta.get("key") != key:
-        return False
-    if not isinstance(meta.get("includes"), list) or not isinstance(meta.get("probes"), list):
-        return False
-    if meta.get("failed") is True:
-        return not spirv and isinstance(meta.get("diagnostics"), list)
-    return is_spirv(spirv) and meta.get("spv_xxh3") == file_digest(spirv) and meta.get("spv_size") == len(spirv)
+STATS = ("hits", "misses", "rejected", "stored", "store_errors")
 
 
-def inputs_of(meta: dict[str, Any]) -> tuple[Any, ...]:
-    """What tells two results of one key apart: the included files' paths
-    and digests, and the probes."""
-    return (tuple((i.get("path"), i.get("xxh3")) for i in meta.get("includes", []) if isinstance(i, dict)),
-            tuple(meta.get("probes", [])))
+def _read_or_none(path: Path) -> bytes | None:
+    """The bytes of ``path``, None when there is no such file (OSError else)."""
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        return None
 
 
 class DiskCache:
@@ -49,7 +40,7 @@ class DiskCache:
         self.layout = CacheLayout(self.dir)
         self.writable = True
         self.warnings: list[str] = []
-        self.stats = {"hits": 0, "misses": 0, "rejected": 0, "stored": 0, "store_errors": 0}
+        self.stats = {k: 0 for k in STATS}
         self._lock = threading.Lock()
 
     def paths(self, key: str, slot: int = 0) -> tuple[Path, Path]:
@@ -60,37 +51,36 @@ class DiskCache:
         with self._lock:
             self.stats[name] += 1
 
+    def judge(self, key: str, slot: int = 0) -> Verdict:
+        """What the stored result of ``key`` in ``slot`` is."""
+        spv_path, meta_path = self.paths(key, slot)
+        try:
+            meta_bytes = _read_or_none(meta_path)
+        except OSError:
+            return Verdict(EntryState.CORRUPT, "unreadable .meta")
+        return judge(key, meta_bytes, spv_path.read_bytes)
+
     def read(self, key: str, slot: int = 0) -> tuple[bytes, dict[str, Any]] | None:
-        found = self._read(key, slot)
-        return found if isinstance(found, tuple) else None
+        """The intact result of ``key`` in ``slot``, or None."""
+        v = self._counted(self.judge(key, slot))
+        return (v.spirv, v.meta) if v.intact and v.meta is not None else None
 
     def read_all(self, key: str) -> list[tuple[int, tuple[bytes, dict[str, Any]]]]:
         """The intact results of ``key``, newest first, with their slots
         (the first slot that is not there ends the list)."""
         out = []
         for slot in range(SLOTS):
-            found = self._read(key, slot)
-            if found == "missing":
+            v = self._counted(self.judge(key, slot))
+            if v.state in (EntryState.MISSING, EntryState.INCOMPLETE):
                 break
-            if isinstance(found, tuple):
-                out.append((slot, found))
+            if v.intact and v.meta is not None:
+                out.append((slot, (v.spirv, v.meta)))
         return out
 
-    def _read(self, key: str, slot: int) -> "tuple[bytes, dict[str, Any]] | str":
-        spv_path, meta_path = self.paths(key, slot)
-        try:
-            meta = json.loads(meta_path.read_bytes())
-            failed = isinstance(meta, dict) and meta.get("failed") is True
-            spirv = b"" if failed else spv_path.read_bytes()   # a cached failure has no module
-        except FileNotFoundError:
-            return "missing"
-        except (OSError, ValueError):
+    def _counted(self, v: Verdict) -> Verdict:
+        if v.state in (EntryState.CORRUPT, EntryState.NEWER):
             self.count("rejected")
-            return "rejected"
-        if not entry_intact(key, spirv, meta):
-            self.count("rejected")
-            return "rejected"
-        return spirv, meta
+        return v
 
     def touch(self, key: str, slot: int = 0) -> None:
         """Record a use (the .meta mtime is the LRU clock of ``cache trim``)."""
@@ -109,13 +99,9 @@ class DiskCache:
         spv_path, meta_path = self.paths(key)
         try:
             spv_path.parent.mkdir(parents=True, exist_ok=True)
-            if self._differs(meta_path, meta):
-                for slot in range(SLOTS - 2, -1, -1):
-                    for src, dst in zip(self.paths(key, slot), self.paths(key, slot + 1)):
-                        try:
-                            os.replace(src, dst)
-                        except FileNotFoundError:
-                            pass
+            stored = self._stored_metas(key)
+            if stored and self._differs(stored[0], meta):
+                self._shift_down(key)
             if spirv:
                 atomic_write(spv_path, spirv)
             atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
@@ -126,12 +112,33 @@ class DiskCache:
             self.warnings.append(f"cache folder {self.dir} is not writable ({e.strerror}); "
                                  "building without storing results")
 
+    def _stored_metas(self, key: str) -> list[object]:
+        """The parsed ``.meta`` of each slot of ``key`` up to the first
+        missing one (None for one that cannot be read or parsed)."""
+        out: list[object] = []
+        for slot in range(SLOTS):
+            try:
+                raw = _read_or_none(self.paths(key, slot)[1])
+            except OSError:
+                raw = b""
+            if raw is None:
+                break
+            try:
+                out.append(json.loads(raw))
+            except ValueError:
+                out.append(None)
+        return out
+
+    def _shift_down(self, key: str) -> None:
+        for slot in range(SLOTS - 2, -1, -1):
+            for src, dst in zip(self.paths(key, slot), self.paths(key, slot + 1)):
+                try:
+                    os.replace(src, dst)
+                except FileNotFoundError:
+                    pass
+
     @staticmethod
-    def _differs(meta_path: Path, meta: dict[str, Any]) -> bool:
+    def _differs(old: object, meta: dict[str, Any]) -> bool:
         """Whether the newest stored result of this key came from other
         inputs (worth keeping in the next slot)."""
-        try:
-            old = json.loads(meta_path.read_bytes())
-        except (OSError, ValueError):
-            return False
         return isinstance(old, dict) and old.get("format") == FORMAT_VERSION and inputs_of(old) != inputs_of(meta)

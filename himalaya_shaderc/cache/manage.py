@@ -16,9 +16,8 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
-from ..compile.spirv_tools import is_spirv
-from .files import atomic_write, file_digest
-from .key import FORMAT_VERSION
+from .entry import EntryState, judge
+from .files import atomic_write
 from .layout import AUX_DIRS, SLOTS, TMP_SUFFIX, CacheLayout, is_key_dir, slot_stem
 
 STATS_KEEP = 1000          # lines kept in stats.log by trim
@@ -167,32 +166,18 @@ def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
     if not metas:
         return "a .spv without its .meta"
     try:
-        meta = json.loads(metas[0].read_bytes())
-    except (OSError, ValueError):
-        return "unreadable .meta"
-    if not isinstance(meta, dict):
-        return "unreadable .meta"
-    if isinstance(meta.get("format"), int) and meta["format"] > FORMAT_VERSION:
-        return None   # written by a newer himalaya-shaderc: not ours to judge
-    if meta.get("format") != FORMAT_VERSION:
-        return "unknown .meta format"
-    if meta.get("key") != key:
-        return ".meta names another key"
-    if not isinstance(meta.get("includes"), list) or not isinstance(meta.get("probes"), list):
-        return ".meta lacks its includes"
-    if meta.get("failed") is True:
-        return None if isinstance(meta.get("diagnostics"), list) else ".meta of a failure lacks diagnostics"
-    if not spvs:
-        return "a .meta without its .spv"
-    try:
-        spirv = spvs[0].read_bytes()
+        meta_bytes = metas[0].read_bytes()
     except OSError:
-        return "unreadable .spv"
-    if not is_spirv(spirv):
-        return "the .spv is not SPIR-V"
-    if meta.get("spv_size") != len(spirv) or meta.get("spv_xxh3") != file_digest(spirv):
-        return "the .spv does not match its .meta (size or XXH3)"
-    return None
+        return "unreadable .meta"
+
+    def read_spv() -> bytes:
+        if not spvs:
+            raise FileNotFoundError(f"{stem}.spv")
+        return spvs[0].read_bytes()
+
+    v = judge(key, meta_bytes, read_spv)
+    # a newer himalaya-shaderc's entry is not ours to judge: kept, as the build keeps it
+    return None if v.state in (EntryState.INTACT, EntryState.NEWER) else v.reason
 
 
 def verify(cache_dir: Path) -> dict[str, Any]:

@@ -1,6 +1,6 @@
 """The remote tier: a remote backend behind verification, counters and a
-circuit breaker. Everything a backend returns is checked (entry_intact)
-and, by CachedShaderCompiler, against the local sources before use.
+circuit breaker. Everything a backend returns is judged (entry.judge) and,
+by CachedShaderCompiler, checked against the local sources before use.
 """
 from __future__ import annotations
 
@@ -8,9 +8,21 @@ import json
 import threading
 from typing import Any
 
-from .disk import entry_intact, inputs_of
+from .entry import Verdict, inputs_of, judge
 from .layout import SLOTS
 from .remote import RemoteError, RemoteStorage, pack, pack_all, unpack, unpack_all
+
+
+def _judge_blob(key: str, blob: bytes) -> Verdict | None:
+    """The verdict on one packed entry (None: not one of ours). A cached
+    failure travels with an empty module."""
+    parts = unpack(blob)
+    if parts is None:
+        return None
+    v = judge(key, parts[0], lambda: parts[1])
+    if v.intact and v.meta is not None and v.meta.get("failed") is True and parts[1]:
+        return None
+    return v
 
 
 class RemoteTier:
@@ -66,15 +78,11 @@ class RemoteTier:
             return []
         out = []
         for blob in packed or [b""]:
-            parts = unpack(blob)
-            try:
-                meta = json.loads(parts[0]) if parts else None
-            except ValueError:
-                meta = None
-            if parts is None or not entry_intact(key, parts[1], meta):
+            v = _judge_blob(key, blob)
+            if v is None or not v.intact or v.meta is None:
                 self.count("remote_rejected")
                 continue
-            out.append((parts[1], meta))
+            out.append((v.spirv, v.meta))
         return out
 
     def forget(self, key: str | None = None) -> None:
@@ -95,12 +103,8 @@ class RemoteTier:
         with self._lock:
             seen = self._seen.pop(key, None)
         for old in (seen if seen is not None else self._fetch(key) or []):
-            parts = unpack(old)
-            try:
-                old_meta = json.loads(parts[0]) if parts else None
-            except ValueError:
-                continue
-            if (parts is not None and entry_intact(key, parts[1], old_meta) and inputs_of(old_meta) != inputs_of(meta)
+            v = _judge_blob(key, old)
+            if (v is not None and v.intact and v.meta is not None and inputs_of(v.meta) != inputs_of(meta)
                     and len(entries) < SLOTS):
                 entries.append(old)
         if not self.enabled:

@@ -1,0 +1,113 @@
+"""What a cache entry is: the one judge of a ``.meta`` and its ``.spv``.
+
+The disk tier, the remote tier and ``cache verify`` all ask ``judge`` and
+act on its verdict:
+
+============  =====================================  ===========================
+state         build                                  ``cache verify``
+============  =====================================  ===========================
+INTACT        a candidate (its inputs are checked)   kept
+MISSING       a miss                                 (nothing to check)
+INCOMPLETE    a miss                                 removed
+CORRUPT       a miss, counted as rejected            removed, with the reason
+NEWER         a miss, left in place, not replaced    kept
+============  =====================================  ===========================
+
+A NEWER entry was written by a newer himalaya-shaderc sharing the folder
+(two tool versions on one CI cache): this tool cannot judge it, so it
+neither trusts nor destroys it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+from typing import Any, Callable
+
+from ..compile.spirv_tools import is_spirv
+from .files import file_digest
+from .key import FORMAT_VERSION
+
+
+class EntryState(enum.Enum):
+    INTACT = "intact"
+    MISSING = "missing"            # no .meta: nothing stored
+    INCOMPLETE = "incomplete"      # a success's .meta without its .spv
+    CORRUPT = "corrupt"            # unreadable, mismatched, or of an unknown older format
+    NEWER = "newer format"         # written by a newer himalaya-shaderc
+
+
+@dataclasses.dataclass(frozen=True)
+class Verdict:
+    state: EntryState
+    reason: str | None = None                  # why it is not INTACT, in ``cache verify``'s words
+    meta: dict[str, Any] | None = None         # the parsed .meta (INTACT)
+    spirv: bytes = b""                         # the module (INTACT; empty for a cached failure)
+
+    @property
+    def intact(self) -> bool:
+        return self.state is EntryState.INTACT
+
+
+def _corrupt(reason: str) -> Verdict:
+    return Verdict(EntryState.CORRUPT, reason)
+
+
+def is_newer(meta: object) -> bool:
+    """Whether a parsed ``.meta`` comes from a newer format than this tool's."""
+    return isinstance(meta, dict) and isinstance(meta.get("format"), int) and meta["format"] > FORMAT_VERSION
+
+
+def judge_meta(key: str, meta: object) -> Verdict | None:
+    """The verdict a parsed ``.meta`` alone decides (None: its ``.spv``
+    decides). Checks format, key, the include and probe lists, and a
+    failure's diagnostics."""
+    if not isinstance(meta, dict):
+        return _corrupt("unreadable .meta")
+    if is_newer(meta):
+        return Verdict(EntryState.NEWER, f".meta format {meta['format']} of a newer himalaya-shaderc")
+    if meta.get("format") != FORMAT_VERSION:
+        return _corrupt("unknown .meta format")
+    if meta.get("key") != key:
+        return _corrupt(".meta names another key")
+    if not isinstance(meta.get("includes"), list) or not isinstance(meta.get("probes"), list):
+        return _corrupt(".meta lacks its includes")
+    if meta.get("failed") is True:
+        if not isinstance(meta.get("diagnostics"), list):
+            return _corrupt(".meta of a failure lacks diagnostics")
+        return Verdict(EntryState.INTACT, meta=meta)     # a cached failure has no module
+    return None
+
+
+def judge(key: str, meta_bytes: bytes | None, read_spv: Callable[[], bytes]) -> Verdict:
+    """What the entry of ``key`` is, from its ``.meta`` bytes (None: there
+    is no ``.meta``) and a reader of its ``.spv`` (raising
+    FileNotFoundError when there is none, OSError when it cannot be read).
+    The ``.spv`` is read only when the ``.meta`` describes a success."""
+    if meta_bytes is None:
+        return Verdict(EntryState.MISSING)
+    try:
+        meta = json.loads(meta_bytes)
+    except ValueError:
+        return _corrupt("unreadable .meta")
+    decided = judge_meta(key, meta)
+    if decided is not None:
+        return decided
+    try:
+        spirv = read_spv()
+    except FileNotFoundError:
+        return Verdict(EntryState.INCOMPLETE, "a .meta without its .spv")
+    except OSError:
+        return _corrupt("unreadable .spv")
+    if not is_spirv(spirv):
+        return _corrupt("the .spv is not SPIR-V")
+    if meta.get("spv_size") != len(spirv) or meta.get("spv_xxh3") != file_digest(spirv):
+        return _corrupt("the .spv does not match its .meta (size or XXH3)")
+    return Verdict(EntryState.INTACT, meta=meta, spirv=spirv)
+
+
+def inputs_of(meta: dict[str, Any]) -> tuple[Any, ...]:
+    """What tells two results of one key apart: the included files' paths
+    and digests, and the probes."""
+    return (tuple((i.get("path"), i.get("xxh3")) for i in meta.get("includes", []) if isinstance(i, dict)),
+            tuple(meta.get("probes", [])))
