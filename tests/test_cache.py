@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import N_BUNDLED, cli_json
+from conftest import N_BUNDLED, cli, cli_json
 
 
 def entries(cache: Path) -> list[Path]:
@@ -33,7 +33,6 @@ CORRUPTIONS = {
     "missing_spv": lambda spv, meta: spv.unlink(),
     "garbage_meta": lambda spv, meta: meta.write_bytes(b"\x00\xffnot json"),
     "truncated_meta": lambda spv, meta: meta.write_bytes(meta.read_bytes()[:30]),
-    "newer_format": lambda spv, meta: meta.write_text(json.dumps({**json.loads(meta.read_text()), "format": 99})),
     "meta_is_list": lambda spv, meta: meta.write_text("[]"),
     "missing_meta": lambda spv, meta: meta.unlink(),
 }
@@ -53,6 +52,28 @@ def test_corrupt_entries_are_rebuilt(project, kind):
     assert clean_outputs(project) == reference
     report = build_ok(project)  # and the cache is healthy again
     assert report["summary"]["cached"] == len(metas)
+
+
+def test_a_newer_tools_entries_are_neither_trusted_nor_replaced(project):
+    """Two tool versions share one cache folder: this tool compiles the
+    shaders whose entries a newer tool wrote, leaves those entries as they
+    are (build after build), warns once, and ``cache verify`` keeps them."""
+    build_ok(project)
+    reference = clean_outputs(project)
+    metas = entries(project / "cache")
+    for meta in metas:
+        meta.write_text(json.dumps({**json.loads(meta.read_text()), "format": 99}))
+    newer = {m: m.read_bytes() for m in metas}
+    for _ in range(2):
+        shutil.rmtree(project / "build")
+        report = build_ok(project)
+        assert report["summary"]["compiled"] == len(metas)
+        assert clean_outputs(project) == reference
+        assert {m: m.read_bytes() for m in entries(project / "cache")} == newer
+        assert [w for w in report["summary"]["warnings"] if "newer himalaya-shaderc" in w] != []
+    got = json.loads(cli("cache", "verify", "--json", cwd=project, check_rc=0).stdout)
+    assert got["removed"] == 0
+    assert {m: m.read_bytes() for m in entries(project / "cache")} == newer
 
 
 def test_swapped_spv_and_meta_is_detected(project):

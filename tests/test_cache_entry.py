@@ -3,13 +3,17 @@ in-process, no CLI."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any, Callable
 
 import pytest
 
+from himalaya_shaderc.cache import manage
+from himalaya_shaderc.cache.disk import DiskCache
 from himalaya_shaderc.cache.entry import EntryState, judge
 from himalaya_shaderc.cache.files import file_digest
 from himalaya_shaderc.cache.key import FORMAT_VERSION
+from himalaya_shaderc.cache.layout import CacheLayout
 
 KEY = "ab" + "0" * 30
 SPIRV = (0x07230203).to_bytes(4, "little") + bytes(60)
@@ -60,3 +64,42 @@ def test_judge(case: str) -> None:
     v = judge(KEY, meta, spv)
     assert (v.state, v.reason) == (state, reason)
     assert v.intact == (state is EntryState.INTACT)
+
+
+def store(cache: Path, meta: bytes, spirv: bytes | None) -> None:
+    spv_path, meta_path = CacheLayout(cache).entry(KEY)
+    spv_path.parent.mkdir(parents=True, exist_ok=True)
+    meta_path.write_bytes(meta)
+    if spirv is not None:
+        spv_path.write_bytes(spirv)
+
+
+@pytest.mark.parametrize("case", sorted(c for c in CASES if c not in ("no .meta", "unreadable .spv")))
+def test_the_build_and_verify_agree(tmp_path: Path, case: str) -> None:
+    """What the disk tier serves, ``cache verify`` keeps, and the reverse;
+    a newer tool's entry is kept by both, served by neither."""
+    meta, spv, state, reason = CASES[case]
+    try:
+        spirv: bytes | None = spv()
+    except OSError:
+        spirv = None
+    store(tmp_path, meta or b"", spirv)
+    disk = DiskCache(tmp_path)
+    served = disk.read_all(KEY) != []
+    assert served == (state is EntryState.INTACT)
+    assert disk.stats["rejected"] == (1 if state is EntryState.CORRUPT else 0)
+    got = manage.verify(tmp_path)
+    kept = got["removed"] == 0
+    assert kept == (state in (EntryState.INTACT, EntryState.NEWER)), got
+    assert got["reasons"] == ({} if kept else {reason: 1})
+
+
+def test_a_build_does_not_replace_a_newer_tools_entry(tmp_path: Path) -> None:
+    newer = json.dumps(meta_of(format=FORMAT_VERSION + 1, note="a newer tool's")).encode()
+    store(tmp_path, newer, SPIRV)
+    disk = DiskCache(tmp_path)
+    assert disk.read_all(KEY) == []
+    disk.write(KEY, SPIRV, meta_of(includes=[{"path": "h.glsl", "xxh3": "0"}]))
+    assert CacheLayout(tmp_path).meta(KEY).read_bytes() == newer
+    assert not CacheLayout(tmp_path).meta(KEY, 1).exists()
+    assert disk.stats["stored"] == 0 and len(disk.warnings) == 1 and "newer himalaya-shaderc" in disk.warnings[0]

@@ -13,7 +13,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from .entry import EntryState, Verdict, inputs_of, judge
+from .entry import EntryState, Verdict, inputs_of, is_newer, judge
 from .files import atomic_write
 from .key import FORMAT_VERSION
 from .layout import SLOTS, CacheLayout
@@ -42,6 +42,7 @@ class DiskCache:
         self.warnings: list[str] = []
         self.stats = {k: 0 for k in STATS}
         self._lock = threading.Lock()
+        self._warned_newer = False
 
     def paths(self, key: str, slot: int = 0) -> tuple[Path, Path]:
         """The ``.spv`` and ``.meta`` of ``key``'s result in ``slot``."""
@@ -78,9 +79,19 @@ class DiskCache:
         return out
 
     def _counted(self, v: Verdict) -> Verdict:
-        if v.state in (EntryState.CORRUPT, EntryState.NEWER):
+        if v.state is EntryState.CORRUPT:
             self.count("rejected")
+        elif v.state is EntryState.NEWER:
+            self._warn_newer(v)
         return v
+
+    def _warn_newer(self, v: Verdict) -> None:
+        with self._lock:
+            if self._warned_newer:
+                return
+            self._warned_newer = True
+        self.warnings.append(f"cache folder {self.dir} holds entries of a newer himalaya-shaderc ({v.reason}); "
+                             "they are left in place and their shaders are compiled without storing")
 
     def touch(self, key: str, slot: int = 0) -> None:
         """Record a use (the .meta mtime is the LRU clock of ``cache trim``)."""
@@ -93,13 +104,15 @@ class DiskCache:
     def write(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
         """Store a result as the newest of its key. The one it replaces moves
         down a slot unless it was made from the same inputs; the oldest
-        falls off."""
+        falls off. A key holding a newer tool's result is left alone."""
         if not self.writable:
             return
         spv_path, meta_path = self.paths(key)
         try:
             spv_path.parent.mkdir(parents=True, exist_ok=True)
             stored = self._stored_metas(key)
+            if any(is_newer(m) for m in stored):
+                return
             if stored and self._differs(stored[0], meta):
                 self._shift_down(key)
             if spirv:
