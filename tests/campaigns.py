@@ -18,13 +18,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from faults import killing_command
+
 REPO = Path(__file__).resolve().parent.parent
-KILL_HOOK = "HIMALAYA_SHADERC_TEST_KILL_AT_WRITE"
 
 
 def hs(*args: str, cwd: Path, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     e = dict(os.environ, NO_COLOR="1")
-    e.pop(KILL_HOOK, None)
     if env:
         e.update(env)
     return subprocess.run([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, capture_output=True,
@@ -149,14 +149,14 @@ def crashes(root: Path, trials: int = 50, seed: int = 7) -> dict[str, Any]:
         if rng.random() < 0.3:
             shutil.rmtree(root / "cache", ignore_errors=True)
         in_write = t % 2 == 1
-        e = dict(env)
+        build = ["himalaya_shaderc", "build", "src", "-q"]
         if in_write:
-            e[KILL_HOOK] = str(rng.randint(1, writes))
+            cmd = killing_command(rng.randint(1, writes), *build)
             kinds["in-write"] += 1
         else:
+            cmd = [sys.executable, "-m", *build]
             kinds["timed"] += 1
-        p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q"], cwd=root,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=e)
+        p = subprocess.Popen(cmd, cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
         if not in_write:
             time.sleep(rng.uniform(0.0, cold * 1.2))
             p.send_signal(signal.SIGKILL)

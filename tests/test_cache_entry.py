@@ -1,13 +1,16 @@
-"""One judge of an entry (cache/entry.py) for the build and ``cache verify``:
-in-process, no CLI."""
+"""One judge of an entry (cache/entry.py) for the build and ``cache verify``,
+and the disk tier's writer under a fault plan: in-process, no CLI."""
 from __future__ import annotations
 
 import json
+import os
+import signal
 from pathlib import Path
 from typing import Any, Callable
 
 import pytest
 
+from faults import KillMidWrite
 from himalaya_shaderc.cache import manage
 from himalaya_shaderc.cache.disk import DiskCache
 from himalaya_shaderc.cache.entry import EntryState, judge
@@ -103,3 +106,45 @@ def test_a_build_does_not_replace_a_newer_tools_entry(tmp_path: Path) -> None:
     assert CacheLayout(tmp_path).meta(KEY).read_bytes() == newer
     assert not CacheLayout(tmp_path).meta(KEY, 1).exists()
     assert disk.stats["stored"] == 0 and len(disk.warnings) == 1 and "newer himalaya-shaderc" in disk.warnings[0]
+
+
+def killed_writer(cache: Path, nth: int, spirv: bytes, meta: dict[str, Any]) -> None:
+    """Fork a child that runs the real disk writer under a plan that SIGKILLs
+    it half-way through its ``nth`` write; return once it is dead."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            DiskCache(cache, faults=KillMidWrite(nth)).write(KEY, spirv, meta)
+        finally:
+            os._exit(0)     # not reached when the plan fired
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status) and os.WTERMSIG(status) == signal.SIGKILL
+
+
+@pytest.mark.parametrize("nth", [1, 2])
+@pytest.mark.parametrize("before", ["empty", "same inputs", "other inputs"])
+def test_a_writer_killed_mid_write_leaves_nothing_half_written(tmp_path: Path, nth: int, before: str) -> None:
+    """Killed in its .spv (1) or its .meta (2) write: the target files are
+    whole (old or new), the half-written bytes sit only in a temp file, a
+    build never serves a mismatched pair, and ``cache verify`` agrees."""
+    old_spirv = SPIRV[:-4] + b"\x02\x00\x00\x00"
+    old_meta = meta_of(old_spirv, includes=[{"path": "h.glsl", "xxh3": "1"}] if before == "other inputs" else [])
+    if before != "empty":
+        store(tmp_path, json.dumps(old_meta).encode(), old_spirv)
+    killed_writer(tmp_path, nth, SPIRV, meta_of())
+    layout = CacheLayout(tmp_path)
+    temps = list(layout.key_dir(KEY).glob(".*.tmp"))
+    assert len(temps) == 1
+    finals = {p.name: p.read_bytes() for p in layout.key_dir(KEY).iterdir() if not p.name.startswith(".")}
+    for name, data in finals.items():
+        if name.endswith(".spv"):
+            assert data in (SPIRV, old_spirv), name
+        else:
+            assert json.loads(data) in (meta_of(), old_meta), name
+    for _slot, (spirv, meta) in DiskCache(tmp_path).read_all(KEY):
+        assert (spirv, meta) in ((SPIRV, meta_of()), (old_spirv, old_meta))
+    for t in temps:
+        os.utime(t, (10**9, 10**9))          # old debris of a killed writer
+    manage.verify(tmp_path)
+    assert not list(layout.key_dir(KEY).glob(".*.tmp"))
+    assert manage.verify(tmp_path)["removed"] == 0

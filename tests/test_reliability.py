@@ -17,6 +17,7 @@ import pytest
 
 import campaigns
 from conftest import cli, cli_json, write
+from faults import killing_command
 
 
 def test_concurrent_builds_into_one_cache_and_output(tmp_path: Path) -> None:
@@ -36,9 +37,8 @@ def test_every_corruption_is_detected_counted_and_rebuilt(tmp_path: Path) -> Non
 
 def test_killed_writer_debris_is_cleaned_later(tmp_path: Path) -> None:
     campaigns.make_tree(tmp_path, shaders=6)
-    e = dict(os.environ, HIMALAYA_SHADERC_TEST_KILL_AT_WRITE="15")   # an output write
-    p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q", "-j", "1"], cwd=tmp_path,
-                       env=e, capture_output=True)
+    p = subprocess.run(killing_command(15, "himalaya_shaderc", "build", "src", "-q", "-j", "1"),  # an output write
+                       cwd=tmp_path, capture_output=True)
     assert p.returncode == -signal.SIGKILL
     debris = list((tmp_path / "build").rglob(".*.tmp")) + list((tmp_path / "cache").rglob(".*.tmp"))
     assert debris

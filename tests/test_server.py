@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from conftest import N_BUNDLED, SHADERS, write
+from faults import killing_command
 
 ENV = {"NO_COLOR": "1"}
 
@@ -116,8 +117,30 @@ def test_closed_stdin_and_stdout_to_a_file(server: Path, project: Path) -> None:
     assert status(project)["last_build"]["exit"] == 0
 
 
-def test_a_build_killed_in_the_server_is_reported_and_the_server_lives(server: Path, project: Path) -> None:
-    p = hs("build", "shaders", "-j", "1", cwd=project, env={"HIMALAYA_SHADERC_TEST_KILL_AT_WRITE": "3"})
+@pytest.fixture
+def killing_server(tmp_path_factory: pytest.TempPathFactory, project: Path, monkeypatch: pytest.MonkeyPatch):
+    """A server whose first build to reach its third atomic write into the
+    project SIGKILLs itself half-way through it (tests/faults.py); later
+    builds run whole."""
+    d = tmp_path_factory.mktemp("srv")
+    d.chmod(0o700)
+    monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(d))
+    flag = d / "kill-once"
+    flag.touch()
+    proc = subprocess.Popen(killing_command(3, "himalaya_shaderc.server.daemon", "--idle", "300", once=flag, under=project),
+                            cwd=d, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env={**os.environ, **ENV}, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while status(d) is None:
+        assert proc.poll() is None and time.monotonic() < deadline, "the server did not start"
+        time.sleep(0.1)
+    yield d
+    hs("stop", cwd=d)
+    proc.wait(30)
+
+
+def test_a_build_killed_in_the_server_is_reported_and_the_server_lives(killing_server: Path, project: Path) -> None:
+    p = hs("build", "shaders", "-j", "1", cwd=project)
     assert p.returncode == 128 + signal.SIGKILL
     assert "killed by signal 9" in p.stderr
     assert status(project) is not None

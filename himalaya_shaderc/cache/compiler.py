@@ -22,7 +22,7 @@ from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..paths import real_path
 from ..stages import ShaderStage, stage_of
 from .disk import DiskCache
-from .files import RACY_NS, FileHashes, file_digest
+from .files import RACY_NS, FaultPlan, FileHashes, file_digest
 from .key import FORMAT_VERSION, cache_key
 from .layout import default_cache_dir
 
@@ -46,16 +46,17 @@ class CachedShaderCompiler:
     """ShaderCompiler behind a memory tier and a disk tier.
 
     ``project_dir`` anchors every path stored in keys and ``.meta`` files, so
-    a cache travels between checkouts at different paths.
+    a cache travels between checkouts at different paths. ``faults`` (tests
+    only) is the fault plan of the disk tier's writes.
     """
 
     def __init__(self, compiler: ShaderCompiler, cache_dir: str | Path | None = None,
                  project_dir: str | Path | None = None, remote: RemoteTier | None = None,
-                 memory: bool = True) -> None:
+                 memory: bool = True, faults: FaultPlan | None = None) -> None:
         self.compiler = compiler
         self.remote = remote
         self.project_dir = Path(project_dir or compiler.options.project_dir).resolve()
-        self.disk = DiskCache(Path(cache_dir or default_cache_dir(self.project_dir)))
+        self.disk = DiskCache(Path(cache_dir or default_cache_dir(self.project_dir)), faults)
         self.memory: dict[str, tuple[bytes, dict[str, Any]]] = {}
         self.use_memory = memory
         self.hashes = FileHashes()

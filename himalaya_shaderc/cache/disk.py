@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from .entry import EntryState, Verdict, inputs_of, is_newer, judge
-from .files import atomic_write
+from .files import FaultPlan, atomic_write
 from .key import FORMAT_VERSION
 from .layout import SLOTS, CacheLayout
 
@@ -33,11 +33,13 @@ class DiskCache:
     """The on-disk tier: ``<key>.spv`` and ``.meta`` (CacheLayout.entry), the
     newest result of a key; ``<key>.<n>.spv`` and ``.meta`` (n < SLOTS) hold
     older results of the same key made with other header contents, so a
-    branch switch back to them is a hit."""
+    branch switch back to them is a hit. ``faults`` (tests only) is the
+    fault plan of its writes."""
 
-    def __init__(self, directory: Path) -> None:
+    def __init__(self, directory: Path, faults: FaultPlan | None = None) -> None:
         self.dir = Path(directory)
         self.layout = CacheLayout(self.dir)
+        self.faults = faults
         self.writable = True
         self.warnings: list[str] = []
         self.stats = {k: 0 for k in STATS}
@@ -116,8 +118,8 @@ class DiskCache:
             if stored and self._differs(stored[0], meta):
                 self._shift_down(key)
             if spirv:
-                atomic_write(spv_path, spirv)
-            atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())
+                atomic_write(spv_path, spirv, self.faults)
+            atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode(), self.faults)
             self.count("stored")
         except OSError as e:
             self.writable = False

@@ -1,5 +1,6 @@
 """File utilities every writer of the cache and of outputs shares: the
-atomic write, the content digest and a stat-keyed memo of digests.
+atomic write, its fault plan, the content digest and a stat-keyed memo of
+digests.
 
 A write goes to a unique temp file beside its target, then os.replace: a
 reader sees the old file or the new one, never half of one, and a writer
@@ -11,28 +12,25 @@ from __future__ import annotations
 import os
 import threading
 from pathlib import Path
+from typing import BinaryIO
 
 import xxhash
 
 RACY_NS = 2_000_000_000  # stat results are trusted only for files older than this
 
 
-# Test hook of the crash campaign (tests/campaigns.py): SIGKILL this process
-# half-way through its Nth atomic write, after half the bytes hit the temp file.
-KILL_HOOK = "HIMALAYA_SHADERC_TEST_KILL_AT_WRITE"
-_writes = [0]
-_kill_at = 0
+class FaultPlan:
+    """Where an atomic write fails on purpose. The plan writes the temp
+    file's bytes; this one writes them all and never fails. Tests pass a
+    subclass that stops half-way (a SIGKILL, a full disk), as ninja's tests
+    pass their own disk interface."""
+
+    def write(self, f: BinaryIO, path: Path, data: bytes) -> None:
+        """Write ``data``, bound for ``path``, to the open temp file ``f``."""
+        f.write(data)
 
 
-def read_test_hooks() -> None:
-    """Read the hook from the environment (at import, and in a build the
-    server forked with the caller's environment)."""
-    global _kill_at
-    _writes[0] = 0
-    _kill_at = int(os.environ.get(KILL_HOOK, "0") or 0)
-
-
-read_test_hooks()
+NO_FAULTS = FaultPlan()
 
 
 def temp_path(path: Path, tag: str) -> Path:
@@ -55,20 +53,13 @@ def _create_temp(path: Path) -> tuple[int, str]:
     raise FileExistsError(f"no unique temp file name beside {path}")
 
 
-def atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a unique temp file in the same folder."""
+def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None) -> None:
+    """Write ``data`` to ``path`` through a unique temp file in the same
+    folder; ``faults`` (tests only) decides how the temp file is written."""
     fd, tmp = _create_temp(path)
     try:
         with os.fdopen(fd, "wb") as f:
-            if _kill_at:
-                _writes[0] += 1
-                if _writes[0] == _kill_at:
-                    f.write(data[:len(data) // 2])
-                    f.flush()
-                    import signal
-
-                    os.kill(os.getpid(), signal.SIGKILL)
-            f.write(data)
+            (faults or NO_FAULTS).write(f, path, data)
         os.replace(tmp, path)
     except BaseException:
         try:

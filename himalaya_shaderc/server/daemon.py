@@ -533,9 +533,7 @@ class Server:
             os.umask(int(req["umask"]))
             sys.argv = ["himalaya-shaderc", *req["argv"]]
             from ..builder import runner
-            from ..cache import files
 
-            files.read_test_hooks()
             runner.forget_paths()
             try:
                 os.chdir(req["cwd"])
