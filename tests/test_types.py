@@ -10,7 +10,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 
-STRICT = ["himalaya_shaderc/builder"]     # himalaya_shaderc/cache joins once cache/store.py is split
+STRICT = ["himalaya_shaderc/builder", "himalaya_shaderc/cache"]
 
 
 @pytest.mark.parametrize("package", STRICT)
