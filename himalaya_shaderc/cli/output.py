@@ -94,8 +94,8 @@ def fail_with(exc: Any) -> None:
 
 def json_lines(doc: dict[str, Any]) -> str:
     """``doc`` as JSON with one line per key and per element of a top-level
-    list: readable and diffable, and written by json's C encoder (which
-    ``indent`` turns off: 10 ms for 347 shaders)."""
+    list: readable and diffable, and written by json's C encoder, which
+    ``indent`` would turn off."""
     import json
 
     def value(v: Any) -> str:

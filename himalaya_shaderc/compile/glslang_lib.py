@@ -1,9 +1,10 @@
 """The default engine: glslang in-process through its C interface (the
 compiled cffi bindings, native/ffibuild.py).
 
-Per-process start-up of glslangValidator is ~80 ms while the compile work
-is ~1-3 ms per shader, so one process compiling on worker threads wins by
-an order of magnitude. The cffi calls release the GIL.
+A glslangValidator process pays its start-up and glslang's built-in symbol
+tables for every shader, while the compile work itself is small, so one
+process compiling many shaders wins (docs/performance.md has the numbers).
+The cffi calls release the GIL.
 """
 from __future__ import annotations
 
