@@ -1,0 +1,382 @@
+"""One crash-isolating pool of forked worker processes, for everything that
+runs foreign code: the compilers of a build (builder/workers.py) and the
+Vulkan driver of ``pipelines`` (pipelines/vulkan/pool.py), as Fossilize's
+replayer master process does.
+
+- Workers are forked, not spawned: nothing is re-imported, and a worker
+  inherits what the parent prepared (compilers, caches, the driver module).
+  The parent must have no running threads when it forks: a fork copies the
+  calling thread only, so a lock another thread held stays held forever.
+- A worker that dies (by a signal, or an exit) or overruns the pool's
+  timeout fails only the task it was running: the pool yields a ``Failure``
+  for that task, and forks a replacement when tasks are left. One dead
+  worker never breaks the pool (as it does a ProcessPoolExecutor).
+- Workers die with their parent: the kernel SIGKILLs a worker when the
+  thread that forked it ends, however it ends (``kill -9`` included), so no
+  worker outlives a build holding its stdout and stderr open.
+- A worker runs one task at a time and the parent writes only to an idle
+  worker, which is reading: neither side can block on a full socket while
+  the other blocks too.
+- Faults are injected by a ``FaultPlan`` (faults.py) passed in, never read
+  from the environment.
+
+The messages on a worker's socket pair, parent to worker: ``("start",
+arg)``, ``("task", payload)``, ``None`` (exit); worker to parent:
+``("ready", report)``, ``("refused", message)``, ``("done", result)``,
+``("raised", traceback)``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import gc
+import os
+import signal
+import sys
+import time
+from collections import deque
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Protocol
+
+from .faults import NO_FAULTS, FaultPlan
+
+if TYPE_CHECKING:       # multiprocessing is imported when a pool forks: a no-op build never loads it
+    from multiprocessing.connection import Connection
+
+START_TIMEOUT_S = 60.0
+
+
+class Worker(Protocol):
+    """What runs in a worker process, made there by the pool's ``make``
+    right after the fork. ``start`` gets the pool's start argument once and
+    returns the ready report; ``run`` takes a task's payload and returns its
+    result; ``close`` is called when the parent asks the worker to exit. An
+    exception from ``make`` or ``start`` fails the worker's start."""
+
+    def start(self, arg: Any) -> Any: ...
+
+    def run(self, payload: Any) -> Any: ...
+
+    def close(self) -> None: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class Failure:
+    """Why a task (or a worker's start) got no result. ``kind``: "crash"
+    (the worker died: ``detail`` says how), "timeout" (``detail``: the
+    limit, in seconds), "raised" (``detail``: the traceback), "refused" (the
+    start raised: its message), "no_worker" (no worker could start:
+    ``detail`` says why the last one could not)."""
+
+    kind: str
+    detail: str
+
+
+def die_with_parent(parent: int) -> None:
+    """In a fresh worker: the kernel SIGKILLs it when the thread that forked
+    it ends; exits at once when the parent is already gone."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:      # it died before the signal was armed
+        os._exit(1)
+
+
+def _serve(conn: Connection, make: Callable[[], Worker], faults: FaultPlan, start: tuple[bool, Any]) -> None:
+    """A worker's life: make and start the worker, then one task at a time
+    until the parent says exit or goes away."""
+    try:
+        faults.starting()
+        worker = make()
+        given, arg = start
+        if not given:
+            msg = conn.recv()
+            if msg is None:
+                worker.close()
+                return
+            arg = msg[1]
+        report = worker.start(arg)
+    except EOFError:
+        return
+    except Exception as e:
+        conn.send(("refused", str(e)))
+        return
+    conn.send(("ready", report))
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            break
+        if msg is None:
+            break
+        try:
+            out = ("done", worker.run(msg[1]))
+        except Exception:
+            import traceback
+
+            out = ("raised", traceback.format_exc())
+        conn.send(out)
+    worker.close()
+
+
+@dataclasses.dataclass
+class _Proc:
+    pid: int
+    conn: Connection
+    state: str                          # "starting", "idle" or "busy"
+    deadline: float | None              # of its start, or of its task
+    given: bool                         # it has the start argument
+    key: Any = None                     # the task it runs
+    report: Any = None                  # its ready report
+
+
+def _death(pid: int) -> str:
+    """Reap a worker whose socket reached end-of-file: how it ended."""
+    end = time.monotonic() + 2.0
+    while True:
+        got, status = os.waitpid(pid, os.WNOHANG)
+        if got:
+            break
+        if time.monotonic() > end:      # it closed its socket and lives on: end it
+            os.kill(pid, signal.SIGKILL)
+            _, status = os.waitpid(pid, 0)
+            break
+        time.sleep(0.001)
+    code = os.waitstatus_to_exitcode(status)
+    if code < 0:
+        try:
+            return f"signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"signal {-code}"
+    return f"exit code {code}"
+
+
+class ProcessPool:
+    """Up to ``size`` forked workers, each made by ``make``. ``spawn`` forks
+    them before the start argument is known; ``begin`` hands it over (to
+    those and to every later fork); ``submit`` queues tasks, ``results``
+    yields (key, result or Failure) as they finish. ``restarts`` counts the
+    workers lost to a crash or timeout."""
+
+    def __init__(self, make: Callable[[], Worker], size: int, timeout: float | None = None,
+                 faults: FaultPlan = NO_FAULTS, start_timeout: float = START_TIMEOUT_S) -> None:
+        self.make, self.size, self.timeout, self.faults = make, max(1, size), timeout, faults
+        self.start_timeout = start_timeout
+        self.procs: list[_Proc] = []
+        self.queue: deque[tuple[Any, Any]] = deque()
+        self.finished: deque[tuple[Any, Any]] = deque()
+        self.started = False
+        self.arg: Any = None
+        self.restarts = 0
+        self.last_start_failure: Failure | None = None
+
+    def spawn(self, count: int) -> None:
+        """Fork workers until there are ``count`` (at most ``size``)."""
+        want = min(self.size, max(1, count))
+        if len(self.procs) >= want:
+            return
+        gc.collect()
+        gc.freeze()      # the workers' collections then leave the inherited heap (and its pages) alone
+        try:
+            while len(self.procs) < want:
+                self.procs.append(self._fork())
+        finally:
+            gc.unfreeze()
+
+    def _fork(self) -> _Proc:
+        from multiprocessing.connection import Pipe
+
+        ours, theirs = Pipe(duplex=True)
+        for f in (sys.stdout, sys.stderr):
+            try:
+                f.flush()        # or the worker inherits the buffered text and writes it again
+            except (OSError, ValueError):
+                pass
+        parent = os.getpid()
+        pid = os.fork()
+        if pid == 0:             # the worker: never returns
+            code = 0
+            try:
+                die_with_parent(parent)
+                signal.signal(signal.SIGINT, signal.SIG_IGN)    # the parent handles Ctrl-C and stops us
+                ours.close()
+                for p in self.procs:
+                    p.conn.close()
+                _serve(theirs, self.make, self.faults, (self.started, self.arg))
+            except BaseException:
+                code = 1
+            finally:
+                os._exit(code)
+        theirs.close()
+        return _Proc(pid, ours, "starting", time.monotonic() + self.start_timeout, self.started)
+
+    def begin(self, arg: Any, count: int) -> None:
+        """Give every worker ``arg`` (forking up to ``count``, ending those
+        beyond); they report ready in the background."""
+        self.arg, self.started = arg, True
+        for p in list(self.procs[min(self.size, max(1, count)):]):
+            self._drop(p)
+        for p in self.procs:
+            if not p.given:
+                p.given = True
+                p.deadline = time.monotonic() + self.start_timeout
+                try:
+                    p.conn.send(("start", arg))
+                except OSError:
+                    pass         # it died already: _pump() sees the end-of-file
+        self.spawn(count)
+
+    def start(self, arg: Any, count: int) -> list[Any]:
+        """``begin``, then wait until each worker is ready: its ready report,
+        or a ``Failure`` for each worker that could not start (dropped)."""
+        self.begin(arg, count)
+        order = list(self.procs)
+        while any(p.state == "starting" for p in self.procs):
+            self._pump(None)
+        return [p.report for p in order]
+
+    def _drop(self, p: _Proc) -> None:
+        if p in self.procs:
+            self.procs.remove(p)
+        try:
+            os.kill(p.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        os.waitpid(p.pid, 0)
+        p.conn.close()
+
+    def _replace(self) -> None:
+        """A worker was lost to a crash or timeout: fork another while tasks wait."""
+        self.restarts += 1
+        if self.queue:
+            self.spawn(len(self.procs) + 1)
+
+    def submit(self, key: Any, payload: Any) -> None:
+        """Queue one task (after ``begin``); an idle worker gets it at once."""
+        assert self.started, "begin() hands the workers their start argument first"
+        self.queue.append((key, payload))
+        self._dispatch()
+
+    def pump(self) -> None:
+        """Without waiting: collect what workers finished, give idle ones
+        queued tasks (``results`` yields what was collected)."""
+        self._pump(0.0)
+
+    def results(self) -> Iterator[tuple[Any, Any]]:
+        """(key, result or Failure) for every task submitted, as each finishes."""
+        while True:
+            while self.finished:
+                yield self.finished.popleft()
+            if not self.queue and not any(p.state == "busy" for p in self.procs):
+                return
+            self._pump(None)
+
+    def cancel(self) -> list[Any]:
+        """Drop the tasks no worker has started; their keys."""
+        keys = [k for k, _ in self.queue]
+        self.queue.clear()
+        return keys
+
+    def _dispatch(self) -> None:
+        for p in self.procs:
+            if not self.queue:
+                return
+            if p.state == "idle":
+                key, payload = self.queue.popleft()
+                p.state, p.key = "busy", key
+                p.deadline = None if self.timeout is None else time.monotonic() + self.timeout
+                try:
+                    p.conn.send(("task", payload))
+                except OSError:
+                    pass         # it died: _pump() sees the end-of-file and fails this task
+        if self.queue and not self.procs:
+            why = self.last_start_failure.detail if self.last_start_failure else "no worker"
+            while self.queue:
+                key, _ = self.queue.popleft()
+                self.finished.append((key, Failure("no_worker", why)))
+
+    def _pump(self, timeout: float | None) -> None:
+        """Wait up to ``timeout`` (None: until something happens) for a
+        worker to answer, die or overrun its deadline; collect that."""
+        self._dispatch()
+        waiting = [p for p in self.procs if p.state != "idle" and (p.state == "busy" or p.given)]
+        if not waiting:
+            return
+        deadlines = [p.deadline for p in waiting if p.deadline is not None]
+        if deadlines:
+            left = max(0.0, min(deadlines) - time.monotonic())
+            timeout = left if timeout is None else min(timeout, left)
+        from multiprocessing.connection import wait
+
+        ready = wait([p.conn for p in waiting], timeout)
+        now = time.monotonic()
+        for p in waiting:
+            if p.conn in ready:
+                self._receive(p)
+            elif p.deadline is not None and now >= p.deadline:
+                self._overrun(p)
+        self._dispatch()
+
+    def _receive(self, p: _Proc) -> None:
+        try:
+            kind, value = p.conn.recv()
+        except (EOFError, OSError):
+            self._died(p)
+            return
+        if kind == "ready":
+            p.state, p.report, p.deadline = "idle", value, None
+        elif kind == "refused":
+            self._start_failed(p, Failure("refused", value))
+        else:
+            self.finished.append((p.key, value if kind == "done" else Failure("raised", value)))
+            p.state, p.key, p.deadline = "idle", None, None
+
+    def _start_failed(self, p: _Proc, why: Failure) -> None:
+        p.report = self.last_start_failure = why
+        self._drop(p)
+
+    def _died(self, p: _Proc) -> None:
+        self.procs.remove(p)
+        reason = _death(p.pid)
+        p.conn.close()
+        if p.state == "starting":
+            p.report = self.last_start_failure = Failure("crash", reason)
+            return
+        if p.state == "busy":
+            self.finished.append((p.key, Failure("crash", reason)))
+        self._replace()
+
+    def _overrun(self, p: _Proc) -> None:
+        if p.state == "starting":
+            self._start_failed(p, Failure("timeout", f"{self.start_timeout:g}"))
+            return
+        self._drop(p)
+        self.finished.append((p.key, Failure("timeout", f"{self.timeout:g}")))
+        self._replace()
+
+    def close(self, kill: bool = False) -> None:
+        """End every worker: at once (``kill``), or once it finished its task
+        (results not yet taken are dropped) and exited."""
+        self.queue.clear()
+        from multiprocessing.connection import wait
+
+        if not kill:
+            for _ in self.results():
+                pass
+            for p in self.procs:
+                try:
+                    p.conn.send(None)
+                except OSError:
+                    pass
+            end = time.monotonic() + 5.0
+            for p in list(self.procs):
+                while wait([p.conn], max(0.0, end - time.monotonic())):
+                    try:
+                        p.conn.recv()
+                    except (EOFError, OSError):      # it exited
+                        self.procs.remove(p)
+                        _death(p.pid)
+                        p.conn.close()
+                        break
+        for p in list(self.procs):
+            self._drop(p)
