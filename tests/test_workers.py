@@ -8,7 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from himalaya_shaderc.builder.workers import CRASH_HOOK, FORK_AT
+import faulty
+from himalaya_shaderc.builder.workers import FORK_AT
+from himalaya_shaderc.faults import FaultPlan
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -23,9 +25,12 @@ def tree(root: Path, n: int) -> None:
             f"void main() {{ o = vec4(k({i}.0)); }}\n")
 
 
-def build(root: Path, *args: str, env: dict[str, str] | None = None) -> tuple[int, dict]:
+def build(root: Path, *args: str, faults: FaultPlan | None = None) -> tuple[int, dict]:
+    if faults is not None:
+        p = faulty.run(faults, "build", "src", "--json", *args, cwd=root)
+        return p.returncode, json.loads(p.stdout)
     p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "src", "--json", *args], cwd=root,
-                       capture_output=True, text=True, env={**os.environ, **(env or {})}, timeout=300)
+                       capture_output=True, text=True, env=dict(os.environ), timeout=300)
     assert "Traceback" not in p.stderr, p.stderr
     return p.returncode, json.loads(p.stdout)
 
@@ -53,11 +58,12 @@ def test_processes_give_the_bytes_of_one_process(tmp_path: Path) -> None:
 def test_a_crashing_compile_fails_only_its_shader(tmp_path: Path) -> None:
     n = 3 * FORK_AT
     tree(tmp_path, n)
-    rc, doc = build(tmp_path, "-j2", env={CRASH_HOOK: "s05.frag"})
+    rc, doc = build(tmp_path, "-j2", faults=FaultPlan(crash_at=frozenset({"s05.frag"})))
     assert rc == 1
     by = {Path(s["source"]).name: s for s in doc["shaders"]}
     assert by["s05.frag"]["status"] == "failed"
     assert "compiler crashed" in by["s05.frag"]["diagnostics"][0]["message"]
+    assert "signal SIGSEGV" in by["s05.frag"]["diagnostics"][0]["message"]
     # the others are built; one a worker finished before the crash took its
     # task's answer is found in the cache on the retry
     assert all(s["status"] in ("compiled", "cached") for name, s in by.items() if name != "s05.frag")

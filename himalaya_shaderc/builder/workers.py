@@ -2,123 +2,91 @@
 
 glslang and SPIRV-Tools release the GIL, but every compile also runs
 Python (the includer callbacks, keys, ``.meta`` records, cache and output
-writes), and with threads that half runs one at a time: -j2 gave x1.38 over
--j1 on the shared corpus. So once a build has found enough misses it forks
-worker processes (a fork costs a few milliseconds) and streams the misses
-to them while it goes on looking up the rest. A worker compiles, writes the
-cache entry and the output, and sends back the report; the parent keeps
-the manifest, the remote and the memory tier, so nothing but atomic file
-writes is shared. A worker that dies (a compiler crash) fails only the
-shader it was compiling: the shaders its worker had started are retried
-one per fresh worker, the rest in a fresh pool. Few misses (a header edit),
-and every batch of ``watch`` (warm already, with a watcher thread of its
-own), compile on threads, no fork.
+writes), and with threads that half runs one at a time. So once a build
+has found enough misses it forks worker processes (procpool.py; a fork
+costs a few milliseconds) and streams the misses to them while it goes on
+looking up the rest. A worker compiles, writes the cache entry and the
+output, and sends back the report; the parent keeps the manifest, the
+remote and the memory tier, so nothing but atomic file writes is shared. A
+worker that dies (a compiler crash) fails only the shader it was
+compiling, and the pool forks a replacement for the rest. Few misses (a
+header edit), and every batch of ``watch`` (warm already, with a watcher
+thread of its own), compile on threads, no fork.
 """
 from __future__ import annotations
 
-import gc
 import os
-import sys
-from typing import TYPE_CHECKING, Any, Callable, Generator, Iterator
+from typing import Any, Callable, Iterator
 
 from ..cache.compiler import CachedShaderCompiler, Prepared
 from ..compile.types import CompileResult, Diagnostic
-
-if TYPE_CHECKING:
-    from concurrent.futures import Future
+from ..faults import NO_FAULTS, FaultPlan
+from ..procpool import Failure, ProcessPool
 
 FORK_AT = 8      # misses found before worker processes pay for their start
-CHUNK = 4        # misses per task sent to a worker
-STARTED, FINISHED = 1, 2    # a miss's state in the shared map, so a dead worker's shader is known
-
-# What a forked worker inherits.
-_child: dict[str, Any] = {}
-
-# Test hook (tests/test_workers.py): a worker compiling a shader of this
-# file name kills itself with SIGSEGV, as a compiler crash would.
-CRASH_HOOK = "HIMALAYA_SHADERC_TEST_COMPILE_CRASH"
 
 Finish = Callable[[int, CompileResult], Any]     # (job index, result) -> ShaderReport
 Lookup = Callable[[int], "Prepared | CompileResult"]   # job index -> a miss to compile, or its result
+# What a worker sends back for one job: (job index, report, SPIR-V and .meta for the parent's
+# memory tier and remote or None, disk counters' change, new disk warnings, disk still writable)
+Done = tuple[int, Any, "bytes | None", "dict[str, Any] | None", dict[str, int], list[str], bool]
 
 
-def _work(batch: list[tuple[int, Prepared | None]]) -> list[tuple[int, Any, bytes | None, dict[str, Any] | None,
-                                                                    dict[str, int], list[str], bool]]:
-    """In a worker: each miss (or each job not yet looked up, ``None``)
-    compiled through the cache and written out."""
-    cached: CachedShaderCompiler = _child["cached"]
-    finish: Finish = _child["finish"]
-    state = _child["state"]
-    out = []
-    crash = os.environ.get(CRASH_HOOK)
-    for i, prep in batch:
-        state[i] = STARTED
+class _Compiles:
+    """In a worker process: one job at a time compiled through the cache
+    and written out (a job not yet looked up, ``None``, is looked up first)."""
+
+    def __init__(self, owner: MissCompiler) -> None:
+        self.owner = owner
+
+    def start(self, arg: Any) -> None:
+        return None
+
+    def run(self, item: tuple[int, Prepared | None]) -> Done:
+        i, prep = item
+        owner = self.owner
+        cached = owner.cached
         before = dict(cached.disk.stats)
         nwarn = len(cached.disk.warnings)
         result = meta = None
         if prep is None:
-            found = _child["lookup"](i)
+            found = owner.lookup(i)
             if isinstance(found, Prepared):
                 prep = found
             else:
                 result = found
         if prep is not None:
-            if crash and prep.source.name == crash:
-                import signal
-
-                os.kill(os.getpid(), signal.SIGSEGV)
+            owner.faults.reached(prep.source.name)
             result, meta = cached.compile_prepared(prep, share=False)
-        assert result is not None       # a lookup gives a miss or its result
-        report = finish(i, result)
+        assert result is not None
+        report = owner.finish(i, result)
         delta = {k: v - before.get(k, 0) for k, v in cached.disk.stats.items()}
-        spirv = result.spirv if (meta is not None and _child["share"]) else None
-        out.append((i, report, spirv, meta if spirv is not None else None, delta,
-                    cached.disk.warnings[nwarn:], cached.disk.writable))
-        state[i] = FINISHED
-    return out
+        share = cached.use_memory or cached.remote is not None
+        spirv = result.spirv if (meta is not None and share) else None
+        return (i, report, spirv, meta if spirv is not None else None, delta, cached.disk.warnings[nwarn:],
+                cached.disk.writable)
 
-
-def _die_with(parent: int) -> None:
-    """Worker initializer: the kernel SIGKILLs this worker when the build
-    that forked it dies, however it dies (``kill -9`` included), so no
-    worker outlives it holding its stdout and stderr open."""
-    import signal
-
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-    if os.getppid() != parent:      # it died before the signal was armed
-        os._exit(1)
-
-
-def _fork_pool(workers: int) -> Any:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    gc.collect()
-    gc.freeze()      # the workers' collections then leave the inherited heap (and its pages) alone
-    try:
-        return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("fork"),
-                                   initializer=_die_with, initargs=(os.getpid(),))
-    finally:
-        gc.unfreeze()
+    def close(self) -> None:
+        pass
 
 
 class MissCompiler:
     """Takes a build's misses one by one (``add``), then yields (job index,
-    report, or None for a miss not started because ``stop()`` turned true)."""
+    report, or None for a miss not started because ``stop()`` turned true).
+    ``faults`` is given to the worker processes (tests)."""
+
+    faults: FaultPlan = NO_FAULTS
 
     def __init__(self, cached: CachedShaderCompiler, finish: Finish, lookup: Lookup, jobs: int,
-                 stop: Callable[[], bool], total: int) -> None:
+                 stop: Callable[[], bool], total: int, faults: FaultPlan | None = None) -> None:
         self.cached, self.finish, self.lookup, self.stop = cached, finish, lookup, stop
         self.total = total                      # job indices are below this
         self.workers = max(1, jobs)
+        if faults is not None:
+            self.faults = faults
         self.waiting: list[tuple[int, Prepared | None]] = []
-        self.futures: set["Future[Any]"] = set()
-        self.sent: dict["Future[Any]", list[tuple[int, Prepared | None]]] = {}
-        self.pool: Any = None
+        self.sent: dict[int, Prepared | None] = {}
+        self.pool: ProcessPool | None = None
         # A long-lived process (watch) keeps threads: its glslang is warm already, and it runs the
         # file watcher's own thread, which a fork would copy in whatever state it is in.
         self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.in_process
@@ -132,12 +100,23 @@ class MissCompiler:
 
     def add(self, i: int, prep: Prepared | None) -> None:
         """A miss, or (``prep`` None, only when ``takes_unlooked``) a job to look up."""
-        self.waiting.append((i, prep))
-        if self.pool is None and self.forkable and len(self.waiting) >= FORK_AT:
-            self._inherit()
-            self.pool = _fork_pool(self.pool_size())
-        if self.pool is not None and len(self.waiting) >= CHUNK:
-            self._send()
+        if self.pool is None:
+            self.waiting.append((i, prep))
+            if self.forkable and len(self.waiting) >= FORK_AT:
+                size = self.pool_size()
+                self.pool = ProcessPool(lambda: _Compiles(self), size, faults=self.faults)
+                self.pool.begin(None, size)
+                waiting, self.waiting = self.waiting, []
+                for item in waiting:
+                    self._submit(*item)
+            return
+        self._submit(i, prep)
+        self.pool.pump()        # a worker that finished gets its next job now
+
+    def _submit(self, i: int, prep: Prepared | None) -> None:
+        assert self.pool is not None
+        self.sent[i] = prep
+        self.pool.submit(i, (i, prep))
 
     def pool_size(self) -> int:
         """-j, but no more processes than cores (a compile is CPU-bound:
@@ -148,22 +127,21 @@ class MissCompiler:
             cores = os.cpu_count() or 1
         return max(1, min(self.workers, cores, self.total))
 
-    def _send(self) -> None:
-        batch, self.waiting = self.waiting, []
-        self._submit(batch)
-
     def results(self) -> Iterator[tuple[int, Any]]:
         if self.pool is None:
             yield from self._local(self.waiting)
             return
-        if self.waiting:
-            self._send()
-        yield from self._from_processes()
+        try:
+            yield from self._from_processes(self.pool)
+        except BaseException:
+            self.pool.close(kill=True)
+            raise
+        self.pool.close()
 
     def _local(self, todo: list[tuple[int, Prepared | None]]) -> Iterator[tuple[int, Any]]:
         def one(item: tuple[int, Prepared | None]) -> tuple[int, Any]:
             i, prep = item
-            assert prep is not None     # without a pool every miss was looked up (takes_unlooked)
+            assert prep is not None
             return i, (None if self.stop() else self.finish(i, self.cached.compile_prepared(prep)[0]))
 
         if self.workers > 1 and len(todo) > 1:
@@ -175,98 +153,41 @@ class MissCompiler:
             for item in todo:
                 yield one(item)
 
-    def _adopt(self, batch: list[Any]) -> Iterator[tuple[int, Any]]:
-        cached = self.cached
-        for i, report, spirv, meta, delta, warnings, writable in batch:
-            for k, v in delta.items():
-                cached.disk.stats[k] = cached.disk.stats.get(k, 0) + v
-            for w in warnings:
-                if w not in cached.disk.warnings:
-                    cached.disk.warnings.append(w)
-            if not writable:
-                cached.disk.writable = False
-            if spirv is not None and meta is not None:
-                cached.adopt(report.key, spirv, meta)
-            yield i, report
-
-    def _inherit(self) -> None:
-        import mmap
-
-        _child.update(cached=self.cached, finish=self.finish, lookup=self.lookup, state=_child.get("state") or mmap.mmap(-1, self.total),
-                      share=self.cached.use_memory or self.cached.remote is not None)
-
-    def _from_processes(self) -> Iterator[tuple[int, Any]]:
-        try:
-            lost = yield from self._drain()
-        finally:
-            self.pool.shutdown(wait=True, cancel_futures=True)
-        # A worker died, and every task in flight with it. The shaders a
-        # worker had started and not finished are the suspects: each gets a
-        # worker of its own; the rest go through a fresh pool again.
-        while lost:
-            state = _child["state"]
-            suspects = [t for t in lost if state[t[0]] == STARTED]
-            rest = [t for t in lost if state[t[0]] != STARTED]
-            for i, prep in suspects:
-                if self.stop():
-                    yield i, None
-                    continue
-                self.pool = _fork_pool(1)
-                self._submit([(i, prep)])
-                try:
-                    if (yield from self._drain()):
-                        found = prep if prep is not None else self.lookup(i)
-                        yield i, self.finish(i, found if isinstance(found, CompileResult) else CompileResult(
-                            found.source, found.stage, b"", [Diagnostic(
-                                str(found.source), None, "error",
-                                "the compiler crashed on this shader (its worker process died); "
-                                "please report it with the shader attached")], [], [], key=found.key))
-                finally:
-                    self.pool.shutdown(wait=True)
-            lost = []
-            if rest:
-                for i, _ in rest:
-                    state[i] = 0
-                self.pool = _fork_pool(min(self.pool_size(), len(rest)))
-                for k in range(0, len(rest), CHUNK):
-                    self._submit(rest[k:k + CHUNK])
-                try:
-                    lost = yield from self._drain()
-                finally:
-                    self.pool.shutdown(wait=True, cancel_futures=True)
-        _child.clear()
-
-    def _submit(self, batch: list[tuple[int, Prepared | None]]) -> None:
-        f = self.pool.submit(_work, batch)
-        self.futures.add(f)
-        self.sent[f] = batch
-
-    def _drain(self) -> Generator[tuple[int, Any], None, list[tuple[int, Prepared | None]]]:
-        """Yield the results of every task in flight; return the misses of
-        tasks lost to a dead worker."""
-        from concurrent.futures.process import BrokenProcessPool
-
-        from concurrent.futures import FIRST_COMPLETED, wait
-
-        lost: list[tuple[int, Prepared | None]] = []
-        while self.futures:
-            finished, self.futures = wait(self.futures, return_when=FIRST_COMPLETED)
-            for f in finished:
-                batch = self.sent.pop(f)
-                try:
-                    got = f.result()
-                except BrokenProcessPool:
-                    lost += batch
-                    continue
-                yield from self._adopt(got)
+    def _from_processes(self, pool: ProcessPool) -> Iterator[tuple[int, Any]]:
+        for i, got in pool.results():
+            assert isinstance(i, int)
+            yield i, self._lost(i, got) if isinstance(got, Failure) else self._adopt(got)
             if self.stop():
-                for f in self.futures:
-                    f.cancel()
-                for f in self.futures:
-                    for i, _ in self.sent.pop(f):
-                        yield i, None
-                self.futures = set()
-                for i, _ in lost:
-                    yield i, None
-                return []
-        return lost
+                for j in pool.cancel():
+                    yield j, None
+                for j, _ in pool.results():     # running: their reports are dropped
+                    yield j, None
+                return
+
+    def _adopt(self, done: Done) -> Any:
+        cached = self.cached
+        _i, report, spirv, meta, delta, warnings, writable = done
+        for k, v in delta.items():
+            cached.disk.stats[k] = cached.disk.stats.get(k, 0) + v
+        for w in warnings:
+            if w not in cached.disk.warnings:
+                cached.disk.warnings.append(w)
+        if not writable:
+            cached.disk.writable = False
+        if spirv is not None and meta is not None:
+            cached.adopt(report.key, spirv, meta)
+        return report
+
+    def _lost(self, i: int, why: Failure) -> Any:
+        """The report of a job whose worker died, or that no worker took."""
+        if why.kind == "raised":
+            raise RuntimeError(f"a compile worker failed:\n{why.detail}")
+        prep = self.sent.get(i)
+        found = prep if prep is not None else self.lookup(i)
+        if isinstance(found, CompileResult):
+            return self.finish(i, found)
+        message = (f"the compiler crashed on this shader (its worker process died: {why.detail}); "
+                   "please report it with the shader attached") if why.kind == "crash" else \
+            f"no compile worker could start: {why.detail}"
+        return self.finish(i, CompileResult(found.source, found.stage, b"", [Diagnostic(
+            str(found.source), None, "error", message)], [], [], key=found.key))
