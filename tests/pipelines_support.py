@@ -11,7 +11,9 @@ from typing import Any
 
 import pytest
 
+import faulty
 from conftest import cli
+from himalaya_shaderc.faults import FaultPlan
 
 CLASSIC = Path(__file__).parent / "data" / "pipelines_classic.toml"
 
@@ -59,9 +61,19 @@ def create_in_process(project: Path, name: str, validation: bool = True) -> dict
 
 
 # The project's shaders/pipelines.toml through the real CLI, and edits of it.
-def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None) -> dict:
-    p = cli("pipelines", "shaders/pipelines.toml", "--json", *args, cwd=project, env=env, check_rc=rc)
+def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, str] | None = None,
+             faults: FaultPlan | None = None) -> dict:
+    """``pipelines --json ARGS``; with ``faults``, its Vulkan workers are given that fault plan."""
+    cmd = ("pipelines", "shaders/pipelines.toml", "--json", *args)
+    if faults is not None:
+        p = faulty.run(faults, *cmd, cwd=project, env=env, check_rc=rc)
+    else:
+        p = cli(*cmd, cwd=project, env=env, check_rc=rc)
     return json.loads(p.stdout)
+
+
+# A run that starts a Vulkan worker fails: a cached run must not touch the driver.
+NO_DEVICE = FaultPlan(refuse_start=True)
 
 
 def by_name(doc: dict) -> dict[str, dict]:

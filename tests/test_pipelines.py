@@ -14,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from conftest import cli
-from pipelines_support import by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
+from himalaya_shaderc.faults import FaultPlan
+from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
 
 # tests/data/pipelines_classic.toml
 CLASSIC = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
@@ -41,7 +42,7 @@ def test_bundled_scene_all_ok_then_cached(project: Path) -> None:
         if r["groups"]:
             assert int(r["address"], 16) % base == 0, name
     assert sbt["regions"]["miss"]["groups"] == 2 and sbt["regions"]["hit"]["groups"] == 1
-    again = run_json(project, rc=0, env={"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"})
+    again = run_json(project, rc=0, faults=NO_DEVICE)
     assert {p["name"]: p["status"] for p in again["pipelines"]} == {
         n: "cached" if s == "ok" else s for n, s in BUNDLED.items()}
     assert again["summary"]["device"] is None   # the driver was not touched
@@ -153,7 +154,7 @@ def test_missing_device_feature_is_unsupported_by_name(classic: Path) -> None:
 
 def test_driver_crash_fails_one_pipeline_and_the_rest_pass(classic: Path) -> None:
     project = classic
-    doc = by_name(run_json(project, "--force", "-j", "2", rc=1, env={"HIMALAYA_SHADERC_TEST_CRASH": "gtao"}))
+    doc = by_name(run_json(project, "--force", "-j", "2", rc=1, faults=FaultPlan(crash_at=frozenset({"gtao"}))))
     assert doc["gtao"]["status"] == "failed"
     assert "crashed" in doc["gtao"]["messages"][-1]["message"] and "SIGSEGV" in doc["gtao"]["messages"][-1]["message"]
     assert all(doc[n]["status"] == "ok" for n in CLASSIC if n != "gtao"), doc
@@ -162,7 +163,7 @@ def test_driver_crash_fails_one_pipeline_and_the_rest_pass(classic: Path) -> Non
 def test_driver_hang_times_out_and_the_rest_pass(classic: Path) -> None:
     project = classic
     doc = run_json(project, "--force", "-j", "1", "--timeout", "2", rc=1,
-                   env={"HIMALAYA_SHADERC_TEST_HANG": "forward"})
+                   faults=FaultPlan(hang_at=frozenset({"forward"})))
     res = by_name(doc)
     assert res["forward"]["status"] == "failed"
     assert "did not finish within 2 s" in res["forward"]["messages"][-1]["message"]

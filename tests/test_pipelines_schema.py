@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 
 from conftest import cli
-from pipelines_support import by_name, classic, edit, run_json  # noqa: F401  (classic: a fixture)
+from pipelines_support import NO_DEVICE, by_name, classic, edit, run_json  # noqa: F401  (classic: a fixture)
 
 
 def append(project: Path, text: str) -> None:
@@ -16,7 +16,6 @@ def append(project: Path, text: str) -> None:
         f.write("\n" + text)
 
 
-NO_DEVICE = {"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"}
 LACKS = r"device 'llvmpipe[^']*' lacks "
 
 
@@ -34,7 +33,7 @@ def test_a_pipeline_whose_required_feature_is_missing_is_skipped(classic: Path) 
     text = cli("pipelines", "shaders/pipelines.toml", "--force", cwd=project, check_rc=0).stderr
     assert re.search(r"^skybox\s+graphics\s+skipped\s+\S+\s+" + LACKS + "feature storageInputOutput16", text, re.M), text
     # recorded: the next run does not open the device
-    again = by_name(run_json(project, rc=0, env=NO_DEVICE))
+    again = by_name(run_json(project, rc=0, faults=NO_DEVICE))
     assert again["skybox"]["status"] == "skipped" and again["skybox"]["messages"] == res["skybox"]["messages"]
 
 

@@ -8,7 +8,9 @@ import re
 from pathlib import Path
 
 from conftest import cli
-from pipelines_support import by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
+import faulty
+from himalaya_shaderc.faults import FaultPlan
+from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
 
 
 FORWARD_PUSH = 'push_constants = [{ stages = ["vertex", "fragment"], offset = 0, size = 68 }]\nvertex_bindings'
@@ -148,7 +150,7 @@ def test_pipeline_failing_the_static_check_is_not_created(classic: Path) -> None
     # makes the worker die if gtao ever reaches it
     edit(project, 'shader = "gtao.comp"\nlayouts = ["global", "bindless", "render_targets"]',
          'shader = "gtao.comp"\nlayouts = ["global", "bindless"]')
-    doc = run_json(project, "-j", "1", rc=1, env={"HIMALAYA_SHADERC_TEST_CRASH": "gtao"})
+    doc = run_json(project, "-j", "1", rc=1, faults=FaultPlan(crash_at=frozenset({"gtao"})))
     res = by_name(doc)["gtao"]
     assert res["status"] == "failed"
     assert {m["vuid"] for m in res["messages"]} == {"himalaya-shaderc-interface"}, res
@@ -160,7 +162,6 @@ def test_pipeline_failing_the_static_check_is_not_created(classic: Path) -> None
     assert doc["summary"]["failed"] == 1 and doc["summary"]["ok"] == len(doc["pipelines"]) - 1
 
 
-NO_DEVICE = {"HIMALAYA_SHADERC_TEST_NO_DEVICE": "1"}   # the worker refuses to open the device
 
 
 def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_device(classic: Path) -> None:
@@ -169,7 +170,7 @@ def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_devic
     edit(project, 'name = "skybox"', 'name = "skybox"\ndynamic_states = ["viewport", "scissor", "rasterization_stream"]')
     first = run_json(project, rc=1)
     assert by_name(first)["skybox"]["status"] == "unsupported"
-    again = run_json(project, rc=1, env=NO_DEVICE)
+    again = run_json(project, rc=1, faults=NO_DEVICE)
     res = by_name(again)
     assert res["skybox"]["status"] == "unsupported"
     assert res["skybox"]["messages"] == by_name(first)["skybox"]["messages"]
@@ -182,8 +183,8 @@ def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_devic
 
 def test_the_no_device_hook_fails_a_run_that_opens_the_device(classic: Path) -> None:
     project = classic
-    p = cli("pipelines", "shaders/pipelines.toml", "--only", "gtao", cwd=project, env=NO_DEVICE, check_rc=2)
-    assert "test hook: the device was opened" in p.stderr
+    p = faulty.run(NO_DEVICE, "pipelines", "shaders/pipelines.toml", "--only", "gtao", cwd=project, check_rc=2)
+    assert "fault plan: a worker process was started" in p.stderr
 
 
 def test_interface_messages_never_name_spirv_cross_ids(tmp_path: Path) -> None:
