@@ -174,7 +174,7 @@ def test_ctrl_c_reaches_the_served_build(server: Path, tmp_path: Path) -> None:
 
 def test_a_server_of_other_code_is_never_used(server: Path, project: Path, monkeypatch: pytest.MonkeyPatch,
                                               capsys: pytest.CaptureFixture[str]) -> None:
-    from himalaya_shaderc.server import client, daemon as srv
+    from himalaya_shaderc.server import client, protocol as srv
 
     monkeypatch.setattr(srv, "identity", lambda: "not-this-code")
     monkeypatch.chdir(project)

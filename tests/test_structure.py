@@ -16,8 +16,8 @@ MAX_FUNCTION_LINES = 80
 # What is still over the limits while issue #18 splits it; each entry goes
 # when its module is cut, and an entry that no longer offends fails the test.
 KNOWN_CYCLES: list[list[str]] = []
-KNOWN_LONG_MODULES = {"himalaya_shaderc.server.daemon"}
-KNOWN_LONG_FUNCTIONS = {"himalaya_shaderc.server.daemon.child"}
+KNOWN_LONG_MODULES: set[str] = set()
+KNOWN_LONG_FUNCTIONS: set[str] = set()
 
 
 def module_name(path: Path) -> str:

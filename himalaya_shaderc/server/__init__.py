@@ -6,5 +6,8 @@ builds); neither the CLI nor the library imports it.
 
 - client.py: the console script's entry, which sends ``build`` to the server;
 - commands.py: ``start``, ``stop``, ``status`` (click);
-- daemon.py: the server process.
+- protocol.py: the socket's place, the code's identity, the messages;
+- daemon.py: the server process (its loop, and ``python -m`` entry);
+- child.py: the forked child that runs one build;
+- warm.py: the warm-up, in the server and in each child.
 """

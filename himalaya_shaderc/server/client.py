@@ -50,7 +50,7 @@ def _stdio() -> list[int]:
 def served(argv: list[str]) -> int | None:
     """Run ``argv`` in the build server. The exit code, or None when no
     server took it (nothing was run: the caller builds in-process)."""
-    from . import daemon as server
+    from . import protocol as server
 
     path = server.socket_path()
     if not path.exists():

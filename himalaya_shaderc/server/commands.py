@@ -49,7 +49,7 @@ def _log_tail(path: str, lines: int = 12) -> str:
 @click.option("--foreground", is_flag=True, help="run in this terminal until Ctrl-C (logs to stdout)")
 def start(idle: float, foreground: bool) -> None:
     """Start this installation's build server (restart it if it runs older code)."""
-    from . import daemon as srv
+    from . import protocol as srv
 
     path = srv.socket_path()
     up = srv.ask("ping")
@@ -63,7 +63,9 @@ def start(idle: float, foreground: bool) -> None:
         srv.ask("stop")
         _wait_gone(srv, 10.0)
     if foreground:
-        sys.exit(srv.main(["--idle", str(idle)]))
+        from .daemon import main
+
+        sys.exit(main(["--idle", str(idle)]))
     path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     log = str(path.with_suffix(".log"))
     with open(log, "ab") as f:
@@ -98,7 +100,7 @@ def _wait_gone(srv, timeout: float) -> bool:  # type: ignore[no-untyped-def]
 @server.command()
 def stop() -> None:
     """Stop the build server (builds it is running finish first)."""
-    from . import daemon as srv
+    from . import protocol as srv
 
     if srv.ask("stop") is None:
         click.echo("not running")
@@ -114,7 +116,7 @@ def stop() -> None:
 def status(as_json: bool) -> None:
     """Whether the build server runs, and what it has done. Exit 1 when it
     does not run."""
-    from . import daemon as srv
+    from . import protocol as srv
 
     up = srv.ask("status")
     if up is None:

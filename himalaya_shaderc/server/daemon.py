@@ -2,41 +2,33 @@
 
 A one-shot ``build`` pays, before it compiles anything, for the
 interpreter, its imports, loading glslang and SPIRV-Tools, and glslang's
-built-in symbol tables (~0.1 s for each family of stages, in every worker
-process). ``himalaya-shaderc-server start`` pays that once: it imports the
-build modules, loads both libraries, compiles a tiny shader of every stage
-to build the tables, freezes that heap, and waits on a unix socket.
+built-in symbol tables (for each family of stages, in every worker
+process). ``himalaya-shaderc-server start`` pays that once (warm.py): it
+imports the build modules, loads both libraries, compiles a tiny shader of
+every stage to build the tables, freezes that heap, and waits on a unix
+socket (protocol.py).
 
-For each ``himalaya-shaderc-server build`` the client (``client.py``) sends its argv, folder,
-environment and umask, and its stdin/stdout/stderr descriptors
-(SCM_RIGHTS). The server hands them to a child forked from it beforehand
-(the spare, forked whenever the server is idle, which has already run one
-tiny build in a temporary folder so that the copy-on-write and first-use
-costs of a build are paid before the request; with builds back to back
-there is none ready and a plain fork serves). The child takes the caller's
-descriptors, folder, environment and umask, runs the command exactly as
-the CLI would, sends the caller its exit code and exits; the server reaps
-it, keeps its CPU time and peak memory for ``server status``, and tells
-the caller itself when the child died by a signal. So a build served here
-writes to the caller's terminal or pipe itself, and nothing one build did
-survives into the next: every build starts from the same warm, build-free
-state (no results kept in memory, no memo of paths), which is why a cold
-build through the server is still a cold build.
+For each ``himalaya-shaderc-server build`` the client (client.py) sends
+its argv, folder, environment and umask, and its stdin/stdout/stderr
+descriptors. The server hands them to a child forked from it beforehand
+(child.py; the spare, forked whenever the server is idle, which has
+already run one tiny build so that the copy-on-write and first-use costs
+of a build are paid before the request; with builds back to back there is
+none ready and a plain fork serves). The server reaps the child, keeps its
+CPU time and peak memory for ``server status``, and tells the caller
+itself when the child died by a signal. Every build starts from the same
+warm, build-free state (no results kept in memory, no memo of paths),
+which is why a cold build through the server is still a cold build.
 
-Socket and lock live in a folder only the user can enter
-(``$HIMALAYA_SHADERC_SERVER_DIR``, default ``$TMPDIR/himalaya-shaderc-<uid>``),
-named after the installation (interpreter prefix and package folder), so
-two virtual environments never share a server. A server whose code is
-older than the client's (any package file changed) refuses the build,
-which then runs in-process, and exits. It exits by itself after
-``--idle`` seconds without a request.
+A server whose code is older than the client's (any package file changed)
+refuses the build, which then runs in-process, and exits. It exits by
+itself after ``--idle`` seconds without a request.
 """
 from __future__ import annotations
 
 import errno
 import fcntl
 import gc
-import io
 import json
 import os
 import selectors
@@ -47,214 +39,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import xxhash
-
 from .. import __version__
+from . import child
+from .protocol import LOAD_ENV, identity, load_env, peer_uid, recv_msg, reply, send_msg, socket_path
+from .warm import warm_up
 
-PACKAGE = Path(__file__).resolve().parent.parent     # the whole himalaya_shaderc package
-DIR_ENV = "HIMALAYA_SHADERC_SERVER_DIR"
-# Environment read when the libraries are loaded (compile/native_libs.py):
-# a client that sets it differently is not served by this process.
-LOAD_ENV = ("HIMALAYA_SHADERC_GLSLANG_PREFIX",)
 IDLE_S = 1800
-MAX_HEADER = 1 << 20
-
-# Stages compiled at start-up, so that glslang's symbol tables for them are
-# built in the parent and shared by every forked build (copy-on-write).
-WARM = {
-    "vert": "void main() { gl_Position = vec4(0); }",
-    "frag": "layout(location = 0) out vec4 o; void main() { o = vec4(1); }",
-    "comp": "layout(local_size_x = 1) in; void main() {}",
-    "geom": "layout(points) in; layout(points, max_vertices = 1) out; void main() { EmitVertex(); }",
-    "tesc": "layout(vertices = 1) out; void main() {}",
-    "tese": "layout(triangles) in; void main() { gl_Position = vec4(0); }",
-    "rgen": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
-    "rchit": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
-    "rahit": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
-    "rmiss": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
-    "rint": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
-    "rcall": "#extension GL_EXT_ray_tracing : require\nvoid main() {}",
-    "mesh": "#extension GL_EXT_mesh_shader : require\nlayout(local_size_x = 1) in;\n"
-            "layout(triangles, max_vertices = 3, max_primitives = 1) out; void main() {}",
-    "task": "#extension GL_EXT_mesh_shader : require\nlayout(local_size_x = 1) in; void main() {}",
-}
-
-
-def server_dir() -> Path:
-    base = os.environ.get(DIR_ENV)
-    if base:
-        return Path(base)
-    return Path(os.environ.get("TMPDIR") or "/tmp") / f"himalaya-shaderc-{os.getuid()}"
-
-
-def socket_path() -> Path:
-    """This installation's socket (and, beside it, ``.lock`` and ``.log``)."""
-    name = xxhash.xxh3_64_hexdigest(f"{sys.prefix}\0{PACKAGE}".encode())
-    return server_dir() / f"{name}.sock"
-
-
-def identity() -> str:
-    """The code a build would run: version, interpreter, and the size and
-    mtime of every file of the package (about 60 stats)."""
-    h = xxhash.xxh3_128(f"{__version__}\0{sys.executable}".encode())
-    for dirpath, dirs, files in os.walk(PACKAGE):
-        dirs[:] = sorted(d for d in dirs if d != "__pycache__")
-        for f in sorted(files):
-            st = os.stat(os.path.join(dirpath, f))
-            h.update(f"{dirpath}/{f}\0{st.st_size}\0{st.st_mtime_ns}\n".encode())
-    return h.hexdigest()
-
-
-def load_env(env: dict[str, str]) -> list[str | None]:
-    return [env.get(k) for k in LOAD_ENV]
-
-
-# ---------------------------------------------------------------- protocol
-
-def send_msg(sock: socket.socket, doc: dict[str, Any], fds: list[int] | None = None) -> None:
-    """A request: 4-byte length, JSON, and optionally descriptors."""
-    data = json.dumps(doc).encode()
-    payload = len(data).to_bytes(4, "big") + data
-    if fds:
-        sent = socket.send_fds(sock, [payload], fds)
-        if sent < len(payload):
-            sock.sendall(payload[sent:])
-    else:
-        sock.sendall(payload)
-
-
-def recv_msg(sock: socket.socket, maxfds: int = 0) -> tuple[dict[str, Any], list[int]]:
-    data, fds, _flags, _addr = socket.recv_fds(sock, 65536, maxfds) if maxfds else (sock.recv(65536), [], 0, None)
-    while len(data) < 4:
-        more = sock.recv(65536)
-        if not more:
-            raise ConnectionError("short request")
-        data += more
-    size = int.from_bytes(data[:4], "big")
-    if size > MAX_HEADER:
-        raise ConnectionError("request too large")
-    while len(data) < 4 + size:
-        more = sock.recv(65536)
-        if not more:
-            raise ConnectionError("short request")
-        data += more
-    return json.loads(data[4:4 + size]), list(fds)
-
-
-def peer_uid(sock: socket.socket) -> int:
-    """The user id of the process at the other end of a unix socket."""
-    import struct
-
-    try:
-        _pid, uid, _gid = struct.unpack("3i", sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED,
-                                                              struct.calcsize("3i")))
-    except OSError:
-        return -1
-    return uid
-
-
-def reply(conn: socket.socket, doc: dict[str, Any]) -> None:
-    try:
-        conn.sendall(json.dumps(doc).encode() + b"\n")
-    except OSError:
-        pass
-
-
-def ask(op: str, timeout: float = 5.0) -> dict[str, Any] | None:
-    """Send ``op`` (ping, status, stop) to this installation's server; None
-    when none is listening."""
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.settimeout(timeout)
-    try:
-        s.connect(str(socket_path()))
-        send_msg(s, {"op": op})
-        line = s.makefile("rb").readline()
-        return json.loads(line) if line else None
-    except (OSError, ValueError):
-        return None
-    finally:
-        s.close()
-
-
-# ---------------------------------------------------------------- server
-
-def _cpu() -> tuple[float, int]:
-    """CPU seconds of this process and its reaped children, and the largest
-    resident set among them (KiB)."""
-    import resource
-
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime, max(me.ru_maxrss, kids.ru_maxrss)
-
-
-def warm() -> dict[str, float]:
-    """Import what a build imports and build glslang's tables for every
-    stage, in this process, before any fork."""
-    import concurrent.futures.process  # noqa: F401
-    import concurrent.futures.thread  # noqa: F401
-    import difflib  # noqa: F401
-    import multiprocessing  # noqa: F401
-    import tempfile
-    import tomllib  # noqa: F401
-
-    import rich.progress  # noqa: F401  (a build on a terminal shows a progress bar)
-
-    from .. import cli  # noqa: F401
-    from .. import config  # noqa: F401
-    from ..builder import index, outputs, plan, runner, workers  # noqa: F401
-    from ..cache import manage  # noqa: F401
-    from ..cli import build  # noqa: F401
-    from ..compile import ShaderCompiler
-
-    times: dict[str, float] = {}
-    start = time.perf_counter()
-    compiler = ShaderCompiler()
-    compiler.warm()
-    times["load_s"] = time.perf_counter() - start
-    with tempfile.TemporaryDirectory(prefix="himalaya-shaderc-warm-") as d:
-        for version in (450, 460):
-            for stage, body in WARM.items():
-                p = Path(d) / f"warm{version}.{stage}"
-                p.write_text(f"#version {version}\n{body}\n")
-                compiler.compile_from_file(p)    # a stage a version lacks just fails
-        times["tables_s"] = time.perf_counter() - start
-        warm_build(Path(d))
-    times["warm_s"] = time.perf_counter() - start
-    return times
-
-
-def warm_build(folder: Path) -> None:
-    """One small build under ``folder``, cold then no-op, each with and
-    without --json, so that what a build does the first time in a process
-    (lazy imports, the regular expressions' cache, click's first parse, and
-    in a fork the copy-on-write of every page a build touches) is done
-    before a request, not during it. It leaves no state a later build could
-    see: the paths display() memoised are dropped, it runs on threads (too
-    few misses to fork workers) and joins them, and the caller deletes
-    ``folder``."""
-    import contextlib
-    import threading
-
-    from ..builder import runner
-    from ..cli import main
-
-    tree = folder / "warm-tree"
-    (tree / "s").mkdir(parents=True)
-    (tree / "s/h.glsl").write_text("#define X 1.0\n")
-    (tree / "s/a.frag").write_text('#version 450\n#include "h.glsl"\n'
-                                   "layout(location = 0) out vec4 o; void main() { o = vec4(X); }\n")
-    (tree / "s/b.comp").write_text("#version 450\nlayout(local_size_x = 1) in; void main() {}\n")
-    sink = io.StringIO()
-    with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
-        for extra in ([], [], ["--json"], ["--json"]):
-            try:
-                main(["build", str(tree / "s"), "-o", str(tree / "o"), "--cache-dir", str(tree / "c"), "-q",
-                      "-j", "2", *extra], standalone_mode=False)
-            except SystemExit:
-                pass
-    runner.forget_paths()
-    if threading.active_count() != 1:
-        raise RuntimeError("the warm-up build left threads running; a fork would copy them")
 
 
 class Server:
@@ -287,7 +77,7 @@ class Server:
             if e.errno in (errno.EAGAIN, errno.EACCES):
                 return False
             raise
-        self.times = warm()
+        self.times = warm_up()
         gc.collect()
         gc.freeze()          # children share the warm heap instead of copying it on their first collection
         try:
@@ -459,7 +249,7 @@ class Server:
         pid = os.fork()
         if pid == 0:
             ours.close()
-            self.child(theirs, warm)         # never returns
+            child.serve(theirs, warm, self.close_inherited)     # never returns
         theirs.close()
         spare: dict[str, Any] = {"pid": pid, "sock": ours, "pidfd": None, "start": time.perf_counter(),
                                  "ready": not warm}
@@ -473,107 +263,20 @@ class Server:
         self.children[pid] = spare
         return spare
 
-    def child(self, pair: socket.socket, warm: bool) -> None:
-        """In a forked child: warm up, wait for a build, become the caller's
-        process (descriptors, folder, environment, umask) and run the CLI.
-        The exit code goes to the caller, the CPU time and peak memory of
-        the build to the server."""
-        code = 2
-        conn: socket.socket | None = None
-        usage0 = (0.0, 0.0)
-        try:
-            for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGCHLD):
-                signal.signal(sig, signal.SIG_DFL)
-            interrupted: list[int] = []      # a Ctrl-C the caller sent before its build began here
-            signal.signal(signal.SIGINT, lambda *_: interrupted.append(1))
-            self.sel.close()
-            if self.listener is not None:
-                self.listener.close()
-            os.close(self.lock_fd)
-            for info in self.children.values():
-                if "conn" in info:
-                    info["conn"].close()
-                if info.get("sock") is not None:
-                    info["sock"].close()
-                if info["pidfd"] is not None:
-                    os.close(info["pidfd"])
-            if warm:
-                import shutil
-                import tempfile
-
-                d = tempfile.mkdtemp(prefix="himalaya-shaderc-warm-")
-                try:
-                    warm_build(Path(d))
-                finally:
-                    shutil.rmtree(d, ignore_errors=True)
-                pair.sendall(b"R")               # ready: the server may hand it a build now
-            try:
-                req, fds = recv_msg(pair, maxfds=4)
-            except (OSError, ValueError, ConnectionError):
-                os._exit(0)                    # the server went away, or stopped: nothing to run
-            if len(fds) != 4:
-                os._exit(2)
-            usage0 = _cpu()
-            conn = socket.socket(fileno=fds[0])
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-            if interrupted:
-                raise KeyboardInterrupt
-            gc.unfreeze()
-            for i, fd in enumerate(fds[1:]):
-                os.dup2(fd, i)
-                os.close(fd)
-            enc = req.get("stdio") or {}
-            sys.stdin = io.TextIOWrapper(io.FileIO(0, "r", closefd=False), encoding=enc.get("in"))
-            sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), encoding=enc.get("out"),
-                                          errors=enc.get("out_errors"), line_buffering=os.isatty(1))
-            sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), encoding=enc.get("err"),
-                                          errors="backslashreplace", line_buffering=True)
-            os.environ.clear()
-            os.environ.update(req["env"])
-            os.umask(int(req["umask"]))
-            sys.argv = ["himalaya-shaderc", *req["argv"]]
-            from ..builder import runner
-
-            runner.forget_paths()
-            try:
-                os.chdir(req["cwd"])
-            except OSError as e:
-                print(f"error: cannot enter the calling folder {req['cwd']}: {e.strerror}", file=sys.stderr)
-                raise SystemExit(2) from None
-            from ..cli import run
-
-            run()
-            code = 0
-        except SystemExit as e:
-            if e.code is None:
-                code = 0
-            elif isinstance(e.code, int):
-                code = e.code
-            else:
-                print(e.code, file=sys.stderr)
-                code = 1
-        except KeyboardInterrupt:
-            code = 130
-        except BaseException:
-            import traceback
-
-            traceback.print_exc()
-            code = 2
-        finally:
-            signal.signal(signal.SIGINT, signal.SIG_IGN)   # the build is over: a late Ctrl-C must not undo the exit
-            for f in (sys.stdout, sys.stderr):
-                try:
-                    f.flush()
-                except Exception:
-                    pass
-            cpu, peak = _cpu()
-            try:
-                pair.sendall(json.dumps({"cpu_s": round(cpu - usage0[0], 4), "peak_kb": peak}).encode() + b"\n")
-            except OSError:
-                pass
-            if conn is not None:
-                reply(conn, {"exit": code, "signal": None})
-            os._exit(code)
+    def close_inherited(self) -> None:
+        """In a forked child: close the server's listener, lock and selector,
+        and the other children's descriptors."""
+        self.sel.close()
+        if self.listener is not None:
+            self.listener.close()
+        os.close(self.lock_fd)
+        for info in self.children.values():
+            if "conn" in info:
+                info["conn"].close()
+            if info.get("sock") is not None:
+                info["sock"].close()
+            if info["pidfd"] is not None:
+                os.close(info["pidfd"])
 
     def reap(self, pid: int, block: bool = True) -> None:
         info = self.children.get(pid)
