@@ -64,9 +64,8 @@ def test_a_crashing_compile_fails_only_its_shader(tmp_path: Path) -> None:
     assert by["s05.frag"]["status"] == "failed"
     assert "compiler crashed" in by["s05.frag"]["diagnostics"][0]["message"]
     assert "signal SIGSEGV" in by["s05.frag"]["diagnostics"][0]["message"]
-    # the others are built; one a worker finished before the crash took its
-    # task's answer is found in the cache on the retry
-    assert all(s["status"] in ("compiled", "cached") for name, s in by.items() if name != "s05.frag")
+    # the others are built, each once: only the crashed worker's shader is lost
+    assert all(s["status"] == "compiled" for name, s in by.items() if name != "s05.frag")
     assert not (tmp_path / "build/shaders/s05.frag.spv").exists()
     rc, _ = build(tmp_path, "-j1", "-o", "ref", "--cache-dir", "ref-cache")
     ref = outputs(tmp_path, "ref")
