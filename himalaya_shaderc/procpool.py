@@ -14,9 +14,10 @@ replayer master process does.
 - Workers die with their parent: the kernel SIGKILLs a worker when the
   thread that forked it ends, however it ends (``kill -9`` included), so no
   worker outlives a build holding its stdout and stderr open.
-- A worker runs one task at a time and the parent writes only to an idle
-  worker, which is reading: neither side can block on a full socket while
-  the other blocks too.
+- A worker runs one task at a time. The parent writes a large task only to
+  an idle worker, which is reading, and sends small ones ahead (``ahead``)
+  only as far as the socket holds them: the parent never blocks on a full
+  socket while the worker blocks sending it a result.
 - Faults are injected by a ``FaultPlan`` (faults.py) passed in, never read
   from the environment.
 
@@ -30,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import os
+import pickle
 import signal
 import sys
 import time
@@ -42,6 +44,7 @@ if TYPE_CHECKING:       # multiprocessing is imported when a pool forks: a no-op
     from multiprocessing.connection import Connection
 
 START_TIMEOUT_S = 60.0
+AHEAD_BYTES = 32 << 10   # the largest task sent ahead: a few of them fit any socket's buffer
 
 
 class Worker(Protocol):
@@ -123,10 +126,10 @@ def _serve(conn: Connection, make: Callable[[], Worker], faults: FaultPlan, star
 class _Proc:
     pid: int
     conn: Connection
-    state: str                          # "starting", "idle" or "busy"
-    deadline: float | None              # of its start, or of its task
+    state: str                          # "starting" or "ready"
+    deadline: float | None              # of its start, or of the task it runs
     given: bool                         # it has the start argument
-    key: Any = None                     # the task it runs
+    tasks: deque[tuple[Any, bytes]] = dataclasses.field(default_factory=deque)   # sent: the first runs
     report: Any = None                  # its ready report
 
 
@@ -159,11 +162,12 @@ class ProcessPool:
     workers lost to a crash or timeout."""
 
     def __init__(self, make: Callable[[], Worker], size: int, timeout: float | None = None,
-                 faults: FaultPlan = NO_FAULTS, start_timeout: float = START_TIMEOUT_S) -> None:
+                 faults: FaultPlan = NO_FAULTS, start_timeout: float = START_TIMEOUT_S, ahead: int = 0) -> None:
         self.make, self.size, self.timeout, self.faults = make, max(1, size), timeout, faults
+        self.ahead = ahead       # small tasks sent to a busy worker beforehand, so it never waits for the parent
         self.start_timeout = start_timeout
         self.procs: list[_Proc] = []
-        self.queue: deque[tuple[Any, Any]] = deque()
+        self.queue: deque[tuple[Any, bytes]] = deque()        # (key, the pickled task)
         self.finished: deque[tuple[Any, Any]] = deque()
         self.started = False
         self.arg: Any = None
@@ -245,16 +249,10 @@ class ProcessPool:
         os.waitpid(p.pid, 0)
         p.conn.close()
 
-    def _replace(self) -> None:
-        """A worker was lost to a crash or timeout: fork another while tasks wait."""
-        self.restarts += 1
-        if self.queue:
-            self.spawn(len(self.procs) + 1)
-
     def submit(self, key: Any, payload: Any) -> None:
         """Queue one task (after ``begin``); an idle worker gets it at once."""
         assert self.started, "begin() hands the workers their start argument first"
-        self.queue.append((key, payload))
+        self.queue.append((key, pickle.dumps(("task", payload), pickle.HIGHEST_PROTOCOL)))
         self._dispatch()
 
     def pump(self) -> None:
@@ -267,7 +265,7 @@ class ProcessPool:
         while True:
             while self.finished:
                 yield self.finished.popleft()
-            if not self.queue and not any(p.state == "busy" for p in self.procs):
+            if not self.queue and not any(p.tasks for p in self.procs):
                 return
             self._pump(None)
 
@@ -279,16 +277,17 @@ class ProcessPool:
 
     def _dispatch(self) -> None:
         for p in self.procs:
-            if not self.queue:
-                return
-            if p.state == "idle":
-                key, payload = self.queue.popleft()
-                p.state, p.key = "busy", key
-                p.deadline = None if self.timeout is None else time.monotonic() + self.timeout
+            while self.queue and p.state == "ready" and len(p.tasks) <= self.ahead:
+                data = self.queue[0][1]
+                if p.tasks and len(data) > AHEAD_BYTES:
+                    break        # a busy worker's socket might not hold it: the parent would block
+                p.tasks.append(self.queue.popleft())
+                if len(p.tasks) == 1:
+                    p.deadline = None if self.timeout is None else time.monotonic() + self.timeout
                 try:
-                    p.conn.send(("task", payload))
+                    p.conn.send_bytes(data)
                 except OSError:
-                    pass         # it died: _pump() sees the end-of-file and fails this task
+                    break        # it died: _pump() sees the end-of-file
         if self.queue and not self.procs:
             why = self.last_start_failure.detail if self.last_start_failure else "no worker"
             while self.queue:
@@ -299,7 +298,7 @@ class ProcessPool:
         """Wait up to ``timeout`` (None: until something happens) for a
         worker to answer, die or overrun its deadline; collect that."""
         self._dispatch()
-        waiting = [p for p in self.procs if p.state != "idle" and (p.state == "busy" or p.given)]
+        waiting = [p for p in self.procs if p.tasks or (p.state == "starting" and p.given)]
         if not waiting:
             return
         deadlines = [p.deadline for p in waiting if p.deadline is not None]
@@ -324,12 +323,13 @@ class ProcessPool:
             self._died(p)
             return
         if kind == "ready":
-            p.state, p.report, p.deadline = "idle", value, None
+            p.state, p.report, p.deadline = "ready", value, None
         elif kind == "refused":
             self._start_failed(p, Failure("refused", value))
         else:
-            self.finished.append((p.key, value if kind == "done" else Failure("raised", value)))
-            p.state, p.key, p.deadline = "idle", None, None
+            key, _ = p.tasks.popleft()
+            self.finished.append((key, value if kind == "done" else Failure("raised", value)))
+            p.deadline = None if self.timeout is None or not p.tasks else time.monotonic() + self.timeout
 
     def _start_failed(self, p: _Proc, why: Failure) -> None:
         p.report = self.last_start_failure = why
@@ -342,17 +342,24 @@ class ProcessPool:
         if p.state == "starting":
             p.report = self.last_start_failure = Failure("crash", reason)
             return
-        if p.state == "busy":
-            self.finished.append((p.key, Failure("crash", reason)))
-        self._replace()
+        self._lost(p, Failure("crash", reason))
 
     def _overrun(self, p: _Proc) -> None:
         if p.state == "starting":
             self._start_failed(p, Failure("timeout", f"{self.start_timeout:g}"))
             return
         self._drop(p)
-        self.finished.append((p.key, Failure("timeout", f"{self.timeout:g}")))
-        self._replace()
+        self._lost(p, Failure("timeout", f"{self.timeout:g}"))
+
+    def _lost(self, p: _Proc, why: Failure) -> None:
+        """A worker is gone: the task it ran fails, those sent ahead to it
+        wait again, and a replacement is forked while tasks wait."""
+        if p.tasks:
+            self.finished.append((p.tasks.popleft()[0], why))
+            self.queue.extendleft(reversed(p.tasks))
+        self.restarts += 1
+        if self.queue:
+            self.spawn(len(self.procs) + 1)
 
     def close(self, kill: bool = False) -> None:
         """End every worker: at once (``kill``), or once it finished its task

@@ -41,8 +41,8 @@ class Echo:
         pass
 
 
-def pool(size: int, faults: FaultPlan = FaultPlan(), timeout: float | None = None) -> ProcessPool:
-    return ProcessPool(lambda: Echo(faults), size, timeout=timeout, faults=faults)
+def pool(size: int, faults: FaultPlan = FaultPlan(), timeout: float | None = None, ahead: int = 0) -> ProcessPool:
+    return ProcessPool(lambda: Echo(faults), size, timeout=timeout, faults=faults, ahead=ahead)
 
 
 def run_all(p: ProcessPool, names: list[str]) -> dict[Any, Any]:
@@ -74,6 +74,35 @@ def test_a_worker_killed_by_a_signal_fails_only_its_task_and_is_replaced() -> No
     assert got["t3"] == Failure("crash", "signal SIGSEGV")
     assert all(got[f"t{i}"][0] == f"t{i}" for i in range(10) if i != 3)
     assert p.restarts == 1
+
+
+def test_tasks_sent_ahead_to_a_worker_that_dies_run_on_its_replacement() -> None:
+    p = pool(1, FaultPlan(crash_at=frozenset({"t1"})), ahead=2)
+    p.start(None, 1)
+    try:
+        got = run_all(p, [f"t{i}" for i in range(6)])
+    finally:
+        p.close()
+    assert got["t1"] == Failure("crash", "signal SIGSEGV")
+    assert all(got[f"t{i}"][0] == f"t{i}" for i in range(6) if i != 1)
+    assert got["t0"][1] != got["t2"][1]          # t2 was sent ahead to the worker that died, and ran on the next
+    assert p.restarts == 1
+
+
+def test_only_small_tasks_are_sent_ahead() -> None:
+    p = pool(1, ahead=2)
+    p.start(None, 1)
+    try:
+        for i in range(3):
+            p.submit(i, "x" * (100 << 10))
+        assert len(p.procs[0].tasks) == 1 and len(p.queue) == 2
+        assert [k for k, _ in p.results()] == [0, 1, 2]
+        for i in range(3):
+            p.submit(i, "small")
+        assert len(p.procs[0].tasks) == 3
+        assert len(dict(p.results())) == 3
+    finally:
+        p.close()
 
 
 def test_a_hung_worker_is_killed_at_the_timeout() -> None:

@@ -24,6 +24,7 @@ from ..faults import NO_FAULTS, FaultPlan
 from ..procpool import Failure, ProcessPool
 
 FORK_AT = 8      # misses found before worker processes pay for their start
+AHEAD = 2        # jobs queued in a busy worker, so that it never waits for the parent
 
 Finish = Callable[[int, CompileResult], Any]     # (job index, result) -> ShaderReport
 Lookup = Callable[[int], "Prepared | CompileResult"]   # job index -> a miss to compile, or its result
@@ -104,7 +105,7 @@ class MissCompiler:
             self.waiting.append((i, prep))
             if self.forkable and len(self.waiting) >= FORK_AT:
                 size = self.pool_size()
-                self.pool = ProcessPool(lambda: _Compiles(self), size, faults=self.faults)
+                self.pool = ProcessPool(lambda: _Compiles(self), size, faults=self.faults, ahead=AHEAD)
                 self.pool.begin(None, size)
                 waiting, self.waiting = self.waiting, []
                 for item in waiting:
