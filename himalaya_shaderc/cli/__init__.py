@@ -1,14 +1,20 @@
-"""The click group. Only cli/ prints, colours and exits. A subcommand's
-module is imported only when that command runs (or ``--help`` lists them
-all), and imports its heavy modules lazily itself."""
+"""The command line. Only cli/ prints, colours and exits. The click group
+(``main``, in group.py) is imported on first use, so that ``run`` can
+decide before importing click; a subcommand's module is imported only when
+that command runs (or ``--help`` lists them all), and imports its heavy
+modules lazily itself."""
 from __future__ import annotations
 
-import importlib
 import sys
 
-import click
+TYPE_CHECKING = False     # not typing's: the no-op fast path runs before anything imports typing
+if TYPE_CHECKING:
+    from typing import Any
 
-from .. import __version__
+    import click
+
+    from .group import main
+
 from ..errors import EXIT_CODES, EXIT_FAILED, EXIT_INTERRUPTED
 
 # every command's --help epilog; "\b" keeps click from rewrapping it
@@ -17,33 +23,6 @@ EXIT_TABLE = "\b\nExit codes:\n" + "\n".join(f"  {code}  {text}" for code, text 
 
 # command name -> the module of cli/ that defines it (with ``@main.command``)
 COMMANDS = {"build": "build", "pipelines": "pipelines", "cache": "cache", "watch": "watch", "reflect": "reflect"}
-
-
-class _LazyGroup(click.Group):
-    """Imports a command's module when the command is asked for.
-    ``pipelines init`` is a command of its own: ``pipelines`` takes a file
-    argument, so it cannot be a click group."""
-
-    def list_commands(self, ctx: click.Context) -> list[str]:
-        return sorted(COMMANDS)
-
-    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
-        if cmd_name in COMMANDS and cmd_name not in self.commands:
-            importlib.import_module(f"{__name__}.{COMMANDS[cmd_name]}")
-        return super().get_command(ctx, cmd_name)
-
-    def resolve_command(self, ctx, args):  # type: ignore[no-untyped-def]
-        if args[:2] == ["pipelines", "init"]:
-            from .reflect import pipelines_init
-
-            return "pipelines init", pipelines_init, args[2:]
-        return super().resolve_command(ctx, args)
-
-
-@click.group(cls=_LazyGroup, context_settings={"help_option_names": ["-h", "--help"]}, epilog=EXIT_TABLE)
-@click.version_option(__version__, prog_name="himalaya-shaderc")
-def main() -> None:
-    """A GLSL to SPIR-V build and cache tool for Vulkan renderers."""
 
 
 def _wants_json(e: click.ClickException) -> bool:
@@ -56,9 +35,21 @@ def _wants_json(e: click.ClickException) -> bool:
     return "--json" in (args[:args.index("--")] if "--" in args else args)
 
 
+def __getattr__(name: str) -> Any:
+    if name == "main":
+        from .group import main
+
+        return main
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def run() -> None:
     """Console-script entry point: click usage errors exit 2 as documented,
     an interrupt (Ctrl-C) exits 130."""
+    import click
+
+    from .group import main
+
     try:
         main(standalone_mode=False)
     except click.exceptions.Abort as e:
