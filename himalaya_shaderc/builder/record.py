@@ -3,6 +3,8 @@ no-op build stats instead of reading), the shared blobs of identical
 variants, the cache's run log and its trim to max_size, and the stamp."""
 from __future__ import annotations
 
+from typing import Any
+
 from ..cache.compiler import CachedShaderCompiler
 from ..errors import EnvironmentError_
 from ..paths import display
@@ -45,14 +47,14 @@ def share_identical(cached: CachedShaderCompiler, groups: list[list[ShaderOutcom
 
 
 def log_and_trim(settings: BuildSettings, cached: CachedShaderCompiler, outcomes: list[ShaderOutcome],
-                 seconds: float, warnings: list[str]) -> None:
+                 seconds: float, warnings: list[str]) -> dict[str, Any] | None:
     """Log this run's cache counters; trim the cache when it outgrew max_size
-    (a warning says what went)."""
+    (a warning says what went). Returns the counters logged."""
     from ..cache import manage
 
     disk = cached.disk
     if not disk.writable or not disk.dir.is_dir():
-        return
+        return None
     record = {"command": "build", "shaders": len(outcomes), "seconds": round(seconds, 4), **disk.stats,
               "index_hits": sum(1 for o in outcomes if o.report.from_index), **cached.remote_stats}
     manage.log_run(disk.dir, record)
@@ -64,6 +66,7 @@ def log_and_trim(settings: BuildSettings, cached: CachedShaderCompiler, outcomes
             warnings.append(f"{display(disk.dir)}: the cache held {manage.human_size(size)}, over max_size "
                             f"{manage.human_size(settings.max_size)}; evicted {n} least recently used "
                             f"entr{'y' if n == 1 else 'ies'}")
+    return record
 
 
 def touch_stamp(settings: BuildSettings, report: BuildReport) -> None:

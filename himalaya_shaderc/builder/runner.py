@@ -19,6 +19,7 @@ from ..cache.compiler import CachedShaderCompiler
 from ..compile import ShaderCompiler
 from ..errors import EnvironmentError_
 from ..paths import display, forget_paths
+from .index import TOUCH_EVERY_NS
 from .outcome import Outcomes, Progress
 from .plan import ShaderJob, empty_warning, plan_jobs
 from .produce import OutputWriter, compile_misses, miss_compiler
@@ -90,11 +91,13 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         record_index(index, settings, cached, done, served, run_start_ns, rec.manifest_changed)
     warnings = list(dict.fromkeys(rec.warnings + cached.warnings))
     share_identical(cached, rec.groups)
-    log_and_trim(settings, cached, done, time.perf_counter() - start, warnings)
+    logged = log_and_trim(settings, cached, done, time.perf_counter() - start, warnings)
     identical = [[display(out_dir / o.job.output_rel) for o in g] for g in rec.groups]
     report = BuildReport([o.report for o in done], time.perf_counter() - start, rec.removed, warnings,
                          rec.check_changes, rec.manifest_changed, settings.check, identical,
                          {display(out_dir / a): display(out_dir / b) for a, b in rec.same_as.items()}, out_dir)
+    if index is not None and all(s.from_index for s in report.shaders):
+        report.noop = {"index": str(index.path), "log": logged, "touch_due_ns": index.touched_ns + TOUCH_EVERY_NS}
     touch_stamp(settings, report)
     return report
 
