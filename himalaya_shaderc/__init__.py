@@ -6,7 +6,8 @@ compiler and cache modules."""
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING, Any
+
+TYPE_CHECKING = False     # not typing's: importing typing costs every command milliseconds
 
 __version__ = "0.1.0"
 
@@ -17,6 +18,8 @@ __all__ = ["ShaderCompiler", "CachedShaderCompiler", "CompileOptions", "CompileR
            "ShaderStage", "__version__"]
 
 if TYPE_CHECKING:
+    from typing import Any
+
     from .cache.compiler import CachedShaderCompiler
     from .compile import ShaderCompiler
     from .compile.types import CompileOptions, CompileResult, Diagnostic
