@@ -1,8 +1,8 @@
 """The command line. Only cli/ prints, colours and exits. The click group
-(``main``, in group.py) is imported on first use, so that ``run`` can
-decide before importing click; a subcommand's module is imported only when
-that command runs (or ``--help`` lists them all), and imports its heavy
-modules lazily itself."""
+(``main``, in group.py) is imported on first use, so that a no-op build
+replayed by noop.py imports no click; a subcommand's module is imported
+only when that command runs (or ``--help`` lists them all), and imports its
+heavy modules lazily itself."""
 from __future__ import annotations
 
 import sys
@@ -44,8 +44,14 @@ def __getattr__(name: str) -> Any:
 
 
 def run() -> None:
-    """Console-script entry point: click usage errors exit 2 as documented,
-    an interrupt (Ctrl-C) exits 130."""
+    """Console-script entry point: a no-op build that noop.py can replay
+    exits here; click usage errors exit 2 as documented, an interrupt
+    (Ctrl-C) exits 130."""
+    from .noop import replay
+
+    code = replay()
+    if code is not None:
+        sys.exit(code)
     import click
 
     from .group import main

@@ -77,6 +77,7 @@ def build(as_json: bool, quiet: bool, verbose: bool, check: bool, werror: bool, 
     from ..builder.runner import display, run_build
     from ..errors import HimalayaError
 
+    started_ns = time.time_ns()      # what the no-op record trusts is older than this by the racy window
     try:
         settings = settings_from(given, check, werror)
         bar = _bar() if fancy() and not as_json and not quiet else None
@@ -107,12 +108,19 @@ def build(as_json: bool, quiet: bool, verbose: bool, check: bool, werror: bool, 
             click.echo(json.dumps({"error": str(e)}))
         fail_with(e)
         return
-    if as_json:
-        click.echo(json_lines(report.to_json()))
-        for w in report.warnings:
-            warn(w)
-        sys.exit(report.return_code)
-    print_report(report, quiet, verbose, check)
+
+    def show(report) -> None:  # type: ignore[no-untyped-def]
+        if as_json:
+            click.echo(json_lines(report.to_json()))
+            for w in report.warnings:
+                warn(w)
+        else:
+            print_report(report, quiet, verbose, check)
+
+    show(report)
+    from .noop import record
+
+    record(settings, report, started_ns, show)
     sys.exit(report.return_code)
 
 

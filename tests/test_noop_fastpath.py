@@ -1,0 +1,266 @@
+"""The no-op fast path (cli/noop.py): the second no-op of an invocation
+is replayed without importing click, and nothing it depended on can change
+without the normal path running instead. Every case runs the real CLI.
+
+Which path ran is read from ``python -X importtime``: the replay imports no
+click. A record is written only when every input is older than the build
+index's racy window (2 s), so the projects are all made first and settled
+together (two waits, not one per case)."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+
+RACY_WAIT_S = 2.2      # the build index's racy window, RACY_NS, and a margin
+
+A_FRAG = '#version 450\n#include "common.glsl"\nlayout(location = 0) out vec4 c;\nvoid main() { c = tint(); }\n'
+B_VERT = "#version 450\nvoid main() { gl_Position = vec4(0.0); }\n"
+COMMON = "vec4 tint() { return vec4(1.0); }\n"
+C_COMP = "#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n"
+CONFIG = 'src = "src"\ninclude = ["inc"]\ncache_dir = "../cache"\n'
+
+# case -> the build arguments its project is settled with
+CASES = {"replay": ["build", "--cache-dir", "cache"], "json": ["build", "--json"],
+         "stamp": ["build", "--stamp", "out.stamp"],
+         "edit_source": ["build"], "same_size_and_mtime": ["build"], "edit_header": ["build"],
+         "include_probe": ["build"], "add_shader": ["build"], "delete_shader": ["build"],
+         "delete_output": ["build"], "modify_output": ["build"], "config": ["build"], "environment": ["build"],
+         "argv": ["build"], "racy": ["build"], "symlink": ["build", "shaders"]}
+
+
+def run(project: Path, args: list[str], env: dict[str, str]) -> tuple[subprocess.CompletedProcess[str], bool]:
+    """The real CLI in ``project``: (the result with the import log taken
+    out of stderr, whether it imported click, i.e. took the normal path)."""
+    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "himalaya_shaderc", *args], cwd=project,
+                       capture_output=True, text=True, env=env, timeout=300)
+    lines = p.stderr.splitlines(keepends=True)
+    normal = any(re.match(r"import time:.*\| +click$", line.rstrip()) for line in lines)
+    p.stderr = "".join(line for line in lines if not line.startswith("import time:"))
+    assert "Traceback" not in p.stderr, p.stderr
+    return p, normal
+
+
+def _project(root: Path, name: str) -> Path:
+    project = root / name
+    (project / "src").mkdir(parents=True)
+    (project / "inc").mkdir()
+    (project / "src" / "a.frag").write_text(A_FRAG)
+    (project / "src" / "b.vert").write_text(B_VERT)
+    (project / "inc" / "common.glsl").write_text(COMMON)
+    (project / "himalaya-shaderc.toml").write_text(CONFIG)
+    if name == "symlink":       # SRC is a link to one of two trees
+        shutil.copytree(project / "src", project / "src_b")
+        (project / "src_b" / "b.vert").write_text(B_VERT.replace("0.0", "1.0"))
+        (project / "src").rename(project / "src_a")
+        (project / "shaders").symlink_to("src_a")
+    return project
+
+
+@pytest.fixture(scope="module")
+def settled(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Path], dict[str, str]]:
+    """A project per case, built three times: cold, then (its outputs
+    settled) a no-op that rewrites the index, then (that settled) the no-op
+    that leaves the record."""
+    root = tmp_path_factory.mktemp("noop")
+    env = dict(os.environ, NO_COLOR="1", TMPDIR=str(root))      # the records go under TMPDIR
+    env.pop("FORCE_COLOR", None)
+    env.pop("HIMALAYA_SHADERC_REMOTE", None)
+    projects = {name: _project(root, name) for name in CASES}
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        for round_ in range(3):
+            if round_:
+                time.sleep(RACY_WAIT_S)
+            for p, normal in pool.map(lambda name: run(projects[name], CASES[name], env), CASES):
+                assert p.returncode == 0 and normal, p.stderr
+    return projects, env
+
+
+@pytest.fixture
+def case(request: pytest.FixtureRequest,
+         settled: tuple[dict[str, Path], dict[str, str]]) -> tuple[Path, dict[str, str]]:
+    """The project of the calling test (test_<case>), its no-op replayed once."""
+    projects, env = settled
+    name = request.node.name.removeprefix("test_")
+    p, normal = run(projects[name], CASES[name], env)
+    assert p.returncode == 0 and not normal, f"no replay before the change:\n{p.stderr}"
+    return projects[name], env
+
+
+def seconds_out(text: str) -> str:
+    return re.sub(r"in \d+\.\d\d s", "in N s", text)
+
+
+def test_replay(case: tuple[Path, dict[str, str]]) -> None:
+    """The replay prints what the normal no-op printed, exits as it did and
+    logs its run in stats.log as it did."""
+    project, env = case
+    log = project / "cache" / "stats.log"
+    p, normal = run(project, CASES["replay"], env)
+    assert not normal and p.returncode == 0 and p.stdout == ""
+    assert seconds_out(p.stderr) == "0 compiled, 2 cached, 0 failed, 0 warnings in N s\n"
+    # cold, index rewritten, the recorded no-op, then the two replays
+    cold, rewrite, recorded, *replayed = [json.loads(line) for line in log.read_text().splitlines()]
+    assert len(replayed) == 2
+    for r in replayed:
+        assert set(r) == set(recorded)
+        assert {k: v for k, v in r.items() if k not in ("time", "seconds")} == \
+            {k: v for k, v in recorded.items() if k not in ("time", "seconds")}
+        assert r["time"] > recorded["time"]
+
+
+def test_the_record_folder_is_one_the_build_server_accepts(settled: tuple[dict[str, Path], dict[str, str]]) -> None:
+    """Beside the server's sockets, in a folder only we can enter (the server refuses any other)."""
+    projects, env = settled
+    folder = Path(env["TMPDIR"]) / f"himalaya-shaderc-{os.getuid()}"
+    for f in (folder, folder / "noop"):
+        assert f.stat().st_mode & 0o777 == 0o700, oct(f.stat().st_mode)
+
+
+def test_json(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    p, normal = run(project, ["build", "--json"], env)
+    assert not normal and p.returncode == 0
+    doc = json.loads(p.stdout)
+    assert isinstance(doc["summary"].pop("seconds"), float)
+    assert doc["summary"]["cached"] == 2 and [s["status"] for s in doc["shaders"]] == ["cached", "cached"]
+    # what the normal path prints, but for the seconds
+    os.utime(project / "src")            # a folder changed: the normal path runs
+    q, normal = run(project, ["build", "--json"], env)
+    assert normal
+    ref = json.loads(q.stdout)
+    ref["summary"].pop("seconds")
+    assert doc == ref
+
+
+def test_stamp(case: tuple[Path, dict[str, str]]) -> None:
+    """The replay touches the stamp, as every successful build does."""
+    project, env = case
+    stamp = project / "out.stamp"
+    os.utime(stamp, ns=(0, 0))
+    p, normal = run(project, CASES["stamp"], env)
+    assert not normal and p.returncode == 0
+    assert stamp.stat().st_mtime_ns > 0
+
+
+def changed(project: Path, env: dict[str, str], args: list[str] | None = None) -> subprocess.CompletedProcess[str]:
+    p, normal = run(project, args or ["build"], env)
+    assert normal, f"replayed after a change:\n{p.stderr}"
+    return p
+
+
+def spv(project: Path, name: str) -> bytes:
+    return (project / "build" / "shaders" / (name + ".spv")).read_bytes()
+
+
+def test_edit_source(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
+    assert "1 compiled, 1 cached" in changed(project, env).stderr
+
+
+def test_same_size_and_mtime(case: tuple[Path, dict[str, str]]) -> None:
+    """An edit that keeps the size and puts the mtime back still changes the ctime."""
+    project, env = case
+    path = project / "src" / "b.vert"
+    st = path.stat()
+    path.write_text(B_VERT.replace("0.0", "3.0"))
+    os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert "1 compiled, 1 cached" in changed(project, env).stderr
+
+
+def test_edit_header(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    old = spv(project, "a.frag")
+    (project / "inc" / "common.glsl").write_text(COMMON.replace("1.0", "0.5"))
+    assert "1 compiled, 1 cached" in changed(project, env).stderr
+    assert spv(project, "a.frag") != old
+
+
+def test_include_probe(case: tuple[Path, dict[str, str]]) -> None:
+    """A header created where the include was looked for first shadows the one found."""
+    project, env = case
+    old = spv(project, "a.frag")
+    (project / "src" / "common.glsl").write_text(COMMON.replace("1.0", "0.25"))
+    assert "1 compiled, 1 cached" in changed(project, env).stderr
+    assert spv(project, "a.frag") != old
+
+
+def test_add_shader(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    (project / "src" / "c.comp").write_text(C_COMP)
+    assert "1 compiled, 2 cached" in changed(project, env).stderr
+    assert spv(project, "c.comp")
+
+
+def test_delete_shader(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    (project / "src" / "b.vert").unlink()
+    assert "0 compiled, 1 cached" in changed(project, env).stderr
+    assert not (project / "build" / "shaders" / "b.vert.spv").exists()
+
+
+def test_delete_output(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    good = spv(project, "b.vert")
+    (project / "build" / "shaders" / "b.vert.spv").unlink()
+    assert changed(project, env).returncode == 0
+    assert spv(project, "b.vert") == good
+
+
+def test_modify_output(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    good = spv(project, "b.vert")
+    (project / "build" / "shaders" / "b.vert.spv").write_bytes(b"\0" * len(good))
+    assert changed(project, env).returncode == 0
+    assert spv(project, "b.vert") == good
+
+
+def test_config(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    (project / "himalaya-shaderc.toml").write_text(CONFIG + 'profile = "debug"\n')
+    assert "2 compiled" in changed(project, env).stderr
+
+
+def test_environment(case: tuple[Path, dict[str, str]]) -> None:
+    """Another value of a variable the tool reads (the remote cache)."""
+    project, env = case
+    remote = project / "remote"
+    remote.mkdir()
+    p = changed(project, dict(env, HIMALAYA_SHADERC_REMOTE=remote.as_uri()))
+    assert p.returncode == 0, p.stderr
+
+
+def test_argv(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    p = changed(project, env, ["build", "-v"])
+    assert "cached    src/a.frag" in p.stderr
+
+
+def test_racy(case: tuple[Path, dict[str, str]]) -> None:
+    """A no-op within the racy window of an edit leaves no record: the
+    builds right after an edit all take the normal path."""
+    project, env = case
+    (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "4.0"))
+    assert "1 compiled" in changed(project, env).stderr
+    for _ in range(2):
+        assert "0 compiled, 2 cached" in changed(project, env).stderr
+
+
+def test_symlink(case: tuple[Path, dict[str, str]]) -> None:
+    """SRC pointed at another tree: its shaders are built."""
+    project, env = case
+    link = project / "shaders"
+    link.unlink()
+    old = spv(project, "b.vert")
+    link.symlink_to("src_b")
+    assert changed(project, env, CASES["symlink"]).returncode == 0
+    assert spv(project, "b.vert") != old
