@@ -105,3 +105,34 @@ def test_neither_the_cli_nor_the_library_imports_the_server() -> None:
     assert offenders == []
     scripts = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["scripts"]
     assert scripts["himalaya-shaderc"] == "himalaya_shaderc.cli:run"
+
+
+# Modules (and their submodules) `himalaya-shaderc --help` must not import:
+# it lists the commands from cli/group.py's COMMAND_HELP.
+HELP_DENY = ("himalaya_shaderc.cli.build", "himalaya_shaderc.cli.cache", "himalaya_shaderc.cli.pipelines",
+             "himalaya_shaderc.cli.reflect", "himalaya_shaderc.cli.watch", "himalaya_shaderc.cli.noop",
+             "himalaya_shaderc.compile", "himalaya_shaderc.builder", "himalaya_shaderc.cache",
+             "himalaya_shaderc.config", "json", "subprocess", "dataclasses")
+
+
+def test_help_imports_no_command_module(tmp_path: Path) -> None:
+    mods, p = imported(tmp_path, tmp_path, "--help")
+    assert p.returncode == 0, p.stderr
+    assert "Compile every shader under SRC" in p.stdout
+    assert sorted(m for m in mods if any(m == d or m.startswith(d + ".") for d in HELP_DENY)) == []
+
+
+def test_the_listed_help_is_each_commands_own() -> None:
+    import importlib
+
+    import click
+
+    from himalaya_shaderc.cli import COMMANDS, main
+    from himalaya_shaderc.cli.group import COMMAND_HELP
+
+    assert set(COMMAND_HELP) == set(COMMANDS)
+    for name, module in COMMANDS.items():
+        importlib.import_module(f"himalaya_shaderc.cli.{module}")
+        listed = click.Command(name, help=COMMAND_HELP[name])
+        for limit in (30, 45, 70, 1000):
+            assert listed.get_short_help_str(limit) == main.commands[name].get_short_help_str(limit), name

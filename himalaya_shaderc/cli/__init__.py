@@ -47,11 +47,12 @@ def run() -> None:
     """Console-script entry point: a no-op build that noop.py can replay
     exits here; click usage errors exit 2 as documented, an interrupt
     (Ctrl-C) exits 130."""
-    from .noop import replay
+    if sys.argv[1:2] == ["build"]:
+        from .noop import replay
 
-    code = replay()
-    if code is not None:
-        sys.exit(code)
+        code = replay()
+        if code is not None:
+            sys.exit(code)
     import click
 
     from .group import main

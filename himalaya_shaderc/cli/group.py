@@ -8,19 +8,44 @@ import click
 from .. import __version__
 from . import COMMANDS, EXIT_TABLE
 
+# The first paragraph of each command's help, which the group's --help
+# lists, so that it imports no command's module (tests/test_startup.py
+# checks that they match).
+COMMAND_HELP = {
+    "build": "Compile every shader under SRC (default shaders/) to SPIR-V.",
+    "cache": "Inspect and bound the shader cache.",
+    "pipelines": "Prove that every pipeline of FILE (default shaders/pipelines.toml) builds on a Vulkan device, "
+                 "with the Khronos validation layer as judge.",
+    "reflect": "What every shader variant a build of SRC would compile needs: stage, descriptor bindings (used or "
+               "only declared), push constants, vertex inputs, fragment outputs, specialization constants, "
+               "capabilities and device features.",
+    "watch": "Build SRC, then rebuild what each change affects until Ctrl-C.",
+}
+
 
 class _LazyGroup(click.Group):
     """Imports a command's module when the command is asked for.
     ``pipelines init`` is a command of its own: ``pipelines`` takes a file
     argument, so it cannot be a click group."""
 
+    listing = False     # formatting --help: a command not imported yet is its COMMAND_HELP
+
     def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(COMMANDS)
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if self.listing and cmd_name in COMMAND_HELP and cmd_name not in self.commands:
+            return click.Command(cmd_name, help=COMMAND_HELP[cmd_name])
         if cmd_name in COMMANDS and cmd_name not in self.commands:
             importlib.import_module(f"{__package__}.{COMMANDS[cmd_name]}")
         return super().get_command(ctx, cmd_name)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        self.listing = True
+        try:
+            super().format_commands(ctx, formatter)
+        finally:
+            self.listing = False
 
     def resolve_command(self, ctx, args):  # type: ignore[no-untyped-def]
         if args[:2] == ["pipelines", "init"]:
