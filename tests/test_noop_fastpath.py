@@ -34,7 +34,7 @@ CASES = {"replay": ["build", "--cache-dir", "cache"], "json": ["build", "--json"
          "edit_source": ["build"], "same_size_and_mtime": ["build"], "edit_header": ["build"],
          "include_probe": ["build"], "add_shader": ["build"], "delete_shader": ["build"],
          "delete_output": ["build"], "modify_output": ["build"], "config": ["build"], "environment": ["build"],
-         "argv": ["build"], "racy": ["build"], "symlink": ["build", "shaders"]}
+         "argv": ["build"], "racy": ["build"], "symlink": ["build", "shaders"], "depfile": ["build", "--depfile"]}
 
 
 def run(project: Path, args: list[str], env: dict[str, str]) -> tuple[subprocess.CompletedProcess[str], bool]:
@@ -222,6 +222,15 @@ def test_modify_output(case: tuple[Path, dict[str, str]]) -> None:
     (project / "build" / "shaders" / "b.vert.spv").write_bytes(b"\0" * len(good))
     assert changed(project, env).returncode == 0
     assert spv(project, "b.vert") == good
+
+
+def test_depfile(case: tuple[Path, dict[str, str]]) -> None:
+    project, env = case
+    dep = project / "build" / "shaders" / "b.vert.spv.d"
+    good = dep.read_bytes()
+    dep.unlink()
+    assert changed(project, env, CASES["depfile"]).returncode == 0
+    assert dep.read_bytes() == good
 
 
 def test_config(case: tuple[Path, dict[str, str]]) -> None:

@@ -310,7 +310,7 @@ def _depended_on(settings: BuildSettings, report: BuildReport, index: str) -> li
         else:
             paths.append(real)
     for r in report.shaders:
-        paths += [str(r.job.source), str(r.output), str(r.output) + ".d"]
+        paths += [str(r.job.source), str(r.output)] + ([str(r.output) + ".d"] if settings.depfile else [])
         paths += [str(p) for p in r.includes] + [str(p) for p in r.probes]
     # the manifest, its depfile, and its lock (a build creates it when it is missing)
     paths += [str(out_dir)] + [str(out_dir / n) for n in (MANIFEST, MANIFEST + ".d", ".manifest.lock")]
