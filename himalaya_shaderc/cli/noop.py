@@ -9,7 +9,7 @@ One record per command line and working folder, a marshal file in
 the build server's sockets; 0700 and ours, or no record is trusted):
 
 - the invocation: argv, the working folder, a digest of the whole
-  environment, the interpreter, the tool version;
+  environment, the interpreter and its ``sys.path``, the tool version;
 - the real path of every path given on the command line or in the config
   (a symlink pointed elsewhere changes what the build reads);
 - the stat signature (size, mtime_ns, ctime_ns, inode, device), or that it
@@ -114,7 +114,7 @@ def replay() -> int | None:
 
     # the environment as a digest: the record holds no variable's value
     env = _digest([w for k, v in sorted(os.environ.items()) for w in (k, v)])
-    _invocation = (argv, cwd, env, sys.executable, sys.version, __version__)
+    _invocation = (argv, cwd, env, sys.executable, sys.version, sys.path, __version__)
     if os.isatty(1) or os.isatty(2):
         return None
     try:
