@@ -353,6 +353,14 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
         restore(); c.clean(); build()
         r["no-op"] = measure(c, c_runs, lambda: None, lambda: set(),
                              floor_command(tree) if isinstance(c, Himalaya) else None)
+        # A settled tree, as make or CMake find it long after the last edit:
+        # every input and output older than the build index's racy window
+        # (2 s), and the no-ops that re-check what was that young already run.
+        for _ in range(2):
+            time.sleep(SETTLE_S)
+            run_measured(c.command(), c.work)
+        r["settled no-op"] = measure(c, c_runs, lambda: None, lambda: set(),
+                                     floor_command(tree) if isinstance(c, Himalaya) else None)
 
         def prep_header_edit() -> None:
             restore(); build(); edit(header)
@@ -433,8 +441,12 @@ def markdown(doc: dict) -> str:
            "set of one process (for ninja, of ninja or one compiler it ran), from GNU time around the "
            "command. "
            "Every edit writes a new value (never one a cache has seen), so an edit row times a rebuild; "
-           "the first no-op after a build may read outputs written less than 2 s before (the build index's "
-           "racy-stat rule), later ones only stat. Exit 1 on the corpus: 2 of its shaders use "
+           "the **no-op** row runs right after a build, so it may read outputs written less than 2 s before "
+           "(the build index's racy-stat rule); the **settled no-op** row runs once every file is older than "
+           "that and two no-ops have re-checked what was younger, as make or CMake find a tree long after the "
+           "last edit: there a no-op of the same command line replays its record (the no-op fast path, "
+           "`cli/noop.py`), unless a shader failed, which, as ninja re-runs a failed edge, takes the normal "
+           "path. Exit 1 on the corpus: 2 of its shaders use "
            "GL_EXT_descriptor_heap, which no contender's glslang knows.", "",
            f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7; target under "
            f"{HELP_MAX_S * 1000:.0f} ms: {'met' if doc['startup'] < HELP_MAX_S else 'not met'}).", ""]
@@ -488,6 +500,7 @@ HEADER_X = {"bundled": 3.0, "corpus": 1.0}
 LEAF_MAX_X = {"bundled": 1.2}
 COLD_X = {"corpus": 18.0}
 HELP_MAX_S = 0.060
+SETTLE_S = 2.1       # past the build index's racy window (RACY_NS, 2 s)
 
 
 def targets(t: dict) -> list[str]:
@@ -505,12 +518,15 @@ def targets(t: dict) -> list[str]:
     hs = r.get("himalaya-shaderc (glslang)")
     if not hs:
         return []
-    noop = hs["no-op"]["wall_median"]
-    fl = hs["no-op"].get("floor_median", e["noop_floor"])
-    row("no-op: at most x1.5 the floor (`python -I -c pass` + a stat of every input, timed before each run)",
-        f"{noop:.3f} s against {fl:.3f} s: x{noop / fl:.2f}", noop <= 1.5 * fl)
-    if name in NOOP_MAX_S:
-        row(f"no-op: under {NOOP_MAX_S[name]:.3f} s", f"{noop:.3f} s", noop < NOOP_MAX_S[name])
+    for scenario in ("no-op", "settled no-op"):
+        if scenario not in hs:
+            continue
+        noop = hs[scenario]["wall_median"]
+        fl = hs[scenario].get("floor_median", e["noop_floor"])
+        row(f"{scenario}: at most x1.5 the floor (`python -I -c pass` + a stat of every input, timed before "
+            f"each run)", f"{noop:.3f} s against {fl:.3f} s: x{noop / fl:.2f}", noop <= 1.5 * fl)
+        if name in NOOP_MAX_S:
+            row(f"{scenario}: under {NOOP_MAX_S[name]:.3f} s", f"{noop:.3f} s", noop < NOOP_MAX_S[name])
     if peer and name in LEAF_MAX_X:
         x = hs["leaf edit"]["wall_median"] / peer["leaf edit"]["wall_median"]
         row(f"leaf edit: at most x{LEAF_MAX_X[name]:g} ninja + glslc",
