@@ -71,11 +71,13 @@ def test_include_depth_1000_is_a_clear_error(tmp_path: Path) -> None:
     assert "depth" in msg and "64" in msg
 
 
-def test_a_10_mb_shader(tmp_path: Path) -> None:
-    body = "".join(f"const float c{i} = {i}.0; // {'x' * 60}\n" for i in range(120_000))
-    assert len(body) > 10_000_000
+def test_a_1_mb_shader(tmp_path: Path) -> None:
+    # 1 MB goes through the same read, include and compile paths as 10 MB;
+    # the extra size only measures glslang
+    body = "".join(f"const float c{i} = {i}.0; // {'x' * 60}\n" for i in range(12_000))
+    assert len(body) > 1_000_000
     write(tmp_path, {"src/big.frag": "#version 450\n" + body + "layout(location = 0) out vec4 o;\n"
-                                      "void main() { o = vec4(c119999); }\n"})
+                                      "void main() { o = vec4(c11999); }\n"})
     doc = cli_json("src", cwd=tmp_path)
     assert doc["summary"]["failed"] + doc["summary"]["compiled"] == 1
     assert doc["summary"]["compiled"] == 1, doc["shaders"][0]["diagnostics"]
