@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 import faulty
-from conftest import cli
+from support import cli
 from himalaya_shaderc.faults import FaultPlan
 
 CLASSIC = Path(__file__).parent / "data" / "pipelines_classic.toml"

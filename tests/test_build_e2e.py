@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import N_BUNDLED, cli, cli_json, write
+from support import N_BUNDLED, cli, cli_json, write
 
 INCLUDE = re.compile(r'^\s*#\s*include\s*([<"])([^>"]+)[>"]', re.M)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import N_BUNDLED, cli, cli_json
+from support import N_BUNDLED, cli, cli_json
 
 
 def entries(cache: Path) -> list[Path]:
@@ -122,7 +122,7 @@ def test_failures_are_cached_and_invalidated_like_successes(tmp_path):
     """A failing shader is not recompiled while nothing it read changes; a
     fixed header, or a header created where a lookup found nothing,
     recompiles it."""
-    from conftest import cli_json, write
+    from support import cli_json, write
 
     write(tmp_path, {"shaders/a.frag": '#version 450\n#include "lib.glsl"\n#include "gone.glsl"\nvoid main() {}\n',
                      "shaders/lib.glsl": "float f() { return 1.0; }\n"})

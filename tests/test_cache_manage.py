@@ -9,7 +9,7 @@ import threading
 import time
 from pathlib import Path
 
-from conftest import cli, cli_json, write
+from support import cli, cli_json, write
 from himalaya_shaderc.cache import manage
 
 

@@ -6,7 +6,7 @@ import json
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from conftest import cli, write
+from support import cli, write
 from himalaya_shaderc.pipelines.report import CheckReport, PipelineResult
 
 FRAG = "#version 450\n#include \"common.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({e}); }}\n"
@@ -98,7 +98,7 @@ def test_quiet_prints_nothing_on_success(tmp_path):
 # ------------------------------------------------------------------ the README's CI script
 
 def readme_ci_script() -> str:
-    from conftest import REPO
+    from support import REPO
 
     text = (REPO / "README.md").read_text()
     block = text.split("<!-- ci-script -->\n```bash\n", 1)[1].split("```", 1)[0]

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import CORPUS, cli
+from support import CORPUS, cli
 
 # SOURCE.md lists three that need extensions newer than Debian's glslc. The
 # in-process glslang 13.1.1 lacks GL_EXT_descriptor_heap too, but it does

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import N_BUNDLED, CORPUS, SHADERS, wheel_glslang_validator
+from support import N_BUNDLED, CORPUS, SHADERS, wheel_glslang_validator
 from himalaya_shaderc import CompileOptions, ShaderCompiler
 from himalaya_shaderc.stages import stage_of
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import struct
 
-from conftest import cli, write
+from support import cli, write
 
 PASS = ("#version 450\n#include \"ffx_common.h\"\nlayout(local_size_x = 8) in;\n"
         "layout(set = 0, binding = 0) buffer B {{ float v[]; }} b;\nvoid main() {{ b.v[0] = FFX_SCALE * {k}.0; }}\n")

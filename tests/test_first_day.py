@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import N_BUNDLED, SHADERS, write
+from support import N_BUNDLED, SHADERS, write
 
 
 def run(*args: str, cwd: Path, umask: int = 0o022, rc: int | None = None) -> subprocess.CompletedProcess[str]:
@@ -139,7 +139,7 @@ def test_kill_9_of_a_build_leaves_no_worker_and_the_reader_gets_eof(tmp_path: Pa
     import signal
     import time
 
-    from conftest import CORPUS
+    from support import CORPUS
 
     env = dict(os.environ, NO_COLOR="1")
     p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", str(CORPUS), "-o", "o",
@@ -221,7 +221,7 @@ def test_cache_clear_and_trim_on_a_read_only_cache_exit_2(proj: Path, sub: list[
 
 @pytest.mark.parametrize("engine", ["glslang"])
 def test_the_chain_of_an_error_in_a_second_inclusion(tmp_path: Path, engine: str, monkeypatch) -> None:
-    from conftest import wheel_glslang_validator
+    from support import wheel_glslang_validator
     from himalaya_shaderc import CompileOptions, ShaderCompiler
 
     if engine == "glslangValidator" and wheel_glslang_validator():
@@ -335,7 +335,7 @@ def test_the_readme_python_blocks_run(tmp_path: Path, monkeypatch) -> None:
     import re
     import shutil
 
-    from conftest import REPO
+    from support import REPO
 
     blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
     assert blocks
@@ -365,7 +365,7 @@ def test_the_readme_python_blocks_run(tmp_path: Path, monkeypatch) -> None:
 def test_the_readme_size_suffixes_are_those_parse_size_takes() -> None:
     import re
 
-    from conftest import REPO
+    from support import REPO
     from himalaya_shaderc.config import parse_size
     from himalaya_shaderc.errors import UsageError
 
@@ -582,7 +582,7 @@ def test_an_output_folder_that_is_a_file_is_named_a_file(proj: Path) -> None:
 def test_readme_command_then_one_file_keeps_every_output_0644(tmp_path: Path) -> None:
     import shutil
 
-    from conftest import REPO
+    from support import REPO
 
     shutil.copytree(SHADERS, tmp_path / "shaders")
     shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")     # its permutations too

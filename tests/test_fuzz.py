@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from conftest import SHADERS
+from support import SHADERS
 
 EXAMPLES = int(os.environ.get("HIMALAYA_SHADERC_FUZZ_EXAMPLES", "300"))
 REPORT = os.environ.get("HIMALAYA_SHADERC_FUZZ_REPORT")

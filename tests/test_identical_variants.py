@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from conftest import cli, cli_json, write
+from support import cli, cli_json, write
 
 # QUALITY changes the code; DEAD is never read
 FRAG = """#version 450

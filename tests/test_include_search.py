@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from conftest import cli, write
+from support import cli, write
 
 FRAG = "#version 450\n{inc}layout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({expr}); }}\n"
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import wheel_glslang_validator, write
+from support import wheel_glslang_validator, write
 from himalaya_shaderc import CompileOptions, ShaderCompiler
 
 ENGINES = ["glslang", "glslangValidator"]

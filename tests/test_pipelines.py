@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import cli
+from support import cli
 from himalaya_shaderc.faults import FaultPlan
 from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
 

@@ -7,7 +7,7 @@ import re
 import tomllib
 from pathlib import Path
 
-from conftest import cli
+from support import cli
 
 S = "shaders"
 FORWARD = ("--graphics", "forward", "--vertex", f"{S}/forward.vert", "--fragment", f"{S}/forward.frag")
@@ -146,7 +146,7 @@ def test_callables_of_the_corpus_and_their_recursion_depth(tmp_path: Path) -> No
 
     import pytest
 
-    from conftest import CORPUS
+    from support import CORPUS
 
     if not CORPUS.is_dir():
         pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
@@ -174,7 +174,7 @@ def test_local_size_id_compute_passes_unchanged(tmp_path: Path) -> None:
     """Spec-constant workgroup sizes at vulkan1.3 compile to OpExecutionModeId
     LocalSizeId (SPIR-V 1.6), which needs maintenance4
     (VUID-RuntimeSpirv-LocalSizeId-06434)."""
-    from conftest import write
+    from support import write
 
     write(tmp_path, {"s/ls.comp": LOCAL_SIZE_ID})
     init(tmp_path, "--compute", "ls", "--shader", "s/ls.comp", "--output-file", "s/p.toml")
@@ -185,7 +185,7 @@ def test_local_size_id_compute_passes_unchanged(tmp_path: Path) -> None:
 
 
 def test_failing_shader_named_as_build_names_it(tmp_path: Path) -> None:
-    from conftest import write
+    from support import write
 
     write(tmp_path, {"s/inc.glsl": "void helper() { nope(); }\n",
                      "s/a.comp": '#version 460\n#include "inc.glsl"\nlayout(local_size_x = 1) in;\nvoid main() {}\n'})
@@ -197,7 +197,7 @@ def test_failing_shader_named_as_build_names_it(tmp_path: Path) -> None:
 
 
 def test_output_file_under_a_file(tmp_path: Path) -> None:
-    from conftest import write
+    from support import write
 
     write(tmp_path, {"s/c.comp": LOCAL_SIZE_ID, "f": "a file\n"})
     err = init(tmp_path, "--compute", "c", "--shader", "s/c.comp", "--output-file", "f/p.toml", rc=2)
@@ -208,7 +208,7 @@ def test_output_file_under_a_file(tmp_path: Path) -> None:
 def test_array_vertex_inputs_and_fragment_outputs(tmp_path: Path) -> None:
     """An array takes one location per element: one attribute (one colour
     attachment) each, or the validation layer finds inputs not provided."""
-    from conftest import write
+    from support import write
 
     write(tmp_path, {
         "s/a.vert": "#version 460\nlayout(location = 0) in vec4 pos;\nlayout(location = 1) in vec2 uvs[2];\n"

@@ -7,7 +7,7 @@ import json
 import re
 from pathlib import Path
 
-from conftest import cli
+from support import cli
 from pipelines_support import NO_DEVICE, by_name, classic, edit, run_json  # noqa: F401  (classic: a fixture)
 
 

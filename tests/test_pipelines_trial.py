@@ -9,7 +9,7 @@ import re
 import shutil
 from pathlib import Path
 
-from conftest import cli
+from support import cli
 
 
 def run_json(project: Path, *args: str, rc: int | None = None) -> dict:

@@ -7,7 +7,7 @@ import json
 import re
 from pathlib import Path
 
-from conftest import cli
+from support import cli
 import faulty
 from himalaya_shaderc.faults import FaultPlan
 from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
@@ -190,7 +190,7 @@ def test_the_no_device_hook_fails_a_run_that_opens_the_device(classic: Path) -> 
 def test_interface_messages_never_name_spirv_cross_ids(tmp_path: Path) -> None:
     """A block's type is its GLSL name; in a stripped module (the release
     profile) it has none left, and spirv-cross's id (_11) means nothing."""
-    from conftest import write
+    from support import write
 
     write(tmp_path, {"s/a.vert": "#version 460\nvoid main() { gl_Position = vec4(0.0); }\n",
                      "s/a.frag": "#version 460\nlayout(location = 0) in VS_OUT { vec2 uv; } fs_in;\n"

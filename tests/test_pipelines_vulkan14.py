@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from conftest import cli
+from support import cli
 from pipelines_support import classic, create_in_process  # noqa: F401  (a fixture)
 
 

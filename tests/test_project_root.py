@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 
-from conftest import cli, write
+from support import cli, write
 
 FRAG = ("#version 450\n#include \"common/c.glsl\"\nlayout(location = 0) out vec4 o;\n"
         "void main() {{\n#if defined(ALPHA) && ALPHA\n  o = vec4(f() * 0.5);\n#else\n  o = vec4({v});\n#endif\n}}\n")

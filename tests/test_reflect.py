@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import CORPUS, cli, write
+from support import CORPUS, cli, write
 
 # spirv-cross resource list -> descriptor type, as Vulkan (and our TOML) names them
 CROSS_TYPES = {"ubos": "uniform_buffer", "ssbos": "storage_buffer", "textures": "combined_image_sampler",

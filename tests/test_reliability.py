@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 import campaigns
-from conftest import cli, cli_json, write
+from support import cli, cli_json, write
 from faults import killing_command
 
 

@@ -17,7 +17,7 @@ from typing import Iterator
 
 import pytest
 
-from conftest import SHADERS, cli, write
+from support import SHADERS, cli, write
 
 PASSWORD = "s3cret-pw"
 

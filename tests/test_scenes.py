@@ -7,7 +7,7 @@ import shutil
 import tomllib
 from pathlib import Path
 
-from conftest import SHADERS, cli, cli_json, write
+from support import SHADERS, cli, cli_json, write
 
 OPKILL = 252
 OP_TERMINATE_INVOCATION = 4416

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import N_BUNDLED, SHADERS, write
+from support import N_BUNDLED, SHADERS, write
 from faults import killing_command
 
 ENV = {"NO_COLOR": "1"}

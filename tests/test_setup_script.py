@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO
+from support import REPO
 
 WAITING = REPO / "scripts/apt-get-waiting"
 

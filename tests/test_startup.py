@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import cli
+from support import cli
 
 # Modules (and their submodules) a no-op `build` must not import.
 NOOP_DENY = ("cffi", "_cffi_backend", "himalaya_shaderc.compile._native",
@@ -83,7 +83,7 @@ def test_neither_the_cli_nor_the_library_imports_the_server() -> None:
     import ast
     import tomllib
 
-    from conftest import REPO
+    from support import REPO
 
     pkg = REPO / "himalaya_shaderc"
     offenders = []

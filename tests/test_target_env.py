@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-from conftest import N_BUNDLED, cli, cli_json
+from support import N_BUNDLED, cli, cli_json
 
 
 def wheel_tool(name: str) -> str:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import SHADERS, cli, write
+from support import SHADERS, cli, write
 
 
 @pytest.fixture

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import SHADERS, write
+from support import SHADERS, write
 from himalaya_shaderc.watch import Event, Watcher, batches, ignored
 
 SHADER = "#version 450\n#include \"lib.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4(f() + {i}.0); }}\n"
