@@ -19,16 +19,14 @@ from pathlib import Path
 from typing import Any
 
 from faults import killing_command
+from support import run_subprocess
 
 REPO = Path(__file__).resolve().parent.parent
 
 
 def hs(*args: str, cwd: Path, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    e = dict(os.environ, NO_COLOR="1")
-    if env:
-        e.update(env)
-    return subprocess.run([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, capture_output=True,
-                          text=True, env=e, timeout=timeout)
+    """The real CLI in a subprocess."""
+    return run_subprocess([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, env=env, timeout=timeout)
 
 
 def make_tree(root: Path, shaders: int = 60, headers: int = 6, seed: int = 1) -> Path:

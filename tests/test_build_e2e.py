@@ -43,7 +43,7 @@ def mtimes(project: Path) -> dict[str, int]:
 
 
 def test_first_build_then_all_cached_and_untouched(project):
-    first = cli_json(cwd=project, check_rc=0)
+    first = cli_json(real=True, cwd=project, check_rc=0)
     assert first["summary"]["compiled"] == N_BUNDLED and first["summary"]["failed"] == 0
     assert all(s["status"] == "compiled" for s in first["shaders"])
     s = next(s for s in first["shaders"] if s["source"] == "shaders/rt/miss.rmiss")
@@ -113,7 +113,7 @@ def test_deleted_shader_output_removed(project):
 
 
 def test_check_mode(project):
-    p = cli("build", "--check", cwd=project)
+    p = cli("build", "--check", real=True, cwd=project)
     assert p.returncode == 1 and not (project / "build").exists()
     cli_json(cwd=project, check_rc=0)
     cli("build", "--check", cwd=project, check_rc=0)
@@ -241,7 +241,7 @@ def test_unwritable_output_folder(project):
 
 def test_unknown_config_key(project):
     (project / "himalaya-shaderc.toml").write_text('profile = "release"\noutt = "x"\n')
-    p = cli("build", cwd=project, check_rc=2)
+    p = cli("build", real=True, cwd=project, check_rc=2)
     assert "himalaya-shaderc.toml:2" in p.stderr and "did you mean 'out'" in p.stderr
 
 
@@ -300,7 +300,7 @@ def test_missing_engine_falls_back_with_warning(project, monkeypatch):
 
 
 def test_help_lists_exit_codes(project):
-    p = cli("build", "--help", cwd=project, check_rc=0)
+    p = cli("build", "--help", real=True, cwd=project, check_rc=0)
     assert "Exit codes" in p.stdout and "2  usage" in p.stdout
 
 

@@ -90,11 +90,12 @@ def test_swapped_spv_and_meta_is_detected(project):
 
 
 def _concurrent_build(project: str) -> int:
-    import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "-q", "-j", "1"], cwd=project,
-                          capture_output=True).returncode
+    from support import run_subprocess
+
+    return run_subprocess([sys.executable, "-m", "himalaya_shaderc", "build", "-q", "-j", "1"],
+                          cwd=Path(project)).returncode
 
 
 def test_concurrent_writers_leave_valid_entries(project):
@@ -126,7 +127,7 @@ def test_failures_are_cached_and_invalidated_like_successes(tmp_path):
 
     write(tmp_path, {"shaders/a.frag": '#version 450\n#include "lib.glsl"\n#include "gone.glsl"\nvoid main() {}\n',
                      "shaders/lib.glsl": "float f() { return 1.0; }\n"})
-    first = cli_json("shaders", cwd=tmp_path, check_rc=1)
+    first = cli_json("shaders", real=True, cwd=tmp_path, check_rc=1)
     assert first["shaders"][0]["status"] == "failed"
     assert "gone.glsl" in first["shaders"][0]["diagnostics"][0]["message"]
     again = cli_json("shaders", cwd=tmp_path, check_rc=1)

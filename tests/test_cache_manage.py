@@ -40,7 +40,7 @@ def stats_json(project: Path) -> dict:
 
 def test_stats_counts_entries_bytes_and_runs(tmp_path: Path) -> None:
     write(tmp_path, shaders(6, "a"))
-    cli_json("src", cwd=tmp_path, check_rc=0)
+    cli_json("src", real=True, cwd=tmp_path, check_rc=0)
     cli_json("src", cwd=tmp_path, check_rc=0)
     s = stats_json(tmp_path)
     assert s["entries"] == 6

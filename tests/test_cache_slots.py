@@ -46,7 +46,7 @@ def test_slots_are_bounded_and_verify_keeps_them(tmp_path):
         summary(tmp_path)
     metas = sorted((tmp_path / "cache").rglob("*.meta"))
     assert len(metas) == 3 * SLOTS + 1, [m.name for m in metas]
-    p = cli("cache", "verify", "--json", cwd=tmp_path, check_rc=0)
+    p = cli("cache", "verify", "--json", real=True, cwd=tmp_path, check_rc=0)
     assert json.loads(p.stdout)["removed"] == 0, p.stdout
     # the oldest kept version is still a hit, the one before it is not
     (tmp_path / "shaders/common.glsl").write_text(f"float f() {{ return {3}.0; }}\n")

@@ -32,7 +32,7 @@ def spirv_version(path):
 def test_rules_compile_stageless_glsl_as_compute_with_their_own_flags(tmp_path):
     fsr2(tmp_path)
     (tmp_path / "pyproject.toml").write_text(FSR2_CONFIG)
-    p = cli("build", "--json", cwd=tmp_path, check_rc=0)
+    p = cli("build", "--json", real=True, cwd=tmp_path, check_rc=0)
     doc = json.loads(p.stdout)
     assert sorted((s["output"], s["stage"], s["status"]) for s in doc["shaders"]) == [
         ("build/shaders/ffx_fsr2_accumulate_pass.glsl.spv", "comp", "compiled"),

@@ -1,4 +1,5 @@
-"""A new user's first day: outputs, processes and file modes, through the real CLI."""
+"""A new user's first day: outputs, processes and file modes, through the CLI
+(a real subprocess wherever a umask, a signal or a process of its own matters)."""
 from __future__ import annotations
 
 import json
@@ -11,19 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from support import N_BUNDLED, SHADERS, write
+from support import N_BUNDLED, SHADERS, cli, write
 
 
-def run(*args: str, cwd: Path, umask: int = 0o022, rc: int | None = None) -> subprocess.CompletedProcess[str]:
-    """The real CLI in a subprocess, under ``umask``."""
-    env = dict(os.environ, NO_COLOR="1")
-    env.pop("FORCE_COLOR", None)
-    p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, capture_output=True, text=True,
-                       env=env, timeout=600, umask=umask)
-    if rc is not None:
-        assert p.returncode == rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
-    assert "Traceback" not in p.stderr, p.stderr
-    return p
+def run(*args: str, cwd: Path, umask: int | None = None, rc: int | None = None) -> subprocess.CompletedProcess[str]:
+    """The CLI (in a subprocess under ``umask`` when one is given)."""
+    return cli(*args, cwd=cwd, umask=umask, check_rc=rc)
 
 
 def modes(folder: Path) -> dict[str, int]:

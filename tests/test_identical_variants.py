@@ -47,7 +47,7 @@ def test_dead_axis_reported_and_stored_once_real_axis_not(tmp_path: Path) -> Non
     assert len(set(inode.values())) == 2
     # every output is still written without --scene
     assert sorted(f.name for f in (tmp_path / "out").glob("*.spv")) == sorted(inode)
-    verify = cli("cache", "verify", "--cache-dir", "c", cwd=tmp_path, check_rc=0)
+    verify = cli("cache", "verify", "--cache-dir", "c", real=True, cwd=tmp_path, check_rc=0)
     assert "Traceback" not in verify.stderr
 
 

@@ -12,7 +12,7 @@ FRAG = "#version 450\n{inc}layout(location = 0) out vec4 o;\nvoid main() {{ o = 
 def test_search_goes_past_a_missing_candidate(tmp_path):
     write(tmp_path, {"a/s.frag": FRAG.format(inc='#include "h.glsl"\n', expr="f()"),
                      "inc/h.glsl": "float f() { return 1.0; }\n"})
-    p = cli("build", "--json", "a", "-I", "inc", cwd=tmp_path, check_rc=0)
+    p = cli("build", "--json", "a", "-I", "inc", real=True, cwd=tmp_path, check_rc=0)
     shader = json.loads(p.stdout)["shaders"][0]
     assert shader["status"] == "compiled", shader
     index = json.loads((tmp_path / "build/shaders/manifest.json").read_text())

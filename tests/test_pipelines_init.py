@@ -179,7 +179,7 @@ def test_local_size_id_compute_passes_unchanged(tmp_path: Path) -> None:
     write(tmp_path, {"s/ls.comp": LOCAL_SIZE_ID})
     init(tmp_path, "--compute", "ls", "--shader", "s/ls.comp", "--output-file", "s/p.toml")
     assert check(tmp_path, "s/p.toml") == {"ls": "ok"}
-    doc = json.loads(cli("reflect", "s", "--json", cwd=tmp_path, check_rc=0).stdout)
+    doc = json.loads(cli("reflect", "s", "--json", real=True, cwd=tmp_path, check_rc=0).stdout)
     assert doc["shaders"][0]["features"] == {"features": ["v13.maintenance4"], "extensions": []}
     assert doc["shaders"][0]["workgroup"] == {"size": [None, 4, None], "spec_ids": [0, None, 2]}
 

@@ -57,7 +57,7 @@ def test_a_missing_feature_without_requires_is_still_unsupported(classic: Path) 
 def test_unknown_requirement_is_a_clear_error(classic: Path) -> None:
     project = classic
     edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["ray_tracing_pipline"]')
-    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    p = cli("pipelines", "shaders/pipelines.toml", real=True, cwd=project, check_rc=2)
     assert re.search(r"pipelines\.toml:\d+: pipeline 'skybox', key 'requires': unknown device feature "
                      r"'ray_tracing_pipline'; did you mean 'ray_tracing_pipeline'\?", p.stderr), p.stderr
 

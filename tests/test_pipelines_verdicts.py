@@ -197,7 +197,7 @@ def test_interface_messages_never_name_spirv_cross_ids(tmp_path: Path) -> None:
                                  "layout(location = 0) out vec4 o;\nvoid main() { o = vec4(fs_in.uv, 0, 1); }\n",
                      "s/p.toml": '[[graphics]]\nname = "g"\nvertex = "a.vert"\nfragment = "a.frag"\n'
                                  'color_formats = ["r8g8b8a8_unorm"]\n'})
-    doc = json.loads(cli("pipelines", "s/p.toml", "--json", cwd=tmp_path, check_rc=1).stdout)
+    doc = json.loads(cli("pipelines", "s/p.toml", "--json", real=True, cwd=tmp_path, check_rc=1).stdout)
     assert [m["message"] for m in doc["pipelines"][0]["messages"]] == [
         "a.frag: fragment input location 0 (struct) is not written by a.vert"]
     doc = json.loads(cli("pipelines", "s/p.toml", "--json", "--profile", "debug", cwd=tmp_path, check_rc=1).stdout)

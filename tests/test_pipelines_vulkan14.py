@@ -23,7 +23,7 @@ def test_vulkan14_core_push_descriptors_replace_the_extension(classic: Path) -> 
 
 def test_a_layer_older_than_14_judges_at_13_with_extensions(classic: Path) -> None:
     project = classic
-    p = cli("pipelines", "shaders/pipelines.toml", "--json", "--only", "forward", cwd=project, check_rc=0)
+    p = cli("pipelines", "shaders/pipelines.toml", "--json", "--only", "forward", real=True, cwd=project, check_rc=0)
     enabled = json.loads(p.stdout)["summary"]["enabled"]
     assert enabled["vulkan"] == "1.3"
     assert "VK_KHR_push_descriptor" in enabled["extensions"]

@@ -59,7 +59,7 @@ def test_project_dir_and_config_options(tmp_path):
     write(b, {"conf/shaders.toml": CONFIG.replace('"shaders"', '"../shaders"').replace('"build/', '"../build/')})
     s, keys_b = build(tmp_path, "--config", str(b / "conf/shaders.toml"), "--project-dir", str(b))
     assert keys_b == keys_a and manifest(b) == manifest(a)
-    p = cli("build", "--config", str(b / "nothere.toml"), cwd=b, check_rc=2)
+    p = cli("build", "--config", str(b / "nothere.toml"), real=True, cwd=b, check_rc=2)
     assert "nothere.toml: no such file" in p.stderr
 
 

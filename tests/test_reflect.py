@@ -41,7 +41,7 @@ def test_corpus_matches_spirv_cross(tmp_path: Path) -> None:
     cli("build", str(CORPUS), "-o", "rel", "--cache-dir", "c", "-q", cwd=tmp_path, check_rc=1)
     cli("build", str(CORPUS), "-o", "dbg", "--profile", "debug", "--cache-dir", "c", "-q",
         cwd=tmp_path, check_rc=1)
-    p = cli("reflect", str(CORPUS), "--json", "--cache-dir", "c", "-o", "rel", cwd=tmp_path, check_rc=1)
+    p = cli("reflect", str(CORPUS), "--json", "--cache-dir", "c", "-o", "rel", real=True, cwd=tmp_path, check_rc=1)
     doc = json.loads(p.stdout)
     assert doc["format"] == 1
     assert len(doc["shaders"]) == 345

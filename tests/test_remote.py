@@ -263,7 +263,7 @@ def test_file_backend_shares_like_redis(tmp_path: Path) -> None:
 
 def test_bad_remote_urls_are_clear(tmp_path: Path) -> None:
     a = checkout(tmp_path / "a")
-    p = cli("build", "shaders", "--remote", "ftp://user:pw@host/x", cwd=a, check_rc=2)
+    p = cli("build", "shaders", "--remote", "ftp://user:pw@host/x", real=True, cwd=a, check_rc=2)
     assert "unknown scheme 'ftp'" in p.stderr and "pw" not in p.stderr.replace("pw@", "")
     assert ":pw@" not in p.stderr
 

@@ -67,7 +67,7 @@ def built(project: Path, out: str = "build/shaders") -> set[str]:
 
 def test_scene_builds_exactly_what_the_pipelines_reference(project: Path) -> None:
     toml = project / "shaders" / "pipelines.toml"
-    doc = cli_json("--scene", "shaders/pipelines.toml", cwd=project, check_rc=0)
+    doc = cli_json("--scene", "shaders/pipelines.toml", real=True, cwd=project, check_rc=0)
     want = expected_outputs(toml)
     assert built(project) == want
     manifest = json.loads((project / "build/shaders/manifest.json").read_text())

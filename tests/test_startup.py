@@ -3,12 +3,11 @@
 terminal, the pipelines checker or the other commands' modules."""
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
-from support import cli
+from support import cli, run_subprocess
 
 # Modules (and their submodules) a no-op `build` must not import.
 NOOP_DENY = ("cffi", "_cffi_backend", "himalaya_shaderc.compile._native",
@@ -32,10 +31,7 @@ runpy.run_module("himalaya_shaderc", run_name="__main__")
 
 def imported(cwd: Path, tmp: Path, *args: str) -> tuple[set[str], subprocess.CompletedProcess[str]]:
     listing = tmp / "modules.txt"
-    env = dict(os.environ, NO_COLOR="1")
-    env.pop("FORCE_COLOR", None)
-    p = subprocess.run([sys.executable, "-c", WRAPPER, str(listing), *args], cwd=cwd, capture_output=True,
-                       text=True, env=env, timeout=120)
+    p = run_subprocess([sys.executable, "-c", WRAPPER, str(listing), *args], cwd=cwd, timeout=120)
     return set(listing.read_text().split()), p
 
 

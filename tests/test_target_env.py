@@ -32,7 +32,7 @@ def test_vulkan14_in_the_config_file_and_a_bad_value(project: Path) -> None:
     cli_json("shaders", "-o", "out", cwd=project, check_rc=0)
     assert (project / "out" / "forward.frag.spv").exists()
     (project / "himalaya-shaderc.toml").write_text('target_env = "vulkan1.5"\n')
-    p = cli("build", "shaders", "-o", "out", cwd=project, check_rc=2)
+    p = cli("build", "shaders", "-o", "out", real=True, cwd=project, check_rc=2)
     assert "'target_env' must be one of vulkan1.0, vulkan1.1, vulkan1.2, vulkan1.3, vulkan1.4" in p.stderr, p.stderr
 
 

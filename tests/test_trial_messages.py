@@ -24,7 +24,7 @@ def test_check_notices_a_missing_tree_depfile(proj: Path) -> None:
     assert json.loads(cli("build", "P", "-o", "od", "--depfile", "--check", "--json", cwd=proj,
                           check_rc=0).stdout)["summary"]["would_change"] == []
     (proj / "od/manifest.json.d").unlink()
-    p = cli("build", "P", "-o", "od", "--depfile", "--check", "--json", cwd=proj, check_rc=1)
+    p = cli("build", "P", "-o", "od", "--depfile", "--check", "--json", real=True, cwd=proj, check_rc=1)
     assert json.loads(p.stdout)["summary"]["would_change"] == ["manifest.json.d"]
     assert not (proj / "od/manifest.json.d").exists()       # --check writes nothing
 
