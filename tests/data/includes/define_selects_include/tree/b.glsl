@@ -1,0 +1,1 @@
+float f() { return 2.0; }

@@ -1,0 +1,1 @@
+float fa() { return 1.0; }

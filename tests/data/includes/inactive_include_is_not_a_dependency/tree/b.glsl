@@ -1,0 +1,1 @@
+float fb() { return 1.0; }

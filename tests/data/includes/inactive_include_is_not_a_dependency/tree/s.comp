@@ -1,0 +1,9 @@
+#version 460
+#include "a.glsl"
+#if 0
+#include "b.glsl"
+#include "missing.glsl"
+#endif
+layout(local_size_x = 1) in;
+layout(set = 0, binding = 0) buffer B { float v[]; } b;
+void main() { b.v[0] = fa(); }

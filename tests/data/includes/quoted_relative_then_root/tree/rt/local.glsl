@@ -1,0 +1,1 @@
+float fl() { return 2.0; }

@@ -1,0 +1,4 @@
+#include "a.glsl"
+#include "./a.glsl"
+#include "sub/../a.glsl"
+float x;
