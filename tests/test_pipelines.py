@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from support import cli
+from support import DATA, cli
 from himalaya_shaderc.faults import FaultPlan
 from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
 
@@ -78,42 +78,20 @@ def test_only_unknown_name_is_a_usage_error(project: Path) -> None:
     assert "did you mean 'forward'" in p.stderr
 
 
-BREAKS = [
-    # (what, old, new, pipeline, our message, a VUID the layer must report too or None)
-    ("binding type",
-     '{ binding = 2, type = "storage_buffer", stages = ["all"] },            # materials',
-     '{ binding = 2, type = "uniform_buffer", stages = ["all"] },            # materials',
-     "forward", "forward.frag: set 0 binding 2: the shader uses a storage_buffer, but layout 'global' declares "
-                "uniform_buffer", "VUID-VkGraphicsPipelineCreateInfo-layout-00756"),
-    ("missing binding",
-     '  { binding = 1, type = "storage_buffer", stages = ["all"] },            # lights\n', "",
-     "forward", "forward.frag: set 0 binding 1: the shader uses a storage_buffer, but layout 'global' (set 0) has "
-                "no binding 1", "VUID-VkGraphicsPipelineCreateInfo-layout-00756"),
-    ("push constant too small",
-     'push_constants = [{ stages = ["compute"], offset = 0, size = 12 }]\nspecialization',
-     'push_constants = [{ stages = ["compute"], offset = 0, size = 8 }]\nspecialization',
-     "gtao", "gtao.comp: the compute stage reads push constant member 2 at bytes 8..12, but the pipeline's "
-             "push-constant ranges for compute cover 0..8", "VUID-VkComputePipelineCreateInfo-layout-00703"),
-    ("missing vertex attribute",
-     '  { location = 2, format = "r32g32b32a32_sfloat", offset = 24 }, # tangent\n', "",
-     "forward", "forward.vert: vertex input location 2 (vec4) has no vertex attribute (attributes: 0, 1, 3)",
-     None),
-    # (an output without an attachment is legal: test_pipelines_trial)
-    ("colour-format class mismatch",
-     'color_formats = ["b8g8r8a8_srgb"]\ncull_mode = "none"',
-     'color_formats = ["r8g8b8a8_uint"]\ncull_mode = "none"',
-     "tonemapping", "tonemapping.frag: colour output 0 is vec4, but attachment format r8g8b8a8_uint is uint", None),
-    ("stage not visible",
-     '{ binding = 4, type = "storage_image", stages = ["compute"] },                        # GTAO output',
-     '{ binding = 4, type = "storage_image", stages = ["fragment"] },                       # GTAO output',
-     "gtao", "gtao.comp: set 2 binding 4: layout 'render_targets' makes this binding visible to fragment, not to "
-             "the compute stage that uses it", "VUID-VkComputePipelineCreateInfo-layout-00703"),
-]
+BROKEN = sorted(p.name for p in (DATA / "broken_pipelines").iterdir())
+CASE_KEYS = {"old", "new", "pipeline", "message", "vuid"}
+# (an output without an attachment is legal: test_pipelines_trial)
 
 
-@pytest.mark.parametrize("what,old,new,name,message,vuid", BREAKS, ids=[b[0] for b in BREAKS])
-def test_broken_pipeline_fails_with_the_right_message(classic: Path, what: str, old: str, new: str, name: str,
-                                                      message: str, vuid: str | None) -> None:
+@pytest.mark.parametrize("case", BROKEN)
+def test_broken_pipeline_fails_with_the_right_message(classic: Path, case: str) -> None:
+    """tests/data/broken_pipelines/CASE/case.toml: replacing ``old`` by ``new``
+    in the classic pipelines.toml fails ``pipeline`` with ``message``,
+    without the driver, and the validation layer, asked anyway, reports
+    ``vuid`` (where the case names one)."""
+    spec = tomllib.loads((DATA / "broken_pipelines" / case / "case.toml").read_text())
+    assert set(spec) <= CASE_KEYS, spec
+    old, new, name, message, vuid = spec["old"], spec["new"], spec["pipeline"], spec["message"], spec.get("vuid")
     project = classic
     edit(project, old, new)
     doc = run_json(project, "--force", rc=1)
