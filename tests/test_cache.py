@@ -3,13 +3,15 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 import shutil
+import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from support import N_BUNDLED, cli, cli_json
+from support import DATA, N_BUNDLED, cli, cli_json
 
 
 def entries(cache: Path) -> list[Path]:
@@ -25,27 +27,32 @@ def clean_outputs(project: Path) -> dict[str, bytes]:
             for p in sorted((project / "build").rglob("*.spv"))}
 
 
-CORRUPTIONS = {
-    "garbage_spv": lambda spv, meta: spv.write_bytes(os.urandom(64)),
-    "truncated_spv": lambda spv, meta: spv.write_bytes(spv.read_bytes()[:-8]),
-    "bitflip_spv": lambda spv, meta: spv.write_bytes(spv.read_bytes()[:40] + bytes([spv.read_bytes()[40] ^ 1]) + spv.read_bytes()[41:]),
-    "empty_spv": lambda spv, meta: spv.write_bytes(b""),
-    "missing_spv": lambda spv, meta: spv.unlink(),
-    "garbage_meta": lambda spv, meta: meta.write_bytes(b"\x00\xffnot json"),
-    "truncated_meta": lambda spv, meta: meta.write_bytes(meta.read_bytes()[:30]),
-    "meta_is_list": lambda spv, meta: meta.write_text("[]"),
-    "missing_meta": lambda spv, meta: meta.unlink(),
+CORRUPTION = DATA / "cache_corruption"
+# how case.toml's "spv" and "meta" change a cache file (``case`` is the case folder)
+DAMAGE: dict[str, Callable[[Path, Path, dict[str, Any]], object]] = {
+    "replace": lambda f, case, spec: f.write_bytes((case / ("entry" + f.suffix)).read_bytes()),
+    "truncate": lambda f, case, spec: f.write_bytes(f.read_bytes()[:-8] if f.suffix == ".spv" else f.read_bytes()[:30]),
+    "bitflip": lambda f, case, spec: f.write_bytes(f.read_bytes()[:40] + bytes([f.read_bytes()[40] ^ 1])
+                                                   + f.read_bytes()[41:]),
+    "empty": lambda f, case, spec: f.write_bytes(b""),
+    "delete": lambda f, case, spec: f.unlink(),
 }
 
 
-@pytest.mark.parametrize("kind", sorted(CORRUPTIONS))
+@pytest.mark.parametrize("kind", sorted(p.name for p in CORRUPTION.iterdir()))
 def test_corrupt_entries_are_rebuilt(project, kind):
+    """tests/data/cache_corruption/KIND: every entry damaged as case.toml says is a miss, rebuilt."""
+    case = CORRUPTION / kind
+    spec = tomllib.loads((case / "case.toml").read_text())
+    assert set(spec) <= {"spv", "meta"} and {"spv", "meta"} & set(spec), spec
     build_ok(project)
     reference = clean_outputs(project)
     shutil.rmtree(project / "build")
     metas = entries(project / "cache")
     for meta in metas:
-        CORRUPTIONS[kind](meta.with_suffix(".spv"), meta)
+        for part in ("spv", "meta"):
+            if part in spec:
+                DAMAGE[spec[part]](meta.with_suffix("." + part), case, spec)
     report = build_ok(project)
     assert report["summary"]["compiled"] == len(metas), kind
     assert report["summary"]["failed"] == 0
