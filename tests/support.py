@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -26,6 +27,8 @@ DATA = Path(__file__).resolve().parent / "data"
 # environment variables the library reads only at import, or that inject
 # faults into this process: a command that sets one runs in a subprocess
 SUBPROCESS_ONLY_ENV = "HIMALAYA_SHADERC_TEST_"
+# commands that run until a signal stops them, and install handlers for it
+SUBPROCESS_ONLY_COMMANDS = {"watch"}
 
 
 def _count_shaders() -> int:
@@ -86,6 +89,7 @@ def _in_process(args: tuple[str, ...], cwd: Path, env: dict[str, str] | None) ->
 
     environ: dict[str, str | None] = {"NO_COLOR": "1", "FORCE_COLOR": None, **(env or {})}
     old_cwd, old_argv = os.getcwd(), sys.argv
+    handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     code: Any = 0
     forget_paths()      # display() memoises real paths of folders; tmp folders come and go
     try:
@@ -106,6 +110,8 @@ def _in_process(args: tuple[str, ...], cwd: Path, env: dict[str, str] | None) ->
     finally:
         sys.argv = old_argv
         os.chdir(old_cwd)
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
         forget_paths()
     return subprocess.CompletedProcess(["himalaya-shaderc", *args], int(code or 0), stdout, stderr)
 
@@ -114,9 +120,11 @@ def cli(*args: str, cwd: Path, env: dict[str, str] | None = None, check_rc: int 
         real: bool = False, umask: int | None = None) -> subprocess.CompletedProcess[str]:
     """Run ``himalaya-shaderc ARGS`` in ``cwd``: in this process, or in a
     subprocess when ``real`` (the end-to-end case), a ``umask`` is asked
-    for, or ``env`` sets a fault-injection hook. Asserts the exit status
-    is ``check_rc`` when given, and that no traceback was printed."""
-    if real or umask is not None or any(k.startswith(SUBPROCESS_ONLY_ENV) for k in env or {}):
+    for, ``env`` sets a fault-injection hook, or the command is ``watch``.
+    Asserts the exit status is ``check_rc`` when given, and that no
+    traceback was printed."""
+    if (real or umask is not None or args[:1] in [(c,) for c in SUBPROCESS_ONLY_COMMANDS]
+            or any(k.startswith(SUBPROCESS_ONLY_ENV) for k in env or {})):
         extra = {} if umask is None else {"umask": umask}
         p = run_subprocess([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, env=env, **extra)
     else:
