@@ -3,13 +3,15 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 import shutil
+import tomllib
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from conftest import N_BUNDLED, cli, cli_json
+from support import DATA, N_BUNDLED, cli, cli_json
 
 
 def entries(cache: Path) -> list[Path]:
@@ -25,27 +27,32 @@ def clean_outputs(project: Path) -> dict[str, bytes]:
             for p in sorted((project / "build").rglob("*.spv"))}
 
 
-CORRUPTIONS = {
-    "garbage_spv": lambda spv, meta: spv.write_bytes(os.urandom(64)),
-    "truncated_spv": lambda spv, meta: spv.write_bytes(spv.read_bytes()[:-8]),
-    "bitflip_spv": lambda spv, meta: spv.write_bytes(spv.read_bytes()[:40] + bytes([spv.read_bytes()[40] ^ 1]) + spv.read_bytes()[41:]),
-    "empty_spv": lambda spv, meta: spv.write_bytes(b""),
-    "missing_spv": lambda spv, meta: spv.unlink(),
-    "garbage_meta": lambda spv, meta: meta.write_bytes(b"\x00\xffnot json"),
-    "truncated_meta": lambda spv, meta: meta.write_bytes(meta.read_bytes()[:30]),
-    "meta_is_list": lambda spv, meta: meta.write_text("[]"),
-    "missing_meta": lambda spv, meta: meta.unlink(),
+CORRUPTION = DATA / "cache_corruption"
+# how case.toml's "spv" and "meta" change a cache file (``case`` is the case folder)
+DAMAGE: dict[str, Callable[[Path, Path, dict[str, Any]], object]] = {
+    "replace": lambda f, case, spec: f.write_bytes((case / ("entry" + f.suffix)).read_bytes()),
+    "truncate": lambda f, case, spec: f.write_bytes(f.read_bytes()[:-8] if f.suffix == ".spv" else f.read_bytes()[:30]),
+    "bitflip": lambda f, case, spec: f.write_bytes(f.read_bytes()[:40] + bytes([f.read_bytes()[40] ^ 1])
+                                                   + f.read_bytes()[41:]),
+    "empty": lambda f, case, spec: f.write_bytes(b""),
+    "delete": lambda f, case, spec: f.unlink(),
 }
 
 
-@pytest.mark.parametrize("kind", sorted(CORRUPTIONS))
+@pytest.mark.parametrize("kind", sorted(p.name for p in CORRUPTION.iterdir()))
 def test_corrupt_entries_are_rebuilt(project, kind):
+    """tests/data/cache_corruption/KIND: every entry damaged as case.toml says is a miss, rebuilt."""
+    case = CORRUPTION / kind
+    spec = tomllib.loads((case / "case.toml").read_text())
+    assert set(spec) <= {"spv", "meta"} and {"spv", "meta"} & set(spec), spec
     build_ok(project)
     reference = clean_outputs(project)
     shutil.rmtree(project / "build")
     metas = entries(project / "cache")
     for meta in metas:
-        CORRUPTIONS[kind](meta.with_suffix(".spv"), meta)
+        for part in ("spv", "meta"):
+            if part in spec:
+                DAMAGE[spec[part]](meta.with_suffix("." + part), case, spec)
     report = build_ok(project)
     assert report["summary"]["compiled"] == len(metas), kind
     assert report["summary"]["failed"] == 0
@@ -90,11 +97,12 @@ def test_swapped_spv_and_meta_is_detected(project):
 
 
 def _concurrent_build(project: str) -> int:
-    import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "-q", "-j", "1"], cwd=project,
-                          capture_output=True).returncode
+    from support import run_subprocess
+
+    return run_subprocess([sys.executable, "-m", "himalaya_shaderc", "build", "-q", "-j", "1"],
+                          cwd=Path(project)).returncode
 
 
 def test_concurrent_writers_leave_valid_entries(project):
@@ -122,11 +130,11 @@ def test_failures_are_cached_and_invalidated_like_successes(tmp_path):
     """A failing shader is not recompiled while nothing it read changes; a
     fixed header, or a header created where a lookup found nothing,
     recompiles it."""
-    from conftest import cli_json, write
+    from support import cli_json, write
 
     write(tmp_path, {"shaders/a.frag": '#version 450\n#include "lib.glsl"\n#include "gone.glsl"\nvoid main() {}\n',
                      "shaders/lib.glsl": "float f() { return 1.0; }\n"})
-    first = cli_json("shaders", cwd=tmp_path, check_rc=1)
+    first = cli_json("shaders", real=True, cwd=tmp_path, check_rc=1)
     assert first["shaders"][0]["status"] == "failed"
     assert "gone.glsl" in first["shaders"][0]["diagnostics"][0]["message"]
     again = cli_json("shaders", cwd=tmp_path, check_rc=1)

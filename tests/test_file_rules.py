@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 import struct
 
-from conftest import cli, write
+from support import cli, write
 
 PASS = ("#version 450\n#include \"ffx_common.h\"\nlayout(local_size_x = 8) in;\n"
         "layout(set = 0, binding = 0) buffer B {{ float v[]; }} b;\nvoid main() {{ b.v[0] = FFX_SCALE * {k}.0; }}\n")
@@ -32,7 +32,7 @@ def spirv_version(path):
 def test_rules_compile_stageless_glsl_as_compute_with_their_own_flags(tmp_path):
     fsr2(tmp_path)
     (tmp_path / "pyproject.toml").write_text(FSR2_CONFIG)
-    p = cli("build", "--json", cwd=tmp_path, check_rc=0)
+    p = cli("build", "--json", real=True, cwd=tmp_path, check_rc=0)
     doc = json.loads(p.stdout)
     assert sorted((s["output"], s["stage"], s["status"]) for s in doc["shaders"]) == [
         ("build/shaders/ffx_fsr2_accumulate_pass.glsl.spv", "comp", "compiled"),

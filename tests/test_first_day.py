@@ -1,4 +1,5 @@
-"""A new user's first day: outputs, processes and file modes, through the real CLI."""
+"""A new user's first day: outputs, processes and file modes, through the CLI
+(a real subprocess wherever a umask, a signal or a process of its own matters)."""
 from __future__ import annotations
 
 import json
@@ -11,19 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from conftest import N_BUNDLED, SHADERS, write
+from support import N_BUNDLED, SHADERS, cli, write
 
 
-def run(*args: str, cwd: Path, umask: int = 0o022, rc: int | None = None) -> subprocess.CompletedProcess[str]:
-    """The real CLI in a subprocess, under ``umask``."""
-    env = dict(os.environ, NO_COLOR="1")
-    env.pop("FORCE_COLOR", None)
-    p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, capture_output=True, text=True,
-                       env=env, timeout=600, umask=umask)
-    if rc is not None:
-        assert p.returncode == rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
-    assert "Traceback" not in p.stderr, p.stderr
-    return p
+def run(*args: str, cwd: Path, umask: int | None = None, rc: int | None = None) -> subprocess.CompletedProcess[str]:
+    """The CLI (in a subprocess under ``umask`` when one is given)."""
+    return cli(*args, cwd=cwd, umask=umask, check_rc=rc)
 
 
 def modes(folder: Path) -> dict[str, int]:
@@ -139,7 +133,7 @@ def test_kill_9_of_a_build_leaves_no_worker_and_the_reader_gets_eof(tmp_path: Pa
     import signal
     import time
 
-    from conftest import CORPUS
+    from support import CORPUS
 
     env = dict(os.environ, NO_COLOR="1")
     p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", str(CORPUS), "-o", "o",
@@ -221,7 +215,7 @@ def test_cache_clear_and_trim_on_a_read_only_cache_exit_2(proj: Path, sub: list[
 
 @pytest.mark.parametrize("engine", ["glslang"])
 def test_the_chain_of_an_error_in_a_second_inclusion(tmp_path: Path, engine: str, monkeypatch) -> None:
-    from conftest import wheel_glslang_validator
+    from support import wheel_glslang_validator
     from himalaya_shaderc import CompileOptions, ShaderCompiler
 
     if engine == "glslangValidator" and wheel_glslang_validator():
@@ -335,7 +329,7 @@ def test_the_readme_python_blocks_run(tmp_path: Path, monkeypatch) -> None:
     import re
     import shutil
 
-    from conftest import REPO
+    from support import REPO
 
     blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
     assert blocks
@@ -365,7 +359,7 @@ def test_the_readme_python_blocks_run(tmp_path: Path, monkeypatch) -> None:
 def test_the_readme_size_suffixes_are_those_parse_size_takes() -> None:
     import re
 
-    from conftest import REPO
+    from support import REPO
     from himalaya_shaderc.config import parse_size
     from himalaya_shaderc.errors import UsageError
 
@@ -582,7 +576,7 @@ def test_an_output_folder_that_is_a_file_is_named_a_file(proj: Path) -> None:
 def test_readme_command_then_one_file_keeps_every_output_0644(tmp_path: Path) -> None:
     import shutil
 
-    from conftest import REPO
+    from support import REPO
 
     shutil.copytree(SHADERS, tmp_path / "shaders")
     shutil.copy(REPO / "pyproject.toml", tmp_path / "pyproject.toml")     # its permutations too
