@@ -1,13 +1,18 @@
-"""Faults injected on purpose, for tests: a plan passed to what runs
-foreign code (procpool.py's workers), as ninja passes a DiskInterface,
-instead of hooks read from the environment. Production code passes
-``NO_FAULTS``."""
+"""Faults injected on purpose, for tests: one plan passed to what runs
+foreign code (procpool.py's workers) and to the atomic writer
+(cache/files.py), as ninja passes a DiskInterface, instead of hooks read
+from the environment. Production code passes ``NO_FAULTS``.
+
+Standard library only: cache/ and every layer above it import this.
+"""
 from __future__ import annotations
 
 import dataclasses
 import os
 import signal
 import time
+from pathlib import Path
+from typing import BinaryIO
 
 
 class StartRefused(Exception):
@@ -16,23 +21,57 @@ class StartRefused(Exception):
 
 @dataclasses.dataclass(frozen=True)
 class FaultPlan:
-    """Faults a worker injects on itself, for tests. A worker's code calls
-    ``reached(name)`` just before it runs foreign code for ``name`` (a
-    shader's file name, a pipeline's name)."""
+    """Faults a process injects on itself, for tests.
+
+    A worker's code calls ``reached(name)`` just before it runs foreign code
+    for ``name`` (a shader's file name, a pipeline's name), and ``starting()``
+    when it starts. The atomic writer lets ``write`` put a temp file's bytes:
+    with ``kill_at_write`` set, the process SIGKILLs itself half-way through
+    its Nth write, after half the bytes reached the temp file (a writer
+    killed mid-write). A forked child counts its own writes from where the
+    fork found the count.
+    """
 
     crash_at: frozenset[str] = frozenset()   # reaching one, the worker dies by SIGSEGV (a crashing compiler or driver)
     hang_at: frozenset[str] = frozenset()    # reaching one, the worker sleeps an hour (a hung driver)
     refuse_start: bool = False               # every worker fails its start (a run that must start none)
+    kill_at_write: int = 0                   # the write that SIGKILLs the process half-way (1 = first; 0 = none)
+    kill_once: Path | None = None            # only the process that removes this file dies; the others go on
+    kill_under: Path | None = None           # only writes into this folder count
+    _writes: list[int] = dataclasses.field(default_factory=lambda: [0], compare=False, repr=False)
 
     def starting(self) -> None:
+        """Called as a worker starts: raises StartRefused if the plan says so."""
         if self.refuse_start:
             raise StartRefused("fault plan: a worker process was started")
 
     def reached(self, name: str) -> None:
+        """Called before a worker runs foreign code for ``name``: crash or hang there."""
         if name in self.crash_at:
             os.kill(os.getpid(), signal.SIGSEGV)
         if name in self.hang_at:
             time.sleep(3600)
+
+    def write(self, f: BinaryIO, path: Path, data: bytes) -> None:
+        """Write ``data``, bound for ``path``, to the open temp file ``f``
+        (all of it, unless this is the write that kills the process)."""
+        if self.kill_at_write:
+            if self.kill_under is None or Path(path).resolve().is_relative_to(self.kill_under.resolve()):
+                self._writes[0] += 1
+            if self._writes[0] == self.kill_at_write and self._armed():
+                f.write(data[:len(data) // 2])
+                f.flush()
+                os.kill(os.getpid(), signal.SIGKILL)
+        f.write(data)
+
+    def _armed(self) -> bool:
+        if self.kill_once is None:
+            return True
+        try:
+            os.unlink(self.kill_once)        # one process wins the unlink
+        except FileNotFoundError:
+            return False
+        return True
 
 
 NO_FAULTS = FaultPlan()

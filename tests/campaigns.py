@@ -18,8 +18,10 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from faults import killing_command
+from faults import command as fault_command
 from support import run_subprocess
+
+from himalaya_shaderc.faults import FaultPlan
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -149,7 +151,7 @@ def crashes(root: Path, trials: int = 50, seed: int = 7) -> dict[str, Any]:
         in_write = t % 2 == 1
         build = ["himalaya_shaderc", "build", "src", "-q"]
         if in_write:
-            cmd = killing_command(rng.randint(1, writes), *build)
+            cmd = fault_command(FaultPlan(kill_at_write=rng.randint(1, writes)), *build)
             kinds["in-write"] += 1
         else:
             cmd = [sys.executable, "-m", *build]

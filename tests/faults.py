@@ -1,86 +1,93 @@
-"""Fault plans for the writer (himalaya_shaderc.cache.files.FaultPlan), and a
-driver that runs a himalaya-shaderc module under one:
+"""The one test driver for fault plans: a himalaya-shaderc module run under
+a ``himalaya_shaderc.faults.FaultPlan``, so that tests crash, hang or
+refuse workers and SIGKILL writers half-way without any hook in the package.
 
-    python tests/faults.py --kill-at-write N [--once FLAG] [--under DIR] -m MODULE ARGS...
+    python tests/faults.py PLAN -m MODULE ARGS...
 
-runs ``python -m MODULE ARGS...`` in this process with every atomic write
-going through KillMidWrite(N): the process SIGKILLs itself half-way through
-its Nth write, after half the bytes reached the temp file. Forked children
-(compile workers, the build server's builds) count their own writes from
-where the fork found the count. With ``--once FLAG`` only the first process
-to reach its Nth write dies (it removes the file FLAG); the others go on.
-With ``--under DIR`` only writes into DIR count (a server's own writes at
-start-up do not).
+runs ``python -m MODULE ARGS...`` in this process; PLAN is the plan as JSON
+(``plan_json``): {"crash_at": [...], "hang_at": [...], "refuse_start": bool,
+"kill_at_write": N, "kill_once": FLAG, "kill_under": DIR}. The plan becomes
+the default plan of every worker pool the process makes (compile workers,
+Vulkan workers) and of every atomic write: the output writers (builder/,
+pipelines/, the build index) take no plan, so ``atomic_write`` is swapped
+for one that passes this plan, before the module imports it.
+
+Tests call ``command(plan, MODULE, ARGS...)`` for a command line, or
+``run(plan, ARGS..., cwd=...)`` to run ``himalaya-shaderc ARGS``.
 """
 from __future__ import annotations
 
-import argparse
+import json
 import os
 import runpy
-import signal
+import subprocess
 import sys
 from pathlib import Path
-from typing import BinaryIO
+from typing import Any
 
 from himalaya_shaderc.cache import files
+from himalaya_shaderc.faults import FaultPlan
 
 DRIVER = Path(__file__).resolve()
 
 
-class KillMidWrite(files.FaultPlan):
-    """SIGKILL this process half-way through its ``nth`` atomic write."""
-
-    def __init__(self, nth: int, once: Path | None = None, under: Path | None = None) -> None:
-        self.nth = nth
-        self.once = once
-        self.under = under
-        self.writes = 0
-
-    def write(self, f: BinaryIO, path: Path, data: bytes) -> None:
-        if self.under is None or Path(path).resolve().is_relative_to(self.under.resolve()):
-            self.writes += 1
-        if self.writes == self.nth and self._armed():
-            f.write(data[:len(data) // 2])
-            f.flush()
-            os.kill(os.getpid(), signal.SIGKILL)
-        f.write(data)
-
-    def _armed(self) -> bool:
-        if self.once is None:
-            return True
-        try:
-            os.unlink(self.once)        # one process wins the unlink
-        except FileNotFoundError:
-            return False
-        return True
+def plan_json(plan: FaultPlan) -> str:
+    doc: dict[str, Any] = {"crash_at": sorted(plan.crash_at), "hang_at": sorted(plan.hang_at),
+                           "refuse_start": plan.refuse_start, "kill_at_write": plan.kill_at_write,
+                           "kill_once": plan.kill_once and str(plan.kill_once),
+                           "kill_under": plan.kill_under and str(plan.kill_under)}
+    return json.dumps(doc)
 
 
-def killing_command(nth: int, *module_args: str, once: Path | None = None, under: Path | None = None) -> list[str]:
-    """The command line of ``python -m MODULE ARGS...`` under KillMidWrite(nth)."""
-    extra = (["--once", str(once)] if once is not None else []) + (["--under", str(under)] if under else [])
-    return [sys.executable, str(DRIVER), "--kill-at-write", str(nth), *extra, "-m", *module_args]
+def plan_of(text: str) -> FaultPlan:
+    doc = json.loads(text)
+    return FaultPlan(crash_at=frozenset(doc.get("crash_at", ())), hang_at=frozenset(doc.get("hang_at", ())),
+                     refuse_start=bool(doc.get("refuse_start")), kill_at_write=int(doc.get("kill_at_write", 0)),
+                     kill_once=Path(doc["kill_once"]) if doc.get("kill_once") else None,
+                     kill_under=Path(doc["kill_under"]) if doc.get("kill_under") else None)
 
 
-def install(plan: files.FaultPlan) -> None:
-    """Make every atomic write of this process go through ``plan``: the
-    modules that import atomic_write after this call bind this one."""
+def command(plan: FaultPlan, *module_args: str) -> list[str]:
+    """The command line of ``python -m MODULE ARGS...`` under ``plan``."""
+    return [sys.executable, str(DRIVER), plan_json(plan), "-m", *module_args]
+
+
+def run(plan: FaultPlan, *args: str, cwd: Path, check_rc: int | None = None,
+        env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """``himalaya-shaderc ARGS`` in a subprocess under ``plan``; no traceback
+    on stderr, and with ``check_rc`` that exit status."""
+    e = {k: v for k, v in os.environ.items() if k != "FORCE_COLOR"} | {"NO_COLOR": "1"} | (env or {})
+    p = subprocess.run(command(plan, "himalaya_shaderc", *args), cwd=cwd, capture_output=True,
+                       text=True, env=e, timeout=600)
+    if check_rc is not None:
+        assert p.returncode == check_rc, f"rc={p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}"
+    assert "Traceback" not in p.stderr, p.stderr
+    return p
+
+
+def install(plan: FaultPlan) -> None:
+    """Make ``plan`` this process's default: of the pools, and of every
+    atomic write (the modules that import atomic_write after this call
+    bind the swapped one)."""
     real = files.atomic_write
 
-    def atomic_write(path: Path, data: bytes, faults: files.FaultPlan | None = None) -> None:
+    def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None) -> None:
         real(path, data, faults or plan)
 
     files.atomic_write = atomic_write    # type: ignore[assignment]
+    # imported after the swap: they import the writers
+    from himalaya_shaderc.builder.workers import MissCompiler
+    from himalaya_shaderc.pipelines.vulkan.pool import WorkerPool
+
+    MissCompiler.faults = plan
+    WorkerPool.faults = plan
 
 
 def main() -> None:
-    at = sys.argv.index("-m")         # what follows ``-m MODULE`` is the module's own
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--kill-at-write", type=int, required=True)
-    parser.add_argument("--once", type=Path)
-    parser.add_argument("--under", type=Path)
-    args = parser.parse_args(sys.argv[1:at])
-    module, rest = sys.argv[at + 1], sys.argv[at + 2:]
-    install(KillMidWrite(args.kill_at_write, args.once, args.under))
+    if len(sys.argv) < 4 or sys.argv[2] != "-m":
+        sys.exit(f"usage: {sys.argv[0]} PLAN -m MODULE ARGS...")
+    plan, module, rest = plan_of(sys.argv[1]), sys.argv[3], sys.argv[4:]
+    install(plan)
     sys.argv = [module, *rest]
     runpy.run_module(module, run_name="__main__", alter_sys=True)
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-import faulty
+import faults as fault_driver
 from support import cli
 from himalaya_shaderc.faults import FaultPlan
 
@@ -66,7 +66,7 @@ def run_json(project: Path, *args: str, rc: int | None = None, env: dict[str, st
     """``pipelines --json ARGS``; with ``faults``, its Vulkan workers are given that fault plan."""
     cmd = ("pipelines", "shaders/pipelines.toml", "--json", *args)
     if faults is not None:
-        p = faulty.run(faults, *cmd, cwd=project, env=env, check_rc=rc)
+        p = fault_driver.run(faults, *cmd, cwd=project, env=env, check_rc=rc)
     else:
         p = cli(*cmd, cwd=project, env=env, check_rc=rc)
     return json.loads(p.stdout)

@@ -10,13 +10,13 @@ from typing import Any, Callable
 
 import pytest
 
-from faults import KillMidWrite
 from himalaya_shaderc.cache import manage
 from himalaya_shaderc.cache.disk import DiskCache
 from himalaya_shaderc.cache.entry import EntryState, judge
 from himalaya_shaderc.cache.files import file_digest
 from himalaya_shaderc.cache.key import FORMAT_VERSION
 from himalaya_shaderc.cache.layout import CacheLayout
+from himalaya_shaderc.faults import FaultPlan
 
 KEY = "ab" + "0" * 30
 SPIRV = (0x07230203).to_bytes(4, "little") + bytes(60)
@@ -114,7 +114,7 @@ def killed_writer(cache: Path, nth: int, spirv: bytes, meta: dict[str, Any]) -> 
     pid = os.fork()
     if pid == 0:
         try:
-            DiskCache(cache, faults=KillMidWrite(nth)).write(KEY, spirv, meta)
+            DiskCache(cache, faults=FaultPlan(kill_at_write=nth)).write(KEY, spirv, meta)
         finally:
             os._exit(0)     # not reached when the plan fired
     _, status = os.waitpid(pid, 0)

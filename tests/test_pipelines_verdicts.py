@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 
 from support import cli
-import faulty
+import faults as fault_driver
 from himalaya_shaderc.faults import FaultPlan
 from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
 
@@ -183,7 +183,7 @@ def test_unsupported_results_are_recorded_and_a_cached_run_never_opens_the_devic
 
 def test_the_no_device_hook_fails_a_run_that_opens_the_device(classic: Path) -> None:
     project = classic
-    p = faulty.run(NO_DEVICE, "pipelines", "shaders/pipelines.toml", "--only", "gtao", cwd=project, check_rc=2)
+    p = fault_driver.run(NO_DEVICE, "pipelines", "shaders/pipelines.toml", "--only", "gtao", cwd=project, check_rc=2)
     assert "fault plan: a worker process was started" in p.stderr
 
 

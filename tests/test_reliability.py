@@ -17,7 +17,9 @@ import pytest
 
 import campaigns
 from support import cli, cli_json, write
-from faults import killing_command
+from faults import command as fault_command
+
+from himalaya_shaderc.faults import FaultPlan
 
 
 def test_concurrent_builds_into_one_cache_and_output(tmp_path: Path) -> None:
@@ -37,7 +39,7 @@ def test_every_corruption_is_detected_counted_and_rebuilt(tmp_path: Path) -> Non
 
 def test_killed_writer_debris_is_cleaned_later(tmp_path: Path) -> None:
     campaigns.make_tree(tmp_path, shaders=6)
-    p = subprocess.run(killing_command(15, "himalaya_shaderc", "build", "src", "-q", "-j", "1"),  # an output write
+    p = subprocess.run(fault_command(FaultPlan(kill_at_write=15), "himalaya_shaderc", "build", "src", "-q", "-j", "1"),  # an output write
                        cwd=tmp_path, capture_output=True)
     assert p.returncode == -signal.SIGKILL
     debris = list((tmp_path / "build").rglob(".*.tmp")) + list((tmp_path / "cache").rglob(".*.tmp"))

@@ -16,7 +16,9 @@ from pathlib import Path
 import pytest
 
 from support import N_BUNDLED, SHADERS, write
-from faults import killing_command
+from faults import command as fault_command
+
+from himalaya_shaderc.faults import FaultPlan
 
 ENV = {"NO_COLOR": "1"}
 
@@ -127,7 +129,8 @@ def killing_server(tmp_path_factory: pytest.TempPathFactory, project: Path, monk
     monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(d))
     flag = d / "kill-once"
     flag.touch()
-    proc = subprocess.Popen(killing_command(3, "himalaya_shaderc.server.daemon", "--idle", "300", once=flag, under=project),
+    proc = subprocess.Popen(fault_command(FaultPlan(kill_at_write=3, kill_once=flag, kill_under=project),
+                                          "himalaya_shaderc.server.daemon", "--idle", "300"),
                             cwd=d, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, env={**os.environ, **ENV}, start_new_session=True)
     deadline = time.monotonic() + 60

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import faulty
+import faults as fault_driver
 from himalaya_shaderc.builder.workers import FORK_AT
 from himalaya_shaderc.faults import FaultPlan
 
@@ -27,7 +27,7 @@ def tree(root: Path, n: int) -> None:
 
 def build(root: Path, *args: str, faults: FaultPlan | None = None) -> tuple[int, dict]:
     if faults is not None:
-        p = faulty.run(faults, "build", "src", "--json", *args, cwd=root)
+        p = fault_driver.run(faults, "build", "src", "--json", *args, cwd=root)
         return p.returncode, json.loads(p.stdout)
     p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "src", "--json", *args], cwd=root,
                        capture_output=True, text=True, env=dict(os.environ), timeout=300)

@@ -19,10 +19,11 @@ from typing import TYPE_CHECKING, Any, Callable
 from .. import __version__
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
+from ..faults import FaultPlan
 from ..paths import real_path
 from ..stages import ShaderStage, stage_of
 from .disk import DiskCache
-from .files import RACY_NS, FaultPlan, FileHashes, file_digest
+from .files import RACY_NS, FileHashes, file_digest
 from .key import FORMAT_VERSION, cache_key
 from .layout import default_cache_dir
 

@@ -13,8 +13,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
+from ..faults import FaultPlan
 from .entry import EntryState, Verdict, inputs_of, is_newer, judge
-from .files import FaultPlan, atomic_write
+from .files import atomic_write
 from .key import FORMAT_VERSION
 from .layout import SLOTS, CacheLayout
 

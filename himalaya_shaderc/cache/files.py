@@ -1,6 +1,6 @@
 """File utilities every writer of the cache and of outputs shares: the
-atomic write, its fault plan, the content digest and a stat-keyed memo of
-digests.
+atomic write (given a fault plan in tests), the content digest and a
+stat-keyed memo of digests.
 
 A write goes to a unique temp file beside its target, then os.replace: a
 reader sees the old file or the new one, never half of one, and a writer
@@ -12,25 +12,12 @@ from __future__ import annotations
 import os
 import threading
 from pathlib import Path
-from typing import BinaryIO
 
 import xxhash
 
+from ..faults import NO_FAULTS, FaultPlan
+
 RACY_NS = 2_000_000_000  # stat results are trusted only for files older than this
-
-
-class FaultPlan:
-    """Where an atomic write fails on purpose. The plan writes the temp
-    file's bytes; this one writes them all and never fails. Tests pass a
-    subclass that stops half-way (a SIGKILL, a full disk), as ninja's tests
-    pass their own disk interface."""
-
-    def write(self, f: BinaryIO, path: Path, data: bytes) -> None:
-        """Write ``data``, bound for ``path``, to the open temp file ``f``."""
-        f.write(data)
-
-
-NO_FAULTS = FaultPlan()
 
 
 def temp_path(path: Path, tag: str) -> Path:
