@@ -32,6 +32,10 @@ ENGINES = {
     "glslangValidator": "himalaya_shaderc.compile.glslang_validator:GlslangValidatorEngine",
 }
 OUTPUT_NAMES = ("keep", "strip-glsl")
+DEFAULT_TARGET_ENV = "vulkan1.3"
+DEFAULT_PROFILE = "release"
+DEFAULT_ENGINE = "glslang"
+DEFAULT_OUTPUT_NAMES = "keep"
 STAGES = tuple(s.value for s in ShaderStage)
 DEFAULT_DEVICE = "lavapipe"                 # the Vulkan device of `pipelines` and `watch --pipelines`
 DEFAULT_NAMESPACE = "himalaya-shaderc"      # the remote cache's key prefix
@@ -90,12 +94,12 @@ OPTIONS: tuple[Option, ...] = (
     Option("include", (str, list), [], ("-I",), "paths", "include root (repeatable; default: the source root)",
            path=True),
     Option("define", (list, dict), [], ("-D",), "texts", "NAME[=VALUE] (repeatable)"),
-    Option("profile", (str,), "release", ("--profile",), "choice",
+    Option("profile", (str,), DEFAULT_PROFILE, ("--profile",), "choice",
            "release: optimised, debug info stripped [default]; debug: unoptimised with debug info",
            choices=PROFILES, compile=True),
-    Option("target_env", (str,), "vulkan1.3", ("--target-env",), "choice", "[{default}]", choices=TARGET_ENVS,
+    Option("target_env", (str,), DEFAULT_TARGET_ENV, ("--target-env",), "choice", "[{default}]", choices=TARGET_ENVS,
            compile=True),
-    Option("engine", (str,), "glslang", ("--engine",), "choice",
+    Option("engine", (str,), DEFAULT_ENGINE, ("--engine",), "choice",
            "glslang: in-process [default]; glslangValidator: the system binary", choices=tuple(ENGINES)),
     Option("jobs", (int,), os.cpu_count() or 1, ("-j", "--jobs"), "count",
            "parallel compiles: worker processes, or threads for a few misses; at most one per core "
@@ -119,7 +123,7 @@ OPTIONS: tuple[Option, ...] = (
            "a pipelines TOML: build exactly the shader variants its pipelines use", path=True),
     Option("stage", flags=("--stage",), cli="choice", choices=STAGES,
            help="the stage of shader files named on the command line (e.g. a stage-less .glsl)"),
-    Option("output_names", (str,), "keep", ("--output-names",), "choice",
+    Option("output_names", (str,), DEFAULT_OUTPUT_NAMES, ("--output-names",), "choice",
            "keep: x.comp.glsl -> x.comp.glsl.spv [default]; strip-glsl: x.comp.glsl -> x.comp.spv",
            choices=OUTPUT_NAMES),
     Option("config_file", flags=("--config",), cli="path", help="the config file [found upward from the sources]"),

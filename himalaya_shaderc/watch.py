@@ -29,6 +29,7 @@ from .builder.plan import ShaderJob
 from .builder.rules import with_flags
 from .builder.runner import BuildReport, BuildSettings, ShaderReport, diag_json, display, make_compiler, plan_jobs, run_build
 from .cache.compiler import CachedShaderCompiler
+from .options import DEFAULT_DEVICE
 
 # editor and tool debris that never triggers a build
 IGNORED_NAME = re.compile(r"(^\.#|^#.*#$|~$|\.sw[a-p]$|\.swx$|^4913$|\.tmp$|\.bak$|\.orig$|^\.DS_Store$|"
@@ -145,7 +146,7 @@ def batches(paths: list[Path], stop: threading.Event | None = None, quiet_ms: in
 class Watcher:
     """Keeps the build of ``settings`` up to date, one batch at a time."""
 
-    def __init__(self, settings: BuildSettings, pipelines: Path | None = None, device: str = "lavapipe") -> None:
+    def __init__(self, settings: BuildSettings, pipelines: Path | None = None, device: str = DEFAULT_DEVICE) -> None:
         self.settings = settings
         self.pipelines = pipelines
         self.device = device

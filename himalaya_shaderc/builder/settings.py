@@ -7,6 +7,7 @@ import os
 from pathlib import Path
 
 from ..compile.types import CompileOptions
+from ..options import DEFAULT_ENGINE, DEFAULT_NAMESPACE, DEFAULT_OUTPUT_NAMES
 from ..paths import display
 from ..stages import ShaderStage
 from .rules import FileRules
@@ -18,7 +19,7 @@ class BuildSettings:
     out_dir: Path
     cache_dir: Path
     options: CompileOptions
-    engine: str = "glslang"
+    engine: str = DEFAULT_ENGINE
     jobs: int = os.cpu_count() or 1
     keep_going: bool = True
     check: bool = False
@@ -29,14 +30,14 @@ class BuildSettings:
     remote: str | None = None             # redis://..., rediss://..., file://...
     remote_read_only: bool = False
     remote_timeout: float = 1.0
-    remote_namespace: str = "himalaya-shaderc"
+    remote_namespace: str = DEFAULT_NAMESPACE
     werror: bool = False                  # a shader with a warning fails (keeps its last good output)
     depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
     stamp: Path | None = None             # touched after every successful build (make has no restat)
     config_file: Path | None = None       # a prerequisite in OUT/manifest.json.d
     rules: FileRules | None = None        # the config's per-file rules ([files])
     stage: ShaderStage | None = None      # --stage: of files named one by one
-    output_names: str = "keep"            # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
+    output_names: str = DEFAULT_OUTPUT_NAMES  # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
     report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
     notes: list[str] = dataclasses.field(default_factory=list)   # warnings from reading the config
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..errors import EnvironmentError_
+from ..options import DEFAULT_ENGINE
 from ..stages import ShaderStage, stage_of
 from .includer import FileIncluder, SourceError, read_source
 from .types import CompileOptions, CompileResult, Diagnostic
@@ -26,7 +27,7 @@ class ShaderCompiler:
     when it cannot load; ``warnings`` then says why.
     """
 
-    def __init__(self, options: CompileOptions | None = None, engine: str = "glslang",
+    def __init__(self, options: CompileOptions | None = None, engine: str = DEFAULT_ENGINE,
                  fallback: bool = True) -> None:
         # imported here, not at module level: engine imports this package's
         # modules, so a module-level import would be an import-time cycle

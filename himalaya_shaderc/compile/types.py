@@ -5,7 +5,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
-from ..options import COMPILE_KEYS, OPTIMIZE, PROFILES, TARGET_ENVS
+from ..options import COMPILE_KEYS, DEFAULT_PROFILE, DEFAULT_TARGET_ENV, OPTIMIZE, PROFILES, TARGET_ENVS
 from ..stages import ShaderStage
 from ..variant import ordered
 
@@ -34,8 +34,8 @@ class CompileOptions:
 
     include_roots: tuple[Path, ...] = ()
     defines: tuple[tuple[str, str | None], ...] = ()
-    target_env: str = "vulkan1.3"
-    profile: str = "release"
+    target_env: str = DEFAULT_TARGET_ENV
+    profile: str = DEFAULT_PROFILE
     optimize: str | None = None   # None: the profile's choice
     strip: bool | None = None     # None: the profile's choice
     project_dir: Path = dataclasses.field(default_factory=Path.cwd)

@@ -22,6 +22,7 @@ from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions
 from ..config import did_you_mean
 from ..errors import EnvironmentError_, UsageError
+from ..options import DEFAULT_DEVICE, DEFAULT_ENGINE
 from .environment import environment_fingerprint
 from .features import Needs, label, pipeline_needs
 from .interface import check_interfaces
@@ -37,8 +38,8 @@ Messages = list[dict[str, str]]
 class CheckSettings:
     options: CompileOptions
     cache_dir: Path
-    engine: str = "glslang"
-    device: str = "lavapipe"
+    engine: str = DEFAULT_ENGINE
+    device: str = DEFAULT_DEVICE
     jobs: int = os.cpu_count() or 1
     only: tuple[str, ...] = ()
     timeout: float = 120.0
