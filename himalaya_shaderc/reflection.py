@@ -32,7 +32,7 @@ from .cache.compiler import CachedShaderCompiler
 from .cache.files import atomic_write, file_digest
 from .cache.layout import CacheLayout
 from .compile.types import CompileOptions
-from .errors import EnvironmentError_
+from .errors import EXIT_FAILED, EXIT_OK, EnvironmentError_
 from .pipelines import enums
 from .pipelines.reflect import Reflection, Reflector
 from .pipelines.shader_entry import shader_entry
@@ -50,7 +50,7 @@ class ReflectReport:
 
     @property
     def return_code(self) -> int:
-        return 1 if self.errors else 0
+        return EXIT_FAILED if self.errors else EXIT_OK
 
     def to_json(self) -> dict[str, Any]:
         return {"format": FORMAT, "shaders": self.shaders, "errors": self.errors}

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from ..compile.types import Diagnostic
+from ..errors import EXIT_CHECK_COMPILE_FAILED, EXIT_FAILED, EXIT_OK
 from ..paths import display, display_text
 from .plan import ShaderJob
 
@@ -92,14 +93,15 @@ class BuildReport:
 
     @property
     def return_code(self) -> int:
-        """0 ok; 1 a shader failed, or (--check) an output would change or be
-        removed; with --check a shader that failed to compile is 3, so a
-        script tells the two apart without --json."""
+        """The exit status (errors.EXIT_CODES): OK, or FAILED when a shader
+        failed or (--check) an output would change or be removed; with
+        --check a shader that failed to compile is CHECK_COMPILE_FAILED, so
+        a script tells the two apart without --json."""
         if self.failed:
-            return 3 if self.check else 1
+            return EXIT_CHECK_COMPILE_FAILED if self.check else EXIT_FAILED
         if self.check and (self.check_changes or self.removed):
-            return 1
-        return 0
+            return EXIT_FAILED
+        return EXIT_OK
 
     @property
     def shader_warnings(self) -> int:

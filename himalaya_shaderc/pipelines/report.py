@@ -7,6 +7,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+from ..errors import EXIT_FAILED, EXIT_OK
 from .junit import junit_report
 
 STATUSES = ("ok", "cached", "failed", "unsupported", "skipped")
@@ -53,7 +54,7 @@ class CheckReport:
 
     @property
     def return_code(self) -> int:
-        return 1 if self.count("failed") or self.count("unsupported") else 0
+        return EXIT_FAILED if self.count("failed") or self.count("unsupported") else EXIT_OK
 
     def to_json(self) -> dict[str, Any]:
         dev = None
