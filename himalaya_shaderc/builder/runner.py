@@ -18,7 +18,7 @@ from pathlib import Path
 from ..cache.compiler import CachedShaderCompiler
 from ..compile import ShaderCompiler
 from ..errors import EnvironmentError_
-from ..paths import display, forget_paths
+from ..paths import display
 from .index import TOUCH_EVERY_NS
 from .outcome import Outcomes, Progress
 from .plan import ShaderJob, empty_warning, plan_jobs
@@ -29,9 +29,9 @@ from .report import BuildReport, ShaderReport, ShaderStatus, diag_json, displaye
 from .serve import index_fingerprint, open_index, serve
 from .settings import BuildSettings
 
-# The names the rest of the package (watch, reflection, cli/, the build server) takes from here.
+# The names the rest of the package (watch, reflection, cli/) takes from here.
 __all__ = ["BuildReport", "BuildSettings", "ShaderReport", "ShaderStatus", "diag_json", "display", "displayed",
-           "empty_warning", "forget_paths", "index_fingerprint", "make_compiler", "plan_jobs", "run_build"]
+           "empty_warning", "index_fingerprint", "make_compiler", "plan_jobs", "run_build"]
 
 
 def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
