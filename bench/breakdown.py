@@ -142,8 +142,8 @@ def served(hs: list[str], work: Path, runs: int) -> dict:
 
     try:
         out.update({f"server {k}": v for k, v in status()["start"].items()})
-        out["client imports (himalaya_shaderc + client + server modules)"] = wall(
-            [PY, "-c", "import himalaya_shaderc.server.client, himalaya_shaderc.server.daemon"], max(9, runs))
+        out["client imports (himalaya_shaderc + server.client + server.protocol)"] = wall(
+            [PY, "-c", "import himalaya_shaderc.server.client, himalaya_shaderc.server.protocol"], max(9, runs))
 
         def build(prepare, n: int, jobs: str = "-j2") -> dict[str, float]:
             walls, child, cpu = [], [], []
