@@ -3,9 +3,9 @@
 glslang and SPIRV-Tools release the GIL, but every compile also runs
 Python (the includer callbacks, keys, ``.meta`` records, cache and output
 writes), and with threads that half runs one at a time. So once a build
-has found enough misses it forks worker processes (procpool.py; a fork
-costs a few milliseconds) and streams the misses to them while it goes on
-looking up the rest. A worker compiles, writes the cache entry and the
+has found enough misses it forks worker processes (procpool.py; forked,
+so a worker imports and loads nothing anew) and streams the misses to
+them while it goes on looking up the rest. A worker compiles, writes the cache entry and the
 output, and sends back the report; the parent keeps the manifest, the
 remote and the memory tier, so nothing but atomic file writes is shared. A
 worker that dies (a compiler crash) fails only the shader it was

@@ -44,7 +44,7 @@ def socket_path() -> Path:
 
 def identity() -> str:
     """The code a build would run: version, interpreter, and the size and
-    mtime of every file of the package (about 60 stats)."""
+    mtime of every file of the package (a stat each, no read)."""
     h = xxhash.xxh3_128(f"{__version__}\0{sys.executable}".encode())
     for dirpath, dirs, files in os.walk(PACKAGE):
         dirs[:] = sorted(d for d in dirs if d != "__pycache__")

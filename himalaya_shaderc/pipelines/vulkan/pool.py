@@ -117,6 +117,6 @@ class WorkerPool:
 
     def close(self) -> None:
         """Stop every worker. Nothing is left to tear down cleanly: the
-        process exit releases the device, so workers are killed, not joined
-        through vkDestroyDevice (about 10 ms each)."""
+        process exit releases the device, so workers are killed rather than
+        made to wait for vkDestroyDevice, which the exit does not need."""
         self.pool.close(kill=True)
