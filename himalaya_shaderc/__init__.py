@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import importlib
 
-TYPE_CHECKING = False     # not typing's: importing typing costs every command milliseconds
+TYPE_CHECKING = False     # not typing's: importing typing would slow every command's start
 
 __version__ = "0.1.0"
 
