@@ -218,3 +218,71 @@ def test_flags_that_report_bytes_saved_are_not_served(tmp_path: Path) -> None:
     build(tmp_path, options={"optimize": "size"})
     third = build(tmp_path, options={"optimize": "size"})
     assert len(fast(third)) == len(third.shaders) == 3 and third.bytes_saved is None
+
+
+def _twins(a: Path, b: Path, data_a: bytes, data_b: bytes) -> None:
+    """Write two files of one size whose size, mtime and ctime are equal:
+    only their inode tells them apart (as after swapping folders by mv)."""
+    assert len(data_a) == len(data_b)
+    for _ in range(200):
+        a.write_bytes(data_a)
+        b.write_bytes(data_b)
+        os.utime(a, ns=(10**18, 10**18))
+        os.utime(b, ns=(10**18, 10**18))
+        if a.stat().st_ctime_ns == b.stat().st_ctime_ns:
+            return
+    pytest.skip("could not give two files one ctime")
+
+
+def test_folders_swapped_by_mv_are_not_served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """mv keeps a file's size, mtime and ctime: two folders whose files
+    have equal stats, swapped, differ only in the files' inodes. Neither
+    the index nor the .meta's include stats may serve the old outputs."""
+    from himalaya_shaderc.cache import compiler as cache_compiler
+
+    monkeypatch.setattr(cache_compiler, "RACY_NS", -1, raising=False)   # its .meta stat rule, if any
+    src = tmp_path / "src"
+    for d in ("dirA", "dirB"):
+        (src / d).mkdir(parents=True)
+    frag = b'#version 450\n#include "h.glsl"\nlayout(location=0) out vec4 o;\nvoid main(){ o = vec4(K); }\n'
+    _twins(src / "dirA" / "x.frag", src / "dirB" / "x.frag", frag, frag.replace(b"(K)", b"(J)"))
+    _twins(src / "dirA" / "y.frag", src / "dirB" / "y.frag", frag, frag)   # one key: only h.glsl differs
+    _twins(src / "dirA" / "h.glsl", src / "dirB" / "h.glsl", b"const float K = 0.111, J = 0.5;\n",
+           b"const float K = 0.999, J = 0.7;\n")
+    build(tmp_path)
+    build(tmp_path)
+    (src / "dirA").rename(src / "dirC")
+    (src / "dirB").rename(src / "dirA")
+    (src / "dirC").rename(src / "dirB")
+    r = build(tmp_path)
+    assert fast(r) == set()
+    assert outputs(tmp_path) == clean_outputs(tmp_path, "ref")
+
+
+def test_the_stat_signatures_hold_the_inode() -> None:
+    from himalaya_shaderc.cache.files import FileHashes
+
+    from types import SimpleNamespace
+    from typing import Any
+
+    st: Any = os.stat(__file__)
+    fields = ("st_size", "st_mtime_ns", "st_ctime_ns", "st_ino", "st_dev")
+    st = SimpleNamespace(**{f: getattr(st, f) for f in fields})
+    moved: Any = SimpleNamespace(**{**vars(st), "st_ino": st.st_ino + 1})
+    assert index_mod._sig(st) != index_mod._sig(moved)
+    hashes = FileHashes()
+    hashes.digest(Path(__file__), st)
+    calls: list[Path] = []
+    real = Path.read_bytes
+
+    def spy(self: Path) -> bytes:
+        calls.append(self)
+        return real(self)
+
+    import unittest.mock
+
+    with unittest.mock.patch.object(Path, "read_bytes", spy):
+        hashes.digest(Path(__file__), st)
+        assert calls == []
+        hashes.digest(Path(__file__), moved)
+    assert calls == [Path(__file__)]

@@ -34,7 +34,8 @@ CASES = {"replay": ["build", "--cache-dir", "cache"], "json": ["build", "--json"
          "edit_source": ["build"], "same_size_and_mtime": ["build"], "edit_header": ["build"],
          "include_probe": ["build"], "add_shader": ["build"], "delete_shader": ["build"],
          "delete_output": ["build"], "modify_output": ["build"], "config": ["build"], "environment": ["build"],
-         "argv": ["build"], "racy": ["build"], "symlink": ["build", "shaders"], "depfile": ["build", "--depfile"]}
+         "argv": ["build"], "racy": ["build"], "swap_folders": ["build"], "symlink": ["build", "shaders"],
+         "depfile": ["build", "--depfile"]}
 
 
 def run(project: Path, args: list[str], env: dict[str, str]) -> tuple[subprocess.CompletedProcess[str], bool]:
@@ -57,6 +58,15 @@ def _project(root: Path, name: str) -> Path:
     (project / "src" / "b.vert").write_text(B_VERT)
     (project / "inc" / "common.glsl").write_text(COMMON)
     (project / "himalaya-shaderc.toml").write_text(CONFIG)
+    if name == "swap_folders":  # inc_b/common.glsl: another content, the same size, mtime and (mostly) ctime
+        (project / "inc_b").mkdir()
+        twins = (project / "inc" / "common.glsl", project / "inc_b" / "common.glsl")
+        for _ in range(100):
+            twins[1].write_text(COMMON.replace("1.0", "0.3"))   # a content no other case compiles
+            for t in twins:
+                os.utime(t, ns=(10**18, 10**18))
+            if twins[0].stat().st_ctime_ns == twins[1].stat().st_ctime_ns:
+                break
     if name == "symlink":       # SRC is a link to one of two trees
         shutil.copytree(project / "src", project / "src_b")
         (project / "src_b" / "b.vert").write_text(B_VERT.replace("0.0", "1.0"))
@@ -175,6 +185,17 @@ def test_same_size_and_mtime(case: tuple[Path, dict[str, str]]) -> None:
     path.write_text(B_VERT.replace("0.0", "3.0"))
     os.utime(path, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert "1 compiled, 1 cached" in changed(project, env).stderr
+
+
+def test_swap_folders(case: tuple[Path, dict[str, str]]) -> None:
+    """Folders swapped by mv keep their files' size, mtime and ctime; the inode tells."""
+    project, env = case
+    old = spv(project, "a.frag")
+    (project / "inc").rename(project / "inc_c")
+    (project / "inc_b").rename(project / "inc")
+    (project / "inc_c").rename(project / "inc_b")
+    assert "1 compiled, 1 cached" in changed(project, env).stderr
+    assert spv(project, "a.frag") != old
 
 
 def test_edit_header(case: tuple[Path, dict[str, str]]) -> None:

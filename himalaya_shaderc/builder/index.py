@@ -5,17 +5,18 @@ One JSON file per output folder, ``<cache>/builds/<xxh3 of the folder>.json``
 (ninja's ``.ninja_log`` + ``.ninja_deps``, git's index):
 
     {"format", "fingerprint", "recorded_ns", "outputs_ns", "touched_ns",
-     "paths": [[abs path, size, mtime_ns, ctime_ns] | [abs path] (absent)],
+     "paths": [[abs path, size, mtime_ns, ctime_ns, ino, dev] | [abs path] (absent)],
      "jobs": {output_rel: {"src", "stage", "defines", "inc": [path ids], "probe": [path ids],
-                           "key", "xxh3", "size", "out": [size, mtime_ns, ctime_ns], "dep": [...] | null,
+                           "key", "xxh3", "size", "out": [size, mtime_ns, ctime_ns, ino, dev], "dep": [...] | null,
                            "diag": [[file, line, severity, message, chain, source line]] (warnings; absent: none)}}}
 
 A job is served from the index only when the settings fingerprint (tool
 version, engine identity, every compile flag) is the same, every path it
-read or probed has the recorded stat (size, mtime and ctime: a ``cp -p``
-restore keeps mtime but not ctime), and none of them was modified within
-RACY_NS before the run that recorded it began (a write in the same clock
-tick as our read keeps the stat). The output must have its recorded stat
+read or probed has the recorded stat (size, mtime, ctime, inode and
+device: a ``cp -p`` restore keeps mtime but not ctime, and swapping two
+folders by ``mv`` keeps all three but not the inode), and none of them
+was modified within RACY_NS before the run that recorded it began (a
+write in the same clock tick as our read keeps the stat). The output must have its recorded stat
 and be older than RACY_NS when it was stat'ed, or else its bytes must still
 hash to the recorded XXH3 (so a just-written output costs one read, once). Anything else goes
 through the content-hash cache, which decides by content, and the index is
@@ -38,7 +39,7 @@ from ..cache.layout import CacheLayout
 from ..compile.types import Diagnostic
 from .plan import ShaderJob
 
-FORMAT = 2       # 2: jobs record their warnings ("diag")
+FORMAT = 3       # 2: jobs record their warnings ("diag"); 3: stats hold inode and device
 # One shader whose output is in place: (job, output, key, xxh3, size,
 # includes, probes, depfile digest or None, diagnostics).
 IndexRecord = tuple[ShaderJob, Path, str, str, int, list[str], list[str], str | None, list[Diagnostic]]
@@ -46,7 +47,8 @@ TOUCH_EVERY_NS = 3600 * 10**9   # refresh the cache entries' LRU clock at most h
 
 
 def _sig(st: os.stat_result) -> list[int]:
-    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns]
+    """What stands in for a file's content: git's index fields, inode included."""
+    return [st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev]
 
 
 class BuildIndex:
@@ -92,8 +94,7 @@ class BuildIndex:
             except OSError:
                 ok = False
             else:
-                ok = (len(rec) == 4 and rec[1] == st.st_size and rec[2] == st.st_mtime_ns
-                      and rec[3] == st.st_ctime_ns
+                ok = (rec[1:] == _sig(st)
                       and self.recorded_ns - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS)
         except (IndexError, TypeError):
             ok = False

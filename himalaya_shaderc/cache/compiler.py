@@ -1,11 +1,10 @@
 """CachedShaderCompiler: a ShaderCompiler behind a memory, a disk and an
 optional remote tier.
 
-A lookup re-checks every include (stat fast path, re-hashing files that are
-new or racy), every probe (a lookup that found nothing must still find
-nothing), and through ``entry.judge`` the ``.spv`` hash and the SPIR-V
-magic. Anything missing, unreadable, mismatched or of a newer format is a
-miss.
+A lookup re-checks every include (its content, hashed once a run), every
+probe (a lookup that found nothing must still find nothing), and through
+``entry.judge`` the ``.spv`` hash and the SPIR-V magic. Anything missing,
+unreadable, mismatched or of a newer format is a miss.
 """
 from __future__ import annotations
 
@@ -23,7 +22,7 @@ from ..faults import FaultPlan
 from ..paths import real_path
 from ..stages import ShaderStage, stage_of
 from .disk import DiskCache
-from .files import RACY_NS, FileHashes, file_digest
+from .files import FileHashes, file_digest
 from .key import FORMAT_VERSION, cache_key
 from .layout import default_cache_dir
 
@@ -147,22 +146,19 @@ class CachedShaderCompiler:
 
     def _inputs_unchanged(self, meta: dict[str, Any], foreign: bool = False) -> bool:
         """Every include still has the recorded content and every probe still
-        finds nothing. A ``foreign`` (remote) ``.meta`` gets no stat fast
-        path, and its paths must stay inside the project."""
+        finds nothing; a ``foreign`` (remote) ``.meta``'s paths must stay
+        inside the project. Includes are compared by content (hashed once
+        a run): the ``.meta`` records no inode, so its size, mtime and
+        ctime cannot tell a file from its twin moved in by ``mv``; the
+        build index, which records the inode, is the stat fast path."""
         try:
             for inc in meta["includes"]:
                 if foreign and not self._inside(inc["path"]):
                     return False
                 path = self._abs_str(inc["path"])
-                st = self._stat(path)
-                same_stat = (st.st_size == inc["size"] and st.st_mtime_ns == inc["mtime_ns"]
-                             and st.st_ctime_ns == inc["ctime_ns"])
-                trusted = (not foreign and same_stat
-                           and meta["hashed_at_ns"] - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS)
-                if not trusted:
-                    digest, _ = self.hashes.digest(Path(path), st)
-                    if digest != inc["xxh3"]:
-                        return False
+                digest, _ = self.hashes.digest(Path(path), self._stat(path))
+                if digest != inc["xxh3"]:
+                    return False
             for probe in meta["probes"]:
                 if foreign and not self._inside(probe):
                     return False
@@ -209,8 +205,8 @@ class CachedShaderCompiler:
         return entry
 
     def _localise(self, meta: dict[str, Any]) -> dict[str, Any]:
-        """A verified remote ``.meta`` with this machine's stat data, so the
-        next local lookup takes the stat fast path."""
+        """A verified remote ``.meta`` with this machine's stat data, as a
+        local compile records it."""
         out = dict(meta)
         incs = []
         for inc in meta["includes"]:

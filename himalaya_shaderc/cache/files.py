@@ -65,14 +65,15 @@ class FileHashes:
     """Digests of files seen in this run, keyed by their stat, thread-safe."""
 
     def __init__(self) -> None:
-        self._memo: dict[str, tuple[tuple[int, int, int], str]] = {}
+        self._memo: dict[str, tuple[tuple[int, int, int, int, int], str]] = {}
         self._lock = threading.Lock()
 
     def digest(self, path: Path, st: os.stat_result | None = None) -> tuple[str, os.stat_result]:
         """``path``'s digest and stat; hashed again only when its size,
-        mtime or ctime differ from the last time."""
+        mtime, ctime, inode or device differ from the last time (a file
+        moved in by ``mv`` keeps the first three)."""
         st = st or os.stat(path)
-        sig = (st.st_size, st.st_mtime_ns, st.st_ctime_ns)
+        sig = (st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev)
         key = str(path)
         hit = self._memo.get(key)
         if hit is not None and hit[0] == sig:
