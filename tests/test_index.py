@@ -286,3 +286,62 @@ def test_the_stat_signatures_hold_the_inode() -> None:
         assert calls == []
         hashes.digest(Path(__file__), moved)
     assert calls == [Path(__file__)]
+
+
+def _wrapper(path: Path, real: str, args: str) -> str:
+    path.write_text(f'#!/bin/sh\nexec {real} {args} "$@"\n')
+    path.chmod(0o755)
+    return str(path)
+
+
+def test_another_glslang_validator_with_the_same_version_is_not_served(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """HIMALAYA_SHADERC_GLSLANG_VALIDATOR pointed at another program (or
+    the program changed in place) with the same --version: neither the
+    index nor the cache serves the old outputs (ccache's compiler_check =
+    mtime)."""
+    real = shutil.which("glslangValidator")
+    if real is None:
+        pytest.skip("no glslangValidator")
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "a.frag").write_bytes(b"#version 450\n#ifndef EXTRA\n#define EXTRA 1.0\n#endif\n"
+                                 b"layout(location=0) out vec4 c;\nvoid main(){ c = vec4(EXTRA); }\n")
+    plain = _wrapper(tmp_path / "plain.sh", real, "")
+    monkeypatch.setenv("HIMALAYA_SHADERC_GLSLANG_VALIDATOR", plain)
+    build(tmp_path, engine="glslangValidator")
+    before = outputs(tmp_path)
+    build(tmp_path, engine="glslangValidator")
+    monkeypatch.setenv("HIMALAYA_SHADERC_GLSLANG_VALIDATOR",
+                       _wrapper(tmp_path / "extra.sh", real, "-DEXTRA=7.0"))
+    r = build(tmp_path, engine="glslangValidator")
+    assert r.count("compiled") == 1
+    assert outputs(tmp_path) != before
+    monkeypatch.setenv("HIMALAYA_SHADERC_GLSLANG_VALIDATOR", plain)
+    build(tmp_path, engine="glslangValidator")
+    assert outputs(tmp_path) == before
+    _wrapper(tmp_path / "plain.sh", real, "-DEXTRA=3.0")       # changed in place
+    r = build(tmp_path, engine="glslangValidator")
+    assert r.count("compiled") == 1 and outputs(tmp_path) != before
+
+
+def test_a_fallback_to_glslang_validator_leaves_no_noop_record(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The no-op fast path replays without loading the engine, so it must
+    not stand in for a program it never stats: only an in-process engine's
+    no-op is offered to it (cli/noop.py)."""
+    from himalaya_shaderc.compile import glslang_lib
+    from himalaya_shaderc.errors import EnvironmentError_
+
+    if shutil.which("glslangValidator") is None:
+        pytest.skip("no glslangValidator")
+
+    def unavailable(self: object) -> None:
+        raise EnvironmentError_("not here")
+
+    monkeypatch.setattr(glslang_lib.GlslangLibEngine, "__init__", unavailable)
+    tree(tmp_path)
+    build(tmp_path)
+    build(tmp_path)
+    r = build(tmp_path)
+    assert fast(r) == {"a.frag", "sub/b.frag", "v.vert"} and r.noop is None

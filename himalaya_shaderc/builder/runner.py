@@ -96,7 +96,11 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     report = BuildReport([o.report for o in done], time.perf_counter() - start, rec.removed, warnings,
                          rec.check_changes, rec.manifest_changed, settings.check, identical,
                          {display(out_dir / a): display(out_dir / b) for a, b in rec.same_as.items()}, out_dir)
-    if index is not None and all(s.from_index for s in report.shaders):
+    # a no-op replay loads no engine: only one whose identity is a library's
+    # (the cli/noop.py record stats the package's paths) may be replayed,
+    # not a glslangValidator program it never stats
+    in_process = getattr(getattr(cached.compiler, "engine", None), "in_process", False)
+    if index is not None and in_process and all(s.from_index for s in report.shaders):
         report.noop = {"index": str(index.path), "log": logged, "touch_due_ns": index.touched_ns + TOUCH_EVERY_NS}
     touch_stamp(settings, report)
     return report

@@ -174,8 +174,12 @@ class GlslangValidatorEngine(Engine):
     def __init__(self) -> None:
         self.binary = find_binary()
         self.env = binary_env(self.binary)
-        st = os.stat(self.binary)
-        key = (self.binary, st.st_size, st.st_mtime_ns)
+        real = os.path.realpath(self.binary)
+        st = os.stat(real)
+        key = (real, st.st_size, st.st_mtime_ns)
+        # ccache's compiler_check = mtime: another program, or this one
+        # changed in place, may print the same --version and compile otherwise
+        self._stamp = f"{real} {st.st_size} {st.st_mtime_ns}"
         with _version_lock:
             if key not in _versions:
                 try:
@@ -191,7 +195,7 @@ class GlslangValidatorEngine(Engine):
 
     @property
     def version(self) -> str:
-        return f"glslangValidator {self._version}"
+        return f"glslangValidator {self._version} ({self._stamp})"
 
     def compile(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
                 includer: FileIncluder) -> FrontEndResult:
