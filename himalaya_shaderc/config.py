@@ -7,11 +7,12 @@ command line wins.
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 import tomllib
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from .errors import ConfigError, UsageError
 from .options import BY_KEY, CONFIG_KEYS, PATH_KEYS, REMOTE_ENV, defaults
@@ -173,8 +174,10 @@ def _validate_structure(key: str, value: Any, path: Path, text: str, line: int |
     """The keys whose values have a shape of their own."""
     if key in ("src", "include") and isinstance(value, list) and not all(isinstance(v, str) for v in value):
         raise ConfigError(f"'{key}' must be a path or an array of paths (strings)", file=str(path), line=line)
+    if key == "define":
+        validate_defines(value, str(path), line)
     if key == "permutations":
-        validate_permutations(value, str(path), line)
+        validate_permutations(value, str(path), line, lambda rel: _line_of(text, rel) or line)
     if key == "files":
         from .builder.rules import parse_rules
 
@@ -186,23 +189,65 @@ def _validate_structure(key: str, value: Any, path: Path, text: str, line: int |
             raise ConfigError(f"'max_size': {e.message}", file=str(path), line=line) from None
 
 
-def validate_permutations(value: dict[str, Any], file: str | None, line: int | None) -> None:
-    """``{"path/rel.frag": {"NAME": [values...]}}``: values are strings,
-    integers or booleans; every axis has at least one value."""
+TOML_TYPE_NAMES = {list: "array", dict: "table", str: "string", int: "integer", float: "float", bool: "boolean"}
+
+
+def define_value_problem(v: Any) -> str | None:
+    """Why ``v`` cannot be a define's value written in TOML, or None: it must
+    be a string, integer, finite float or boolean, and a string must fit on
+    the one ``#define NAME VALUE`` line of the preamble."""
+    if isinstance(v, bool) or isinstance(v, int):
+        return None
+    if isinstance(v, float):
+        return None if math.isfinite(v) else "must be a finite number"
+    if isinstance(v, str):
+        if "\n" in v:
+            return "cannot contain a newline"
+        # a trailing backslash would splice the preamble's next line onto this one
+        return "cannot end with a backslash" if v.endswith("\\") else None
+    return f"must be a string, integer, float or boolean, not {TOML_TYPE_NAMES.get(type(v), type(v).__name__)}"
+
+
+def validate_defines(value: dict[str, Any] | list[Any], file: str | None, line: int | None) -> None:
+    """The top-level ``define``: a table ``{ NAME = value }`` (values as
+    define_value_problem allows) or an array of ``"NAME[=VALUE]"`` strings."""
+    if isinstance(value, dict):
+        for name, v in value.items():
+            if not DEFINE_RE.match(name):
+                raise ConfigError(f"define '{name}' is not a C identifier", file=file, line=line)
+            why = define_value_problem(v)
+            if why is not None:
+                raise ConfigError(f"define {name} = {v!r} {why}", file=file, line=line)
+        return
+    for item in value:
+        if not isinstance(item, str):
+            raise ConfigError(f"define: {item!r} is not a \"NAME[=VALUE]\" string; for typed values write a "
+                              "table, e.g. define = { A = 1 }", file=file, line=line)
+        try:
+            parse_define(item)
+        except UsageError as e:
+            raise ConfigError(f"define: {e.message}", file=file, line=line) from None
+
+
+def validate_permutations(value: dict[str, Any], file: str | None, line: int | None,
+                          line_of: Callable[[str], int | None] | None = None) -> None:
+    """``{"path/rel.frag": {"NAME": [values...]}}``: values as
+    define_value_problem allows; every axis has at least one value."""
     for rel, axes in value.items():
+        at = line_of(rel) if line_of else line
         if not isinstance(axes, dict) or not axes:
             raise ConfigError(f"permutations.'{rel}' must be a table of define axes, e.g. ALPHA_MASK = [0, 1]",
-                              file=file, line=line)
+                              file=file, line=at)
         for name, values in axes.items():
             if not DEFINE_RE.match(name):
-                raise ConfigError(f"permutations.'{rel}': '{name}' is not a C identifier", file=file, line=line)
+                raise ConfigError(f"permutations.'{rel}': '{name}' is not a C identifier", file=file, line=at)
             if not isinstance(values, list) or not values:
                 raise ConfigError(f"permutations.'{rel}'.{name} must be a non-empty array of values",
-                                  file=file, line=line)
+                                  file=file, line=at)
             for v in values:
-                if isinstance(v, float) or not isinstance(v, (str, int)) or (isinstance(v, str) and "\n" in v):
-                    raise ConfigError(f"permutations.'{rel}'.{name}: {v!r} is not a string, integer or boolean",
-                                      file=file, line=line)
+                why = define_value_problem(v)
+                if why is not None:
+                    raise ConfigError(f"permutations.'{rel}'.{name}: {v!r} {why}", file=file, line=at)
 
 
 def toml_define(v: str | int | float | bool) -> str:

@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from ..config import DEFINE_RE, did_you_mean, toml_define
+from ..config import DEFINE_RE, define_value_problem, did_you_mean, toml_define
 from ..errors import ConfigError
 from ..stages import ShaderStage, stage_of
 from ..variant import ordered
@@ -210,11 +210,10 @@ def read_shader(ctx: Ctx, value: Any, key: str, line: int | None, pipeline: str,
         for n, v in raw_defs.items():
             if not DEFINE_RE.match(n):
                 raise ctx.error(f"bad define name '{n}': must be a C identifier", kline, pipeline, key)
-            if (isinstance(v, (int, str)) or (isinstance(v, float) and math.isfinite(v))) and "\n" not in str(v):
-                defs.append((n, toml_define(v)))
-            else:
-                raise ctx.error(f"define '{n}' must be a string, integer, finite number or boolean", kline,
-                                pipeline, key)
+            why = define_value_problem(v)
+            if why is not None:
+                raise ctx.error(f"define {n} = {v!r} {why}", kline, pipeline, key)
+            defs.append((n, toml_define(v)))
         defines = ordered(defs)
     elif isinstance(value, str):
         rel = value

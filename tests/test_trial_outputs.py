@@ -1,0 +1,52 @@
+"""What a new user's trial of config defines and the output folder found:
+a define of a bad type, outputs renamed by an option, a one-file build
+over another source's output, a corrupt manifest (real CLI)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from himalaya_shaderc import config
+from himalaya_shaderc.errors import ConfigError
+from support import cli, write
+
+FRAG = "#version 450\nlayout(location = 0) out vec4 c;\nvoid main() { c = vec4(1.0); }\n"
+COMP = "#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n"
+
+
+# ---- a define's value in TOML is a string, integer, float or boolean ----
+
+TYPED = "must be a string, integer, float or boolean, not"
+
+
+@pytest.mark.parametrize("toml,where,why", [
+    ("define = { A = [1] }\n", "define A = [1]", TYPED + " array"),
+    ("define = { A = { b = 1 } }\n", "define A = {'b': 1}", TYPED + " table"),
+    ("define = [1]\n", "define: 1", 'is not a "NAME[=VALUE]" string'),
+    ('define = ["A=1", ["B"]]\n', "define: ['B']", 'is not a "NAME[=VALUE]" string'),
+    ('[files]\n"*.frag" = { defines = { A = [1] } }\n', "files.'*.frag': define A = [1]", TYPED + " array"),
+    ('[permutations]\n"a.frag" = { A = [[1]] }\n', "permutations.'a.frag'.A: [1]", TYPED + " array"),
+])
+def test_a_define_of_a_bad_type_is_a_config_error(toml: str, where: str, why: str, tmp_path: Path) -> None:
+    write(tmp_path, {"himalaya-shaderc.toml": toml, "a.frag": FRAG})
+    p = cli("build", "a.frag", "-o", "out", "--cache-dir", "cache", cwd=tmp_path, check_rc=2)
+    line = len(toml.splitlines())        # the bad value's line is the last
+    assert f"error: himalaya-shaderc.toml:{line}: {where}" in p.stderr, p.stderr
+    assert why in p.stderr, p.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_every_define_value_type_that_toml_allows_is_taken(tmp_path: Path) -> None:
+    data = {"define": {"S": "x", "I": 2, "F": 1.5, "T": True, "N": False}}
+    config.validate(data, tmp_path / "x.toml", "")
+    (tmp_path / "himalaya-shaderc.toml").write_text('define = { S = "x", I = 2, F = 1.5, T = true, N = false }\n')
+    cfg, _ = config.merged({}, tmp_path)
+    assert sorted(cfg["define"]) == [("F", "1.5"), ("I", "2"), ("N", "0"), ("S", "x"), ("T", "1")]
+
+
+@pytest.mark.parametrize("value", [float("inf"), "a\nb", "x\\"])
+def test_a_define_value_the_preamble_cannot_hold_is_refused(value: object, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="define A"):
+        config.validate({"define": {"A": value}}, tmp_path / "x.toml", "")
