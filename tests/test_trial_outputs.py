@@ -50,3 +50,25 @@ def test_every_define_value_type_that_toml_allows_is_taken(tmp_path: Path) -> No
 def test_a_define_value_the_preamble_cannot_hold_is_refused(value: object, tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="define A"):
         config.validate({"define": {"A": value}}, tmp_path / "x.toml", "")
+
+
+# ---- a tree build removes what an option renamed ----
+
+def _outputs(out: Path) -> list[str]:
+    return sorted(json.loads((out / "manifest.json").read_text())["outputs"])
+
+
+@pytest.mark.parametrize("first,then,old,new", [("strip-glsl", "keep", "k.comp.spv", "k.comp.glsl.spv"),
+                                                ("keep", "strip-glsl", "k.comp.glsl.spv", "k.comp.spv")])
+def test_switching_output_names_removes_the_old_output(first: str, then: str, old: str, new: str,
+                                                       tmp_path: Path) -> None:
+    write(tmp_path, {"src/k.comp.glsl": COMP})
+    base = ("build", "src", "-o", "out", "--cache-dir", "cache")
+    cli(*base, "--output-names", first, "-q", cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "out" / old).exists()
+    doc = json.loads(cli(*base, "--output-names", then, "--check", "--json", cwd=tmp_path, check_rc=1).stdout)
+    assert doc["summary"]["removed"] == [old]
+    cli(*base, "--output-names", then, "-q", cwd=tmp_path, check_rc=0)
+    assert not (tmp_path / "out" / old).exists()
+    assert _outputs(tmp_path / "out") == [new]
+    cli(*base, "--output-names", then, "--check", "-q", cwd=tmp_path, check_rc=0)

@@ -37,7 +37,7 @@ class Scope:
     """Which manifest entries this build may drop: those whose source lies
     under one of ``prefixes`` (real, ``/``-terminated folders)."""
     prefixes: list[str]
-    rels_of: dict[str, set[str]]        # source -> the rels built of it now
+    rels_of: dict[str, set[str]]        # source -> the stems of its output names now: its rel, and less .glsl
     scene: bool
 
 
@@ -169,7 +169,8 @@ def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[Scope, list[
     warning; they own nothing)."""
     rels_of: dict[str, set[str]] = {}
     for j in jobs:
-        rels_of.setdefault(str(j.source), set()).add(j.rel)
+        # both stems, so an output named under the other --output-names is this source's too
+        rels_of.setdefault(str(j.source), set()).update({j.rel, j.rel.removesuffix(".glsl")})
     if settings.scene is not None:
         return Scope([folder_prefix(settings.scene.resolve().parent)], rels_of, True), []
     found = list(rels_of)
@@ -188,8 +189,9 @@ def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[Scope, list[
 def _stale(cached: CachedShaderCompiler, rel: str, entry: Any, scope: Scope) -> bool:
     """Whether an earlier manifest entry that this build does not produce
     goes: its source lies in the build's scope and is gone (or, for a
-    scene, is not selected), or it is a variant of a source built now that
-    this build no longer makes (a permutation dropped). A source built now
+    scene, is not selected), or it is an output of a source built now,
+    named from its rel under the same root, that this build no longer makes
+    (a permutation dropped, --output-names changed). A source built now
     under another root (a subfolder named on its own) keeps its output."""
     source = entry.get("source") if isinstance(entry, dict) else None
     if not isinstance(source, str):
