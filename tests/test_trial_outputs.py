@@ -72,3 +72,24 @@ def test_switching_output_names_removes_the_old_output(first: str, then: str, ol
     assert not (tmp_path / "out" / old).exists()
     assert _outputs(tmp_path / "out") == [new]
     cli(*base, "--output-names", then, "--check", "-q", cwd=tmp_path, check_rc=0)
+
+
+# ---- a build does not take over another source's output ----
+
+def test_a_one_file_build_does_not_overwrite_another_sources_output(tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG, "src/sub/a.frag": FRAG.replace("1.0", "0.5")})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    out = tmp_path / "out"
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    manifest = (out / "manifest.json").read_text()
+    for extra in ((), ("--check",)):
+        p = cli("build", "src/sub/a.frag", "-o", "out", "--cache-dir", "cache", *extra, cwd=tmp_path, check_rc=2)
+        assert "src/a.frag" in p.stderr and "src/sub/a.frag" in p.stderr and "out/a.frag.spv" in p.stderr, p.stderr
+        assert "-o" in p.stderr, p.stderr
+        assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+        assert (out / "manifest.json").read_text() == manifest
+    # its own output, or one whose source is gone, is no conflict
+    cli("build", "src/a.frag", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    (tmp_path / "src/a.frag").unlink()
+    cli("build", "src/sub/a.frag", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    assert json.loads((out / "manifest.json").read_text())["outputs"]["a.frag.spv"]["source"] == "src/sub/a.frag"

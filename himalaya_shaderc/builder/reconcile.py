@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from ..cache.compiler import CachedShaderCompiler
-from ..errors import EnvironmentError_
+from ..errors import EnvironmentError_, UsageError
 from ..paths import depfile_of, display, folder_prefix
 from .identical import identical_groups
 from .outcome import ShaderOutcome
@@ -64,6 +64,27 @@ def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Pa
         if done.manifest_changed or any(o.report.changed for o in outcomes):
             remove_debris(out_dir, {out_dir} | {(out_dir / o.job.output_rel).parent for o in outcomes})
     return dataclasses.replace(done, groups=groups, same_as=same_as, warnings=warnings)
+
+
+def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list[ShaderJob]) -> None:
+    """Raise UsageError, before anything is written, when a job's output is
+    listed in the manifest as the output of another source that still
+    exists: the rule of two sources in one build, kept across builds. The
+    runner passes the files named on their own: each has its own folder as
+    root, so its output name can be a tree build's output of another file.
+    A folder build keeps taking over (a SRC symlink pointed at another tree)."""
+    old = read_manifest(out_dir)["outputs"]
+    for j in jobs:
+        entry = old.get(j.output_rel)
+        source = entry.get("source") if isinstance(entry, dict) else None
+        if not isinstance(source, str) or source == cached.rel(j.source):
+            continue
+        other = cached.abs(source)
+        if other.is_file():
+            raise UsageError(f"{display(j.source)} would be written to {display(out_dir / j.output_rel)}, which "
+                             f"{display(out_dir / MANIFEST)} lists as the output of {display(other)}",
+                             hint="build the folder that holds both (its tree names them apart), or give this "
+                                  "build another output folder with -o")
 
 
 def _map_identical(groups: list[list[ShaderOutcome]], out_dir: Path) -> dict[str, str]:

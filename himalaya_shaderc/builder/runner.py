@@ -23,7 +23,7 @@ from .index import TOUCH_EVERY_NS
 from .outcome import Outcomes, Progress
 from .plan import ShaderJob, empty_warning, plan_jobs
 from .produce import OutputWriter, compile_misses, miss_compiler
-from .reconcile import reconcile
+from .reconcile import reconcile, refuse_taken_outputs
 from .record import log_and_trim, record_index, share_identical, touch_stamp
 from .report import BuildReport, ShaderReport, ShaderStatus, diag_json, displayed
 from .serve import index_fingerprint, open_index, serve
@@ -71,6 +71,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     jobs = jobs_override if jobs_override is not None else plan_jobs(settings, notes)
     cached = cached or make_compiler(settings)
     cached.new_run()
+    if settings.scene is None:      # a file named on its own may not take over another source's output
+        named = {s.resolve() for s in settings.sources if s.is_file()}
+        refuse_taken_outputs(cached, out_dir, [j for j in jobs if j.source in named])
     if not settings.check:
         _make_out_dir(settings, out_dir)
     writer = OutputWriter(settings, cached, out_dir)
