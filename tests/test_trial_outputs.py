@@ -93,3 +93,31 @@ def test_a_one_file_build_does_not_overwrite_another_sources_output(tmp_path: Pa
     (tmp_path / "src/a.frag").unlink()
     cli("build", "src/sub/a.frag", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
     assert json.loads((out / "manifest.json").read_text())["outputs"]["a.frag.spv"]["source"] == "src/sub/a.frag"
+
+
+# ---- a corrupt manifest is a warning, and the build index still knows the outputs ----
+
+@pytest.mark.parametrize("junk", ["xx\n", '{"format": 1, "outputs": []}\n'])
+def test_a_corrupt_manifest_is_rebuilt_with_a_warning_and_orphans_go(junk: str, tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG, "src/b.frag": FRAG.replace("1.0", "0.5")})
+    base = ("build", "src", "-o", "out", "--cache-dir", "cache")
+    cli(*base, "-q", cwd=tmp_path, check_rc=0)
+    (tmp_path / "out/manifest.json").write_text(junk)
+    (tmp_path / "src/b.frag").unlink()
+    doc = json.loads(cli(*base, "--check", "--json", cwd=tmp_path, check_rc=1).stdout)
+    assert doc["summary"]["removed"] == ["b.frag.spv"]
+    p = cli(*base, cwd=tmp_path, check_rc=0)
+    assert "warning: out/manifest.json was unreadable" in p.stderr and "rebuilt from this build" in p.stderr, p.stderr
+    assert not (tmp_path / "out/b.frag.spv").exists()
+    assert _outputs(tmp_path / "out") == ["a.frag.spv"]
+
+
+def test_a_corrupt_manifest_without_a_build_index_is_a_warning(tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG, "src/b.frag": FRAG.replace("1.0", "0.5")})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    (tmp_path / "out/manifest.json").write_text("xx")
+    (tmp_path / "src/b.frag").unlink()
+    p = cli("build", "src", "-o", "out", "--cache-dir", "cache2", cwd=tmp_path, check_rc=0)
+    assert "warning: out/manifest.json was unreadable" in p.stderr, p.stderr
+    assert "outputs it listed that this build does not make stay" in p.stderr, p.stderr
+    assert (tmp_path / "out/b.frag.spv").exists()         # nothing knows it was ours

@@ -81,6 +81,16 @@ class BuildIndex:
         index.out_dir = str(out_dir)
         return index
 
+    def outputs(self) -> dict[str, tuple[str, str]]:
+        """output_rel -> (source path, XXH3 of the output) of every job recorded."""
+        out: dict[str, tuple[str, str]] = {}
+        for rel, e in self.jobs.items():
+            try:
+                out[rel] = (str(self.paths[e["src"]][0]), str(e["xxh3"]))
+            except (LookupError, TypeError):
+                continue
+        return out
+
     def _path_ok(self, i: int, stat: Callable[[str], os.stat_result]) -> bool:
         ok = False
         try:

@@ -14,14 +14,26 @@ MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 1
 
 
-def read_manifest(out_dir: Path) -> dict[str, Any]:
+def load_manifest(out_dir: Path) -> tuple[dict[str, Any], str | None]:
+    """The manifest of ``out_dir`` (empty when there is none) and, when the
+    file is there but cannot be used, why."""
+    empty: dict[str, Any] = {"format": MANIFEST_FORMAT, "outputs": {}}
     try:
         data = json.loads((out_dir / MANIFEST).read_bytes())
-        if isinstance(data, dict) and isinstance(data.get("outputs"), dict):
-            return data
-    except (OSError, ValueError):
-        pass
-    return {"format": MANIFEST_FORMAT, "outputs": {}}
+    except FileNotFoundError:
+        return empty, None
+    except OSError as e:
+        return empty, e.strerror or str(e)
+    except ValueError:
+        return empty, "not JSON"
+    if isinstance(data, dict) and isinstance(data.get("outputs"), dict):
+        return data, None
+    return empty, 'not a manifest: no "outputs" table'
+
+
+def read_manifest(out_dir: Path) -> dict[str, Any]:
+    """The manifest of ``out_dir``; empty when there is none or it cannot be used."""
+    return load_manifest(out_dir)[0]
 
 
 def needs_write(path: Path, data: bytes) -> bool:
@@ -161,5 +173,5 @@ def remove_stale(out_dir: Path, old: dict[str, Any], keep: set[str], check: bool
     return removed
 
 
-__all__ = ["read_manifest", "write_if_changed", "needs_write", "depfile_text", "tree_deps", "manifest_bytes",
+__all__ = ["load_manifest", "read_manifest", "write_if_changed", "needs_write", "depfile_text", "tree_deps", "manifest_bytes",
            "remove_stale", "file_digest", "MANIFEST"]

@@ -15,8 +15,8 @@ from ..errors import EnvironmentError_, UsageError
 from ..paths import depfile_of, display, folder_prefix
 from .identical import identical_groups
 from .outcome import ShaderOutcome
-from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
-                      remove_stale, tree_deps, write_if_changed)
+from .outputs import (MANIFEST, depfile_text, file_digest, load_manifest, manifest_bytes, needs_write,
+                      read_manifest, remove_debris, remove_stale, tree_deps, write_if_changed)
 from .plan import ShaderJob, empty_warning
 from .settings import BuildSettings
 
@@ -42,10 +42,13 @@ class Scope:
 
 
 def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path, outcomes: list[ShaderOutcome],
-              every: list[ShaderJob], notes: list[str], tree_depfile: bool) -> Reconciled:
+              every: list[ShaderJob], notes: list[str], tree_depfile: bool,
+              previous: dict[str, tuple[str, str]] | None = None) -> Reconciled:
     """Bring ``out_dir`` in line with ``outcomes``. ``every`` is every job
     that exists now (for a partial build, more than it built); ``notes``
-    are the plan's warnings."""
+    are the plan's warnings; ``previous`` is what the build index recorded
+    of the outputs (output -> (source, XXH3)), used when the manifest on
+    disk cannot be read."""
     groups = identical_groups(outcomes, digest=lambda o: o.digest[0] if o.ok and o.digest else None,
                               job=lambda o: o.job) if any(o.job.defines for o in outcomes) else []
     same_as = _map_identical(groups, out_dir) if settings.scene is not None else {}
@@ -55,7 +58,7 @@ def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Pa
         warnings += [f"--stage {settings.stage.value} applies only to shader files named on the command "
                      f"line, not to the folder {display(s)}; give a folder's files a stage with a [files] "
                      "rule in the config" for s in settings.sources if s.is_dir()]
-    done = _merge_manifest(settings, cached, out_dir, outcomes, every, scope, same_as)
+    done = _merge_manifest(settings, cached, out_dir, outcomes, every, scope, same_as, previous or {}, warnings)
     if tree_depfile:
         _tree_depfile(settings, every, outcomes, out_dir / MANIFEST, done, warnings)
     mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
@@ -117,18 +120,28 @@ def _entry(cached: CachedShaderCompiler, o: ShaderOutcome, digest: tuple[str, in
 
 def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path,
                     outcomes: list[ShaderOutcome], every: list[ShaderJob], scope: Scope,
-                    same_as: dict[str, str]) -> Reconciled:
+                    same_as: dict[str, str], previous: dict[str, tuple[str, str]],
+                    warnings: list[str]) -> Reconciled:
     """Merge this build's entries into the manifest on disk, under its lock;
     remove the outputs of entries that go. A failed shader keeps its last
-    good output and its entry."""
+    good output and its entry. A manifest that cannot be read is a
+    warning; it is rebuilt from this build, and the outputs the build index
+    recorded stand in for its entries when deciding what goes."""
     produced = {j.output_rel for j in every}
     manifest_path = out_dir / MANIFEST
     with _manifest_lock(out_dir, settings.check):
-        old = read_manifest(out_dir)["outputs"]
+        data_on_disk, problem = load_manifest(out_dir)
+        old = data_on_disk["outputs"]
         new = {rel: entry for rel, entry in old.items() if rel in produced or not _stale(cached, rel, entry, scope)}
         for o in outcomes:
             if o.ok and o.digest is not None:
                 new[o.job.output_rel] = _entry(cached, o, o.digest, same_as.get(o.job.output_rel))
+        if problem is not None:
+            old = _recovered(cached, out_dir, previous, produced, scope)
+            warnings.append(f"{display(manifest_path)} was unreadable ({problem}); rebuilt from this build, "
+                            + ("and outputs the build index recorded that this build no longer makes are removed"
+                               if previous else "so outputs it listed that this build does not make stay "
+                               "(nothing else records them); remove them by hand or rebuild into a clean folder"))
         removed = remove_stale(out_dir, old, set(new), settings.check)
         data = manifest_bytes(new)
         changed = needs_write(manifest_path, data)
@@ -146,6 +159,24 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
                                         "far are complete; the next build rewrites the manifest)",
                                         hint="free disk space or choose another output folder with -o") from e
     return Reconciled(removed, check_changes, changed, [], {}, [])
+
+
+def _recovered(cached: CachedShaderCompiler, out_dir: Path, previous: dict[str, tuple[str, str]],
+               produced: set[str], scope: Scope) -> dict[str, Any]:
+    """The build index's outputs that this build would drop, as manifest
+    entries for removal: only those whose file still holds the bytes the
+    index recorded, so no file the tool did not write goes."""
+    gone: dict[str, Any] = {}
+    for rel, (source, digest) in previous.items():
+        entry = {"source": cached.rel(Path(source))}
+        if rel in produced or not _stale(cached, rel, entry, scope):
+            continue
+        try:
+            if file_digest((out_dir / rel).read_bytes()) == digest:
+                gone[rel] = entry
+        except OSError:
+            continue
+    return gone
 
 
 def _tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], outcomes: list[ShaderOutcome],

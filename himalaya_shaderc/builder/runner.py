@@ -88,7 +88,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
 
     every = universe if universe is not None else jobs
     rec = reconcile(settings, cached, out_dir, done, every, notes,
-                    tree_depfile=settings.depfile and jobs_override is None)
+                    tree_depfile=settings.depfile and jobs_override is None,
+                    previous=index.outputs() if index is not None else None)
 
     if index is not None and not settings.check:
         record_index(index, settings, cached, done, served, run_start_ns, rec.manifest_changed)
