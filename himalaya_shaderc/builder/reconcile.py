@@ -11,12 +11,12 @@ from pathlib import Path
 from typing import Any
 
 from ..cache.compiler import CachedShaderCompiler
-from ..errors import EnvironmentError_
+from ..errors import EnvironmentError_, UsageError
 from ..paths import depfile_of, display, folder_prefix
 from .identical import identical_groups
 from .outcome import ShaderOutcome
-from .outputs import (MANIFEST, depfile_text, manifest_bytes, needs_write, read_manifest, remove_debris,
-                      remove_stale, tree_deps, write_if_changed)
+from .outputs import (MANIFEST, depfile_text, file_digest, load_manifest, manifest_bytes, needs_write,
+                      read_manifest, remove_debris, remove_stale, tree_deps, write_if_changed)
 from .plan import ShaderJob, empty_warning
 from .settings import BuildSettings
 
@@ -37,15 +37,18 @@ class Scope:
     """Which manifest entries this build may drop: those whose source lies
     under one of ``prefixes`` (real, ``/``-terminated folders)."""
     prefixes: list[str]
-    rels_of: dict[str, set[str]]        # source -> the rels built of it now
+    rels_of: dict[str, set[str]]        # source -> the stems of its output names now: its rel, and less .glsl
     scene: bool
 
 
 def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path, outcomes: list[ShaderOutcome],
-              every: list[ShaderJob], notes: list[str], tree_depfile: bool) -> Reconciled:
+              every: list[ShaderJob], notes: list[str], tree_depfile: bool,
+              previous: dict[str, tuple[str, str]] | None = None) -> Reconciled:
     """Bring ``out_dir`` in line with ``outcomes``. ``every`` is every job
     that exists now (for a partial build, more than it built); ``notes``
-    are the plan's warnings."""
+    are the plan's warnings; ``previous`` is what the build index recorded
+    of the outputs (output -> (source, XXH3)), used when the manifest on
+    disk cannot be read."""
     groups = identical_groups(outcomes, digest=lambda o: o.digest[0] if o.ok and o.digest else None,
                               job=lambda o: o.job) if any(o.job.defines for o in outcomes) else []
     same_as = _map_identical(groups, out_dir) if settings.scene is not None else {}
@@ -55,7 +58,7 @@ def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Pa
         warnings += [f"--stage {settings.stage.value} applies only to shader files named on the command "
                      f"line, not to the folder {display(s)}; give a folder's files a stage with a [files] "
                      "rule in the config" for s in settings.sources if s.is_dir()]
-    done = _merge_manifest(settings, cached, out_dir, outcomes, every, scope, same_as)
+    done = _merge_manifest(settings, cached, out_dir, outcomes, every, scope, same_as, previous or {}, warnings)
     if tree_depfile:
         _tree_depfile(settings, every, outcomes, out_dir / MANIFEST, done, warnings)
     mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
@@ -64,6 +67,27 @@ def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Pa
         if done.manifest_changed or any(o.report.changed for o in outcomes):
             remove_debris(out_dir, {out_dir} | {(out_dir / o.job.output_rel).parent for o in outcomes})
     return dataclasses.replace(done, groups=groups, same_as=same_as, warnings=warnings)
+
+
+def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list[ShaderJob]) -> None:
+    """Raise UsageError, before anything is written, when a job's output is
+    listed in the manifest as the output of another source that still
+    exists: the rule of two sources in one build, kept across builds. The
+    runner passes the files named on their own: each has its own folder as
+    root, so its output name can be a tree build's output of another file.
+    A folder build keeps taking over (a SRC symlink pointed at another tree)."""
+    old = read_manifest(out_dir)["outputs"]
+    for j in jobs:
+        entry = old.get(j.output_rel)
+        source = entry.get("source") if isinstance(entry, dict) else None
+        if not isinstance(source, str) or source == cached.rel(j.source):
+            continue
+        other = cached.abs(source)
+        if other.is_file():
+            raise UsageError(f"{display(j.source)} would be written to {display(out_dir / j.output_rel)}, which "
+                             f"{display(out_dir / MANIFEST)} lists as the output of {display(other)}",
+                             hint="build the folder that holds both (its tree names them apart), or give this "
+                                  "build another output folder with -o")
 
 
 def _map_identical(groups: list[list[ShaderOutcome]], out_dir: Path) -> dict[str, str]:
@@ -96,18 +120,28 @@ def _entry(cached: CachedShaderCompiler, o: ShaderOutcome, digest: tuple[str, in
 
 def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path,
                     outcomes: list[ShaderOutcome], every: list[ShaderJob], scope: Scope,
-                    same_as: dict[str, str]) -> Reconciled:
+                    same_as: dict[str, str], previous: dict[str, tuple[str, str]],
+                    warnings: list[str]) -> Reconciled:
     """Merge this build's entries into the manifest on disk, under its lock;
     remove the outputs of entries that go. A failed shader keeps its last
-    good output and its entry."""
+    good output and its entry. A manifest that cannot be read is a
+    warning; it is rebuilt from this build, and the outputs the build index
+    recorded stand in for its entries when deciding what goes."""
     produced = {j.output_rel for j in every}
     manifest_path = out_dir / MANIFEST
     with _manifest_lock(out_dir, settings.check):
-        old = read_manifest(out_dir)["outputs"]
+        data_on_disk, problem = load_manifest(out_dir)
+        old = data_on_disk["outputs"]
         new = {rel: entry for rel, entry in old.items() if rel in produced or not _stale(cached, rel, entry, scope)}
         for o in outcomes:
             if o.ok and o.digest is not None:
                 new[o.job.output_rel] = _entry(cached, o, o.digest, same_as.get(o.job.output_rel))
+        if problem is not None:
+            old = _recovered(cached, out_dir, previous, produced, scope)
+            warnings.append(f"{display(manifest_path)} was unreadable ({problem}); rebuilt from this build, "
+                            + ("and outputs the build index recorded that this build no longer makes are removed"
+                               if previous else "so outputs it listed that this build does not make stay "
+                               "(nothing else records them); remove them by hand or rebuild into a clean folder"))
         removed = remove_stale(out_dir, old, set(new), settings.check)
         data = manifest_bytes(new)
         changed = needs_write(manifest_path, data)
@@ -125,6 +159,24 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
                                         "far are complete; the next build rewrites the manifest)",
                                         hint="free disk space or choose another output folder with -o") from e
     return Reconciled(removed, check_changes, changed, [], {}, [])
+
+
+def _recovered(cached: CachedShaderCompiler, out_dir: Path, previous: dict[str, tuple[str, str]],
+               produced: set[str], scope: Scope) -> dict[str, Any]:
+    """The build index's outputs that this build would drop, as manifest
+    entries for removal: only those whose file still holds the bytes the
+    index recorded, so no file the tool did not write goes."""
+    gone: dict[str, Any] = {}
+    for rel, (source, digest) in previous.items():
+        entry = {"source": cached.rel(Path(source))}
+        if rel in produced or not _stale(cached, rel, entry, scope):
+            continue
+        try:
+            if file_digest((out_dir / rel).read_bytes()) == digest:
+                gone[rel] = entry
+        except OSError:
+            continue
+    return gone
 
 
 def _tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], outcomes: list[ShaderOutcome],
@@ -169,7 +221,8 @@ def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[Scope, list[
     warning; they own nothing)."""
     rels_of: dict[str, set[str]] = {}
     for j in jobs:
-        rels_of.setdefault(str(j.source), set()).add(j.rel)
+        # both stems, so an output named under the other --output-names is this source's too
+        rels_of.setdefault(str(j.source), set()).update({j.rel, j.rel.removesuffix(".glsl")})
     if settings.scene is not None:
         return Scope([folder_prefix(settings.scene.resolve().parent)], rels_of, True), []
     found = list(rels_of)
@@ -188,8 +241,9 @@ def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[Scope, list[
 def _stale(cached: CachedShaderCompiler, rel: str, entry: Any, scope: Scope) -> bool:
     """Whether an earlier manifest entry that this build does not produce
     goes: its source lies in the build's scope and is gone (or, for a
-    scene, is not selected), or it is a variant of a source built now that
-    this build no longer makes (a permutation dropped). A source built now
+    scene, is not selected), or it is an output of a source built now,
+    named from its rel under the same root, that this build no longer makes
+    (a permutation dropped, --output-names changed). A source built now
     under another root (a subfolder named on its own) keeps its output."""
     source = entry.get("source") if isinstance(entry, dict) else None
     if not isinstance(source, str):

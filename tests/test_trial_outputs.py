@@ -1,0 +1,123 @@
+"""What a new user's trial of config defines and the output folder found:
+a define of a bad type, outputs renamed by an option, a one-file build
+over another source's output, a corrupt manifest (real CLI)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from himalaya_shaderc import config
+from himalaya_shaderc.errors import ConfigError
+from support import cli, write
+
+FRAG = "#version 450\nlayout(location = 0) out vec4 c;\nvoid main() { c = vec4(1.0); }\n"
+COMP = "#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n"
+
+
+# ---- a define's value in TOML is a string, integer, float or boolean ----
+
+TYPED = "must be a string, integer, float or boolean, not"
+
+
+@pytest.mark.parametrize("toml,where,why", [
+    ("define = { A = [1] }\n", "define A = [1]", TYPED + " array"),
+    ("define = { A = { b = 1 } }\n", "define A = {'b': 1}", TYPED + " table"),
+    ("define = [1]\n", "define: 1", 'is not a "NAME[=VALUE]" string'),
+    ('define = ["A=1", ["B"]]\n', "define: ['B']", 'is not a "NAME[=VALUE]" string'),
+    ('[files]\n"*.frag" = { defines = { A = [1] } }\n', "files.'*.frag': define A = [1]", TYPED + " array"),
+    ('[permutations]\n"a.frag" = { A = [[1]] }\n', "permutations.'a.frag'.A: [1]", TYPED + " array"),
+])
+def test_a_define_of_a_bad_type_is_a_config_error(toml: str, where: str, why: str, tmp_path: Path) -> None:
+    write(tmp_path, {"himalaya-shaderc.toml": toml, "a.frag": FRAG})
+    p = cli("build", "a.frag", "-o", "out", "--cache-dir", "cache", cwd=tmp_path, check_rc=2)
+    line = len(toml.splitlines())        # the bad value's line is the last
+    assert f"error: himalaya-shaderc.toml:{line}: {where}" in p.stderr, p.stderr
+    assert why in p.stderr, p.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_every_define_value_type_that_toml_allows_is_taken(tmp_path: Path) -> None:
+    data = {"define": {"S": "x", "I": 2, "F": 1.5, "T": True, "N": False}}
+    config.validate(data, tmp_path / "x.toml", "")
+    (tmp_path / "himalaya-shaderc.toml").write_text('define = { S = "x", I = 2, F = 1.5, T = true, N = false }\n')
+    cfg, _ = config.merged({}, tmp_path)
+    assert sorted(cfg["define"]) == [("F", "1.5"), ("I", "2"), ("N", "0"), ("S", "x"), ("T", "1")]
+
+
+@pytest.mark.parametrize("value", [float("inf"), "a\nb", "x\\"])
+def test_a_define_value_the_preamble_cannot_hold_is_refused(value: object, tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="define A"):
+        config.validate({"define": {"A": value}}, tmp_path / "x.toml", "")
+
+
+# ---- a tree build removes what an option renamed ----
+
+def _outputs(out: Path) -> list[str]:
+    return sorted(json.loads((out / "manifest.json").read_text())["outputs"])
+
+
+@pytest.mark.parametrize("first,then,old,new", [("strip-glsl", "keep", "k.comp.spv", "k.comp.glsl.spv"),
+                                                ("keep", "strip-glsl", "k.comp.glsl.spv", "k.comp.spv")])
+def test_switching_output_names_removes_the_old_output(first: str, then: str, old: str, new: str,
+                                                       tmp_path: Path) -> None:
+    write(tmp_path, {"src/k.comp.glsl": COMP})
+    base = ("build", "src", "-o", "out", "--cache-dir", "cache")
+    cli(*base, "--output-names", first, "-q", cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "out" / old).exists()
+    doc = json.loads(cli(*base, "--output-names", then, "--check", "--json", cwd=tmp_path, check_rc=1).stdout)
+    assert doc["summary"]["removed"] == [old]
+    cli(*base, "--output-names", then, "-q", cwd=tmp_path, check_rc=0)
+    assert not (tmp_path / "out" / old).exists()
+    assert _outputs(tmp_path / "out") == [new]
+    cli(*base, "--output-names", then, "--check", "-q", cwd=tmp_path, check_rc=0)
+
+
+# ---- a build does not take over another source's output ----
+
+def test_a_one_file_build_does_not_overwrite_another_sources_output(tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG, "src/sub/a.frag": FRAG.replace("1.0", "0.5")})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    out = tmp_path / "out"
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    manifest = (out / "manifest.json").read_text()
+    for extra in ((), ("--check",)):
+        p = cli("build", "src/sub/a.frag", "-o", "out", "--cache-dir", "cache", *extra, cwd=tmp_path, check_rc=2)
+        assert "src/a.frag" in p.stderr and "src/sub/a.frag" in p.stderr and "out/a.frag.spv" in p.stderr, p.stderr
+        assert "-o" in p.stderr, p.stderr
+        assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+        assert (out / "manifest.json").read_text() == manifest
+    # its own output, or one whose source is gone, is no conflict
+    cli("build", "src/a.frag", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    (tmp_path / "src/a.frag").unlink()
+    cli("build", "src/sub/a.frag", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    assert json.loads((out / "manifest.json").read_text())["outputs"]["a.frag.spv"]["source"] == "src/sub/a.frag"
+
+
+# ---- a corrupt manifest is a warning, and the build index still knows the outputs ----
+
+@pytest.mark.parametrize("junk", ["xx\n", '{"format": 1, "outputs": []}\n'])
+def test_a_corrupt_manifest_is_rebuilt_with_a_warning_and_orphans_go(junk: str, tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG, "src/b.frag": FRAG.replace("1.0", "0.5")})
+    base = ("build", "src", "-o", "out", "--cache-dir", "cache")
+    cli(*base, "-q", cwd=tmp_path, check_rc=0)
+    (tmp_path / "out/manifest.json").write_text(junk)
+    (tmp_path / "src/b.frag").unlink()
+    doc = json.loads(cli(*base, "--check", "--json", cwd=tmp_path, check_rc=1).stdout)
+    assert doc["summary"]["removed"] == ["b.frag.spv"]
+    p = cli(*base, cwd=tmp_path, check_rc=0)
+    assert "warning: out/manifest.json was unreadable" in p.stderr and "rebuilt from this build" in p.stderr, p.stderr
+    assert not (tmp_path / "out/b.frag.spv").exists()
+    assert _outputs(tmp_path / "out") == ["a.frag.spv"]
+
+
+def test_a_corrupt_manifest_without_a_build_index_is_a_warning(tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG, "src/b.frag": FRAG.replace("1.0", "0.5")})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    (tmp_path / "out/manifest.json").write_text("xx")
+    (tmp_path / "src/b.frag").unlink()
+    p = cli("build", "src", "-o", "out", "--cache-dir", "cache2", cwd=tmp_path, check_rc=0)
+    assert "warning: out/manifest.json was unreadable" in p.stderr, p.stderr
+    assert "outputs it listed that this build does not make stay" in p.stderr, p.stderr
+    assert (tmp_path / "out/b.frag.spv").exists()         # nothing knows it was ours
