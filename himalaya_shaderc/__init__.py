@@ -5,7 +5,7 @@ needs none of them (a no-op build, ``--help``) does not pay for the
 compiler and cache modules."""
 from __future__ import annotations
 
-import importlib
+from ._lazy import lazy_exports
 
 TYPE_CHECKING = False     # not typing's: importing typing would slow every command's start
 
@@ -26,14 +26,4 @@ if TYPE_CHECKING:
     from .stages import ShaderStage
 
 
-def __getattr__(name: str) -> Any:
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_PUBLIC))
+__getattr__, __dir__ = lazy_exports(globals(), _PUBLIC)

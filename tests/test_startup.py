@@ -68,7 +68,7 @@ def test_import_of_the_package_loads_no_submodule(tmp_path: Path) -> None:
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=60)
     assert p.returncode == 0, p.stderr
     first, second = p.stdout.splitlines()
-    assert first == "['himalaya_shaderc']"
+    assert first == "['himalaya_shaderc', 'himalaya_shaderc._lazy']"   # the loader of the names, nothing else
     assert second == "vert CompileOptions"
 
 

@@ -18,8 +18,9 @@ never need this file and importing one of them imports only what it uses.
 """
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy_exports
 
 _PUBLIC = {"CheckReport": ".report", "PipelineResult": ".report", "CheckSettings": ".check",
            "check_pipelines": ".check", "ComputePipelineDesc": ".model", "GraphicsPipelineDesc": ".model",
@@ -35,14 +36,4 @@ if TYPE_CHECKING:
     from .schema import load_pipeline_file
 
 
-def __getattr__(name: str) -> Any:
-    module = _PUBLIC.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(module, __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_PUBLIC))
+__getattr__, __dir__ = lazy_exports(globals(), _PUBLIC)
