@@ -208,16 +208,22 @@ def define_value_problem(v: Any) -> str | None:
     return f"must be a string, integer, float or boolean, not {TOML_TYPE_NAMES.get(type(v), type(v).__name__)}"
 
 
+def validate_define_table(table: dict[str, Any], file: str | None, line: int | None, where: str = "") -> None:
+    """A table ``{ NAME = value }`` of defines: C identifiers, values as
+    define_value_problem allows; ``where`` prefixes the message."""
+    for name, v in table.items():
+        if not DEFINE_RE.match(name):
+            raise ConfigError(f"{where}define '{name}' is not a C identifier", file=file, line=line)
+        why = define_value_problem(v)
+        if why is not None:
+            raise ConfigError(f"{where}define {name} = {v!r} {why}", file=file, line=line)
+
+
 def validate_defines(value: dict[str, Any] | list[Any], file: str | None, line: int | None) -> None:
     """The top-level ``define``: a table ``{ NAME = value }`` (values as
     define_value_problem allows) or an array of ``"NAME[=VALUE]"`` strings."""
     if isinstance(value, dict):
-        for name, v in value.items():
-            if not DEFINE_RE.match(name):
-                raise ConfigError(f"define '{name}' is not a C identifier", file=file, line=line)
-            why = define_value_problem(v)
-            if why is not None:
-                raise ConfigError(f"define {name} = {v!r} {why}", file=file, line=line)
+        validate_define_table(value, file, line)
         return
     for item in value:
         if not isinstance(item, str):

@@ -97,7 +97,7 @@ def with_flags(options: CompileOptions, flags: FileFlags | None, variant: Define
 def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line_of: Any = None) -> FileRules:
     """Validate the ``files`` table into FileRules. Raises ConfigError naming
     the glob and key."""
-    from ..config import DEFINE_RE, define_value_problem, did_you_mean, toml_define
+    from ..config import did_you_mean, toml_define, validate_define_table
 
     rules = []
     for glob, rule in table.items():
@@ -117,12 +117,7 @@ def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line
         defines = rule.get("defines", {})
         if not isinstance(defines, dict):
             raise ConfigError(f"{where}: defines must be a table, e.g. {{ FFX_GLSL = 1 }}", file=file, line=line)
-        for name, v in defines.items():
-            if not DEFINE_RE.match(name):
-                raise ConfigError(f"{where}: define '{name}' is not a C identifier", file=file, line=line)
-            why = define_value_problem(v)
-            if why is not None:
-                raise ConfigError(f"{where}: define {name} = {v!r} {why}", file=file, line=line)
+        validate_define_table(defines, file, line, where=f"{where}: ")
         flags = FileFlags(ShaderStage(stage) if stage else None, env,
                           ordered((n, toml_define(v)) for n, v in defines.items()))
         rules.append((glob, _glob_re(glob.removeprefix("./")), flags))
