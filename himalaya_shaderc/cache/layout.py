@@ -17,6 +17,7 @@ with the entries and ``cache clear`` removes.
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 SLOTS = 4   # results kept per key: one per include set, newest first (ccache's direct-mode manifest)
@@ -25,6 +26,20 @@ TMP_SUFFIX = ".tmp"
 ENTRY_SUFFIXES = ("meta", "spv")
 AUX_DIRS = ("builds", "pipelines", "reflect", "remote")
 DEFAULT_DIR = "cache"     # the cache folder's name inside a project, when none is given
+
+
+def append_stats_line(path: str | Path, line: bytes) -> None:
+    """Append one line to a stats log: one O_APPEND write, so concurrent
+    builds never interleave within a line; errors ignored (the log is a
+    record, never a reason to fail a build)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        try:
+            os.write(fd, line)
+        finally:
+            os.close(fd)
+    except OSError:
+        pass
 
 
 def is_key_dir(name: str) -> bool:

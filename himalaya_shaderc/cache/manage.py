@@ -18,7 +18,7 @@ from typing import Any, Iterator
 
 from .entry import EntryState, judge
 from .files import atomic_write
-from .layout import AUX_DIRS, SLOTS, TMP_SUFFIX, CacheLayout, is_key_dir, slot_stem
+from .layout import AUX_DIRS, SLOTS, TMP_SUFFIX, CacheLayout, append_stats_line, is_key_dir, slot_stem
 
 STATS_KEEP = 1000          # lines kept in stats.log by trim
 TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
@@ -205,14 +205,7 @@ def verify(cache_dir: Path) -> dict[str, Any]:
 def log_run(cache_dir: Path, record: dict[str, Any]) -> None:
     """Append one run's counters to stats.log (one write, O_APPEND)."""
     line = (json.dumps({"time": time.time(), **record}, sort_keys=True) + "\n").encode()
-    try:
-        fd = os.open(CacheLayout(cache_dir).stats_log, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
-        try:
-            os.write(fd, line)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
+    append_stats_line(CacheLayout(cache_dir).stats_log, line)
 
 
 def read_runs(cache_dir: Path, last: int = 20) -> list[dict[str, Any]]:

@@ -134,7 +134,9 @@ def replay() -> int | None:
         values = {"s2": f"{seconds:.2f}", "s6": repr(round(seconds, 6)), "s4": repr(round(seconds, 4)),
                   "t": repr(time.time())}
         if rec["log"] is not None:
-            _append(rec["log"][0], _fill(rec["log"][1], values).encode())
+            from ..cache.layout import append_stats_line
+
+            append_stats_line(rec["log"][0], _fill(rec["log"][1], values).encode())
         out, err = _fill(rec["stdout"], values), _fill(rec["stderr"], values)
         code = rec["code"]
     except Exception:        # a record we cannot read or act on: the normal path decides
@@ -150,18 +152,6 @@ def replay() -> int | None:
         sys.stderr.close()
         return 1
     return int(code)
-
-
-def _append(path: str, line: bytes) -> None:
-    """What cache/manage.log_run does: one O_APPEND write, errors ignored."""
-    try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
-        try:
-            os.write(fd, line)
-        finally:
-            os.close(fd)
-    except OSError:
-        pass
 
 
 # -- recording (after a full build; the build modules are loaded by then) --
