@@ -3,9 +3,12 @@
 terminal, the pipelines checker or the other commands' modules."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from support import cli, run_subprocess
 
@@ -104,8 +107,9 @@ def test_neither_the_cli_nor_the_library_imports_the_server() -> None:
 
 
 # Modules (and their submodules) `himalaya-shaderc --help` must not import:
-# it lists the commands from cli/group.py's COMMAND_HELP.
-HELP_DENY = ("himalaya_shaderc.cli.build", "himalaya_shaderc.cli.cache", "himalaya_shaderc.cli.pipelines",
+# it prints cli/group_help.py's text (click renders it only for a narrower
+# terminal, and then lists the commands from cli/group.py's COMMAND_HELP).
+HELP_DENY = ("click", "himalaya_shaderc.cli.build", "himalaya_shaderc.cli.cache", "himalaya_shaderc.cli.pipelines",
              "himalaya_shaderc.cli.reflect", "himalaya_shaderc.cli.watch", "himalaya_shaderc.cli.noop",
              "himalaya_shaderc.compile", "himalaya_shaderc.builder", "himalaya_shaderc.cache",
              "himalaya_shaderc.config", "json", "subprocess", "dataclasses")
@@ -116,6 +120,45 @@ def test_help_imports_no_command_module(tmp_path: Path) -> None:
     assert p.returncode == 0, p.stderr
     assert "Compile every shader under SRC" in p.stdout
     assert sorted(m for m in mods if any(m == d or m.startswith(d + ".") for d in HELP_DENY)) == []
+
+
+@pytest.mark.parametrize("columns", ["80", "200"])
+def test_the_help_printed_without_click_is_clicks(columns: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib
+
+    from himalaya_shaderc.cli import COMMANDS, group_help, main
+
+    monkeypatch.setenv("COLUMNS", columns)
+    for imported_commands in (False, True):     # listed from COMMAND_HELP, then from the commands themselves
+        if imported_commands:
+            for module in COMMANDS.values():
+                importlib.import_module(f"himalaya_shaderc.cli.{module}")
+        with main.make_context("himalaya-shaderc", [], resilient_parsing=True) as ctx:
+            rendered = ctx.get_help() + "\n"
+        assert rendered == group_help.text(), "cli/group_help.py no longer matches click's --help: update it"
+
+
+def test_the_console_script_prints_that_help(tmp_path: Path) -> None:
+    from himalaya_shaderc.cli import group_help
+
+    script = Path(sys.executable).parent / "himalaya-shaderc"
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    p = run_subprocess([str(script), "--help"], cwd=tmp_path, env=env, timeout=60)
+    assert (p.returncode, p.stdout, p.stderr) == (0, group_help.text(), "")
+
+
+@pytest.mark.parametrize("how", ["narrow terminal", "python -m"])
+def test_other_layouts_of_the_help_are_clicks(tmp_path: Path, how: str) -> None:
+    script = Path(sys.executable).parent / "himalaya-shaderc"
+    env = {k: v for k, v in os.environ.items() if k != "COLUMNS"}
+    if how == "narrow terminal":
+        cmd, env["COLUMNS"] = [str(script), "--help"], "60"
+        expected = "  A GLSL to SPIR-V build and cache tool for Vulkan\n  renderers.\n"
+    else:
+        cmd, expected = [sys.executable, "-m", "himalaya_shaderc", "--help"], "Usage: python -m himalaya_shaderc "
+    p = run_subprocess(cmd, cwd=tmp_path, env=env, timeout=60)
+    assert p.returncode == 0, p.stderr
+    assert expected in p.stdout
 
 
 def test_the_listed_help_is_each_commands_own() -> None:

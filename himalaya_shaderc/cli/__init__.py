@@ -47,6 +47,16 @@ def run() -> None:
     """Console-script entry point: a no-op build that noop.py can replay
     exits here; click usage errors exit 2 as documented, an interrupt
     (Ctrl-C) exits 130."""
+    from . import group_help
+
+    if group_help.applies(sys.argv):
+        try:
+            sys.stdout.write(group_help.text())
+            sys.stdout.flush()
+        except BrokenPipeError:
+            sys.stderr.close()
+            sys.exit(EXIT_FAILED)
+        sys.exit(0)
     if sys.argv[1:2] == ["build"]:
         from .noop import replay
 
