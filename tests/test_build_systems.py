@@ -35,7 +35,8 @@ def test_depfiles_hold_absolute_paths_when_the_inputs_were_absolute(tmp_path):
     assert names[0] == f"{tmp_path}/out/manifest.json:"
     assert set(names[1:]) == {f"{tmp_path}/shaders{x}" for x in ("", "/sub", "/a.frag", "/sub/b.frag", "/alone.frag",
                                                                    "/common.glsl")} | {
-        f"{tmp_path}/himalaya-shaderc.toml"}, tree_text
+        f"{tmp_path}/himalaya-shaderc.toml"} | {
+        f"{tmp_path}/out/{x}.spv" for x in ("a.frag", "sub/b.frag", "alone.frag")}, tree_text
     # relative inputs: relative depfiles, as before
     cli("build", "shaders", "-o", "rel", "--depfile", cwd=tmp_path, check_rc=0)
     assert (tmp_path / "rel/sub/b.frag.spv.d").read_text().startswith("rel/sub/b.frag.spv: shaders/sub/b.frag")
@@ -131,3 +132,27 @@ def test_deleted_prerequisites_rerun_the_tool(tmp_path, tool):
         rules = d.read_text().replace("\\\n", " ").splitlines()
         head, deps = rules[0].split(": ", 1)
         assert rules[1:] == [f"{p}:" for p in deps.split()], d.read_text()
+
+
+@pytest.mark.parametrize("tool", ["ninja", "make"])
+def test_a_deleted_or_tampered_output_reruns_the_tool(tmp_path, tool):
+    """The tree's depfile lists every output it vouches for among the
+    prerequisites, so make and ninja re-run the tool when one is deleted
+    or overwritten, and the tool puts the built output back; then the rule
+    settles again."""
+    tree(tmp_path)
+    cmd = f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache --depfile -q"
+    one_rule(tool, tmp_path, cmd)
+    time.sleep(0.02)
+    assert "RAN" in run(tool, tmp_path)
+    assert "RAN" not in run(tool, tmp_path)
+    good = (tmp_path / "out/sub/b.frag.spv").read_bytes()
+    (tmp_path / "out/sub/b.frag.spv").unlink()
+    assert "RAN" in run(tool, tmp_path)
+    assert (tmp_path / "out/sub/b.frag.spv").read_bytes() == good
+    assert "RAN" not in run(tool, tmp_path)
+    time.sleep(0.02)
+    (tmp_path / "out/sub/b.frag.spv").write_bytes(b"not SPIR-V")
+    assert "RAN" in run(tool, tmp_path)
+    assert (tmp_path / "out/sub/b.frag.spv").read_bytes() == good
+    assert "RAN" not in run(tool, tmp_path)

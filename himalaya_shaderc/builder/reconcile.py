@@ -182,17 +182,21 @@ def _recovered(cached: CachedShaderCompiler, out_dir: Path, previous: dict[str, 
 def _tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], outcomes: list[ShaderOutcome],
                   manifest_path: Path, done: Reconciled, warnings: list[str]) -> None:
     """Write ``OUT/manifest.json.d`` (--check: say whether it would change):
-    one make/ninja rule for the whole tree; none, with a warning, when a
-    path cannot be written in it."""
+    one make/ninja rule for the whole tree, whose prerequisites are the
+    inputs and the outputs in place; none, with a warning, when a path
+    cannot be written in it."""
     reports = [o.report for o in outcomes]
     extra = [p for p in (settings.config_file, settings.scene) if p is not None]
     extra += [s for s in settings.sources if s.is_dir()]
     deps = tree_deps([(j.source, j.root) for j in jobs], [i for r in reports for i in r.includes],
                      [p for r in reports for p in r.probes], [Path(os.path.abspath(p)) for p in extra])
+    # the outputs in place too: make or ninja re-runs the tool when one is deleted or overwritten
+    outputs = sorted(o.report.output for o in outcomes if o.ok)
     # the stamp first: ninja wants the depfile to name the edge's first output
     targets = ([str(settings.stamp)] if settings.stamp else []) + [settings.dep_path(manifest_path, output=True)]
     try:
-        text = depfile_text(targets, [settings.dep_path(d) for d in deps]).encode()
+        text = depfile_text(targets, [settings.dep_path(d) for d in deps]
+                            + [settings.dep_path(p, output=True) for p in outputs]).encode()
     except ValueError as e:
         warnings.append(f"{display(manifest_path)}.d not written: {e}")
         return
