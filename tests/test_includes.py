@@ -5,6 +5,7 @@ a symlink made at run time."""
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import time
 import tomllib
@@ -42,7 +43,8 @@ def comp(body: str, includes: str) -> str:
 CASES = sorted(p.name for p in (DATA / "includes").iterdir())
 # what case.toml may say, so that a misspelt expectation fails instead of checking nothing
 CASE_KEYS = {"project", "roots", "allowed", "defines", "compile"}
-STEP_KEYS = {"source", "ok", "includes", "include_set", "probed", "seconds_under", "messages_contain", "diagnostic"}
+STEP_KEYS = {"source", "ok", "includes", "include_set", "probed", "seconds_under", "messages_contain", "messages_match",
+             "diagnostic"}
 DIAGNOSTIC_KEYS = {"first", "contains", "file", "line", "source_line", "chain"}
 
 
@@ -92,6 +94,8 @@ def test_include_case(tmp_path: Path, compiler_for: Any, case: str) -> None:
             assert root / probe in r.probes, r.probes
         for text in step.get("messages_contain", ()):
             assert text in " ".join(messages), messages
+        for pattern in step.get("messages_match", ()):
+            assert re.search(pattern, " ".join(messages)), (pattern, messages)
         for want in step.get("diagnostic", ()):
             check_diagnostic(root, r, want)
 

@@ -162,7 +162,7 @@ class _IncludeContext:
             # guard empties the second copy); a third entry means no guard
             # stopped it. Cut it here: left to the depth limit, a file that
             # includes itself twice expands 2^64 times.
-            first = self.stack.index(res.path)
+            first = len(self.stack) - 1 - self.stack[::-1].index(res.path)    # the cycle once, not twice
             cycle = " -> ".join(self.name_for(p) for p in self.stack[first:] + [res.path])
             self.errors[(includer, header)] = (f"include cycle without an include guard: {cycle}; add "
                                                "#ifndef/#define guards or remove the cycle")
