@@ -1,10 +1,12 @@
 """The build index (builder/index.py): a no-op costs a stat per file, and the
 index never serves an output whose inputs changed.
 
-The index trusts a stat only for files older than RACY_NS at the time it
-was recorded; these tests set that window to zero (the timestamps of this
-filesystem are nanoseconds) so that every build right after another can be
-served from it, which is the hardest case for staleness."""
+The index trusts a stat only for files too old, when it was recorded, to
+have been written again since with the same stat (cache.files.racy); these
+tests set that window to zero (the timestamps of this filesystem are
+nanoseconds, and the builds are a clock tick apart) so that every build
+right after another can be served from it, which is the hardest case for
+staleness."""
 from __future__ import annotations
 
 import io  # noqa: F401
@@ -28,6 +30,7 @@ VERT = b"#version 450\nvoid main(){ gl_Position = vec4(0.0); }\n"
 @pytest.fixture(autouse=True)
 def no_racy_window(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(index_mod, "RACY_NS", -1)
+    monkeypatch.setattr(index_mod, "racy", lambda stamp_ns, since_ns: stamp_ns >= since_ns)
 
 
 def tree(root: Path) -> Path:
@@ -200,6 +203,7 @@ def test_racy_window_keeps_fresh_files_out(tmp_path: Path, monkeypatch: pytest.M
     """With the real window, files written just before a build are not
     trusted by stat on the next one: it decides by content instead."""
     monkeypatch.setattr(index_mod, "RACY_NS", 3600 * 10**9)
+    monkeypatch.setattr(index_mod, "racy", lambda stamp_ns, since_ns: stamp_ns >= since_ns - 3600 * 10**9)
     tree(tmp_path)
     build(tmp_path)
     r = build(tmp_path)
@@ -345,3 +349,35 @@ def test_a_fallback_to_glslang_validator_leaves_no_noop_record(
     build(tmp_path)
     r = build(tmp_path)
     assert fast(r) == {"a.frag", "sub/b.frag", "v.vert"} and r.noop is None
+
+
+def test_the_racy_rule_of_fine_and_coarse_timestamps() -> None:
+    """A stamp with a sub-millisecond part (a filesystem with fine
+    timestamps) is racy only within FINE_NS of the read; one without (whole
+    seconds, FAT's two) within RACY_NS."""
+    from himalaya_shaderc.cache.files import FINE_NS, RACY_NS, racy
+
+    read = 1_700_000_000_000_000_000
+    fine = read - FINE_NS - 1_234
+    assert not racy(fine, read) and racy(read - FINE_NS + 1_234, read)
+    assert racy(read - 1_234, read) and racy(read + 5_678, read)
+    coarse = read - 10**9          # whole seconds: maybe from a filesystem that keeps only those
+    assert racy(coarse, read) and not racy(read - RACY_NS - 10**9, read)
+
+
+def test_a_header_edited_a_moment_before_the_build_is_trusted_on_the_next(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With the real rule, on this filesystem of fine timestamps, an edit
+    more than FINE_NS before a build is trusted by stat on the next build:
+    the no-op right after a build costs a stat per file."""
+    from himalaya_shaderc.cache import files
+
+    monkeypatch.setattr(index_mod, "racy", files.racy)
+    src = tree(tmp_path)
+    build(tmp_path)
+    (src / "h.glsl").write_bytes(HEADER.replace(b"1.0", b"2.0"))
+    if os.stat(src / "h.glsl").st_ctime_ns % 1_000_000 == 0:
+        pytest.skip("this filesystem's timestamps look coarse")
+    time.sleep(files.FINE_NS / 1e9 + 0.02)
+    assert build(tmp_path).count("compiled") == 2
+    assert fast(build(tmp_path)) == {"a.frag", "sub/b.frag", "v.vert"}

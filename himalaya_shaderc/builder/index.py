@@ -15,8 +15,10 @@ version, engine identity, every compile flag) is the same, every path it
 read or probed has the recorded stat (size, mtime, ctime, inode and
 device: a ``cp -p`` restore keeps mtime but not ctime, and swapping two
 folders by ``mv`` keeps all three but not the inode), and none of them
-was modified within RACY_NS before the run that recorded it began (a
-write in the same clock tick as our read keeps the stat). The output must have its recorded stat
+was written too shortly before the run that recorded it began to prove
+that it was not written again since with the same stat (cache.files.racy:
+a write in the same clock tick as our read keeps the stat; FINE_NS on a
+filesystem of fine timestamps, RACY_NS on a coarse one). The output must have its recorded stat
 and be older than RACY_NS when it was stat'ed, or else its bytes must still
 hash to the recorded XXH3 (so a just-written output costs one read, once). Anything else goes
 through the content-hash cache, which decides by content, and the index is
@@ -34,7 +36,7 @@ from typing import Any, Callable
 
 import xxhash
 
-from ..cache.files import RACY_NS, atomic_write, file_digest
+from ..cache.files import RACY_NS, atomic_write, file_digest, racy
 from ..cache.layout import CacheLayout
 from ..compile.types import Diagnostic
 from .plan import ShaderJob
@@ -104,8 +106,8 @@ class BuildIndex:
             except OSError:
                 ok = False
             else:
-                ok = (rec[1:] == _sig(st)
-                      and self.recorded_ns - max(st.st_mtime_ns, st.st_ctime_ns) > RACY_NS)
+                ok = (rec[1:] == _sig(st) and not racy(st.st_mtime_ns, self.recorded_ns)
+                      and not racy(st.st_ctime_ns, self.recorded_ns))
         except (IndexError, TypeError):
             ok = False
         self._ok[i] = ok
