@@ -1,11 +1,12 @@
-"""The no-op fast path (cli/noop.py): the second no-op of an invocation
-is replayed without importing click, and nothing it depended on can change
-without the normal path running instead. Every case runs the real CLI.
+"""The no-op fast path (cli/noop.py): a no-op right after a build is
+replayed without importing click, and nothing it depended on can change
+without the normal path running instead. Every case runs the real CLI, as
+the console script does (``run()``, the working folder not on sys.path).
 
 Which path ran is read from ``python -X importtime``: the replay imports no
-click. A record is written only when every input is older than the build
-index's racy window (2 s), so the projects are all made first and settled
-together (two waits, not one per case)."""
+click. The projects are all made first and built twice together: the
+first build leaves the record unless a file it read was written too short
+a moment before it (cache.files.FINE_NS), the second then does."""
 from __future__ import annotations
 
 import json
@@ -20,7 +21,28 @@ from pathlib import Path
 
 import pytest
 
-RACY_WAIT_S = 2.2      # the build index's racy window, RACY_NS, and a margin
+from himalaya_shaderc.cache.files import FINE_NS
+
+FINE_WAIT_S = FINE_NS / 1e9 + 0.02     # an edit this long before a build is trusted by its stat
+
+# The console script, and a hook for the tests that change a file while the
+# record is written: ``<project>.tamper`` beside the project, when there, is
+# run (and removed) just before the record stats what the build depended on.
+CLI = """
+import pathlib, sys
+from himalaya_shaderc.cli import noop
+stat_all = noop._depended_on
+def tampered(*a):
+    t = pathlib.Path.cwd().parent / (pathlib.Path.cwd().name + ".tamper")
+    if t.exists():
+        code = t.read_text()
+        t.unlink()
+        exec(code, {"Path": pathlib.Path})
+    return stat_all(*a)
+noop._depended_on = tampered
+from himalaya_shaderc.cli import run
+run()
+"""
 
 A_FRAG = '#version 450\n#include "common.glsl"\nlayout(location = 0) out vec4 c;\nvoid main() { c = tint(); }\n'
 B_VERT = "#version 450\nvoid main() { gl_Position = vec4(0.0); }\n"
@@ -41,7 +63,7 @@ CASES = {"replay": ["build", "--cache-dir", "cache"], "json": ["build", "--json"
 def run(project: Path, args: list[str], env: dict[str, str]) -> tuple[subprocess.CompletedProcess[str], bool]:
     """The real CLI in ``project``: (the result with the import log taken
     out of stderr, whether it imported click, i.e. took the normal path)."""
-    p = subprocess.run([sys.executable, "-X", "importtime", "-m", "himalaya_shaderc", *args], cwd=project,
+    p = subprocess.run([sys.executable, "-X", "importtime", "-c", CLI, *args], cwd=project,
                        capture_output=True, text=True, env=env, timeout=300)
     lines = p.stderr.splitlines(keepends=True)
     normal = any(re.match(r"import time:.*\| +click$", line.rstrip()) for line in lines)
@@ -77,20 +99,17 @@ def _project(root: Path, name: str) -> Path:
 
 @pytest.fixture(scope="module")
 def settled(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Path], dict[str, str]]:
-    """A project per case, built three times: cold, then (its outputs
-    settled) a no-op that rewrites the index, then (that settled) the no-op
-    that leaves the record."""
+    """A project per case, built twice: cold, then a no-op (a replay, or
+    the normal path when the cold build could leave no record)."""
     root = tmp_path_factory.mktemp("noop")
     env = dict(os.environ, NO_COLOR="1", TMPDIR=str(root))      # the records go under TMPDIR
     env.pop("FORCE_COLOR", None)
     env.pop("HIMALAYA_SHADERC_REMOTE", None)
     projects = {name: _project(root, name) for name in CASES}
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        for round_ in range(3):
-            if round_:
-                time.sleep(RACY_WAIT_S)
+        for round_ in range(2):
             for p, normal in pool.map(lambda name: run(projects[name], CASES[name], env), CASES):
-                assert p.returncode == 0 and normal, p.stderr
+                assert p.returncode == 0 and (normal or round_), p.stderr
     return projects, env
 
 
@@ -110,21 +129,22 @@ def seconds_out(text: str) -> str:
 
 
 def test_replay(case: tuple[Path, dict[str, str]]) -> None:
-    """The replay prints what the normal no-op printed, exits as it did and
-    logs its run in stats.log as it did."""
+    """The replay prints what the normal no-op prints, exits as it does and
+    logs its run in stats.log as it does."""
     project, env = case
     log = project / "cache" / "stats.log"
     p, normal = run(project, CASES["replay"], env)
     assert not normal and p.returncode == 0 and p.stdout == ""
     assert seconds_out(p.stderr) == "0 compiled, 2 cached, 0 failed, 0 warnings in N s\n"
-    # cold, index rewritten, the recorded no-op, then the two replays
-    cold, rewrite, recorded, *replayed = [json.loads(line) for line in log.read_text().splitlines()]
-    assert len(replayed) == 2
-    for r in replayed:
-        assert set(r) == set(recorded)
+    os.utime(project / "src")            # a folder changed: the normal path runs
+    q, normal = run(project, CASES["replay"], env)
+    assert normal and seconds_out(q.stderr) == seconds_out(p.stderr)
+    # cold, the second build, the fixture's replay and this one, then the normal no-op
+    *_, first, replayed, reference = [json.loads(line) for line in log.read_text().splitlines()]
+    for r in (first, replayed):
         assert {k: v for k, v in r.items() if k not in ("time", "seconds")} == \
-            {k: v for k, v in recorded.items() if k not in ("time", "seconds")}
-        assert r["time"] > recorded["time"]
+            {k: v for k, v in reference.items() if k not in ("time", "seconds")}
+    assert first["time"] < replayed["time"] < reference["time"]
 
 
 def test_the_record_folder_is_one_the_build_server_accepts(settled: tuple[dict[str, Path], dict[str, str]]) -> None:
@@ -276,13 +296,14 @@ def test_argv(case: tuple[Path, dict[str, str]]) -> None:
 
 
 def test_racy(case: tuple[Path, dict[str, str]]) -> None:
-    """A no-op within the racy window of an edit leaves no record: the
-    builds right after an edit all take the normal path."""
+    """The build right after an edit leaves the record: the no-op after it
+    is a replay, and prints what the normal no-op prints."""
     project, env = case
     (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "4.0"))
+    time.sleep(FINE_WAIT_S)
     assert "1 compiled" in changed(project, env).stderr
-    for _ in range(2):
-        assert "0 compiled, 2 cached" in changed(project, env).stderr
+    p, normal = run(project, ["build"], env)
+    assert not normal and seconds_out(p.stderr) == "0 compiled, 2 cached, 0 failed, 0 warnings in N s\n"
 
 
 def test_symlink(case: tuple[Path, dict[str, str]]) -> None:

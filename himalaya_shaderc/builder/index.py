@@ -66,13 +66,16 @@ class BuildIndex:
         self._as_path: dict[int, Path] = {}
         self.dirty_outputs = False          # an output was verified by its bytes: record its settled stat
         self.out_dir = ""                   # the output folder it is of (recorded, and checked on load)
+        self.xxh3: str | None = None        # of the bytes on disk this run read or wrote last (None: neither)
 
     @classmethod
     def load(cls, cache_dir: Path, out_dir: Path, fingerprint: str) -> "BuildIndex":
         name = xxhash.xxh3_64_hexdigest(str(out_dir).encode()) + ".json"
         index = cls(CacheLayout(cache_dir).builds / name, fingerprint)
         try:
-            data = json.loads(index.path.read_bytes())
+            raw = index.path.read_bytes()
+            index.xxh3 = file_digest(raw)
+            data = json.loads(raw)
             if (isinstance(data, dict) and data.get("format") == FORMAT and data.get("fingerprint") == fingerprint
                     and data.get("out_dir") == str(out_dir)):
                 index.recorded_ns = int(data["recorded_ns"])
@@ -232,11 +235,19 @@ class BuildIndex:
         doc = {"format": FORMAT, "fingerprint": self.fingerprint, "out_dir": self.out_dir,
                "recorded_ns": run_start_ns, "outputs_ns": outputs_ns, "touched_ns": run_start_ns if touched else self.touched_ns,
                "paths": paths, "jobs": jobs}
+        raw = json.dumps(doc, separators=(",", ":")).encode()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(self.path, json.dumps(doc, separators=(",", ":")).encode())
+            atomic_write(self.path, raw)
         except OSError:
-            pass        # an index is an optimisation: a read-only cache only makes the next no-op slower
+            return      # an index is an optimisation: a read-only cache only makes the next no-op slower
+        # what the next run loads: the no-op record vouches for these bytes
+        self.xxh3 = file_digest(raw)
+        self.recorded_ns, self.outputs_ns = run_start_ns, outputs_ns
+        if touched:
+            self.touched_ns = run_start_ns
+        self.paths, self.jobs = paths, jobs
+        self._ok, self._as_path = {}, {}
 
     def needs_touch(self, now_ns: int) -> bool:
         return now_ns - self.touched_ns > TOUCH_EVERY_NS

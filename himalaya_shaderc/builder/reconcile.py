@@ -30,6 +30,7 @@ class Reconciled:
     groups: list[list[ShaderOutcome]]   # identical variants, each in output order
     same_as: dict[str, str]             # --scene: output -> the output written for it (relative to OUT)
     warnings: list[str]
+    manifest_xxh3: str | None = None    # of the manifest this build left (None with --check)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,7 +159,7 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
                 raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so "
                                         "far are complete; the next build rewrites the manifest)",
                                         hint="free disk space or choose another output folder with -o") from e
-    return Reconciled(removed, check_changes, changed, [], {}, [])
+    return Reconciled(removed, check_changes, changed, [], {}, [], None if settings.check else file_digest(data))
 
 
 def _recovered(cached: CachedShaderCompiler, out_dir: Path, previous: dict[str, tuple[str, str]],

@@ -76,8 +76,8 @@ class BuildReport:
     identical: list[list[str]] = dataclasses.field(default_factory=list)   # outputs with the same SPIR-V
     same_as: dict[str, str] = dataclasses.field(default_factory=dict)      # --scene: output -> the one written (displayed)
     out_dir: Path | None = None   # removed and check_changes are relative to it
-    # every shader served by the build index: its file, the line appended to
-    # stats.log and when the cache's LRU touch falls due (cli/noop.py)
+    # what a no-op right after this build would report (builder/forecast.py),
+    # which cli/noop.py records for its replay
     noop: dict[str, Any] | None = None
 
     def output_shown(self, rel: str) -> str:

@@ -19,7 +19,7 @@ from ..cache.compiler import CachedShaderCompiler
 from ..compile import ShaderCompiler
 from ..errors import EnvironmentError_
 from ..paths import display
-from .index import TOUCH_EVERY_NS
+from .forecast import forecast
 from .outcome import Outcomes, Progress
 from .plan import ShaderJob, empty_warning, plan_jobs
 from .produce import OutputWriter, compile_misses, miss_compiler
@@ -104,8 +104,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     # (the cli/noop.py record stats the package's paths) may be replayed,
     # not a glslangValidator program it never stats
     in_process = getattr(getattr(cached.compiler, "engine", None), "in_process", False)
-    if index is not None and in_process and all(s.from_index for s in report.shaders):
-        report.noop = {"index": str(index.path), "log": logged, "touch_due_ns": index.touched_ns + TOUCH_EVERY_NS}
+    if index is not None and in_process:
+        report.noop = forecast(index, writer, done, logged, rec.manifest_xxh3, warnings)
     touch_stamp(settings, report)
     return report
 

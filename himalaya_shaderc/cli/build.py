@@ -109,18 +109,25 @@ def build(as_json: bool, quiet: bool, verbose: bool, check: bool, werror: bool, 
         fail_with(e)
         return
 
-    def show(report) -> None:  # type: ignore[no-untyped-def]
+    def show(report, failures: bool = False) -> None:  # type: ignore[no-untyped-def]
+        """The report as a build prints it; ``failures``: with each
+        failure, which a build prints as it happens, in job order."""
         if as_json:
             click.echo(json_lines(report.to_json()))
             for w in report.warnings:
                 warn(w)
         else:
+            if failures:
+                shown: set[tuple[object, ...]] = set()
+                for s in report.shaders:
+                    if s.status == "failed":
+                        _print_failure(s, shown)
             print_report(report, quiet, verbose, check)
 
     show(report)
     from .noop import record
 
-    record(settings, report, started_ns, show)
+    record(settings, report, started_ns, lambda r: show(r, failures=True))
     sys.exit(report.return_code)
 
 

@@ -1,8 +1,10 @@
-"""The no-op fast path, as ninja and make have one: a ``build`` that had
-nothing to do leaves a record, and the next run of exactly the same
-invocation stats what that build depended on and, when nothing changed,
-replays what it printed and its exit code, before click or any build
-module is imported.
+"""The no-op fast path, as ninja and make have one: a ``build`` leaves the
+record of what a no-op of the same invocation would print right after it
+(builder/forecast.py: every shader served from the build index, every
+failure from the content-hash cache, which keeps failures as ccache
+does), and the next run of exactly the same invocation checks what that
+depended on and, when nothing changed, replays that output and exit code,
+before click or any build module is imported.
 
 One record per command line and working folder, a marshal file in
 ``$TMPDIR/himalaya-shaderc-<uid>/noop/`` (the user's state folder, beside
@@ -19,18 +21,23 @@ the build server's sockets; 0700 and ours, or no record is trusted):
   folder) and every symlink in them; every source, include, include probe,
   output, depfile, the output folder, the manifest, its depfile and lock,
   and the build index;
-- what it printed (the build's seconds left as a slot), its exit code, the
-  line it appended to the cache's stats.log, the stamp it touched, and when
-  the cache's LRU touch falls due.
+- what the no-op would print (its seconds left as a slot), its exit code,
+  the line it would append to the cache's stats.log, the stamp it touches
+  (after a success), and when the cache's LRU touch falls due.
 
-A record is written only after a build that served every shader from the
-build index, changed and removed nothing, and succeeded; not for a remote
-cache (a network answer), another engine than the in-process one, --scene,
-or a terminal (a progress bar). Every signature must be older than the
-build index's racy window (``RACY_NS``) before the build began: a file
-written in the same clock tick as our stat keeps its signature, and a file
-the build itself wrote means it was no no-op. Anything unreadable is a miss:
-the normal path runs.
+git's racy-git rule decides how a path is checked: a stat too close to the
+build's start to prove the file unchanged since the build read it
+(cache.files.racy) does not stand for its content. Such a path is checked
+by content when the build knows the XXH3 of the bytes it used or wrote
+there (the outputs, their depfiles, the manifest, the index); the output
+folder and the manifest's lock, whose content no answer depends on, by
+inode; any other (a source or header edited a moment before the build, a
+folder a file was just added to) leaves no record.
+
+Nothing is recorded for a remote cache (a network answer), another engine
+than the in-process one, --scene, or a terminal (a progress bar), or when
+the forecast cannot be known. Anything unreadable is a miss: the normal
+path runs.
 """
 from __future__ import annotations
 
@@ -46,7 +53,7 @@ if TYPE_CHECKING:
 
     from ..builder.runner import BuildReport, BuildSettings
 
-FORMAT = 1
+FORMAT = 2       # 2: paths checked by content ("hash") or by inode ("same")
 KEEP = 200            # records kept; writing one more drops the oldest
 Sig = tuple[int, int, int, int, int]
 
@@ -80,6 +87,23 @@ def _ours(folder: Path) -> bool:
         if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid() or st.st_mode & 0o077:
             return False
     return True
+
+
+def _ident(path: str) -> tuple[int, int] | None:
+    """The inode and device of ``path``, None when absent."""
+    s = _stat(path)
+    return None if s is None else (s[3], s[4])
+
+
+def _content(path: str) -> str | None:
+    """The XXH3 of ``path``'s bytes (cache.files.file_digest), None when it cannot be read."""
+    import xxhash
+
+    try:
+        with open(path, "rb") as f:
+            return xxhash.xxh3_64_hexdigest(f.read())
+    except OSError:
+        return None
 
 
 def _digest(words: list[str]) -> str:
@@ -124,7 +148,8 @@ def replay() -> int | None:
         rec = marshal.loads(path.read_bytes())
         if (rec["format"] != FORMAT or rec["invocation"] != _invocation or time.time_ns() >= rec["touch_due_ns"]
                 or any(os.path.realpath(p) != r for p, r in rec["real"])
-                or any(_stat(p) != s for p, s in rec["stat"])):
+                or any(_stat(p) != s for p, s in rec["stat"]) or any(_ident(p) != s for p, s in rec["same"])
+                or any(_content(p) != d for p, d in rec["hash"])):
             return None
         if rec["stamp"] is not None:
             stamp = Path(rec["stamp"])
@@ -158,9 +183,10 @@ def replay() -> int | None:
 
 def record(settings: BuildSettings, report: BuildReport, started_ns: int,
            show: Callable[[BuildReport], None]) -> None:
-    """Write the record of this build when it was a no-op the fast path may
-    replay, else remove the last one (only the last build of an invocation
-    is replayed); ``show`` prints the report as the build did. Never raises."""
+    """Write the record of the no-op that would follow this build when the
+    fast path may replay it, else remove the last one (only the last build
+    of an invocation is replayed); ``show`` prints a report, its failures
+    included, as the build prints it. Never raises."""
     if _invocation is None:
         return          # not the console script's run()
     try:
@@ -176,14 +202,14 @@ def record(settings: BuildSettings, report: BuildReport, started_ns: int,
 def _record(settings: BuildSettings, report: BuildReport, started_ns: int,
             show: Callable[[BuildReport], None]) -> dict[str, Any] | None:
     noop = report.noop
-    if (noop is None or report.return_code != 0 or report.removed or report.check_changes
-            or report.manifest_changed or report.identical or settings.remote or settings.engine != "glslang"
-            or settings.scene is not None or os.isatty(1) or os.isatty(2)
-            or any(s.status != "cached" for s in report.shaders)):
+    if (noop is None or settings.remote or settings.engine != "glslang" or settings.scene is not None
+            or os.isatty(1) or os.isatty(2)):
         return None
-    texts = []
-    for marks in _MARKS:
-        texts.append(_rendered(report, marks, show))
+    import dataclasses
+
+    then = dataclasses.replace(report, shaders=noop["shaders"], removed=[], warnings=noop["warnings"],
+                               check_changes=[], manifest_changed=False)
+    texts = [_rendered(then, marks, show) for marks in _MARKS]
     stdout = _template(texts[0][0], texts[1][0], {"s6": [repr(round(m["s"], 6)) for m in _MARKS]})
     stderr = _template(texts[0][1], texts[1][1], {"s2": [f"{m['s']:.2f}" for m in _MARKS]})
     log = None
@@ -201,15 +227,38 @@ def _record(settings: BuildSettings, report: BuildReport, started_ns: int,
         log = (str(settings.cache_dir.resolve() / STATS_LOG), line)
     if stdout is None or stderr is None:
         return None
-    stats = _depended_on(settings, report, noop["index"])
-    from ..cache.files import RACY_NS
-
-    if any(s is not None and started_ns - max(s[1], s[2]) <= RACY_NS for _, s in stats):
-        return None         # written during the build or just before it: a signature we cannot trust
+    checks = _checks(_depended_on(settings, then, noop["index"]), noop["digests"], started_ns,
+                     settings.out_dir.resolve())
+    if checks is None:
+        return None
+    code = then.return_code
     return {"format": FORMAT, "invocation": _invocation, "touch_due_ns": noop["touch_due_ns"],
-            "real": [(p, os.path.realpath(p)) for p in _given_paths(settings)], "stat": stats,
-            "stamp": str(settings.stamp) if settings.stamp is not None else None, "log": log,
-            "stdout": stdout, "stderr": stderr, "code": report.return_code}
+            "real": [(p, os.path.realpath(p)) for p in _given_paths(settings)], **checks,
+            "stamp": str(settings.stamp) if settings.stamp is not None and code == 0 else None, "log": log,
+            "stdout": stdout, "stderr": stderr, "code": code}
+
+
+def _checks(stats: list[tuple[str, Sig | None]], digests: dict[str, str], started_ns: int,
+            out_dir: Path) -> dict[str, list[Any]] | None:
+    """How the replay checks each path: by its stat when that proves the
+    content unchanged since the build began ("stat"), else by the XXH3 of
+    the bytes the build used ("hash"), or by inode where no answer depends
+    on the content ("same": the output folder, the manifest's lock); None
+    when a path can be checked none of these ways."""
+    from ..cache.files import racy
+
+    by_inode = {str(out_dir), str(out_dir / ".manifest.lock")}
+    out: dict[str, list[Any]] = {"stat": [], "hash": [], "same": []}
+    for p, s in stats:
+        if s is None or not (racy(s[1], started_ns) or racy(s[2], started_ns)):
+            out["stat"].append((p, s))
+        elif p in digests:
+            out["hash"].append((p, digests[p]))
+        elif p in by_inode:
+            out["same"].append((p, (s[3], s[4])))
+        else:
+            return None     # written a moment before the build, or while it ran: no stat stands for it
+    return out
 
 
 def _rendered(report: BuildReport, marks: dict[str, float], show: Callable[[BuildReport], None]) -> tuple[str, str]:

@@ -1,0 +1,193 @@
+"""The record a build leaves of the no-op that follows it (cli/noop.py,
+builder/forecast.py): the first no-op after a build, successful or
+failed, replays exactly what the normal path prints, and no change made a
+moment before, during or right after the build is replayed over.
+
+The changes "while recording" run inside the build's own process, between
+the end of the build and the moment the record stats what it depended on
+(test_noop_fastpath's ``<project>.tamper`` hook): a record that trusted
+what it stats then would replay over them."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from test_noop_fastpath import A_FRAG, B_VERT, COMMON, FINE_WAIT_S, _project, run, seconds_out
+
+BAD_COMMON = "vec4 tint() { return vec4(1.0) }\n"      # a syntax error in the header a.frag includes
+
+
+@pytest.fixture
+def env(tmp_path: Path) -> dict[str, str]:
+    env = dict(os.environ, NO_COLOR="1", TMPDIR=str(tmp_path))
+    env.pop("FORCE_COLOR", None)
+    env.pop("HIMALAYA_SHADERC_REMOTE", None)
+    return env
+
+
+def built(tmp_path: Path, env: dict[str, str], args: list[str] | None = None,
+          common: str = COMMON) -> tuple[Path, subprocess.CompletedProcess[str]]:
+    """A project built once by the normal path, its files older than the
+    fine racy window when the build began."""
+    project = _project(tmp_path, "p")
+    (project / "inc" / "common.glsl").write_text(common)
+    time.sleep(FINE_WAIT_S)
+    p, normal = run(project, args or ["build"], env)
+    assert normal, p.stderr
+    return project, p
+
+
+def tamper(project: Path, code: str) -> None:
+    """Run ``code`` (with ``P``, the project) inside the next build, just before its record stats."""
+    (project.parent / (project.name + ".tamper")).write_text(f"P = Path({str(project)!r})\n{code}")
+
+
+def spv(project: Path, name: str) -> bytes:
+    return (project / "build" / "shaders" / (name + ".spv")).read_bytes()
+
+
+def reference(project: Path, args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[str]:
+    """What the normal path prints for ``args`` now (a folder's stat changed, so no record applies)."""
+    os.utime(project / "src")
+    p, normal = run(project, args, env)
+    assert normal
+    return p
+
+
+def test_the_first_noop_after_a_build_replays(tmp_path: Path, env: dict[str, str]) -> None:
+    project, cold = built(tmp_path, env)
+    assert "2 compiled" in cold.stderr
+    p, normal = run(project, ["build"], env)
+    assert not normal and p.returncode == 0
+    q = reference(project, ["build"], env)
+    assert (p.stdout, seconds_out(p.stderr), p.returncode) == (q.stdout, seconds_out(q.stderr), q.returncode)
+    log = [json.loads(line) for line in (project.parent / "cache" / "stats.log").read_text().splitlines()]
+    assert {k: v for k, v in log[1].items() if k not in ("time", "seconds")} == \
+        {k: v for k, v in log[2].items() if k not in ("time", "seconds")}
+
+
+@pytest.mark.parametrize("args", [["build"], ["build", "--json"], ["build", "-v"], ["build", "-q"]])
+def test_a_failed_build_replays_its_failure(tmp_path: Path, env: dict[str, str], args: list[str]) -> None:
+    """A no-op after a failed build prints the same diagnostics and exits
+    the same way as the normal path, which finds the failure in the cache."""
+    project, first = built(tmp_path, env, args, common=BAD_COMMON)
+    assert first.returncode == 1
+    p, normal = run(project, args, env)
+    assert not normal, p.stderr
+    q = reference(project, args, env)
+    assert p.returncode == q.returncode == 1
+    if "--json" in args:
+        strip = re.compile(r'"seconds": [0-9.e-]+')
+        assert strip.sub("", p.stdout) == strip.sub("", q.stdout)
+        assert json.loads(p.stdout)["summary"]["failed"] == 1
+    else:
+        assert "syntax error" in p.stderr or "-q" in args and "error" in p.stderr
+    assert seconds_out(p.stderr) == seconds_out(q.stderr)
+
+
+def test_a_failing_header_fixed(tmp_path: Path, env: dict[str, str]) -> None:
+    """The failure's header is one of the paths the record depends on."""
+    project, _ = built(tmp_path, env, common=BAD_COMMON)
+    (project / "inc" / "common.glsl").write_text(COMMON)
+    p, normal = run(project, ["build"], env)
+    assert normal and p.returncode == 0 and "1 compiled, 1 cached, 0 failed" in p.stderr
+
+
+def test_output_tampered_while_recording(tmp_path: Path, env: dict[str, str]) -> None:
+    """An output rewritten (same size) after the build wrote it and before
+    the record stats it: the replay checks a young output by content."""
+    project, _ = built(tmp_path, env)
+    good = spv(project, "b.vert")
+    tamper(project, f"(P / 'build/shaders/b.vert.spv').write_bytes(bytes({len(good)}))")
+    (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
+    time.sleep(FINE_WAIT_S)
+    p, normal = run(project, ["build"], env)
+    assert normal and "1 compiled" in p.stderr
+    assert spv(project, "b.vert") == bytes(len(good))
+    p, normal = run(project, ["build"], env)
+    assert normal, "replayed over a tampered output"
+    assert spv(project, "b.vert") != bytes(len(good))
+
+
+def test_output_tampered_right_after_the_build(tmp_path: Path, env: dict[str, str]) -> None:
+    """Same size, mtime put back: the output is checked by content."""
+    project, _ = built(tmp_path, env)
+    out = project / "build" / "shaders" / "b.vert.spv"
+    good, st = out.read_bytes(), out.stat()
+    out.write_bytes(bytes(len(good)))
+    os.utime(out, ns=(st.st_atime_ns, st.st_mtime_ns))
+    p, normal = run(project, ["build"], env)
+    assert normal and out.read_bytes() == good
+
+
+def test_header_edited_while_recording(tmp_path: Path, env: dict[str, str]) -> None:
+    """A header edited (same size) after the build read it and the index
+    stat'ed it, in the clock tick of the record's stat: that stat is too
+    young to stand for the content the build used."""
+    project, _ = built(tmp_path, env)
+    tamper(project, "(P / 'inc/common.glsl').write_text(" + repr(COMMON.replace("1.0", "0.5")) + ")")
+    (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
+    time.sleep(FINE_WAIT_S)
+    old = spv(project, "a.frag")
+    assert run(project, ["build"], env)[1]
+    p, normal = run(project, ["build"], env)
+    assert normal, "replayed over a header edited while the record was written"
+    assert "1 compiled" in p.stderr and spv(project, "a.frag") != old
+
+
+def test_source_edited_in_the_tick_of_the_record(tmp_path: Path, env: dict[str, str]) -> None:
+    """The same size and mtime, written just before the record's stat."""
+    project, _ = built(tmp_path, env)
+    tamper(project, "import os\nf = P / 'src/b.vert'\nst = f.stat()\n"
+                    f"f.write_text({B_VERT.replace('0.0', '7.0')!r})\nos.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))")
+    (project / "src" / "a.frag").write_text(A_FRAG.replace("c = tint()", "c = tint() * 0.5"))
+    time.sleep(FINE_WAIT_S)
+    old = spv(project, "b.vert")
+    assert run(project, ["build"], env)[1]
+    p, normal = run(project, ["build"], env)
+    assert normal and "1 compiled" in p.stderr and spv(project, "b.vert") != old
+
+
+def test_shader_added_while_recording(tmp_path: Path, env: dict[str, str]) -> None:
+    """A file added to a source folder after discovery listed it."""
+    project, _ = built(tmp_path, env)
+    tamper(project, "(P / 'src/c.comp').write_text('#version 450\\nlayout(local_size_x = 1) in;\\nvoid main() {}\\n')")
+    (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
+    time.sleep(FINE_WAIT_S)
+    assert run(project, ["build"], env)[1]
+    p, normal = run(project, ["build"], env)
+    assert normal and "1 compiled, 2 cached" in p.stderr and spv(project, "c.comp")
+
+
+def test_header_restored_by_cp_p(tmp_path: Path, env: dict[str, str]) -> None:
+    """The record of ``build`` holds the header as it was; another command
+    line builds an edit of it, then cp -p puts back the old size and mtime:
+    the outputs are of the edit, so ``build`` must not replay."""
+    project, _ = built(tmp_path, env)
+    header = project / "inc" / "common.glsl"
+    saved = tmp_path / "common.saved"
+    subprocess.run(["cp", "-p", str(header), str(saved)], check=True)
+    old = spv(project, "a.frag")
+    header.write_text(COMMON.replace("1.0", "0.7"))
+    assert "1 compiled" in run(project, ["build", "-v"], env)[0].stderr
+    subprocess.run(["cp", "-p", str(saved), str(header)], check=True)
+    p, normal = run(project, ["build"], env)
+    assert normal and spv(project, "a.frag") == old
+
+
+def test_a_source_stamped_after_the_build_began_leaves_no_record(tmp_path: Path, env: dict[str, str]) -> None:
+    """An mtime later than the build's start (a clock ahead, a file server's
+    clock): that stat cannot stand for what the build read, so no build
+    leaves a record while it is that young."""
+    project, _ = built(tmp_path, env)
+    src = project / "src" / "b.vert"
+    src.write_text(B_VERT.replace("0.0", "2.0"))
+    ahead = time.time_ns() + 60 * 10**9
+    os.utime(src, ns=(ahead, ahead + 123_457))
+    assert "1 compiled" in run(project, ["build"], env)[0].stderr
+    assert run(project, ["build"], env)[1]
