@@ -282,7 +282,8 @@ def measure(c: Contender, runs: int, prepare, expected_fn, floor: list[str] | No
 
 
 def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 1,
-               big_peers: tuple[str, ...] = ("ninja + glslc",), big_at: int = 10000) -> dict:
+               big_peers: tuple[str, ...] = ("ninja + glslc",), big_at: int = 10000,
+               only: tuple[str, ...] = ()) -> dict:
     tree = WORK / name / "tree"
     shutil.rmtree(WORK / name, ignore_errors=True)
     shutil.copytree(src, tree, symlinks=True)
@@ -311,6 +312,8 @@ def bench_tree(name: str, src: Path, runs: int, jobs: int, big_peer_runs: int = 
     fast = ("himalaya-shaderc (glslang)", SERVED)
     if big:
         contenders = [c for c in contenders if c.name in fast or c.name in big_peers]
+    if only:
+        contenders = [c for c in contenders if c.name in only]
     for c in contenders:
         c_runs = big_peer_runs if big and c.name not in fast else runs
         print(f"[{name}] {c.name} x{c_runs}", flush=True)
@@ -565,6 +568,9 @@ def main() -> None:
     ap.add_argument("--merge", action="store_true",
                     help="keep the other trees of docs/benchmarks.json (each tree records its own command)")
     ap.add_argument("--render", action="store_true", help="only write the docs section from docs/benchmarks.json")
+    ap.add_argument("--only", default="",
+                    help="run only these contenders (comma-separated names); the rows go to stdout and "
+                         "$BENCH_WORK/only.json, not to the docs, whose tables need every contender")
     a = ap.parse_args()
     if a.render:
         sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -595,6 +601,21 @@ def main() -> None:
             doc["server"] = old["server"]
     # The server contender's server, in a folder of the bench's own (a user's server is left alone).
     os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = str(WORK / "server")
+    only = tuple(n.strip() for n in a.only.split(",") if n.strip())
+    if only:
+        for name in a.trees.split(","):
+            t = bench_tree(name, trees[name], a.runs, a.jobs, a.big_peer_runs,
+                           tuple(p.strip() for p in a.big_peers.split(",")), a.big_at, only)
+            doc["trees"].append(t)
+            for cname, rows in t["results"].items():
+                for scenario, r in rows.items():
+                    floor = f" floor {r['floor_median']:.3f} s" if "floor_median" in r else ""
+                    print(f"[{name}] {cname} {scenario}: {r['wall_median']:.3f} s (min {r['wall_min']:.3f}, "
+                          f"cpu {r['cpu_median']:.3f}){floor} rc {r['rc']} stale {r['stale']} "
+                          f"missed {r['missed']} needless {r['needless']}")
+            print(f"[{name}] no-op floor {t['extra']['noop_floor']:.3f} s")
+        (WORK / "only.json").write_text(json.dumps(doc, indent=1))
+        return
     subprocess.run(HS_SERVER + ["stop"], capture_output=True)
     t0 = time.perf_counter()
     subprocess.run(HS_SERVER + ["start", "--idle", "7200"], check=True, capture_output=True)
