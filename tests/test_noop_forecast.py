@@ -191,3 +191,20 @@ def test_a_source_stamped_after_the_build_began_leaves_no_record(tmp_path: Path,
     os.utime(src, ns=(ahead, ahead + 123_457))
     assert "1 compiled" in run(project, ["build"], env)[0].stderr
     assert run(project, ["build"], env)[1]
+
+
+def test_check_replays_what_it_would_change(tmp_path: Path, env: dict[str, str]) -> None:
+    """--check writes nothing: the no-op after it reports the same change again."""
+    project, _ = built(tmp_path, env)
+    (project / "build" / "shaders" / "stale.spv").write_bytes(b"x")
+    manifest = project / "build" / "shaders" / "manifest.json"
+    doc = json.loads(manifest.read_text())
+    doc["outputs"]["stale.spv"] = dict(doc["outputs"]["b.vert.spv"], source="src/gone.vert")
+    manifest.write_text(json.dumps(doc))
+    time.sleep(FINE_WAIT_S)
+    first, normal = run(project, ["build", "--check"], env)
+    assert normal and first.returncode == 1 and "would remove" in first.stderr
+    p, normal = run(project, ["build", "--check"], env)
+    q = reference(project, ["build", "--check"], env)
+    assert (seconds_out(p.stderr), p.returncode) == (seconds_out(q.stderr), q.returncode)
+

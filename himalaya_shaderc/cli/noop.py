@@ -207,8 +207,10 @@ def _record(settings: BuildSettings, report: BuildReport, started_ns: int,
         return None
     import dataclasses
 
-    then = dataclasses.replace(report, shaders=noop["shaders"], removed=[], warnings=noop["warnings"],
-                               check_changes=[], manifest_changed=False)
+    # what the no-op prints; --check writes nothing, so its next run would say the same again
+    then = dataclasses.replace(report, shaders=noop["shaders"], warnings=noop["warnings"])
+    if not report.check:
+        then = dataclasses.replace(then, removed=[], check_changes=[], manifest_changed=False)
     texts = [_rendered(then, marks, show) for marks in _MARKS]
     stdout = _template(texts[0][0], texts[1][0], {"s6": [repr(round(m["s"], 6)) for m in _MARKS]})
     stderr = _template(texts[0][1], texts[1][1], {"s2": [f"{m['s']:.2f}" for m in _MARKS]})
