@@ -30,7 +30,7 @@ FINE_WAIT_S = FINE_NS / 1e9 + 0.02     # an edit this long before a build is tru
 # run (and removed) just before the record stats what the build depended on.
 CLI = """
 import pathlib, sys
-from himalaya_shaderc.cli import noop
+from himalaya_shaderc.cli import noop_record as noop
 stat_all = noop._depended_on
 def tampered(*a):
     t = pathlib.Path.cwd().parent / (pathlib.Path.cwd().name + ".tamper")

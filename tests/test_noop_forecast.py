@@ -208,3 +208,24 @@ def test_check_replays_what_it_would_change(tmp_path: Path, env: dict[str, str])
     q = reference(project, ["build", "--check"], env)
     assert (seconds_out(p.stderr), p.returncode) == (seconds_out(q.stderr), q.returncode)
 
+
+def test_a_replay_settles_its_record(tmp_path: Path, env: dict[str, str]) -> None:
+    """The record of a build checks its young outputs by content; a replay
+    once they are old checks them by stat from then on, and a later
+    change of one (same size, mtime put back) is still seen."""
+    import marshal
+
+    project, _ = built(tmp_path, env)
+    records = list((tmp_path / f"himalaya-shaderc-{os.getuid()}" / "noop").glob("*.noop"))
+    assert len(records) == 1
+    out = str(project / "build" / "shaders" / "b.vert.spv")
+    assert out in dict(marshal.loads(records[0].read_bytes())["hash"])
+    time.sleep(FINE_WAIT_S)
+    assert not run(project, ["build"], env)[1]
+    rec = marshal.loads(records[0].read_bytes())
+    assert out not in dict(rec["hash"]) and out in dict(rec["stat"])
+    assert not run(project, ["build"], env)[1]
+    good, st = Path(out).read_bytes(), os.stat(out)
+    Path(out).write_bytes(bytes(len(good)))
+    os.utime(out, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert run(project, ["build"], env)[1] and Path(out).read_bytes() == good

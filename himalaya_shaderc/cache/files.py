@@ -17,20 +17,7 @@ import xxhash
 
 from ..faults import NO_FAULTS, FaultPlan
 
-RACY_NS = 2_000_000_000  # the window of a timestamp that may come from a coarse filesystem (FAT: 2 s)
-FINE_NS = 50_000_000     # the window of a fine one: the kernel stamps files from a clock a tick behind
-
-
-def racy(stamp_ns: int, since_ns: int) -> bool:
-    """Whether a file's mtime or ctime ``stamp_ns`` is too close to
-    ``since_ns`` (when it was read) to prove that the file was not written
-    again after that read with the same stat (git's racy-git rule). A
-    stamp with a sub-millisecond part is from a filesystem with fine
-    timestamps, stamped from the kernel's clock of the last tick, so a
-    write after ``since_ns`` is stamped at most a tick before it; one
-    without (Mercurial's ambiguous mtime) may be from a filesystem that
-    keeps whole seconds or two, and gets the wide window."""
-    return stamp_ns >= since_ns - (FINE_NS if stamp_ns % 1_000_000 else RACY_NS)
+from .racy import FINE_NS, RACY_NS, racy  # noqa: F401  (the rule's names, where writers look for them)
 
 
 def temp_path(path: Path, tag: str) -> Path:
