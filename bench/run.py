@@ -444,12 +444,12 @@ def markdown(doc: dict) -> str:
            "set of one process (for ninja, of ninja or one compiler it ran), from GNU time around the "
            "command. "
            "Every edit writes a new value (never one a cache has seen), so an edit row times a rebuild; "
-           "the **no-op** row runs right after a build, so it may read outputs written less than 2 s before "
-           "(the build index's racy-stat rule); the **settled no-op** row runs once every file is older than "
-           "that and two no-ops have re-checked what was younger, as make or CMake find a tree long after the "
-           "last edit: there a no-op of the same command line replays its record (the no-op fast path, "
-           "`cli/noop.py`), unless a shader failed, which, as ninja re-runs a failed edge, takes the normal "
-           "path. Exit 1 on the corpus: 2 of its shaders use "
+           "the **no-op** row runs right after a build, which left the record of that no-op (the no-op "
+           "fast path, `cli/noop.py`), so it replays it, checking the outputs written a moment before by "
+           "content (git's racy-git rule); the **settled no-op** row runs once every file is older than 2 s "
+           "and two no-ops have run, as make or CMake find a tree long after the last edit: its replay "
+           "only stats. A failed shader is a cached failure: its no-op replays the same diagnostics and "
+           "exit code. Exit 1 on the corpus: 2 of its shaders use "
            "GL_EXT_descriptor_heap, which no contender's glslang knows.", "",
            f"Start-up: `himalaya-shaderc --help` {doc['startup'] * 1000:.0f} ms (median of 7; target under "
            f"{HELP_MAX_S * 1000:.0f} ms: {'met' if doc['startup'] < HELP_MAX_S else 'not met'}).", ""]
