@@ -229,3 +229,18 @@ def test_a_replay_settles_its_record(tmp_path: Path, env: dict[str, str]) -> Non
     Path(out).write_bytes(bytes(len(good)))
     os.utime(out, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert run(project, ["build"], env)[1] and Path(out).read_bytes() == good
+
+
+def test_depfile_build_replays_right_after(tmp_path: Path, env: dict[str, str]) -> None:
+    """With --depfile the manifest's depfile is checked by content too; the
+    normal no-op would leave it as the build did."""
+    args = ["build", "--depfile"]
+    project, _ = built(tmp_path, env, args)
+    tree_dep = project / "build" / "shaders" / "manifest.json.d"
+    written = tree_dep.read_bytes()
+    p, normal = run(project, args, env)
+    assert not normal, p.stderr
+    q = reference(project, args, env)
+    assert seconds_out(p.stderr) == seconds_out(q.stderr) and tree_dep.read_bytes() == written
+    tree_dep.write_bytes(written.replace(b"a.frag", b"x.frag"))
+    assert run(project, args, env)[1] and tree_dep.read_bytes() == written

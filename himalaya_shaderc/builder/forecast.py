@@ -8,7 +8,7 @@ content-hash cache, which keeps failures: the same diagnostics, the same
 exit code. The forecast holds those reports, the stats.log line that no-op
 would append, and the XXH3 of every file this build wrote or read whose
 stat may be too young to stand for its content (the outputs, their
-depfiles, the manifest, the index): each is the digest of the bytes the
+depfiles, the manifest and its depfile, the index): each is the digest of the bytes the
 build used, never of what is on disk when the record is written.
 """
 from __future__ import annotations
@@ -26,7 +26,7 @@ if TYPE_CHECKING:
 
 
 def forecast(index: BuildIndex, writer: OutputWriter, outcomes: list[ShaderOutcome], logged: dict[str, Any] | None,
-             manifest_xxh3: str | None, warnings: list[str]) -> dict[str, Any] | None:
+             warnings: list[str], manifest_xxh3: str | None, tree_depfile_xxh3: str | None) -> dict[str, Any] | None:
     """The no-op that would follow this build: {"shaders": its reports,
     "warnings", "log": its stats.log counters or None, "digests": {path:
     XXH3 of the bytes this build left there}, "index": the index file,
@@ -75,5 +75,7 @@ def forecast(index: BuildIndex, writer: OutputWriter, outcomes: list[ShaderOutco
         digests[str(index.path)] = index.xxh3
     if manifest_xxh3 is not None:
         digests[str(writer.out_dir / MANIFEST)] = manifest_xxh3
+    if tree_depfile_xxh3 is not None:
+        digests[str(writer.out_dir / MANIFEST) + ".d"] = tree_depfile_xxh3
     return {"shaders": shaders, "warnings": list(warnings), "log": log, "digests": digests,
             "index": str(index.path), "touch_due_ns": index.touched_ns + TOUCH_EVERY_NS}

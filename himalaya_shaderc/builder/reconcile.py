@@ -31,6 +31,7 @@ class Reconciled:
     same_as: dict[str, str]             # --scene: output -> the output written for it (relative to OUT)
     warnings: list[str]
     manifest_xxh3: str | None = None    # of the manifest this build left (None with --check)
+    tree_depfile_xxh3: str | None = None    # of the manifest's depfile this build left
 
 
 @dataclasses.dataclass(frozen=True)
@@ -203,6 +204,7 @@ def _tree_depfile(settings: BuildSettings, jobs: list[ShaderJob], outcomes: list
         return
     if not settings.check:
         write_if_changed(depfile_of(manifest_path), text)
+        done.tree_depfile_xxh3 = file_digest(text)
     elif needs_write(depfile_of(manifest_path), text):
         done.check_changes = sorted(done.check_changes + [MANIFEST + ".d"])
 

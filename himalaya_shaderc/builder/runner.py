@@ -105,7 +105,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     # not a glslangValidator program it never stats
     in_process = getattr(getattr(cached.compiler, "engine", None), "in_process", False)
     if index is not None and in_process:
-        report.noop = forecast(index, writer, done, logged, rec.manifest_xxh3, warnings)
+        report.noop = forecast(index, writer, done, logged, warnings, rec.manifest_xxh3, rec.tree_depfile_xxh3)
     touch_stamp(settings, report)
     return report
 

@@ -29,7 +29,7 @@ git's racy-git rule decides how a path is checked: a stat too close to the
 build's start to prove the file unchanged since the build read it
 (cache.files.racy) does not stand for its content. Such a path is checked
 by content when the build knows the XXH3 of the bytes it used or wrote
-there (the outputs, their depfiles, the manifest, the index); the output
+there (the outputs, their depfiles, the manifest and its depfile, the index); the output
 folder and the manifest's lock, whose content no answer depends on, by
 inode; any other (a source or header edited a moment before the build, a
 folder a file was just added to) leaves no record. A replay that finds a
