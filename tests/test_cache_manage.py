@@ -46,7 +46,8 @@ def test_stats_counts_entries_bytes_and_runs(tmp_path: Path) -> None:
     assert s["entries"] == 6
     on_disk = sum(p.stat().st_size for p in (tmp_path / "cache").rglob("*") if p.is_file() and p.name != "stats.log")
     assert s["bytes"] == on_disk
-    assert s["runs"] == 2 and s["hits"] == 6 and s["misses"] == 6 and s["hit_rate"] == 0.5
+    # The second build is served by the build index or the disk cache, depending on timestamps.
+    assert s["runs"] == 2 and s["index_hits"] + s["hits"] == 6 and s["misses"] == 6 and s["hit_rate"] == 0.5
     assert s["oldest"] <= s["newest"] <= time.time()
     text = cli("cache", "stats", cwd=tmp_path, check_rc=0).stdout
     assert "entries:   6" in text and "hit rate 50.0 %" in text
