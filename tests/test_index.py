@@ -2,7 +2,7 @@
 index never serves an output whose inputs changed.
 
 The index trusts a stat only for files too old, when it was recorded, to
-have been written again since with the same stat (cache.files.racy); these
+have been written again since with the same stat (cache.racy); these
 tests set that window to zero (the timestamps of this filesystem are
 nanoseconds, and the builds are a clock tick apart) so that every build
 right after another can be served from it, which is the hardest case for
@@ -355,7 +355,7 @@ def test_the_racy_rule_of_fine_and_coarse_timestamps() -> None:
     """A stamp with a sub-millisecond part (a filesystem with fine
     timestamps) is racy only within FINE_NS of the read; one without (whole
     seconds, FAT's two) within RACY_NS."""
-    from himalaya_shaderc.cache.files import FINE_NS, RACY_NS, racy
+    from himalaya_shaderc.cache.racy import FINE_NS, RACY_NS, racy
 
     read = 1_700_000_000_000_000_000
     fine = read - FINE_NS - 1_234
@@ -370,14 +370,14 @@ def test_a_header_edited_a_moment_before_the_build_is_trusted_on_the_next(
     """With the real rule, on this filesystem of fine timestamps, an edit
     more than FINE_NS before a build is trusted by stat on the next build:
     the no-op right after a build costs a stat per file."""
-    from himalaya_shaderc.cache import files
+    from himalaya_shaderc.cache import racy as racy_mod
 
-    monkeypatch.setattr(index_mod, "racy", files.racy)
+    monkeypatch.setattr(index_mod, "racy", racy_mod.racy)
     src = tree(tmp_path)
     build(tmp_path)
     (src / "h.glsl").write_bytes(HEADER.replace(b"1.0", b"2.0"))
     if os.stat(src / "h.glsl").st_ctime_ns % 1_000_000 == 0:
         pytest.skip("this filesystem's timestamps look coarse")
-    time.sleep(files.FINE_NS / 1e9 + 0.02)
+    time.sleep(racy_mod.FINE_NS / 1e9 + 0.02)
     assert build(tmp_path).count("compiled") == 2
     assert fast(build(tmp_path)) == {"a.frag", "sub/b.frag", "v.vert"}

@@ -6,7 +6,7 @@ the console script does (``run()``, the working folder not on sys.path).
 Which path ran is read from ``python -X importtime``: the replay imports no
 click. The projects are all made first and built twice together: the
 first build leaves the record unless a file it read was written too short
-a moment before it (cache.files.FINE_NS), the second then does."""
+a moment before it (cache.racy.FINE_NS), the second then does."""
 from __future__ import annotations
 
 import json
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import pytest
 
-from himalaya_shaderc.cache.files import FINE_NS
+from himalaya_shaderc.cache.racy import FINE_NS
 
 FINE_WAIT_S = FINE_NS / 1e9 + 0.02     # an edit this long before a build is trusted by its stat
 

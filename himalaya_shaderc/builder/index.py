@@ -16,7 +16,7 @@ read or probed has the recorded stat (size, mtime, ctime, inode and
 device: a ``cp -p`` restore keeps mtime but not ctime, and swapping two
 folders by ``mv`` keeps all three but not the inode), and none of them
 was written too shortly before the run that recorded it began to prove
-that it was not written again since with the same stat (cache.files.racy:
+that it was not written again since with the same stat (cache.racy:
 a write in the same clock tick as our read keeps the stat; FINE_NS on a
 filesystem of fine timestamps, RACY_NS on a coarse one). The output must have its recorded stat
 and be older than RACY_NS when it was stat'ed, or else its bytes must still
@@ -36,7 +36,8 @@ from typing import Any, Callable
 
 import xxhash
 
-from ..cache.files import RACY_NS, atomic_write, file_digest, racy
+from ..cache.files import atomic_write, file_digest
+from ..cache.racy import RACY_NS, racy
 from ..cache.layout import CacheLayout
 from ..compile.types import Diagnostic
 from .plan import ShaderJob

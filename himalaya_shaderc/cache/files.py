@@ -17,7 +17,6 @@ import xxhash
 
 from ..faults import NO_FAULTS, FaultPlan
 
-from .racy import FINE_NS, RACY_NS, racy  # noqa: F401  (the rule's names, where writers look for them)
 
 
 def temp_path(path: Path, tag: str) -> Path:

@@ -27,7 +27,7 @@ the build server's sockets; 0700 and ours, or no record is trusted):
 
 git's racy-git rule decides how a path is checked: a stat too close to the
 build's start to prove the file unchanged since the build read it
-(cache.files.racy) does not stand for its content. Such a path is checked
+(cache.racy) does not stand for its content. Such a path is checked
 by content when the build knows the XXH3 of the bytes it used or wrote
 there (the outputs, their depfiles, the manifest and its depfile, the index); the output
 folder and the manifest's lock, whose content no answer depends on, by
