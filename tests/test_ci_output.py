@@ -64,7 +64,7 @@ def test_check_lists_a_deleted_shader_once(tmp_path):
     (tmp_path / "shaders/alone.frag").unlink()
     p = cli("build", "--check", cwd=tmp_path, check_rc=1)
     assert p.stderr.count("alone.frag.spv") == 1, p.stderr
-    assert "would remove build/shaders/alone.frag.spv" in p.stderr
+    assert "would remove: build/shaders/alone.frag.spv" in p.stderr
     doc = json.loads(cli("build", "--check", "--json", cwd=tmp_path, check_rc=1).stdout)["summary"]
     assert doc["removed"] == ["alone.frag.spv"] and doc["would_change"] == ["manifest.json"]
 

@@ -80,13 +80,17 @@ def test_would_change_and_removed_name_outputs_as_typed(proj: Path) -> None:
     (proj / "P/rt/miss.rmiss").unlink()
     (proj / "P/forward.frag").write_text((proj / "P/forward.frag").read_text() + "\n// edited\n")
     p = cli("build", "P", "-o", "o2", "--depfile", "--check", cwd=proj, check_rc=1)
-    assert "would remove o2/rt/miss.rmiss.spv\n" in p.stderr
+    assert "would remove: o2/rt/miss.rmiss.spv\n" in p.stderr
     assert "would change: o2/manifest.json\n" in p.stderr
+    assert " 1 would be removed, " in p.stderr.splitlines()[-1]
     doc = json.loads(cli("build", "P", "-o", "o2", "--depfile", "--check", "--json", cwd=proj, check_rc=1).stdout)
     assert doc["summary"]["removed"] == ["rt/miss.rmiss.spv"]      # --json: relative to OUT, as the manifest
     assert "manifest.json" in doc["summary"]["would_change"]
     p = cli("build", "P", "-o", "o2", "-v", cwd=proj, check_rc=0)
-    assert "removed o2/rt/miss.rmiss.spv\n" in p.stderr
+    assert "removed   o2/rt/miss.rmiss.spv\n" in p.stderr
+    assert " 1 removed, " in p.stderr.splitlines()[-1]
+    p = cli("build", "P", "-o", "o2", cwd=proj, check_rc=0)
+    assert " removed" not in p.stderr.splitlines()[-1]
 
 
 # ---- paths in messages as the user would type them ----
@@ -231,3 +235,13 @@ def test_cache_stats_counts_records_in_good_english(tmp_path: Path) -> None:
     line = next(x for x in cli("cache", "stats", cwd=tmp_path, check_rc=0).stdout.splitlines()
                 if x.startswith("entries:"))
     assert line == "entries:   1 (plus 2 records of build indexes, pipeline verdicts and reflection)", line
+
+
+# ---- -v lists every shader, failed ones too ----
+
+def test_verbose_lists_failed_shaders_too(tmp_path: Path) -> None:
+    write(tmp_path, {"s/ok.comp": OK_COMP, "s/bad.comp": OK_COMP.replace("{}", "{ x = 1; }")})
+    p = cli("build", "s", "-o", "o", "-v", cwd=tmp_path, check_rc=1)
+    lines = p.stderr.splitlines()
+    assert "failed    s/bad.comp" in lines and any(line.startswith("compiled  s/ok.comp (") for line in lines)
+

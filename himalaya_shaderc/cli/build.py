@@ -185,17 +185,21 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
             click.echo(f"{where}: the {severity} above is in {len(names)} shaders: "
                        + ", ".join(names), err=True)
     for s in report.shaders:
-        if s.status in ("failed", "skipped"):
-            continue
-        else:
+        name = display(s.job.source) + variant_tag(s.job.defines)
+        if s.status in ("failed", "skipped"):   # their diagnostics were printed when they failed
             if verbose:
-                click.echo(f"{s.status:9} {display(s.job.source)} ({s.seconds * 1000:.1f} ms)", err=True)
-            if not quiet:       # warnings, as every compiler shows them
-                for d in s.diagnostics:
-                    diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
+                click.echo(f"{s.status:9} {name}", err=True)
+            continue
+        if verbose:
+            click.echo(f"{s.status:9} {name} ({s.seconds * 1000:.1f} ms)", err=True)
+        if not quiet:       # warnings, as every compiler shows them
+            for d in s.diagnostics:
+                diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
     for r in report.removed:
-        if verbose or check:
-            click.echo(f"{'would remove' if check else 'removed'} {report.output_shown(r)}", err=True)
+        if check:
+            click.echo(f"would remove: {report.output_shown(r)}", err=True)
+        elif verbose:
+            click.echo(f"{'removed':9} {report.output_shown(r)}", err=True)
     if check:
         for c in report.check_changes:
             click.echo(f"would change: {report.output_shown(c)}", err=True)
@@ -208,6 +212,7 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
     summary = (f"{report.count('compiled')} compiled, {report.count('cached')} cached, "
                f"{report.failed} failed, " + (f"{report.count('skipped')} skipped (--fail-fast), "
                                                if report.count("skipped") else "")
+               + (f"{len(report.removed)} {'would be removed' if check else 'removed'}, " if report.removed else "")
                + f"{n} warning{'' if n == 1 else 's'} in {report.seconds:.2f} s")
     if report.bytes_saved is not None:
         base = report.bytes + report.bytes_saved
