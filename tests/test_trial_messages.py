@@ -237,7 +237,7 @@ def test_cache_stats_counts_records_in_good_english(tmp_path: Path) -> None:
     assert line == "entries:   1 (plus 2 records of build indexes, pipeline verdicts and reflection)", line
 
 
-# ---- -v lists every shader, failed ones too ----
+# ---- -v lists every shader, failed ones too; a missing #version says what to add ----
 
 def test_verbose_lists_failed_shaders_too(tmp_path: Path) -> None:
     write(tmp_path, {"s/ok.comp": OK_COMP, "s/bad.comp": OK_COMP.replace("{}", "{ x = 1; }")})
@@ -245,3 +245,10 @@ def test_verbose_lists_failed_shaders_too(tmp_path: Path) -> None:
     lines = p.stderr.splitlines()
     assert "failed    s/bad.comp" in lines and any(line.startswith("compiled  s/ok.comp (") for line in lines)
 
+
+def test_a_shader_without_version_is_told_to_add_one(tmp_path: Path) -> None:
+    write(tmp_path, {"s/nover.frag": "void main() {}\n"})
+    p = cli("build", "s", "-o", "o", cwd=tmp_path, check_rc=1)
+    assert ("s/nover.frag:1: error: no #version line: GLSL for Vulkan needs one as the first line, "
+            "such as #version 460\n") in p.stderr
+    assert "ES shaders" not in p.stderr

@@ -59,14 +59,20 @@ def load_engine(name: str) -> Engine:
 
 LOG_RE = re.compile(r"^(ERROR|WARNING|NOTE|INTERNAL ERROR|UNIMPLEMENTED): (?:(.+?):(\d+): )?(.*)$")
 INCLUDE_FAIL_RE = re.compile(r"'#include' : Could not process include directive for header name: (.*)$")
+# With no #version, glslang takes GLSL ES 100 and blames that version.
+DEFAULT_ES_RE = re.compile(r"^#version: ES shaders for SPIR-V require version 310")
+VERSION_RE = re.compile(rb"^[ \t]*#[ \t]*version\b", re.M)
+NO_VERSION = "no #version line: GLSL for Vulkan needs one as the first line, such as #version 460"
 
 
 def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
               include_errors: "dict[tuple[Path, str], str] | None" = None,
-              map_name: "object | None" = None, chain_of: "object | None" = None) -> list[Diagnostic]:
+              map_name: "object | None" = None, chain_of: "object | None" = None,
+              text: bytes | None = None) -> list[Diagnostic]:
     """Turn a glslang info log into Diagnostics. ``map_name`` maps the file
     name glslang printed to a real path (string numbers mean ``top``);
-    ``chain_of`` maps it to its include chain."""
+    ``chain_of`` maps it to its include chain. ``text``, the top-level
+    source, lets a missing #version be named as such."""
     out: list[Diagnostic] = []
     for raw in log.splitlines():
         m = LOG_RE.match(raw.strip())
@@ -93,6 +99,8 @@ def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
             if better:
                 msg = better
         severity = {"WARNING": "warning", "NOTE": "note"}.get(sev, "error")
+        if name is None and text is not None and DEFAULT_ES_RE.match(msg) and not VERSION_RE.search(text):
+            msg, line = NO_VERSION, "1"
         d = Diagnostic(str(path) if path else None, int(line) if line else None, severity, msg)
         if chain_of is not None and name is not None and path != top:
             d.chain = chain_of(name)  # type: ignore[operator]

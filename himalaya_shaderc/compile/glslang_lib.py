@@ -330,7 +330,7 @@ class GlslangLibEngine(Engine):
             if program is not None:
                 gl.glslang_program_delete(program)
             gl.glslang_shader_delete(shader)
-        diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors, chain_of=ctx.chain_of)
+        diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors, chain_of=ctx.chain_of, text=text)
         if spirv is not None and any(d.severity == "error" for d in diags):
             spirv = None
         return spirv, diags, ctx

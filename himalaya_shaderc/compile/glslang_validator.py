@@ -223,7 +223,7 @@ class GlslangValidatorEngine(Engine):
                 return FrontEndResult(None, [Diagnostic(str(source), None, "error",
                                       f"glslangValidator timed out after {TIMEOUT_S} s")], [], stager.probes)
             log = p.stdout + p.stderr
-            diags = parse_log(log, None, source, stager.errors, map_name=stager.map_name)
+            diags = parse_log(log, None, source, stager.errors, map_name=stager.map_name, text=text)
             for d in diags:
                 if d.file is not None and Path(d.file) != source:
                     d.chain = _chain(stager, Path(d.file))
