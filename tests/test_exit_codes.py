@@ -24,3 +24,39 @@ def test_every_error_derives_from_the_root() -> None:
 
     assert SBTError is errors.SBTError
     assert issubclass(SBTError, errors.HimalayaError)
+
+
+def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_path) -> None:
+    """SIGINT while shaders compile: exit 130 with a line that says what
+    was kept; no temporary file stays, and the next build finishes the tree."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from support import _environment, write
+
+    body = "#version 460\nlayout(local_size_x = 1) in;\nlayout(std430, binding = 0) buffer B { float v[]; };\n"
+    write(tmp_path, {f"s/k{i}.comp": body + f"void main() {{ v[{i}] = sin(v[{i}]) * {i}.0; }}\n" for i in range(300)})
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "-j", "2"],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=_environment(None))
+    deadline = time.monotonic() + 60
+    while not list((tmp_path / "o").glob("*.spv")) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert err.splitlines()[-1] == ("interrupted: outputs written so far are complete; "
+                                    "the next build does the rest"), err
+    assert "Traceback" not in err and "Aborted!" not in err
+    written = len(list((tmp_path / "o").glob("*.spv")))
+    assert 0 < written < 300
+    assert [q.name for q in (tmp_path / "o").iterdir() if q.suffix == ".tmp" or q.name.endswith(".tmp")] == []
+    again = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "--json"],
+                           cwd=tmp_path, capture_output=True, text=True, env=_environment(None))
+    assert again.returncode == 0, again.stderr
+    import json
+
+    s = json.loads(again.stdout)["summary"]
+    assert s["compiled"] + s["cached"] == 300 and s["failed"] == 0

@@ -43,6 +43,16 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+def _interrupted() -> None:
+    """Ctrl-C: every file is written whole or not at all (cache.files), so
+    say what stays and exit 130."""
+    import click
+
+    done = ": outputs written so far are complete; the next build does the rest" if sys.argv[1:2] == ["build"] else ""
+    click.echo("interrupted" + done, err=True)
+    sys.exit(EXIT_INTERRUPTED)
+
+
 def run() -> None:
     """Console-script entry point: a no-op build that noop.py can replay
     exits here; click usage errors exit 2 as documented, an interrupt
@@ -70,11 +80,12 @@ def run() -> None:
     try:
         main(standalone_mode=False)
     except click.exceptions.Abort as e:
+        if isinstance(e.__cause__, KeyboardInterrupt):
+            _interrupted()
         click.echo("Aborted!", err=True)
-        sys.exit(EXIT_INTERRUPTED if isinstance(e.__cause__, KeyboardInterrupt) else EXIT_FAILED)
+        sys.exit(EXIT_FAILED)
     except KeyboardInterrupt:
-        click.echo("Aborted!", err=True)
-        sys.exit(EXIT_INTERRUPTED)
+        _interrupted()
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
     except click.ClickException as e:
