@@ -56,7 +56,7 @@ CASES = {"replay": ["build", "--cache-dir", "cache"], "json": ["build", "--json"
          "edit_source": ["build"], "same_size_and_mtime": ["build"], "edit_header": ["build"],
          "include_probe": ["build"], "add_shader": ["build"], "delete_shader": ["build"],
          "delete_output": ["build"], "modify_output": ["build"], "config": ["build"], "environment": ["build"],
-         "argv": ["build"], "racy": ["build"], "swap_folders": ["build"], "symlink": ["build", "shaders"],
+         "argv": ["build"], "shell_underscore": ["build"], "racy": ["build"], "swap_folders": ["build"], "symlink": ["build", "shaders"],
          "depfile": ["build", "--depfile"]}
 
 
@@ -287,6 +287,14 @@ def test_environment(case: tuple[Path, dict[str, str]]) -> None:
     remote.mkdir()
     p = changed(project, dict(env, HIMALAYA_SHADERC_REMOTE=remote.as_uri()))
     assert p.returncode == 0, p.stderr
+
+
+def test_shell_underscore(case: tuple[Path, dict[str, str]]) -> None:
+    """bash sets $_ to the program it runs (`time himalaya-shaderc` gives
+    /usr/bin/time): no build reads it, so another value still replays."""
+    project, env = case
+    p, normal = run(project, ["build"], dict(env, _="/usr/bin/time"))
+    assert p.returncode == 0 and not normal, p.stderr
 
 
 def test_argv(case: tuple[Path, dict[str, str]]) -> None:

@@ -11,7 +11,7 @@ One record per command line and working folder, a marshal file in
 the build server's sockets; 0700 and ours, or no record is trusted):
 
 - the invocation: argv, the working folder, a digest of the whole
-  environment, the interpreter and its ``sys.path``, the tool version;
+  environment but bash's ``$_``, the interpreter and its ``sys.path``, the tool version;
 - the real path of every path given on the command line or in the config
   (a symlink pointed elsewhere changes what the build reads);
 - the stat signature (size, mtime_ns, ctime_ns, inode, device), or that it
@@ -135,8 +135,9 @@ def replay() -> int | None:
         return None
     from .. import __version__
 
-    # the environment as a digest: the record holds no variable's value
-    env = _digest([w for k, v in sorted(os.environ.items()) for w in (k, v)])
+    # the environment as a digest: the record holds no variable's value; bash's $_ (the
+    # program it ran: /usr/bin/time for `time himalaya-shaderc`) is no input of a build
+    env = _digest([w for k, v in sorted(os.environ.items()) if k != "_" for w in (k, v)])
     _invocation = (argv, cwd, env, sys.executable, sys.version, sys.path, __version__)
     if os.isatty(1) or os.isatty(2):
         return None
