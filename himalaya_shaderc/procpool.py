@@ -36,29 +36,18 @@ import signal
 import sys
 import time
 from collections import deque
-from typing import TYPE_CHECKING, Any, Callable, Iterator, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 from .faults import NO_FAULTS, FaultPlan
+from .procworker import Worker, die_with_parent, serve
+
+__all__ = ["Failure", "ProcessPool", "Worker"]
 
 if TYPE_CHECKING:       # multiprocessing is imported when a pool forks: a no-op build never loads it
     from multiprocessing.connection import Connection
 
 START_TIMEOUT_S = 60.0
 AHEAD_BYTES = 32 << 10   # the largest task sent ahead: a few of them fit any socket's buffer
-
-
-class Worker(Protocol):
-    """What runs in a worker process, made there by the pool's ``make``
-    right after the fork. ``start`` gets the pool's start argument once and
-    returns the ready report; ``run`` takes a task's payload and returns its
-    result; ``close`` is called when the parent asks the worker to exit. An
-    exception from ``make`` or ``start`` fails the worker's start."""
-
-    def start(self, arg: Any) -> Any: ...
-
-    def run(self, payload: Any) -> Any: ...
-
-    def close(self) -> None: ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,55 +60,6 @@ class Failure:
 
     kind: str
     detail: str
-
-
-def die_with_parent(parent: int) -> None:
-    """In a fresh worker: the kernel SIGKILLs it when the thread that forked
-    it ends; exits at once when the parent is already gone."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-    if os.getppid() != parent:      # it died before the signal was armed
-        os._exit(1)
-
-
-def _serve(conn: Connection, make: Callable[[], Worker], faults: FaultPlan, start: tuple[bool, Any]) -> None:
-    """A worker's life: make and start the worker, then one task at a time
-    until the parent says exit or goes away."""
-    try:
-        faults.starting()
-        worker = make()
-        given, arg = start
-        if not given:
-            msg = conn.recv()
-            if msg is None:
-                worker.close()
-                return
-            arg = msg[1]
-        report = worker.start(arg)
-    except EOFError:
-        return
-    except Exception as e:
-        conn.send(("refused", str(e)))
-        return
-    conn.send(("ready", report))
-    while True:
-        try:
-            msg = conn.recv()
-        except EOFError:
-            break
-        if msg is None:
-            break
-        try:
-            out = ("done", worker.run(msg[1]))
-        except Exception:
-            import traceback
-
-            out = ("raised", traceback.format_exc())
-        conn.send(out)
-    worker.close()
 
 
 @dataclasses.dataclass
@@ -206,7 +146,7 @@ class ProcessPool:
                 ours.close()
                 for p in self.procs:
                     p.conn.close()
-                _serve(theirs, self.make, self.faults, (self.started, self.arg))
+                serve(theirs, self.make, self.faults, (self.started, self.arg))
             except BaseException:
                 code = 1
             finally:

@@ -1,0 +1,77 @@
+"""The worker side of the process pool (procpool.py): what a forked worker
+runs, and how it dies with its parent."""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from typing import TYPE_CHECKING, Any, Callable, Protocol
+
+from .faults import FaultPlan
+
+if TYPE_CHECKING:
+    from multiprocessing.connection import Connection
+
+
+class Worker(Protocol):
+    """What runs in a worker process, made there by the pool's ``make``
+    right after the fork. ``start`` gets the pool's start argument once and
+    returns the ready report; ``run`` takes a task's payload and returns its
+    result; ``close`` is called when the parent asks the worker to exit. An
+    exception from ``make`` or ``start`` fails the worker's start."""
+
+    def start(self, arg: Any) -> Any: ...
+
+    def run(self, payload: Any) -> Any: ...
+
+    def close(self) -> None: ...
+
+
+def die_with_parent(parent: int) -> None:
+    """In a fresh worker: the kernel SIGKILLs it when the thread that forked
+    it ends; exits at once when the parent is already gone."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    if os.getppid() != parent:      # it died before the signal was armed
+        os._exit(1)
+
+
+def serve(conn: Connection, make: Callable[[], Worker], faults: FaultPlan, start: tuple[bool, Any]) -> None:
+    """A worker's life: make and start the worker, then one task at a time
+    until the parent says exit or goes away."""
+    try:
+        faults.starting()
+        worker = make()
+        given, arg = start
+        if not given:
+            msg = conn.recv()
+            if msg is None:
+                worker.close()
+                return
+            arg = msg[1]
+        report = worker.start(arg)
+    except EOFError:
+        return
+    except Exception as e:
+        conn.send(("refused", str(e)))
+        return
+    conn.send(("ready", report))
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            break
+        if msg is None:
+            break
+        try:
+            out = ("done", worker.run(msg[1]))
+        except Exception:
+            import traceback
+
+            out = ("raised", traceback.format_exc())
+        conn.send(out)
+    worker.close()
+
