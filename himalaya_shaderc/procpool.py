@@ -39,7 +39,7 @@ from collections import deque
 from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 from .faults import NO_FAULTS, FaultPlan
-from .procworker import Worker, die_with_parent, serve
+from .procworker import Worker, die_with_parent, leave, serve
 
 __all__ = ["Failure", "ProcessPool", "Worker"]
 
@@ -47,6 +47,7 @@ if TYPE_CHECKING:       # multiprocessing is imported when a pool forks: a no-op
     from multiprocessing.connection import Connection
 
 START_TIMEOUT_S = 60.0
+_exiting: list[int] = []    # workers that closed their socket on the way out, not yet reaped
 AHEAD_BYTES = 32 << 10   # the largest task sent ahead: a few of them fit any socket's buffer
 
 
@@ -119,6 +120,7 @@ class ProcessPool:
         want = min(self.size, max(1, count))
         if len(self.procs) >= want:
             return
+        _reap()
         gc.collect()
         gc.freeze()      # the workers' collections then leave the inherited heap (and its pages) alone
         try:
@@ -150,7 +152,7 @@ class ProcessPool:
             except BaseException:
                 code = 1
             finally:
-                os._exit(code)
+                leave(code, theirs)
         theirs.close()
         return _Proc(pid, ours, "starting", time.monotonic() + self.start_timeout, self.started)
 
@@ -303,7 +305,7 @@ class ProcessPool:
 
     def close(self, kill: bool = False) -> None:
         """End every worker: at once (``kill``), or once it finished its task
-        (results not yet taken are dropped) and exited."""
+        (results not yet taken are dropped) and closed its socket to exit."""
         self.queue.clear()
         from multiprocessing.connection import wait
 
@@ -320,10 +322,23 @@ class ProcessPool:
                 while wait([p.conn], max(0.0, end - time.monotonic())):
                     try:
                         p.conn.recv()
-                    except (EOFError, OSError):      # it exited
+                    except (EOFError, OSError):      # it is exiting: reaped once it has
                         self.procs.remove(p)
-                        _death(p.pid)
+                        _exiting.append(p.pid)
                         p.conn.close()
                         break
         for p in list(self.procs):
             self._drop(p)
+        _reap()
+
+
+def _reap() -> None:
+    """Reap the workers in ``_exiting`` that have exited, without waiting
+    for the others (the kernel frees a worker's memory before it ends)."""
+    for pid in list(_exiting):
+        try:
+            done = os.waitpid(pid, os.WNOHANG)[0]
+        except ChildProcessError:
+            done = pid
+        if done:
+            _exiting.remove(pid)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
-from typing import TYPE_CHECKING, Any, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Callable, NoReturn, Protocol
 
 from .faults import FaultPlan
 
@@ -75,3 +75,19 @@ def serve(conn: Connection, make: Callable[[], Worker], faults: FaultPlan, start
         conn.send(out)
     worker.close()
 
+
+def leave(code: int, conn: Connection) -> NoReturn:
+    """End a worker: its socket and standard streams closed first, so that
+    the parent, and whoever reads the build's output, sees the end now, not
+    once the kernel has freed the worker's memory (which comes first)."""
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):
+            pass
+    try:
+        conn.close()
+    except OSError:
+        pass
+    os.closerange(0, 3)
+    os._exit(code)

@@ -194,3 +194,22 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def test_close_does_not_wait_for_exiting_workers_and_a_later_pool_reaps_them() -> None:
+    import himalaya_shaderc.procpool as procpool
+
+    first = pool(2)
+    first.start(None, 2)
+    pids = [w.pid for w in first.procs]
+    first.close()            # they closed their sockets: exiting, reaped once they have ended
+    assert first.procs == [] and set(procpool._exiting) <= set(pids)
+    end = time.monotonic() + 5
+    while any(_alive(pid) for pid in pids) and time.monotonic() < end:
+        time.sleep(0.01)
+    second = pool(1)
+    second.start(None, 1)    # a fork reaps the ended ones
+    second.close()
+    assert not set(procpool._exiting) & set(pids)
+    for pid in pids:
+        assert not Path(f"/proc/{pid}").exists(), "a closed pool's worker was never reaped"
