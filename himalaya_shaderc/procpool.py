@@ -324,7 +324,7 @@ class ProcessPool:
                         p.conn.recv()
                     except (EOFError, OSError):      # it is exiting: reaped once it has
                         self.procs.remove(p)
-                        _exiting.append(p.pid)
+                        _exit_later(p.pid)
                         p.conn.close()
                         break
         for p in list(self.procs):
@@ -332,12 +332,24 @@ class ProcessPool:
         _reap()
 
 
-def _reap() -> None:
-    """Reap the workers in ``_exiting`` that have exited, without waiting
-    for the others (the kernel frees a worker's memory before it ends)."""
+def _exit_later(pid: int) -> None:
+    """A worker on its way out: reaped by a later ``_reap``, at the latest
+    when this process exits (so that its CPU time counts among ours, as
+    ``time`` and the rusage of a parent's children report it)."""
+    if not _exiting:
+        import atexit
+
+        atexit.unregister(_reap)
+        atexit.register(_reap, True)
+    _exiting.append(pid)
+
+
+def _reap(wait: bool = False) -> None:
+    """Reap the workers in ``_exiting`` that have ended (``wait``: all of
+    them, waiting as long as they take to end)."""
     for pid in list(_exiting):
         try:
-            done = os.waitpid(pid, os.WNOHANG)[0]
+            done = os.waitpid(pid, 0 if wait else os.WNOHANG)[0]
         except ChildProcessError:
             done = pid
         if done:

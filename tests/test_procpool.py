@@ -35,6 +35,10 @@ class Echo:
         self.faults.reached(payload)
         if payload == "raise":
             raise ValueError("bad payload")
+        if payload == "burn":        # CPU time for the rusage test
+            end = time.process_time() + 0.2
+            while time.process_time() < end:
+                pass
         return payload, os.getpid()
 
     def close(self) -> None:
@@ -213,3 +217,22 @@ def test_close_does_not_wait_for_exiting_workers_and_a_later_pool_reaps_them() -
     assert not set(procpool._exiting) & set(pids)
     for pid in pids:
         assert not Path(f"/proc/{pid}").exists(), "a closed pool's worker was never reaped"
+
+
+def test_workers_closed_before_exit_are_reaped_at_exit_so_their_cpu_counts(tmp_path: Path) -> None:
+    script = textwrap.dedent("""
+        import sys, time
+        sys.path.insert(0, sys.argv[1])
+        from test_procpool import pool
+        p = pool(2)
+        p.start(None, 2)
+        for k in range(2):
+            p.submit(k, "burn")
+        dict(p.results())
+        p.close()
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script, str(Path(__file__).parent)])
+    _, status, usage = os.wait4(proc.pid, 0)
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    assert proc.returncode == 0
+    assert usage.ru_utime + usage.ru_stime >= 0.3, "the workers' CPU time is not among the parent's"
