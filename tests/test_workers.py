@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import faults as fault_driver
 from himalaya_shaderc.builder.workers import FORK_AT
@@ -84,3 +85,22 @@ def test_fail_fast_stops_the_workers(tmp_path: Path) -> None:
     assert stopped, "no shader was left unbuilt"
     assert doc["summary"]["failed"] == 1 and doc["summary"]["skipped"] == len(stopped)
     assert doc["summary"]["compiled"] < n - 1
+
+
+def test_a_header_edits_few_dozen_misses_compile_on_threads(tmp_path: Path, monkeypatch: Any) -> None:
+    # 24 misses, as a shared header's dependents: a fork costs more than it wins there
+    from himalaya_shaderc.builder import workers
+    from himalaya_shaderc.builder.runner import run_build
+    from himalaya_shaderc.builder.settings import BuildSettings
+    from himalaya_shaderc.compile.types import CompileOptions
+
+    def no_pool(*a: Any, **kw: Any) -> None:
+        raise AssertionError("a build of 24 misses forked worker processes")
+
+    monkeypatch.setattr(workers, "ProcessPool", no_pool)
+    tree(tmp_path, 24)
+    src = (tmp_path / "src").resolve()
+    report = run_build(BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
+                                     options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()),
+                                     jobs=2))
+    assert [s.status.value for s in report.shaders] == ["compiled"] * 24

@@ -23,7 +23,10 @@ from ..compile.types import CompileResult, Diagnostic
 from ..faults import NO_FAULTS, FaultPlan
 from ..procpool import Failure, ProcessPool
 
-FORK_AT = 8      # misses found before worker processes pay for their start
+# Misses found before worker processes pay for their start (two forks, the workers' start, their
+# copied pages, and each worker's own glslang symbol tables): a fork wins only the GIL-bound part
+# of each compile, which a header edit of a few dozen dependents does not repay.
+FORK_AT = 32
 AHEAD = 2        # jobs queued in a busy worker, so that it never waits for the parent
 
 Finish = Callable[[int, CompileResult], Any]     # (job index, result) -> ShaderReport
