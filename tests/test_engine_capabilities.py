@@ -73,3 +73,26 @@ def test_workers_fork_for_an_in_process_engine(tmp_path: Path, in_process: bool)
     misses = MissCompiler(cached, lambda i, r: r, lambda i: cached.prepare(tmp_path / "a.frag"), 4,
                           stop=lambda: False, total=1)
     assert misses.forkable is in_process
+
+
+def test_glslang_names_the_symbol_tables_a_source_needs_and_builds_them_ahead() -> None:
+    from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
+
+    e = GlslangLibEngine()
+    assert e.table_set(b"// a comment\n#version 450\nvoid main() {}\n") == "450"
+    assert e.table_set(b"#version 450 core\n") == "450"        # core is the default profile
+    assert e.table_set(b"  #  version 310 es\n") == "310 es"
+    assert e.table_set(b"void main() {}\n") == "100"            # glslang's default version
+    e.prewarm("460")                                            # an empty shader of that version
+    e.prewarm("310 es")
+    assert fake(True, True).table_set(b"#version 450\n") is None   # an engine without such tables
+
+
+def test_tables_built_ahead_give_the_same_bytes(tmp_path: Path) -> None:
+    src = tmp_path / "a.frag"
+    src.write_text("#version 450\nlayout(location = 0) out vec4 o;\nvoid main() { o = vec4(1.0); }\n")
+    c = ShaderCompiler(CompileOptions(include_roots=(tmp_path,), project_dir=tmp_path))
+    before = c.compile_from_file(src)
+    c.engine.prewarm("450")
+    after = c.compile_from_file(src)
+    assert before.ok and after.spirv == before.spirv

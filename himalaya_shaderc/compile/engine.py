@@ -44,6 +44,17 @@ class Engine(abc.ABC):
     def warm(self) -> None:
         """Load what the first compile would (an in-process engine's library)."""
 
+    def table_set(self, text: bytes) -> str | None:
+        """What selects the per-process tables a compile of ``text`` builds
+        on its first use (glslang's built-in symbol tables), so that a build
+        can send sources that share them to one process; None where the
+        engine keeps no such tables."""
+        return None
+
+    def prewarm(self, tables: str) -> None:
+        """Build the tables named by ``table_set`` now, as the first compile
+        of such a source would (safe on a thread: the engine locks them)."""
+
 
 def load_engine(name: str) -> Engine:
     """Instantiate the engine called ``name``. Raises EnvironmentError_ when

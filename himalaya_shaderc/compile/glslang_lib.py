@@ -9,6 +9,7 @@ The cffi calls release the GIL.
 from __future__ import annotations
 
 import os
+import re
 import threading
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,9 @@ STAGE_IDS = {ShaderStage.VERTEX: 0, ShaderStage.TESS_CONTROL: 1, ShaderStage.TES
 MSG_SPV_RULES = 1 << 3
 MSG_VULKAN_RULES = 1 << 4
 MSG_DEBUG_INFO = 1 << 10
+
+# glslang scans the first token for "#version N [profile]"; a source without one is version 100
+TABLES_RE = re.compile(rb"^[ \t]*#[ \t]*version[ \t]+(\d+)(?:[ \t]+(es|core|compatibility)\b)?", re.M)
 
 _lock = threading.Lock()
 _state: dict[str, Any] = {}
@@ -262,6 +266,36 @@ class GlslangLibEngine(Engine):
         if self._loaded is None:
             self._loaded = _load()
         return self._loaded
+
+    def table_set(self, text: bytes) -> str | None:
+        """The "#version N [profile]" of ``text``: glslang builds its
+        built-in symbol tables once per process for each, for every stage,
+        on the first compile that needs them. Every Vulkan target selects
+        the same ones; "core", the default profile, is left out."""
+        m = TABLES_RE.search(text, 0, 8192)
+        if m is None:
+            return "100"
+        profile = m.group(2)
+        return m.group(1).decode() + (f" {profile.decode()}" if profile and profile != b"core" else "")
+
+    def prewarm(self, tables: str) -> None:
+        """Build the symbol tables of ``tables`` ("450", "310 es") by
+        preprocessing an empty shader of that version."""
+        s = self._s
+        ffi, gl = s["ffi"], s["glslang"]
+        client, target = SPV_ENV["vulkan1.0"]
+        code = ffi.new("char[]", f"#version {tables}\nvoid main() {{}}\n".encode())
+        inp = ffi.new("glslang_input_t*")
+        inp.language, inp.stage, inp.client, inp.client_version = 1, STAGE_IDS[ShaderStage.COMPUTE], 1, client
+        inp.target_language, inp.target_language_version, inp.code = 1, target, code
+        inp.default_version, inp.default_profile = 100, 1
+        inp.messages = MSG_SPV_RULES | MSG_VULKAN_RULES
+        inp.resource = s["resource"]
+        shader = gl.glslang_shader_create(inp)
+        try:
+            gl.glslang_shader_preprocess(shader, inp)
+        finally:
+            gl.glslang_shader_delete(shader)
 
     def compile(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
                 includer: FileIncluder) -> FrontEndResult:
