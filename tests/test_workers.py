@@ -104,3 +104,33 @@ def test_a_header_edits_few_dozen_misses_compile_on_threads(tmp_path: Path, monk
                                      options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()),
                                      jobs=2))
     assert [s.status.value for s in report.shaders] == ["compiled"] * 24
+
+
+def test_the_parent_builds_the_first_misss_tables_before_it_forks(tmp_path: Path, monkeypatch: Any) -> None:
+    from himalaya_shaderc.builder import workers
+    from himalaya_shaderc.builder.runner import run_build
+    from himalaya_shaderc.builder.settings import BuildSettings
+    from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
+    from himalaya_shaderc.compile.types import CompileOptions
+
+    events: list[tuple[str, str]] = []
+    prewarm = GlslangLibEngine.prewarm
+
+    def recorded(self: GlslangLibEngine, tables: str) -> None:
+        prewarm(self, tables)
+        events.append(("built", tables))
+
+    class Pool(workers.ProcessPool):
+        def __init__(self, *a: Any, **kw: Any) -> None:
+            events.append(("fork", ""))
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(GlslangLibEngine, "prewarm", recorded)
+    monkeypatch.setattr(workers, "ProcessPool", Pool)
+    tree(tmp_path, 2 * FORK_AT)
+    src = (tmp_path / "src").resolve()
+    report = run_build(BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
+                                     options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()),
+                                     jobs=2))
+    assert [s.status.value for s in report.shaders] == ["compiled"] * (2 * FORK_AT)
+    assert events == [("built", "450"), ("fork", "")]      # once, in the parent, before the workers exist

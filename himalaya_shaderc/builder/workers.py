@@ -12,10 +12,18 @@ worker that dies (a compiler crash) fails only the shader it was
 compiling, and the pool forks a replacement for the rest. Few misses (a
 header edit), and every batch of ``watch`` (warm already, with a watcher
 thread of its own), compile on threads, no fork.
+
+The first compile of each ``#version`` in a process builds glslang's
+built-in symbol tables, for every stage, which costs as much as dozens of
+compiles. So once a build has found enough misses to fork, the first
+miss's tables are built on a thread while the parent goes on looking up
+(the C call releases the GIL), and the workers are forked only once that
+thread is done: every worker inherits them instead of building its own.
 """
 from __future__ import annotations
 
 import os
+import threading
 from typing import Any, Callable, Iterator
 
 from ..cache.compiler import CachedShaderCompiler, Prepared
@@ -91,6 +99,8 @@ class MissCompiler:
         self.waiting: list[tuple[int, Prepared | None]] = []
         self.sent: dict[int, Prepared | None] = {}
         self.pool: ProcessPool | None = None
+        self.warming: threading.Thread | None = None    # the first miss's tables, built before the fork
+        self.prewarmed = False
         # A long-lived process (watch) keeps threads: its glslang is warm already, and it runs the
         # file watcher's own thread, which a fork would copy in whatever state it is in.
         self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.in_process
@@ -107,15 +117,43 @@ class MissCompiler:
         if self.pool is None:
             self.waiting.append((i, prep))
             if self.forkable and len(self.waiting) >= FORK_AT:
-                size = self.pool_size()
-                self.pool = ProcessPool(lambda: _Compiles(self), size, faults=self.faults, ahead=AHEAD)
-                self.pool.begin(None, size)
-                waiting, self.waiting = self.waiting, []
-                for item in waiting:
-                    self._submit(*item)
+                if not self.prewarmed:
+                    self._prewarm()
+                if self.warming is None or not self.warming.is_alive():
+                    self._fork()
             return
         self._submit(i, prep)
         self.pool.pump()        # a worker that finished gets its next job now
+
+    def _prewarm(self) -> None:
+        """Start building the first miss's tables on a thread, which
+        ``_fork`` joins. Only for a build that forks: a few misses compile on
+        threads, each of which builds the tables it needs anyway."""
+        self.prewarmed = True
+        engine = self.cached.compiler.engine
+        first = next((p for _, p in self.waiting if p is not None), None)
+        tables = engine.table_set(first.text) if first is not None else None
+        if tables is None:
+            return
+
+        def warm() -> None:
+            try:
+                engine.prewarm(tables)
+            except Exception:       # not loadable: the compiles that need it report why
+                pass
+
+        self.warming = threading.Thread(target=warm, name="himalaya-prewarm", daemon=True)
+        self.warming.start()
+
+    def _fork(self) -> None:
+        if self.warming is not None:
+            self.warming.join()     # a fork copies this thread only: no other may be running
+        size = self.pool_size()
+        self.pool = ProcessPool(lambda: _Compiles(self), size, faults=self.faults, ahead=AHEAD)
+        self.pool.begin(None, size)
+        waiting, self.waiting = self.waiting, []
+        for item in waiting:
+            self._submit(*item)
 
     def _submit(self, i: int, prep: Prepared | None) -> None:
         assert self.pool is not None
@@ -132,6 +170,8 @@ class MissCompiler:
         return max(1, min(self.workers, cores, self.total))
 
     def results(self) -> Iterator[tuple[int, Any]]:
+        if self.pool is None and self.prewarmed:
+            self._fork()        # the lookups ended while the tables were being built
         if self.pool is None:
             yield from self._local(self.waiting)
             return
