@@ -238,7 +238,8 @@ class CachedShaderCompiler:
         from ..compile.includer import SourceError, read_source
 
         start = time.perf_counter()
-        source = Path(path).resolve()
+        # Path.resolve(), with each folder resolved once a run (a tree's sources share folders)
+        source = Path(real_path(os.fspath(path), self._real_dirs))
         st = ShaderStage(stage) if stage is not None else stage_of(source)
         if st is None:
             return self.compiler.compile_from_file(source, stage, options=options)
