@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from faults import command as fault_command
-from support import run_subprocess
+from support import cli, run_subprocess
 
 from himalaya_shaderc.faults import FaultPlan
 
@@ -29,6 +29,13 @@ REPO = Path(__file__).resolve().parent.parent
 def hs(*args: str, cwd: Path, env: dict[str, str] | None = None, timeout: float = 300) -> subprocess.CompletedProcess[str]:
     """The real CLI in a subprocess."""
     return run_subprocess([sys.executable, "-m", "himalaya_shaderc", *args], cwd=cwd, env=env, timeout=timeout)
+
+
+def here(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    """The CLI in this process (support.cli): for the builds and checks that
+    follow a fault, which run no fault themselves and need no process of
+    their own; what is under test (the killed or racing builds) stays real."""
+    return cli(*args, cwd=cwd)
 
 
 def make_tree(root: Path, shaders: int = 60, headers: int = 6, seed: int = 1) -> Path:
@@ -51,11 +58,15 @@ def make_tree(root: Path, shaders: int = 60, headers: int = 6, seed: int = 1) ->
 
 
 def reference(root: Path) -> dict[str, bytes]:
-    """Outputs of a clean build of ``root``'s current tree, in a scratch copy."""
+    """Outputs of a clean build of ``root``'s current tree, in a scratch copy.
+    The scratch builds share one cache folder of their own, beside ``root``,
+    that no fault or race ever touches: a later reference compiles only the
+    shaders a trial changed, and a cache hit gives the bytes a compile gives
+    (tests/test_cache.py and test_build_e2e.py check that)."""
     ref = root.parent / (root.name + "-ref")
     shutil.rmtree(ref, ignore_errors=True)
     shutil.copytree(root / "src", ref / "src")
-    p = hs("build", "src", "-q", cwd=ref)
+    p = here("build", "src", "-q", "--cache-dir", str(root.parent / (root.name + "-ref-cache")), cwd=ref)
     assert p.returncode == 0, p.stderr
     out = outputs(ref)
     shutil.rmtree(ref, ignore_errors=True)
@@ -68,7 +79,7 @@ def outputs(root: Path) -> dict[str, bytes]:
 
 
 def verify_cache(root: Path) -> dict[str, Any]:
-    p = hs("cache", "verify", "--json", cwd=root)
+    p = here("cache", "verify", "--json", cwd=root)
     return json.loads(p.stdout) if p.stdout.strip() else {"removed": -1, "reasons": {"no output": 1}}
 
 
@@ -108,9 +119,11 @@ def concurrency(root: Path, procs: int = 8, rounds: int = 20) -> dict[str, Any]:
         shutil.rmtree(root / "build", ignore_errors=True)
         if r % 2:
             (root / "cache").mkdir()              # half the rounds also race on creating the folders
-        ps = [subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q", "-j", "2"],
+        # half the builds compile on forked workers (-j 2), half on a thread of their own (-j 1):
+        # both ways of writing entries and outputs race each other
+        ps = [subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q", "-j", str(1 + i % 2)],
                                cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-              for _ in range(procs)]
+              for i in range(procs)]
         for i, p in enumerate(ps):
             out, err = p.communicate(timeout=600)
             if p.returncode != 0 or "Traceback" in err:
@@ -161,7 +174,7 @@ def crashes(root: Path, trials: int = 50, seed: int = 7) -> dict[str, Any]:
             time.sleep(rng.uniform(0.0, cold * 1.2))
             p.send_signal(signal.SIGKILL)
         p.wait(600)
-        after = hs("build", "src", "-q", cwd=root)
+        after = here("build", "src", "-q", cwd=root)
         if after.returncode != 0 or "Traceback" in after.stderr:
             failures.append(f"trial {t}: the next build failed: rc {after.returncode} {after.stderr[-300:]}")
             continue
