@@ -3,14 +3,16 @@ tests/support.py (import them from there, never from this file)."""
 from __future__ import annotations
 
 import atexit
+import json
 import os
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from support import SHADERS
+from support import CORPUS, SHADERS, cli
 
 # Subprocess builds must never reach a build server the developer left running:
 # every test session gets its own, empty server folder (tests/test_server.py
@@ -24,3 +26,19 @@ def project(tmp_path: Path) -> Path:
     """A copy of the bundled shaders/ tree in a fresh project folder."""
     shutil.copytree(SHADERS, tmp_path / "shaders")
     return tmp_path
+
+
+@pytest.fixture(scope="session")
+def corpus_release(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """One cold release build of the shared corpus per test process, for the
+    tests that only read its report and outputs: (folder, ``--json``
+    report). The folder holds the outputs in ``rel/`` and the cache in
+    ``c/``; a test may add folders of its own beside them. Tests that use
+    it are marked ``xdist_group("corpus")``, so one worker builds it once."""
+    if not CORPUS.is_dir():
+        pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
+    folder = tmp_path_factory.mktemp("corpus-release")
+    p = cli("build", str(CORPUS), "-o", "rel", "--cache-dir", "c", "--json", cwd=folder)
+    assert p.returncode == 1, p.stderr
+    doc: dict[str, Any] = json.loads(p.stdout)
+    return folder, doc

@@ -8,6 +8,7 @@ import shutil
 import subprocess
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -34,11 +35,11 @@ def cross_bindings(spv: Path) -> set[tuple[int, int, str, int]]:
     return out
 
 
-def test_corpus_matches_spirv_cross(tmp_path: Path) -> None:
-    if not CORPUS.is_dir():
-        pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")
-    # the module an engine loads (release) and the binding-preserving one (debug), built by `build`
-    cli("build", str(CORPUS), "-o", "rel", "--cache-dir", "c", "-q", cwd=tmp_path, check_rc=1)
+@pytest.mark.xdist_group("corpus")
+def test_corpus_matches_spirv_cross(corpus_release: tuple[Path, dict[str, Any]]) -> None:
+    # the module an engine loads (release, the shared corpus build) and the
+    # binding-preserving one (debug), built by `build`
+    tmp_path = corpus_release[0]
     cli("build", str(CORPUS), "-o", "dbg", "--profile", "debug", "--cache-dir", "c", "-q",
         cwd=tmp_path, check_rc=1)
     p = cli("reflect", str(CORPUS), "--json", "--cache-dir", "c", "-o", "rel", real=True, cwd=tmp_path, check_rc=1)
