@@ -23,6 +23,9 @@ import pytest
 
 from himalaya_shaderc.cache.racy import FINE_NS
 
+# the settled projects are built once, by the worker that runs this module
+pytestmark = pytest.mark.xdist_group("noop")
+
 FINE_WAIT_S = FINE_NS / 1e9 + 0.02     # an edit this long before a build is trusted by its stat
 
 # The console script, and a hook for the tests that change a file while the
