@@ -21,6 +21,14 @@ os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = tempfile.mkdtemp(prefix="hs-test-ser
 atexit.register(shutil.rmtree, os.environ["HIMALAYA_SHADERC_SERVER_DIR"], True)
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked ``slow`` and grouped tests (one worker runs a group in
+    a row) first, the rest in file order: xdist hands out work in this
+    order, so the short tests fill the gaps at the end instead of one long
+    test running alone on one core."""
+    items.sort(key=lambda i: i.get_closest_marker("slow") is None and i.get_closest_marker("xdist_group") is None)
+
+
 @pytest.fixture
 def project(tmp_path: Path) -> Path:
     """A copy of the bundled shaders/ tree in a fresh project folder."""

@@ -71,6 +71,7 @@ def test_header_edit_rebuilds_exactly_dependents(project):
     assert rebuilt == reference_dependents(project / "shaders", header)
 
 
+@pytest.mark.slow
 def test_restored_header_with_old_mtime_is_not_stale(project, tmp_path):
     cli_json(cwd=project, check_rc=0)
     header = project / "shaders/common/constants.glsl"
@@ -275,6 +276,7 @@ def test_fail_fast(project):
     assert doc["summary"]["skipped"] == N_BUNDLED == sum(s["status"] == "skipped" for s in doc["shaders"])
 
 
+@pytest.mark.slow
 def test_glslang_validator_engine_end_to_end(project):
     doc = cli_json("--engine", "glslangValidator", cwd=project, check_rc=0)
     assert doc["summary"]["compiled"] == N_BUNDLED

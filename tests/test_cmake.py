@@ -50,6 +50,7 @@ def outputs(build: Path) -> dict[str, int]:
             for p in sorted((build / "shaders").rglob("*.spv"))}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("generator", ["Ninja", "Unix Makefiles"])
 def test_cmake_module(tmp_path, generator):
     src = project(tmp_path / "renderer")

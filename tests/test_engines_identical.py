@@ -13,6 +13,7 @@ def shaders(root, limit=None):
     return files[:limit] if limit else files
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["release", "debug"])
 def test_bundled_tree_identical(monkeypatch, profile):
     wheel = wheel_glslang_validator()
@@ -33,6 +34,7 @@ def test_bundled_tree_identical(monkeypatch, profile):
         assert a.includes == b.includes
 
 
+@pytest.mark.slow
 def test_corpus_identical_release(monkeypatch):
     if not CORPUS.is_dir():
         pytest.skip(f"{CORPUS} is absent (the shared corpus is not checked out beside the repo)")

@@ -445,6 +445,7 @@ def slow_validator(folder: Path, marker: str, seconds: float) -> dict[str, str]:
     return {"HIMALAYA_SHADERC_GLSLANG_VALIDATOR": str(fake)}
 
 
+@pytest.mark.slow
 def test_the_progress_bar_shows_count_rate_and_eta(tmp_path: Path, monkeypatch) -> None:
     body = "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {{ float x = {k}.0; }}\n"
     write(tmp_path, {f"s/k{k:02}.comp": body.format(k=k) for k in range(12)})
@@ -461,6 +462,7 @@ def test_the_progress_bar_shows_count_rate_and_eta(tmp_path: Path, monkeypatch) 
     assert re.search(r"ETA \d+:\d\d:\d\d|ETA -:--:--", text)
 
 
+@pytest.mark.slow
 def test_a_failure_is_printed_when_it_happens(tmp_path: Path) -> None:
     import time
 

@@ -97,6 +97,7 @@ def scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d / "shaders"
 
 
+@pytest.mark.slow
 @FUZZ
 @given(doc=pipeline_docs())
 def test_pipelines_loader_never_crashes(scene_dir: Path, doc: str) -> None:
@@ -153,6 +154,7 @@ def compiler():  # type: ignore[no-untyped-def]
     return ShaderCompiler
 
 
+@pytest.mark.slow
 @FUZZ
 @given(files=include_trees(), symlink=st.booleans())
 def test_include_resolver_never_crashes_or_escapes(tmp_path_factory: pytest.TempPathFactory, compiler,  # type: ignore[no-untyped-def]
@@ -184,6 +186,7 @@ CONFIG_KEYS = ["src", "out", "cache_dir", "include", "define", "profile", "targe
                "remote_read_only", "remote_timeout", "remote_namespace", "srcs", "jobz"]
 
 
+@pytest.mark.slow
 @FUZZ
 @given(table=st.dictionaries(st.sampled_from(CONFIG_KEYS), values, max_size=6), raw=st.booleans(),
        junk=st.text(max_size=30))

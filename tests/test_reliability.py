@@ -22,11 +22,13 @@ from faults import command as fault_command
 from himalaya_shaderc.faults import FaultPlan
 
 
+@pytest.mark.slow
 def test_concurrent_builds_into_one_cache_and_output(tmp_path: Path) -> None:
     r = campaigns.concurrency(tmp_path / "p", procs=8, rounds=2)
     assert r["failures"] == []
 
 
+@pytest.mark.slow
 def test_kill_9_at_random_moments_and_mid_write(tmp_path: Path) -> None:
     r = campaigns.crashes(tmp_path / "p", trials=6)
     assert r["failures"] == [] and r["kinds"] == {"timed": 3, "in-write": 3}
@@ -37,6 +39,7 @@ def test_every_corruption_is_detected_counted_and_rebuilt(tmp_path: Path) -> Non
     assert r["failures"] == [] and r["detected"] == r["trials"] == 7
 
 
+@pytest.mark.slow
 def test_killed_writer_debris_is_cleaned_later(tmp_path: Path) -> None:
     campaigns.make_tree(tmp_path, shaders=6)
     p = subprocess.run(fault_command(FaultPlan(kill_at_write=15), "himalaya_shaderc", "build", "src", "-q", "-j", "1"),  # an output write
@@ -73,6 +76,7 @@ def test_include_depth_1000_is_a_clear_error(tmp_path: Path) -> None:
     assert "depth" in msg and "64" in msg
 
 
+@pytest.mark.slow
 def test_a_1_mb_shader(tmp_path: Path) -> None:
     # 1 MB goes through the same read, include and compile paths as 10 MB;
     # the extra size only measures glslang

@@ -10,6 +10,7 @@ POW2 = st.sampled_from([1 << i for i in range(0, 9)])              # 1 .. 256
 BASE = st.sampled_from([1 << i for i in range(0, 17)])             # 1 .. 65536
 
 
+@pytest.mark.slow
 @settings(max_examples=3000, deadline=None)
 @given(handle=st.integers(8, 64), align=POW2, base=BASE, max_stride=st.sampled_from([64, 4096, 16384, 1 << 20]),
        miss=st.integers(0, 40), hit=st.integers(0, 40), call=st.integers(0, 40), data=st.integers(0, 64))

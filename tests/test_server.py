@@ -192,6 +192,7 @@ def test_a_server_of_other_code_is_never_used(server: Path, project: Path, monke
     assert p.returncode == 0 and f"{N_BUNDLED} compiled" in p.stderr
 
 
+@pytest.mark.slow
 def test_start_stop_status_and_idle_exit(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(tmp_path / "srv"))
     assert hs("status", cwd=tmp_path).returncode == 1

@@ -6,11 +6,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parent.parent
 
 STRICT = ["himalaya_shaderc/builder", "himalaya_shaderc/cache"]
 
 
+@pytest.mark.slow
 def test_mypy_strict_is_clean(tmp_path: Path) -> None:
     # one mypy run over every package in the list: each run analyses the
     # standard library and the shared modules again, so one run per package
