@@ -21,6 +21,14 @@ os.environ["HIMALAYA_SHADERC_SERVER_DIR"] = tempfile.mkdtemp(prefix="hs-test-ser
 atexit.register(shutil.rmtree, os.environ["HIMALAYA_SHADERC_SERVER_DIR"], True)
 
 
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    """``-n auto``: half as many workers again as cores. Many tests spend
+    much of their time waiting (on a subprocess, a sleep, a timeout), and
+    an extra worker runs meanwhile."""
+    cores = len(os.sched_getaffinity(0))
+    return cores + max(1, cores // 2)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     """Tests marked ``slow`` and grouped tests (one worker runs a group in
     a row) first, the rest in file order: xdist hands out work in this
