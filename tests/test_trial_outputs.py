@@ -95,6 +95,30 @@ def test_a_one_file_build_does_not_overwrite_another_sources_output(tmp_path: Pa
     assert json.loads((out / "manifest.json").read_text())["outputs"]["a.frag.spv"]["source"] == "src/sub/a.frag"
 
 
+def test_a_subfolder_build_does_not_overwrite_its_trees_other_outputs(tmp_path: Path) -> None:
+    """The tree names src/base/t.frag and src/sub/base/t.frag apart; a build
+    of src/sub alone would write the second over the first's output."""
+    write(tmp_path, {"src/base/t.frag": FRAG, "src/sub/base/t.frag": FRAG.replace("1.0", "0.5")})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    out = tmp_path / "out"
+    before = {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    p = cli("build", "src/sub", "-o", "out", "--cache-dir", "cache", cwd=tmp_path, check_rc=2)
+    assert ("src/sub/base/t.frag would be written to out/base/t.frag.spv, which out/manifest.json lists as "
+            "the output of src/base/t.frag") in p.stderr, p.stderr
+    assert {str(p.relative_to(out)): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_a_src_link_pointed_at_another_tree_takes_its_outputs_over(tmp_path: Path) -> None:
+    write(tmp_path, {"a/x.frag": FRAG, "b/x.frag": FRAG.replace("1.0", "0.5")})
+    (tmp_path / "src").symlink_to("a")
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    first = (tmp_path / "out/x.frag.spv").read_bytes()
+    (tmp_path / "src").unlink()
+    (tmp_path / "src").symlink_to("b")
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "out/x.frag.spv").read_bytes() != first
+
+
 # ---- a corrupt manifest is a warning, and the build index still knows the outputs ----
 
 @pytest.mark.parametrize("junk", ["xx\n", '{"format": 1, "outputs": []}\n'])

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from pathlib import Path
+from pathlib import Path, PurePosixPath
 from typing import Any
 
 from ..cache.compiler import CachedShaderCompiler
@@ -71,13 +71,17 @@ def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Pa
     return dataclasses.replace(done, groups=groups, same_as=same_as, warnings=warnings)
 
 
-def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list[ShaderJob]) -> None:
+def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list[ShaderJob],
+                         named: set[Path]) -> None:
     """Raise UsageError, before anything is written, when a job's output is
     listed in the manifest as the output of another source that still
-    exists: the rule of two sources in one build, kept across builds. The
-    runner passes the files named on their own: each has its own folder as
-    root, so its output name can be a tree build's output of another file.
-    A folder build keeps taking over (a SRC symlink pointed at another tree)."""
+    exists: the rule of two sources in one build, kept across builds. A
+    file named on its own (in ``named``) has its own folder as root, so its
+    output name can be a tree build's output of another file: refused. A
+    job of a folder build is refused when the other source's tree (its
+    folder less the output's) holds this job's source too: a subfolder of
+    that tree, which names the two apart. Otherwise a folder build takes
+    the output over (a SRC symlink pointed at another tree)."""
     old = read_manifest(out_dir)["outputs"]
     for j in jobs:
         entry = old.get(j.output_rel)
@@ -85,6 +89,14 @@ def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list
         if not isinstance(source, str) or source == cached.rel(j.source):
             continue
         other = cached.abs(source)
+        if j.source not in named:
+            out_parts = PurePosixPath(j.output_rel).parent.parts
+            src_parts = other.parent.parts
+            if out_parts and src_parts[len(src_parts) - len(out_parts):] != out_parts:
+                continue        # not a tree build's name for it
+            root = Path(*src_parts[:len(src_parts) - len(out_parts)])
+            if not j.source.is_relative_to(root):
+                continue
         if other.is_file():
             raise UsageError(f"{display(j.source)} would be written to {display(out_dir / j.output_rel)}, which "
                              f"{display(out_dir / MANIFEST)} lists as the output of {display(other)}",

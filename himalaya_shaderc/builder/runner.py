@@ -71,9 +71,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     jobs = jobs_override if jobs_override is not None else plan_jobs(settings, notes)
     cached = cached or make_compiler(settings)
     cached.new_run()
-    if settings.scene is None:      # a file named on its own may not take over another source's output
-        named = {s.resolve() for s in settings.sources if s.is_file()}
-        refuse_taken_outputs(cached, out_dir, [j for j in jobs if j.source in named])
+    if settings.scene is None:      # a build may not take over another source's output
+        refuse_taken_outputs(cached, out_dir, jobs, {s.resolve() for s in settings.sources if s.is_file()})
     if not settings.check:
         _make_out_dir(settings, out_dir)
     writer = OutputWriter(settings, cached, out_dir)
