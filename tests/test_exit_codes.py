@@ -60,3 +60,26 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
 
     s = json.loads(again.stdout)["summary"]
     assert s["compiled"] + s["cached"] == 300 and s["failed"] == 0
+
+
+def test_ctrl_c_while_the_cli_imports_exits_130_without_a_traceback(tmp_path) -> None:
+    """An interrupt in the first milliseconds lands in an import."""
+    import subprocess
+    import sys
+
+    from support import _environment
+
+    code = ("import builtins, sys\n"
+            "real = builtins.__import__\n"
+            "def imp(name, *a, **k):\n"
+            "    if name == 'click':\n"
+            "        raise KeyboardInterrupt\n"
+            "    return real(name, *a, **k)\n"
+            "builtins.__import__ = imp\n"
+            "sys.argv = ['himalaya-shaderc', 'build', 'nosuch']\n"
+            "from himalaya_shaderc.cli import run\n"
+            "run()\n")
+    p = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                       env=_environment(None), timeout=60)
+    assert p.returncode == 130 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.splitlines()[-1].startswith("interrupted"), p.stderr

@@ -45,18 +45,27 @@ def __getattr__(name: str) -> Any:
 
 def _interrupted() -> None:
     """Ctrl-C: every file is written whole or not at all (cache.files), so
-    say what stays and exit 130."""
-    import click
-
+    say what stays and exit 130 (click may not be imported yet)."""
     done = ": outputs written so far are complete; the next build does the rest" if sys.argv[1:2] == ["build"] else ""
-    click.echo("interrupted" + done, err=True)
+    try:
+        sys.stderr.write("interrupted" + done + "\n")
+        sys.stderr.flush()
+    except (OSError, ValueError):
+        pass
     sys.exit(EXIT_INTERRUPTED)
 
 
 def run() -> None:
     """Console-script entry point: a no-op build that noop.py can replay
     exits here; click usage errors exit 2 as documented, an interrupt
-    (Ctrl-C) exits 130."""
+    (Ctrl-C), even one that lands in an import, exits 130."""
+    try:
+        _run()
+    except KeyboardInterrupt:
+        _interrupted()
+
+
+def _run() -> None:
     from . import group_help
 
     if group_help.applies(sys.argv):
