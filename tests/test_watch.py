@@ -418,3 +418,16 @@ def test_cli_exec_hook_removed_outputs_on_start_and_debounce(project: Path) -> N
     assert len(calls) == 1, calls
     assert calls[0] == ("C=build/shaders/fullscreen.vert.spv\nbuild/shaders/skybox.frag.spv\n"
                         "R=build/shaders/tonemapping.frag.spv\n"), calls
+
+
+def test_each_batch_logs_its_own_cache_counts(tree: Path) -> None:
+    """stats.log gets one line per build and batch, each counting only what
+    it looked up: not the totals of the watch so far."""
+    w = Watcher(settings_for(tree))
+    w.start()
+    (tree / "src/leaf.vert").write_text("#version 450\nvoid main() { gl_Position = vec4(1.0); }\n")
+    w.apply({tree / "src/leaf.vert"})
+    (tree / "src/s3.frag").write_text(SHADER.format(i=33))
+    w.apply({tree / "src/s3.frag"})
+    lines = [json.loads(x) for x in (tree / "cache/stats.log").read_text().splitlines()]
+    assert [(r["misses"], r["stored"]) for r in lines] == [(21, 21), (1, 1), (1, 1)], lines

@@ -133,7 +133,11 @@ class CachedShaderCompiler:
         return hit
 
     def new_run(self) -> None:
-        """Forget stat and path memos: call between builds in a long-lived process."""
+        """Forget stat and path memos and start the run's counters at zero
+        (each run logs its own): call between builds in a long-lived process."""
+        self.disk.stats = dict.fromkeys(self.disk.stats, 0)
+        if self.remote is not None:
+            self.remote.stats = dict.fromkeys(self.remote.stats, 0)
         self.hashes.clear()
         self._rel_memo.clear()
         self._real_dirs.clear()
