@@ -119,6 +119,23 @@ def test_a_src_link_pointed_at_another_tree_takes_its_outputs_over(tmp_path: Pat
     assert (tmp_path / "out/x.frag.spv").read_bytes() != first
 
 
+def test_an_entry_whose_output_was_deleted_leaves_the_manifest(tmp_path: Path) -> None:
+    """A one-file build's flat output, deleted by hand: the next tree build
+    drops its manifest entry (and --check says the manifest would change)."""
+    write(tmp_path, {"src/sub/a.frag": FRAG, "src/b.frag": FRAG.replace("1.0", "0.5")})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    cli("build", "src/sub/a.frag", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    manifest = tmp_path / "out/manifest.json"
+    assert set(json.loads(manifest.read_text())["outputs"]) == {"a.frag.spv", "b.frag.spv", "sub/a.frag.spv"}
+    (tmp_path / "out/a.frag.spv").unlink()
+    doc = json.loads(cli("build", "src", "-o", "out", "--cache-dir", "cache", "--check", "--json", cwd=tmp_path,
+                         check_rc=1).stdout)["summary"]
+    assert doc["would_change"] == ["manifest.json"] and doc["removed"] == []
+    p = cli("build", "src", "-o", "out", "--cache-dir", "cache", cwd=tmp_path, check_rc=0)
+    assert "removed" not in p.stderr, p.stderr
+    assert set(json.loads(manifest.read_text())["outputs"]) == {"b.frag.spv", "sub/a.frag.spv"}
+
+
 # ---- a corrupt manifest is a warning, and the build index still knows the outputs ----
 
 @pytest.mark.parametrize("junk", ["xx\n", '{"format": 1, "outputs": []}\n'])

@@ -146,7 +146,11 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
     with _manifest_lock(out_dir, settings.check):
         data_on_disk, problem = load_manifest(out_dir)
         old = data_on_disk["outputs"]
-        new = {rel: entry for rel, entry in old.items() if rel in produced or not _stale(cached, rel, entry, scope)}
+        kept = {rel: entry for rel, entry in old.items() if rel in produced or not _stale(cached, rel, entry, scope)}
+        # an entry this build does not make whose file is gone (deleted by hand) lists nothing: it goes,
+        # and so it is not among the removed
+        gone = {rel for rel in kept if rel not in produced and not (out_dir / rel).exists()}
+        new = {rel: entry for rel, entry in kept.items() if rel not in gone}
         for o in outcomes:
             if o.ok and o.digest is not None:
                 new[o.job.output_rel] = _entry(cached, o, o.digest, same_as.get(o.job.output_rel))
@@ -156,7 +160,7 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
                             + ("and outputs the build index recorded that this build no longer makes are removed"
                                if previous else "so outputs it listed that this build does not make stay "
                                "(nothing else records them); remove them by hand or rebuild into a clean folder"))
-        removed = remove_stale(out_dir, old, set(new), settings.check)
+        removed = remove_stale(out_dir, old, set(new) | gone, settings.check)
         data = manifest_bytes(new)
         changed = needs_write(manifest_path, data)
         check_changes: list[str] = []
