@@ -114,7 +114,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("report_size", flags=("--report-size",), cli="flag",
            help="with --strip/--optimize: also build with the profile's defaults and report bytes saved"),
     Option("stamp", flags=("--stamp",), cli="path",
-           help="touch FILE after every successful build (a make target that settles)"),
+           help="touch PATH after every successful build (a make target that settles)"),
     Option("remote", (str,), None, ("--remote",), "text",
            "shared cache: redis://[user:password@]host:port/db, rediss:// (TLS) or file:///folder "
            f"[${REMOTE_ENV}]", metavar="URL"),

@@ -69,7 +69,9 @@ def _as_config(value: Any) -> Any:
 
 @main.command(epilog=EXIT_TABLE)
 @common_build_options
-@click.option("--check", is_flag=True, help="write nothing; exit 1 if any output or manifest entry would change")
+@click.option("--check", is_flag=True,
+              help="write nothing; exit 1 if any output or manifest entry would change or be removed, 3 if a "
+                   "shader fails")
 @click.option("--Werror", "werror", is_flag=True,
               help="a shader with a warning fails (exit 1) and keeps its last good output")
 def build(as_json: bool, quiet: bool, verbose: bool, check: bool, werror: bool, **given: Any) -> None:
