@@ -61,16 +61,22 @@ def run(tool: str, cwd: Path) -> str:
     return p.stdout
 
 
-@pytest.mark.parametrize("tool", ["ninja", "make"])
-def test_one_rule_per_tree_settles(tmp_path, tool):
-    """ninja (restat) on OUT/manifest.json.d, make on a --stamp: the second
-    run does nothing, a header edit or a new shader runs the tool once."""
+def settled_rule(tool, tmp_path, extra):
+    """The test tree with one rule for it: its first run runs the
+    tool, its second does not."""
     tree(tmp_path)
-    cmd = f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache --depfile"
+    cmd = f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache --depfile{extra}"
     one_rule(tool, tmp_path, cmd)
     time.sleep(0.02)
     assert "RAN" in run(tool, tmp_path)
     assert "RAN" not in run(tool, tmp_path)
+
+
+@pytest.mark.parametrize("tool", ["ninja", "make"])
+def test_one_rule_per_tree_settles(tmp_path, tool):
+    """ninja (restat) on OUT/manifest.json.d, make on a --stamp: the second
+    run does nothing, a header edit or a new shader runs the tool once."""
+    settled_rule(tool, tmp_path, "")
     assert "RAN" not in run(tool, tmp_path)
     time.sleep(0.02)
     (tmp_path / "shaders/common.glsl").write_text("float f() { return 3.0; }\n")
@@ -140,12 +146,7 @@ def test_a_deleted_or_tampered_output_reruns_the_tool(tmp_path, tool):
     prerequisites, so make and ninja re-run the tool when one is deleted
     or overwritten, and the tool puts the built output back; then the rule
     settles again."""
-    tree(tmp_path)
-    cmd = f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache --depfile -q"
-    one_rule(tool, tmp_path, cmd)
-    time.sleep(0.02)
-    assert "RAN" in run(tool, tmp_path)
-    assert "RAN" not in run(tool, tmp_path)
+    settled_rule(tool, tmp_path, " -q")
     good = (tmp_path / "out/sub/b.frag.spv").read_bytes()
     (tmp_path / "out/sub/b.frag.spv").unlink()
     assert "RAN" in run(tool, tmp_path)
