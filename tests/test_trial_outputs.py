@@ -136,6 +136,17 @@ def test_an_entry_whose_output_was_deleted_leaves_the_manifest(tmp_path: Path) -
     assert set(json.loads(manifest.read_text())["outputs"]) == {"b.frag.spv", "sub/a.frag.spv"}
 
 
+def test_a_source_recorded_under_another_project_is_its_own_output(tmp_path: Path) -> None:
+    """Built once with the source outside the project (its absolute path in
+    the manifest), then with --project-dir holding it: the same file."""
+    write(tmp_path, {"elsewhere/s/a.frag": FRAG})
+    (tmp_path / "work").mkdir()
+    src = str(tmp_path / "elsewhere/s")
+    cli("build", src, "-o", "o", "-q", cwd=tmp_path / "work", check_rc=0)
+    cli("build", src, "-o", "o", "-q", "--project-dir", "..", cwd=tmp_path / "work", check_rc=0)
+    cli("build", src + "/a.frag", "-o", "o", "-q", cwd=tmp_path / "work", check_rc=0)
+
+
 # ---- a corrupt manifest is a warning, and the build index still knows the outputs ----
 
 @pytest.mark.parametrize("junk", ["xx\n", '{"format": 1, "outputs": []}\n'])

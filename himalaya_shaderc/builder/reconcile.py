@@ -89,6 +89,8 @@ def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list
         if not isinstance(source, str) or source == cached.rel(j.source):
             continue
         other = cached.abs(source)
+        if other == j.source:
+            continue        # the same file, recorded under another project
         if j.source not in named:
             out_parts = PurePosixPath(j.output_rel).parent.parts
             src_parts = other.parent.parts
