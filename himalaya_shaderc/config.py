@@ -102,12 +102,21 @@ def _project_holding(project: Path, sources: list[Path], notes: list[str]) -> Pa
             if all(s == folder or folder in s.parents for s in sources):
                 return folder
             break
+    _note_outside(project, outside, "the config file's folder", notes)
+    return project
+
+
+def _note_outside(project: Path, sources: list[Path], what: str, notes: list[str]) -> None:
+    """A note in ``notes`` when a source lies outside ``project`` (``what``
+    says which folder that is): its absolute path would enter keys."""
+    outside = [s for s in sources if s != project and project not in s.parents]
+    if not outside:
+        return
     from .builder.runner import display
 
-    notes.append(f"{display(outside[0])} lies outside the project {display(project)} (the config file's folder), "
+    notes.append(f"{display(outside[0])} lies outside the project {display(project)} ({what}), "
                  "so its absolute path enters cache keys and the manifest; pass --project-dir with a folder that "
                  "holds both")
-    return project
 
 
 def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
@@ -317,6 +326,9 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
         given = [(cwd, s) for s in cli.get("src") or []] or [
             (path.parent, s) for s in ([table["src"]] if isinstance(table.get("src"), str) else table.get("src", []))]
         project = _project_holding(project, [Path(os.path.join(b, s)).resolve() for b, s in given], notes)
+    elif project_dir is None:
+        _note_outside(project, [Path(os.path.join(cwd, s)).resolve() for s in cli.get("src") or []],
+                      "the working folder" if project == cwd.resolve() else "the version-control root", notes)
     out = dict(DEFAULTS)
     base = {k: (project if path is not None else cwd) for k in DEFAULTS}
     for k, v in table.items():

@@ -252,3 +252,18 @@ def test_a_shader_without_version_is_told_to_add_one(tmp_path: Path) -> None:
     assert ("s/nover.frag:1: error: no #version line: GLSL for Vulkan needs one as the first line, "
             "such as #version 460\n") in p.stderr
     assert "ES shaders" not in p.stderr
+
+
+# ---- a SRC outside the project, with no config: its absolute path would enter keys ----
+
+def test_a_src_outside_the_working_folder_project_is_a_warning(tmp_path: Path) -> None:
+    write(tmp_path, {"elsewhere/s/ok.comp": OK_COMP})
+    (tmp_path / "work").mkdir()
+    src = str(tmp_path / "elsewhere/s")
+    p = cli("build", src, "-o", "o", cwd=tmp_path / "work", check_rc=0)
+    assert (f"warning: {src} lies outside the project . (the working folder), so its absolute "
+            "path enters cache keys and the manifest; pass --project-dir with a folder that holds both") in p.stderr
+    p = cli("build", src, "-o", "o", "--project-dir", "..", cwd=tmp_path / "work", check_rc=0)
+    assert "warning:" not in p.stderr and " 0 warnings in " in p.stderr, p.stderr
+    manifest = json.loads((tmp_path / "work/o/manifest.json").read_text())
+    assert [e["source"] for e in manifest["outputs"].values()] == ["elsewhere/s/ok.comp"]
