@@ -244,3 +244,18 @@ def test_depfile_build_replays_right_after(tmp_path: Path, env: dict[str, str]) 
     assert seconds_out(p.stderr) == seconds_out(q.stderr) and tree_dep.read_bytes() == written
     tree_dep.write_bytes(written.replace(b"a.frag", b"x.frag"))
     assert run(project, args, env)[1] and tree_dep.read_bytes() == written
+
+
+def test_a_settings_note_does_not_keep_the_first_noop_from_replaying(tmp_path: Path, env: dict[str, str]) -> None:
+    """A SRC outside the project is a warning from the settings, printed by
+    every run: the no-op right after the build replays it."""
+    project, _ = built(tmp_path, env)
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    (other / "x.frag").write_text("#version 460\nlayout(location = 0) out vec4 c;\nvoid main() { c = vec4(1.0); }\n")
+    time.sleep(FINE_WAIT_S)
+    first, normal = run(project, ["build", str(other)], env)
+    assert normal and "lies outside the project" in first.stderr and "1 compiled" in first.stderr, first.stderr
+    p, normal = run(project, ["build", str(other)], env)
+    assert not normal and p.returncode == 0, p.stderr
+    assert "lies outside the project" in p.stderr and "0 compiled, 1 cached" in p.stderr, p.stderr

@@ -64,8 +64,9 @@ def forecast(index: BuildIndex, writer: OutputWriter, outcomes: list[ShaderOutco
             return None
     if len(cached.warnings) > warned:
         return None
+    # the settings' notes (a SRC outside the project) come from the invocation: every run repeats them
     if (compiled or not all(s.from_index for s in (o.report for o in outcomes) if s.status != ShaderStatus.FAILED)) \
-            and warnings:
+            and any(w not in settings.notes for w in warnings):
         return None      # a warning of a compile or of a cache read, which a no-op may not repeat
     log = None
     if logged is not None:
