@@ -187,13 +187,12 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
             click.echo(f"{where}: the {severity} above is in {len(names)} shaders: "
                        + ", ".join(names), err=True)
     for s in report.shaders:
-        name = display(s.job.source) + variant_tag(s.job.defines)
-        if s.status in ("failed", "skipped"):   # their diagnostics were printed when they failed
-            if verbose:
-                click.echo(f"{s.status:9} {name}", err=True)
-            continue
+        failed = s.status in ("failed", "skipped")     # their diagnostics were printed when they failed
         if verbose:
-            click.echo(f"{s.status:9} {name} ({s.seconds * 1000:.1f} ms)", err=True)
+            click.echo(f"{s.status:9} {display(s.job.source)}{variant_tag(s.job.defines)}"
+                       + ("" if failed else f" ({s.seconds * 1000:.1f} ms)"), err=True)
+        if failed:
+            continue
         if not quiet:       # warnings, as every compiler shows them
             for d in s.diagnostics:
                 diagnostic(d.file, d.line, d.severity, d.message, d.chain, d.source_line)
