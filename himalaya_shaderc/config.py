@@ -94,7 +94,7 @@ def _project_holding(project: Path, sources: list[Path], notes: list[str]) -> Pa
     outside it (``--config conf/shaders.toml`` with ``src = "../shaders"``):
     the nearest VCS root above it when that holds every source, so no
     absolute path enters a key; else ``project``, with a note in ``notes``."""
-    outside = [s for s in sources if s != project and project not in s.parents]
+    outside = _outside(project, sources)
     if not outside:
         return project
     for folder in [project, *project.parents]:
@@ -106,10 +106,15 @@ def _project_holding(project: Path, sources: list[Path], notes: list[str]) -> Pa
     return project
 
 
-def _note_outside(project: Path, sources: list[Path], what: str, notes: list[str]) -> None:
-    """A note in ``notes`` when a source lies outside ``project`` (``what``
-    says which folder that is): its absolute path would enter keys."""
-    outside = [s for s in sources if s != project and project not in s.parents]
+def _outside(project: Path, sources: list[Path]) -> list[Path]:
+    """The sources that do not lie in ``project``."""
+    return [s for s in sources if s != project and project not in s.parents]
+
+
+def _note_outside(project: Path, outside: list[Path], what: str, notes: list[str]) -> None:
+    """A note in ``notes`` when ``outside`` (sources outside ``project``;
+    ``what`` says which folder that is) is not empty: their absolute paths
+    would enter keys."""
     if not outside:
         return
     from .builder.runner import display
@@ -327,7 +332,7 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
             (path.parent, s) for s in ([table["src"]] if isinstance(table.get("src"), str) else table.get("src", []))]
         project = _project_holding(project, [Path(os.path.join(b, s)).resolve() for b, s in given], notes)
     elif project_dir is None:
-        _note_outside(project, [Path(os.path.join(cwd, s)).resolve() for s in cli.get("src") or []],
+        _note_outside(project, _outside(project, [Path(os.path.join(cwd, s)).resolve() for s in cli.get("src") or []]),
                       "the working folder" if project == cwd.resolve() else "the version-control root", notes)
     out = dict(DEFAULTS)
     base = {k: (project if path is not None else cwd) for k in DEFAULTS}
