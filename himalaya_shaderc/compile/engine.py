@@ -10,7 +10,7 @@ from typing import ClassVar
 from ..errors import EnvironmentError_
 from ..options import ENGINES  # name -> "module:class", the factory's one table
 from ..stages import ShaderStage
-from .includer import FileIncluder
+from .includer import VERSION_RE, FileIncluder
 from .types import CompileOptions, Diagnostic, FrontEndResult
 
 SPV_ENV = {"vulkan1.0": (1 << 22, 1 << 16),
@@ -47,8 +47,8 @@ class Engine(abc.ABC):
     def table_set(self, text: bytes) -> str | None:
         """What selects the per-process tables a compile of ``text`` builds
         on its first use (glslang's built-in symbol tables), so that a build
-        can send sources that share them to one process; None where the
-        engine keeps no such tables."""
+        can build them before it forks its workers; None where the engine
+        keeps no such tables."""
         return None
 
     def prewarm(self, tables: str) -> None:
@@ -72,7 +72,6 @@ LOG_RE = re.compile(r"^(ERROR|WARNING|NOTE|INTERNAL ERROR|UNIMPLEMENTED): (?:(.+
 INCLUDE_FAIL_RE = re.compile(r"'#include' : Could not process include directive for header name: (.*)$")
 # With no #version, glslang takes GLSL ES 100 and blames that version.
 DEFAULT_ES_RE = re.compile(r"^#version: ES shaders for SPIR-V require version 310")
-VERSION_RE = re.compile(rb"^[ \t]*#[ \t]*version\b", re.M)
 NO_VERSION = "no #version line: GLSL for Vulkan needs one as the first line, such as #version 460"
 
 
