@@ -52,6 +52,13 @@ def write(root: Path, files: dict[str, str | bytes]) -> Path:
     return root
 
 
+def compute_shaders(n: int, folder: str = "s") -> dict[str, str]:
+    """``n`` distinct small compute shaders under ``folder``, for ``write``:
+    a tree large enough that a cold build forks its workers."""
+    body = "#version 460\nlayout(local_size_x = 1) in;\nlayout(std430, binding = 0) buffer B { float v[]; };\n"
+    return {f"{folder}/k{i}.comp": body + f"void main() {{ v[{i}] = sin(v[{i}]) * {i}.0; }}\n" for i in range(n)}
+
+
 def wheel_glslang_validator() -> str | None:
     """The glslangValidator executable of the glslang wheel, if installed."""
     from himalaya_shaderc.compile.native_libs import cmeel_prefix

@@ -34,10 +34,9 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     import sys
     import time
 
-    from support import _environment, write
+    from support import _environment, compute_shaders, write
 
-    body = "#version 460\nlayout(local_size_x = 1) in;\nlayout(std430, binding = 0) buffer B { float v[]; };\n"
-    write(tmp_path, {f"s/k{i}.comp": body + f"void main() {{ v[{i}] = sin(v[{i}]) * {i}.0; }}\n" for i in range(300)})
+    write(tmp_path, compute_shaders(300))
     p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "-j", "2"],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=_environment(None))

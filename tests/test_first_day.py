@@ -133,10 +133,9 @@ def test_kill_9_of_a_build_leaves_no_worker_and_the_reader_gets_eof(tmp_path: Pa
     import signal
     import time
 
-    from support import write
+    from support import compute_shaders
 
-    body = "#version 460\nlayout(local_size_x = 1) in;\nlayout(std430, binding = 0) buffer B { float v[]; };\n"
-    write(tmp_path, {f"s/k{i}.comp": body + f"void main() {{ v[{i}] = sin(v[{i}]) * {i}.0; }}\n" for i in range(400)})
+    write(tmp_path, compute_shaders(400))
     env = dict(os.environ, NO_COLOR="1")
     p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o",
                           "--cache-dir", "c", "-j", "2"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
