@@ -134,3 +134,37 @@ def test_the_parent_builds_the_first_misss_tables_before_it_forks(tmp_path: Path
                                      jobs=2))
     assert [s.status.value for s in report.shaders] == ["compiled"] * (2 * FORK_AT)
     assert events == [("built", "450"), ("fork", "")]      # once, in the parent, before the workers exist
+
+
+def test_a_threaded_build_starts_the_first_misss_tables_while_it_looks_up_the_rest(tmp_path: Path,
+                                                                                 monkeypatch: Any) -> None:
+    """Few misses (no fork): the tables of the first miss are built on a
+    thread from the moment it is found, not when the last lookup is done."""
+    from himalaya_shaderc.builder import workers
+    from himalaya_shaderc.builder.runner import run_build
+    from himalaya_shaderc.builder.settings import BuildSettings
+    from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
+    from himalaya_shaderc.compile.types import CompileOptions
+
+    events: list[str] = []
+    prewarm, add = GlslangLibEngine.prewarm, workers.MissCompiler.add
+
+    def recorded(self: GlslangLibEngine, tables: str) -> None:
+        events.append(f"tables {tables}")
+        prewarm(self, tables)
+
+    def added(self: workers.MissCompiler, i: int, prep: Any) -> None:
+        events.append("miss")
+        add(self, i, prep)
+        if self.warming is not None:
+            self.warming.join()         # the order of events, not a race: the thread has started
+
+    monkeypatch.setattr(GlslangLibEngine, "prewarm", recorded)
+    monkeypatch.setattr(workers.MissCompiler, "add", added)
+    tree(tmp_path, 3)
+    src = (tmp_path / "src").resolve()
+    report = run_build(BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
+                                     options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()),
+                                     jobs=2))
+    assert [s.status.value for s in report.shaders] == ["compiled"] * 3
+    assert events == ["miss", "tables 450", "miss", "miss"]
