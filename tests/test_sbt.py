@@ -1,21 +1,21 @@
 """Shader binding table arithmetic over extreme device limits."""
 from __future__ import annotations
 
+import itertools
+import random
+
 import pytest
 from hypothesis import given, settings, strategies as st
 
 from himalaya_shaderc.pipelines.sbt import SBTError, SBTLimits, align_up, fill_sbt, layout_sbt
 
-POW2 = st.sampled_from([1 << i for i in range(0, 9)])              # 1 .. 256
-BASE = st.sampled_from([1 << i for i in range(0, 17)])             # 1 .. 65536
 
 
-@pytest.mark.slow
-@settings(max_examples=3000, deadline=None)
-@given(handle=st.integers(8, 64), align=POW2, base=BASE, max_stride=st.sampled_from([64, 4096, 16384, 1 << 20]),
-       miss=st.integers(0, 40), hit=st.integers(0, 40), call=st.integers(0, 40), data=st.integers(0, 64))
-def test_regions_aligned_disjoint_and_within_stride(handle: int, align: int, base: int, max_stride: int, miss: int,
-                                                    hit: int, call: int, data: int) -> None:
+def check_layout(handle: int, align: int, base: int, max_stride: int, miss: int, hit: int, call: int,
+                 data: int) -> None:
+    """One case: the layout fails only on maxShaderGroupStride, or every
+    region is aligned, within the stride, disjoint, and the filled table
+    has every handle at its record."""
     limits = SBTLimits(handle, align, base, max_stride)
     stride = align_up(handle + data, align)
     if stride > max_stride or align_up(stride, base) > max_stride:
@@ -45,6 +45,39 @@ def test_regions_aligned_disjoint_and_within_stride(handle: int, align: int, bas
         for i in range(r.count):
             g = r.first_group + i
             assert table[r.offset + i * r.stride:][:handle] == handles[g * handle:(g + 1) * handle]
+
+
+ALIGNS = [1 << i for i in range(0, 9)]                  # 1 .. 256
+BASES = [1 << i for i in range(0, 17)]                  # 1 .. 65536
+STRIDES = [64, 4096, 16384, 1 << 20]
+
+
+def test_regions_aligned_disjoint_and_within_stride() -> None:
+    """Every combination of alignment, base alignment and maximum stride,
+    each with the smallest, a middle and the largest handle and record
+    data, and group counts that include none, one and many."""
+    rng = random.Random(5)
+    cases = 0
+    for align, base, max_stride in itertools.product(ALIGNS, BASES, STRIDES):
+        for handle, data in itertools.product((8, 32, 64), (0, 24, 64)):
+            miss, hit, call = (rng.choice((0, 1, rng.randint(2, 40), 40)) for _ in range(3))
+            try:
+                check_layout(handle, align, base, max_stride, miss, hit, call, data)
+            except AssertionError as e:
+                raise AssertionError(f"handle={handle} align={align} base={base} max_stride={max_stride} "
+                                     f"miss={miss} hit={hit} call={call} data={data}: {e}") from e
+            cases += 1
+    assert cases == len(ALIGNS) * len(BASES) * len(STRIDES) * 9
+
+
+@pytest.mark.slow
+@settings(max_examples=300, deadline=None)
+@given(handle=st.integers(8, 64), align=st.sampled_from(ALIGNS), base=st.sampled_from(BASES),
+       max_stride=st.sampled_from(STRIDES), miss=st.integers(0, 40), hit=st.integers(0, 40), call=st.integers(0, 40),
+       data=st.integers(0, 64))
+def test_random_counts_handles_and_record_data(handle: int, align: int, base: int, max_stride: int, miss: int,
+                                               hit: int, call: int, data: int) -> None:
+    check_layout(handle, align, base, max_stride, miss, hit, call, data)
 
 
 @pytest.mark.parametrize("limits,match", [
