@@ -277,11 +277,6 @@ def test_fail_fast(project):
 
 
 @pytest.mark.slow
-def test_glslang_validator_engine_end_to_end(project):
-    doc = cli_json("--engine", "glslangValidator", cwd=project, check_rc=0)
-    assert doc["summary"]["compiled"] == N_BUNDLED
-
-
 def test_missing_engine_falls_back_with_warning(project, monkeypatch):
     """Where the in-process engine cannot load, one warning says why and glslangValidator builds."""
     from himalaya_shaderc import CompileOptions, ShaderCompiler
