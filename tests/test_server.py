@@ -41,13 +41,36 @@ def status(cwd: Path) -> dict | None:
     return doc if doc.get("running") else None
 
 
-@pytest.fixture
-def server(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    d = tmp_path / "srv"
-    monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(d))
-    p = hs("start", "--idle", "300", cwd=tmp_path)
+def start_server(d: Path) -> None:
+    p = hs("start", "--idle", "300", cwd=d.parent, env={"HIMALAYA_SHADERC_SERVER_DIR": str(d)})
     assert p.returncode == 0, p.stderr
     assert "started" in p.stdout
+
+
+@pytest.fixture(scope="module")
+def module_server(tmp_path_factory: pytest.TempPathFactory):
+    """One server for the tests that leave it running (each test's build
+    counts are relative); started once per module and test process."""
+    d = tmp_path_factory.mktemp("shared-srv") / "srv"
+    start_server(d)
+    yield d
+    hs("stop", cwd=d.parent, env={"HIMALAYA_SHADERC_SERVER_DIR": str(d)})
+
+
+@pytest.fixture
+def server(module_server: Path, monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(module_server))
+    if status(module_server) is None:       # a test before stopped it: fail that one, not this one
+        start_server(module_server)
+    return module_server
+
+
+@pytest.fixture
+def own_server(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """A server of this test's own, for a test that ends it."""
+    d = tmp_path / "srv"
+    monkeypatch.setenv("HIMALAYA_SHADERC_SERVER_DIR", str(d))
+    start_server(d)
     yield d
     hs("stop", cwd=tmp_path)
 
@@ -175,7 +198,7 @@ def test_ctrl_c_reaches_the_served_build(server: Path, tmp_path: Path) -> None:
     assert len(spv(tmp_path / "build/shaders")) == 400
 
 
-def test_a_server_of_other_code_is_never_used(server: Path, project: Path, monkeypatch: pytest.MonkeyPatch,
+def test_a_server_of_other_code_is_never_used(own_server: Path, project: Path, monkeypatch: pytest.MonkeyPatch,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     from himalaya_shaderc.server import client, protocol as srv
 
