@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from support import CORPUS, SHADERS, cli
+from support import CORPUS, DATA, SHADERS, cli
 
 # Subprocess builds must never reach a build server the developer left running:
 # every test session gets its own, empty server folder (tests/test_server.py
@@ -41,6 +41,36 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
 def project(tmp_path: Path) -> Path:
     """A copy of the bundled shaders/ tree in a fresh project folder."""
     shutil.copytree(SHADERS, tmp_path / "shaders")
+    return tmp_path
+
+
+@pytest.fixture(scope="session")
+def bundled_shader_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A cache folder holding the compiled shaders (and their variants) of
+    the bundled tree, its pipelines.toml and tests/data's classic one, made
+    once per test process: only shader entries, no pipeline results or
+    build index, so a project that starts with it compiles nothing it has
+    not changed and still runs every pipeline on the device."""
+    folder = tmp_path_factory.mktemp("bundled-cache")
+    shutil.copytree(SHADERS, folder / "shaders")
+    for toml in (SHADERS / "pipelines.toml", DATA / "pipelines_classic.toml"):
+        shutil.copyfile(toml, folder / "shaders" / "pipelines.toml")
+        p = cli("pipelines", "shaders/pipelines.toml", "--force", "-q", cwd=folder)
+        assert p.returncode == 0, p.stderr
+    cache = folder / "cache"
+    for d in cache.iterdir():
+        if not (d.is_dir() and len(d.name) == 2):
+            shutil.rmtree(d) if d.is_dir() else d.unlink()
+    return cache
+
+
+@pytest.fixture
+def warm_project(tmp_path: Path, bundled_shader_cache: Path) -> Path:
+    """A ``project`` with ``bundled_shader_cache`` as its cache/: for the
+    tests of what comes after the compile (pipelines on the device). A
+    module of such tests overrides ``project`` with it."""
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    shutil.copytree(bundled_shader_cache, tmp_path / "cache")
     return tmp_path
 
 

@@ -19,10 +19,18 @@ CLASSIC = Path(__file__).parent / "data" / "pipelines_classic.toml"
 
 
 @pytest.fixture
-def classic(project: Path) -> Path:
-    """The bundled shaders with tests/data/pipelines_classic.toml as shaders/pipelines.toml."""
-    shutil.copyfile(CLASSIC, project / "shaders" / "pipelines.toml")
-    return project
+def project(warm_project: Path) -> Path:
+    """The `pipelines` tests are about what follows the compile: their
+    project starts with the bundled shaders compiled in its cache."""
+    return warm_project
+
+
+@pytest.fixture
+def classic(warm_project: Path) -> Path:
+    """The bundled shaders with tests/data/pipelines_classic.toml as
+    shaders/pipelines.toml, and their compiled shaders in the cache."""
+    shutil.copyfile(CLASSIC, warm_project / "shaders" / "pipelines.toml")
+    return warm_project
 
 # what `pipelines` enables for the bundled raster and compute pipelines on lavapipe
 BUNDLED_FEATURES = frozenset({

@@ -15,7 +15,7 @@ import pytest
 
 from support import DATA, cli
 from himalaya_shaderc.faults import FaultPlan
-from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
+from pipelines_support import NO_DEVICE, by_name, classic, project, create_in_process, edit, run_json  # noqa: F401  (fixtures)
 
 # tests/data/pipelines_classic.toml
 CLASSIC = ("forward", "depth_prepass", "depth_prepass_masked", "shadow", "shadow_masked", "skybox", "tonemapping",
@@ -104,7 +104,7 @@ def test_broken_pipeline_fails_with_the_right_message(classic: Path, case: str) 
         layer = create_in_process(project, name)["messages"]
         assert vuid in [m["vuid"] for m in layer], layer
     assert res["path_tracing"]["status"] == "ok"   # the others still pass
-    text = cli("pipelines", "shaders/pipelines.toml", "--force", cwd=project, check_rc=1).stderr
+    text = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=1).stderr   # the recorded results
     assert re.search(rf"^{name}\s+\S+\s+failed", text, re.M), text
 
 

@@ -8,7 +8,7 @@ import re
 from pathlib import Path
 
 from support import cli
-from pipelines_support import NO_DEVICE, by_name, classic, edit, run_json  # noqa: F401  (classic: a fixture)
+from pipelines_support import NO_DEVICE, by_name, classic, project, edit, run_json  # noqa: F401  (classic, project: fixtures)
 
 
 def append(project: Path, text: str) -> None:

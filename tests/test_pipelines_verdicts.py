@@ -10,7 +10,7 @@ from pathlib import Path
 from support import cli
 import faults as fault_driver
 from himalaya_shaderc.faults import FaultPlan
-from pipelines_support import NO_DEVICE, by_name, classic, create_in_process, edit, run_json  # noqa: F401  (a fixture)
+from pipelines_support import NO_DEVICE, by_name, classic, project, create_in_process, edit, run_json  # noqa: F401  (fixtures)
 
 
 FORWARD_PUSH = 'push_constants = [{ stages = ["vertex", "fragment"], offset = 0, size = 68 }]\nvertex_bindings'

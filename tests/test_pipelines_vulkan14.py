@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from support import cli
-from pipelines_support import classic, create_in_process  # noqa: F401  (a fixture)
+from pipelines_support import classic, create_in_process, project  # noqa: F401  (fixtures)
 
 
 def test_vulkan14_core_push_descriptors_replace_the_extension(classic: Path) -> None:
