@@ -32,6 +32,13 @@ EXIT_CODES = {
     EXIT_CHECK_COMPILE_FAILED: "build --check: a shader failed to compile (1: only changes)",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C)",
 }
+# The cache commands' codes (their --help): the same numbers, their own meanings.
+CACHE_EXIT_CODES = {
+    EXIT_OK: "done (cache verify: every entry was sound)",
+    EXIT_FAILED: "cache verify: bad entries were found and removed",
+    EXIT_USAGE: EXIT_CODES[EXIT_USAGE],
+    EXIT_INTERRUPTED: EXIT_CODES[EXIT_INTERRUPTED],
+}
 
 
 class HimalayaError(Exception):

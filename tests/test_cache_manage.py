@@ -142,3 +142,13 @@ def test_trim_during_a_build_never_serves_half_an_entry(tmp_path: Path) -> None:
         stop.set()
         t.join()
     assert json.loads(cli("cache", "verify", "--json", cwd=tmp_path).stdout)["removed"] == 0
+
+
+def test_cache_help_lists_the_cache_commands_exit_codes(tmp_path: Path) -> None:
+    """`cache --help` and `cache verify --help` give the codes a cache
+    command exits with, not the build's table."""
+    for args in (("cache", "--help"), ("cache", "verify", "--help")):
+        text = cli(*args, cwd=tmp_path, check_rc=0).stdout
+        table = text.split("Exit codes:", 1)[1]
+        assert "1  cache verify: bad entries were found and removed" in table, text
+        assert "shader" not in table and "--check" not in table, text

@@ -15,10 +15,16 @@ if TYPE_CHECKING:
 
     from .group import main
 
-from ..errors import EXIT_CODES, EXIT_FAILED, EXIT_INTERRUPTED
+from ..errors import CACHE_EXIT_CODES, EXIT_CODES, EXIT_FAILED, EXIT_INTERRUPTED
 
-# every command's --help epilog; "\b" keeps click from rewrapping it
-EXIT_TABLE = "\b\nExit codes:\n" + "\n".join(f"  {code}  {text}" for code, text in EXIT_CODES.items())
+
+def exit_table(codes: dict[int, str]) -> str:
+    """A --help epilog listing ``codes``; "\\b" keeps click from rewrapping it."""
+    return "\b\nExit codes:\n" + "\n".join(f"  {code}  {text}" for code, text in codes.items())
+
+
+EXIT_TABLE = exit_table(EXIT_CODES)                 # build, pipelines, watch, reflect and the group
+CACHE_EXIT_TABLE = exit_table(CACHE_EXIT_CODES)     # cache and its subcommands
 
 
 # command name -> the module of cli/ that defines it (with ``@main.command``)

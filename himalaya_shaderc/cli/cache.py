@@ -11,7 +11,7 @@ from typing import Any
 import click
 
 from ..errors import EXIT_FAILED, EXIT_OK
-from . import EXIT_TABLE, main
+from . import CACHE_EXIT_TABLE, main
 from .output import fail_with
 
 cache_dir_option = click.option("--cache-dir", type=click.Path(path_type=Path),
@@ -45,12 +45,12 @@ def _when(t: float | None) -> str:
     return datetime.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S") if t else "-"
 
 
-@main.group(epilog=EXIT_TABLE)
+@main.group(epilog=CACHE_EXIT_TABLE)
 def cache() -> None:
     """Inspect and bound the shader cache."""
 
 
-@cache.command()
+@cache.command(epilog=CACHE_EXIT_TABLE)
 @cache_dir_option
 @click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout")
 def stats(cache_dir: Path | None, as_json: bool) -> None:
@@ -78,7 +78,7 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
     click.echo("\n".join(lines))
 
 
-@cache.command()
+@cache.command(epilog=CACHE_EXIT_TABLE)
 @cache_dir_option
 @click.option("--max-size", required=True, metavar="SIZE", help="bytes, or with a K, M, G or T suffix (200K, 2G)")
 @click.option("--json", "as_json", is_flag=True)
@@ -94,7 +94,7 @@ def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
                        f"the cache now holds {manage.human_size(got['size'])}")
 
 
-@cache.command()
+@cache.command(epilog=CACHE_EXIT_TABLE)
 @cache_dir_option
 @click.option("--json", "as_json", is_flag=True)
 def clear(cache_dir: Path | None, as_json: bool) -> None:
@@ -106,7 +106,7 @@ def clear(cache_dir: Path | None, as_json: bool) -> None:
     _out(got, as_json, f"removed {got['removed']} entries, freed {manage.human_size(got['freed'])}")
 
 
-@cache.command()
+@cache.command(epilog=CACHE_EXIT_TABLE)
 @cache_dir_option
 @click.option("--json", "as_json", is_flag=True)
 def verify(cache_dir: Path | None, as_json: bool) -> None:
