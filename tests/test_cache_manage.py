@@ -152,3 +152,22 @@ def test_cache_help_lists_the_cache_commands_exit_codes(tmp_path: Path) -> None:
         table = text.split("Exit codes:", 1)[1]
         assert "1  cache verify: bad entries were found and removed" in table, text
         assert "shader" not in table and "--check" not in table, text
+
+
+def test_verify_names_each_bad_entry_and_the_shader_it_was_for(tmp_path: Path) -> None:
+    write(tmp_path, shaders(3, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    metas = sorted((tmp_path / "cache").rglob("*.meta"))
+    source = json.loads(metas[0].read_text())["source"]
+    metas[0].with_suffix(".spv").write_bytes(b"garbage")
+    metas[1].write_text("{ not json")
+    text = cli("cache", "verify", cwd=tmp_path, check_rc=1).stdout
+    assert text.splitlines()[0] == "checked 4 entries, removed 2 bad entries"
+    assert f"  {metas[0].stem} ({source}): the .spv is not SPIR-V" in text.splitlines(), text
+    assert any(line.startswith(f"  {metas[1].stem}: ") for line in text.splitlines()), text   # no source to name
+    third = json.loads(metas[2].read_text())["source"]
+    metas[2].with_suffix(".spv").write_bytes(b"garbage")
+    got = json.loads(cli("cache", "verify", "--json", cwd=tmp_path, check_rc=1).stdout)
+    assert got["bad"] == [{"key": metas[2].stem, "source": third, "reason": "the .spv is not SPIR-V"}]
+    one = cli("cache", "verify", cwd=tmp_path, check_rc=0).stdout
+    assert one.splitlines() == ["checked 1 entry, removed 0 bad entries"]     # the build index

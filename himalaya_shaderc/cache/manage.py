@@ -181,9 +181,13 @@ def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
 
 
 def verify(cache_dir: Path) -> dict[str, Any]:
-    """Check every entry; remove the bad ones. Returns {"checked", "removed", "reasons"}."""
+    """Check every entry; remove the bad ones. Returns {"checked",
+    "removed", "reasons" (reason -> count), "bad" (each removed entry's
+    "key", "source" (the shader it was for, None where its .meta could not
+    tell) and "reason")}."""
     checked = removed = 0
     reasons: dict[str, int] = {}
+    bad_entries: list[dict[str, Any]] = []
     for e in list(iter_entries(cache_dir)):
         if "/" in e.key:
             bad = None
@@ -196,10 +200,25 @@ def verify(cache_dir: Path) -> dict[str, Any]:
             bad = _check_entry(e)
         checked += 1
         if bad:
+            bad_entries.append({"key": e.key, "source": _source_of(e), "reason": bad})
             _remove(e)
             removed += 1
             reasons[bad] = reasons.get(bad, 0) + 1
-    return {"checked": checked, "removed": removed, "reasons": reasons}
+    return {"checked": checked, "removed": removed, "reasons": reasons, "bad": bad_entries}
+
+
+def _source_of(e: Entry) -> str | None:
+    """The shader an entry was compiled from, as its newest readable .meta records it."""
+    for f in sorted(e.files):
+        if f.suffix == ".meta":
+            try:
+                meta = json.loads(f.read_bytes())
+            except (OSError, ValueError):
+                continue
+            source = meta.get("source") if isinstance(meta, dict) else None
+            if isinstance(source, str):
+                return source
+    return None
 
 
 def log_run(cache_dir: Path, record: dict[str, Any]) -> None:

@@ -14,6 +14,8 @@ from ..errors import EXIT_FAILED, EXIT_OK
 from . import CACHE_EXIT_TABLE, main
 from .output import fail_with
 
+VERIFY_LISTED = 20      # bad entries `cache verify` names one by one
+
 cache_dir_option = click.option("--cache-dir", type=click.Path(path_type=Path),
                                 help="cache folder [as for build: config file, else cache/]")
 
@@ -115,9 +117,19 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
 
     with _clean_errors():
         got = manage.verify(_dir(cache_dir))
-    why = "".join(f"\n  {n} x {r}" for r, n in sorted(got["reasons"].items()))
-    _out(got, as_json, f"checked {got['checked']} entries, removed {got['removed']} bad ones{why}")
+    shown = got["bad"][:VERIFY_LISTED]
+    noun = "entry" if got["removed"] == 1 else "entries"
+    lines = [f"checked {_entries(got['checked'])}, removed {got['removed']} bad {noun}"]
+    lines += [f"  {b['key']}" + (f" ({b['source']})" if b["source"] else "") + f": {b['reason']}" for b in shown]
+    if len(got["bad"]) > len(shown):
+        lines.append(f"  and {len(got['bad']) - len(shown)} more (--json lists them all); by reason:")
+        lines += [f"  {n} x {r}" for r, n in sorted(got["reasons"].items())]
+    _out(got, as_json, "\n".join(lines))
     sys.exit(EXIT_FAILED if got["removed"] else EXIT_OK)
+
+
+def _entries(n: int) -> str:
+    return f"{n} entry" if n == 1 else f"{n} entries"
 
 
 def _out(got: dict[str, Any], as_json: bool, text: str) -> None:
