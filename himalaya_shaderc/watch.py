@@ -46,6 +46,7 @@ class Event:
     output: str | None = None
     seconds: float = 0.0
     diagnostics: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    source_lines: list[str | None] = dataclasses.field(default_factory=list)   # each diagnostic's, for text
     changed: bool = False             # built: the output bytes changed
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -221,7 +222,8 @@ class Watcher:
         self._record(report.shaders)
         for r in report.shaders:
             base = {"source": display(r.job.source), "output": display(r.output), "seconds": r.seconds,
-                    "diagnostics": [diag_json(d) for d in r.diagnostics]}
+                    "diagnostics": [diag_json(d) for d in r.diagnostics],
+                    "source_lines": [d.source_line for d in r.diagnostics]}
             if r.status == "skipped":
                 continue
             if r.status == "failed":

@@ -93,6 +93,20 @@ def test_failing_leaf_edit_keeps_its_output(tree: Path) -> None:
     assert (tree / "out/leaf.vert.spv").read_bytes() == before
 
 
+def test_a_failed_edits_text_shows_the_source_line_as_build_does(tree: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from himalaya_shaderc.cli.watch import _print
+
+    w = Watcher(settings_for(tree))
+    w.start()
+    (tree / "src/leaf.vert").write_text("#version 450\nvoid main() { gl_Position = nope; }\n")
+    _print(w.apply({tree / "src/leaf.vert"}), False, False, False)
+    err = capsys.readouterr().err.splitlines()
+    at = next(i for i, line in enumerate(err) if "leaf.vert:2: error: 'nope' : undeclared identifier" in line)
+    assert err[at + 1] == "    void main() { gl_Position = nope; }", err
+    failed = next(e for e in w.apply({tree / "src/leaf.vert"}) if e.event == "failed")
+    assert set(failed.to_json()["diagnostics"][0]) == {"file", "line", "severity", "message", "included_from"}
+
+
 def test_new_header_shadowing_the_old_one_rebuilds(tree: Path) -> None:
     """sub/a.frag includes "lib.glsl": found in the include root first; a
     lib.glsl created in sub/ (the requesting file's folder, searched first)

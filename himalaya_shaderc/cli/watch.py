@@ -78,6 +78,13 @@ def watch(as_json: bool, quiet: bool, verbose: bool, pipelines_file: Path | None
     sys.exit(EXIT_OK)
 
 
+def _diagnostics(e: Any) -> None:
+    """A shader event's diagnostics, as ``build`` prints them (with the source line)."""
+    lines = e.source_lines or [None] * len(e.diagnostics)
+    for d, line in zip(e.diagnostics, lines):
+        diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []), line)
+
+
 def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None:
     if as_json:
         for e in events:
@@ -87,8 +94,7 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
     built = [e for e in events if e.event == "built"]
     for e in events:
         if e.event == "failed":
-            for d in e.diagnostics:
-                diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []))
+            _diagnostics(e)
             click.echo(f"failed    {e.source} (kept the last good {e.output})" if e.extra.get("kept_last_good")
                        else f"failed    {e.source}", err=True)
         elif e.event == "removed":
@@ -106,8 +112,7 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
             if verbose or (e.changed and not quiet):
                 click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
             if not quiet:
-                for d in e.diagnostics:
-                    diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []))
+                _diagnostics(e)
     if built and not quiet:
         n = sum(1 for e in built if e.changed)
         click.echo(f"{len(built)} built ({n} changed)", err=True)
