@@ -61,6 +61,32 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     assert s["compiled"] + s["cached"] == 300 and s["failed"] == 0
 
 
+def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path) -> None:
+    """watch stops quietly with 0 on Ctrl-C once it watches; stopped
+    while its first build runs, it says what build says and exits 130."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from support import _environment, compute_shaders, write
+
+    write(tmp_path, compute_shaders(300))
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "s", "-o", "o", "-j", "2"],
+                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         env=_environment(None))
+    deadline = time.monotonic() + 60
+    while not list((tmp_path / "o").glob("*.spv")) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert err.splitlines()[-1] == ("interrupted: outputs written so far are complete; "
+                                    "the next build does the rest"), err
+    assert "Traceback" not in err and "watching" not in err
+    assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < 300
+
+
 def test_ctrl_c_while_the_cli_imports_exits_130_without_a_traceback(tmp_path) -> None:
     """An interrupt in the first milliseconds lands in an import."""
     import subprocess

@@ -52,7 +52,8 @@ def __getattr__(name: str) -> Any:
 def _interrupted() -> None:
     """Ctrl-C: every file is written whole or not at all (cache.files), so
     say what stays and exit 130 (click may not be imported yet)."""
-    done = ": outputs written so far are complete; the next build does the rest" if sys.argv[1:2] == ["build"] else ""
+    writes = sys.argv[1:2] in (["build"], ["watch"])
+    done = ": outputs written so far are complete; the next build does the rest" if writes else ""
     try:
         sys.stderr.write("interrupted" + done + "\n")
         sys.stderr.flush()

@@ -62,18 +62,22 @@ def watch(as_json: bool, quiet: bool, verbose: bool, pipelines_file: Path | None
 
     signal.signal(signal.SIGTERM, on_term)
     exclude = [settings.out_dir, settings.cache_dir]
+    started = False
     try:
         quiet_ms = debounce_ms or QUIET_MS
         source = batches(watcher.watched_paths(), stop, quiet_ms=quiet_ms, debounce_ms=max(1600, 20 * quiet_ms),
                          exclude=exclude)
         for n, events in enumerate(watcher.run(source)):
+            started = True
             _print(events, as_json, quiet, verbose)
             if exec_cmd and (n > 0 or exec_on_start):
                 _exec(exec_cmd, events, as_json)
             if not as_json and not quiet and events:
                 click.echo(f"watching {', '.join(display(p) for p in watcher.watched_paths())} (Ctrl-C stops)", err=True)
     except KeyboardInterrupt:
-        pass
+        stop.set()
+        if not started:
+            raise       # the start-up build was cut short: exit 130 and say what was kept, as build does
     stop.set()
     sys.exit(EXIT_OK)
 
