@@ -106,11 +106,11 @@ def mutate(root: Path, rng: random.Random, k: int) -> None:
 
 # ------------------------------------------------------------ concurrency
 
-def concurrency(root: Path, procs: int = 8, rounds: int = 20) -> dict[str, Any]:
-    """``procs`` builds of one tree into one cache and one output folder at
-    once, ``rounds`` times from cold: every output byte-identical to a clean
-    build, every cache entry valid, no exception."""
-    make_tree(root)
+def concurrency(root: Path, procs: int = 8, rounds: int = 20, shaders: int = 60) -> dict[str, Any]:
+    """``procs`` builds of one tree of ``shaders`` into one cache and one
+    output folder at once, ``rounds`` times from cold: every output
+    byte-identical to a clean build, every cache entry valid, no exception."""
+    make_tree(root, shaders=shaders)
     ref = reference(root)
     failures: list[str] = []
     env = dict(os.environ, NO_COLOR="1")
@@ -142,13 +142,13 @@ def _count_writes(root: Path) -> int:
     return 3 * sum(1 for _ in (root / "src").rglob("*.frag")) + 1
 
 
-def crashes(root: Path, trials: int = 50, seed: int = 7) -> dict[str, Any]:
-    """SIGKILL a build at random moments: half the trials after a random
-    delay, half half-way through a random atomic write (cache .spv, cache
-    .meta, an output, the manifest). After each, the next build must
-    succeed, serve no torn or mismatched entry or output, and leave the
-    cache valid."""
-    make_tree(root)
+def crashes(root: Path, trials: int = 50, seed: int = 7, shaders: int = 60) -> dict[str, Any]:
+    """SIGKILL a build of a tree of ``shaders`` at random moments: half the
+    trials after a random delay, half half-way through a random atomic
+    write (cache .spv, cache .meta, an output, the manifest). After each,
+    the next build must succeed, serve no torn or mismatched entry or
+    output, and leave the cache valid."""
+    make_tree(root, shaders=shaders)
     rng = random.Random(seed)
     failures: list[str] = []
     env = dict(os.environ, NO_COLOR="1")

@@ -19,18 +19,26 @@ import campaigns
 from support import cli, cli_json, write
 from faults import command as fault_command
 
+from himalaya_shaderc.builder.workers import FORK_AT
 from himalaya_shaderc.faults import FaultPlan
+
+
+# CI-sized trees: FORK_AT + 8 shaders, so a cold build on -j 2 still forks its
+# workers when a racing build has stored a few entries first
+CI_SHADERS = FORK_AT + 8
 
 
 @pytest.mark.slow
 def test_concurrent_builds_into_one_cache_and_output(tmp_path: Path) -> None:
-    r = campaigns.concurrency(tmp_path / "p", procs=8, rounds=2)
-    assert r["failures"] == []
+    # two builds on forked workers and two on threads race on the same entries,
+    # outputs and folders; bench/reliability.py runs 8 processes, 20 rounds
+    r = campaigns.concurrency(tmp_path / "p", procs=4, rounds=2, shaders=CI_SHADERS)
+    assert r["failures"] == [] and r["processes"] == 4 and r["shaders"] == CI_SHADERS
 
 
 @pytest.mark.slow
 def test_kill_9_at_random_moments_and_mid_write(tmp_path: Path) -> None:
-    r = campaigns.crashes(tmp_path / "p", trials=6)
+    r = campaigns.crashes(tmp_path / "p", trials=6, shaders=CI_SHADERS)
     assert r["failures"] == [] and r["kinds"] == {"timed": 3, "in-write": 3}
 
 
