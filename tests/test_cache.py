@@ -2,8 +2,10 @@
 from __future__ import annotations
 
 import json
-import multiprocessing
+import os
 import shutil
+import subprocess
+import sys
 import tomllib
 from collections.abc import Callable
 from pathlib import Path
@@ -96,19 +98,11 @@ def test_swapped_spv_and_meta_is_detected(project):
     assert clean_outputs(project) == reference
 
 
-def _concurrent_build(project: str) -> int:
-    import sys
-
-    from support import run_subprocess
-
-    return run_subprocess([sys.executable, "-m", "himalaya_shaderc", "build", "-q", "-j", "1"],
-                          cwd=Path(project)).returncode
-
-
 def test_concurrent_writers_leave_valid_entries(project):
-    with multiprocessing.get_context("spawn").Pool(4) as pool:
-        rcs = pool.map(_concurrent_build, [str(project)] * 4)
-    assert rcs == [0, 0, 0, 0]
+    env = dict(os.environ, NO_COLOR="1")
+    procs = [subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "-q", "-j", "1"], cwd=project,
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE) for _ in range(4)]
+    assert [p.wait(timeout=300) for p in procs] == [0, 0, 0, 0], [p.stderr.read() for p in procs]
     reference = clean_outputs(project)
     shutil.rmtree(project / "build")
     report = build_ok(project)
