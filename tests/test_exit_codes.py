@@ -4,6 +4,7 @@ from __future__ import annotations
 from click.testing import CliRunner
 
 from himalaya_shaderc import errors
+from himalaya_shaderc.builder.workers import FORK_AT
 from himalaya_shaderc.cli import main
 
 
@@ -34,9 +35,10 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     import sys
     import time
 
-    from support import _environment, compute_shaders, write
+    from support import _environment, cli_json, compute_shaders, write
 
-    write(tmp_path, compute_shaders(300))
+    n = 4 * FORK_AT      # forked workers, and enough left to do when the first output appears
+    write(tmp_path, compute_shaders(n))
     p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "-j", "2"],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=_environment(None))
@@ -50,15 +52,10 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
                                     "the next build does the rest"), err
     assert "Traceback" not in err and "Aborted!" not in err
     written = len(list((tmp_path / "o").glob("*.spv")))
-    assert 0 < written < 300
+    assert 0 < written < n
     assert [q.name for q in (tmp_path / "o").iterdir() if q.suffix == ".tmp" or q.name.endswith(".tmp")] == []
-    again = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "--json"],
-                           cwd=tmp_path, capture_output=True, text=True, env=_environment(None))
-    assert again.returncode == 0, again.stderr
-    import json
-
-    s = json.loads(again.stdout)["summary"]
-    assert s["compiled"] + s["cached"] == 300 and s["failed"] == 0
+    s = cli_json("s", "-o", "o", cwd=tmp_path, check_rc=0)["summary"]     # the next build, in this process
+    assert s["compiled"] + s["cached"] == n and s["failed"] == 0
 
 
 def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path) -> None:
