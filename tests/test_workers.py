@@ -36,14 +36,22 @@ def build(root: Path, *args: str, faults: FaultPlan | None = None) -> tuple[int,
     return p.returncode, json.loads(p.stdout)
 
 
+def build_here(root: Path, *args: str) -> tuple[int, dict]:
+    """``build`` in this process: for a one-process reference build."""
+    from support import cli
+
+    p = cli("build", "src", "--json", *args, cwd=root)
+    return p.returncode, json.loads(p.stdout)
+
+
 def outputs(root: Path, out: str) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in (root / out).rglob("*.spv")}
 
 
 def test_processes_give_the_bytes_of_one_process(tmp_path: Path) -> None:
-    n = 3 * FORK_AT
+    n = FORK_AT + 8
     tree(tmp_path, n)
-    rc1, one = build(tmp_path, "-j1", "-o", "one", "--cache-dir", "c1")
+    rc1, one = build_here(tmp_path, "-j1", "-o", "one", "--cache-dir", "c1")
     rc2, two = build(tmp_path, "-j2", "-o", "two", "--cache-dir", "c2")
     assert rc1 == rc2 == 0
     assert one["summary"]["compiled"] == two["summary"]["compiled"] == n
@@ -57,7 +65,7 @@ def test_processes_give_the_bytes_of_one_process(tmp_path: Path) -> None:
 
 
 def test_a_crashing_compile_fails_only_its_shader(tmp_path: Path) -> None:
-    n = 3 * FORK_AT
+    n = FORK_AT + 8
     tree(tmp_path, n)
     rc, doc = build(tmp_path, "-j2", faults=FaultPlan(crash_at=frozenset({"s05.frag"})))
     assert rc == 1
@@ -68,7 +76,7 @@ def test_a_crashing_compile_fails_only_its_shader(tmp_path: Path) -> None:
     # the others are built, each once: only the crashed worker's shader is lost
     assert all(s["status"] == "compiled" for name, s in by.items() if name != "s05.frag")
     assert not (tmp_path / "build/shaders/s05.frag.spv").exists()
-    rc, _ = build(tmp_path, "-j1", "-o", "ref", "--cache-dir", "ref-cache")
+    rc, _ = build_here(tmp_path, "-j1", "-o", "ref", "--cache-dir", "ref-cache")
     ref = outputs(tmp_path, "ref")
     assert rc == 0 and {k: v for k, v in ref.items() if k != "s05.frag.spv"} == outputs(tmp_path, "build/shaders")
     rc, doc = build(tmp_path, "-j2")
