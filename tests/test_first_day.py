@@ -449,8 +449,8 @@ def slow_validator(folder: Path, marker: str, seconds: float) -> dict[str, str]:
 @pytest.mark.slow
 def test_the_progress_bar_shows_count_rate_and_eta(tmp_path: Path, monkeypatch) -> None:
     body = "#version 460\nlayout(local_size_x = 1) in;\nvoid main() {{ float x = {k}.0; }}\n"
-    write(tmp_path, {f"s/k{k:02}.comp": body.format(k=k) for k in range(12)})
-    for k, v in slow_validator(tmp_path, "local_size_x", 0.25).items():
+    write(tmp_path, {f"s/k{k:02}.comp": body.format(k=k) for k in range(6)})
+    for k, v in slow_validator(tmp_path, "local_size_x", 0.5).items():
         monkeypatch.setenv(k, v)
     rc, out = on_terminal("build", "s", "-o", "o", "-j", "1", "--engine", "glslangValidator", cwd=tmp_path,
                           columns=120)
@@ -458,7 +458,7 @@ def test_the_progress_bar_shows_count_rate_and_eta(tmp_path: Path, monkeypatch) 
     text = "\n".join(segments(out))
     import re
 
-    assert re.search(r"\b([1-9]|1[01])/12\b", text), text    # done/total, while it runs
+    assert re.search(r"\b[1-5]/6\b", text), text    # done/total, while it runs
     assert re.search(r"\d+(\.\d+)? shaders/s", text)     # the rate
     assert re.search(r"ETA \d+:\d\d:\d\d|ETA -:--:--", text)
 
