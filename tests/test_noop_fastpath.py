@@ -1,14 +1,21 @@
 """The no-op fast path (cli/noop.py): a no-op right after a build is
 replayed without importing click, and nothing it depended on can change
-without the normal path running instead. Every case runs the real CLI, as
-the console script does (``run()``, the working folder not on sys.path).
+without the normal path running instead. Every replay, and every run that
+must not replay, is the real CLI in a process of its own, as the console
+script runs it (``run()``, the working folder not on sys.path).
 
 Which path ran is read from ``python -X importtime``: the replay imports no
-click. The projects are all made first and built twice together: the
-first build leaves the record unless a file it read was written too short
-a moment before it (cache.racy.FINE_NS), the second then does."""
+click. The projects are all made first and built twice: the first build
+leaves the record unless a file it read was written too short a moment
+before it (cache.racy.FINE_NS), the second then does.
+
+The builds that only come before a replay, or stand for what the normal
+path prints, run in this process (``build_here``): they leave the record
+the real CLI leaves."""
 from __future__ import annotations
 
+import ast
+import functools
 import json
 import os
 import re
@@ -16,22 +23,22 @@ import shutil
 import subprocess
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 
 from himalaya_shaderc.cache.racy import FINE_NS
+from support import cli
 
 # the settled projects are built once, by the worker that runs this module
 pytestmark = pytest.mark.xdist_group("noop")
 
 FINE_WAIT_S = FINE_NS / 1e9 + 0.02     # an edit this long before a build is trusted by its stat
 
-# The console script, and a hook for the tests that change a file while the
-# record is written: ``<project>.tamper`` beside the project, when there, is
-# run (and removed) just before the record stats what the build depended on.
-CLI = """
+# A hook for the tests that change a file while the record is written:
+# ``<project>.tamper`` beside the project, when there, is run (and removed)
+# just before the record stats what the build depended on; then the console script.
+HOOK = """
 import pathlib, sys
 from himalaya_shaderc.cli import noop_record as noop
 stat_all = noop._depended_on
@@ -43,9 +50,8 @@ def tampered(*a):
         exec(code, {"Path": pathlib.Path})
     return stat_all(*a)
 noop._depended_on = tampered
-from himalaya_shaderc.cli import run
-run()
 """
+CLI = HOOK + "from himalaya_shaderc.cli import run\nrun()\n"
 
 A_FRAG = '#version 450\n#include "common.glsl"\nlayout(location = 0) out vec4 c;\nvoid main() { c = tint(); }\n'
 B_VERT = "#version 450\nvoid main() { gl_Position = vec4(0.0); }\n"
@@ -73,6 +79,59 @@ def run(project: Path, args: list[str], env: dict[str, str]) -> tuple[subprocess
     p.stderr = "".join(line for line in lines if not line.startswith("import time:"))
     assert "Traceback" not in p.stderr, p.stderr
     return p, normal
+
+
+@functools.cache
+def _cli_sys_path(python_env: tuple[tuple[str, str], ...]) -> list[str]:
+    """The sys.path of ``run``'s interpreter (``-c``: '' first) under the
+    PYTHON* variables and HOME of its environment."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON") and k != "HOME"}
+    p = subprocess.run([sys.executable, "-c", "import sys; print(repr(sys.path))"], capture_output=True,
+                       text=True, env=dict(env, **dict(python_env)), check=True)
+    path: list[str] = ast.literal_eval(p.stdout)
+    return path
+
+
+def build_here(project: Path, args: list[str], env: dict[str, str]) -> tuple[subprocess.CompletedProcess[str], bool]:
+    """``run``'s command in this process (support.cli), with ``run``'s
+    environment, sys.path, tamper hook and non-terminal output, so that the
+    record it leaves is the one ``run`` leaves (the record holds the
+    invocation: argv, folder, a digest of the environment, sys.path):
+    (the result, whether it took the normal path, i.e. did not replay)."""
+    import himalaya_shaderc.cli.noop as noop
+    import himalaya_shaderc.cli.noop_record as noop_record
+
+    real_replay, depended_on = noop.replay, noop_record._depended_on
+    replayed: list[bool] = []
+
+    def replay() -> int | None:
+        code = real_replay()
+        replayed.append(code is not None)
+        return code
+
+    cli_path = _cli_sys_path(tuple(sorted((k, v) for k, v in env.items() if k.startswith("PYTHON") or k == "HOME")))
+    environ, path = dict(os.environ), sys.path[:]
+    devnull, fds = os.open(os.devnull, os.O_WRONLY), (os.dup(1), os.dup(2))
+    try:
+        os.environ.clear()
+        os.environ.update(env)
+        sys.path[:] = cli_path
+        exec(HOOK, {})
+        noop.replay = replay
+        for fd in (1, 2):           # no terminal, as run()'s pipes: a terminal gets no record
+            os.dup2(devnull, fd)
+        p = cli(*args, cwd=project)
+    finally:
+        for fd, saved in zip((1, 2), fds):
+            os.dup2(saved, fd)
+            os.close(saved)
+        os.close(devnull)
+        noop.replay, noop_record._depended_on = real_replay, depended_on
+        sys.path[:] = path
+        os.environ.clear()
+        os.environ.update(environ)
+    assert replayed, p.stderr
+    return p, not replayed[0]
 
 
 def _project(root: Path, name: str) -> Path:
@@ -109,10 +168,10 @@ def settled(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Path], 
     env.pop("FORCE_COLOR", None)
     env.pop("HIMALAYA_SHADERC_REMOTE", None)
     projects = {name: _project(root, name) for name in CASES}
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        for round_ in range(2):
-            for p, normal in pool.map(lambda name: run(projects[name], CASES[name], env), CASES):
-                assert p.returncode == 0 and (normal or round_), p.stderr
+    for round_ in range(2):
+        for name in CASES:
+            p, normal = build_here(projects[name], CASES[name], env)
+            assert p.returncode == 0 and (normal or round_), p.stderr
     return projects, env
 
 
@@ -140,7 +199,7 @@ def test_replay(case: tuple[Path, dict[str, str]]) -> None:
     assert not normal and p.returncode == 0 and p.stdout == ""
     assert seconds_out(p.stderr) == "0 compiled, 2 cached, 0 failed, 0 warnings in N s\n"
     os.utime(project / "src")            # a folder changed: the normal path runs
-    q, normal = run(project, CASES["replay"], env)
+    q, normal = build_here(project, CASES["replay"], env)
     assert normal and seconds_out(q.stderr) == seconds_out(p.stderr)
     # cold, the second build, the fixture's replay and this one, then the normal no-op
     *_, first, replayed, reference = [json.loads(line) for line in log.read_text().splitlines()]
@@ -167,7 +226,7 @@ def test_json(case: tuple[Path, dict[str, str]]) -> None:
     assert doc["summary"]["cached"] == 2 and [s["status"] for s in doc["shaders"]] == ["cached", "cached"]
     # what the normal path prints, but for the seconds
     os.utime(project / "src")            # a folder changed: the normal path runs
-    q, normal = run(project, ["build", "--json"], env)
+    q, normal = build_here(project, ["build", "--json"], env)
     assert normal
     ref = json.loads(q.stdout)
     ref["summary"].pop("seconds")
