@@ -6,7 +6,12 @@ moment before, during or right after the build is replayed over.
 The changes "while recording" run inside the build's own process, between
 the end of the build and the moment the record stats what it depended on
 (test_noop_fastpath's ``<project>.tamper`` hook): a record that trusted
-what it stats then would replay over them."""
+what it stats then would replay over them.
+
+The builds before a replay, and the normal path's output a replay is
+compared with, run in this process (test_noop_fastpath.build_here, which
+leaves the record the real CLI leaves); every replay, and every run that
+must not replay, is the real CLI (``run``)."""
 from __future__ import annotations
 
 import json
@@ -17,7 +22,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_noop_fastpath import A_FRAG, B_VERT, COMMON, FINE_WAIT_S, _project, run, seconds_out
+from test_noop_fastpath import A_FRAG, B_VERT, COMMON, FINE_WAIT_S, _project, build_here, run, seconds_out
 
 BAD_COMMON = "vec4 tint() { return vec4(1.0) }\n"      # a syntax error in the header a.frag includes
 
@@ -37,7 +42,7 @@ def built(tmp_path: Path, env: dict[str, str], args: list[str] | None = None,
     project = _project(tmp_path, "p")
     (project / "inc" / "common.glsl").write_text(common)
     time.sleep(FINE_WAIT_S)
-    p, normal = run(project, args or ["build"], env)
+    p, normal = build_here(project, args or ["build"], env)
     assert normal, p.stderr
     return project, p
 
@@ -54,7 +59,7 @@ def spv(project: Path, name: str) -> bytes:
 def reference(project: Path, args: list[str], env: dict[str, str]) -> subprocess.CompletedProcess[str]:
     """What the normal path prints for ``args`` now (a folder's stat changed, so no record applies)."""
     os.utime(project / "src")
-    p, normal = run(project, args, env)
+    p, normal = build_here(project, args, env)
     assert normal
     return p
 
@@ -106,7 +111,7 @@ def test_output_tampered_while_recording(tmp_path: Path, env: dict[str, str]) ->
     tamper(project, f"(P / 'build/shaders/b.vert.spv').write_bytes(bytes({len(good)}))")
     (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
     time.sleep(FINE_WAIT_S)
-    p, normal = run(project, ["build"], env)
+    p, normal = build_here(project, ["build"], env)
     assert normal and "1 compiled" in p.stderr
     assert spv(project, "b.vert") == bytes(len(good))
     p, normal = run(project, ["build"], env)
@@ -134,7 +139,7 @@ def test_header_edited_while_recording(tmp_path: Path, env: dict[str, str]) -> N
     (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
     time.sleep(FINE_WAIT_S)
     old = spv(project, "a.frag")
-    assert run(project, ["build"], env)[1]
+    assert build_here(project, ["build"], env)[1]
     p, normal = run(project, ["build"], env)
     assert normal, "replayed over a header edited while the record was written"
     assert "1 compiled" in p.stderr and spv(project, "a.frag") != old
@@ -148,7 +153,7 @@ def test_source_edited_in_the_tick_of_the_record(tmp_path: Path, env: dict[str, 
     (project / "src" / "a.frag").write_text(A_FRAG.replace("c = tint()", "c = tint() * 0.5"))
     time.sleep(FINE_WAIT_S)
     old = spv(project, "b.vert")
-    assert run(project, ["build"], env)[1]
+    assert build_here(project, ["build"], env)[1]
     p, normal = run(project, ["build"], env)
     assert normal and "1 compiled" in p.stderr and spv(project, "b.vert") != old
 
@@ -159,7 +164,7 @@ def test_shader_added_while_recording(tmp_path: Path, env: dict[str, str]) -> No
     tamper(project, "(P / 'src/c.comp').write_text('#version 450\\nlayout(local_size_x = 1) in;\\nvoid main() {}\\n')")
     (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
     time.sleep(FINE_WAIT_S)
-    assert run(project, ["build"], env)[1]
+    assert build_here(project, ["build"], env)[1]
     p, normal = run(project, ["build"], env)
     assert normal and "1 compiled, 2 cached" in p.stderr and spv(project, "c.comp")
 
@@ -174,7 +179,7 @@ def test_header_restored_by_cp_p(tmp_path: Path, env: dict[str, str]) -> None:
     subprocess.run(["cp", "-p", str(header), str(saved)], check=True)
     old = spv(project, "a.frag")
     header.write_text(COMMON.replace("1.0", "0.7"))
-    assert "1 compiled" in run(project, ["build", "-v"], env)[0].stderr
+    assert "1 compiled" in build_here(project, ["build", "-v"], env)[0].stderr
     subprocess.run(["cp", "-p", str(saved), str(header)], check=True)
     p, normal = run(project, ["build"], env)
     assert normal and spv(project, "a.frag") == old
@@ -189,7 +194,7 @@ def test_a_source_stamped_after_the_build_began_leaves_no_record(tmp_path: Path,
     src.write_text(B_VERT.replace("0.0", "2.0"))
     ahead = time.time_ns() + 60 * 10**9
     os.utime(src, ns=(ahead, ahead + 123_457))
-    assert "1 compiled" in run(project, ["build"], env)[0].stderr
+    assert "1 compiled" in build_here(project, ["build"], env)[0].stderr
     assert run(project, ["build"], env)[1]
 
 
@@ -202,7 +207,7 @@ def test_check_replays_what_it_would_change(tmp_path: Path, env: dict[str, str])
     doc["outputs"]["stale.spv"] = dict(doc["outputs"]["b.vert.spv"], source="src/gone.vert")
     manifest.write_text(json.dumps(doc))
     time.sleep(FINE_WAIT_S)
-    first, normal = run(project, ["build", "--check"], env)
+    first, normal = build_here(project, ["build", "--check"], env)
     assert normal and first.returncode == 1 and "would remove" in first.stderr
     p, normal = run(project, ["build", "--check"], env)
     q = reference(project, ["build", "--check"], env)
@@ -254,7 +259,7 @@ def test_a_settings_note_does_not_keep_the_first_noop_from_replaying(tmp_path: P
     other.mkdir()
     (other / "x.frag").write_text("#version 460\nlayout(location = 0) out vec4 c;\nvoid main() { c = vec4(1.0); }\n")
     time.sleep(FINE_WAIT_S)
-    first, normal = run(project, ["build", str(other)], env)
+    first, normal = build_here(project, ["build", str(other)], env)
     assert normal and "lies outside the project" in first.stderr and "1 compiled" in first.stderr, first.stderr
     p, normal = run(project, ["build", str(other)], env)
     assert not normal and p.returncode == 0, p.stderr
