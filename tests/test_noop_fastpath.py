@@ -52,6 +52,8 @@ def tampered(*a):
 noop._depended_on = tampered
 """
 CLI = HOOK + "from himalaya_shaderc.cli import run\nrun()\n"
+# The console script's first step alone: whether it replays (exit 4) or goes on to the normal path (exit 3).
+DECIDE = "import sys\nfrom himalaya_shaderc.cli.noop import replay\nsys.exit(3 if replay() is None else 4)\n"
 
 A_FRAG = '#version 450\n#include "common.glsl"\nlayout(location = 0) out vec4 c;\nvoid main() { c = tint(); }\n'
 B_VERT = "#version 450\nvoid main() { gl_Position = vec4(0.0); }\n"
@@ -244,7 +246,13 @@ def test_stamp(case: tuple[Path, dict[str, str]]) -> None:
 
 
 def changed(project: Path, env: dict[str, str], args: list[str] | None = None) -> subprocess.CompletedProcess[str]:
-    p, normal = run(project, args or ["build"], env)
+    """The run after a change: the real CLI, in a process of its own, does
+    not replay; what the normal path it goes on to does is built here."""
+    args = args or ["build"]
+    d = subprocess.run([sys.executable, "-c", DECIDE, *args], cwd=project, capture_output=True, text=True,
+                       env=env, timeout=300)
+    assert d.returncode == 3, f"replayed after a change (rc={d.returncode}):\n{d.stderr}"
+    p, normal = build_here(project, args, env)
     assert normal, f"replayed after a change:\n{p.stderr}"
     return p
 

@@ -10,8 +10,9 @@ what it stats then would replay over them.
 
 The builds before a replay, and the normal path's output a replay is
 compared with, run in this process (test_noop_fastpath.build_here, which
-leaves the record the real CLI leaves); every replay, and every run that
-must not replay, is the real CLI (``run``)."""
+leaves the record the real CLI leaves); every replay is the real CLI
+(``run``), and every run that must not replay is the real CLI's decision
+(``changed``)."""
 from __future__ import annotations
 
 import json
@@ -22,7 +23,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_noop_fastpath import A_FRAG, B_VERT, COMMON, FINE_WAIT_S, _project, build_here, run, seconds_out
+from test_noop_fastpath import A_FRAG, B_VERT, COMMON, FINE_WAIT_S, _project, build_here, changed, run, seconds_out
 
 BAD_COMMON = "vec4 tint() { return vec4(1.0) }\n"      # a syntax error in the header a.frag includes
 
@@ -99,8 +100,8 @@ def test_a_failing_header_fixed(tmp_path: Path, env: dict[str, str]) -> None:
     """The failure's header is one of the paths the record depends on."""
     project, _ = built(tmp_path, env, common=BAD_COMMON)
     (project / "inc" / "common.glsl").write_text(COMMON)
-    p, normal = run(project, ["build"], env)
-    assert normal and p.returncode == 0 and "1 compiled, 1 cached, 0 failed" in p.stderr
+    p = changed(project, env)
+    assert p.returncode == 0 and "1 compiled, 1 cached, 0 failed" in p.stderr
 
 
 def test_output_tampered_while_recording(tmp_path: Path, env: dict[str, str]) -> None:
@@ -114,8 +115,7 @@ def test_output_tampered_while_recording(tmp_path: Path, env: dict[str, str]) ->
     p, normal = build_here(project, ["build"], env)
     assert normal and "1 compiled" in p.stderr
     assert spv(project, "b.vert") == bytes(len(good))
-    p, normal = run(project, ["build"], env)
-    assert normal, "replayed over a tampered output"
+    changed(project, env)
     assert spv(project, "b.vert") != bytes(len(good))
 
 
@@ -126,8 +126,8 @@ def test_output_tampered_right_after_the_build(tmp_path: Path, env: dict[str, st
     good, st = out.read_bytes(), out.stat()
     out.write_bytes(bytes(len(good)))
     os.utime(out, ns=(st.st_atime_ns, st.st_mtime_ns))
-    p, normal = run(project, ["build"], env)
-    assert normal and out.read_bytes() == good
+    changed(project, env)
+    assert out.read_bytes() == good
 
 
 def test_header_edited_while_recording(tmp_path: Path, env: dict[str, str]) -> None:
@@ -140,8 +140,7 @@ def test_header_edited_while_recording(tmp_path: Path, env: dict[str, str]) -> N
     time.sleep(FINE_WAIT_S)
     old = spv(project, "a.frag")
     assert build_here(project, ["build"], env)[1]
-    p, normal = run(project, ["build"], env)
-    assert normal, "replayed over a header edited while the record was written"
+    p = changed(project, env)
     assert "1 compiled" in p.stderr and spv(project, "a.frag") != old
 
 
@@ -154,8 +153,8 @@ def test_source_edited_in_the_tick_of_the_record(tmp_path: Path, env: dict[str, 
     time.sleep(FINE_WAIT_S)
     old = spv(project, "b.vert")
     assert build_here(project, ["build"], env)[1]
-    p, normal = run(project, ["build"], env)
-    assert normal and "1 compiled" in p.stderr and spv(project, "b.vert") != old
+    p = changed(project, env)
+    assert "1 compiled" in p.stderr and spv(project, "b.vert") != old
 
 
 def test_shader_added_while_recording(tmp_path: Path, env: dict[str, str]) -> None:
@@ -165,8 +164,8 @@ def test_shader_added_while_recording(tmp_path: Path, env: dict[str, str]) -> No
     (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
     time.sleep(FINE_WAIT_S)
     assert build_here(project, ["build"], env)[1]
-    p, normal = run(project, ["build"], env)
-    assert normal and "1 compiled, 2 cached" in p.stderr and spv(project, "c.comp")
+    p = changed(project, env)
+    assert "1 compiled, 2 cached" in p.stderr and spv(project, "c.comp")
 
 
 def test_header_restored_by_cp_p(tmp_path: Path, env: dict[str, str]) -> None:
@@ -181,8 +180,8 @@ def test_header_restored_by_cp_p(tmp_path: Path, env: dict[str, str]) -> None:
     header.write_text(COMMON.replace("1.0", "0.7"))
     assert "1 compiled" in build_here(project, ["build", "-v"], env)[0].stderr
     subprocess.run(["cp", "-p", str(saved), str(header)], check=True)
-    p, normal = run(project, ["build"], env)
-    assert normal and spv(project, "a.frag") == old
+    changed(project, env)
+    assert spv(project, "a.frag") == old
 
 
 def test_a_source_stamped_after_the_build_began_leaves_no_record(tmp_path: Path, env: dict[str, str]) -> None:
@@ -195,7 +194,7 @@ def test_a_source_stamped_after_the_build_began_leaves_no_record(tmp_path: Path,
     ahead = time.time_ns() + 60 * 10**9
     os.utime(src, ns=(ahead, ahead + 123_457))
     assert "1 compiled" in build_here(project, ["build"], env)[0].stderr
-    assert run(project, ["build"], env)[1]
+    changed(project, env)
 
 
 def test_check_replays_what_it_would_change(tmp_path: Path, env: dict[str, str]) -> None:
@@ -233,7 +232,8 @@ def test_a_replay_settles_its_record(tmp_path: Path, env: dict[str, str]) -> Non
     good, st = Path(out).read_bytes(), os.stat(out)
     Path(out).write_bytes(bytes(len(good)))
     os.utime(out, ns=(st.st_atime_ns, st.st_mtime_ns))
-    assert run(project, ["build"], env)[1] and Path(out).read_bytes() == good
+    changed(project, env)
+    assert Path(out).read_bytes() == good
 
 
 def test_depfile_build_replays_right_after(tmp_path: Path, env: dict[str, str]) -> None:
@@ -248,7 +248,8 @@ def test_depfile_build_replays_right_after(tmp_path: Path, env: dict[str, str]) 
     q = reference(project, args, env)
     assert seconds_out(p.stderr) == seconds_out(q.stderr) and tree_dep.read_bytes() == written
     tree_dep.write_bytes(written.replace(b"a.frag", b"x.frag"))
-    assert run(project, args, env)[1] and tree_dep.read_bytes() == written
+    changed(project, env, args)
+    assert tree_dep.read_bytes() == written
 
 
 def test_a_settings_note_does_not_keep_the_first_noop_from_replaying(tmp_path: Path, env: dict[str, str]) -> None:
