@@ -68,7 +68,8 @@ def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path) -> 
 
     from support import _environment, compute_shaders, write
 
-    write(tmp_path, compute_shaders(300))
+    n = 4 * FORK_AT
+    write(tmp_path, compute_shaders(n))
     p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "s", "-o", "o", "-j", "2"],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=_environment(None))
@@ -81,7 +82,7 @@ def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path) -> 
     assert err.splitlines()[-1] == ("interrupted: outputs written so far are complete; "
                                     "the next build does the rest"), err
     assert "Traceback" not in err and "watching" not in err
-    assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < 300
+    assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < n
 
 
 def test_ctrl_c_while_the_cli_imports_exits_130_without_a_traceback(tmp_path) -> None:
