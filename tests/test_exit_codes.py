@@ -54,8 +54,16 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     written = len(list((tmp_path / "o").glob("*.spv")))
     assert 0 < written < n
     assert [q.name for q in (tmp_path / "o").iterdir() if q.suffix == ".tmp" or q.name.endswith(".tmp")] == []
+    # the manifest lists what the build finished, so a source deleted now has its output removed
+    import json
+
+    listed = json.loads((tmp_path / "o" / "manifest.json").read_text())["outputs"]
+    assert listed and all((tmp_path / "o" / rel).is_file() for rel in listed)
+    gone = sorted(listed)[0]
+    (tmp_path / "s" / gone.removesuffix(".spv")).unlink()
     s = cli_json("s", "-o", "o", cwd=tmp_path, check_rc=0)["summary"]     # the next build, in this process
-    assert s["compiled"] + s["cached"] == n and s["failed"] == 0
+    assert s["compiled"] + s["cached"] == n - 1 and s["failed"] == 0
+    assert not (tmp_path / "o" / gone).exists()
 
 
 def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path) -> None:

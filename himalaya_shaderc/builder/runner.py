@@ -20,7 +20,7 @@ from ..compile import ShaderCompiler
 from ..errors import EnvironmentError_
 from ..paths import display
 from .forecast import forecast
-from .outcome import Outcomes, Progress
+from .outcome import Outcomes, Progress, ShaderOutcome
 from .plan import ShaderJob, empty_warning, plan_jobs
 from .produce import OutputWriter, compile_misses, miss_compiler
 from .reconcile import reconcile, refuse_taken_outputs
@@ -81,8 +81,12 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     run_start_ns = time.time_ns()
     index = open_index(writer, full=jobs_override is None)
     misses = miss_compiler(writer, outcomes)
-    served = serve(writer, outcomes, misses, index)
-    compile_misses(misses, outcomes, out_dir)
+    try:
+        served = serve(writer, outcomes, misses, index)
+        compile_misses(misses, outcomes, out_dir)
+    except KeyboardInterrupt:
+        _keep_finished(settings, cached, out_dir, outcomes.all(), universe or jobs)
+        raise
     done = outcomes.all()
 
     every = universe if universe is not None else jobs
@@ -107,6 +111,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         report.noop = forecast(index, writer, done, logged, warnings, rec.manifest_xxh3, rec.tree_depfile_xxh3)
     touch_stamp(settings, report)
     return report
+
+
+def _keep_finished(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path,
+                   finished: list[ShaderOutcome], every: list[ShaderJob]) -> None:
+    """An interrupted build: list the outputs it finished in the manifest
+    (as a partial build over ``every``), so that a source deleted before the
+    next build still has its output removed. Nothing else is recorded."""
+    if settings.check or not any(o.ok for o in finished):
+        return
+    reconcile(settings, cached, out_dir, finished, every, [], tree_depfile=False)
 
 
 def _make_out_dir(settings: BuildSettings, out_dir: Path) -> None:
