@@ -1,6 +1,13 @@
 """One exit-code table: errors.EXIT_CODES is what --help prints and what the CLI exits with."""
 from __future__ import annotations
 
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
 from click.testing import CliRunner
 
 from himalaya_shaderc import errors
@@ -27,19 +34,19 @@ def test_every_error_derives_from_the_root() -> None:
     assert issubclass(SBTError, errors.HimalayaError)
 
 
-def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_path) -> None:
-    """SIGINT while shaders compile: exit 130 with a line that says what
-    was kept; no temporary file stays, and the next build finishes the tree."""
-    import signal
-    import subprocess
-    import sys
-    import time
+INTERRUPTED = "interrupted: outputs written so far are complete; the next build does the rest"
 
-    from support import _environment, cli_json, compute_shaders, write
 
-    n = 4 * FORK_AT      # forked workers, and enough left to do when the first output appears
+def interrupted(tmp_path: Path, command: str) -> tuple[int, str, int]:
+    """``himalaya-shaderc COMMAND s -o o -j 2`` on 4 x FORK_AT shaders
+    (forked workers, and enough left to do when the first output
+    appears), sent SIGINT once that output is there: (exit status,
+    stderr, shaders in the tree)."""
+    from support import _environment, compute_shaders, write
+
+    n = 4 * FORK_AT
     write(tmp_path, compute_shaders(n))
-    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "s", "-o", "o", "-j", "2"],
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", command, "s", "-o", "o", "-j", "2"],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=_environment(None))
     deadline = time.monotonic() + 60
@@ -47,16 +54,22 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
         time.sleep(0.01)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 130, err
-    assert err.splitlines()[-1] == ("interrupted: outputs written so far are complete; "
-                                    "the next build does the rest"), err
     assert "Traceback" not in err and "Aborted!" not in err
+    return p.returncode, err, n
+
+
+def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_path: Path) -> None:
+    """SIGINT while shaders compile: exit 130 with a line that says what
+    was kept; no temporary file stays, and the next build finishes the tree."""
+    from support import cli_json
+
+    rc, err, n = interrupted(tmp_path, "build")
+    assert rc == 130, err
+    assert err.splitlines()[-1] == INTERRUPTED, err
     written = len(list((tmp_path / "o").glob("*.spv")))
     assert 0 < written < n
     assert [q.name for q in (tmp_path / "o").iterdir() if q.suffix == ".tmp" or q.name.endswith(".tmp")] == []
     # the manifest lists what the build finished, so a source deleted now has its output removed
-    import json
-
     listed = json.loads((tmp_path / "o" / "manifest.json").read_text())["outputs"]
     assert listed and all((tmp_path / "o" / rel).is_file() for rel in listed)
     gone = sorted(listed)[0]
@@ -66,38 +79,18 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     assert not (tmp_path / "o" / gone).exists()
 
 
-def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path) -> None:
+def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path: Path) -> None:
     """watch stops quietly with 0 on Ctrl-C once it watches; stopped
     while its first build runs, it says what build says and exits 130."""
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    from support import _environment, compute_shaders, write
-
-    n = 4 * FORK_AT
-    write(tmp_path, compute_shaders(n))
-    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "s", "-o", "o", "-j", "2"],
-                         cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         env=_environment(None))
-    deadline = time.monotonic() + 60
-    while not list((tmp_path / "o").glob("*.spv")) and time.monotonic() < deadline:
-        time.sleep(0.01)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=60)
-    assert p.returncode == 130, err
-    assert err.splitlines()[-1] == ("interrupted: outputs written so far are complete; "
-                                    "the next build does the rest"), err
-    assert "Traceback" not in err and "watching" not in err
+    rc, err, n = interrupted(tmp_path, "watch")
+    assert rc == 130, err
+    assert err.splitlines()[-1] == INTERRUPTED, err
+    assert "watching" not in err
     assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < n
 
 
 def test_ctrl_c_while_the_cli_imports_exits_130_without_a_traceback(tmp_path) -> None:
     """An interrupt in the first milliseconds lands in an import."""
-    import subprocess
-    import sys
-
     from support import _environment
 
     code = ("import builtins, sys\n"

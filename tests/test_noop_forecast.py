@@ -130,31 +130,36 @@ def test_output_tampered_right_after_the_build(tmp_path: Path, env: dict[str, st
     assert out.read_bytes() == good
 
 
+def edited_while_recording(tmp_path: Path, env: dict[str, str], code: str, edit: tuple[str, str],
+                           watched: str) -> None:
+    """A built project whose next build runs ``code`` (``tamper``) just
+    before its record stats, with ``edit`` (a source under src/ and
+    its new text) making that build a real one: the no-op after it must
+    not replay, and compiles ``watched`` anew."""
+    project, _ = built(tmp_path, env)
+    tamper(project, code)
+    (project / "src" / edit[0]).write_text(edit[1])
+    time.sleep(FINE_WAIT_S)
+    old = spv(project, watched)
+    assert build_here(project, ["build"], env)[1]
+    p = changed(project, env)
+    assert "1 compiled" in p.stderr and spv(project, watched) != old
+
+
 def test_header_edited_while_recording(tmp_path: Path, env: dict[str, str]) -> None:
     """A header edited (same size) after the build read it and the index
     stat'ed it, in the clock tick of the record's stat: that stat is too
     young to stand for the content the build used."""
-    project, _ = built(tmp_path, env)
-    tamper(project, "(P / 'inc/common.glsl').write_text(" + repr(COMMON.replace("1.0", "0.5")) + ")")
-    (project / "src" / "b.vert").write_text(B_VERT.replace("0.0", "2.0"))
-    time.sleep(FINE_WAIT_S)
-    old = spv(project, "a.frag")
-    assert build_here(project, ["build"], env)[1]
-    p = changed(project, env)
-    assert "1 compiled" in p.stderr and spv(project, "a.frag") != old
+    edited_while_recording(tmp_path, env, "(P / 'inc/common.glsl').write_text(" + repr(COMMON.replace("1.0", "0.5")) + ")",
+                           ("b.vert", B_VERT.replace("0.0", "2.0")), "a.frag")
 
 
 def test_source_edited_in_the_tick_of_the_record(tmp_path: Path, env: dict[str, str]) -> None:
     """The same size and mtime, written just before the record's stat."""
-    project, _ = built(tmp_path, env)
-    tamper(project, "import os\nf = P / 'src/b.vert'\nst = f.stat()\n"
-                    f"f.write_text({B_VERT.replace('0.0', '7.0')!r})\nos.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))")
-    (project / "src" / "a.frag").write_text(A_FRAG.replace("c = tint()", "c = tint() * 0.5"))
-    time.sleep(FINE_WAIT_S)
-    old = spv(project, "b.vert")
-    assert build_here(project, ["build"], env)[1]
-    p = changed(project, env)
-    assert "1 compiled" in p.stderr and spv(project, "b.vert") != old
+    edited_while_recording(tmp_path, env, "import os\nf = P / 'src/b.vert'\nst = f.stat()\n"
+                           f"f.write_text({B_VERT.replace('0.0', '7.0')!r})\n"
+                           "os.utime(f, ns=(st.st_atime_ns, st.st_mtime_ns))",
+                           ("a.frag", A_FRAG.replace("c = tint()", "c = tint() * 0.5")), "b.vert")
 
 
 def test_shader_added_while_recording(tmp_path: Path, env: dict[str, str]) -> None:

@@ -44,6 +44,17 @@ def build_here(root: Path, *args: str) -> tuple[int, dict]:
     return p.returncode, json.loads(p.stdout)
 
 
+def run_build_j2(root: Path) -> Any:
+    """``run_build`` of ``root``/src at -j2 in this process: its BuildReport."""
+    from himalaya_shaderc.builder.runner import run_build
+    from himalaya_shaderc.builder.settings import BuildSettings
+    from himalaya_shaderc.compile.types import CompileOptions
+
+    src = (root / "src").resolve()
+    return run_build(BuildSettings(sources=[src], out_dir=root / "out", cache_dir=root / "cache",
+                                   options=CompileOptions(include_roots=(src,), project_dir=root.resolve()), jobs=2))
+
+
 def outputs(root: Path, out: str) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in (root / out).rglob("*.spv")}
 
@@ -98,28 +109,19 @@ def test_fail_fast_stops_the_workers(tmp_path: Path) -> None:
 def test_a_header_edits_few_dozen_misses_compile_on_threads(tmp_path: Path, monkeypatch: Any) -> None:
     # 24 misses, as a shared header's dependents: a fork costs more than it wins there
     from himalaya_shaderc.builder import workers
-    from himalaya_shaderc.builder.runner import run_build
-    from himalaya_shaderc.builder.settings import BuildSettings
-    from himalaya_shaderc.compile.types import CompileOptions
 
     def no_pool(*a: Any, **kw: Any) -> None:
         raise AssertionError("a build of 24 misses forked worker processes")
 
     monkeypatch.setattr(workers, "ProcessPool", no_pool)
     tree(tmp_path, 24)
-    src = (tmp_path / "src").resolve()
-    report = run_build(BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
-                                     options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()),
-                                     jobs=2))
+    report = run_build_j2(tmp_path)
     assert [s.status.value for s in report.shaders] == ["compiled"] * 24
 
 
 def test_the_parent_builds_the_first_misss_tables_before_it_forks(tmp_path: Path, monkeypatch: Any) -> None:
     from himalaya_shaderc.builder import workers
-    from himalaya_shaderc.builder.runner import run_build
-    from himalaya_shaderc.builder.settings import BuildSettings
     from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
-    from himalaya_shaderc.compile.types import CompileOptions
 
     events: list[tuple[str, str]] = []
     prewarm = GlslangLibEngine.prewarm
@@ -136,10 +138,7 @@ def test_the_parent_builds_the_first_misss_tables_before_it_forks(tmp_path: Path
     monkeypatch.setattr(GlslangLibEngine, "prewarm", recorded)
     monkeypatch.setattr(workers, "ProcessPool", Pool)
     tree(tmp_path, 2 * FORK_AT)
-    src = (tmp_path / "src").resolve()
-    report = run_build(BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
-                                     options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()),
-                                     jobs=2))
+    report = run_build_j2(tmp_path)
     assert [s.status.value for s in report.shaders] == ["compiled"] * (2 * FORK_AT)
     assert events == [("built", "450"), ("fork", "")]      # once, in the parent, before the workers exist
 
@@ -149,10 +148,7 @@ def test_a_threaded_build_starts_the_first_misss_tables_while_it_looks_up_the_re
     """Few misses (no fork): the tables of the first miss are built on a
     thread from the moment it is found, not when the last lookup is done."""
     from himalaya_shaderc.builder import workers
-    from himalaya_shaderc.builder.runner import run_build
-    from himalaya_shaderc.builder.settings import BuildSettings
     from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
-    from himalaya_shaderc.compile.types import CompileOptions
 
     events: list[str] = []
     prewarm, add = GlslangLibEngine.prewarm, workers.MissCompiler.add
@@ -170,9 +166,6 @@ def test_a_threaded_build_starts_the_first_misss_tables_while_it_looks_up_the_re
     monkeypatch.setattr(GlslangLibEngine, "prewarm", recorded)
     monkeypatch.setattr(workers.MissCompiler, "add", added)
     tree(tmp_path, 3)
-    src = (tmp_path / "src").resolve()
-    report = run_build(BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
-                                     options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()),
-                                     jobs=2))
+    report = run_build_j2(tmp_path)
     assert [s.status.value for s in report.shaders] == ["compiled"] * 3
     assert events == ["miss", "tables 450", "miss", "miss"]
