@@ -171,3 +171,37 @@ def test_verify_names_each_bad_entry_and_the_shader_it_was_for(tmp_path: Path) -
     assert got["bad"] == [{"key": metas[2].stem, "source": third, "reason": "the .spv is not SPIR-V"}]
     one = cli("cache", "verify", cwd=tmp_path, check_rc=0).stdout
     assert one.splitlines() == ["checked 1 entry, removed 0 bad entries"]     # the build index
+
+
+def test_a_folder_that_is_no_cache_is_refused_and_nothing_in_it_is_deleted(tmp_path: Path) -> None:
+    """A wrong --cache-dir (a typo, a project folder) is exit 2 naming it,
+    for every cache command; nothing in it is touched."""
+    write(tmp_path, {"proj/builds/release.json": "{}\n", "proj/ab/readme.txt": "mine\n", "proj/notes.txt": "x\n",
+                     "afile": "x\n"})
+    before = sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*"))
+    for folder, says in (("proj", "does not look like a himalaya-shaderc cache"), ("nowhere", "no cache folder"),
+                         ("afile", "is not a folder")):
+        for cmd in (["stats"], ["verify"], ["trim", "--max-size", "0"], ["clear"]):
+            p = cli("cache", *cmd, "--cache-dir", folder, cwd=tmp_path, check_rc=2)
+            assert says in p.stderr and folder in p.stderr, (cmd, p.stderr)
+    assert sorted(p.relative_to(tmp_path).as_posix() for p in tmp_path.rglob("*")) == before
+
+
+def test_files_in_a_cache_that_are_not_its_own_are_left_alone_and_named(tmp_path: Path) -> None:
+    write(tmp_path, shaders(2, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    key_dir = next(d for d in (tmp_path / "cache").iterdir() if len(d.name) == 2)
+    foreign = [key_dir / "notes.txt", key_dir / "deadbeef.spv.tmp", tmp_path / "cache/zz/x.meta",
+               tmp_path / "cache/builds/readme.md"]
+    for f in foreign:
+        f.parent.mkdir(exist_ok=True)
+        f.write_text("mine\n")
+    got = json.loads(cli("cache", "verify", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert got["removed"] == 0
+    assert sorted(got["not_cache_files"]) == sorted(f.relative_to(tmp_path / "cache").as_posix() for f in foreign)
+    text = cli("cache", "verify", cwd=tmp_path, check_rc=0).stdout
+    assert "left alone, not cache files: " in text and "zz/x.meta" in text, text
+    cli("cache", "trim", "--max-size", "0", cwd=tmp_path, check_rc=0)
+    cli("cache", "clear", cwd=tmp_path, check_rc=0)
+    assert all(f.read_text() == "mine\n" for f in foreign)
+    assert not list((tmp_path / "cache").rglob("*.spv")) and not (tmp_path / "cache/stats.log").exists()

@@ -18,6 +18,7 @@ with the entries and ``cache clear`` removes.
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 SLOTS = 4   # results kept per key: one per include set, newest first (ccache's direct-mode manifest)
@@ -45,6 +46,51 @@ def append_stats_line(path: str | Path, line: bytes) -> None:
 def is_key_dir(name: str) -> bool:
     """Whether ``name`` is a folder of entries (the key's first two hex digits)."""
     return len(name) == 2 and all(c in "0123456789abcdef" for c in name)
+
+
+_ENTRY_FILE = re.compile(r"[0-9a-f]{32}(\.[1-9])?\.(spv|meta)")
+
+
+def is_temp_file(name: str) -> bool:
+    """Whether ``name`` is one of our writes in progress (or a killed writer's debris)."""
+    return name.startswith(".") and name.endswith(TMP_SUFFIX)
+
+
+def is_entry_file(key_dir: str, name: str) -> bool:
+    """Whether ``name`` in the folder of entries ``key_dir`` is ours: a
+    slot's ``.spv`` or ``.meta`` of a key that starts with ``key_dir``, or a
+    temp file. Anything else there is left alone."""
+    return is_temp_file(name) or (_ENTRY_FILE.fullmatch(name) is not None and name.startswith(key_dir))
+
+
+def is_aux_file(name: str) -> bool:
+    """Whether ``name`` in an auxiliary folder is ours (a JSON record, or a temp file)."""
+    return name.endswith(".json") or is_temp_file(name)
+
+
+def not_a_cache(root: Path) -> str | None:
+    """Why ``root`` is no cache folder a cache command may change (None
+    when it is one): it is missing or not a folder, or it holds files but
+    neither a run log nor a single entry, as a project folder given by
+    mistake would."""
+    if not root.exists():
+        return "no cache folder"
+    if not root.is_dir():
+        return "is not a folder"
+    try:
+        top = list(os.scandir(root))
+    except OSError as e:
+        return f"cannot be read ({e.strerror})"
+    if not top or any(d.name == STATS_LOG for d in top):
+        return None
+    for d in top:
+        if d.is_dir(follow_symlinks=False) and is_key_dir(d.name):
+            try:
+                if any(is_entry_file(d.name, f.name) for f in os.scandir(d.path)):
+                    return None
+            except OSError:
+                continue
+    return "does not look like a himalaya-shaderc cache (no stats.log, no entry)"
 
 
 def slot_stem(key: str, slot: int = 0) -> str:

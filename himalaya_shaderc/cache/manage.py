@@ -18,7 +18,8 @@ from typing import Any, Iterator
 
 from .entry import EntryState, judge
 from .files import atomic_write
-from .layout import AUX_DIRS, SLOTS, TMP_SUFFIX, CacheLayout, append_stats_line, is_key_dir, slot_stem
+from .layout import (AUX_DIRS, SLOTS, STATS_LOG, TMP_SUFFIX, CacheLayout, append_stats_line, is_aux_file,
+                     is_entry_file, is_key_dir, is_temp_file, slot_stem)
 
 STATS_KEEP = 1000          # lines kept in stats.log by trim
 TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
@@ -45,7 +46,7 @@ def iter_entries(cache_dir: Path) -> Iterator[Entry]:
             groups: dict[str, list[os.DirEntry[str]]] = {}
             try:
                 for f in os.scandir(d.path):
-                    if f.is_file(follow_symlinks=False):
+                    if f.is_file(follow_symlinks=False) and is_entry_file(d.name, f.name):
                         groups.setdefault(f.name.split(".", 1)[0] if not f.name.startswith(".") else f.name,
                                           []).append(f)
             except OSError:
@@ -68,13 +69,32 @@ def iter_entries(cache_dir: Path) -> Iterator[Entry]:
                 yield Entry(key, [Path(f.path) for f in files], size, last, created)
         elif d.is_dir(follow_symlinks=False) and d.name in AUX_DIRS:
             for root, _, names in os.walk(d.path):
-                for n in names:
+                for n in filter(is_aux_file, names):
                     p = Path(root, n)
                     try:
                         st = p.stat()
                     except OSError:
                         continue
                     yield Entry(f"{d.name}/{n}", [p], st.st_size, st.st_mtime, st.st_mtime)
+
+
+def foreign_files(cache_dir: Path) -> list[str]:
+    """Files in ``cache_dir`` that are not the cache's (relative, with
+    "/"): no cache command removes them."""
+    out: list[str] = []
+    for root, dirs, names in os.walk(cache_dir):
+        rel = Path(root).relative_to(cache_dir)
+        top = rel.parts[0] if rel.parts else None
+        for n in names:
+            if top is None:
+                ours = n == STATS_LOG or is_temp_file(n)
+            elif is_key_dir(top):
+                ours = len(rel.parts) == 1 and is_entry_file(top, n)
+            else:
+                ours = top in AUX_DIRS and is_aux_file(n)
+            if not ours:
+                out.append((rel / n).as_posix())
+    return sorted(out)
 
 
 def _remove(entry: Entry) -> int:
@@ -184,7 +204,7 @@ def verify(cache_dir: Path) -> dict[str, Any]:
     """Check every entry; remove the bad ones. Returns {"checked",
     "removed", "reasons" (reason -> count), "bad" (each removed entry's
     "key", "source" (the shader it was for, None where its .meta could not
-    tell) and "reason")}."""
+    tell) and "reason"), "not_cache_files" (left alone)}."""
     checked = removed = 0
     reasons: dict[str, int] = {}
     bad_entries: list[dict[str, Any]] = []
@@ -204,7 +224,8 @@ def verify(cache_dir: Path) -> dict[str, Any]:
             _remove(e)
             removed += 1
             reasons[bad] = reasons.get(bad, 0) + 1
-    return {"checked": checked, "removed": removed, "reasons": reasons, "bad": bad_entries}
+    return {"checked": checked, "removed": removed, "reasons": reasons, "bad": bad_entries,
+            "not_cache_files": foreign_files(cache_dir)}
 
 
 def _source_of(e: Entry) -> str | None:

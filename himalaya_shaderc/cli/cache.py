@@ -37,10 +37,19 @@ def _clean_errors():  # type: ignore[no-untyped-def]
 
 
 def _dir(cache_dir: Path | None) -> Path:
+    """The cache folder of this command; exit 2 naming it when it is none
+    (a typo, or a folder that holds other things)."""
+    from ..cache.layout import not_a_cache
     from ..config import merged
+    from ..errors import UsageError
 
     cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None}, Path.cwd())
-    return Path(cfg["cache_dir"])
+    folder = Path(cfg["cache_dir"])
+    why = not_a_cache(folder)
+    if why is not None:
+        raise UsageError(f"{folder}: {why}", hint="pass --cache-dir with the folder a build uses as its cache "
+                                                  "(the config file's cache_dir, else cache/)")
+    return folder
 
 
 def _when(t: float | None) -> str:
@@ -124,6 +133,10 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
     if len(got["bad"]) > len(shown):
         lines.append(f"  and {len(got['bad']) - len(shown)} more (--json lists them all); by reason:")
         lines += [f"  {n} x {r}" for r, n in sorted(got["reasons"].items())]
+    foreign = got["not_cache_files"]
+    if foreign:
+        more = f" and {len(foreign) - VERIFY_LISTED} more" if len(foreign) > VERIFY_LISTED else ""
+        lines.append(f"left alone, not cache files: {', '.join(foreign[:VERIFY_LISTED])}{more}")
     _out(got, as_json, "\n".join(lines))
     sys.exit(EXIT_FAILED if got["removed"] else EXIT_OK)
 
