@@ -34,10 +34,14 @@ EXIT_CODES = {
 }
 # The cache commands' codes (their --help): the same numbers, their own meanings.
 CACHE_EXIT_CODES = {
-    EXIT_OK: "done (cache verify: every entry was sound)",
-    EXIT_FAILED: "cache verify: bad entries were found and removed",
-    EXIT_USAGE: EXIT_CODES[EXIT_USAGE],
+    EXIT_OK: "done",
+    EXIT_USAGE: EXIT_CODES[EXIT_USAGE] + " (a --cache-dir that is no cache folder)",
     EXIT_INTERRUPTED: EXIT_CODES[EXIT_INTERRUPTED],
+}
+VERIFY_EXIT_CODES = {
+    EXIT_OK: "done: every entry was sound",
+    EXIT_FAILED: "cache verify: bad entries were found and removed",
+    **{k: v for k, v in CACHE_EXIT_CODES.items() if k != EXIT_OK},
 }
 
 

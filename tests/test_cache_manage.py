@@ -152,6 +152,12 @@ def test_cache_help_lists_the_cache_commands_exit_codes(tmp_path: Path) -> None:
         table = text.split("Exit codes:", 1)[1]
         assert "1  cache verify: bad entries were found and removed" in table, text
         assert "shader" not in table and "--check" not in table, text
+    for sub in ("stats", "trim", "clear"):
+        text = cli("cache", sub, "--help", cwd=tmp_path, check_rc=0).stdout
+        table = text.split("Exit codes:", 1)[1]
+        assert "0  done" in table and "2  usage" in table and "verify" not in table, text
+        assert "--json" not in text or "one JSON document on stdout" in text, text
+    assert "one JSON document on stdout" in cli("cache", "verify", "--help", cwd=tmp_path).stdout
 
 
 def test_verify_names_each_bad_entry_and_the_shader_it_was_for(tmp_path: Path) -> None:

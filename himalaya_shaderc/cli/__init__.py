@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 
     from .group import main
 
-from ..errors import CACHE_EXIT_CODES, EXIT_CODES, EXIT_FAILED, EXIT_INTERRUPTED
+from ..errors import CACHE_EXIT_CODES, EXIT_CODES, EXIT_FAILED, EXIT_INTERRUPTED, VERIFY_EXIT_CODES
 
 
 def exit_table(codes: dict[int, str]) -> str:
@@ -24,7 +24,9 @@ def exit_table(codes: dict[int, str]) -> str:
 
 
 EXIT_TABLE = exit_table(EXIT_CODES)                 # build, pipelines, watch, reflect and the group
-CACHE_EXIT_TABLE = exit_table(CACHE_EXIT_CODES)     # cache and its subcommands
+CACHE_EXIT_TABLE = exit_table(CACHE_EXIT_CODES)     # cache stats, trim and clear
+VERIFY_EXIT_TABLE = exit_table(VERIFY_EXIT_CODES)   # cache verify
+CACHE_GROUP_EXIT_TABLE = exit_table({**VERIFY_EXIT_CODES, 0: "done (cache verify: every entry was sound)"})
 
 
 # command name -> the module of cli/ that defines it (with ``@main.command``)

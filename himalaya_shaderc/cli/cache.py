@@ -11,9 +11,10 @@ from typing import Any
 import click
 
 from ..errors import EXIT_FAILED, EXIT_OK
-from . import CACHE_EXIT_TABLE, main
+from . import CACHE_EXIT_TABLE, CACHE_GROUP_EXIT_TABLE, VERIFY_EXIT_TABLE, main
 from .output import fail_with
 
+json_option = click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout")
 VERIFY_LISTED = 20      # bad entries `cache verify` names one by one
 
 cache_dir_option = click.option("--cache-dir", type=click.Path(path_type=Path),
@@ -56,14 +57,14 @@ def _when(t: float | None) -> str:
     return datetime.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S") if t else "-"
 
 
-@main.group(epilog=CACHE_EXIT_TABLE)
+@main.group(epilog=CACHE_GROUP_EXIT_TABLE)
 def cache() -> None:
     """Inspect and bound the shader cache."""
 
 
 @cache.command(epilog=CACHE_EXIT_TABLE)
 @cache_dir_option
-@click.option("--json", "as_json", is_flag=True, help="one JSON document on stdout")
+@json_option
 def stats(cache_dir: Path | None, as_json: bool) -> None:
     """Entries, bytes, hit rate of the last runs, oldest and newest entry."""
     from ..cache import manage
@@ -92,7 +93,7 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
 @cache.command(epilog=CACHE_EXIT_TABLE)
 @cache_dir_option
 @click.option("--max-size", required=True, metavar="SIZE", help="bytes, or with a K, M, G or T suffix (200K, 2G)")
-@click.option("--json", "as_json", is_flag=True)
+@json_option
 def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
     """Evict least recently used entries until the cache fits SIZE."""
     from ..cache import manage
@@ -107,7 +108,7 @@ def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
 
 @cache.command(epilog=CACHE_EXIT_TABLE)
 @cache_dir_option
-@click.option("--json", "as_json", is_flag=True)
+@json_option
 def clear(cache_dir: Path | None, as_json: bool) -> None:
     """Remove every cache entry."""
     from ..cache import manage
@@ -117,9 +118,9 @@ def clear(cache_dir: Path | None, as_json: bool) -> None:
     _out(got, as_json, f"removed {got['removed']} entries, freed {manage.human_size(got['freed'])}")
 
 
-@cache.command(epilog=CACHE_EXIT_TABLE)
+@cache.command(epilog=VERIFY_EXIT_TABLE)
 @cache_dir_option
-@click.option("--json", "as_json", is_flag=True)
+@json_option
 def verify(cache_dir: Path | None, as_json: bool) -> None:
     """Check every entry's integrity; remove the bad ones. Exit 1 if any was bad."""
     from ..cache import manage
