@@ -172,6 +172,6 @@ def test_the_listed_help_is_each_commands_own() -> None:
     assert set(COMMAND_HELP) == set(COMMANDS)
     for name, module in COMMANDS.items():
         importlib.import_module(f"himalaya_shaderc.cli.{module}")
-        listed = click.Command(name, help=COMMAND_HELP[name])
+        listed = click.Command(name, short_help=COMMAND_HELP[name])
         for limit in (30, 45, 70, 1000):
             assert listed.get_short_help_str(limit) == main.commands[name].get_short_help_str(limit), name

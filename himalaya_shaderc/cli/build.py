@@ -67,7 +67,7 @@ def _as_config(value: Any) -> Any:
     return str(value) if isinstance(value, Path) else value
 
 
-@main.command(epilog=EXIT_TABLE)
+@main.command(epilog=EXIT_TABLE, short_help="Compile every shader under SRC (default shaders/) to SPIR-V.")
 @common_build_options
 @click.option("--check", is_flag=True,
               help="write nothing; exit 1 if any output or manifest entry would change or be removed, 3 if a "

@@ -57,7 +57,7 @@ def _when(t: float | None) -> str:
     return datetime.datetime.fromtimestamp(t).strftime("%Y-%m-%d %H:%M:%S") if t else "-"
 
 
-@main.group(epilog=CACHE_GROUP_EXIT_TABLE)
+@main.group(epilog=CACHE_GROUP_EXIT_TABLE, short_help="Inspect and bound the shader cache.")
 def cache() -> None:
     """Inspect and bound the shader cache."""
 

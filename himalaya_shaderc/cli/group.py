@@ -8,17 +8,14 @@ import click
 from .. import __version__
 from . import COMMANDS, EXIT_TABLE
 
-# The first paragraph of each command's help, which the group's --help
-# lists, so that it imports no command's module (tests/test_startup.py
-# checks that they match).
+# Each command's short help, which the group's --help lists, so that it
+# imports no command's module (tests/test_startup.py checks that each
+# command's own short_help is this one).
 COMMAND_HELP = {
     "build": "Compile every shader under SRC (default shaders/) to SPIR-V.",
     "cache": "Inspect and bound the shader cache.",
-    "pipelines": "Prove that every pipeline of FILE (default shaders/pipelines.toml) builds on a Vulkan device, "
-                 "with the Khronos validation layer as judge.",
-    "reflect": "What every shader variant a build of SRC would compile needs: stage, descriptor bindings (used or "
-               "only declared), push constants, vertex inputs, fragment outputs, specialization constants, "
-               "capabilities and device features.",
+    "pipelines": "Prove every pipeline of a TOML file builds on a Vulkan device.",
+    "reflect": "Bindings, push constants, inputs and outputs of every shader.",
     "watch": "Build SRC, then rebuild what each change affects until Ctrl-C.",
 }
 
@@ -35,7 +32,7 @@ class _LazyGroup(click.Group):
 
     def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
         if self.listing and cmd_name in COMMAND_HELP and cmd_name not in self.commands:
-            return click.Command(cmd_name, help=COMMAND_HELP[cmd_name])
+            return click.Command(cmd_name, short_help=COMMAND_HELP[cmd_name])
         if cmd_name in COMMANDS and cmd_name not in self.commands:
             importlib.import_module(f"{__package__}.{COMMANDS[cmd_name]}")
         return super().get_command(ctx, cmd_name)

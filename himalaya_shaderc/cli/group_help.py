@@ -29,8 +29,8 @@ Options:
 Commands:
   build      Compile every shader under SRC (default shaders/) to SPIR-V.
   cache      Inspect and bound the shader cache.
-  pipelines  Prove that every pipeline of FILE (default...
-  reflect    What every shader variant a build of SRC would compile...
+  pipelines  Prove every pipeline of a TOML file builds on a Vulkan device.
+  reflect    Bindings, push constants, inputs and outputs of every shader.
   watch      Build SRC, then rebuild what each change affects until Ctrl-C.
 
   Exit codes:

@@ -15,7 +15,7 @@ from .options import table_options
 from .output import check_output_file, error, fail_with, fancy, warn
 
 
-@main.command(epilog=EXIT_TABLE)
+@main.command(epilog=EXIT_TABLE, short_help="Prove every pipeline of a TOML file builds on a Vulkan device.")
 @click.argument("file", required=False, type=click.Path(path_type=Path))
 @click.option("--device", default=DEFAULT_DEVICE, show_default=True,
               help=f"{DEFAULT_DEVICE}, auto (prefer a discrete GPU), or part of a device or driver name")

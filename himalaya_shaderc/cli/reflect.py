@@ -14,7 +14,7 @@ from .options import common_build_options, table_options
 from .output import check_output_file, error, fail_with, json_lines, warn
 
 
-@main.command(epilog=EXIT_TABLE)
+@main.command(epilog=EXIT_TABLE, short_help="Bindings, push constants, inputs and outputs of every shader.")
 @common_build_options
 @click.option("--output-file", type=click.Path(path_type=Path, dir_okay=False),
               help="write the JSON document here (-o keeps its build meaning: the output folder named in it)")

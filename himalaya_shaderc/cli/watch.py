@@ -23,7 +23,7 @@ CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
 REMOVED_ENV = "HIMALAYA_SHADERC_REMOVED"
 
 
-@main.command(epilog=EXIT_TABLE)
+@main.command(epilog=EXIT_TABLE, short_help="Build SRC, then rebuild what each change affects until Ctrl-C.")
 @common_build_options
 @click.option("--pipelines", "pipelines_file", type=click.Path(path_type=Path),
               help=f"also re-validate, on {DEFAULT_DEVICE}, the pipelines of this TOML whose shaders or description changed")
