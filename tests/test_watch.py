@@ -83,6 +83,26 @@ def test_broken_header_keeps_all_20_last_good_outputs_then_the_fix_rebuilds(tree
     assert outputs(tree) != good
 
 
+def test_a_broken_header_is_printed_once_with_the_shaders_it_fails(tree: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    """As build does: one report of a diagnostic that 20 shaders share,
+    then which shaders it failed; the start-up summary counts failures."""
+    from himalaya_shaderc.cli.watch import _print
+
+    (tree / "src/bad.frag").write_text("#version 450\nvoid main() { nope; }\n")
+    w = Watcher(settings_for(tree))
+    _print(w.start(), False, False, False)
+    assert capsys.readouterr().err.splitlines()[-1] == "21 built (21 changed), 1 failed"
+    (tree / "src/lib.glsl").write_text("float f() { return 2.0 }\n")
+    _print(w.apply({tree / "src/lib.glsl"}), False, False, False)
+    err = capsys.readouterr().err.splitlines()
+    errors = [line for line in err if ": error: " in line]
+    assert len(errors) == len(set(errors)) >= 1, err
+    shared = [line for line in err if "the error above is in 20 shaders: " in line]
+    assert len(shared) == len(errors) and shared[0].split(":")[0].endswith("lib.glsl"), err
+    assert sum(line.startswith("failed    ") for line in err) == 20
+
+
 def test_failing_leaf_edit_keeps_its_output(tree: Path) -> None:
     w = Watcher(settings_for(tree))
     w.start()
@@ -93,7 +113,8 @@ def test_failing_leaf_edit_keeps_its_output(tree: Path) -> None:
     assert (tree / "out/leaf.vert.spv").read_bytes() == before
 
 
-def test_a_failed_edits_text_shows_the_source_line_as_build_does(tree: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_failed_edits_text_shows_the_source_line_as_build_does(tree: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
     from himalaya_shaderc.cli.watch import _print
 
     w = Watcher(settings_for(tree))

@@ -82,11 +82,32 @@ def watch(as_json: bool, quiet: bool, verbose: bool, pipelines_file: Path | None
     sys.exit(EXIT_OK)
 
 
-def _diagnostics(e: Any) -> None:
-    """A shader event's diagnostics, as ``build`` prints them (with the source line)."""
+def _key(d: dict[str, Any]) -> tuple[Any, ...]:
+    return (d.get("file"), d.get("line"), d["severity"], d["message"])
+
+
+def _diagnostics(e: Any, printed: set[tuple[Any, ...]] | None = None) -> None:
+    """A shader event's diagnostics, as ``build`` prints them (with the
+    source line); with ``printed``, each only once per batch."""
     lines = e.source_lines or [None] * len(e.diagnostics)
     for d, line in zip(e.diagnostics, lines):
+        if printed is not None:
+            if _key(d) in printed:
+                continue
+            printed.add(_key(d))
         diagnostic(d.get("file"), d.get("line"), d["severity"], d["message"], d.get("included_from", []), line)
+
+
+def _shared(failed: list[Any]) -> None:
+    """As build says it: which shaders a diagnostic printed once failed."""
+    by_key: dict[tuple[Any, ...], list[str]] = {}
+    for e in failed:
+        for d in e.diagnostics:
+            by_key.setdefault(_key(d), []).append(e.source)
+    for (file, line, severity, _), sources in by_key.items():
+        if len(sources) > 1:
+            where = (file + (f":{line}" if line else "")) if file else "(no file)"
+            click.echo(f"{where}: the {severity} above is in {len(sources)} shaders: " + ", ".join(sources), err=True)
 
 
 def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None:
@@ -96,9 +117,11 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
         sys.stdout.flush()
         return
     built = [e for e in events if e.event == "built"]
+    failed = [e for e in events if e.event == "failed"]
+    printed: set[tuple[Any, ...]] = set()
     for e in events:
         if e.event == "failed":
-            _diagnostics(e)
+            _diagnostics(e, printed)
             click.echo(f"failed    {e.source} (kept the last good {e.output})" if e.extra.get("kept_last_good")
                        else f"failed    {e.source}", err=True)
         elif e.event == "removed":
@@ -117,9 +140,10 @@ def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None
                 click.echo(f"built     {e.source} -> {e.output} ({e.seconds * 1000:.0f} ms)", err=True)
             if not quiet:
                 _diagnostics(e)
-    if built and not quiet:
+    _shared(failed)
+    if (built or failed) and not quiet:
         n = sum(1 for e in built if e.changed)
-        click.echo(f"{len(built)} built ({n} changed)", err=True)
+        click.echo(f"{len(built)} built ({n} changed)" + (f", {len(failed)} failed" if failed else ""), err=True)
 
 
 def _exec(cmd: str, events: list[Any], as_json: bool) -> None:
