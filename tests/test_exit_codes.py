@@ -37,23 +37,24 @@ def test_every_error_derives_from_the_root() -> None:
 INTERRUPTED = "interrupted: outputs written so far are complete; the next build does the rest"
 
 
-def interrupted(tmp_path: Path, command: str) -> tuple[int, str, int]:
-    """``himalaya-shaderc COMMAND s -o o -j 2`` on 4 x FORK_AT shaders
+def interrupted(tmp_path: Path, command: str, *args: str) -> tuple[int, str, int]:
+    """``himalaya-shaderc COMMAND s -o o -j 2 ARGS`` on 4 x FORK_AT shaders
     (forked workers, and enough left to do when the first output
     appears), sent SIGINT once that output is there: (exit status,
-    stderr, shaders in the tree)."""
+    stderr, shaders in the tree); stdout is kept in ``tmp_path/stdout``."""
     from support import _environment, compute_shaders, write
 
     n = 4 * FORK_AT
     write(tmp_path, compute_shaders(n))
-    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", command, "s", "-o", "o", "-j", "2"],
+    p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", command, "s", "-o", "o", "-j", "2", *args],
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=_environment(None))
     deadline = time.monotonic() + 60
     while not list((tmp_path / "o").glob("*.spv")) and time.monotonic() < deadline:
         time.sleep(0.01)
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=60)
+    out, err = p.communicate(timeout=60)
+    (tmp_path / "stdout").write_text(out)
     assert "Traceback" not in err and "Aborted!" not in err
     return p.returncode, err, n
 
@@ -87,6 +88,18 @@ def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path: Pat
     assert err.splitlines()[-1] == INTERRUPTED, err
     assert "watching" not in err
     assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < n
+
+
+def test_an_interrupted_json_run_still_prints_its_json(tmp_path: Path) -> None:
+    """build --json: one document, ``{"error": ...}``, as a usage error
+    gives; watch --json: its stream ends with an error event."""
+    rc, err, _ = interrupted(tmp_path / "b", "build", "--json")
+    assert rc == 130, err
+    assert json.loads((tmp_path / "b" / "stdout").read_text()) == {"error": INTERRUPTED}
+    rc, err, _ = interrupted(tmp_path / "w", "watch", "--json")
+    assert rc == 130, err
+    last = json.loads((tmp_path / "w" / "stdout").read_text().splitlines()[-1])
+    assert last["event"] == "error" and last["diagnostics"] == [{"severity": "error", "message": INTERRUPTED}]
 
 
 def test_ctrl_c_while_the_cli_imports_exits_130_without_a_traceback(tmp_path) -> None:

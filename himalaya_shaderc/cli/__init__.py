@@ -55,9 +55,21 @@ def _interrupted() -> None:
     """Ctrl-C: every file is written whole or not at all (cache.files), so
     say what stays and exit 130 (click may not be imported yet)."""
     writes = sys.argv[1:2] in (["build"], ["watch"])
-    done = ": outputs written so far are complete; the next build does the rest" if writes else ""
+    message = "interrupted" + (": outputs written so far are complete; the next build does the rest" if writes else "")
+    args = sys.argv[1:]
     try:
-        sys.stderr.write("interrupted" + done + "\n")
+        if "--json" in (args[:args.index("--")] if "--" in args else args):     # the document it promised
+            import json
+
+            if args[:1] == ["watch"]:       # its stream of events ends with an error event
+                from ..watch import Event
+
+                doc = Event("error", diagnostics=[{"severity": "error", "message": message}]).to_json()
+            else:
+                doc = {"error": message}
+            sys.stdout.write(json.dumps(doc) + "\n")
+            sys.stdout.flush()
+        sys.stderr.write(message + "\n")
         sys.stderr.flush()
     except (OSError, ValueError):
         pass
