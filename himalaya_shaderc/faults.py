@@ -28,7 +28,8 @@ class FaultPlan:
     when it starts. The atomic writer lets ``write`` put a temp file's bytes:
     with ``kill_at_write`` set, the process SIGKILLs itself half-way through
     its Nth write, after half the bytes reached the temp file (a writer
-    killed mid-write). A forked child counts its own writes from where the
+    killed mid-write); with ``stall_at_write``, it stops there for an hour
+    instead (a writer an interrupt finds mid-write). A forked child counts its own writes from where the
     fork found the count.
     """
 
@@ -38,6 +39,7 @@ class FaultPlan:
     kill_at_write: int = 0                   # the write that SIGKILLs the process half-way (1 = first; 0 = none)
     kill_once: Path | None = None            # only the process that removes this file dies; the others go on
     kill_under: Path | None = None           # only writes into this folder count
+    stall_at_write: int = 0                  # the write that stops half-way for an hour (a writer caught mid-write)
     _writes: list[int] = dataclasses.field(default_factory=lambda: [0], compare=False, repr=False)
 
     def starting(self) -> None:
@@ -55,13 +57,16 @@ class FaultPlan:
     def write(self, f: BinaryIO, path: Path, data: bytes) -> None:
         """Write ``data``, bound for ``path``, to the open temp file ``f``
         (all of it, unless this is the write that kills the process)."""
-        if self.kill_at_write:
+        if self.kill_at_write or self.stall_at_write:
             if self.kill_under is None or Path(path).resolve().is_relative_to(self.kill_under.resolve()):
                 self._writes[0] += 1
-            if self._writes[0] == self.kill_at_write and self._armed():
+            n = self._writes[0]
+            if n and n in (self.kill_at_write, self.stall_at_write) and self._armed():
                 f.write(data[:len(data) // 2])
                 f.flush()
-                os.kill(os.getpid(), signal.SIGKILL)
+                if n == self.kill_at_write:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                time.sleep(3600)
         f.write(data)
 
     def _armed(self) -> bool:

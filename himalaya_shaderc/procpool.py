@@ -145,6 +145,7 @@ class ProcessPool:
             try:
                 die_with_parent(parent)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)    # the parent handles Ctrl-C and stops us
+                signal.signal(signal.SIGTERM, _unwind)          # ``stop``: a write in progress cleans up
                 ours.close()
                 for p in self.procs:
                     p.conn.close()
@@ -303,6 +304,28 @@ class ProcessPool:
         if self.queue:
             self.spawn(len(self.procs) + 1)
 
+    def stop(self, grace: float = 1.0) -> None:
+        """End every worker now, as on Ctrl-C: each is asked to unwind
+        (SIGTERM: an atomic write in progress removes its temp file) and
+        killed if it has not exited within ``grace`` seconds (a compile in
+        foreign code runs to its end first)."""
+        from multiprocessing.connection import wait
+
+        self.queue.clear()
+        for p in self.procs:
+            try:
+                os.kill(p.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        end = time.monotonic() + grace
+        for p in list(self.procs):
+            while wait([p.conn], max(0.0, end - time.monotonic())):
+                try:
+                    p.conn.recv()       # a result it sent before the signal: dropped
+                except (EOFError, OSError):
+                    break
+        self.close(kill=True)
+
     def close(self, kill: bool = False) -> None:
         """End every worker: at once (``kill``), or once it finished its task
         (results not yet taken are dropped) and closed its socket to exit."""
@@ -330,6 +353,12 @@ class ProcessPool:
         for p in list(self.procs):
             self._drop(p)
         _reap()
+
+
+def _unwind(signum: int, frame: Any) -> None:
+    """A worker's SIGTERM: leave through the exception handlers, which
+    remove a temp file being written."""
+    raise SystemExit(1)
 
 
 def _exit_later(pid: int) -> None:

@@ -6,7 +6,7 @@ refuse workers and SIGKILL writers half-way without any hook in the package.
 
 runs ``python -m MODULE ARGS...`` in this process; PLAN is the plan as JSON
 (``plan_json``): {"crash_at": [...], "hang_at": [...], "refuse_start": bool,
-"kill_at_write": N, "kill_once": FLAG, "kill_under": DIR}. The plan becomes
+"kill_at_write": N, "kill_once": FLAG, "kill_under": DIR, "stall_at_write": N}. The plan becomes
 the default plan of every worker pool the process makes (compile workers,
 Vulkan workers) and of every atomic write: the output writers (builder/,
 pipelines/, the build index) take no plan, so ``atomic_write`` is swapped
@@ -35,7 +35,8 @@ def plan_json(plan: FaultPlan) -> str:
     doc: dict[str, Any] = {"crash_at": sorted(plan.crash_at), "hang_at": sorted(plan.hang_at),
                            "refuse_start": plan.refuse_start, "kill_at_write": plan.kill_at_write,
                            "kill_once": plan.kill_once and str(plan.kill_once),
-                           "kill_under": plan.kill_under and str(plan.kill_under)}
+                           "kill_under": plan.kill_under and str(plan.kill_under),
+                           "stall_at_write": plan.stall_at_write}
     return json.dumps(doc)
 
 
@@ -44,7 +45,8 @@ def plan_of(text: str) -> FaultPlan:
     return FaultPlan(crash_at=frozenset(doc.get("crash_at", ())), hang_at=frozenset(doc.get("hang_at", ())),
                      refuse_start=bool(doc.get("refuse_start")), kill_at_write=int(doc.get("kill_at_write", 0)),
                      kill_once=Path(doc["kill_once"]) if doc.get("kill_once") else None,
-                     kill_under=Path(doc["kill_under"]) if doc.get("kill_under") else None)
+                     kill_under=Path(doc["kill_under"]) if doc.get("kill_under") else None,
+                     stall_at_write=int(doc.get("stall_at_write", 0)))
 
 
 def command(plan: FaultPlan, *module_args: str) -> list[str]:

@@ -90,6 +90,29 @@ def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path: Pat
     assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < n
 
 
+def test_ctrl_c_while_workers_write_leaves_no_temp_file(tmp_path: Path) -> None:
+    """The forked workers are each caught half-way through writing their
+    first output when Ctrl-C comes: they are stopped so that their temp
+    files go, not killed with the temp files left behind."""
+    from faults import command
+    from support import _environment, compute_shaders, write
+
+    from himalaya_shaderc.faults import FaultPlan
+
+    write(tmp_path, compute_shaders(4 * FORK_AT))
+    plan = FaultPlan(stall_at_write=1, kill_under=tmp_path / "o")
+    p = subprocess.Popen(command(plan, "himalaya_shaderc", "build", "s", "-o", "o", "-j", "2"), cwd=tmp_path,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_environment(None))
+    deadline = time.monotonic() + 60
+    while len(list((tmp_path / "o").glob(".*.tmp"))) < 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert len(list((tmp_path / "o").glob(".*.tmp"))) == 2, "both workers stall in their first output write"
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert list((tmp_path / "o").glob(".*.tmp")) == []
+
+
 def test_an_interrupted_json_run_still_prints_its_json(tmp_path: Path) -> None:
     """build --json: one document, ``{"error": ...}``, as a usage error
     gives; watch --json: its stream ends with an error event."""

@@ -182,6 +182,9 @@ class MissCompiler:
             return
         try:
             yield from self._from_processes(self.pool)
+        except KeyboardInterrupt:
+            self.pool.stop()        # Ctrl-C: no worker leaves a half-written temp file behind
+            raise
         except BaseException:
             self.pool.close(kill=True)
             raise
