@@ -73,6 +73,8 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     # the manifest lists what the build finished, so a source deleted now has its output removed
     listed = json.loads((tmp_path / "o" / "manifest.json").read_text())["outputs"]
     assert listed and all((tmp_path / "o" / rel).is_file() for rel in listed)
+    logged = json.loads((tmp_path / "cache" / "stats.log").read_text().splitlines()[-1])   # its cache counters
+    assert logged["interrupted"] is True and logged["stored"] >= len(listed)
     gone = sorted(listed)[0]
     (tmp_path / "s" / gone.removesuffix(".spv")).unlink()
     s = cli_json("s", "-o", "o", cwd=tmp_path, check_rc=0)["summary"]     # the next build, in this process

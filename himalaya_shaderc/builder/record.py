@@ -47,9 +47,10 @@ def share_identical(cached: CachedShaderCompiler, groups: list[list[ShaderOutcom
 
 
 def log_and_trim(settings: BuildSettings, cached: CachedShaderCompiler, outcomes: list[ShaderOutcome],
-                 seconds: float, warnings: list[str]) -> dict[str, Any] | None:
+                 seconds: float, warnings: list[str], interrupted: bool = False) -> dict[str, Any] | None:
     """Log this run's cache counters; trim the cache when it outgrew max_size
-    (a warning says what went). Returns the counters logged."""
+    (a warning says what went), unless the run was ``interrupted`` (logged
+    as such). Returns the counters logged."""
     from ..cache import manage
 
     disk = cached.disk
@@ -57,8 +58,10 @@ def log_and_trim(settings: BuildSettings, cached: CachedShaderCompiler, outcomes
         return None
     record = {"command": "build", "shaders": len(outcomes), "seconds": round(seconds, 4), **disk.stats,
               "index_hits": sum(1 for o in outcomes if o.report.from_index), **cached.remote_stats}
+    if interrupted:
+        record["interrupted"] = True
     manage.log_run(disk.dir, record)
-    if settings.max_size and disk.stats["stored"]:
+    if settings.max_size and disk.stats["stored"] and not interrupted:
         size = manage.total_size(disk.dir)
         if size > settings.max_size:
             got = manage.trim(disk.dir, settings.max_size)

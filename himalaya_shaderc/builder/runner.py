@@ -85,7 +85,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         served = serve(writer, outcomes, misses, index)
         compile_misses(misses, outcomes, out_dir)
     except KeyboardInterrupt:
-        _keep_finished(settings, cached, out_dir, outcomes.all(), universe or jobs)
+        _keep_finished(settings, cached, out_dir, outcomes.all(), universe or jobs, time.perf_counter() - start)
         raise
     done = outcomes.all()
 
@@ -114,13 +114,16 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
 
 
 def _keep_finished(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path,
-                   finished: list[ShaderOutcome], every: list[ShaderJob]) -> None:
+                   finished: list[ShaderOutcome], every: list[ShaderJob], seconds: float) -> None:
     """An interrupted build: list the outputs it finished in the manifest
     (as a partial build over ``every``), so that a source deleted before the
-    next build still has its output removed. Nothing else is recorded."""
-    if settings.check or not any(o.ok for o in finished):
+    next build still has its output removed, and log its cache counters.
+    No build index or no-op record is written."""
+    if settings.check:
         return
-    reconcile(settings, cached, out_dir, finished, every, [], tree_depfile=False)
+    if any(o.ok for o in finished):
+        reconcile(settings, cached, out_dir, finished, every, [], tree_depfile=False)
+    log_and_trim(settings, cached, finished, seconds, [], interrupted=True)
 
 
 def _make_out_dir(settings: BuildSettings, out_dir: Path) -> None:
