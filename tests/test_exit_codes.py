@@ -66,7 +66,7 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
 
     rc, err, n = interrupted(tmp_path, "build")
     assert rc == 130, err
-    assert err.splitlines()[-1] == INTERRUPTED, err
+    assert err == INTERRUPTED + "\n"          # no blank line first (a terminal gets one, past its "^C")
     written = len(list((tmp_path / "o").glob("*.spv")))
     assert 0 < written < n
     assert [q.name for q in (tmp_path / "o").iterdir() if q.suffix == ".tmp" or q.name.endswith(".tmp")] == []

@@ -51,6 +51,11 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
+class Interrupted(BaseException):
+    """Ctrl-C in a command, carried past click (group.py), which would
+    print a blank line for it."""
+
+
 def _interrupted() -> None:
     """Ctrl-C: every file is written whole or not at all (cache.files), so
     say what stays and exit 130 (click may not be imported yet)."""
@@ -69,7 +74,7 @@ def _interrupted() -> None:
                 doc = {"error": message}
             sys.stdout.write(json.dumps(doc) + "\n")
             sys.stdout.flush()
-        sys.stderr.write(message + "\n")
+        sys.stderr.write(("\n" if sys.stderr.isatty() else "") + message + "\n")    # a terminal: past its "^C"
         sys.stderr.flush()
     except (OSError, ValueError):
         pass
@@ -82,7 +87,7 @@ def run() -> None:
     (Ctrl-C), even one that lands in an import, exits 130."""
     try:
         _run()
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Interrupted):
         _interrupted()
 
 

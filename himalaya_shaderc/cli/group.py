@@ -6,7 +6,7 @@ import importlib
 import click
 
 from .. import __version__
-from . import COMMANDS, EXIT_TABLE
+from . import COMMANDS, EXIT_TABLE, Interrupted
 
 # Each command's short help, which the group's --help lists, so that it
 # imports no command's module (tests/test_startup.py checks that each
@@ -43,6 +43,12 @@ class _LazyGroup(click.Group):
             super().format_commands(ctx, formatter)
         finally:
             self.listing = False
+
+    def invoke(self, ctx: click.Context) -> object:
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt as e:      # past click's main, which would print a blank line first
+            raise Interrupted() from e
 
     def resolve_command(self, ctx, args):  # type: ignore[no-untyped-def]
         if args[:2] == ["pipelines", "init"]:
