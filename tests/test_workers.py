@@ -143,10 +143,10 @@ def test_the_parent_builds_the_first_misss_tables_before_it_forks(tmp_path: Path
     assert events == [("built", "450"), ("fork", "")]      # once, in the parent, before the workers exist
 
 
-def test_a_threaded_build_starts_the_first_misss_tables_while_it_looks_up_the_rest(tmp_path: Path,
-                                                                                 monkeypatch: Any) -> None:
-    """Few misses (no fork): the tables of the first miss are built on a
-    thread from the moment it is found, not when the last lookup is done."""
+def test_a_threaded_build_builds_no_tables_ahead(tmp_path: Path, monkeypatch: Any) -> None:
+    """Few misses (no fork): each compile builds the tables it needs. A
+    thread building them ahead made a leaf edit slower and a header edit
+    no faster (interleaved A/B, docs/performance.md)."""
     from himalaya_shaderc.builder import workers
     from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
 
@@ -168,4 +168,4 @@ def test_a_threaded_build_starts_the_first_misss_tables_while_it_looks_up_the_re
     tree(tmp_path, 3)
     report = run_build_j2(tmp_path)
     assert [s.status.value for s in report.shaders] == ["compiled"] * 3
-    assert events == ["miss", "tables 450", "miss", "miss"]
+    assert events == ["miss", "miss", "miss"]

@@ -15,11 +15,10 @@ thread of its own), compile on threads, no fork.
 
 The first compile of each ``#version`` in a process builds glslang's
 built-in symbol tables, for every stage, which costs as much as dozens of
-compiles. So as soon as a build with more than one job finds its first
-miss, that miss's tables are built on a thread while the parent goes on
-looking up (the C call releases the GIL). A build that forks does so only
-once that thread is done, so that every worker inherits the tables instead
-of building its own; one that compiles on threads starts once they exist.
+compiles. So once a build has found enough misses to fork, the first
+miss's tables are built on a thread while the parent goes on looking up
+(the C call releases the GIL), and the workers are forked only once that
+thread is done: every worker inherits them instead of building its own.
 """
 from __future__ import annotations
 
@@ -106,9 +105,6 @@ class MissCompiler:
         # file watcher's own thread, which a fork would copy in whatever state it is in.
         self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.in_process
                          and not cached.use_memory)
-        # A one-shot build with a second core builds the first miss's tables on a thread while it
-        # looks up the rest (watch's glslang is warm already).
-        self.warms = self.workers > 1 and cached.compiler.engine.in_process and not cached.use_memory
 
     @property
     def takes_unlooked(self) -> bool:
@@ -120,9 +116,9 @@ class MissCompiler:
         """A miss, or (``prep`` None, only when ``takes_unlooked``) a job to look up."""
         if self.pool is None:
             self.waiting.append((i, prep))
-            if not self.prewarmed and prep is not None and self.warms:
-                self._prewarm()
             if self.forkable and len(self.waiting) >= FORK_AT:
+                if not self.prewarmed:
+                    self._prewarm()
                 if self.warming is None or not self.warming.is_alive():
                     self._fork()
             return
@@ -131,7 +127,8 @@ class MissCompiler:
 
     def _prewarm(self) -> None:
         """Start building the first miss's tables on a thread, which
-        ``_fork`` joins; compiles on threads wait for it in glslang."""
+        ``_fork`` joins. Only for a build that forks: a few misses compile on
+        threads, each of which builds the tables it needs anyway."""
         self.prewarmed = True
         engine = self.cached.compiler.engine
         first = next((p for _, p in self.waiting if p is not None), None)
@@ -173,11 +170,9 @@ class MissCompiler:
         return max(1, min(self.workers, cores, self.total))
 
     def results(self) -> Iterator[tuple[int, Any]]:
-        if self.pool is None and self.forkable and len(self.waiting) >= FORK_AT:
+        if self.pool is None and self.prewarmed:
             self._fork()        # the lookups ended while the tables were being built
         if self.pool is None:
-            if self.warming is not None:
-                self.warming.join()     # the first compile would wait for these tables anyway
             yield from self._local(self.waiting)
             return
         try:
