@@ -37,10 +37,10 @@ def test_every_error_derives_from_the_root() -> None:
 INTERRUPTED = "interrupted: outputs written so far are complete; the next build does the rest"
 
 
-def interrupted(tmp_path: Path, command: str, *args: str) -> tuple[int, str, int]:
+def interrupted(tmp_path: Path, command: str, *args: str, after: int = 1) -> tuple[int, str, int]:
     """``himalaya-shaderc COMMAND s -o o -j 2 ARGS`` on 4 x FORK_AT shaders
-    (forked workers, and enough left to do when the first output
-    appears), sent SIGINT once that output is there: (exit status,
+    (forked workers, and enough left to do when the first outputs
+    appear), sent SIGINT once ``after`` outputs are there: (exit status,
     stderr, shaders in the tree); stdout is kept in ``tmp_path/stdout``."""
     from support import _environment, compute_shaders, write
 
@@ -50,7 +50,7 @@ def interrupted(tmp_path: Path, command: str, *args: str) -> tuple[int, str, int
                          cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          env=_environment(None))
     deadline = time.monotonic() + 60
-    while not list((tmp_path / "o").glob("*.spv")) and time.monotonic() < deadline:
+    while len(list((tmp_path / "o").glob("*.spv"))) < after and time.monotonic() < deadline:
         time.sleep(0.01)
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
@@ -64,7 +64,8 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     was kept; no temporary file stays, and the next build finishes the tree."""
     from support import cli_json
 
-    rc, err, n = interrupted(tmp_path, "build")
+    # a worker's output is on disk before the parent has its report: with a few on disk, some are reported
+    rc, err, n = interrupted(tmp_path, "build", after=FORK_AT // 2)
     assert rc == 130, err
     assert err == INTERRUPTED + "\n"          # no blank line first (a terminal gets one, past its "^C")
     written = len(list((tmp_path / "o").glob("*.spv")))
