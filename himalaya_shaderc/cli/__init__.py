@@ -39,6 +39,11 @@ def _wants_json(e: click.ClickException) -> bool:
     ctx = getattr(e, "ctx", None)
     if ctx is None or not any("--json" in getattr(p, "opts", ()) for p in ctx.command.params):
         return False
+    return _asks_json()
+
+
+def _asks_json() -> bool:
+    """Whether the command line has --json (before a "--")."""
     args = sys.argv[1:]
     return "--json" in (args[:args.index("--")] if "--" in args else args)
 
@@ -61,12 +66,11 @@ def _interrupted() -> None:
     say what stays and exit 130 (click may not be imported yet)."""
     writes = sys.argv[1:2] in (["build"], ["watch"])
     message = "interrupted" + (": outputs written so far are complete; the next build does the rest" if writes else "")
-    args = sys.argv[1:]
     try:
-        if "--json" in (args[:args.index("--")] if "--" in args else args):     # the document it promised
+        if _asks_json():        # the document it promised
             import json
 
-            if args[:1] == ["watch"]:       # its stream of events ends with an error event
+            if sys.argv[1:2] == ["watch"]:      # its stream of events ends with an error event
                 from ..watch import Event
 
                 doc = Event("error", diagnostics=[{"severity": "error", "message": message}]).to_json()

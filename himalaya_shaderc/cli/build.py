@@ -13,7 +13,7 @@ from ..options import BUILD_CLI
 from ..stages import ShaderStage
 from . import EXIT_TABLE, main
 from .options import common_build_options
-from .output import diagnostic, fail_with, fancy, json_lines, printable, warn
+from .output import diagnostic, fail_with, fancy, json_lines, printable, shared_failure, warn
 
 
 def settings_from(given: dict[str, Any], check: bool = False, werror: bool = False) -> Any:
@@ -184,8 +184,7 @@ def print_report(report, quiet: bool, verbose: bool, check: bool) -> None:  # ty
         if len(failed) > 1:
             names = [display(x.job.source) + variant_tag(x.job.defines) for x in failed]  # type: ignore[attr-defined]
             where = display(file) + (f":{line}" if line else "") if file else "(no file)"
-            click.echo(f"{where}: the {severity} above is in {len(names)} shaders: "
-                       + ", ".join(names), err=True)
+            shared_failure(where, str(severity), names)
     for s in report.shaders:
         failed = s.status in ("failed", "skipped")     # their diagnostics were printed when they failed
         if verbose:

@@ -82,6 +82,11 @@ def diagnostic(file: str | None, line: int | None, severity: str, message: str, 
         click.echo("\n".join([f"{where}: {severity}: {message}", *rest]), err=True)
 
 
+def shared_failure(where: str, severity: str, names: list[str]) -> None:
+    """After a diagnostic printed once for several shaders: which they are."""
+    click.echo(f"{where}: the {severity} above is in {len(names)} shaders: " + ", ".join(names), err=True)
+
+
 def warn(message: str) -> None:
     click.echo(f"warning: {printable(message)}", err=True)
 

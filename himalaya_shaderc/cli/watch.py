@@ -17,7 +17,7 @@ from ..options import DEFAULT_DEVICE
 from . import EXIT_TABLE, main
 from .build import settings_from
 from .options import common_build_options
-from .output import diagnostic, error, fail_with, warn
+from .output import diagnostic, error, fail_with, shared_failure, warn
 
 CHANGED_ENV = "HIMALAYA_SHADERC_CHANGED"
 REMOVED_ENV = "HIMALAYA_SHADERC_REMOVED"
@@ -107,7 +107,7 @@ def _shared(failed: list[Any]) -> None:
     for (file, line, severity, _), sources in by_key.items():
         if len(sources) > 1:
             where = (file + (f":{line}" if line else "")) if file else "(no file)"
-            click.echo(f"{where}: the {severity} above is in {len(sources)} shaders: " + ", ".join(sources), err=True)
+            shared_failure(where, severity, sources)
 
 
 def _print(events: list[Any], as_json: bool, quiet: bool, verbose: bool) -> None:
