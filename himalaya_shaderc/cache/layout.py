@@ -48,7 +48,7 @@ def is_key_dir(name: str) -> bool:
     return len(name) == 2 and all(c in "0123456789abcdef" for c in name)
 
 
-_ENTRY_FILE = re.compile(r"[0-9a-f]{32}(\.[1-9])?\.(spv|meta)")
+_ENTRY_FILE = re.compile(rf"[0-9a-f]{{32}}(\.[1-{SLOTS - 1}])?\.(spv|meta)")   # a slot's file, slot 0 unnumbered
 
 
 def is_temp_file(name: str) -> bool:

@@ -179,8 +179,6 @@ def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
         tmp = [f for f in others if f.name.endswith(TMP_SUFFIX)]
         if tmp and all(time.time() - f.stat().st_mtime > TMP_AGE_S for f in tmp if f.exists()):
             return "leftover temp file"
-        if len(tmp) != len(others):
-            return f"unexpected file {others[0].name}"
         if not metas and not spvs:
             return None   # a write in progress
     if not metas:
