@@ -168,7 +168,8 @@ def test_verify_names_each_bad_entry_and_the_shader_it_was_for(tmp_path: Path) -
     metas[0].with_suffix(".spv").write_bytes(b"garbage")
     metas[1].write_text("{ not json")
     text = cli("cache", "verify", cwd=tmp_path, check_rc=1).stdout
-    assert text.splitlines()[0] == "checked 4 entries, removed 2 bad entries"
+    assert text.splitlines()[0] == "checked 3 entries and 1 record, removed 2 bad entries"   # as `cache stats` counts
+    assert text.splitlines()[-1] == "the next build compiles their shaders again", text
     assert f"  {metas[0].stem} ({source}): the .spv is not SPIR-V" in text.splitlines(), text
     assert any(line.startswith(f"  {metas[1].stem}: ") for line in text.splitlines()), text   # no source to name
     third = json.loads(metas[2].read_text())["source"]
@@ -176,7 +177,7 @@ def test_verify_names_each_bad_entry_and_the_shader_it_was_for(tmp_path: Path) -
     got = json.loads(cli("cache", "verify", "--json", cwd=tmp_path, check_rc=1).stdout)
     assert got["bad"] == [{"key": metas[2].stem, "source": third, "reason": "the .spv is not SPIR-V"}]
     one = cli("cache", "verify", cwd=tmp_path, check_rc=0).stdout
-    assert one.splitlines() == ["checked 1 entry, removed 0 bad entries"]     # the build index
+    assert one.splitlines() == ["checked 0 entries and 1 record, removed 0 bad entries"]     # the build index
 
 
 def test_a_folder_that_is_no_cache_is_refused_and_nothing_in_it_is_deleted(tmp_path: Path) -> None:

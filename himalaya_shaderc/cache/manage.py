@@ -199,15 +199,17 @@ def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
 
 
 def verify(cache_dir: Path) -> dict[str, Any]:
-    """Check every entry; remove the bad ones. Returns {"checked",
+    """Check every entry; remove the bad ones. Returns {"checked" (shader
+    entries and auxiliary records), "records" (of those, the records),
     "removed", "reasons" (reason -> count), "bad" (each removed entry's
     "key", "source" (the shader it was for, None where its .meta could not
     tell) and "reason"), "not_cache_files" (left alone)}."""
-    checked = removed = 0
+    checked = removed = records = 0
     reasons: dict[str, int] = {}
     bad_entries: list[dict[str, Any]] = []
     for e in list(iter_entries(cache_dir)):
         if "/" in e.key:
+            records += 1
             bad = None
             if e.files[0].suffix == ".json":
                 try:
@@ -222,7 +224,7 @@ def verify(cache_dir: Path) -> dict[str, Any]:
             _remove(e)
             removed += 1
             reasons[bad] = reasons.get(bad, 0) + 1
-    return {"checked": checked, "removed": removed, "reasons": reasons, "bad": bad_entries,
+    return {"checked": checked, "records": records, "removed": removed, "reasons": reasons, "bad": bad_entries,
             "not_cache_files": foreign_files(cache_dir)}
 
 

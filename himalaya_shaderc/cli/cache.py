@@ -129,7 +129,9 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
         got = manage.verify(_dir(cache_dir))
     shown = got["bad"][:VERIFY_LISTED]
     noun = "entry" if got["removed"] == 1 else "entries"
-    lines = [f"checked {_entries(got['checked'])}, removed {got['removed']} bad {noun}"]
+    records = got["records"]
+    lines = [f"checked {_entries(got['checked'] - records)} and {records} record{'' if records == 1 else 's'}, "
+             f"removed {got['removed']} bad {noun}"]
     lines += [f"  {b['key']}" + (f" ({b['source']})" if b["source"] else "") + f": {b['reason']}" for b in shown]
     if len(got["bad"]) > len(shown):
         lines.append(f"  and {len(got['bad']) - len(shown)} more (--json lists them all); by reason:")
@@ -138,6 +140,8 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
     if foreign:
         more = f" and {len(foreign) - VERIFY_LISTED} more" if len(foreign) > VERIFY_LISTED else ""
         lines.append(f"left alone, not cache files: {', '.join(foreign[:VERIFY_LISTED])}{more}")
+    if got["removed"]:
+        lines.append("the next build compiles their shaders again")
     _out(got, as_json, "\n".join(lines))
     sys.exit(EXIT_FAILED if got["removed"] else EXIT_OK)
 
