@@ -99,3 +99,12 @@ class SBTError(HimalayaError):
     """The device limits make the requested shader binding table impossible."""
 
     exit_code = EXIT_FAILED
+
+
+class BuildInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a build, after ``done`` of its ``total`` shaders were
+    finished (their outputs written and listed in the manifest)."""
+
+    def __init__(self, done: int, total: int) -> None:
+        super().__init__(f"{done} of {total} shaders done")
+        self.done, self.total = done, total

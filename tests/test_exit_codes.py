@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -34,7 +35,8 @@ def test_every_error_derives_from_the_root() -> None:
     assert issubclass(SBTError, errors.HimalayaError)
 
 
-INTERRUPTED = "interrupted: outputs written so far are complete; the next build does the rest"
+INTERRUPTED = re.compile(rf"interrupted after (\d+) of {4 * FORK_AT} shaders: outputs written so far are "
+                         r"complete; the next build does the rest")      # interrupted()'s tree
 
 
 def interrupted(tmp_path: Path, command: str, *args: str, after: int = 1) -> tuple[int, str, int]:
@@ -67,13 +69,15 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     # a worker's output is on disk before the parent has its report: with a few on disk, some are reported
     rc, err, n = interrupted(tmp_path, "build", after=FORK_AT // 2)
     assert rc == 130, err
-    assert err == INTERRUPTED + "\n"          # no blank line first (a terminal gets one, past its "^C")
+    said = INTERRUPTED.fullmatch(err.removesuffix("\n"))    # no blank line first (a terminal gets one, past its "^C")
+    assert said, err
     written = len(list((tmp_path / "o").glob("*.spv")))
     assert 0 < written < n
     assert [q.name for q in (tmp_path / "o").iterdir() if q.suffix == ".tmp" or q.name.endswith(".tmp")] == []
     # the manifest lists what the build finished, so a source deleted now has its output removed
     listed = json.loads((tmp_path / "o" / "manifest.json").read_text())["outputs"]
     assert listed and all((tmp_path / "o" / rel).is_file() for rel in listed)
+    assert int(said.group(1)) == len(listed)           # the message counts what the manifest lists
     logged = json.loads((tmp_path / "cache" / "stats.log").read_text().splitlines()[-1])   # its cache counters
     assert logged["interrupted"] is True and logged["stored"] >= len(listed)
     gone = sorted(listed)[0]
@@ -88,7 +92,7 @@ def test_ctrl_c_during_watchs_start_up_build_says_so_and_exits_130(tmp_path: Pat
     while its first build runs, it says what build says and exits 130."""
     rc, err, n = interrupted(tmp_path, "watch")
     assert rc == 130, err
-    assert err.splitlines()[-1] == INTERRUPTED, err
+    assert INTERRUPTED.fullmatch(err.splitlines()[-1]), err
     assert "watching" not in err
     assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < n
 
@@ -121,11 +125,13 @@ def test_an_interrupted_json_run_still_prints_its_json(tmp_path: Path) -> None:
     gives; watch --json: its stream ends with an error event."""
     rc, err, _ = interrupted(tmp_path / "b", "build", "--json")
     assert rc == 130, err
-    assert json.loads((tmp_path / "b" / "stdout").read_text()) == {"error": INTERRUPTED}
+    doc = json.loads((tmp_path / "b" / "stdout").read_text())
+    assert list(doc) == ["error"] and INTERRUPTED.fullmatch(doc["error"]), doc
     rc, err, _ = interrupted(tmp_path / "w", "watch", "--json")
     assert rc == 130, err
     last = json.loads((tmp_path / "w" / "stdout").read_text().splitlines()[-1])
-    assert last["event"] == "error" and last["diagnostics"] == [{"severity": "error", "message": INTERRUPTED}]
+    assert last["event"] == "error" and [d["severity"] for d in last["diagnostics"]] == ["error"]
+    assert INTERRUPTED.fullmatch(last["diagnostics"][0]["message"]), last
 
 
 def test_ctrl_c_while_the_cli_imports_exits_130_without_a_traceback(tmp_path) -> None:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from ..cache.compiler import CachedShaderCompiler
 from ..compile import ShaderCompiler
-from ..errors import EnvironmentError_
+from ..errors import BuildInterrupted, EnvironmentError_
 from ..paths import display
 from .forecast import forecast
 from .outcome import Outcomes, Progress, ShaderOutcome
@@ -84,9 +84,10 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     try:
         served = serve(writer, outcomes, misses, index)
         compile_misses(misses, outcomes, out_dir)
-    except KeyboardInterrupt:
-        _keep_finished(settings, cached, out_dir, outcomes.all(), universe or jobs, time.perf_counter() - start)
-        raise
+    except KeyboardInterrupt as e:
+        finished = outcomes.all()
+        _keep_finished(settings, cached, out_dir, finished, universe or jobs, time.perf_counter() - start)
+        raise BuildInterrupted(sum(1 for o in finished if o.ok), len(jobs)) from e
     done = outcomes.all()
 
     every = universe if universe is not None else jobs

@@ -61,11 +61,14 @@ class Interrupted(BaseException):
     print a blank line for it."""
 
 
-def _interrupted() -> None:
+def _interrupted(exc: BaseException | None = None) -> None:
     """Ctrl-C: every file is written whole or not at all (cache.files), so
-    say what stays and exit 130 (click may not be imported yet)."""
+    say what stays (how much, when ``exc`` or its cause is a
+    BuildInterrupted) and exit 130 (click may not be imported yet)."""
     writes = sys.argv[1:2] in (["build"], ["watch"])
-    message = "interrupted" + (": outputs written so far are complete; the next build does the rest" if writes else "")
+    counts = next((e for e in (exc, exc and exc.__cause__) if e is not None and hasattr(e, "done")), None)
+    message = "interrupted" + (f" after {counts.done} of {counts.total} shaders" if counts is not None else "") + (
+        ": outputs written so far are complete; the next build does the rest" if writes else "")
     try:
         if _asks_json():        # the document it promised
             import json
@@ -91,8 +94,8 @@ def run() -> None:
     (Ctrl-C), even one that lands in an import, exits 130."""
     try:
         _run()
-    except (KeyboardInterrupt, Interrupted):
-        _interrupted()
+    except (KeyboardInterrupt, Interrupted) as e:
+        _interrupted(e)
 
 
 def _run() -> None:
@@ -120,11 +123,11 @@ def _run() -> None:
         main(standalone_mode=False)
     except click.exceptions.Abort as e:
         if isinstance(e.__cause__, KeyboardInterrupt):
-            _interrupted()
+            _interrupted(e.__cause__)
         click.echo("Aborted!", err=True)
         sys.exit(EXIT_FAILED)
-    except KeyboardInterrupt:
-        _interrupted()
+    except KeyboardInterrupt as e:
+        _interrupted(e)
     except click.exceptions.Exit as e:
         sys.exit(e.exit_code)
     except click.ClickException as e:
