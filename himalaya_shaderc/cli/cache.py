@@ -102,7 +102,7 @@ def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
     with _clean_errors():
         limit = parse_size(max_size)
         got = manage.trim(_dir(cache_dir), limit)
-    _out(got, as_json, f"removed {got['removed']} entries, freed {manage.human_size(got['freed'])}; "
+    _out(got, as_json, f"removed {_count(got['removed'], 'entry', 'entries')}, freed {manage.human_size(got['freed'])}; "
                        f"the cache now holds {manage.human_size(got['size'])}")
 
 
@@ -115,7 +115,7 @@ def clear(cache_dir: Path | None, as_json: bool) -> None:
 
     with _clean_errors():
         got = manage.clear(_dir(cache_dir))
-    _out(got, as_json, f"removed {got['removed']} entries, freed {manage.human_size(got['freed'])}")
+    _out(got, as_json, f"removed {_count(got['removed'], 'entry', 'entries')}, freed {manage.human_size(got['freed'])}")
 
 
 @cache.command(epilog=VERIFY_EXIT_TABLE)
@@ -128,10 +128,9 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
     with _clean_errors():
         got = manage.verify(_dir(cache_dir))
     shown = got["bad"][:VERIFY_LISTED]
-    noun = "entry" if got["removed"] == 1 else "entries"
     records = got["records"]
-    lines = [f"checked {_entries(got['checked'] - records)} and {records} record{'' if records == 1 else 's'}, "
-             f"removed {got['removed']} bad {noun}"]
+    lines = [f"checked {_count(got['checked'] - records, 'entry', 'entries')} and "
+             f"{_count(records, 'record', 'records')}, removed {_count(got['removed'], 'bad entry', 'bad entries')}"]
     lines += [f"  {b['key']}" + (f" ({b['source']})" if b["source"] else "") + f": {b['reason']}" for b in shown]
     if len(got["bad"]) > len(shown):
         lines.append(f"  and {len(got['bad']) - len(shown)} more (--json lists them all); by reason:")
@@ -146,8 +145,9 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
     sys.exit(EXIT_FAILED if got["removed"] else EXIT_OK)
 
 
-def _entries(n: int) -> str:
-    return f"{n} entry" if n == 1 else f"{n} entries"
+def _count(n: int, one: str, many: str) -> str:
+    """``n`` and the noun that goes with it: "1 entry", "3 entries"."""
+    return f"{n} {one if n == 1 else many}"
 
 
 def _out(got: dict[str, Any], as_json: bool, text: str) -> None:
