@@ -29,8 +29,8 @@ class FaultPlan:
     with ``kill_at_write`` set, the process SIGKILLs itself half-way through
     its Nth write, after half the bytes reached the temp file (a writer
     killed mid-write); with ``stall_at_write``, it stops there for an hour
-    instead (a writer an interrupt finds mid-write). A forked child counts its own writes from where the
-    fork found the count.
+    instead (a writer an interrupt finds mid-write). A forked child counts
+    its own writes from where the fork found the count.
     """
 
     crash_at: frozenset[str] = frozenset()   # reaching one, the worker dies by SIGSEGV (a crashing compiler or driver)

@@ -75,8 +75,8 @@ def watch(as_json: bool, quiet: bool, verbose: bool, pipelines_file: Path | None
             if not as_json and not quiet and events:
                 click.echo(f"watching {', '.join(display(p) for p in watcher.watched_paths())} (Ctrl-C stops)", err=True)
     except KeyboardInterrupt:
-        stop.set()
         if not started:
+            stop.set()
             raise       # the start-up build was cut short: exit 130 and say what was kept, as build does
     stop.set()
     sys.exit(EXIT_OK)
