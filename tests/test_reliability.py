@@ -20,6 +20,7 @@ from support import cli, cli_json, write
 from faults import command as fault_command
 
 from himalaya_shaderc.builder.workers import FORK_AT
+from himalaya_shaderc.cache.files import temp_path
 from himalaya_shaderc.faults import FaultPlan
 
 
@@ -63,7 +64,7 @@ def test_killed_writer_debris_is_cleaned_later(tmp_path: Path) -> None:
     assert not list((tmp_path / "build").rglob(".*.tmp"))
     # a killed cache writer's debris too (an old temp file beside an entry): verify removes and counts it
     key_dir = next(d for d in (tmp_path / "cache").iterdir() if len(d.name) == 2)
-    (key_dir / f".{key_dir.name}00.meta.x1y2z3.tmp").write_bytes(b'{"format"')
+    temp_path(key_dir / f"{key_dir.name}00.meta", "a1b2c3d4e5f6").write_bytes(b'{"format"')
     cache_debris = list((tmp_path / "cache").rglob(".*.tmp"))
     for d in cache_debris:
         os.utime(d, (old, old))

@@ -57,7 +57,7 @@ def share_blobs(cache_dir: Path, groups: list[list["ShaderOutcome"]]) -> None:
             continue
         for k in keys[1:]:
             other = layout.spv(k)
-            tmp = temp_path(other, f"{os.getpid()}.link")
+            tmp = temp_path(other)
             try:
                 ost = os.stat(other)
                 if (ost.st_dev, ost.st_ino) == (st.st_dev, st.st_ino) or ost.st_size != st.st_size:

@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..cache.files import atomic_write, file_digest
+from ..cache.files import atomic_write, file_digest, is_temp_name
 from ..paths import depfile_of, folder_prefix
 
 MANIFEST = "manifest.json"
@@ -118,9 +118,9 @@ TMP_DEBRIS_AGE_S = 60
 
 
 def remove_debris(out_dir: Path, dirs: set[Path]) -> int:
-    """Remove temp files of our atomic writes (``.<name>.<random>.tmp``)
-    older than a minute from ``dirs``: left by a build that was killed. A
-    younger one may belong to a build running now."""
+    """Remove temp files of our atomic writes (``files.temp_path``'s names,
+    nothing else) older than a minute from ``dirs``: left by a build that
+    was killed. A younger one may belong to a build running now."""
     import time
 
     removed = 0
@@ -131,7 +131,7 @@ def remove_debris(out_dir: Path, dirs: set[Path]) -> int:
         except OSError:
             continue
         for e in entries:
-            if e.name.startswith(".") and e.name.endswith(".tmp") and e.is_file(follow_symlinks=False):
+            if is_temp_name(e.name) and e.is_file(follow_symlinks=False):
                 try:
                     if now - e.stat(follow_symlinks=False).st_mtime > TMP_DEBRIS_AGE_S:
                         os.unlink(e.path)

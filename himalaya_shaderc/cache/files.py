@@ -4,12 +4,15 @@ stat-keyed memo of digests.
 
 A write goes to a unique temp file beside its target, then os.replace: a
 reader sees the old file or the new one, never half of one, and a writer
-killed mid-way leaves only a ``.<name>.<random>.tmp`` that ``cache verify``
-and the output reconciler clean up later.
+killed mid-way leaves only a temp file ``.<name>.hsc-<12 hex>.tmp`` that
+``cache verify`` and the output reconciler clean up later. They remove only
+names of exactly that form (``is_temp_name``): a user's ``.notes.tmp`` is
+not ours.
 """
 from __future__ import annotations
 
 import os
+import re
 import threading
 from pathlib import Path
 
@@ -19,19 +22,32 @@ from ..faults import NO_FAULTS, FaultPlan
 
 
 
-def temp_path(path: Path, tag: str) -> Path:
-    """The temp file ``.<name>.<tag>.tmp`` beside ``path``: hidden, and
-    swept as a killed writer's debris once old."""
-    return path.with_name(f".{path.name}.{tag}.tmp")
+_TEMP_NAME = re.compile(r"\..+\.hsc-[0-9a-f]{12}\.tmp")
+
+
+def temp_path(path: Path, tag: str | None = None) -> Path:
+    """The temp file ``.<name>.hsc-<tag>.tmp`` beside ``path`` (``tag``: 12
+    hex digits, random when not given): hidden, and swept as a killed
+    writer's debris once old."""
+    tag = os.urandom(6).hex() if tag is None else tag
+    if not re.fullmatch(r"[0-9a-f]{12}", tag):
+        raise ValueError(f"a temp file's tag is 12 hex digits, not {tag!r}")
+    return path.with_name(f".{path.name}.hsc-{tag}.tmp")
+
+
+def is_temp_name(name: str) -> bool:
+    """Whether ``name`` is a temp file that ``temp_path`` makes: the only
+    temp files any sweep removes."""
+    return _TEMP_NAME.fullmatch(name) is not None
 
 
 def _create_temp(path: Path) -> tuple[int, str]:
-    """A new, unique ``.<name>.<random>.tmp`` beside ``path``, created with
+    """A new, unique ``temp_path`` beside ``path``, created with
     mode 0666 less the umask, as any tool creates its files (mkstemp's 0600
     would hide outputs and a shared cache from other users)."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
     for _ in range(100):
-        tmp = str(temp_path(path, os.urandom(6).hex()))
+        tmp = str(temp_path(path))
         try:
             return os.open(tmp, flags, 0o666), tmp
         except FileExistsError:

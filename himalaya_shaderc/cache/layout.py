@@ -4,7 +4,7 @@
 
     <cache>/<key[:2]>/<key>.spv, <key>.meta      a key's newest result
     <cache>/<key[:2]>/<key>.<n>.spv, .meta       its older results (n < SLOTS)
-    <cache>/<key[:2]>/.<name>.<random>.tmp       a write in progress (or a killed writer's debris)
+    <cache>/<key[:2]>/.<name>.hsc-<hex>.tmp      a write in progress (or a killed writer's debris)
     <cache>/stats.log                            one JSON line per build
     <cache>/builds/<name>                        build indexes
     <cache>/pipelines/<key[:2]>/<key>.json       a pipeline's verdict
@@ -21,9 +21,10 @@ import os
 import re
 from pathlib import Path
 
+from .files import is_temp_name
+
 SLOTS = 4   # results kept per key: one per include set, newest first (ccache's direct-mode manifest)
 STATS_LOG = "stats.log"
-TMP_SUFFIX = ".tmp"
 ENTRY_SUFFIXES = ("meta", "spv")
 AUX_DIRS = ("builds", "pipelines", "reflect", "remote")
 DEFAULT_DIR = "cache"     # the cache folder's name inside a project, when none is given
@@ -52,8 +53,9 @@ _ENTRY_FILE = re.compile(rf"[0-9a-f]{{32}}(\.[1-{SLOTS - 1}])?\.(spv|meta)")   #
 
 
 def is_temp_file(name: str) -> bool:
-    """Whether ``name`` is one of our writes in progress (or a killed writer's debris)."""
-    return name.startswith(".") and name.endswith(TMP_SUFFIX)
+    """Whether ``name`` is one of our writes in progress (or a killed
+    writer's debris): exactly the names ``files.temp_path`` makes."""
+    return is_temp_name(name)
 
 
 def is_entry_file(key_dir: str, name: str) -> bool:

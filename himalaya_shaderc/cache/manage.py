@@ -18,7 +18,7 @@ from typing import Any, Iterator
 
 from .entry import EntryState, judge
 from .files import atomic_write
-from .layout import (AUX_DIRS, SLOTS, STATS_LOG, TMP_SUFFIX, CacheLayout, append_stats_line, is_aux_file,
+from .layout import (AUX_DIRS, SLOTS, STATS_LOG, CacheLayout, append_stats_line, is_aux_file,
                      is_entry_file, is_key_dir, is_temp_file, slot_stem)
 
 STATS_KEEP = 1000          # lines kept in stats.log by trim
@@ -176,7 +176,7 @@ def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
     if not files:
         return None
     if others:
-        tmp = [f for f in others if f.name.endswith(TMP_SUFFIX)]
+        tmp = [f for f in others if is_temp_file(f.name)]
         if tmp and all(time.time() - f.stat().st_mtime > TMP_AGE_S for f in tmp if f.exists()):
             return "leftover temp file"
         if not metas and not spvs:

@@ -205,7 +205,7 @@ def _settle(path: Path, rec: dict[str, Any], settled: list[tuple[str, Sig]]) -> 
     refreshing its index): the next replay reads none of them."""
     done = {p for p, _ in settled}
     rec = dict(rec, hash=[(p, d) for p, d in rec["hash"] if p not in done], stat=rec["stat"] + settled)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")    # cache.files.atomic_write, without its imports
+    tmp = path.with_name(f".{path.name}.hsc-{os.urandom(6).hex()}.tmp")    # cache.files.temp_path, without its imports
     try:
         tmp.write_bytes(marshal.dumps(rec))
         os.replace(tmp, path)

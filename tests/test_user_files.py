@@ -1,0 +1,29 @@
+"""Files the tool must never touch: a user's files in OUT and in a folder
+given as the cache by mistake, files outside the tree reached through a
+link, and a state folder someone else prepared (issue 26, section 4)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from support import cli, cli_json, write
+
+FRAG = "#version 450\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({}, 0.0, 0.0, 1.0); }}\n"
+OLD = 10 ** 9     # an mtime long past any debris age
+
+
+def test_debris_sweep_removes_only_our_temp_names(tmp_path: Path) -> None:
+    from himalaya_shaderc.cache.files import temp_path
+
+    write(tmp_path, {"src/a.frag": FRAG.format("0.0")})
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    out = tmp_path / "build/shaders"
+    users = [out / ".notes.tmp", out / ".vimrc.tmp", out / ".a.frag.spv.123.tmp"]
+    ours = temp_path(out / "a.frag.spv", "a1b2c3d4e5f6")
+    for p in users + [ours]:
+        p.write_text("keep me")
+        os.utime(p, (OLD, OLD))
+    write(tmp_path, {"src/a.frag": FRAG.format("0.5")})
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    assert [p.name for p in users if not p.exists()] == []
+    assert not ours.exists()
