@@ -83,6 +83,19 @@ def test_size_suffixes_and_bad_sizes(tmp_path: Path) -> None:
     assert "bad size 'lots'" in p.stderr
 
 
+def test_trim_counts_entries_and_records_apart(tmp_path: Path) -> None:
+    write(tmp_path, shaders(3, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    (tmp_path / "cache" / "reflect").mkdir()
+    (tmp_path / "cache" / "reflect" / "r.json").write_text("{}")
+    got = json.loads(cli("cache", "trim", "--max-size", "0", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert got["removed"] == 3 and got["records"] == 2       # the build index and the reflection record
+    write(tmp_path, shaders(1, "b"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    text = cli("cache", "trim", "--max-size", "0", cwd=tmp_path, check_rc=0).stdout
+    assert text.startswith("removed 4 entries and 1 record, freed "), text
+
+
 def test_configured_max_size_trims_after_a_build(tmp_path: Path) -> None:
     write(tmp_path, shaders(12, "a"))
     (tmp_path / "himalaya-shaderc.toml").write_text('max_size = "6K"\n')
@@ -95,7 +108,7 @@ def test_clear(tmp_path: Path) -> None:
     write(tmp_path, shaders(3, "a"))
     cli_json("src", cwd=tmp_path, check_rc=0)
     got = json.loads(cli("cache", "clear", "--json", cwd=tmp_path, check_rc=0).stdout)
-    assert got["removed"] == 4          # three shader entries and the build index
+    assert got["removed"] == 3 and got["records"] == 1      # three shader entries and the build index
     assert list((tmp_path / "cache").iterdir()) == []
     assert cli_json("src", cwd=tmp_path, check_rc=0)["summary"]["compiled"] == 3
 

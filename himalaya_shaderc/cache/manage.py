@@ -33,6 +33,11 @@ class Entry:
     last_use: float        # .meta mtime (bumped on hits)
     created: float | None = None
 
+    @property
+    def is_record(self) -> bool:
+        """An auxiliary JSON record (a build index, a pipeline verdict), not a shader entry."""
+        return "/" in self.key
+
 
 def iter_entries(cache_dir: Path) -> Iterator[Entry]:
     """Every shader entry (``.meta`` + ``.spv``, or an orphan file) and every
@@ -116,27 +121,31 @@ def total_size(cache_dir: Path) -> int:
 
 def trim(cache_dir: Path, max_size: int) -> dict[str, int]:
     """Evict least recently used entries until the cache holds at most
-    ``max_size`` bytes. Returns {"removed", "freed", "size"}."""
+    ``max_size`` bytes. Returns {"removed" (shader entries), "records"
+    (auxiliary records removed), "freed", "size"}."""
     entries = sorted(iter_entries(cache_dir), key=lambda e: e.last_use)
     size = sum(e.size for e in entries)
-    removed = freed = 0
+    removed = records = freed = 0
     for e in entries:
         if size <= max_size:
             break
         got = _remove(e)
         size -= e.size
         freed += got
-        removed += 1
+        records += e.is_record
+        removed += not e.is_record
     _trim_log(cache_dir)
-    return {"removed": removed, "freed": freed, "size": max(size, 0)}
+    return {"removed": removed, "records": records, "freed": freed, "size": max(size, 0)}
 
 
 def clear(cache_dir: Path) -> dict[str, int]:
-    """Remove every entry and the run log; the folder itself stays."""
-    removed = freed = 0
+    """Remove every entry and the run log; the folder itself stays. Returns
+    {"removed" (shader entries), "records" (auxiliary records), "freed"}."""
+    removed = records = freed = 0
     for e in list(iter_entries(cache_dir)):
         freed += _remove(e)
-        removed += 1
+        records += e.is_record
+        removed += not e.is_record
     try:
         os.unlink(CacheLayout(cache_dir).stats_log)
     except FileNotFoundError:
@@ -153,7 +162,7 @@ def clear(cache_dir: Path) -> dict[str, int]:
                 d.rmdir()
             except OSError:
                 pass
-    return {"removed": removed, "freed": freed}
+    return {"removed": removed, "records": records, "freed": freed}
 
 
 def _check_entry(e: Entry) -> str | None:
@@ -208,7 +217,7 @@ def verify(cache_dir: Path) -> dict[str, Any]:
     reasons: dict[str, int] = {}
     bad_entries: list[dict[str, Any]] = []
     for e in list(iter_entries(cache_dir)):
-        if "/" in e.key:
+        if e.is_record:
             records += 1
             bad = None
             if e.files[0].suffix == ".json":
@@ -287,8 +296,8 @@ def human_size(n: int) -> str:
 def stats(cache_dir: Path, last: int = 20) -> dict[str, Any]:
     """Entries, bytes, oldest and newest entry, and the counters of the
     last ``last`` runs with their hit rate."""
-    shader = [e for e in iter_entries(cache_dir) if "/" not in e.key]
-    aux = [e for e in iter_entries(cache_dir) if "/" in e.key]
+    shader = [e for e in iter_entries(cache_dir) if not e.is_record]
+    aux = [e for e in iter_entries(cache_dir) if e.is_record]
     entries = [e for e in shader if any(f.name.endswith(".meta") for f in e.files)]
     times = [e.created or e.last_use for e in entries]
     runs = read_runs(cache_dir, last)

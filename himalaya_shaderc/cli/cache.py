@@ -102,7 +102,7 @@ def trim(cache_dir: Path | None, max_size: str, as_json: bool) -> None:
     with _clean_errors():
         limit = parse_size(max_size)
         got = manage.trim(_dir(cache_dir), limit)
-    _out(got, as_json, f"removed {_count(got['removed'], 'entry', 'entries')}, freed {manage.human_size(got['freed'])}; "
+    _out(got, as_json, f"removed {_removed(got)}, freed {manage.human_size(got['freed'])}; "
                        f"the cache now holds {manage.human_size(got['size'])}")
 
 
@@ -115,7 +115,7 @@ def clear(cache_dir: Path | None, as_json: bool) -> None:
 
     with _clean_errors():
         got = manage.clear(_dir(cache_dir))
-    _out(got, as_json, f"removed {_count(got['removed'], 'entry', 'entries')}, freed {manage.human_size(got['freed'])}")
+    _out(got, as_json, f"removed {_removed(got)}, freed {manage.human_size(got['freed'])}")
 
 
 @cache.command(epilog=VERIFY_EXIT_TABLE)
@@ -143,6 +143,11 @@ def verify(cache_dir: Path | None, as_json: bool) -> None:
         lines.append("the next build compiles their shaders again")
     _out(got, as_json, "\n".join(lines))
     sys.exit(EXIT_FAILED if got["removed"] else EXIT_OK)
+
+
+def _removed(got: dict[str, Any]) -> str:
+    """What trim or clear removed: "3 entries and 1 record"."""
+    return f"{_count(got['removed'], 'entry', 'entries')} and {_count(got['records'], 'record', 'records')}"
 
 
 def _count(n: int, one: str, many: str) -> str:
