@@ -17,7 +17,7 @@ from typing import Any
 from ..errors import EnvironmentError_
 from ..stages import ShaderStage
 from .engine import SPV_ENV, Engine, parse_log
-from .includer import FileIncluder, SourceError, include_line, prepare_top_level, read_source
+from .includer import FileIncluder, SourceError, cycle_message, include_line, prepare_top_level, read_source
 from .native_libs import NOT_BUILT, cmeel_prefix, load_native, native_built
 from .types import MAX_INCLUDE_DEPTH, CompileOptions, Diagnostic, FrontEndResult, front_end_env
 
@@ -152,24 +152,24 @@ class _IncludeContext:
             names = [self.name_for(p) for p in chain]
             if res.path is not None and res.path in self.stack:
                 first = len(self.stack) - 1 - self.stack[::-1].index(res.path)
-                cycle = " -> ".join(self.name_for(p) for p in self.stack[first:] + [res.path])
-                msg = (f"include cycle without an include guard: {cycle}; add "
-                       "#ifndef/#define guards or remove the cycle")
+                msg = cycle_message([self.name_for(p) for p in self.stack[first:] + [res.path]])
             else:
                 msg = f"include depth over {MAX_INCLUDE_DEPTH}: " + " -> ".join(names)
             self.errors[(includer, header)] = msg
             return ffi.NULL
         res = self.includer.resolve(header, includer, system)
         self.probes.extend(res.probes)
+        if res.path is not None and res.path == self.top:
+            self.errors[(includer, header)] = cycle_message([self.name_for(p) for p in self.stack + [res.path]],
+                                                            shader=True)
+            return ffi.NULL
         if res.path is not None and self.stack.count(res.path) >= 2:
             # A file re-entered while it is open is fine once (its include
             # guard empties the second copy); a third entry means no guard
             # stopped it. Cut it here: left to the depth limit, a file that
             # includes itself twice expands 2^64 times.
             first = len(self.stack) - 1 - self.stack[::-1].index(res.path)    # the cycle once, not twice
-            cycle = " -> ".join(self.name_for(p) for p in self.stack[first:] + [res.path])
-            self.errors[(includer, header)] = (f"include cycle without an include guard: {cycle}; add "
-                                               "#ifndef/#define guards or remove the cycle")
+            self.errors[(includer, header)] = cycle_message([self.name_for(p) for p in self.stack[first:] + [res.path]])
             return ffi.NULL
         if res.path is None:
             self.errors[(includer, header)] = res.error or f'cannot find include "{header}"'

@@ -20,7 +20,8 @@ from pathlib import Path
 from ..errors import EnvironmentError_
 from ..stages import ShaderStage
 from .engine import Engine, parse_log
-from .includer import INCLUDE_RE, FileIncluder, SourceError, include_line, prepare_top_level, read_source
+from .includer import (INCLUDE_RE, FileIncluder, SourceError, cycle_message, include_line, prepare_top_level,
+                       read_source)
 from .types import MAX_INCLUDE_DEPTH, CompileOptions, FrontEndResult, front_end_env
 
 TIMEOUT_S = 120
@@ -62,8 +63,18 @@ class _Stager:
         self.probes: list[Path] = []
         self.parents: dict[Path, tuple[Path, str]] = {}
         self.texts: dict[Path, bytes] = {}
+        self.top: Path | None = None      # the shader compiled
+
+    def _chain_to(self, path: Path) -> list[Path]:
+        """The files from the shader down to ``path``, by first inclusion."""
+        chain = [path]
+        while chain[-1] in self.parents and chain[-1] != self.top and len(chain) <= MAX_INCLUDE_DEPTH:
+            chain.append(self.parents[chain[-1]][0])
+        return chain[::-1]
 
     def stage(self, path: Path, data: bytes, depth: int, suffix: str = ".glsl") -> str:
+        if depth == 0:
+            self.top = path
         key = (path, depth if self.unroll else 0)
         if key in self.ids:
             return self.ids[key]
@@ -80,6 +91,10 @@ class _Stager:
             self.probes.extend(res.probes)
             if res.path is None:
                 self.errors[(path, header)] = res.error or f'cannot find include "{header}"'
+                continue
+            if res.path == self.top:
+                self.errors[(path, header)] = cycle_message([str(p) for p in self._chain_to(path)] + [str(res.path)],
+                                                            shader=True)
                 continue
             if self.unroll and depth + 1 > MAX_INCLUDE_DEPTH:
                 self.errors[(path, header)] = self._depth_message(path, res.path)
@@ -116,8 +131,7 @@ class _Stager:
         chain.reverse()
         if target in chain[:-1]:
             first = len(chain) - 2 - chain[-2::-1].index(target)
-            cyc = " -> ".join(str(p) for p in chain[first:])
-            return f"include cycle without an include guard: {cyc}; add #ifndef/#define guards or remove the cycle"
+            return cycle_message([str(p) for p in chain[first:]])
         return f"include depth over {MAX_INCLUDE_DEPTH}: " + " -> ".join(str(p) for p in chain)
 
     def map_name(self, name: str) -> Path | None:

@@ -133,6 +133,17 @@ class FileIncluder:
                           "fix the name or add the folder with -I")
 
 
+def cycle_message(chain: list[str], shader: bool = False) -> str:
+    """The error of an include cycle: ``chain`` names the files from the one
+    entered again back to it. A ``shader`` (the file compiled) that includes
+    itself is a cycle even with a guard: its ``#version`` would come twice."""
+    if shader:
+        return (f"include cycle: {' -> '.join(chain)}; a shader cannot include itself, even with a guard (its "
+                "#version would come twice); move what it shares into a header")
+    return (f"include cycle without an include guard: {' -> '.join(chain)}; add #ifndef/#define guards or "
+            "remove the cycle")
+
+
 def include_line(text: bytes, header: str) -> int | None:
     """The 1-based line of the first ``#include`` naming ``header``."""
     for m in INCLUDE_RE.finditer(text):
