@@ -118,6 +118,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("remote", (str,), None, ("--remote",), "text",
            "shared cache: redis://[user:password@]host:port/db, rediss:// (TLS) or file:///folder "
            f"[${REMOTE_ENV}]", metavar="URL"),
+    Option("allow_outside_sources", (bool,), False, ("--allow-outside-sources",), "flag",
+           "build a shader file that resolves (through a link) outside its SRC folder"),
     Option("remote_read_only", (bool,), False, ("--remote-read-only",), "flag", "read the remote cache, never write it"),
     Option("scene", (str,), None, ("--scene",), "path",
            "a pipelines TOML: build exactly the shader variants its pipelines use", path=True),

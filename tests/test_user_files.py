@@ -27,3 +27,23 @@ def test_debris_sweep_removes_only_our_temp_names(tmp_path: Path) -> None:
     cli_json("src", cwd=tmp_path, check_rc=0)
     assert [p.name for p in users if not p.exists()] == []
     assert not ours.exists()
+
+
+def test_source_linked_outside_the_tree_is_refused(tmp_path: Path) -> None:
+    home = write(tmp_path / "home", {"secret.env": "API_KEY=hunter2\n", "shared/c.frag": FRAG.format("0.25")})
+    project = write(tmp_path / "p", {"src/a.frag": FRAG.format("0.0")})
+    (project / "src/b.frag").symlink_to(home / "secret.env")
+    for args in (["src"], ["src/b.frag"]):
+        p = cli("build", *args, cwd=project)
+        assert p.returncode == 2, p.stdout + p.stderr
+        assert "hunter2" not in p.stdout + p.stderr
+        assert "src/b.frag" in p.stderr and "outside" in p.stderr and "--allow-outside-sources" in p.stderr
+        assert not (project / "build").exists()
+    # a link inside the tree is fine; one outside builds when allowed
+    (project / "src/b.frag").unlink()
+    (project / "src/b.frag").symlink_to(project / "src/a.frag")
+    cli("build", "src", cwd=project, check_rc=0)
+    (project / "src/c.frag").symlink_to(home / "shared/c.frag")
+    assert cli("build", "src", cwd=project).returncode == 2
+    cli("build", "src", "--allow-outside-sources", cwd=project, check_rc=0)
+    assert (project / "build/shaders/c.frag.spv").is_file()

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 from ..compile.types import CompileOptions
 from ..errors import UsageError
-from ..paths import display
+from ..paths import display, folder_prefix
 from ..stages import ShaderStage, stage_of
 from ..variant import Defines, ordered, output_tag
 from .rules import FileFlags, FileRules, with_flags
@@ -79,7 +79,7 @@ def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str,
 
 def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None" = None,
              stage: ShaderStage | None = None, strip_glsl: bool = False,
-             links: list[tuple[str, str]] | None = None) -> list[ShaderJob]:
+             links: list[tuple[str, str]] | None = None, allow_outside: bool = False) -> list[ShaderJob]:
     """Every shader under the given folders, plus explicitly named files
     (``stage``: the ``--stage`` of files named one by one). ``rules`` give
     files their stage, target env and defines. Folder symlinks are not
@@ -87,10 +87,14 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
     user may have meant: "link" (a folder symlink), "dangling" (a symlink
     named like a shader, to nothing) or "folder" (a folder named like a
     shader, whose contents are searched). ``exclude``: real folders to
-    leave out (the output and cache folders). Raises UsageError for a
-    missing path or an explicit file that is not a shader."""
+    leave out (the output and cache folders). A source that resolves
+    outside its root (a file symlink to ``~/secret.env``) is refused, as an
+    include outside the include roots is, unless ``allow_outside``. Raises
+    UsageError for a missing path, an explicit file that is not a shader,
+    or a source outside its root."""
     jobs: dict[Path, ShaderJob] = {}
     excluded = {str(e) for e in exclude}
+    outside: list[tuple[str, str, Path]] = []     # (source as found, its real path, its root)
     for src in sources:
         if not src.exists():
             raise UsageError(f"{src}: no such file or folder", hint="pass a shader folder or file")
@@ -103,13 +107,24 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
                                  hint="give its stage with --stage (e.g. --stage comp), or use .vert .frag .comp "
                                       ".geom .tesc .tese .rgen .rchit .rahit .rmiss .rint .rcall .mesh .task, or "
                                       "<name>.<stage>.glsl")
+            if not allow_outside and not str(path).startswith(folder_prefix(src.parent.resolve())):
+                outside.append((str(src), str(path), src.parent.resolve()))
             jobs[path] = _job(path, src.parent.resolve(), path.name, st, flags, strip_glsl)
             continue
         root = src.resolve()
-        for found, rel, st, flags in _walk(str(root), "", excluded, rules, links):
+        inside = None if allow_outside else folder_prefix(root)
+        for found, rel, st, flags in _walk(str(root), "", excluded, rules, links, inside, outside):
             p = Path(found)         # the walk's strings become Paths once, here
             if p not in jobs:
                 jobs[p] = _job(p, root, rel, st, flags, strip_glsl)
+    if outside:
+        found, real, root = outside[0]
+        found = os.path.join(display(os.path.dirname(found) or "."), os.path.basename(found))   # the link, not its target
+        more = f" (and {len(outside) - 1} more)" if len(outside) > 1 else ""
+        raise UsageError(f"{found}: resolves to {real}, outside its source folder {display(root)}{more}; "
+                         "a source is read only inside the folders it is built from",
+                         hint="move the file into the tree, or pass --allow-outside-sources "
+                              "(config: allow_outside_sources = true)")
     return sorted(jobs.values(), key=lambda j: (str(j.root), j.rel))
 
 
@@ -122,11 +137,14 @@ def _job(path: Path, root: Path, rel: str, stage: ShaderStage, flags: "FileFlags
 
 
 def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" = None,
-          links: list[tuple[str, str]] | None = None) -> list[tuple[str, str, ShaderStage, "FileFlags | None"]]:
+          links: list[tuple[str, str]] | None = None, inside: str | None = None,
+          outside: list[tuple[str, str, Path]] | None = None) -> list[tuple[str, str, ShaderStage, "FileFlags | None"]]:
     """(path, path relative to the root, stage, rule flags) of every shader
     under ``folder``, sorted by name per folder; hidden and SKIP_DIRS
     folders, ``excluded`` folders, folder symlinks and dangling links left
-    out (``links`` gets those a user may have meant, as for discover)."""
+    out (``links`` gets those a user may have meant, as for discover). A
+    file symlink whose real path does not start with ``inside`` (the real
+    root, ``/``-terminated; None: anywhere) goes to ``outside``."""
     out: list[tuple[str, str, ShaderStage, FileFlags | None]] = []
     try:
         entries = sorted(os.scandir(folder), key=lambda e: e.name)
@@ -154,15 +172,20 @@ def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" =
                 st = flags.stage or st
             if st is None:
                 continue
-            if e.is_symlink() and not os.path.exists(e.path):
-                if links is not None:
-                    links.append((e.path, "dangling"))
-                continue
+            if e.is_symlink():
+                if not os.path.exists(e.path):
+                    if links is not None:
+                        links.append((e.path, "dangling"))
+                    continue
+                real = os.path.realpath(e.path)
+                if inside is not None and outside is not None and not real.startswith(inside):
+                    outside.append((e.path, real, Path(inside)))
+                    continue
         except OSError:
             continue
         out.append((e.path, rel + e.name, st, flags))
     for d in subdirs:
-        out += _walk(d.path, rel + d.name + "/", excluded, rules, links)
+        out += _walk(d.path, rel + d.name + "/", excluded, rules, links, inside, outside)
     return out
 
 
@@ -206,7 +229,8 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
         excluded = [settings.out_dir.resolve(), settings.cache_dir.resolve()]
         links: list[tuple[str, str]] = []
         jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
-                                            settings.output_names == "strip-glsl", links),
+                                            settings.output_names == "strip-glsl", links,
+                                            settings.allow_outside_sources),
                                    settings.permutations)
         if notes is not None:
             notes += [left_out(p, kind) for p, kind in links]

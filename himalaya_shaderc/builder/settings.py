@@ -38,6 +38,7 @@ class BuildSettings:
     rules: FileRules | None = None        # the config's per-file rules ([files])
     stage: ShaderStage | None = None      # --stage: of files named one by one
     output_names: str = DEFAULT_OUTPUT_NAMES  # keep: x.comp.glsl.spv; strip-glsl: x.comp.spv
+    allow_outside_sources: bool = False   # build a source whose real path is outside its SRC folder
     report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
     notes: list[str] = dataclasses.field(default_factory=list)   # warnings from reading the config
 

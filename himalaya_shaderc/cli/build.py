@@ -56,7 +56,8 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
                          stamp=given["stamp"], config_file=config_path, rules=cfg["files"],
                          stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
-                         report_size=bool(given["report_size"]), notes=cfg["notes"])
+                         report_size=bool(given["report_size"]), notes=cfg["notes"],
+                         allow_outside_sources=bool(cfg["allow_outside_sources"]))
 
 
 def _as_config(value: Any) -> Any:
