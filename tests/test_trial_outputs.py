@@ -147,6 +147,62 @@ def test_a_source_recorded_under_another_project_is_its_own_output(tmp_path: Pat
     cli("build", src + "/a.frag", "-o", "o", "-q", cwd=tmp_path / "work", check_rc=0)
 
 
+# ---- a build leaves nothing in a folder but its outputs and the manifest ----
+
+@pytest.mark.parametrize("out,listing", [
+    ("out", {"src": ["a.frag"], "out": ["a.frag.spv", "manifest.json"]}),
+    ("src", {"src": ["a.frag", "a.frag.spv", "manifest.json"]}),          # built in place
+])
+def test_no_lock_file_is_left_in_the_output_or_source_folder(out: str, listing: dict[str, list[str]],
+                                                              tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG})
+    cli("build", "src", "-o", out, "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    assert {d: sorted(p.name for p in (tmp_path / d).iterdir()) for d in listing} == listing
+
+
+def test_a_lock_file_an_older_build_left_is_removed(tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG, "out/.manifest.lock": ""})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    assert not (tmp_path / "out/.manifest.lock").exists()
+
+
+def test_where_a_folder_cannot_be_locked_a_lock_file_is_used(tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """flock on NFS wants a descriptor open for writing, which a folder's
+    never is: the lock falls back to OUT/.manifest.lock."""
+    import errno
+    import fcntl
+    import os
+    import stat
+
+    real_flock = fcntl.flock
+    locked: list[str] = []
+
+    def flock(fd: int, op: int) -> None:
+        if stat.S_ISDIR(os.fstat(fd).st_mode):
+            raise OSError(errno.EBADF, os.strerror(errno.EBADF))
+        locked.append(os.readlink(f"/proc/self/fd/{fd}"))
+        real_flock(fd, op)
+
+    monkeypatch.setattr(fcntl, "flock", flock)
+    write(tmp_path, {"src/a.frag": FRAG})
+    cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    assert locked == [str(tmp_path.resolve() / "out/.manifest.lock")]
+
+
+def test_a_renamed_folder_leaves_no_empty_output_folder(tmp_path: Path) -> None:
+    write(tmp_path, {"src/old/deep/a.frag": FRAG, "src/kept/b.frag": FRAG, "src/kept/c.frag": FRAG})
+    base = ("build", "src", "-o", "out", "--cache-dir", "cache", "-q")
+    cli(*base, cwd=tmp_path, check_rc=0)
+    (tmp_path / "out/kept/mine.txt").write_text("not ours")       # a folder that holds a user's file stays
+    (tmp_path / "src/old").rename(tmp_path / "src/new")
+    (tmp_path / "src/kept/b.frag").unlink()
+    (tmp_path / "src/kept/c.frag").unlink()
+    cli(*base, cwd=tmp_path, check_rc=0)
+    assert sorted(p.relative_to(tmp_path / "out").as_posix() for p in (tmp_path / "out").rglob("*")) == [
+        "kept", "kept/mine.txt", "manifest.json", "new", "new/deep", "new/deep/a.frag.spv"]
+
+
 # ---- a corrupt manifest is a warning, and the build index still knows the outputs ----
 
 @pytest.mark.parametrize("junk", ["xx\n", '{"format": 1, "outputs": []}\n'])

@@ -50,7 +50,12 @@ def write_if_changed(path: Path, data: bytes) -> bool:
     if not needs_write(path, data):
         return False
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write(path, data)
+    try:
+        atomic_write(path, data)
+    except FileNotFoundError:
+        # another build into this folder removed the folder as it emptied (remove_stale): make it again
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(path, data)
     return True
 
 
@@ -154,9 +159,12 @@ def manifest_bytes(outputs: dict[str, dict[str, Any]]) -> bytes:
 
 def remove_stale(out_dir: Path, old: dict[str, Any], keep: set[str], check: bool) -> list[str]:
     """Remove outputs (and their depfiles) that the previous manifest listed
-    and this build no longer produces, from ``out_dir`` (real). Only files
-    the manifest names are ever removed."""
+    and this build no longer produces, from ``out_dir`` (real), then each
+    folder under ``out_dir`` that this left empty (a renamed source folder
+    leaves no empty output folder). Only files the manifest names, and
+    folders with nothing left in them, are ever removed."""
     removed = []
+    emptied: set[Path] = set()
     inside = folder_prefix(out_dir)
     for rel in sorted(set(old) - keep):
         target = (out_dir / rel).resolve()     # a name from the manifest may hold ".." or pass a link
@@ -170,7 +178,21 @@ def remove_stale(out_dir: Path, old: dict[str, Any], keep: set[str], check: bool
                 p.unlink()
             except FileNotFoundError:
                 pass
+        emptied.add(target.parent)
+    _remove_empty_folders(out_dir, emptied)
     return removed
+
+
+def _remove_empty_folders(out_dir: Path, folders: set[Path]) -> None:
+    """rmdir each of ``folders`` and its parents below ``out_dir`` while
+    they are empty, deepest first (as git does when a checkout empties one)."""
+    for d in sorted(folders, key=lambda f: len(f.parts), reverse=True):
+        while d != out_dir and out_dir in d.parents:
+            try:
+                d.rmdir()
+            except OSError:         # not empty (a user's file, another output), or gone
+                break
+            d = d.parent
 
 
 __all__ = ["load_manifest", "read_manifest", "write_if_changed", "needs_write", "depfile_text", "tree_deps", "manifest_bytes",

@@ -282,27 +282,60 @@ def _stale(cached: CachedShaderCompiler, rel: str, entry: Any, scope: Scope) -> 
     return not rels or any(rel.startswith(r + ".") for r in rels)
 
 
+OLD_LOCK = ".manifest.lock"
+
+
 class _manifest_lock:
-    """An exclusive lock on ``OUT/.manifest.lock`` (flock) while a build
-    merges its entries into the manifest; none for --check, which writes nothing."""
+    """An exclusive lock on the output folder itself (flock on the folder's
+    descriptor) while a build merges its entries into the manifest, so the
+    lock leaves no file in a folder of the user's (for an in-place build,
+    the source folder). A file system that cannot lock a folder (flock on
+    NFS needs a descriptor open for writing) locks ``OUT/.manifest.lock``
+    instead, which then stays. None for --check, which writes nothing."""
 
     def __init__(self, out_dir: Path, check: bool) -> None:
-        self.path = None if check else out_dir / ".manifest.lock"
+        self.out_dir = None if check else out_dir
         self.fd: int | None = None
 
     def __enter__(self) -> None:
-        if self.path is None:
+        if self.out_dir is None:
             return
+        import errno
         import fcntl
 
+        path = self.out_dir
         try:
-            self.fd = os.open(self.path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), 0o666)
-            fcntl.flock(self.fd, fcntl.LOCK_EX)
+            self.fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+            try:
+                fcntl.flock(self.fd, fcntl.LOCK_EX)
+            except OSError as e:
+                if e.errno not in (errno.EBADF, errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL):
+                    raise
+                os.close(self.fd)
+                self.fd = None
+                path = self.out_dir / OLD_LOCK
+                self.fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o666)
+                fcntl.flock(self.fd, fcntl.LOCK_EX)
+                return
         except OSError as e:
-            raise EnvironmentError_(f"cannot lock {display(self.path)}: {e.strerror}",
+            if self.fd is not None:
+                os.close(self.fd)
+                self.fd = None
+            raise EnvironmentError_(f"cannot lock {display(path)}: {e.strerror}",
                                     hint="fix the output folder's permissions or choose another with -o") from e
+        _remove_old_lock(self.out_dir / OLD_LOCK)
 
     def __exit__(self, *exc: object) -> None:
         if self.fd is not None:
             os.close(self.fd)      # closing releases the lock
             self.fd = None
+
+
+def _remove_old_lock(path: Path) -> None:
+    """Remove the empty lock file that builds before the folder lock left in
+    every output folder (a file that is not empty is not ours)."""
+    try:
+        if path.lstat().st_size == 0 and path.is_file() and not path.is_symlink():
+            path.unlink()
+    except OSError:
+        pass
