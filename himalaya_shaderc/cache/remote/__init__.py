@@ -34,8 +34,19 @@ class RemoteError(Exception):
 
 
 def redact(url: str) -> str:
-    """``url`` with any password (and user) replaced by ``***``."""
-    return re.sub(r"(?<=://)[^/@]*@", "***@", url)
+    """``url`` with its credentials replaced by ``***``, split as urllib and
+    redis-py split them: the authority ends at the first ``/``, ``?`` or
+    ``#``, and its last ``@`` ends the credentials; a ``password`` in the
+    query is hidden too."""
+    scheme, sep, rest = url.partition("://")
+    if not sep:
+        return url
+    end = min([i for i in (rest.find(c) for c in "/?#") if i >= 0], default=len(rest))
+    netloc, tail = rest[:end], rest[end:]
+    if "@" in netloc:
+        netloc = "***@" + netloc.rpartition("@")[2]
+    tail = re.sub(r"(?i)(?<=[?&])(password=)[^&#]*", r"\1***", tail)
+    return f"{scheme}://{netloc}{tail}"
 
 
 def pack(meta: bytes, spirv: bytes) -> bytes:
