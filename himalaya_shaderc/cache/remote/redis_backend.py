@@ -37,6 +37,8 @@ class RedisStorage(RemoteStorage):
             raise RemoteError(f"cannot connect ({str(e).split(chr(10))[0]})") from None
         except self._redis.exceptions.RedisError as e:
             raise RemoteError(f"{what} failed: {type(e).__name__}") from None
+        except Exception as e:      # redis-py trips over a reply that is not Redis's (a proxy, another service)
+            raise RemoteError(f"{what} failed: unexpected reply ({type(e).__name__} in redis-py)") from None
 
     def get(self, key: str) -> bytes | None:
         value = self._call("GET", self._client.get, self.full_key(key))
