@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 from .errors import ConfigError, UsageError
 from .options import BY_KEY, CONFIG_KEYS, PATH_KEYS, REMOTE_ENV, defaults
+from .variant import last_wins
 
 DEFAULTS: dict[str, Any] = defaults()
 DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -320,7 +321,11 @@ def parse_define(text: str) -> tuple[str, str | None]:
 def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Path | None = None,
            project_dir: Path | None = None) -> tuple[dict[str, Any], Path | None]:
     """Defaults < config file < command line. ``cli`` holds only the options
-    the user passed (None or empty means not passed). The config is found
+    the user passed (None or empty means not passed). Defines combine by
+    name, the last one winning (variant.last_wins): the config's ``define``,
+    then ``-D`` in order; a ``-D`` also beats a ``files`` rule's define of
+    its name, but not a permutation axis (its output name says its value;
+    a note says so). The config is found
     from ``start`` (default ``cwd``) by ``find_project``; its paths are taken
     from the config file's folder, the command line's from ``cwd``, and the
     defaults from the project when a config file names it, else from
@@ -356,17 +361,37 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
             out[k] = [os.path.join(base[k], v) for v in out[k]]
         elif out[k] is not None:
             out[k] = os.path.join(base[k], out[k])
-    defines = out["define"]
-    if isinstance(defines, dict):
-        out["define"] = [parse_define(f"{k}={toml_define(v)}") for k, v in defines.items()]
-    else:
-        out["define"] = [d if isinstance(d, tuple) else parse_define(str(d)) for d in defines]
+    on_cli = [d if isinstance(d, tuple) else parse_define(str(d)) for d in cli.get("define") or []]
+    out["define"] = list(last_wins(_defines(table.get("define", [])) + on_cli))
     out["project_dir"] = project
     out["notes"] = notes
     if out["files"]:
         from .builder.rules import parse_rules
 
-        out["files"] = parse_rules(out["files"], path.parent if path is not None else project, str(path))
+        rules = parse_rules(out["files"], path.parent if path is not None else project, str(path))
+        out["files"] = rules.without_defines({n for n, _ in on_cli})     # the command line beats the config file
     else:
         out["files"] = None
+    _note_axes_decide(on_cli, out["permutations"], path, notes)
     return out, path
+
+
+def _defines(value: dict[str, Any] | list[Any]) -> list[tuple[str, str | None]]:
+    """The config's ``define`` (a table or a list of "NAME[=VALUE]") as pairs, in file order."""
+    if isinstance(value, dict):
+        return [parse_define(f"{k}={toml_define(v)}") for k, v in value.items()]
+    return [parse_define(str(d)) for d in value]
+
+
+def _note_axes_decide(given: list[tuple[str, str | None]], permutations: dict[str, Any], path: Path | None,
+                      notes: list[str]) -> None:
+    """A note for each ``-D`` that names a permutation axis: the axis wins,
+    since the variant's output name says its value."""
+    from .paths import display
+
+    for name, value in last_wins(given):
+        for rel, axes in permutations.items():
+            if name in axes:
+                notes.append(f"-D {name}{'' if value is None else '=' + value} does not apply to {rel}: its "
+                             f"permutation axis {name} in {display(path) if path else 'the config'} decides it "
+                             "for each variant")

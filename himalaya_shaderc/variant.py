@@ -1,6 +1,7 @@
 """A variant: one source compiled with a set of extra defines.
 
-The one owner of the define order and of a variant's two names:
+The one owner of the define order, of how defines of one name combine
+(the last one wins, as with glslc's ``-D``), and of a variant's two names:
 
     output_tag  the part of an output file name that tells variants apart
                 (``bloom.comp.glsl`` + ``.A-1.B`` + ``.spv``), rules in plan.py
@@ -31,6 +32,13 @@ def define_key(define: Sequence[str | None]) -> tuple[str, str]:
 def ordered(defines: Iterable[Define]) -> Defines:
     """``defines`` in the one order every key, name and record uses."""
     return tuple(sorted(defines, key=define_key))
+
+
+def last_wins(defines: Iterable[Define]) -> Defines:
+    """``defines`` with one value per name, the last given, in define order:
+    ``-D A=0 -D A=1`` is ``A=1``, as glslc takes it. Layers concatenated
+    from weakest to strongest therefore combine by precedence."""
+    return ordered(dict(defines).items())
 
 
 def output_tag(defines: Defines) -> str:

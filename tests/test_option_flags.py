@@ -17,11 +17,13 @@ from himalaya_shaderc.stages import ShaderStage
 
 IDENTITY = "glslang|13.1.1|spirv-tools-test"
 SOURCE = b"#version 460\nvoid main() {}\n"
-PINNED_KEY = "3a084b4acde994b5766f530e0364166a"
+# The input defines A twice: the last value wins (variant.last_wins), so the
+# key is the one the input without ("A", None) had before that rule.
+PINNED_KEY = "0eca2c207e1316ebbf87e9c7059039c2"
 PINNED_FLAGS: dict[str, Any] = {
     "target_env": "vulkan1.2", "profile": "debug", "optimize": "size", "strip": False,
-    "defines": [["A", None], ["A", ""], ["B", "2"], ["C", "x y"]], "include_roots": ["shaders", "extra"]}
-PINNED_FINGERPRINT = "a20257e182ad195c53356e0ef9992138"
+    "defines": [["A", ""], ["B", "2"], ["C", "x y"]], "include_roots": ["shaders", "extra"]}
+PINNED_FINGERPRINT = "c5d47a0cb065ce005cb998d77c192a42"
 
 
 def _options(project: Path, **over: Any) -> CompileOptions:

@@ -78,6 +78,13 @@ class FileRules:
                 defines.update(dict(f.defines))
         return FileFlags(stage, env, ordered(defines.items()))
 
+    def without_defines(self, names: set[str]) -> "FileRules":
+        """These rules with no define of ``names`` (those the command line sets)."""
+        if not names:
+            return self
+        return FileRules(self.base, tuple((g, rx, dataclasses.replace(f, defines=tuple(
+            d for d in f.defines if d[0] not in names))) for g, rx, f in self.rules))
+
     def fingerprint(self) -> list[Any]:
         return [str(self.base)] + [[g, f.stage.value if f.stage else None, f.target_env, [list(d) for d in f.defines]]
                                    for g, _, f in self.rules]
@@ -85,7 +92,10 @@ class FileRules:
 
 def with_flags(options: CompileOptions, flags: FileFlags | None, variant: Defines = ()) -> CompileOptions:
     """``options`` (CompileOptions) with a file's rule flags and a variant's
-    defines: the one place they are combined (build, reflect, pipelines)."""
+    defines: the one place they are combined (build, reflect, pipelines).
+    A name defined twice keeps the stronger value: the variant's (a
+    permutation axis or a scene's), then the file rule's, then the build's
+    (a ``-D`` has already been taken out of the rules: config.merged)."""
     file_defines = flags.defines if flags else ()
     env = flags.target_env if flags else None
     if not (file_defines or env or variant):

@@ -7,7 +7,7 @@ from typing import Any, Callable, Iterable, Mapping
 
 from ..options import COMPILE_KEYS, DEFAULT_PROFILE, DEFAULT_TARGET_ENV, OPTIMIZE, PROFILES, TARGET_ENVS
 from ..stages import ShaderStage
-from ..variant import ordered
+from ..variant import last_wins
 
 __all__ = ["CompileOptions", "CompileResult", "Diagnostic", "FrontEndResult", "IncludeRecord", "MAX_INCLUDE_DEPTH",
            "OPTIMIZE", "PROFILES", "TARGET_ENVS", "front_end_env"]
@@ -30,7 +30,9 @@ class CompileOptions:
     """Everything besides the source that decides the SPIR-V bytes.
 
     The fields besides include_roots, defines and project_dir are the rows
-    of the option table (``himalaya_shaderc.options``) marked ``compile``."""
+    of the option table (``himalaya_shaderc.options``) marked ``compile``.
+    ``defines`` keep one value per name, the last given (variant.last_wins),
+    so no engine sees a name twice."""
 
     include_roots: tuple[Path, ...] = ()
     defines: tuple[tuple[str, str | None], ...] = ()
@@ -39,6 +41,9 @@ class CompileOptions:
     optimize: str | None = None   # None: the profile's choice
     strip: bool | None = None     # None: the profile's choice
     project_dir: Path = dataclasses.field(default_factory=Path.cwd)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "defines", last_wins(self.defines))     # frozen: set once, here
 
     @property
     def effective_optimize(self) -> str:
@@ -57,7 +62,7 @@ class CompileOptions:
         return self.profile == "debug" and not self.effective_strip
 
     def sorted_defines(self) -> tuple[tuple[str, str | None], ...]:
-        return ordered(self.defines)
+        return self.defines
 
     def flags(self, root: Callable[[Path], str] = str) -> dict[str, Any]:
         """The flags that decide the SPIR-V bytes, as JSON values: what the
