@@ -5,7 +5,7 @@ import abc
 import importlib
 import re
 from pathlib import Path
-from typing import ClassVar
+from typing import ClassVar, Sequence
 
 from ..errors import EnvironmentError_
 from ..options import ENGINES  # name -> "module:class", the factory's one table
@@ -69,6 +69,7 @@ def load_engine(name: str) -> Engine:
 
 
 LOG_RE = re.compile(r"^(ERROR|WARNING|NOTE|INTERNAL ERROR|UNIMPLEMENTED): (?:(.+?):(\d+): )?(.*)$")
+PREAMBLE = "-1"      # glslang's string number for the preamble (the defines)
 INCLUDE_FAIL_RE = re.compile(r"'#include' : Could not process include directive for header name: (.*)$")
 # With no #version, glslang takes GLSL ES 100 and blames that version.
 DEFAULT_ES_RE = re.compile(r"^#version: ES shaders for SPIR-V require version 310")
@@ -78,11 +79,14 @@ NO_VERSION = "no #version line: GLSL for Vulkan needs one as the first line, suc
 def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
               include_errors: "dict[tuple[Path, str], str] | None" = None,
               map_name: "object | None" = None, chain_of: "object | None" = None,
-              text: bytes | None = None) -> list[Diagnostic]:
+              text: bytes | None = None, defines: Sequence[tuple[str, str | None]] = ()) -> list[Diagnostic]:
     """Turn a glslang info log into Diagnostics. ``map_name`` maps the file
     name glslang printed to a real path (string numbers mean ``top``);
     ``chain_of`` maps it to its include chain. ``text``, the top-level
-    source, lets a missing #version be named as such."""
+    source, lets a missing #version be named as such. ``defines``, the
+    preamble's one ``#define`` per line in order, names the define of a
+    message in the preamble, which glslang calls string -1: it is given
+    to ``top``, the shader compiled with it."""
     out: list[Diagnostic] = []
     for raw in log.splitlines():
         m = LOG_RE.match(raw.strip())
@@ -94,6 +98,10 @@ def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
         if re.match(r"^\d+ compilation errors?\.", msg) or re.match(r"^(''\s*:\s*)?compilation terminated", msg):
             continue
         path: Path | None = top
+        if name == PREAMBLE:
+            n = int(line) - 1 if line else -1
+            what = (f"the define {define_text(defines[n])}" if 0 <= n < len(defines) else "a define")
+            name, line, msg = None, None, f"in {what}: {msg}"
         if name is not None:
             if map_name is not None:
                 path = map_name(name)  # type: ignore[operator]
@@ -116,3 +124,9 @@ def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
             d.chain = chain_of(name)  # type: ignore[operator]
         out.append(d)
     return out
+
+
+def define_text(define: tuple[str, str | None]) -> str:
+    """A define as ``-D`` writes it: ``NAME`` or ``NAME=VALUE``."""
+    name, value = define
+    return name if value is None else f"{name}={value}"

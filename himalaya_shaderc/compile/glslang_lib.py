@@ -364,7 +364,8 @@ class GlslangLibEngine(Engine):
             if program is not None:
                 gl.glslang_program_delete(program)
             gl.glslang_shader_delete(shader)
-        diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors, chain_of=ctx.chain_of, text=text)
+        diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors, chain_of=ctx.chain_of, text=text,
+                                      defines=options.sorted_defines())
         if spirv is not None and any(d.severity == "error" for d in diags):
             spirv = None
         return spirv, diags, ctx

@@ -237,7 +237,8 @@ class GlslangValidatorEngine(Engine):
                 return FrontEndResult(None, [Diagnostic(str(source), None, "error",
                                       f"glslangValidator timed out after {TIMEOUT_S} s")], [], stager.probes)
             log = p.stdout + p.stderr
-            diags = parse_log(log, None, source, stager.errors, map_name=stager.map_name, text=text)
+            diags = parse_log(log, None, source, stager.errors, map_name=stager.map_name, text=text,
+                              defines=options.sorted_defines())
             for d in diags:
                 if d.file is not None and Path(d.file) != source:
                     d.chain = _chain(stager, Path(d.file))
