@@ -47,3 +47,45 @@ def test_source_linked_outside_the_tree_is_refused(tmp_path: Path) -> None:
     assert cli("build", "src", cwd=project).returncode == 2
     cli("build", "src", "--allow-outside-sources", cwd=project, check_rc=0)
     assert (project / "build/shaders/c.frag.spv").is_file()
+
+
+def _server_start(tmpdir: Path) -> "subprocess.CompletedProcess[str]":
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "HIMALAYA_SHADERC_SERVER_DIR"}
+    return subprocess.run([sys.executable, "-m", "himalaya_shaderc.server", "start", "--idle", "5"], cwd=tmpdir,
+                          env={**env, "TMPDIR": str(tmpdir)}, capture_output=True, text=True, timeout=120)
+
+
+def test_server_refuses_a_state_folder_it_does_not_own_alone(tmp_path: Path, monkeypatch) -> None:
+    from himalaya_shaderc.server import protocol
+
+    bashrc = write(tmp_path, {"home/.bashrc": "alias ls='ls -F'\n"}) / "home/.bashrc"
+    tmpdir = tmp_path / "tmp"
+    monkeypatch.delenv(protocol.DIR_ENV, raising=False)
+    monkeypatch.setenv("TMPDIR", str(tmpdir))
+    sock = protocol.socket_path()
+    # an attacker's world-writable folder, its log a link to the victim's .bashrc
+    sock.parent.mkdir(parents=True)
+    sock.parent.chmod(0o777)
+    sock.with_suffix(".log").symlink_to(bashrc)
+    p = _server_start(tmpdir)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert str(sock.parent) in p.stderr and "Traceback" not in p.stderr
+    assert bashrc.read_text() == "alias ls='ls -F'\n"
+    assert not sock.exists()
+    # a folder of ours, 0700, with the log linked out: the link is not written through
+    sock.parent.chmod(0o700)
+    p = _server_start(tmpdir)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert str(sock.with_suffix(".log")) in p.stderr and "Traceback" not in p.stderr
+    assert bashrc.read_text() == "alias ls='ls -F'\n"
+    # a folder that is a link (to a 0700 folder of ours) is not ours either
+    sock.with_suffix(".log").unlink()
+    real = tmp_path / "elsewhere"
+    sock.parent.rename(real)
+    sock.parent.symlink_to(real)
+    p = _server_start(tmpdir)
+    assert p.returncode == 2 and str(sock.parent) in p.stderr, p.stdout + p.stderr
+    assert list(real.iterdir()) == []

@@ -3,11 +3,13 @@ the build server's console script (client.py sends ``build`` to the server
 before click is imported)."""
 from __future__ import annotations
 
+import errno
 import json
 import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import click
 
@@ -66,9 +68,18 @@ def start(idle: float, foreground: bool) -> None:
         from .daemon import main
 
         sys.exit(main(["--idle", str(idle)]))
-    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+    why = srv.state_dir_problem(path.parent)
+    if why is not None:
+        error(srv.state_dir_message(path.parent, why))
+        sys.exit(2)
     log = str(path.with_suffix(".log"))
-    with open(log, "ab") as f:
+    try:
+        fd = srv.open_log(Path(log))
+    except OSError as e:
+        what = "is a symbolic link" if e.errno == errno.ELOOP else e.strerror
+        error(f"{log}: {what}; the build server's log must be a plain file (remove it)")
+        sys.exit(2)
+    with os.fdopen(fd, "ab") as f:
         proc = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc.server.daemon", "--idle", str(idle)],
                                 stdin=subprocess.DEVNULL, stdout=f, stderr=subprocess.STDOUT,
                                 start_new_session=True, close_fds=True, env=dict(os.environ))

@@ -41,7 +41,8 @@ from typing import Any
 
 from .. import __version__
 from . import child
-from .protocol import LOAD_ENV, identity, load_env, peer_uid, recv_msg, reply, send_msg, socket_path
+from .protocol import (LOAD_ENV, identity, load_env, peer_uid, recv_msg, reply, send_msg, socket_path,
+                       state_dir_message, state_dir_problem)
 from .warm import warm_up
 
 IDLE_S = 1800
@@ -70,7 +71,7 @@ class Server:
 
     def open(self) -> bool:
         """Take the lock and bind; False when another server holds it."""
-        self.lock_fd = os.open(str(self.path.with_suffix(".lock")), os.O_RDWR | os.O_CREAT, 0o600)
+        self.lock_fd = os.open(str(self.path.with_suffix(".lock")), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
         try:
             fcntl.flock(self.lock_fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as e:
@@ -356,10 +357,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--idle", type=float, default=IDLE_S, help="exit after this many seconds without a request")
     args = parser.parse_args(argv)
     path = socket_path()
-    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-    st = os.stat(path.parent)
-    if st.st_uid != os.getuid() or st.st_mode & 0o077:
-        print(f"error: {path.parent} must be a folder of yours that only you can enter (chmod 700)", file=sys.stderr)
+    why = state_dir_problem(path.parent)
+    if why is not None:
+        print(f"error: {state_dir_message(path.parent, why)}", file=sys.stderr)
         return 2
     server = Server(path, args.idle)
     if not server.open():

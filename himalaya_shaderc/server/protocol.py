@@ -1,8 +1,11 @@
 """The build server's socket, identity and messages, shared by the client
 (client.py, which must stay light), the commands and the server (daemon.py).
 
-Socket and lock live in a folder only the user can enter
+Socket, lock and log live in a folder only the user can enter
 (``$HIMALAYA_SHADERC_SERVER_DIR``, default ``$TMPDIR/himalaya-shaderc-<uid>``),
+checked before anything is written there (``state_dir_problem``, as
+ssh-agent and tmux check their socket folders): a folder someone else made
+first in a shared ``/tmp`` is refused, never used;
 named after the installation (interpreter prefix and package folder), so
 two virtual environments never share a server. A request is a 4-byte
 length, JSON, and optionally descriptors (SCM_RIGHTS); a reply is one line
@@ -34,6 +37,47 @@ def server_dir() -> Path:
     if base:
         return Path(base)
     return Path(os.environ.get("TMPDIR") or "/tmp") / f"himalaya-shaderc-{os.getuid()}"
+
+
+def state_dir_problem(folder: Path) -> str | None:
+    """Make ``folder`` (mode 0700) if it is missing; why it is no state folder
+    of ours, or None when it is one: a real folder (not a link), owned by
+    this user, that nobody else can enter."""
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        os.mkdir(folder, 0o700)
+    except FileExistsError:
+        pass
+    except OSError as e:
+        return f"cannot be made ({e.strerror})"
+    try:
+        st = os.lstat(folder)
+    except OSError as e:
+        return f"cannot be read ({e.strerror})"
+    import stat
+
+    if stat.S_ISLNK(st.st_mode):
+        return "is a symbolic link"
+    if not stat.S_ISDIR(st.st_mode):
+        return "is not a folder"
+    if st.st_uid != os.getuid():
+        return f"belongs to another user (uid {st.st_uid})"
+    if st.st_mode & 0o077:
+        return f"can be entered by other users (mode {stat.S_IMODE(st.st_mode):04o})"
+    return None
+
+
+def state_dir_message(folder: Path, why: str) -> str:
+    """The error for a state folder that is not ours (``state_dir_problem``)."""
+    return (f"{folder}: {why}; the build server keeps its socket and log only in a folder of yours that only "
+            f"you can enter. Remove it, or chmod 700 it if you made it and nothing in it is someone else's, or set "
+            f"{DIR_ENV} to another folder")
+
+
+def open_log(path: Path) -> int:
+    """The server's log opened for appending, never through a link (mode
+    0600). Raises OSError."""
+    return os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o600)
 
 
 def socket_path() -> Path:
