@@ -52,10 +52,10 @@ fi
 # at every start-up), with the compiled cffi bindings
 # (himalaya_shaderc/compile/_native*.so, from native/ffibuild.py) built in
 # place. Edits to Python files take effect at once; after an edit to
-# native/ffibuild.py or native/spvopt.cpp, run this script again.
+# native/ffibuild.py, native/spvopt.cpp or native/parse.cpp, run this script again.
 stamp=.venv/.requirements.sha
 want=$(cat requirements.lock pyproject.toml setup.py himalaya_shaderc/compile/native/ffibuild.py \
-       himalaya_shaderc/compile/native/spvopt.cpp | sha256sum | cut -d' ' -f1)
+       himalaya_shaderc/compile/native/spvopt.cpp himalaya_shaderc/compile/native/parse.cpp | sha256sum | cut -d' ' -f1)
 if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] \
    || ! ls himalaya_shaderc/compile/_native*.so >/dev/null 2>&1; then
   python3 -m venv .venv

@@ -339,7 +339,9 @@ class GlslangLibEngine(Engine):
         try:
             if options.defines:
                 gl.glslang_shader_set_preamble(shader, preamble)
-            ok = gl.glslang_shader_preprocess(shader, inp) and gl.glslang_shader_parse(shader, inp)
+            # one pass, as glslangValidator compiles: glslang_shader_parse would parse the
+            # preprocessed text again (native/parse.cpp says what that changes)
+            ok = gl.hs_shader_parse(shader, inp)
             log = ffi.string(gl.glslang_shader_get_info_log(shader)).decode("utf-8", "replace")
             if ok:
                 program = gl.glslang_program_create()

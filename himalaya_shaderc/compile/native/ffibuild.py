@@ -1,6 +1,6 @@
 """The cffi builder of ``himalaya_shaderc.compile._native``: glslang's C
-interface, SPIRV-Tools' validator and the optimizer shim (spvopt.cpp) in
-one extension, compiled in cffi's out-of-line API mode when the package is
+interface, SPIRV-Tools' validator and two C++ shims in one extension:
+glslang's one-pass compile (parse.cpp) and the optimizer (spvopt.cpp), compiled in cffi's out-of-line API mode when the package is
 built (setup.py's ``cffi_modules``: ``pip install .``, ``python -m build``,
 ``scripts/setup.sh``). No declaration is parsed at run time.
 
@@ -59,7 +59,6 @@ glslang_shader_t* glslang_shader_create(const glslang_input_t* input);
 void glslang_shader_delete(glslang_shader_t* shader);
 void glslang_shader_set_preamble(glslang_shader_t* shader, const char* s);
 int glslang_shader_preprocess(glslang_shader_t* shader, const glslang_input_t* input);
-int glslang_shader_parse(glslang_shader_t* shader, const glslang_input_t* input);
 const char* glslang_shader_get_info_log(glslang_shader_t* shader);
 glslang_program_t* glslang_program_create(void);
 void glslang_program_delete(glslang_program_t* program);
@@ -74,8 +73,10 @@ const char* glslang_program_SPIRV_get_messages(glslang_program_t* program);
 const glslang_resource_t* glslang_default_resource(void);
 """
 
-# SPIRV-Tools' validator (shared with spirv_tools.py's vulkan1.4 path) and the optimizer shim
+# SPIRV-Tools' validator (shared with spirv_tools.py's vulkan1.4 path) and the shims: glslang's
+# one-pass compile (parse.cpp) and the optimizer (spvopt.cpp)
 SPIRV_CDEF = (Path(__file__).resolve().parent / "spirv_validator.h").read_text().split("*/", 1)[1] + """
+int hs_shader_parse(glslang_shader_t* shader, const glslang_input_t* input);
 int hs_optimize(int env, int size_passes, const uint32_t* words, size_t n, uint32_t** out,
                 size_t* out_n, char* err, size_t err_len);
 void hs_free(void* p);
@@ -105,7 +106,7 @@ ffibuilder.cdef(GLSLANG_CDEF + SPIRV_CDEF)
 ffibuilder.set_source(
     "himalaya_shaderc.compile._native",
     "#include <stdbool.h>\n#include <stddef.h>\n#include <stdint.h>\n" + GLSLANG_CDEF + SPIRV_CDEF,
-    sources=[os.path.relpath(Path(__file__).resolve().parent / "spvopt.cpp")],
+    sources=[os.path.relpath(Path(__file__).resolve().parent / name) for name in ("spvopt.cpp", "parse.cpp")],
     include_dirs=[str(_prefix / "include")],
     extra_compile_args=["-O2"],
     extra_link_args=[f"-L{_prefix / 'lib'}", *(f"-l:{s}" for s in SONAMES), "-lstdc++"],
