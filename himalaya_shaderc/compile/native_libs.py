@@ -45,6 +45,7 @@ def cmeel_env() -> dict[str, str]:
 # installed) and the wheel libraries they link against by soname.
 NATIVE_MODULE = "himalaya_shaderc.compile._native"
 NATIVE_SONAMES = (GLSLANG_SONAME, "libSPIRV.so.13", "libglslang-default-resource-limits.so.13")
+NEWEST_SYMBOL = "hs_shader_parse"   # the last function added to the bindings: a build without it is stale
 NOT_BUILT = ("the compiled bindings (himalaya_shaderc.compile._native) are not built: reinstall the package "
              "(scripts/setup.sh, or pip install .)")
 
@@ -86,5 +87,8 @@ def load_native() -> tuple[Any, Any]:
             mod = importlib.import_module(NATIVE_MODULE)
         except ImportError as e:
             raise EnvironmentError_(f"{NOT_BUILT} ({e})") from e
+        if not hasattr(mod.lib, NEWEST_SYMBOL):
+            raise EnvironmentError_(f"the compiled bindings ({mod.__file__}) are older than their sources (no "
+                                    f"{NEWEST_SYMBOL}): reinstall the package (scripts/setup.sh, or pip install .)")
         _native[:] = [mod.ffi, mod.lib]
         return mod.ffi, mod.lib
