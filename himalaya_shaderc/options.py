@@ -140,6 +140,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("permutations", (dict,), {}),
     Option("max_size", (str, int), "2G"),
     Option("remote_timeout", (int, float), 1.0, check=_positive_seconds),
+    Option("remote_budget", (int, float), 10.0, check=_positive_seconds),
     Option("remote_namespace", (str,), DEFAULT_NAMESPACE, check=_namespace),
     Option("files", (dict,), {}),
 )

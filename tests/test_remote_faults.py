@@ -38,6 +38,26 @@ def remote_warnings(doc: dict) -> list[str]:
     return [w for w in doc["summary"]["warnings"] if "remote" in w]
 
 
+def local_build_seconds(root: Path) -> float:
+    """The same build with no remote: what the remote may add to."""
+    t0 = time.monotonic()
+    p = run_subprocess([sys.executable, "-m", "himalaya_shaderc", "build", "shaders", "-q", "--cache-dir", "c2",
+                        "-o", "out2"], cwd=root)
+    assert p.returncode == 0, p.stderr
+    return time.monotonic() - t0
+
+
+@pytest.mark.parametrize("fake", [dict(trickle=0.5), dict(delay=0.95)], ids=["trickle", "under-the-timeout"])
+def test_a_slow_remote_costs_a_build_at_most_its_budget(tmp_path: Path, fake: dict) -> None:
+    root = project(tmp_path)
+    with FakeRedis(**fake) as srv:
+        doc, _, took = build(root, srv.url)
+    assert doc["summary"]["failed"] == 0 and doc["summary"]["compiled"] == N_BUNDLED
+    warns = remote_warnings(doc)
+    assert len(warns) == 1 and f"{BUDGET:g} s" in warns[0] and "remote_budget" in warns[0], warns
+    assert took < local_build_seconds(root) + BUDGET + 1.0, took
+
+
 @pytest.mark.parametrize("password", [None, "pw"], ids=["no-auth", "auth"])
 def test_a_malformed_reply_is_one_warning_and_a_local_build(tmp_path: Path, password: str | None) -> None:
     root = project(tmp_path, budget=None)
@@ -48,6 +68,12 @@ def test_a_malformed_reply_is_one_warning_and_a_local_build(tmp_path: Path, pass
     assert len(list((root / "build/shaders").rglob("*.spv"))) == N_BUNDLED
     warns = remote_warnings(doc)
     assert len(warns) == 1 and "unexpected reply" in warns[0], warns
+
+
+def test_remote_budget_must_be_positive_seconds(tmp_path: Path) -> None:
+    root = project(tmp_path, budget=0)
+    p = run_subprocess([sys.executable, "-m", "himalaya_shaderc", "build", "shaders"], cwd=root)
+    assert p.returncode == 2 and "'remote_budget' must be a positive number of seconds" in p.stderr, p.stderr
 
 
 @pytest.mark.parametrize("url, shown", [

@@ -45,7 +45,7 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
-                                settings.remote_read_only or settings.check)
+                                settings.remote_read_only or settings.check, settings.remote_budget)
         except RemoteError as e:
             from ..cache.remote import redact
 

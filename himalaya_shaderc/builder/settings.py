@@ -7,7 +7,7 @@ import os
 from pathlib import Path
 
 from ..compile.types import CompileOptions
-from ..options import DEFAULT_ENGINE, DEFAULT_NAMESPACE, DEFAULT_OUTPUT_NAMES
+from ..options import BY_KEY, DEFAULT_ENGINE, DEFAULT_NAMESPACE, DEFAULT_OUTPUT_NAMES
 from ..paths import display
 from ..stages import ShaderStage
 from .rules import FileRules
@@ -29,7 +29,8 @@ class BuildSettings:
     max_size: int | None = 2 << 30
     remote: str | None = None             # redis://..., rediss://..., file://...
     remote_read_only: bool = False
-    remote_timeout: float = 1.0
+    remote_timeout: float = 1.0           # seconds one remote call may wait for an answer
+    remote_budget: float = float(BY_KEY["remote_budget"].default)   # seconds all remote calls may take together
     remote_namespace: str = DEFAULT_NAMESPACE
     werror: bool = False                  # a shader with a warning fails (keeps its last good output)
     depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()

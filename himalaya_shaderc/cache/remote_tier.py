@@ -1,13 +1,16 @@
-"""The remote tier: a remote backend behind verification, counters and a
-circuit breaker. Everything a backend returns is judged (entry.judge) and,
-by CachedShaderCompiler, checked against the local sources before use.
+"""The remote tier: a remote backend behind verification, counters, a
+circuit breaker and a time budget. Everything a backend returns is judged
+(entry.judge) and, by CachedShaderCompiler, checked against the local
+sources before use.
 """
 from __future__ import annotations
 
 import json
 import threading
-from typing import Any
+import time
+from typing import Any, Callable
 
+from ..options import BY_KEY
 from .entry import Verdict, inputs_of, judge
 from .layout import SLOTS
 from .remote import RemoteError, RemoteStorage, pack, pack_all, unpack, unpack_all
@@ -28,14 +31,19 @@ def _judge_blob(key: str, blob: bytes) -> Verdict | None:
 class RemoteTier:
     """A remote backend behind verification, counters and a circuit
     breaker: the first error is one warning, then the remote is left alone
-    for the rest of the run and the build goes on locally."""
+    for the rest of the run and the build goes on locally. ``budget`` is the
+    most seconds all of a run's remote calls may take together (a slow or
+    trickling server costs a build that much at most): a call still waiting
+    when it runs out is cut short, and is that one error."""
 
     STATS = ("remote_hits", "remote_misses", "remote_errors", "remote_rejected", "remote_stored",
              "remote_bytes_in", "remote_bytes_out")
 
-    def __init__(self, storage: RemoteStorage, read_only: bool = False) -> None:
+    def __init__(self, storage: RemoteStorage, read_only: bool = False, budget: float = float(BY_KEY["remote_budget"].default)) -> None:
         self.storage = storage
         self.read_only = read_only
+        self.budget = budget
+        self.spent = 0.0            # seconds this run's remote calls took, together
         self.enabled = True
         self.stats = {k: 0 for k in self.STATS}
         self.warnings: list[str] = []
@@ -53,12 +61,31 @@ class RemoteTier:
                 self.enabled = False
                 self.warnings.append(f"remote cache {self.storage.display} unusable ({e}); building locally")
 
+    def _timed(self, call: Callable[..., Any], *args: Any) -> Any:
+        """``call(*args)`` on the storage, given what is left of the budget
+        as its deadline; its time is spent from the budget."""
+        start = time.monotonic()
+        with self._lock:
+            left = self.budget - self.spent
+        try:
+            if left <= 0:
+                raise RemoteError("budget spent")
+            return call(*args, deadline=start + left)
+        except RemoteError:
+            if time.monotonic() >= start + left:
+                raise RemoteError(f"its calls took the {self.budget:g} s a build gives them "
+                                  "(remote_budget)") from None
+            raise
+        finally:
+            with self._lock:
+                self.spent += time.monotonic() - start
+
     def _fetch(self, key: str) -> list[bytes] | None:
         """The packed entries stored under ``key`` (None: nothing, or an error)."""
         if not self.enabled:
             return None
         try:
-            blob = self.storage.get(key)
+            blob = self._timed(self.storage.get, key)
         except RemoteError as e:
             self._fail(e)
             return None
@@ -87,10 +114,11 @@ class RemoteTier:
 
     def forget(self, key: str | None = None) -> None:
         """Drop what get() kept of ``key`` (it was a hit: nothing to merge),
-        or of every key (a new run)."""
+        or of every key (a new run, whose budget starts afresh)."""
         with self._lock:
             if key is None:
                 self._seen.clear()
+                self.spent = 0.0
             else:
                 self._seen.pop(key, None)
 
@@ -111,7 +139,7 @@ class RemoteTier:
             return
         blob = pack_all(entries)
         try:
-            self.storage.put(key, blob)
+            self._timed(self.storage.put, key, blob)
         except RemoteError as e:
             self._fail(e)
             return

@@ -52,6 +52,7 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
                          scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
                          max_size=parse_size(cfg["max_size"]), remote=cfg["remote"] or None,
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
+                         remote_budget=float(cfg["remote_budget"]),
                          remote_namespace=cfg["remote_namespace"], werror=werror,
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
                          stamp=given["stamp"], config_file=config_path, rules=cfg["files"],

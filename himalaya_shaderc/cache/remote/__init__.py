@@ -105,12 +105,14 @@ class RemoteStorage(abc.ABC):
         return f"{self.namespace}:v1:{key}"
 
     @abc.abstractmethod
-    def get(self, key: str) -> bytes | None:
-        """The blob stored under ``key``, or None. Raises RemoteError."""
+    def get(self, key: str, deadline: float | None = None) -> bytes | None:
+        """The blob stored under ``key``, or None. Raises RemoteError, also
+        when the call is still waiting at ``deadline`` (time.monotonic), where
+        the backend can cut it short."""
 
     @abc.abstractmethod
-    def put(self, key: str, blob: bytes) -> None:
-        """Store ``blob`` under ``key``. Raises RemoteError."""
+    def put(self, key: str, blob: bytes, deadline: float | None = None) -> None:
+        """Store ``blob`` under ``key``. Raises RemoteError (``deadline`` as for get)."""
 
     def close(self) -> None:
         """Release connections."""

@@ -20,7 +20,7 @@ class FileStorage(RemoteStorage):
     def _path(self, key: str) -> Path:
         return self.root / key[:2] / f"{key}.blob"
 
-    def get(self, key: str) -> bytes | None:
+    def get(self, key: str, deadline: float | None = None) -> bytes | None:
         try:
             return self._path(key).read_bytes()
         except FileNotFoundError:
@@ -28,7 +28,7 @@ class FileStorage(RemoteStorage):
         except OSError as e:
             raise RemoteError(f"cannot read {self._path(key)}: {e.strerror}") from None
 
-    def put(self, key: str, blob: bytes) -> None:
+    def put(self, key: str, blob: bytes, deadline: float | None = None) -> None:
         p = self._path(key)
         try:
             p.parent.mkdir(parents=True, exist_ok=True)
