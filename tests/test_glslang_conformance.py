@@ -59,3 +59,14 @@ def test_first_error_is_where_glslang_reports_it() -> None:
     r = compile_test("spv.16bitstorage_Error.frag")
     errors = [d for d in r.diagnostics if d.severity == "error"]
     assert (Path(errors[0].file).name, errors[0].line) == ("spv.16bitstorage_Error.frag", 12)
+
+
+@pytest.mark.parametrize("name", ["spv.WorkgroupMemoryExplicitLayout.scalar.comp", "spv.nv.dmm-allops.rgen",
+                                  "spv.nv.dmm-allops.rchit", "spv.nv.dmm-allops.rahit", "spv.nv.dmm-allops.mesh",
+                                  "spv.nv.dmm-allops.comp"])
+def test_validated_by_the_newest_spirv_tools(name: str) -> None:
+    """One SPIRV-Tools validates, the newest (it knows
+    SPV_NV_displacement_micromap), with workgroup scalar block layout where
+    scalar block layout is allowed."""
+    r = compile_test(name, "vulkan1.2")
+    assert r.ok, [d.format() for d in r.diagnostics]

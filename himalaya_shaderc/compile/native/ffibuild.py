@@ -1,8 +1,10 @@
 """The cffi builder of ``himalaya_shaderc.compile._native``: glslang's C
-interface, SPIRV-Tools' validator and two C++ shims in one extension:
-glslang's one-pass compile (parse.cpp) and the optimizer (spvopt.cpp), compiled in cffi's out-of-line API mode when the package is
-built (setup.py's ``cffi_modules``: ``pip install .``, ``python -m build``,
-``scripts/setup.sh``). No declaration is parsed at run time.
+interface and two C++ shims, glslang's one-pass compile (parse.cpp) and the
+optimizer (spvopt.cpp), in one extension, compiled in cffi's out-of-line
+API mode when the package is built (setup.py's ``cffi_modules``: ``pip
+install .``, ``python -m build``, ``scripts/setup.sh``). No declaration is
+parsed at run time. (The validator, a library of its own, is loaded by
+spirv_tools.py.)
 
 SPIRV-Tools' C API has no optimizer entry point in the wheels we use, but
 glslang's ``libSPIRV.so`` exports the C++ ``spvtools::Optimizer``; spvopt.cpp
@@ -73,9 +75,8 @@ const char* glslang_program_SPIRV_get_messages(glslang_program_t* program);
 const glslang_resource_t* glslang_default_resource(void);
 """
 
-# SPIRV-Tools' validator (shared with spirv_tools.py's vulkan1.4 path) and the shims: glslang's
-# one-pass compile (parse.cpp) and the optimizer (spvopt.cpp)
-SPIRV_CDEF = (Path(__file__).resolve().parent / "spirv_validator.h").read_text().split("*/", 1)[1] + """
+# The shims: glslang's one-pass compile (parse.cpp) and the optimizer (spvopt.cpp)
+SHIM_CDEF = """
 int hs_shader_parse(glslang_shader_t* shader, const glslang_input_t* input);
 int hs_optimize(int env, int size_passes, const uint32_t* words, size_t n, uint32_t** out,
                 size_t* out_n, char* err, size_t err_len);
@@ -99,13 +100,13 @@ def glslang_prefix() -> Path:
 
 _prefix = glslang_prefix()
 ffibuilder = cffi.FFI()
-ffibuilder.cdef(GLSLANG_CDEF + SPIRV_CDEF)
-# The C part declares what the cdef says (the same ABI as glslang's and
-# SPIRV-Tools' headers, whose enum-typed fields are ints here); the shim is
+ffibuilder.cdef(GLSLANG_CDEF + SHIM_CDEF)
+# The C part declares what the cdef says (the same ABI as glslang's
+# headers, whose enum-typed fields are ints here); the shim is
 # C++ against the real optimizer.hpp, in its own translation unit.
 ffibuilder.set_source(
     "himalaya_shaderc.compile._native",
-    "#include <stdbool.h>\n#include <stddef.h>\n#include <stdint.h>\n" + GLSLANG_CDEF + SPIRV_CDEF,
+    "#include <stdbool.h>\n#include <stddef.h>\n#include <stdint.h>\n" + GLSLANG_CDEF + SHIM_CDEF,
     sources=[os.path.relpath(Path(__file__).resolve().parent / name) for name in ("spvopt.cpp", "parse.cpp")],
     include_dirs=[str(_prefix / "include")],
     extra_compile_args=["-O2"],
