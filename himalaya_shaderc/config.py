@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .errors import ConfigError, UsageError
-from .options import BY_KEY, CONFIG_KEYS, PATH_KEYS, REMOTE_ENV, defaults
+from .options import BY_KEY, CONFIG_KEYS, ENV_KEYS, PATH_KEYS, defaults
 from .variant import last_wins
 
 DEFAULTS: dict[str, Any] = defaults()
@@ -344,8 +344,10 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     for k, v in table.items():
         out[k] = v
         base[k] = path.parent if path is not None else cwd
-    if os.environ.get(REMOTE_ENV):
-        out["remote"] = os.environ[REMOTE_ENV]      # the environment beats the file, the command line both
+    for var, k in ENV_KEYS.items():      # the environment beats the file, the command line both
+        if os.environ.get(var):
+            out[k] = os.environ[var]
+            base[k] = cwd
     for k, v in cli.items():
         if v is None or v == () or v == []:
             continue

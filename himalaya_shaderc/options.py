@@ -40,6 +40,10 @@ STAGES = tuple(s.value for s in ShaderStage)
 DEFAULT_DEVICE = "lavapipe"                 # the Vulkan device of `pipelines` and `watch --pipelines`
 DEFAULT_NAMESPACE = "himalaya-shaderc"      # the remote cache's key prefix
 REMOTE_ENV = "HIMALAYA_SHADERC_REMOTE"
+REMOTE_KEY_ENV = "HIMALAYA_SHADERC_REMOTE_KEY_FILE"
+# every environment variable and the config key it sets: it beats the config
+# file, and the command line beats it (read once, in config.merged)
+ENV_KEYS = {REMOTE_ENV: "remote", REMOTE_KEY_ENV: "remote_key_file"}
 NAMESPACE_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 
 
@@ -142,6 +146,8 @@ OPTIONS: tuple[Option, ...] = (
     Option("remote_timeout", (int, float), 1.0, check=_positive_seconds),
     Option("remote_budget", (int, float), 10.0, check=_positive_seconds),
     Option("remote_namespace", (str,), DEFAULT_NAMESPACE, check=_namespace),
+    # the remote cache's signing secret (docs/cache.md, "The trust model")
+    Option("remote_key_file", (str,), None, path=True),
     Option("files", (dict,), {}),
 )
 

@@ -161,7 +161,10 @@ def test_poisoned_and_corrupt_entries_are_rejected_and_rebuilt(tmp_path: Path, s
     b = checkout(tmp_path / "b")
     doc, err = build(b, "--remote", server.url())
     s = stats(b)
-    assert s["remote_rejected"] == 6, s
+    # the entry made from another header's content is stale, not poisoned: counted apart, no warning
+    assert s["remote_rejected"] == 5 and s["remote_stale"] == 1, s
+    warns = [w for w in doc["summary"]["warnings"] if "remote" in w]
+    assert len(warns) == 1 and "rejected 5 entries" in warns[0], warns
     assert doc["summary"]["compiled"] == 6 and doc["summary"]["failed"] == 0
     assert outputs(b) == ref
     # the good results replaced the bad ones
@@ -274,3 +277,43 @@ def test_redact() -> None:
     assert redact("redis://bob:hunter2@h:6379/0") == "redis://***@h:6379/0"
     assert redact("rediss://:hunter2@h/1") == "rediss://***@h/1"
     assert redact("redis://h:6379/0") == "redis://h:6379/0"
+
+
+def test_another_branchs_results_are_stale_not_rejected(tmp_path: Path, server: RedisServer) -> None:
+    tree = {"shaders/h.glsl": "#define V 1.0\n", **{
+        f"shaders/f{i}.frag": f'#version 450\n#include "h.glsl"\nlayout(location = 0) out vec4 o;\n'
+                              f"void main() {{ o = vec4(V * {i}.0); }}\n" for i in range(3)}}
+    write(tmp_path / "a", tree)
+    build(tmp_path / "a", "--remote", server.url())
+    write(tmp_path / "b", {**tree, "shaders/h.glsl": "#define V 2.0\n"})     # the other branch's header
+    doc, _ = build(tmp_path / "b", "--remote", server.url())
+    s = stats(tmp_path / "b")
+    assert doc["summary"]["compiled"] == 3 and s["remote_stale"] == 3 and s["remote_rejected"] == 0, s
+    assert not [w for w in doc["summary"]["warnings"] if "remote" in w]
+    text = cli("cache", "stats", cwd=tmp_path / "b", check_rc=0).stdout
+    assert "3 stale (other inputs), 0 rejected" in text, text
+
+
+def test_remote_key_file_from_the_environment_and_bad_key_files(tmp_path: Path, server: RedisServer) -> None:
+    from himalaya_shaderc.cache.remote import unpack
+
+    a = checkout(tmp_path / "a")
+    (tmp_path / "k").write_text("0123456789abcdef0123\n")
+    build(a, "--remote", server.url(), env={"HIMALAYA_SHADERC_REMOTE_KEY_FILE": str(tmp_path / "k")})
+    blobs = [server.client().get(k) for k in server.client().keys("*")]
+    assert blobs and all("signature" in json.loads(unpack(b)[0]) for b in blobs)
+    # a reader with the same secret in its config (relative to the config file) hits every entry
+    b = checkout(tmp_path / "b")
+    (b / "keys").mkdir()
+    (b / "keys" / "remote.key").write_text("0123456789abcdef0123")
+    (b / "himalaya-shaderc.toml").write_text('remote_key_file = "keys/remote.key"\n')
+    doc, _ = build(b, "--remote", server.url())
+    assert doc["summary"]["compiled"] == 0 and stats(b)["remote_rejected"] == 0
+    for content, words in ((None, "cannot be read"), ("short", "holds 5 bytes; a secret needs at least 16")):
+        c = checkout(tmp_path / f"c{len(words)}")
+        if content is not None:
+            (c / "remote.key").write_text(content)
+        (c / "himalaya-shaderc.toml").write_text('remote_key_file = "remote.key"\n')
+        p = cli("build", "shaders", "--remote", server.url(), cwd=c, check_rc=2)
+        assert f"remote_key_file remote.key: {words}" in p.stderr, p.stderr
+        assert not (c / "build").exists()

@@ -41,11 +41,12 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
     remote = None
     if settings.remote:
         from ..cache.remote import RemoteError, open_remote
-        from ..cache.remote_tier import RemoteTier
+        from ..cache.remote_tier import RemoteTier, read_secret
 
+        secret = read_secret(settings.remote_key_file) if settings.remote_key_file else None
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
-                                settings.remote_read_only or settings.check, settings.remote_budget)
+                                settings.remote_read_only or settings.check, settings.remote_budget, secret)
         except RemoteError as e:
             from ..cache.remote import redact
 

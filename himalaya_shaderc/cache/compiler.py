@@ -71,7 +71,8 @@ class CachedShaderCompiler:
 
     @property
     def warnings(self) -> list[str]:
-        return self.compiler.warnings + self.disk.warnings + (self.remote.warnings if self.remote else [])
+        remote = self.remote.warnings + self.remote.rejection_warnings() if self.remote else []
+        return self.compiler.warnings + self.disk.warnings + remote
 
     @property
     def remote_stats(self) -> dict[str, int]:
@@ -137,35 +138,28 @@ class CachedShaderCompiler:
         (each run logs its own): call between builds in a long-lived process."""
         self.disk.stats = dict.fromkeys(self.disk.stats, 0)
         if self.remote is not None:
-            self.remote.stats = dict.fromkeys(self.remote.stats, 0)
+            self.remote.new_run()
         self.hashes.clear()
         self._rel_memo.clear()
         self._real_dirs.clear()
         self._res_memo.clear()
         self._abs_memo.clear()
         self._stat_memo.clear()
-        if self.remote is not None:
-            self.remote.forget()
         self.started_ns = time.time_ns()
 
-    def _inputs_unchanged(self, meta: dict[str, Any], foreign: bool = False) -> bool:
+    def _inputs_unchanged(self, meta: dict[str, Any]) -> bool:
         """Every include still has the recorded content and every probe still
-        finds nothing; a ``foreign`` (remote) ``.meta``'s paths must stay
-        inside the project. Includes are compared by content (hashed once
+        finds nothing. Includes are compared by content (hashed once
         a run): the ``.meta`` records no inode, so its size, mtime and
         ctime cannot tell a file from its twin moved in by ``mv``; the
         build index, which records the inode, is the stat fast path."""
         try:
             for inc in meta["includes"]:
-                if foreign and not self._inside(inc["path"]):
-                    return False
                 path = self._abs_str(inc["path"])
                 digest, _ = self.hashes.digest(Path(path), self._stat(path))
                 if digest != inc["xxh3"]:
                     return False
             for probe in meta["probes"]:
-                if foreign and not self._inside(probe):
-                    return False
                 if os.path.exists(self._abs_str(probe)):
                     return False
         except (OSError, KeyError, TypeError, ValueError):
@@ -177,7 +171,31 @@ class CachedShaderCompiler:
             return False
         return ".." not in Path(rel).parts
 
-    def lookup(self, key: str) -> tuple[bytes, dict[str, Any]] | None:
+    @staticmethod
+    def _named(meta: dict[str, Any]) -> tuple[list[Any], list[Any]] | None:
+        """The include paths and probes a ``.meta`` names (None: it names none)."""
+        try:
+            return [i["path"] for i in meta["includes"]], list(meta["probes"])
+        except (KeyError, TypeError):
+            return None
+
+    def _foreign_problem(self, prep: Prepared, spirv: bytes, meta: dict[str, Any]) -> str | None:
+        """Why a remote entry for ``prep``, whose includes and probes match
+        this tree, is not what a local compile would give (None: it is, as
+        far as this machine can tell): it names other includes or probes
+        than a fresh local preprocess of the shader, or the validator
+        refuses its module."""
+        named, probes = self._named(meta) or ([], [])
+        includes, probed = self.compiler.dependencies(prep.source, prep.stage, prep.text, prep.options)
+        if set(named) != {self.rel(p) for p in includes} or set(probes) != {self.rel(p) for p in probed}:
+            return "includes differ from a local preprocess"
+        if self.compiler.tools.validate(spirv, (prep.options or self.compiler.options).target_env) is not None:
+            return "not valid SPIR-V"
+        return None
+
+    def lookup(self, key: str, prep: Prepared | None = None) -> tuple[bytes, dict[str, Any]] | None:
+        """The cached result of ``key``: from memory, disk, or (given the
+        ``prep`` that a remote entry is checked against) the remote."""
         hit = self.memory.get(key)
         if hit is not None and self._inputs_unchanged(hit[1]):
             return hit
@@ -188,14 +206,20 @@ class CachedShaderCompiler:
                         self.memory[key] = found
                 self.disk.touch(key, slot)
                 return found
-        if self.remote is None:
+        if self.remote is None or prep is None:
             return None
         for found in self.remote.get(key):
-            if self._inputs_unchanged(found[1], foreign=True):
+            named = self._named(found[1])
+            if named is None or not all(self._inside(p) for p in named[0] + named[1]):
+                self.remote.reject("a path outside the project" if named else "a .meta without its includes")
+                continue
+            if not self._inputs_unchanged(found[1]):
+                self.remote.count("remote_stale")    # made from other inputs (another branch's headers)
+                continue
+            problem = self._foreign_problem(prep, *found)
+            if problem is None:
                 break
-            # its includes or probes do not match our sources: poisoned, or
-            # from a tree that differs from ours; never trusted
-            self.remote.count("remote_rejected")
+            self.remote.reject(problem)
         else:
             return None
         self.remote.forget(key)
@@ -257,7 +281,7 @@ class CachedShaderCompiler:
     def cached_result(self, prep: "Prepared") -> CompileResult | None:
         """The cached result of ``prep``, or None (a miss)."""
         t0 = time.perf_counter()
-        hit = self.lookup(prep.key)
+        hit = self.lookup(prep.key, prep)
         if hit is None:
             return None
         spirv, meta = hit

@@ -16,17 +16,27 @@ NEWER         a miss, left in place, not replaced    kept
 A NEWER entry was written by a newer himalaya-shaderc sharing the folder
 (two tool versions on one CI cache): this tool cannot judge it, so it
 neither trusts nor destroys it.
+
+A remote entry may carry a ``signature``: HMAC-SHA256, under the secret of
+``remote_key_file``, of the entry's key, its ``.meta`` (less the signature)
+and its module, so that it cannot be changed or moved to another key by
+anyone without the secret (docs/cache.md, "The trust model").
 """
 from __future__ import annotations
 
 import dataclasses
 import enum
+import hashlib
+import hmac
 import json
 from typing import Any, Callable
 
 from ..compile.spirv_tools import is_spirv
 from .files import file_digest
 from .key import FORMAT_VERSION
+
+SIGNATURE = "signature"             # the .meta field of a remote entry's HMAC-SHA256, hex
+_SIGNED = b"himalaya-shaderc remote entry\0"
 
 
 class EntryState(enum.Enum):
@@ -111,3 +121,26 @@ def inputs_of(meta: dict[str, Any]) -> tuple[Any, ...]:
     and digests, and the probes."""
     return (tuple((i.get("path"), i.get("xxh3")) for i in meta.get("includes", []) if isinstance(i, dict)),
             tuple(meta.get("probes", [])))
+
+
+def _signed_message(key: str, meta: dict[str, Any], spirv: bytes) -> bytes:
+    body = json.dumps({k: v for k, v in meta.items() if k != SIGNATURE}, sort_keys=True,
+                      separators=(",", ":")).encode()
+    return _SIGNED + key.encode() + b"\0" + len(body).to_bytes(8, "little") + body + spirv
+
+
+def sign(key: str, meta: dict[str, Any], spirv: bytes, secret: bytes) -> str:
+    """The hex HMAC-SHA256 under ``secret`` of an entry: its key, its
+    ``.meta`` without a signature field, and its module."""
+    return hmac.new(secret, _signed_message(key, meta, spirv), hashlib.sha256).hexdigest()
+
+
+def signature_problem(key: str, meta: dict[str, Any], spirv: bytes, secret: bytes) -> str | None:
+    """Why the entry of ``key`` is not signed with ``secret`` ("unsigned",
+    "wrong signature"), or None when it is."""
+    given = meta.get(SIGNATURE)
+    if not isinstance(given, str):
+        return "unsigned"
+    if not hmac.compare_digest(given, sign(key, meta, spirv, secret)):
+        return "wrong signature"
+    return None

@@ -303,7 +303,7 @@ def stats(cache_dir: Path, last: int = 20) -> dict[str, Any]:
     runs = read_runs(cache_dir, last)
     sums = {k: sum(int(r.get(k, 0)) for r in runs) for k in ("index_hits", "hits", "misses", "rejected", "stored",
                                                                   "store_errors", "remote_hits", "remote_misses",
-                                                                  "remote_errors", "remote_rejected",
+                                                                  "remote_errors", "remote_rejected", "remote_stale",
                                                                   "remote_bytes_in", "remote_bytes_out")}
     # a shader served by the build index is a hit too (it never reached the disk tier's counters)
     lookups = sums["index_hits"] + sums["hits"] + sums["misses"]

@@ -1,17 +1,25 @@
 """The remote tier: a remote backend behind verification, counters, a
-circuit breaker and a time budget. Everything a backend returns is judged
-(entry.judge) and, by CachedShaderCompiler, checked against the local
-sources before use.
+circuit breaker and a time budget. Everything a backend returns is judged (entry.judge),
+its signature checked when a secret is configured, and, by
+CachedShaderCompiler, checked against the local sources, a local
+preprocess and the validator before use. docs/cache.md ("The trust model")
+says what this stops and what it cannot.
+
+Two counters tell a miss apart: ``remote_stale`` (an honest result made
+from other inputs, such as another branch's headers) and
+``remote_rejected`` (an entry that is damaged, unsigned, wrongly signed or
+that lies about its inputs), which also gives one warning a run.
 """
 from __future__ import annotations
 
 import json
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 from ..options import BY_KEY
-from .entry import Verdict, inputs_of, judge
+from .entry import SIGNATURE, Verdict, inputs_of, judge, sign, signature_problem
 from .layout import SLOTS
 from .remote import RemoteError, RemoteStorage, pack, pack_all, unpack, unpack_all
 
@@ -28,27 +36,93 @@ def _judge_blob(key: str, blob: bytes) -> Verdict | None:
     return v
 
 
+MIN_SECRET_BYTES = 16
+
+
+def read_secret(path: Path) -> bytes:
+    """The signing secret in ``path`` (its bytes, less surrounding
+    whitespace). Raises UsageError naming the file when it cannot be read
+    or is too short to be a secret."""
+    from ..errors import UsageError
+
+    try:
+        secret = path.read_bytes().strip()
+    except OSError as e:
+        raise UsageError(f"remote_key_file {path}: cannot be read ({e.strerror})",
+                         hint="name a file that holds the remote cache's secret, or unset remote_key_file") from None
+    if len(secret) < MIN_SECRET_BYTES:
+        raise UsageError(f"remote_key_file {path}: holds {len(secret)} bytes; a secret needs at least "
+                         f"{MIN_SECRET_BYTES}", hint="write a random secret into it: "
+                                                     "python3 -c 'import secrets; print(secrets.token_hex(32))'")
+    return secret
+
+
 class RemoteTier:
     """A remote backend behind verification, counters and a circuit
     breaker: the first error is one warning, then the remote is left alone
     for the rest of the run and the build goes on locally. ``budget`` is the
     most seconds all of a run's remote calls may take together (a slow or
     trickling server costs a build that much at most): a call still waiting
-    when it runs out is cut short, and is that one error."""
+    when it runs out is cut short, and is that one error. With a
+    ``secret`` it signs what it stores and accepts only entries signed with
+    it. Failures are neither stored nor accepted: a failure compiles
+    quickly, and a forged one would show anyone's text as a diagnostic."""
 
-    STATS = ("remote_hits", "remote_misses", "remote_errors", "remote_rejected", "remote_stored",
+    STATS = ("remote_hits", "remote_misses", "remote_errors", "remote_rejected", "remote_stale", "remote_stored",
              "remote_bytes_in", "remote_bytes_out")
 
-    def __init__(self, storage: RemoteStorage, read_only: bool = False, budget: float = float(BY_KEY["remote_budget"].default)) -> None:
+    def __init__(self, storage: RemoteStorage, read_only: bool = False,
+                 budget: float = float(BY_KEY["remote_budget"].default), secret: bytes | None = None) -> None:
         self.storage = storage
         self.read_only = read_only
         self.budget = budget
         self.spent = 0.0            # seconds this run's remote calls took, together
+        self.secret = secret
         self.enabled = True
         self.stats = {k: 0 for k in self.STATS}
         self.warnings: list[str] = []
+        self.rejected: dict[str, int] = {}        # why entries were rejected this run -> how many
         self._lock = threading.Lock()
         self._seen: dict[str, list[bytes]] = {}   # key -> its packed entries, from a get that missed
+
+    def new_run(self) -> None:
+        """Start a run: counters at zero, nothing kept of earlier lookups, the budget afresh."""
+        with self._lock:
+            self.stats = dict.fromkeys(self.STATS, 0)
+            self.rejected.clear()
+        self.forget()
+
+    def reject(self, reason: str) -> None:
+        """Count an entry that did not check out, and why."""
+        with self._lock:
+            self.stats["remote_rejected"] += 1
+            self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+    def rejection_warnings(self) -> list[str]:
+        """The run's one warning about rejected entries (none when there were none)."""
+        with self._lock:
+            n = sum(self.rejected.values())
+            if not n:
+                return []
+            why = ", ".join(f"{c} {r}" for r, c in sorted(self.rejected.items()))
+        hint = "; do all writers have remote_key_file?" if "unsigned" in self.rejected else ""
+        return [f"remote cache {self.storage.display}: rejected {n} entr{'y' if n == 1 else 'ies'} that did not "
+                f"check out ({why}) and compiled locally{hint}"]
+
+    def _trusted(self, key: str, blob: bytes) -> tuple[bytes, dict[str, Any]] | str:
+        """The module and ``.meta`` of one packed entry, or why it is rejected."""
+        v = _judge_blob(key, blob)
+        if v is None:
+            return "not an entry of ours"
+        if not v.intact or v.meta is None:
+            return v.reason or "unreadable"
+        if v.meta.get("failed") is True:
+            return "a cached failure"
+        if self.secret is not None:
+            problem = signature_problem(key, v.meta, v.spirv, self.secret)
+            if problem is not None:
+                return problem
+        return v.spirv, {k: val for k, val in v.meta.items() if k != SIGNATURE}
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -105,11 +179,11 @@ class RemoteTier:
             return []
         out = []
         for blob in packed or [b""]:
-            v = _judge_blob(key, blob)
-            if v is None or not v.intact or v.meta is None:
-                self.count("remote_rejected")
-                continue
-            out.append((v.spirv, v.meta))
+            got = self._trusted(key, blob)
+            if isinstance(got, str):
+                self.reject(got)
+            else:
+                out.append(got)
         return out
 
     def forget(self, key: str | None = None) -> None:
@@ -125,15 +199,16 @@ class RemoteTier:
     def put(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
         """Store a result as the newest of its key, keeping up to SLOTS - 1
         older ones made from other inputs (one more round trip, on a miss)."""
-        if self.read_only or not self.enabled:
+        if self.read_only or not self.enabled or meta.get("failed") is True:
             return
+        if self.secret is not None:
+            meta = meta | {SIGNATURE: sign(key, meta, spirv, self.secret)}
         entries = [pack(json.dumps(meta, sort_keys=True).encode(), spirv)]
         with self._lock:
             seen = self._seen.pop(key, None)
         for old in (seen if seen is not None else self._fetch(key) or []):
-            v = _judge_blob(key, old)
-            if (v is not None and v.intact and v.meta is not None and inputs_of(v.meta) != inputs_of(meta)
-                    and len(entries) < SLOTS):
+            got = self._trusted(key, old)       # never pass on an entry this reader would reject
+            if not isinstance(got, str) and inputs_of(got[1]) != inputs_of(meta) and len(entries) < SLOTS:
                 entries.append(old)
         if not self.enabled:
             return

@@ -83,9 +83,10 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
              f"{s['hits'] - s['remote_hits']} disk, {s['remote_hits']} remote), {s['misses']} misses, hit rate {rate}, "
              f"{s['rejected']} rejected, {s['stored']} stored",
              f"oldest:    {_when(s['oldest'])}", f"newest:    {_when(s['newest'])}"]
-    if s["remote_hits"] or s["remote_misses"] or s["remote_errors"]:
+    if s["remote_hits"] or s["remote_misses"] or s["remote_errors"] or s["remote_rejected"] or s["remote_stale"]:
         lines.append(f"remote:    {s['remote_hits']} hits, {s['remote_misses']} misses, {s['remote_errors']} errors, "
-                     f"{s['remote_rejected']} rejected, {s['remote_bytes_in']} bytes in, "
+                     f"{s['remote_stale']} stale (other inputs), {s['remote_rejected']} rejected (did not check out), "
+                     f"{s['remote_bytes_in']} bytes in, "
                      f"{s['remote_bytes_out']} bytes out")
     click.echo("\n".join(lines))
 

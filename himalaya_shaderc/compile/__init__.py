@@ -99,6 +99,14 @@ class ShaderCompiler:
         return CompileResult(source, st, spirv, diags, fe.includes, fe.probes, time.perf_counter() - start,
                              back_end_failed=back_end_failed)
 
+    def dependencies(self, source: Path, stage: ShaderStage, text: bytes,
+                     options: CompileOptions | None = None) -> tuple[list[Path], list[Path]]:
+        """The includes and probes a compile of ``text`` (read from
+        ``source``) would record, from a fresh preprocess where the engine
+        has one."""
+        includer = self.includer if self.includer.roots else FileIncluder([source.parent])
+        return self.engine.dependencies(source, text, stage, options or self.options, includer)
+
     def _fail(self, source: Path, stage: ShaderStage, start: float, message: str,
               line: int | None = None) -> CompileResult:
         diag = Diagnostic(str(source), line, "error", message)

@@ -41,6 +41,15 @@ class Engine(abc.ABC):
                 includer: FileIncluder) -> FrontEndResult:
         """Compile ``text`` (already read from ``source``)."""
 
+    def dependencies(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
+                     includer: FileIncluder) -> tuple[list[Path], list[Path]]:
+        """The files a compile of ``text`` includes and the paths its
+        include lookups try and do not find (its probes), as the compile
+        would record them. This one compiles; an engine with a cheaper
+        preprocess overrides it."""
+        fe = self.compile(source, text, stage, options, includer)
+        return fe.includes, fe.probes
+
     def warm(self) -> None:
         """Load what the first compile would (an in-process engine's library)."""
 

@@ -306,8 +306,16 @@ class GlslangLibEngine(Engine):
             _, diags, _ = self._compile(source, text, stage, options, includer, True)
         return FrontEndResult(spirv, diags, ctx.includes, ctx.probes)
 
+    def dependencies(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
+                     includer: FileIncluder) -> tuple[list[Path], list[Path]]:
+        """The includes and probes of a compile, from its preprocess alone
+        (the includer runs only there)."""
+        _, _, ctx = self._compile(source, text, stage, options, includer, False, preprocess_only=True)
+        return ctx.includes, ctx.probes
+
     def _compile(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
-                 includer: FileIncluder, unique: bool) -> tuple[bytes | None, list[Any], "_IncludeContext"]:
+                 includer: FileIncluder, unique: bool,
+                 preprocess_only: bool = False) -> tuple[bytes | None, list[Any], "_IncludeContext"]:
         s = self._s
         ffi, gl, spv = s["ffi"], s["glslang"], s["spirv"]
         ctx = _IncludeContext(ffi, includer, source, options, unique)
@@ -339,6 +347,9 @@ class GlslangLibEngine(Engine):
         try:
             if options.defines:
                 gl.glslang_shader_set_preamble(shader, preamble)
+            if preprocess_only:         # the includer runs here, as in the compile's one pass
+                gl.glslang_shader_preprocess(shader, inp)
+                return None, [], ctx
             # one pass, as glslangValidator compiles: glslang_shader_parse would parse the
             # preprocessed text again (native/parse.cpp says what that changes)
             ok = gl.hs_shader_parse(shader, inp)
