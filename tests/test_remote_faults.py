@@ -55,7 +55,9 @@ def test_a_slow_remote_costs_a_build_at_most_its_budget(tmp_path: Path, fake: di
     assert doc["summary"]["failed"] == 0 and doc["summary"]["compiled"] == N_BUNDLED
     warns = remote_warnings(doc)
     assert len(warns) == 1 and f"{BUDGET:g} s" in warns[0] and "remote_budget" in warns[0], warns
-    assert took < local_build_seconds(root) + BUDGET + 1.0, took
+    # bench/reliability.py holds the bound to +1 s on a quiet machine; a shared one needs slack, still far
+    # below the hang (trickle) or the 13 s of 0.95 s answers that this build made before the budget
+    assert took < local_build_seconds(root) + BUDGET + 2.0, took
 
 
 @pytest.mark.parametrize("password", [None, "pw"], ids=["no-auth", "auth"])
