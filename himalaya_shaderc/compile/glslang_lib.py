@@ -107,6 +107,7 @@ class _IncludeContext:
         self.probes: list[Path] = []
         self.errors: dict[tuple[Path, str], str] = {}
         self.fatal: list[Diagnostic] = []
+        self.warnings: list[Diagnostic] = []   # the includer's, about names it read
         self.stack: list[Path] = [top]        # stack[d] = file at include depth d
         self.origin: dict[str, tuple[str, str]] = {}   # inclusion name -> (includer's name, '' for top; header)
         self.origins_of: dict[Path, set[tuple[str, str]]] = {}
@@ -159,6 +160,9 @@ class _IncludeContext:
             return ffi.NULL
         res = self.includer.resolve(header, includer, system)
         self.probes.extend(res.probes)
+        if res.warning:
+            self.warnings.append(Diagnostic(str(includer), include_line(self.text_of(includer), header), "warning",
+                                            res.warning))
         if res.path is not None and res.path == self.top:
             self.errors[(includer, header)] = cycle_message([self.name_for(p) for p in self.stack + [res.path]],
                                                             shader=True)
@@ -222,6 +226,16 @@ class _IncludeContext:
                 return name
         return base
 
+    def text_of(self, path: Path) -> bytes:
+        """The text of an includer: as handed to glslang, or else as on disk now."""
+        text = self.texts.get(path)
+        if text is None:
+            try:
+                text = path.read_bytes()
+            except OSError:
+                text = b""
+        return text
+
     def chain_of(self, name: str) -> list[str]:
         """'file:line' links from the inclusion glslang named ``name`` up to
         the top-level shader."""
@@ -231,13 +245,7 @@ class _IncludeContext:
             seen.add(name)
             parent_name, header = self.origin[name]
             parent = self.names.get(parent_name, self.top) if parent_name else self.top
-            text = self.texts.get(parent)
-            if text is None:
-                try:
-                    text = parent.read_bytes()
-                except OSError:
-                    text = b""
-            line = include_line(text, header)
+            line = include_line(self.text_of(parent), header)
             links.append(f"{parent}:{line}" if line else str(parent))
             if not parent_name:
                 break
@@ -379,6 +387,7 @@ class GlslangLibEngine(Engine):
             gl.glslang_shader_delete(shader)
         diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors, chain_of=ctx.chain_of, text=text,
                                       defines=options.sorted_defines())
+        diags += ctx.warnings
         if spirv is not None and any(d.severity == "error" for d in diags):
             spirv = None
         return spirv, diags, ctx

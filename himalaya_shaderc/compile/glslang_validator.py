@@ -22,7 +22,7 @@ from ..stages import ShaderStage
 from .engine import Engine, parse_log
 from .includer import (INCLUDE_RE, FileIncluder, SourceError, cycle_message, include_line, prepare_top_level,
                        read_source)
-from .types import MAX_INCLUDE_DEPTH, CompileOptions, FrontEndResult, front_end_env
+from .types import MAX_INCLUDE_DEPTH, CompileOptions, Diagnostic, FrontEndResult, front_end_env
 
 TIMEOUT_S = 120
 _version_lock = threading.Lock()
@@ -63,6 +63,7 @@ class _Stager:
         self.probes: list[Path] = []
         self.parents: dict[Path, tuple[Path, str]] = {}
         self.texts: dict[Path, bytes] = {}
+        self.warnings: list[tuple[Path, Path, str, str]] = []   # the includer's: (header, includer, name, message)
         self.top: Path | None = None      # the shader compiled
 
     def _chain_to(self, path: Path) -> list[Path]:
@@ -89,6 +90,8 @@ class _Stager:
             system = m.group(1) == b"<"
             res = self.includer.resolve(header, path, system)
             self.probes.extend(res.probes)
+            if res.warning and res.path is not None:
+                self.warnings.append((res.path, path, header, res.warning))
             if res.path is None:
                 self.errors[(path, header)] = res.error or f'cannot find include "{header}"'
                 continue
@@ -232,8 +235,6 @@ class GlslangValidatorEngine(Engine):
                 p = subprocess.run(cmd, cwd=root, capture_output=True, text=True, env=self.env,
                                    timeout=TIMEOUT_S)
             except subprocess.TimeoutExpired:
-                from .types import Diagnostic
-
                 return FrontEndResult(None, [Diagnostic(str(source), None, "error",
                                       f"glslangValidator timed out after {TIMEOUT_S} s")], [], stager.probes)
             log = p.stdout + p.stderr
@@ -247,11 +248,11 @@ class GlslangValidatorEngine(Engine):
             if p.returncode == 0 and out.exists():
                 spirv = out.read_bytes()
             elif not any(d.severity == "error" for d in diags):
-                from .types import Diagnostic
-
                 diags.append(Diagnostic(str(source), None, "error",
                                         f"glslangValidator failed (exit {p.returncode}): {log.strip()[-500:]}"))
             includes = _depfile_includes(root / "out.d", stager, source)
+            diags += [Diagnostic(str(parent), include_line(stager.texts[parent], name), "warning", message)
+                      for target, parent, name, message in stager.warnings if target in includes]   # those taken
         return FrontEndResult(spirv, diags, includes, stager.probes)
 
 

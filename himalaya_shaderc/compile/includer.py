@@ -80,6 +80,7 @@ class Resolution:
     path: Path | None
     probes: list[Path]
     error: str | None = None
+    warning: str | None = None    # the name was read, but not as every compiler reads it
 
 
 class FileIncluder:
@@ -101,11 +102,22 @@ class FileIncluder:
     def resolve(self, header: str, includer: Path | None, system: bool) -> Resolution:
         """Find ``header`` as requested by ``includer`` (None for a string
         with no file). Returns the resolved absolute path, or None with an
-        error message; ``probes`` lists the candidates that did not exist."""
+        error message; ``probes`` lists the candidates that did not exist.
+        A backslash is read as "/", as glslangValidator reads it, with a
+        ``warning``: glslc reads it as part of a name."""
+        if "\\" not in header:
+            return self._resolve(header, includer, system)
+        portable = header.replace("\\", "/")
+        res = self._resolve(portable, includer, system)
+        res.warning = (f'include "{header}": a backslash as a path separator is not portable (glslc reads it as '
+                       f'part of the file name); write "{portable}"')
+        return res
+
+    def _resolve(self, header: str, includer: Path | None, system: bool) -> Resolution:
         probes: list[Path] = []
         if not header:
             return Resolution(None, probes, "empty include name")
-        if os.path.isabs(header) or header.startswith("\\"):
+        if os.path.isabs(header):
             return Resolution(None, probes, f'absolute include path "{header}" is refused: '
                               "write it relative to the including file or an include root")
         candidates: list[Path] = []

@@ -1,0 +1,1 @@
+float bar() { return 2.0; }
