@@ -7,6 +7,7 @@ pass as a pair. What a stored result is, ``entry.judge`` decides.
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import threading
@@ -125,8 +126,13 @@ class DiskCache:
         except OSError as e:
             self.writable = False
             self.count("store_errors")
-            self.warnings.append(f"cache folder {self.dir} is not writable ({e.strerror}); "
-                                 "building without storing results")
+            if e.errno in (errno.ENOSPC, errno.EDQUOT):
+                self.warnings.append(f"cache folder {self.dir}: its disk is full ({e.strerror}); building "
+                                     "without storing results; free space, or run 'himalaya-shaderc cache trim "
+                                     "--max-size SIZE' or set a smaller max_size")
+            else:
+                self.warnings.append(f"cache folder {self.dir} is not writable ({e.strerror}); "
+                                     "building without storing results")
 
     def _stored_metas(self, key: str) -> list[object]:
         """The parsed ``.meta`` of each slot of ``key`` up to the first
