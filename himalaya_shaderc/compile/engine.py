@@ -97,10 +97,18 @@ def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
     message in the preamble, which glslang calls string -1: it is given
     to ``top``, the shader compiled with it."""
     out: list[Diagnostic] = []
+    last: Diagnostic | None = None      # the message an indented line continues
     for raw in log.splitlines():
         m = LOG_RE.match(raw.strip())
         if not m:
+            # glslang writes some messages on two lines, the second indented
+            # (the precision warning's example statements)
+            if last is not None and raw[:1].isspace() and raw.strip():
+                last.message += " " + raw.strip()
+            else:
+                last = None
             continue
+        last = None
         sev, name, line, msg = m.groups()
         msg = msg.strip()
         # glslang's closing lines repeat that an error happened: no news
@@ -132,6 +140,7 @@ def parse_log(log: str, name_of: "dict[str, Path] | None", top: Path,
         if chain_of is not None and name is not None and path != top:
             d.chain = chain_of(name)  # type: ignore[operator]
         out.append(d)
+        last = d
     return out
 
 
