@@ -306,6 +306,13 @@ def parse_size(text: str | int) -> int:
 
 
 def parse_define(text: str) -> tuple[str, str | None]:
+    """``NAME`` or ``NAME=VALUE`` (a ``-D``, or an entry of the config's
+    ``define`` list) as a pair; raises UsageError for a bad one."""
+    if not text.isascii():
+        try:
+            text.encode("utf-8")
+        except UnicodeEncodeError:      # argv bytes that are not UTF-8 arrive as surrogate escapes
+            raise UsageError(f"bad define '{text}': not UTF-8 text") from None
     name, eq, value = text.partition("=")
     name = name.strip()
     if not DEFINE_RE.match(name):

@@ -88,10 +88,34 @@ def _interrupted(exc: BaseException | None = None) -> None:
     sys.exit(EXIT_INTERRUPTED)
 
 
+def _escape_undecodable(e: UnicodeError) -> tuple[str, int]:
+    """The codec error handler of both output streams: bytes that were not
+    UTF-8 (in a file name or an argument; Python holds them as surrogate
+    escapes) are written as ``\\xNN``, any other character the stream
+    cannot encode as ``\\uNNNN``; never raw bytes, never a traceback."""
+    if not isinstance(e, UnicodeEncodeError):
+        raise e
+    bad = e.object[e.start:e.end]
+    return "".join(f"\\x{ord(c) - 0xdc00:02x}" if 0xdc80 <= ord(c) <= 0xdcff else
+                   f"\\u{ord(c):04x}" if ord(c) <= 0xffff else f"\\U{ord(c):08x}" for c in bad), e.end
+
+
+def _escape_streams() -> None:
+    import codecs
+
+    codecs.register_error("himalaya-escape", _escape_undecodable)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="himalaya-escape")     # type: ignore[union-attr]
+        except (AttributeError, ValueError):                # not a text file of its own (a test's capture)
+            pass
+
+
 def run() -> None:
     """Console-script entry point: a no-op build that noop.py can replay
     exits here; click usage errors exit 2 as documented, an interrupt
     (Ctrl-C), even one that lands in an import, exits 130."""
+    _escape_streams()
     try:
         _run()
     except (KeyboardInterrupt, Interrupted) as e:

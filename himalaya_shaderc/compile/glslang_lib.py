@@ -194,7 +194,7 @@ class _IncludeContext:
         name = self._inclusion_name(path, includer_name, header)
         self.names[name] = path
         result = ffi.new("glsl_include_result_t*")
-        name_c = ffi.new("char[]", name.encode())
+        name_c = ffi.new("char[]", name.encode("utf-8", "surrogateescape"))
         data_c = ffi.new("char[]", data)
         result.header_name = name_c
         result.header_data = data_c
@@ -361,12 +361,12 @@ class GlslangLibEngine(Engine):
             # one pass, as glslangValidator compiles: glslang_shader_parse would parse the
             # preprocessed text again (native/parse.cpp says what that changes)
             ok = gl.hs_shader_parse(shader, inp)
-            log = ffi.string(gl.glslang_shader_get_info_log(shader)).decode("utf-8", "replace")
+            log = ffi.string(gl.glslang_shader_get_info_log(shader)).decode("utf-8", "surrogateescape")
             if ok:
                 program = gl.glslang_program_create()
                 gl.glslang_program_add_shader(program, shader)
                 if gl.glslang_program_link(program, inp.messages):
-                    src_name = ffi.new("char[]", ctx.name_for(source).encode())
+                    src_name = ffi.new("char[]", ctx.name_for(source).encode("utf-8", "surrogateescape"))
                     if options.debug_info:
                         gl.glslang_program_set_source_file(program, inp.stage, src_name)
                     opts = ffi.new("glslang_spv_options_t*")
@@ -378,9 +378,9 @@ class GlslangLibEngine(Engine):
                     spirv = bytes(ffi.buffer(spv.glslang_program_SPIRV_get_ptr(program), n * 4))
                     msgs = spv.glslang_program_SPIRV_get_messages(program)
                     if msgs != ffi.NULL:
-                        log += ffi.string(msgs).decode("utf-8", "replace")
+                        log += ffi.string(msgs).decode("utf-8", "surrogateescape")
                 else:
-                    log += ffi.string(gl.glslang_program_get_info_log(program)).decode("utf-8", "replace")
+                    log += ffi.string(gl.glslang_program_get_info_log(program)).decode("utf-8", "surrogateescape")
         finally:
             if program is not None:
                 gl.glslang_program_delete(program)
