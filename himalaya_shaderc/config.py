@@ -308,11 +308,8 @@ def parse_size(text: str | int) -> int:
 def parse_define(text: str) -> tuple[str, str | None]:
     """``NAME`` or ``NAME=VALUE`` (a ``-D``, or an entry of the config's
     ``define`` list) as a pair; raises UsageError for a bad one."""
-    if not text.isascii():
-        try:
-            text.encode("utf-8")
-        except UnicodeEncodeError:      # argv bytes that are not UTF-8 arrive as surrogate escapes
-            raise UsageError(f"bad define '{text}': not UTF-8 text") from None
+    if not text.isascii() and any(0xdc80 <= ord(c) <= 0xdcff for c in text):   # argv bytes not UTF-8
+        raise UsageError(f"bad define '{text}': not UTF-8 text")
     name, eq, value = text.partition("=")
     name = name.strip()
     if not DEFINE_RE.match(name):
@@ -371,7 +368,9 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
         elif out[k] is not None:
             out[k] = os.path.join(base[k], out[k])
     on_cli = [d if isinstance(d, tuple) else parse_define(str(d)) for d in cli.get("define") or []]
-    out["define"] = list(last_wins(_defines(table.get("define", [])) + on_cli))
+    own = table.get("define", [])
+    own = [f"{k}={toml_define(v)}" for k, v in own.items()] if isinstance(own, dict) else own
+    out["define"] = list(last_wins([parse_define(str(d)) for d in own] + on_cli))
     out["project_dir"] = project
     out["notes"] = notes
     if out["files"]:
@@ -383,13 +382,6 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
         out["files"] = None
     _note_axes_decide(on_cli, out["permutations"], path, notes)
     return out, path
-
-
-def _defines(value: dict[str, Any] | list[Any]) -> list[tuple[str, str | None]]:
-    """The config's ``define`` (a table or a list of "NAME[=VALUE]") as pairs, in file order."""
-    if isinstance(value, dict):
-        return [parse_define(f"{k}={toml_define(v)}") for k, v in value.items()]
-    return [parse_define(str(d)) for d in value]
 
 
 def _note_axes_decide(given: list[tuple[str, str | None]], permutations: dict[str, Any], path: Path | None,
