@@ -228,13 +228,12 @@ class _IncludeContext:
 
     def text_of(self, path: Path) -> bytes:
         """The text of an includer: as handed to glslang, or else as on disk now."""
-        text = self.texts.get(path)
-        if text is None:
-            try:
-                text = path.read_bytes()
-            except OSError:
-                text = b""
-        return text
+        if path in self.texts:
+            return self.texts[path]
+        try:
+            return path.read_bytes()
+        except OSError:
+            return b""
 
     def chain_of(self, name: str) -> list[str]:
         """'file:line' links from the inclusion glslang named ``name`` up to
