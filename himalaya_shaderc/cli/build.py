@@ -139,13 +139,9 @@ def build(as_json: bool, quiet: bool, verbose: bool, check: bool, werror: bool, 
 
 def _bar():  # type: ignore[no-untyped-def]
     """The terminal's progress bar: done/total, rate and time left."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+    from .output import progress_bar
 
-    from .output import _console
-
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    TextColumn("{task.fields[rate]}"), TextColumn("ETA"), TimeRemainingColumn(),
-                    transient=True, console=_console())
+    return progress_bar()
 
 
 def _diagnostic_key(d) -> tuple[object, ...]:  # type: ignore[no-untyped-def]

@@ -32,6 +32,35 @@ def _console():  # type: ignore[no-untyped-def]
     return Console(stderr=True, soft_wrap=True, highlight=False)   # soft wrap: a long line stays one line
 
 
+def progress_bar():  # type: ignore[no-untyped-def]
+    """The build's progress bar (rich): the word, a bar, done/total, the rate
+    (a task field ``rate``) and the time left. Where the terminal is too
+    narrow for all of them it drops the rate first, then the time left, the
+    bar and the word: the done/total count stays."""
+    from rich.measure import Measurement
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    word, bar, count = TextColumn("{task.description}"), BarColumn(bar_width=30), MofNCompleteColumn()
+    rate, eta = TextColumn("{task.fields[rate]}"), [TextColumn("ETA"), TimeRemainingColumn()]
+    every = [word, bar, count, rate, *eta]
+    console = _console()
+
+    class Fitting(Progress):
+        def make_tasks_table(self, tasks):  # type: ignore[no-untyped-def]
+            tasks = list(tasks)
+            keep = every
+            for drop in ([], [rate], eta, [bar], [word]):
+                keep = [c for c in keep if c not in drop]
+                widths = [max((Measurement.get(console, console.options, c(t)).maximum for t in tasks), default=0)
+                          for c in keep]
+                if sum(widths) + len(keep) - 1 <= console.width:
+                    break
+            self.columns = tuple(keep)
+            return super().make_tasks_table(tasks)
+
+    return Fitting(*every, transient=True, console=console)
+
+
 def check_output_file(path: Any, option: str = "--output-file") -> None:
     """A usage error when a folder of ``option``'s PATH (``--output-file``,
     ``--junit``) is a file (mkdir would say only "File exists")."""
