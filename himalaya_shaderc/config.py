@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 from .errors import ConfigError, UsageError
 from .options import BY_KEY, CONFIG_KEYS, ENV_KEYS, PATH_KEYS, defaults
+from .paths import lexical
 from .variant import last_wins
 
 DEFAULTS: dict[str, Any] = defaults()
@@ -72,13 +73,13 @@ def find_project(start: Path, config: Path | None = None, project_dir: Path | No
         if not config.is_file():
             raise UsageError(f"--config {config}: no such file", hint="name a himalaya-shaderc.toml or pyproject.toml")
         table = _load(config, ("tool", "himalaya-shaderc") if config.name == "pyproject.toml" else None)
-        return (project_dir or config.parent).resolve(), config.resolve(), table
+        return lexical(project_dir or config.parent), lexical(config), table
     if project_dir is not None:
         if not project_dir.is_dir():
             raise UsageError(f"--project-dir {project_dir}: not a folder")
-        path, table = find_config(project_dir.resolve())
-        return project_dir.resolve(), path, table
-    start = start.resolve()
+        path, table = find_config(lexical(project_dir))
+        return lexical(project_dir), path, table
+    start = lexical(start)       # as typed: a SRC that is a link finds the project it was typed in
     folders = [start, *start.parents]
     for folder in folders:
         path, table = find_config(folder)
@@ -87,7 +88,7 @@ def find_project(start: Path, config: Path | None = None, project_dir: Path | No
     for folder in folders:
         if any((folder / m).exists() for m in VCS_MARKERS):
             return folder, None, {}
-    return (fallback or start).resolve(), None, {}
+    return lexical(fallback or start), None, {}
 
 
 def _project_holding(project: Path, sources: list[Path], notes: list[str]) -> Path:
@@ -339,10 +340,10 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     if project_dir is None and path is not None:
         given = [(cwd, s) for s in cli.get("src") or []] or [
             (path.parent, s) for s in ([table["src"]] if isinstance(table.get("src"), str) else table.get("src", []))]
-        project = _project_holding(project, [Path(os.path.join(b, s)).resolve() for b, s in given], notes)
+        project = _project_holding(project, [lexical(os.path.join(b, s)) for b, s in given], notes)
     elif project_dir is None:
-        _note_outside(project, _outside(project, [Path(os.path.join(cwd, s)).resolve() for s in cli.get("src") or []]),
-                      "the working folder" if project == cwd.resolve() else "the version-control root", notes)
+        _note_outside(project, _outside(project, [lexical(os.path.join(cwd, s)) for s in cli.get("src") or []]),
+                      "the working folder" if project == lexical(cwd) else "the version-control root", notes)
     out = dict(DEFAULTS)
     base = {k: (project if path is not None else cwd) for k in DEFAULTS}
     for k, v in table.items():

@@ -1,10 +1,16 @@
 """The path helpers, one set for the package.
 
-A build holds every path as an absolute pathlib.Path: the folders it owns
-(sources, output, cache) resolved once, where they enter; a path becomes a
-string only in a record (manifest, index, ``.meta``: real_path), in a
-prefix test (folder_prefix) and, as the user types it, in output,
-diagnostics and every error message (display, display_text)."""
+A build holds every path as an absolute pathlib.Path. Sources, include
+roots and the project are kept as typed (``lexical``: made absolute, a
+symlink in them kept), so a SRC that is a link to a tree elsewhere names
+its files through the link in diagnostics, the manifest and cache keys.
+They are resolved only to judge: whether a file lies inside a folder
+(an include or source escaping its roots) and whether two paths are one
+file (``same_file``). The output and cache folders are resolved once,
+where they enter. A path becomes a string only in a record (manifest,
+index, ``.meta``), in a prefix test (folder_prefix) and, as the user
+types it, in output, diagnostics and every error message (display,
+display_text)."""
 from __future__ import annotations
 
 import os
@@ -23,6 +29,20 @@ def real_path(text: str, dirs: dict[str, str]) -> str:
             real = dirs[head] = os.path.realpath(head)
         return real.rstrip("/") + "/" + tail
     return os.path.realpath(text)
+
+
+def lexical(path: Path | str) -> Path:
+    """``path`` absolute and normalised (``.`` and ``..`` parts folded),
+    its symlinks kept: the path as the user typed it."""
+    return Path(os.path.abspath(path))
+
+
+def same_file(a: Path | str, b: Path | str) -> bool:
+    """Whether ``a`` and ``b`` are one file, reached by any path (False when either is missing)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
 
 
 def display(path: Path | str) -> str:

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 
 from ..compile.types import CompileOptions
 from ..errors import UsageError
-from ..paths import display, folder_prefix
+from ..paths import display, folder_prefix, lexical
 from ..stages import ShaderStage, stage_of
 from ..variant import Defines, ordered, output_tag
 from .rules import FileFlags, FileRules, with_flags
@@ -87,19 +87,21 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
     user may have meant: "link" (a folder symlink), "dangling" (a symlink
     named like a shader, to nothing) or "folder" (a folder named like a
     shader, whose contents are searched). ``exclude``: real folders to
-    leave out (the output and cache folders). A source that resolves
+    leave out (the output and cache folders, however the walk reaches
+    them). Paths are kept as typed (a SRC that is a symlink is named
+    through it). A source that resolves
     outside its root (a file symlink to ``~/secret.env``) is refused, as an
     include outside the include roots is, unless ``allow_outside``. Raises
     UsageError for a missing path, an explicit file that is not a shader,
     or a source outside its root."""
     jobs: dict[Path, ShaderJob] = {}
-    excluded = {str(e) for e in exclude}
+    excluded = _identities(exclude)
     outside: list[tuple[str, str, Path]] = []     # (source as found, its real path, its root)
     for src in sources:
         if not src.exists():
             raise UsageError(f"{src}: no such file or folder", hint="pass a shader folder or file")
         if src.is_file():
-            path = src.resolve()
+            path = lexical(src)
             flags = rules.flags(path) if rules else None
             st = stage or (flags.stage if flags else None) or stage_of(src)
             if st is None:
@@ -107,12 +109,13 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
                                  hint="give its stage with --stage (e.g. --stage comp), or use .vert .frag .comp "
                                       ".geom .tesc .tese .rgen .rchit .rahit .rmiss .rint .rcall .mesh .task, or "
                                       "<name>.<stage>.glsl")
-            if not allow_outside and not str(path).startswith(folder_prefix(src.parent.resolve())):
-                outside.append((str(src), str(path), src.parent.resolve()))
-            jobs[path] = _job(path, src.parent.resolve(), path.name, st, flags, strip_glsl)
+            real = os.path.realpath(path)
+            if not allow_outside and not real.startswith(folder_prefix(path.parent.resolve())):
+                outside.append((str(src), real, path.parent))
+            jobs[path] = _job(path, path.parent, path.name, st, flags, strip_glsl)
             continue
-        root = src.resolve()
-        inside = None if allow_outside else folder_prefix(root)
+        root = lexical(src)
+        inside = None if allow_outside else folder_prefix(root.resolve())
         for found, rel, st, flags in _walk(str(root), "", excluded, rules, links, inside, outside):
             p = Path(found)         # the walk's strings become Paths once, here
             if p not in jobs:
@@ -136,7 +139,20 @@ def _job(path: Path, root: Path, rel: str, stage: ShaderStage, flags: "FileFlags
                      strip_glsl=strip_glsl)
 
 
-def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" = None,
+def _identities(folders: list[Path]) -> set[tuple[int, int]]:
+    """(device, inode) of each of ``folders`` that exists: a folder is
+    left out by what it is, whatever path the walk reaches it by."""
+    out = set()
+    for f in folders:
+        try:
+            st = os.stat(f)
+        except OSError:
+            continue
+        out.add((st.st_dev, st.st_ino))
+    return out
+
+
+def _walk(folder: str, rel: str, excluded: set[tuple[int, int]], rules: "FileRules | None" = None,
           links: list[tuple[str, str]] | None = None, inside: str | None = None,
           outside: list[tuple[str, str, Path]] | None = None) -> list[tuple[str, str, ShaderStage, "FileFlags | None"]]:
     """(path, path relative to the root, stage, rule flags) of every shader
@@ -156,7 +172,8 @@ def _walk(folder: str, rel: str, excluded: set[str], rules: "FileRules | None" =
             continue
         try:
             if e.is_dir(follow_symlinks=False):
-                if e.name not in SKIP_DIRS and e.path not in excluded:
+                st_dir = e.stat(follow_symlinks=False)
+                if e.name not in SKIP_DIRS and (st_dir.st_dev, st_dir.st_ino) not in excluded:
                     subdirs.append(e)
                     if links is not None and stage_of(e.name) is not None:
                         links.append((e.path, "folder"))

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 from typing import Any
 
 from ..cache.compiler import CachedShaderCompiler
 from ..errors import EnvironmentError_, UsageError
-from ..paths import depfile_of, display, folder_prefix
+from ..paths import depfile_of, display, folder_prefix, lexical, same_file
 from .identical import identical_groups
 from .outcome import ShaderOutcome
 from .outputs import (MANIFEST, depfile_text, file_digest, load_manifest, manifest_bytes, needs_write,
@@ -71,39 +71,33 @@ def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Pa
     return dataclasses.replace(done, groups=groups, same_as=same_as, warnings=warnings)
 
 
-def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list[ShaderJob],
-                         named: set[Path]) -> None:
+def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list[ShaderJob]) -> None:
     """Raise UsageError, before anything is written, when a job's output is
     listed in the manifest as the output of another source that still
-    exists: the rule of two sources in one build, kept across builds. A
-    file named on its own (in ``named``) has its own folder as root, so its
-    output name can be a tree build's output of another file: refused. A
-    job of a folder build is refused when the other source's tree (its
-    folder less the output's) holds this job's source too: a subfolder of
-    that tree, which names the two apart. Otherwise a folder build takes
-    the output over (a SRC symlink pointed at another tree)."""
+    exists, as ninja refuses two rules for one output: a second tree built
+    into the folder, a copy of the tree at another path, a file or
+    subfolder named on its own whose output name the tree gives another
+    file. The same file by another path (the tree through a link to it,
+    or recorded under another project) is no other source, and an output
+    deleted by hand is no longer anyone's."""
     old = read_manifest(out_dir)["outputs"]
+    taken: list[tuple[ShaderJob, Path]] = []
     for j in jobs:
         entry = old.get(j.output_rel)
         source = entry.get("source") if isinstance(entry, dict) else None
         if not isinstance(source, str) or source == cached.rel(j.source):
             continue
         other = cached.abs(source)
-        if other == j.source:
-            continue        # the same file, recorded under another project
-        if j.source not in named:
-            out_parts = PurePosixPath(j.output_rel).parent.parts
-            src_parts = other.parent.parts
-            if out_parts and src_parts[len(src_parts) - len(out_parts):] != out_parts:
-                continue        # not a tree build's name for it
-            root = Path(*src_parts[:len(src_parts) - len(out_parts)])
-            if not j.source.is_relative_to(root):
-                continue
-        if other.is_file():
-            raise UsageError(f"{display(j.source)} would be written to {display(out_dir / j.output_rel)}, which "
-                             f"{display(out_dir / MANIFEST)} lists as the output of {display(other)}",
-                             hint="build the folder that holds both (its tree names them apart), or give this "
-                                  "build another output folder with -o")
+        if other.is_file() and not same_file(other, j.source) and (out_dir / j.output_rel).exists():
+            taken.append((j, other))
+    if taken:
+        j, other = taken[0]
+        more = f" (and {len(taken) - 1} more outputs of other sources)" if len(taken) > 1 else ""
+        raise UsageError(f"{display(j.source)} would be written to {display(out_dir / j.output_rel)}, which "
+                         f"{display(out_dir / MANIFEST)} lists as the output of {display(other)}, and that file "
+                         f"still exists{more}; nothing was written",
+                         hint="build each tree into its own output folder with -o; or, if this source replaces "
+                              f"that one, delete {display(other)} (or the output) first")
 
 
 def _map_identical(groups: list[list[ShaderOutcome]], out_dir: Path) -> dict[str, str]:
@@ -255,7 +249,7 @@ def _scope(settings: BuildSettings, jobs: list[ShaderJob]) -> tuple[Scope, list[
     for s in settings.sources:
         if not s.is_dir():
             continue
-        prefix = folder_prefix(s.resolve())
+        prefix = folder_prefix(lexical(s))     # as the sources are named: typed
         if any(f.startswith(prefix) for f in found):
             prefixes.append(prefix)
         else:

@@ -73,7 +73,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     cached = cached or make_compiler(settings)
     cached.new_run()
     if settings.scene is None:      # a build may not take over another source's output
-        refuse_taken_outputs(cached, out_dir, jobs, {s.resolve() for s in settings.sources if s.is_file()})
+        refuse_taken_outputs(cached, out_dir, jobs)
     if not settings.check:
         _make_out_dir(settings, out_dir)
     writer = OutputWriter(settings, cached, out_dir)

@@ -19,7 +19,7 @@ from .. import __version__
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..faults import FaultPlan
-from ..paths import real_path
+from ..paths import lexical
 from ..stages import ShaderStage, stage_of
 from .disk import DiskCache
 from .files import FileHashes, file_digest
@@ -55,14 +55,12 @@ class CachedShaderCompiler:
                  memory: bool = True, faults: FaultPlan | None = None) -> None:
         self.compiler = compiler
         self.remote = remote
-        self.project_dir = Path(project_dir or compiler.options.project_dir).resolve()
+        self.project_dir = lexical(project_dir or compiler.options.project_dir)
         self.disk = DiskCache(Path(cache_dir or default_cache_dir(self.project_dir)), faults)
         self.memory: dict[str, tuple[bytes, dict[str, Any]]] = {}
         self.use_memory = memory
         self.hashes = FileHashes()
         self._rel_memo: dict[str, str] = {}     # path as given -> project-relative (a run's memo)
-        self._real_dirs: dict[str, str] = {}
-        self._res_memo: dict[str, Path] = {}
         self._abs_memo: dict[str, Path] = {}
         self._stat_memo: dict[str, os.stat_result] = {}
         self._project_prefix = str(self.project_dir).rstrip("/") + "/"
@@ -79,17 +77,17 @@ class CachedShaderCompiler:
         return dict(self.remote.stats) if self.remote else {}
 
     def rel(self, path: Path) -> str:
-        """``path`` resolved, relative to the project when inside it (else
-        absolute). Folders are resolved once per run (files share them)."""
+        """``path`` as typed (absolute, a symlink in it kept), relative to
+        the project when inside it (else absolute)."""
         key = str(path)
         hit = self._rel_memo.get(key)
         if hit is not None:
             return hit
-        resolved = real_path(key, self._real_dirs)
-        if resolved.startswith(self._project_prefix):
-            out = resolved[len(self._project_prefix):]
+        typed = os.path.abspath(key)
+        if typed.startswith(self._project_prefix):
+            out = typed[len(self._project_prefix):]
         else:
-            out = "." if resolved == self._project_prefix[:-1] else resolved
+            out = "." if typed == self._project_prefix[:-1] else typed
         self._rel_memo[key] = out
         return out
 
@@ -115,23 +113,13 @@ class CachedShaderCompiler:
     def key_for(self, source: Path, stage: ShaderStage, text: bytes, root: Path | None = None,
                 options: CompileOptions | None = None) -> str:
         o = options or self.compiler.options
-        root = root or source.parent
+        root = lexical(root or source.parent)
         try:
-            rel_source = source.relative_to(self._resolved(root)).as_posix()   # source is resolved already
+            rel_source = source.relative_to(root).as_posix()      # both as typed
         except ValueError:
-            try:
-                rel_source = source.resolve().relative_to(self._resolved(root)).as_posix()
-            except ValueError:
-                rel_source = source.name
+            rel_source = source.name
         return cache_key(identity=self.compiler.identity, stage=stage.value, flags=o.flags(self.rel),
                          source_path=rel_source, source=text)
-
-    def _resolved(self, p: Path) -> Path:
-        key = str(p)
-        hit = self._res_memo.get(key)
-        if hit is None:
-            hit = self._res_memo[key] = p.resolve()
-        return hit
 
     def new_run(self) -> None:
         """Forget stat and path memos and start the run's counters at zero
@@ -141,8 +129,6 @@ class CachedShaderCompiler:
             self.remote.new_run()
         self.hashes.clear()
         self._rel_memo.clear()
-        self._real_dirs.clear()
-        self._res_memo.clear()
         self._abs_memo.clear()
         self._stat_memo.clear()
         self.started_ns = time.time_ns()
@@ -266,8 +252,7 @@ class CachedShaderCompiler:
         from ..compile.includer import SourceError, read_source
 
         start = time.perf_counter()
-        # Path.resolve(), with each folder resolved once a run (a tree's sources share folders)
-        source = Path(real_path(os.fspath(path), self._real_dirs))
+        source = lexical(path)       # as typed: a SRC that is a symlink is named through it
         st = ShaderStage(stage) if stage is not None else stage_of(source)
         if st is None:
             return self.compiler.compile_from_file(source, stage, options=options)

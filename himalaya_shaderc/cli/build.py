@@ -35,7 +35,9 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
     sources = [Path(s) for s in cfg["src"]]
     if scene_path is not None and not src:
         sources = [scene_path.parent]
-    roots = [Path(i).resolve() for i in cfg["include"]]
+    from ..paths import lexical
+
+    roots = [lexical(i) for i in cfg["include"]]
     for r in roots:
         if not r.is_dir():
             from ..errors import UsageError
@@ -43,7 +45,7 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
             raise UsageError(f"-I {r}: not a folder")
     # glslc's order: the source roots, then each -I in order (files named one
     # by one share their folder's root once)
-    src_roots = [s.resolve() if s.is_dir() else s.resolve().parent for s in sources]
+    src_roots = [lexical(s) if s.is_dir() else lexical(s).parent for s in sources]
     options = CompileOptions.from_config(cfg, dict.fromkeys(src_roots + roots), cfg["project_dir"])
     stage = given["stage"]
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),

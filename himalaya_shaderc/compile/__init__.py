@@ -2,6 +2,7 @@
 validation, which are shared so both engines give the same bytes."""
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
@@ -67,7 +68,7 @@ class ShaderCompiler:
         ``spirv`` is empty on failure, with the reasons in ``diagnostics``."""
         opts = options or self.options
         start = time.perf_counter()
-        source = Path(path).resolve()
+        source = Path(os.path.abspath(path))      # as typed: diagnostics name it through a symlinked folder
         st = ShaderStage(stage) if stage is not None else stage_of(source)
         if st is None:
             return self._fail(source, ShaderStage.VERTEX, start,

@@ -87,22 +87,31 @@ class FileIncluder:
     """Resolves include names to files inside the include roots."""
 
     def __init__(self, roots: list[Path] | tuple[Path, ...], allowed: list[Path] | tuple[Path, ...] = ()) -> None:
-        self.roots = [Path(os.path.realpath(r)) for r in roots]
-        extra = [Path(os.path.realpath(a)) for a in allowed]
+        # as typed (a root that is a symlink kept), so includes are named through it;
+        # real paths only judge whether a file lies inside the roots
+        self.roots = [Path(os.path.abspath(r)) for r in roots]
+        extra = [Path(os.path.abspath(a)) for a in allowed]
         self.allowed = self.roots + [a for a in extra if a not in self.roots]
+        self._real: dict[Path, str] = {}
 
-    def inside_roots(self, real: Path) -> bool:
-        s = str(real)
+    def inside_roots(self, path: Path, real: bool = False) -> bool:
+        """Whether ``path`` lies in an allowed root: as typed, or with
+        ``real`` (``path`` a real path) in a root's real folder."""
+        s = str(path)
         for root in self.allowed:
             r = str(root)
+            if real:
+                r = self._real.get(root) or self._real.setdefault(root, os.path.realpath(r))
             if s == r or s.startswith(r.rstrip(os.sep) + os.sep):
                 return True
         return False
 
     def resolve(self, header: str, includer: Path | None, system: bool) -> Resolution:
         """Find ``header`` as requested by ``includer`` (None for a string
-        with no file). Returns the resolved absolute path, or None with an
-        error message; ``probes`` lists the candidates that did not exist.
+        with no file). Returns the absolute path, or None with an error
+        message; ``probes`` lists the candidates that did not exist. The
+        path is as the includer and the roots spell it (a symlink in them
+        kept); it must lie inside the roots both so and resolved.
         A backslash is read as "/", as glslangValidator reads it, with a
         ``warning``: glslc reads it as part of a name."""
         if "\\" not in header:
@@ -134,8 +143,8 @@ class FileIncluder:
             if not real.is_file():
                 probes.append(lexical)    # not there: the search goes on, as glslc's does
                 continue
-            if self.inside_roots(lexical) and self.inside_roots(real):
-                return Resolution(real, probes)
+            if self.inside_roots(lexical) and self.inside_roots(real, real=True):
+                return Resolution(lexical, probes)
             return Resolution(None, probes, f'include "{header}" resolves to {real}, outside '
                               f"the include roots ({', '.join(map(str, self.allowed))}); "
                               f"move the file under a root, or add its folder with -I {real.parent}")

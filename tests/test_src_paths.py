@@ -1,0 +1,145 @@
+"""What a build makes of the SRC paths it is given: one owner per output
+(a second tree is refused, as ninja refuses two rules for one output), a
+symlinked SRC kept as typed, overlapping SRC built once under the
+outermost, and a file or subfolder of the configured tree built as part
+of that tree (real CLI, in-process but for one end-to-end case)."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+
+from support import SHADERS, cli, write
+
+FRAG = "#version 450\nlayout(location = 0) out vec4 c;\nvoid main() { c = vec4(1.0); }\n"
+BASE = ("-o", "out", "--cache-dir", "cache")
+
+
+def _snapshot(*folders: Path) -> dict[str, tuple[bytes, int]]:
+    """Every file under ``folders``: its bytes and mtime (nothing written, not even the same bytes again)."""
+    return {str(p): (p.read_bytes(), p.stat().st_mtime_ns) for f in folders if f.exists()
+            for p in sorted(f.rglob("*")) if p.is_file()}
+
+
+def _sources(out: Path) -> dict[str, str]:
+    return {rel: e["source"] for rel, e in json.loads((out / "manifest.json").read_text())["outputs"].items()}
+
+
+# ---- a second tree does not take over another tree's outputs ----
+
+def test_a_second_tree_is_refused_and_nothing_is_written(tmp_path: Path) -> None:
+    """The issue's reproduction: alt/ holds a copy of one shader of shaders/."""
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    write(tmp_path, {"alt/fullscreen.vert": (SHADERS / "fullscreen.vert").read_text()})
+    cli("build", "shaders", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    before = _snapshot(tmp_path / "out", tmp_path / "cache")
+    for extra in ((), ("--check",)):
+        p = cli("build", "alt", *BASE, *extra, cwd=tmp_path, check_rc=2)
+        assert ("error: alt/fullscreen.vert would be written to out/fullscreen.vert.spv, which out/manifest.json "
+                "lists as the output of shaders/fullscreen.vert") in p.stderr, p.stderr
+        assert "-o" in p.stderr and "delete" in p.stderr, p.stderr        # what to do
+        assert _snapshot(tmp_path / "out", tmp_path / "cache") == before
+    # the issue's next step no longer deletes the first tree's output
+    (tmp_path / "alt/fullscreen.vert").unlink()
+    cli("build", "alt", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "out/fullscreen.vert.spv").exists()
+    assert _sources(tmp_path / "out")["fullscreen.vert.spv"] == "shaders/fullscreen.vert"
+
+
+def test_a_copy_of_the_tree_at_another_path_is_refused_once_for_all_its_outputs(tmp_path: Path) -> None:
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    shutil.copytree(SHADERS, tmp_path / "copy")
+    cli("build", "shaders", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    before = _snapshot(tmp_path / "out")
+    n = len(_sources(tmp_path / "out"))
+    p = cli("build", "copy", *BASE, cwd=tmp_path, check_rc=2)
+    assert f"(and {n - 1} more outputs of other sources)" in p.stderr, p.stderr
+    assert p.stderr.count("error:") == 1, p.stderr
+    assert _snapshot(tmp_path / "out") == before
+
+
+def test_the_same_files_by_another_path_are_no_takeover(tmp_path: Path) -> None:
+    """The tree by its absolute path, or through a link to it: the same
+    sources, so no refusal (and their entries keep to one spelling each time)."""
+    write(tmp_path, {"src/a.frag": FRAG})
+    (tmp_path / "link").symlink_to("src")
+    cli("build", "src", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    cli("build", str(tmp_path / "src"), *BASE, "-q", cwd=tmp_path, check_rc=0)
+    cli("build", "link", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    assert _sources(tmp_path / "out") == {"a.frag.spv": "link/a.frag"}
+    cli("build", "src", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    assert _sources(tmp_path / "out") == {"a.frag.spv": "src/a.frag"}
+
+
+def test_an_output_deleted_by_hand_may_go_to_another_source(tmp_path: Path) -> None:
+    """The way out the refusal names: once the output is gone, there is nothing to take over."""
+    write(tmp_path, {"src/a.frag": FRAG, "alt/a.frag": FRAG.replace("1.0", "0.5")})
+    cli("build", "src", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    cli("build", "alt", *BASE, "-q", cwd=tmp_path, check_rc=2)
+    (tmp_path / "out/a.frag.spv").unlink()
+    cli("build", "alt", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    assert _sources(tmp_path / "out") == {"a.frag.spv": "alt/a.frag"}
+
+
+# ---- a symlinked SRC keeps its paths as typed ----
+
+BAD = "#version 450\n#include \"h.glsl\"\nvoid main() { undefined_call(); }\n"
+
+
+def _linked_tree(tmp_path: Path, name: str) -> Path:
+    """A project at ``tmp_path/name`` whose shaders/ is a link to a tree outside it."""
+    tree = tmp_path / f"{name}-tree"
+    write(tree, {"a.frag": FRAG, "sub/b.frag": FRAG.replace("1.0", "0.5"), "bad.frag": BAD, "h.glsl": "\n"})
+    proj = tmp_path / name
+    (proj / ".git").mkdir(parents=True)
+    (proj / "shaders").symlink_to(tree)
+    return proj
+
+
+def test_a_symlinked_src_keeps_its_paths_as_typed(tmp_path: Path) -> None:
+    proj = _linked_tree(tmp_path, "p")
+    p = cli("build", "shaders", *BASE, "-v", cwd=proj, check_rc=1, real=True)
+    assert "shaders/bad.frag:3: error:" in p.stderr, p.stderr
+    assert "lies outside the project" not in p.stderr and "absolute path" not in p.stderr, p.stderr
+    assert "p-tree" not in p.stderr + p.stdout, p.stderr          # no path names the link's target
+    assert _sources(proj / "out") == {"a.frag.spv": "shaders/a.frag", "sub/b.frag.spv": "shaders/sub/b.frag"}
+    doc = json.loads(cli("build", "shaders", *BASE, "--json", cwd=proj, check_rc=1).stdout)
+    assert sorted(s["source"] for s in doc["shaders"]) == ["shaders/a.frag", "shaders/bad.frag", "shaders/sub/b.frag"]
+
+
+def test_a_symlinked_src_shares_its_cache_across_checkouts(tmp_path: Path) -> None:
+    """Two checkouts whose shaders/ link to two copies of a tree: the keys
+    hold no absolute path, so the second checkout is served by the first's cache."""
+    first, second = _linked_tree(tmp_path, "one"), _linked_tree(tmp_path, "two")
+    cache = str(tmp_path / "cache")
+    cli("build", "shaders", "-o", "out", "--cache-dir", cache, "-q", cwd=first, check_rc=1)
+    doc = json.loads(cli("build", "shaders", "-o", "out", "--cache-dir", cache, "--json", cwd=second,
+                         check_rc=1).stdout)
+    summary = doc["summary"]
+    assert (summary["compiled"], summary["cached"], summary["failed"]) == (0, 2, 1), summary   # the failure too
+
+
+def test_a_src_link_retargeted_keeps_the_output_it_names(tmp_path: Path) -> None:
+    """shaders -> a, then shaders -> b (another worktree): the same sources as typed."""
+    write(tmp_path, {"a/x.frag": FRAG, "a/y.frag": FRAG, "b/x.frag": FRAG.replace("1.0", "0.5")})
+    (tmp_path / "src").symlink_to("a")
+    cli("build", "src", *BASE, "-q", cwd=tmp_path, check_rc=0)
+    (tmp_path / "src").unlink()
+    (tmp_path / "src").symlink_to("b")
+    p = cli("build", "src", *BASE, cwd=tmp_path, check_rc=0)
+    assert "1 removed" in p.stderr, p.stderr                       # y.frag is gone from the tree
+    assert _sources(tmp_path / "out") == {"x.frag.spv": "src/x.frag"}
+    assert not (tmp_path / "out/y.frag.spv").exists()
+
+
+def test_an_include_through_a_symlinked_src_still_may_not_escape(tmp_path: Path) -> None:
+    """Resolved only to find escapes: a header link inside the linked tree to outside it is refused."""
+    proj = _linked_tree(tmp_path, "p")
+    write(tmp_path, {"secret.glsl": "float f() { return 1.0; }\n"})
+    (tmp_path / "p-tree/h.glsl").unlink()
+    (tmp_path / "p-tree/h.glsl").symlink_to(tmp_path / "secret.glsl")
+    p = cli("build", "shaders", *BASE, cwd=proj, check_rc=1)
+    assert 'include "h.glsl" resolves to' in p.stderr and "outside the include roots" in p.stderr, p.stderr
