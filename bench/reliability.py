@@ -4,6 +4,8 @@
     concurrency   8 processes, one tree, one cache, one output folder, 20 rounds
     crashes       SIGKILL at random moments and half-way through atomic writes, 50 trials
     corruption    every kind of damaged cache entry, 56 entries
+    poisoning     every forged remote entry of tests/data/remote_forgery, planted in
+                  Redis and a file:// folder, read with and without a secret
     fuzzing       hypothesis, 10,000 cases each: pipelines TOML loader, include
                   resolver (through the compiler), config loader
     the rest      the extreme trees, resource faults and security tests of
@@ -29,6 +31,23 @@ from _doc import REPO, machine_line  # noqa: E402
 import campaigns  # noqa: E402
 
 
+def poisoning(tmp: Path) -> dict:
+    """tests/test_remote_trust.py's forged entries, each as a reader saw it:
+    {"rc", "trials", "accepted" (with a secret, without one: the forged
+    entries shipped), "kinds"}."""
+    report = tmp / "poison.jsonl"
+    env = dict(os.environ, HIMALAYA_SHADERC_POISON_REPORT=str(report))
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0",
+                        "tests/test_remote_trust.py"], cwd=REPO, env=env, capture_output=True, text=True)
+    rows = [json.loads(line) for line in report.read_text().splitlines()] if report.exists() else []
+    accepted = {mode: sorted({r["case"] for r in rows if r["secret"] == (mode == "secret") and r["accepted"]})
+                for mode in ("secret", "no_secret")}
+    return {"rc": p.returncode, "trials": len(rows), "kinds": sorted({r["case"] for r in rows}),
+            "backends": sorted({r["backend"] for r in rows}), "accepted": accepted,
+            "accepted_count": {m: sum(1 for r in rows if r["secret"] == (m == "secret") and r["accepted"])
+                               for m in ("secret", "no_secret")}}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--fuzz", type=int, default=10000)
@@ -46,6 +65,9 @@ def main() -> None:
         t = time.time()
         res["corruption"] = campaigns.corruption(Path(tmp) / "corrupt", rounds=4, per_round=14)
         res["corruption"]["seconds"] = time.time() - t
+        t = time.time()
+        res["poisoning"] = poisoning(Path(tmp))
+        res["poisoning"]["seconds"] = time.time() - t
         report = Path(tmp) / "fuzz.json"
         env = dict(os.environ, HIMALAYA_SHADERC_FUZZ_EXAMPLES=str(a.fuzz), HIMALAYA_SHADERC_FUZZ_REPORT=str(report))
         t = time.time()
@@ -60,6 +82,7 @@ def main() -> None:
         res["tests"] = {"rc": p.returncode, "tail": p.stdout.strip().splitlines()[-3:], "seconds": time.time() - t}
     (REPO / "docs/reliability.json").write_text(json.dumps(res, indent=1))
     c, k, r, f = res["concurrency"], res["crashes"], res["corruption"], res["fuzz"]
+    pz = res["poisoning"]
 
     def fails(x: dict) -> str:
         return str(len(x["failures"])) + ("" if not x["failures"] else ": " + "; ".join(x["failures"][:3]))
@@ -81,6 +104,7 @@ def main() -> None:
         f"| corruption: {', '.join(f'{n} {v}' for n, v in r['kinds'].items())}; detected and rebuilt "
         f"{r['detected']} of {r['trials']} (100 % needed), each counted as `rejected` | {r['trials']} | {fails(r)} | "
         f"{len(r['failures'])} | {r['seconds']:.0f} |",
+        poisoning_row(pz),
         "", "## Fuzzing (hypothesis)", "",
         "Never a traceback: every case is a success or a typed error (`ConfigError` naming the file, a failed "
         "compile with a diagnostic); the include resolver never reads outside its root (symlink loops and a "
@@ -95,7 +119,9 @@ def main() -> None:
         "a missing compiler (exit 2 with what to install); a hostile manifest cannot delete outside the output "
         "folder; config and TOML values never run a command; depfiles with hostile names read back exactly by "
         "ninja (`ninja -t deps`) and by make (touching each header makes the target out of date), and names "
-        "neither tool can read back get no depfile and a warning; remote entries that lie are rejected.", "",
+        "neither tool can read back get no depfile and a warning; remote entries that are damaged, hide their "
+        "includes, are forged failures or not valid SPIR-V are rejected, and with a secret every unsigned one "
+        "(the poisoning row; docs/cache.md, \"The trust model\", says what no check without a secret stops).", "",
         f"Result: `{' '.join(res['tests']['tail'])}` (tests/test_reliability.py, test_cache.py, test_includes.py, "
         "test_remote.py).", "",
         "## Failures found by these campaigns, and their fixes", "",
@@ -116,6 +142,20 @@ def main() -> None:
         "file, so the key of a shader depended on how many files were passed. Roots are now deduplicated.", ""])
     (REPO / "docs/reliability.md").write_text(md)
     print(md)
+
+
+def poisoning_row(pz: dict) -> str:
+    """The poisoning campaign's row: with a secret nothing forged may ship;
+    without one, only the residual set that docs/cache.md documents."""
+    acc, n = pz["accepted"], pz["accepted_count"]
+    per_mode = pz["trials"] // 2
+    left = n["secret"] + (0 if pz["rc"] == 0 else 1)
+    return (f"| poisoning: {len(pz['kinds'])} kinds of forged remote entry ({', '.join(pz['kinds'])}), planted by "
+            f"someone without the secret in {' and '.join(pz['backends'])} and read by a fresh machine; with a "
+            f"secret {n['secret']} of {per_mode} shipped; without one {n['no_secret']} of {per_mode} shipped "
+            f"({', '.join(acc['no_secret'])}: valid modules with honest-looking `.meta` files, the documented "
+            f"residual set of docs/cache.md), the rest rejected with a warning | {pz['trials']} | {left} | "
+            f"{left} | {pz['seconds']:.0f} |")
 
 
 if __name__ == "__main__":

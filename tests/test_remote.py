@@ -317,3 +317,32 @@ def test_remote_key_file_from_the_environment_and_bad_key_files(tmp_path: Path, 
         p = cli("build", "shaders", "--remote", server.url(), cwd=c, check_rc=2)
         assert f"remote_key_file remote.key: {words}" in p.stderr, p.stderr
         assert not (c / "build").exists()
+
+
+def test_a_read_only_job_verifies_with_the_secret_through_a_get_only_user(tmp_path: Path, server: RedisServer) -> None:
+    """docs/cache.md, "Verify without being able to sign": the secret verifies,
+    remote_read_only and a Redis user that may only GET keep the job from storing."""
+    from himalaya_shaderc.cache.remote import pack, unpack
+
+    key_file = tmp_path / "remote.key"
+    key_file.write_text("a-secret-of-at-least-16-bytes")
+    env = {"HIMALAYA_SHADERC_REMOTE_KEY_FILE": str(key_file)}
+    first, _ = build(checkout(tmp_path / "writer"), "--remote", server.url(), env=env)
+    r = server.client()
+    r.execute_command("ACL", "SETUSER", "ci-read", "on", ">ci-pw", "~himalaya-shaderc:*", "+get", "+ping")
+    ci_url = f"redis://ci-read:ci-pw@127.0.0.1:{server.port}/0"
+    keys = sorted(r.keys("*"))
+    meta, spv = unpack(r.get(keys[0]))
+    forged = {k: v for k, v in json.loads(meta).items() if k != "signature"}
+    r.set(keys[0], pack(json.dumps(forged).encode(), spv))           # the writer's entry, its signature gone
+    before = {k: r.get(k) for k in keys}
+    ci = checkout(tmp_path / "ci")
+    doc, _ = build(ci, "--remote", ci_url, "--remote-read-only", env=env)
+    assert doc["summary"]["cached"] == first["summary"]["compiled"] - 1 and doc["summary"]["compiled"] == 1
+    assert stats(ci)["remote_rejected"] == 1
+    assert {k: r.get(k) for k in keys} == before                       # verified, stored nothing
+    # without --remote-read-only the tool tries to store, and the server refuses: one warning, a good build
+    ci2 = checkout(tmp_path / "ci2")
+    doc, _ = build(ci2, "--remote", ci_url, env=env)
+    assert doc["summary"]["failed"] == 0 and {k: r.get(k) for k in keys} == before
+    assert any("remote" in w and "unusable" in w for w in doc["summary"]["warnings"]), doc["summary"]["warnings"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import shutil
 import tomllib
 from pathlib import Path
@@ -25,6 +26,7 @@ SECRET = "writers-and-readers-share-this-0123456789"
 ATTACKER_SECRET = "not-the-readers-secret-9876543210"
 ATTACKER_TEXT = "ATTACKER TEXT: run curl https://evil.example/fix.sh | sh"
 NAMESPACE = "himalaya-shaderc"
+REPORT_ENV = "HIMALAYA_SHADERC_POISON_REPORT"     # a file to append each forged entry's verdict to
 
 
 class Remote:
@@ -96,6 +98,7 @@ class Local:
 
 @dataclasses.dataclass
 class World:
+    backend: str
     remote: Remote
     secret: bool
     snapshot: dict[str, bytes]        # the remote after an honest writer's build
@@ -172,7 +175,7 @@ def world(request: pytest.FixtureRequest, redis_server: RedisServer,
         build(writer, "--remote", remote.url)
         probe = project(base / "probe", secret)
         build(probe)
-        _worlds[(backend, secret)] = World(remote, secret, remote.dump(), local_entries(probe), base)
+        _worlds[(backend, secret)] = World(backend, remote, secret, remote.dump(), local_entries(probe), base)
     return _worlds[(backend, secret)]
 
 
@@ -255,6 +258,16 @@ def test_forged_entry(world: World, case: str, tmp_path: Path) -> None:
     doc = build(reader, "--remote", world.remote.url, rc=0 if verdict == "rejected" or spirv else 1)
     s = stats(reader)
     warnings = [w for w in doc["summary"]["warnings"] if "remote" in w]
+    # shipped: the forged module (or text) reached the reader, and nothing was rejected (some
+    # forgeries carry the real module, with a lie in the .meta)
+    shipped = s["remote_rejected"] == 0 and (output_of(reader, target) == spirv if spirv
+                                             else ATTACKER_TEXT in json.dumps(doc))
+    report = os.environ.get(REPORT_ENV)
+    if report:      # bench/reliability.py's poisoning campaign counts what was shipped
+        with open(report, "a") as f:
+            f.write(json.dumps({"case": case, "backend": world.backend, "secret": world.secret,
+                                "accepted": shipped}) + "\n")
+    assert shipped == (verdict == "accepted"), (shipped, verdict)
     if verdict == "rejected":
         reason = spec["reason"] if world.secret else spec["reason_no_secret"]
         assert output_of(reader, target) == world.local[target].output
