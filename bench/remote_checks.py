@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import io
+import json
 import os
 import shutil
 import statistics
@@ -30,7 +31,7 @@ CORPUS = REPO.parent / "shared/corpus/saschawillems-vulkan-glsl"
 def build(tmp: Path, cache: str, remote: Path) -> None:
     from himalaya_shaderc.cli.group import main
 
-    args = ["build", str(CORPUS), "-o", str(tmp / "out"), "--cache-dir", str(tmp / cache),
+    args = ["build", str(CORPUS), "--project-dir", str(CORPUS), "-o", str(tmp / "out"), "--cache-dir", str(tmp / cache),
             "--remote", f"file://{remote}", "-q", "-j", "1"]
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         try:
@@ -83,6 +84,8 @@ def main() -> None:
                 walls[side].append(time.perf_counter() - t0)
                 if side == "A":
                     hits = len(per["preprocess"]) - before
+                    stats = json.loads((tmp / "reader-cache" / "stats.log").read_text().splitlines()[-1])
+                    assert stats["remote_rejected"] == 0 and stats["remote_hits"] == hits, stats
                 ShaderCompiler.dependencies, SpirvTools.validate = real_deps, real_val  # type: ignore[method-assign]
     print(f"{hits} remote hits a build; {a.runs} runs each, A/B interleaved")
     for name, xs in per.items():

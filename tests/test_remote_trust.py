@@ -184,7 +184,9 @@ def _fixed(meta: dict[str, Any], spirv: bytes) -> dict[str, Any]:
     from himalaya_shaderc.cache.files import file_digest
 
     out = {k: v for k, v in meta.items() if k != "signature"}
-    return out | {"spv_xxh3": file_digest(spirv), "spv_size": len(spirv)}
+    digests = [k for k in out if k.startswith("spv_") and k != "spv_size"]     # whatever the digest is called
+    assert len(digests) == 1, out
+    return out | {digests[0]: file_digest(spirv), "spv_size": len(spirv)}
 
 
 def _garbage() -> bytes:
@@ -216,7 +218,7 @@ FORGE: dict[str, Callable[[World], tuple[str, dict[str, Any], bytes]]] = {
                               w.local["victim.frag"].spirv),
     "forged_failure": lambda w: (w.local["victim.frag"].key,
                                  _fixed(w.local["victim.frag"].meta, b"") | {
-                                     "failed": True, "spv_xxh3": None,
+                                     "failed": True,
                                      "diagnostics": [{"file": w.local["victim.frag"].meta["source"], "line": 1,
                                                       "severity": "error", "message": ATTACKER_TEXT, "chain": [],
                                                       "source_line": None}]},
