@@ -182,6 +182,48 @@ def crashes(root: Path, trials: int = 50, seed: int = 7, shaders: int = 60) -> d
     return {"trials": trials, "kinds": kinds, "failures": failures}
 
 
+def kill_then_delete(root: Path, trials: int = 10, shaders: int = 60, delete: int = 5, seed: int = 11,
+                     jobs: int = 2) -> dict[str, Any]:
+    """A cold build SIGKILLed once it has written some outputs (before any
+    manifest), then ``delete`` shaders that already had an output are
+    deleted and the tree is rebuilt: none of their outputs may be left. Each
+    trial starts from a fresh tree, output folder and cache."""
+    rng = random.Random(seed)
+    failures: list[str] = []
+    left = deleted = 0
+    env = dict(os.environ, NO_COLOR="1")
+    for t in range(trials):
+        shutil.rmtree(root, ignore_errors=True)
+        make_tree(root, shaders=shaders, seed=seed + t)
+        out = root / "build" / "shaders"
+        p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q", "-j", str(jobs)],
+                             cwd=root, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+        deadline = time.monotonic() + 120
+        while p.poll() is None and time.monotonic() < deadline:
+            if sum(1 for _ in out.rglob("*.spv")) >= delete + 2 if out.exists() else False:
+                break
+            time.sleep(0.005)
+        p.send_signal(signal.SIGKILL)
+        p.wait(60)
+        if p.returncode != -signal.SIGKILL or (out / "manifest.json").exists():
+            failures.append(f"trial {t}: the build ended before it was killed (rc {p.returncode})")
+            continue
+        written = sorted(out.rglob("*.spv"))
+        victims = rng.sample(written, min(delete, len(written)))
+        for v in victims:
+            (root / "src" / v.relative_to(out).as_posix().removesuffix(".spv")).unlink()
+        after = here("build", "src", "-q", cwd=root)
+        if after.returncode != 0:
+            failures.append(f"trial {t}: the rebuild failed: rc {after.returncode} {after.stderr[-300:]}")
+            continue
+        stay = [v.relative_to(out).as_posix() for v in victims if v.exists()]
+        deleted += len(victims)
+        left += len(stay)
+        if stay:
+            failures.append(f"trial {t}: {len(stay)} outputs of deleted shaders stayed, e.g. {stay[:2]}")
+    return {"trials": trials, "deleted": deleted, "left": left, "failures": failures}
+
+
 # ------------------------------------------------------------ corruption
 
 KINDS = ("truncated", "bit-flipped", "emptied", "swapped", "garbage .meta", "garbage .spv", "deleted .spv")

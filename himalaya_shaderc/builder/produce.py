@@ -7,12 +7,14 @@ import dataclasses
 from pathlib import Path
 
 from ..cache.compiler import CachedShaderCompiler, Prepared
-from ..cache.files import file_digest
+from ..cache.files import atomic_write, file_digest
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..paths import depfile_of
+from .journal import Journal
 from .outcome import Outcomes, ShaderOutcome
 from .outputs import depfile_text, needs_write, write_if_changed
 from .plan import ShaderJob, job_options
+from .reconcile import manifest_entry
 from .report import ShaderReport, ShaderStatus
 from .settings import BuildSettings
 from .workers import MissCompiler
@@ -38,6 +40,7 @@ class OutputWriter:
     def __init__(self, settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path) -> None:
         self.settings, self.cached, self.out_dir = settings, cached, out_dir
         self.baseline = baseline_options(settings)
+        self.journal = Journal(out_dir)
 
     def options_of(self, job: ShaderJob) -> CompileOptions | None:
         """The job's own options, or None where they are the build's."""
@@ -67,13 +70,14 @@ class OutputWriter:
         if self.baseline is not None:
             report.baseline_size = self._baseline_size(job)
         dep_data = self._depfile(job, output, result, report)
+        # the manifest needs only the digest: holding every module until the end costs memory
+        digest = (file_digest(result.spirv), len(result.spirv))
         if self.settings.check:
             report.changed = needs_write(output, result.spirv)
             outcome.dep_changed = dep_data is not None and needs_write(depfile_of(output), dep_data)
         else:
-            self._write(outcome, output, result.spirv, dep_data)
-        # the manifest needs only the digest: holding every module until the end costs memory
-        outcome.digest = (file_digest(result.spirv), len(result.spirv))
+            self._write(outcome, output, result.spirv, digest, dep_data)
+        outcome.digest = digest
         return outcome
 
     def _werror(self, result: CompileResult) -> CompileResult:
@@ -104,10 +108,17 @@ class OutputWriter:
                                                                   f"depfile not written: {e}")]
             return None
 
-    def _write(self, outcome: ShaderOutcome, output: Path, spirv: bytes, dep_data: bytes | None) -> None:
+    def _write(self, outcome: ShaderOutcome, output: Path, spirv: bytes, digest: tuple[str, int],
+               dep_data: bytes | None) -> None:
+        """Write the output (journaled first) and its depfile; the report
+        fails when they cannot be written."""
         report = outcome.report
         try:
-            report.changed = write_if_changed(output, spirv)
+            report.changed = needs_write(output, spirv)
+            if report.changed:
+                self.journal.append(outcome.job.output_rel, manifest_entry(self.cached, outcome.job, digest))
+                output.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write(output, spirv)
             if dep_data is not None:
                 write_if_changed(depfile_of(output), dep_data)
                 outcome.dep_digest = file_digest(dep_data)

@@ -14,6 +14,7 @@ from ..cache.compiler import CachedShaderCompiler
 from ..errors import EnvironmentError_, UsageError
 from ..paths import depfile_of, display, folder_prefix, lexical, same_file
 from .identical import identical_groups
+from .journal import Journal, discard
 from .outcome import ShaderOutcome
 from .outputs import (MANIFEST, depfile_text, file_digest, load_manifest, manifest_bytes, needs_write,
                       read_manifest, remove_debris, remove_stale, tree_deps, write_if_changed)
@@ -45,12 +46,13 @@ class Scope:
 
 def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path, outcomes: list[ShaderOutcome],
               every: list[ShaderJob], notes: list[str], tree_depfile: bool,
-              previous: dict[str, tuple[str, str]] | None = None) -> Reconciled:
+              previous: dict[str, tuple[str, str]] | None = None, journal: Journal | None = None) -> Reconciled:
     """Bring ``out_dir`` in line with ``outcomes``. ``every`` is every job
     that exists now (for a partial build, more than it built); ``notes``
     are the plan's warnings; ``previous`` is what the build index recorded
     of the outputs (output -> (source, XXH3)), used when the manifest on
-    disk cannot be read."""
+    disk cannot be read; ``journal`` is this build's (journal.py): what it
+    and killed builds wrote is folded into the manifest."""
     groups = identical_groups(outcomes, digest=lambda o: o.digest[0] if o.ok and o.digest else None,
                               job=lambda o: o.job) if any(o.job.defines for o in outcomes) else []
     same_as = _map_identical(groups, out_dir) if settings.scene is not None else {}
@@ -60,7 +62,8 @@ def reconcile(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Pa
         warnings += [f"--stage {settings.stage.value} applies only to shader files named on the command "
                      f"line, not to the folder {display(s)}; give a folder's files a stage with a [files] "
                      "rule in the config" for s in settings.sources if s.is_dir()]
-    done = _merge_manifest(settings, cached, out_dir, outcomes, every, scope, same_as, previous or {}, warnings)
+    done = _merge_manifest(settings, cached, out_dir, outcomes, every, scope, same_as, previous or {}, warnings,
+                           journal)
     if tree_depfile:
         _tree_depfile(settings, every, outcomes, out_dir / MANIFEST, done, warnings)
     mapped = [rel for rel in same_as if (out_dir / rel).exists()]    # written before the mapping
@@ -114,9 +117,9 @@ def _map_identical(groups: list[list[ShaderOutcome]], out_dir: Path) -> dict[str
     return same_as
 
 
-def _entry(cached: CachedShaderCompiler, o: ShaderOutcome, digest: tuple[str, int],
-           same_as: str | None) -> dict[str, Any]:
-    job = o.job
+def manifest_entry(cached: CachedShaderCompiler, job: ShaderJob, digest: tuple[str, int],
+                   same_as: str | None = None) -> dict[str, Any]:
+    """The manifest's entry for ``job``'s output of ``digest`` (xxh3, size)."""
     entry: dict[str, Any] = {"source": cached.rel(job.source), "stage": job.stage.value,
                              "xxh3": digest[0], "size": digest[1]}
     if job.defines:
@@ -131,7 +134,7 @@ def _entry(cached: CachedShaderCompiler, o: ShaderOutcome, digest: tuple[str, in
 def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path,
                     outcomes: list[ShaderOutcome], every: list[ShaderJob], scope: Scope,
                     same_as: dict[str, str], previous: dict[str, tuple[str, str]],
-                    warnings: list[str]) -> Reconciled:
+                    warnings: list[str], journal: Journal | None) -> Reconciled:
     """Merge this build's entries into the manifest on disk, under its lock;
     remove the outputs of entries that go. A failed shader keeps its last
     good output and its entry. A manifest that cannot be read is a
@@ -141,7 +144,9 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
     manifest_path = out_dir / MANIFEST
     with _manifest_lock(out_dir, settings.check):
         data_on_disk, problem = load_manifest(out_dir)
-        old = data_on_disk["outputs"]
+        journaled, folded = ({}, []) if journal is None or settings.check else journal.fold(
+            {o.job.output_rel for o in outcomes if o.ok})
+        old = {**data_on_disk["outputs"], **journaled}
         kept = {rel: entry for rel, entry in old.items() if rel in produced or not _stale(cached, rel, entry, scope)}
         # an entry this build does not make whose file is gone (deleted by hand) lists nothing: it goes,
         # and so it is not among the removed
@@ -149,9 +154,9 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
         new = {rel: entry for rel, entry in kept.items() if rel not in gone}
         for o in outcomes:
             if o.ok and o.digest is not None:
-                new[o.job.output_rel] = _entry(cached, o, o.digest, same_as.get(o.job.output_rel))
+                new[o.job.output_rel] = manifest_entry(cached, o.job, o.digest, same_as.get(o.job.output_rel))
         if problem is not None:
-            old = _recovered(cached, out_dir, previous, produced, scope)
+            old = {**_recovered(cached, out_dir, previous, produced, scope), **journaled}
             warnings.append(f"{display(manifest_path)} was unreadable ({problem}); rebuilt from this build, "
                             + ("and outputs the build index recorded that this build no longer makes are removed"
                                if previous else "so outputs it listed that this build does not make stay "
@@ -172,6 +177,7 @@ def _merge_manifest(settings: BuildSettings, cached: CachedShaderCompiler, out_d
                 raise EnvironmentError_(f"cannot write {display(manifest_path)}: {e.strerror} (outputs written so "
                                         "far are complete; the next build rewrites the manifest)",
                                         hint="free disk space or choose another output folder with -o") from e
+        discard(folded)
     return Reconciled(removed, check_changes, changed, [], {}, [], None if settings.check else file_digest(data))
 
 

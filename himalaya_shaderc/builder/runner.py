@@ -20,6 +20,7 @@ from ..compile import ShaderCompiler
 from ..errors import BuildInterrupted, EnvironmentError_
 from ..paths import display
 from .forecast import forecast
+from .journal import Journal
 from .outcome import Outcomes, Progress, ShaderOutcome
 from .plan import ShaderJob, empty_warning, plan_jobs
 from .produce import OutputWriter, compile_misses, miss_compiler
@@ -87,14 +88,15 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         compile_misses(misses, outcomes, out_dir)
     except KeyboardInterrupt as e:
         finished = outcomes.all()
-        _keep_finished(settings, cached, out_dir, finished, universe or jobs, time.perf_counter() - start)
+        _keep_finished(settings, cached, out_dir, finished, universe or jobs, time.perf_counter() - start,
+                       writer.journal)
         raise BuildInterrupted(sum(1 for o in finished if o.ok), len(jobs)) from e
     done = outcomes.all()
 
     every = universe if universe is not None else jobs
     rec = reconcile(settings, cached, out_dir, done, every, notes,
                     tree_depfile=settings.depfile and jobs_override is None,
-                    previous=index.outputs() if index is not None else None)
+                    previous=index.outputs() if index is not None else None, journal=writer.journal)
 
     if index is not None and not settings.check:
         record_index(index, settings, cached, done, served, run_start_ns, rec.manifest_changed)
@@ -116,7 +118,8 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
 
 
 def _keep_finished(settings: BuildSettings, cached: CachedShaderCompiler, out_dir: Path,
-                   finished: list[ShaderOutcome], every: list[ShaderJob], seconds: float) -> None:
+                   finished: list[ShaderOutcome], every: list[ShaderJob], seconds: float,
+                   journal: Journal) -> None:
     """An interrupted build: list the outputs it finished in the manifest
     (as a partial build over ``every``), so that a source deleted before the
     next build still has its output removed, and log its cache counters.
@@ -124,7 +127,7 @@ def _keep_finished(settings: BuildSettings, cached: CachedShaderCompiler, out_di
     if settings.check:
         return
     if any(o.ok for o in finished):
-        reconcile(settings, cached, out_dir, finished, every, [], tree_depfile=False)
+        reconcile(settings, cached, out_dir, finished, every, [], tree_depfile=False, journal=journal)
     log_and_trim(settings, cached, finished, seconds, [], interrupted=True)
 
 
