@@ -346,3 +346,20 @@ def test_a_read_only_job_verifies_with_the_secret_through_a_get_only_user(tmp_pa
     doc, _ = build(ci2, "--remote", ci_url, env=env)
     assert doc["summary"]["failed"] == 0 and {k: r.get(k) for k in keys} == before
     assert any("remote" in w and "unusable" in w for w in doc["summary"]["warnings"]), doc["summary"]["warnings"]
+
+
+def test_entries_with_paths_outside_the_project_are_not_stored(tmp_path: Path, server: RedisServer) -> None:
+    """A tree outside the project records absolute include paths, which every
+    reader rejects: such entries are not stored, so no reader warns about them."""
+    tree = {"lib/h.glsl": "#define V 1.0\n",
+            "lib/a.frag": '#version 450\n#include "h.glsl"\nlayout(location = 0) out vec4 o;\nvoid main() { o = vec4(V); }\n',
+            "lib/b.frag": "#version 450\nlayout(location = 0) out vec4 o;\nvoid main() { o = vec4(2.0); }\n"}
+    write(tmp_path, tree)
+    for name in ("p1", "p2"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / ".git").mkdir()          # the project is p1 (p2), the tree lies outside it
+    p = cli("build", str(tmp_path / "lib"), "--json", "--remote", server.url(), cwd=tmp_path / "p1", check_rc=0)
+    assert server.client().dbsize() == 1           # b.frag, which includes nothing
+    p = cli("build", str(tmp_path / "lib"), "--json", "--remote", server.url(), cwd=tmp_path / "p2", check_rc=0)
+    doc = json.loads(p.stdout)
+    assert doc["summary"]["cached"] == 1 and not [w for w in doc["summary"]["warnings"] if "rejected" in w]

@@ -289,3 +289,20 @@ def test_forged_entry(world: World, case: str, tmp_path: Path) -> None:
         build(fresh)
         build(reader)
         assert output_of(reader, target) == output_of(fresh, target) != world.local[target].output
+
+
+def test_the_signature_covers_the_key_every_meta_field_and_the_module() -> None:
+    from himalaya_shaderc.cache.entry import SIGNATURE, sign, signature_problem
+
+    key, secret = "ab" * 16, b"s" * 32
+    meta = {"key": key, "includes": [{"path": "h.glsl", "digest": "1"}], "probes": ["x.glsl"], "source": "a.frag"}
+    spirv = bytes(range(24))
+    signed = meta | {SIGNATURE: sign(key, meta, spirv, secret)}
+    assert signature_problem(key, signed, spirv, secret) is None
+    assert signature_problem(key, meta, spirv, secret) == "unsigned"
+    changed = [("cd" * 16, signed, spirv), (key, signed, spirv[:-4]), (key, signed | {"probes": []}, spirv),
+               (key, signed | {"includes": [{"path": "h.glsl", "digest": "2"}]}, spirv),
+               (key, signed | {"extra": 1}, spirv)]
+    for k, m, s in changed:
+        assert signature_problem(k, m, s, secret) == "wrong signature", (k, m, s)
+    assert signature_problem(key, signed, spirv, b"t" * 32) == "wrong signature"

@@ -309,7 +309,9 @@ class CachedShaderCompiler:
         if self.use_memory:
             with self._mem_lock:
                 self.memory[key] = (spirv, meta)
-        if self.remote is not None:
+        named = self._named(meta)
+        # an absolute include path (a tree outside the project) is this machine's: every reader rejects it
+        if self.remote is not None and named is not None and all(self._inside(p) for p in named[0] + named[1]):
             self.remote.put(key, spirv, meta)
 
     def _diag_from(self, d: dict[str, Any]) -> Diagnostic:
