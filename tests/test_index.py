@@ -276,16 +276,18 @@ def test_the_stat_signatures_hold_the_inode() -> None:
     assert index_mod._sig(st) != index_mod._sig(moved)
     hashes = FileHashes()
     hashes.digest(Path(__file__), st)
-    calls: list[Path] = []
-    real = Path.read_bytes
+    from himalaya_shaderc.cache import files as files_mod
 
-    def spy(self: Path) -> bytes:
-        calls.append(self)
-        return real(self)
+    calls: list[Path] = []
+    real = files_mod.read_with_stat
+
+    def spy(path: Path) -> Any:
+        calls.append(path)
+        return real(path)
 
     import unittest.mock
 
-    with unittest.mock.patch.object(Path, "read_bytes", spy):
+    with unittest.mock.patch.object(files_mod, "read_with_stat", spy):
         hashes.digest(Path(__file__), st)
         assert calls == []
         hashes.digest(Path(__file__), moved)

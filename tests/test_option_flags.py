@@ -4,7 +4,6 @@ expected values were computed before the option table existed, so a change
 here means the cache format moved (bump FORMAT_VERSION on purpose instead)."""
 from __future__ import annotations
 
-import time
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -60,8 +59,7 @@ def test_the_meta_flags_are_pinned(tree: Path) -> None:
     cached = _cached(tree, tree / "cache", options)
     source = tree / "shaders" / "sub" / "a.frag"
     result = CompileResult(source, ShaderStage.FRAGMENT, b"\x03\x02\x23\x07", [], [], [])
-    meta = cached._meta("k" * 32, source, ShaderStage.FRAGMENT, result, time.time_ns() + 10**12, options)
-    assert meta is not None
+    meta = cached._meta("k" * 32, source, ShaderStage.FRAGMENT, result, {}, options)
     assert meta["flags"] == PINNED_FLAGS
 
 

@@ -22,12 +22,14 @@ from ..faults import FaultPlan
 from ..paths import lexical
 from ..stages import ShaderStage, stage_of
 from .disk import DiskCache
-from .files import FileHashes, file_digest
+from .files import FileHashes, content_digest
 from .key import FORMAT_VERSION, cache_key
 from .layout import default_cache_dir
 
 if TYPE_CHECKING:
     from .remote_tier import RemoteTier
+
+COMPILE_TRIES = 3       # compiles of a miss whose headers keep changing under it, before it is left uncached
 
 
 @dataclasses.dataclass
@@ -283,26 +285,68 @@ class CachedShaderCompiler:
     def compile_prepared(self, prep: "Prepared", share: bool = True) -> tuple[CompileResult, dict[str, Any] | None]:
         """Compile a miss and store it on disk. With ``share`` (this process
         owns the build) also in the memory tier and the remote; a forked
-        compile worker passes False and its parent calls ``adopt``."""
+        compile worker passes False and its parent calls ``adopt``.
+
+        The entry records the digests of the bytes the compile read, and is
+        stored only if every file it read still has those bytes after the
+        compile (ccache's rule for a file modified while compiling). A
+        header saved meanwhile compiles the shader again, up to
+        COMPILE_TRIES times in all; after that, or when the source itself
+        changed, the result comes with a warning and is not stored."""
         self.disk.count("misses")
         t0 = time.perf_counter()
-        compile_start = time.time_ns()
-        result = self.compiler.compile_from_file(prep.source, prep.stage, text=prep.text, options=prep.options)
+        for _ in range(COMPILE_TRIES):
+            result = self.compiler.compile_from_file(prep.source, prep.stage, text=prep.text, options=prep.options)
+            settled, changed = self._settled(prep, result)
+            if not changed or changed[0] == prep.source:
+                break       # the key is the source's old bytes: compiling again gives the same
         meta = None
         # A failure is cached too (the same inputs give the same diagnostics),
         # but only from the in-process engine, whose includer sees every file
         # the compile read, so the entry is invalidated like a success.
-        if result.ok or (result.diagnostics and self.compiler.engine.sees_every_read
-                         and not result.back_end_failed):
-            meta = self._meta(prep.key, prep.source, prep.stage, result, compile_start, prep.options)
-            if meta is not None:
-                self.disk.write(prep.key, result.spirv, meta)
-                if share:
-                    self.adopt(prep.key, result.spirv, meta)
+        if changed:
+            result.diagnostics.append(Diagnostic(
+                str(changed[0]), None, "warning",
+                f"{self.rel(changed[0])} changed while the shader compiled: the result is not cached; "
+                "build again once the edit is saved"))
+        elif result.ok or (result.diagnostics and self.compiler.engine.sees_every_read
+                           and not result.back_end_failed):
+            meta = self._meta(prep.key, prep.source, prep.stage, result, settled, prep.options)
+            self.disk.write(prep.key, result.spirv, meta)
+            if share:
+                self.adopt(prep.key, result.spirv, meta)
+        result.read = {}        # the bytes are digested: not kept for the rest of the build
         # Its own time, not the time it waited behind other misses for a worker.
         result.seconds = prep.prepare_s + time.perf_counter() - t0
         result.key = prep.key
         return result, meta
+
+    def _settled(self, prep: "Prepared", result: CompileResult) -> tuple[dict[Path, tuple[str, os.stat_result]],
+                                                                         list[Path]]:
+        """Each include's digest of the bytes the compile read, with the
+        stat of the file that still holds them; and the files (the source
+        first) whose bytes on disk are no longer what the compile read."""
+        from ..compile.includer import SourceError, read_source
+
+        settled: dict[Path, tuple[str, os.stat_result]] = {}
+        changed: list[Path] = []
+        try:
+            if read_source(prep.source) != prep.text:
+                changed.append(prep.source)
+        except SourceError:
+            changed.append(prep.source)
+        for inc in result.includes:
+            data = result.read.get(inc)
+            try:
+                now, st = self.hashes.digest(inc)
+            except OSError:
+                now, st = None, None
+            compiled = content_digest(data) if data is not None else None
+            if compiled is None or now != compiled or st is None:
+                changed.append(inc)
+            else:
+                settled[inc] = (compiled, st)
+        return settled, changed
 
     def adopt(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
         """A fresh entry (already on disk) into the memory tier and the remote."""
@@ -325,25 +369,10 @@ class CachedShaderCompiler:
         return f"{conv(Path(path))}:{line}"
 
     def _meta(self, key: str, source: Path, stage: ShaderStage, result: CompileResult,
-              compile_start: int, options: CompileOptions | None = None) -> dict[str, Any] | None:
+              settled: dict[Path, tuple[str, os.stat_result]], options: CompileOptions | None = None) -> dict[str, Any]:
         o = options or self.compiler.options
-        includes = []
-        hashed_at = time.time_ns()
-        for inc in result.includes:
-            try:
-                digest, st = self.hashes.digest(inc)
-            except OSError:
-                return None
-            if max(st.st_mtime_ns, st.st_ctime_ns) >= compile_start:
-                return None  # modified while compiling: do not cache (ccache's racy-file rule)
-            includes.append({"path": self.rel(inc), "xxh3": digest, "size": st.st_size,
-                             "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns})
-        try:
-            sst = os.stat(source)
-            if max(sst.st_mtime_ns, sst.st_ctime_ns) >= compile_start:
-                return None
-        except OSError:
-            return None
+        includes = [{"path": self.rel(inc), "xxh3": digest, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                     "ctime_ns": st.st_ctime_ns} for inc, (digest, st) in settled.items()]
         meta: dict[str, Any] = {"diagnostics": [
             {"file": self.rel(Path(d.file)) if d.file else None, "line": d.line, "severity": d.severity,
              "message": d.message, "chain": [self._link(c, self.rel) for c in d.chain],
@@ -354,5 +383,5 @@ class CachedShaderCompiler:
                 "engine": self.compiler.identity,
                 "flags": o.flags(self.rel),
                 "includes": includes, "probes": sorted({self.rel(p) for p in result.probes}),
-                "spv_xxh3": file_digest(result.spirv) if result.ok else None, "spv_size": len(result.spirv),
-                "hashed_at_ns": hashed_at, "created": time.time(), "tool_version": __version__}
+                "spv_xxh3": content_digest(result.spirv) if result.ok else None, "spv_size": len(result.spirv),
+                "hashed_at_ns": time.time_ns(), "created": time.time(), "tool_version": __version__}

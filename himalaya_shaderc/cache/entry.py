@@ -32,7 +32,7 @@ import json
 from typing import Any, Callable
 
 from ..compile.spirv_tools import is_spirv
-from .files import file_digest
+from .files import content_digest
 from .key import FORMAT_VERSION
 
 SIGNATURE = "signature"             # the .meta field of a remote entry's HMAC-SHA256, hex
@@ -111,7 +111,7 @@ def judge(key: str, meta_bytes: bytes | None, read_spv: Callable[[], bytes]) -> 
         return _corrupt("unreadable .spv")
     if not is_spirv(spirv):
         return _corrupt("the .spv is not SPIR-V")
-    if meta.get("spv_size") != len(spirv) or meta.get("spv_xxh3") != file_digest(spirv):
+    if meta.get("spv_size") != len(spirv) or meta.get("spv_xxh3") != content_digest(spirv):
         return _corrupt("the .spv does not match its .meta (size or XXH3)")
     return Verdict(EntryState.INTACT, meta=meta, spirv=spirv)
 

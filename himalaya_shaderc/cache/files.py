@@ -1,6 +1,6 @@
 """File utilities every writer of the cache and of outputs shares: the
-atomic write (given a fault plan in tests), the content digest and a
-stat-keyed memo of digests.
+atomic write (given a fault plan in tests), the digests and a stat-keyed
+memo of content digests.
 
 A write goes to a unique temp file beside its target, then os.replace: a
 reader sees the old file or the new one, never half of one, and a writer
@@ -14,11 +14,13 @@ from __future__ import annotations
 import os
 import re
 import threading
+import time
 from pathlib import Path
 
 import xxhash
 
 from ..faults import NO_FAULTS, FaultPlan
+from .racy import racy
 
 
 
@@ -76,28 +78,51 @@ def file_digest(data: bytes) -> str:
     return xxhash.xxh3_64_hexdigest(data)
 
 
+def content_digest(data: bytes) -> str:
+    """The digest that decides a cache hit: of an include's bytes in a
+    ``.meta``, and of the ``.spv``."""
+    return file_digest(data)
+
+
 class FileHashes:
-    """Digests of files seen in this run, keyed by their stat, thread-safe."""
+    """Content digests of files seen in this run, keyed by their stat,
+    thread-safe."""
 
     def __init__(self) -> None:
         self._memo: dict[str, tuple[tuple[int, int, int, int, int], str]] = {}
         self._lock = threading.Lock()
 
     def digest(self, path: Path, st: os.stat_result | None = None) -> tuple[str, os.stat_result]:
-        """``path``'s digest and stat; hashed again only when its size,
-        mtime, ctime, inode or device differ from the last time (a file
-        moved in by ``mv`` keeps the first three)."""
+        """``path``'s content digest and the stat of the bytes hashed;
+        hashed again only when its size, mtime, ctime, inode or device
+        differ from the last time (a file moved in by ``mv`` keeps the first
+        three). A file written too shortly before it was read to prove that
+        it was not written again with the same stat (cache.racy) is not
+        remembered: the next call reads it again."""
         st = st or os.stat(path)
-        sig = (st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev)
         key = str(path)
         hit = self._memo.get(key)
-        if hit is not None and hit[0] == sig:
+        if hit is not None and hit[0] == _sig(st):
             return hit[1], st
-        d = file_digest(path.read_bytes())
-        with self._lock:
-            self._memo[key] = (sig, d)
+        read_ns = time.time_ns()
+        data, st = read_with_stat(path)
+        d = content_digest(data)
+        if not racy(max(st.st_mtime_ns, st.st_ctime_ns), read_ns):
+            with self._lock:
+                self._memo[key] = (_sig(st), d)
         return d, st
 
     def clear(self) -> None:
         with self._lock:
             self._memo.clear()
+
+
+def read_with_stat(path: Path) -> tuple[bytes, os.stat_result]:
+    """``path``'s bytes and the stat of the file they were read from (not
+    of whatever the path named a moment before)."""
+    with open(path, "rb") as f:
+        return f.read(), os.fstat(f.fileno())
+
+
+def _sig(st: os.stat_result) -> tuple[int, int, int, int, int]:
+    return (st.st_size, st.st_mtime_ns, st.st_ctime_ns, st.st_ino, st.st_dev)

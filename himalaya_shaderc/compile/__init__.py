@@ -98,7 +98,7 @@ class ShaderCompiler:
                     spirv, back_end_failed = opt, False
         _attach_source_lines(diags)
         return CompileResult(source, st, spirv, diags, fe.includes, fe.probes, time.perf_counter() - start,
-                             back_end_failed=back_end_failed)
+                             back_end_failed=back_end_failed, read=fe.read)
 
     def dependencies(self, source: Path, stage: ShaderStage, text: bytes,
                      options: CompileOptions | None = None) -> tuple[list[Path], list[Path]]:

@@ -152,8 +152,9 @@ class GlslangLibEngine(Engine):
         if any(d.file is not None and len(ctx.origins_of.get(Path(d.file), ())) > 1 for d in diags):
             # a message in a file included from several places: compile once more, each inclusion
             # named apart, for the messages' chains; the module comes from the first compile
-            _, diags, _ = self._compile(source, text, stage, options, includer, True)
-        return FrontEndResult(spirv, diags, ctx.includes, ctx.probes)
+            # (given the bytes the first read, so that both compile the same text)
+            _, diags, _ = self._compile(source, text, stage, options, includer, True, ctx.texts)
+        return FrontEndResult(spirv, diags, ctx.includes, ctx.probes, {p: ctx.texts[p] for p in ctx.includes})
 
     def dependencies(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
                      includer: FileIncluder) -> tuple[list[Path], list[Path]]:
@@ -163,11 +164,12 @@ class GlslangLibEngine(Engine):
         return ctx.includes, ctx.probes
 
     def _compile(self, source: Path, text: bytes, stage: ShaderStage, options: CompileOptions,
-                 includer: FileIncluder, unique: bool,
+                 includer: FileIncluder, unique: bool, texts: dict[Path, bytes] | None = None,
                  preprocess_only: bool = False) -> tuple[bytes | None, list[Any], "IncludeContext"]:
         s = self._s
         ffi, gl, spv = s["ffi"], s["glslang"], s["spirv"]
         ctx = IncludeContext(ffi, includer, source, options, unique)
+        ctx.texts.update(texts or {})
         handle = ffi.new_handle(ctx)
         client, target = SPV_ENV[front_end_env(options.target_env)]
         code = ffi.new("char[]", prepare_top_level(text))

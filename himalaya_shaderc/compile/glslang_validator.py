@@ -113,7 +113,7 @@ class _Stager:
             try:
                 child = self.texts.get(res.path)
                 if child is None:
-                    child = read_source(res.path, is_header=True)
+                    child = self.texts[res.path] = read_source(res.path, is_header=True)
             except SourceError as e:
                 self.errors[(path, header)] = f'include "{header}" ({res.path}): {e.message}'
                 continue
@@ -150,9 +150,10 @@ class _Stager:
         return self.real.get(norm, Path(name))
 
 
-def _graph_needs_unroll(top: Path, data: bytes, includer: FileIncluder) -> bool:
+def _graph_needs_unroll(top: Path, data: bytes, includer: FileIncluder, texts: dict[Path, bytes]) -> bool:
     """True when the textual include graph has a cycle or is deeper than the
-    limit: only then must the staging unroll depth by depth."""
+    limit: only then must the staging unroll depth by depth. Each header
+    read goes into ``texts``, so that the staging stages those same bytes."""
     graph: dict[Path, list[Path]] = {}
     todo = [(top, data)]
     while todo:
@@ -166,7 +167,9 @@ def _graph_needs_unroll(top: Path, data: bytes, includer: FileIncluder) -> bool:
                 kids.append(res.path)
                 if res.path not in graph:
                     try:
-                        todo.append((res.path, read_source(res.path, is_header=True)))
+                        if res.path not in texts:
+                            texts[res.path] = read_source(res.path, is_header=True)
+                        todo.append((res.path, texts[res.path]))
                     except SourceError:
                         pass
         graph[path] = kids
@@ -227,7 +230,10 @@ class GlslangValidatorEngine(Engine):
         top = prepare_top_level(text)
         with tempfile.TemporaryDirectory(prefix="himalaya-gv-") as tmp:
             root = Path(tmp)
-            stager = _Stager(root, includer, _graph_needs_unroll(source, top, includer))
+            texts: dict[Path, bytes] = {}
+            unroll = _graph_needs_unroll(source, top, includer, texts)
+            stager = _Stager(root, includer, unroll)
+            stager.texts.update(texts)
             rel = stager.stage(source, top, 0, suffix="." + stage.value)
             stager.texts[source] = text  # line numbers of the user's file, not the prepared one
             cmd = [self.binary, "-V", "--target-env", front_end_env(options.target_env), "-S", stage.value,
@@ -261,7 +267,8 @@ class GlslangValidatorEngine(Engine):
             includes = _depfile_includes(root / "out.d", stager, source)
             diags += [Diagnostic(str(parent), include_line(stager.texts[parent], name), "warning", message)
                       for target, parent, name, message in stager.warnings if target in includes]   # those taken
-        return FrontEndResult(spirv, diags, includes, stager.probes)
+        # the staged copies are all glslangValidator read: the bytes each include was compiled from
+        return FrontEndResult(spirv, diags, includes, stager.probes, {p: stager.texts[p] for p in includes})
 
 
 def _chain(stager: _Stager, path: Path) -> list[str]:

@@ -125,6 +125,8 @@ class FrontEndResult:
     diagnostics: list[Diagnostic]
     includes: list[Path]          # absolute paths, in first-opened order
     probes: list[Path]            # lookups that found nothing (shadowing guard)
+    # the bytes the compile was given of each include: what a cache entry records the digest of
+    read: dict[Path, bytes] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass
@@ -145,6 +147,7 @@ class CompileResult:
     cached: bool = False
     key: str | None = None        # the cache key, when it went through a cache
     back_end_failed: bool = False  # the optimizer or validator rejected the front end's SPIR-V
+    read: dict[Path, bytes] = dataclasses.field(default_factory=dict)   # FrontEndResult.read
 
     @property
     def ok(self) -> bool:
