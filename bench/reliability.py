@@ -6,12 +6,16 @@
     corruption    every kind of damaged cache entry, 56 entries
     poisoning     every forged remote entry of tests/data/remote_forgery, planted in
                   Redis and a file:// folder, read with and without a secret
+    race          a header saved every 3 ms while a build runs: 200 shaders, 20 rounds,
+                  with the default jobs and with -j 1
     fuzzing       hypothesis, 10,000 cases each: pipelines TOML loader, include
                   resolver (through the compiler), config loader
     the rest      the extreme trees, resource faults and security tests of
                   tests/test_reliability.py, run once
 
-usage: .venv/bin/python bench/reliability.py [--fuzz 10000] [--trials 50] [--rounds 20]
+usage: .venv/bin/python bench/reliability.py [--fuzz 10000] [--trials 50] [--rounds 20] [--only race]
+
+--only race runs that campaign alone and updates its row and section of docs/reliability.md.
 """
 from __future__ import annotations
 
@@ -48,44 +52,113 @@ def poisoning(tmp: Path) -> dict:
                                for m in ("secret", "no_secret")}}
 
 
+def fuzz(tmp: Path, a: argparse.Namespace) -> dict:
+    tmp.mkdir(parents=True)
+    report = tmp / "fuzz.json"
+    env = dict(os.environ, HIMALAYA_SHADERC_FUZZ_EXAMPLES=str(a.fuzz), HIMALAYA_SHADERC_FUZZ_REPORT=str(report))
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_fuzz.py"],
+                       cwd=REPO, env=env, capture_output=True, text=True)
+    return {"rc": p.returncode, "counts": json.loads(report.read_text()) if report.exists() else {},
+            "tail": p.stdout.strip().splitlines()[-1:]}
+
+
+def tests(tmp: Path, a: argparse.Namespace) -> dict:
+    p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf",
+                        "tests/test_reliability.py", "tests/test_cache.py", "tests/test_includes.py",
+                        "tests/test_remote.py"], cwd=REPO, capture_output=True, text=True)
+    return {"rc": p.returncode, "tail": p.stdout.strip().splitlines()[-3:]}
+
+
+def race(tmp: Path, a: argparse.Namespace) -> dict:
+    """The header race with the default jobs, then with -j 1."""
+    out = campaigns.edit_race(tmp / "default", shaders=200, rounds=a.rounds)
+    out["j1"] = campaigns.edit_race(tmp / "j1", shaders=200, rounds=a.rounds, jobs=1)
+    out["failures"] = out["failures"] + [f"-j 1: {x}" for x in out["j1"]["failures"]]
+    return out
+
+
+CAMPAIGNS = {
+    "concurrency": lambda tmp, a: campaigns.concurrency(tmp, procs=8, rounds=a.rounds),
+    "crashes": lambda tmp, a: campaigns.crashes(tmp, trials=a.trials),
+    "corruption": lambda tmp, a: campaigns.corruption(tmp, rounds=4, per_round=14),
+    "poisoning": lambda tmp, a: poisoning(tmp),
+    "race": race,
+    "fuzz": fuzz,
+    "tests": tests,
+}
+
+
+def fails(x: dict) -> str:
+    return str(len(x["failures"])) + ("" if not x["failures"] else ": " + "; ".join(x["failures"][:3]))
+
+
+def race_row(race: dict) -> str:
+    return (
+        f"| a header saved during a build: {race['shaders']} shaders include one header, saved as A and B in turn "
+        f"every 3 ms (`cp` + `mv`) while a real build runs from an empty cache; then, with A restored, a build "
+        f"from that cache equals a clean build ({race['differing']} + {race['j1']['differing']} outputs differ, "
+        f"default jobs + `-j 1`), every entry holds its recorded header's module ({race['poisoned']} + "
+        f"{race['j1']['poisoned']} do not), `cache verify` removes {race['verify_removed']} + "
+        f"{race['j1']['verify_removed']}; {race['not_stored']} + {race['j1']['not_stored']} results were left "
+        f"uncached with a warning | {race['trials']} + {race['j1']['trials']} rounds | {fails(race)} | "
+        f"{len(race['failures'])} | {race['seconds']:.0f} |")
+
+
+def race_section(race: dict, rounds: int) -> list[str]:
+    """The race's section of docs/reliability.md, up to the next heading."""
+    return [
+        "## A header saved during a build", "",
+        f"Command: `.venv/bin/python bench/reliability.py --only race --rounds {rounds}` (small in CI: "
+        "`tests/test_edit_race.py`).", "",
+        "A cache entry records the digest of the bytes the compile read of each include (the includer hands "
+        "the compiler those bytes; the glslangValidator engine compiles staged copies of them), and it is "
+        "stored only if every file the compile read still holds those bytes after the compile (ccache's rule "
+        "for a file modified while compiling). Otherwise the shader is compiled again, up to three times in "
+        "all; a header that changes under every try, or a source that changed, gives the result with a "
+        "warning (`... changed while the shader compiled: the result is not cached`), and nothing is stored. "
+        "The build index leaves out every shader whose inputs changed after the build began, so the next "
+        "build looks them up again.", "",
+    ]
+
+
+def patch_race(md: str, race: dict, rounds: int) -> str:
+    """docs/reliability.md with the race's row and section replaced (or
+    added: the row after the campaign table's last row, the section before
+    the fuzzing one), the rest as it was."""
+    lines = md.split("\n")
+    lines = [x for x in lines if not x.startswith("| a header saved during a build:")]
+    if "## A header saved during a build" in lines:
+        start = lines.index("## A header saved during a build")
+        end = next(i for i in range(start + 1, len(lines)) if lines[i].startswith("## "))
+        del lines[start:end]
+    last = max(i for i, x in enumerate(lines) if x.startswith("| ") and i < lines.index("## Fuzzing (hypothesis)"))
+    lines.insert(last + 1, race_row(race))
+    fuzz = lines.index("## Fuzzing (hypothesis)")
+    lines[fuzz:fuzz] = race_section(race, rounds)
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--fuzz", type=int, default=10000)
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--rounds", type=int, default=20)
+    ap.add_argument("--only", choices=["race"], help="run only this campaign and update its row and section")
     a = ap.parse_args()
-    res: dict[str, dict] = {}
+    saved = REPO / "docs/reliability.json"
+    res: dict[str, dict] = json.loads(saved.read_text()) if a.only else {}
     with tempfile.TemporaryDirectory(prefix="himalaya-rel-") as tmp:
-        t = time.time()
-        res["concurrency"] = campaigns.concurrency(Path(tmp) / "conc", procs=8, rounds=a.rounds)
-        res["concurrency"]["seconds"] = time.time() - t
-        t = time.time()
-        res["crashes"] = campaigns.crashes(Path(tmp) / "crash", trials=a.trials)
-        res["crashes"]["seconds"] = time.time() - t
-        t = time.time()
-        res["corruption"] = campaigns.corruption(Path(tmp) / "corrupt", rounds=4, per_round=14)
-        res["corruption"]["seconds"] = time.time() - t
-        t = time.time()
-        res["poisoning"] = poisoning(Path(tmp))
-        res["poisoning"]["seconds"] = time.time() - t
-        report = Path(tmp) / "fuzz.json"
-        env = dict(os.environ, HIMALAYA_SHADERC_FUZZ_EXAMPLES=str(a.fuzz), HIMALAYA_SHADERC_FUZZ_REPORT=str(report))
-        t = time.time()
-        p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "tests/test_fuzz.py"],
-                           cwd=REPO, env=env, capture_output=True, text=True)
-        res["fuzz"] = {"rc": p.returncode, "counts": json.loads(report.read_text()) if report.exists() else {},
-                       "tail": p.stdout.strip().splitlines()[-1:], "seconds": time.time() - t}
-        t = time.time()
-        p = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf",
-                            "tests/test_reliability.py", "tests/test_cache.py", "tests/test_includes.py",
-                            "tests/test_remote.py"], cwd=REPO, capture_output=True, text=True)
-        res["tests"] = {"rc": p.returncode, "tail": p.stdout.strip().splitlines()[-3:], "seconds": time.time() - t}
-    (REPO / "docs/reliability.json").write_text(json.dumps(res, indent=1))
-    c, k, r, f = res["concurrency"], res["crashes"], res["corruption"], res["fuzz"]
+        for name in [a.only] if a.only else CAMPAIGNS:
+            t = time.time()
+            res[name] = CAMPAIGNS[name](Path(tmp) / name, a)
+            res[name]["seconds"] = time.time() - t
+    saved.write_text(json.dumps(res, indent=1))
+    if a.only:
+        doc = REPO / "docs/reliability.md"
+        doc.write_text(patch_race(doc.read_text(), res["race"], a.rounds))
+        return
+    c, k, r, f, race = res["concurrency"], res["crashes"], res["corruption"], res["fuzz"], res["race"]
     pz = res["poisoning"]
-
-    def fails(x: dict) -> str:
-        return str(len(x["failures"])) + ("" if not x["failures"] else ": " + "; ".join(x["failures"][:3]))
 
     fuzz_rows = [f"| {name} | {v['cases']} | {v['ok']} | {v['clear_error']} | 0 |" for name, v in f["counts"].items()]
     md = "\n".join([
@@ -105,7 +178,8 @@ def main() -> None:
         f"{r['detected']} of {r['trials']} (100 % needed), each counted as `rejected` | {r['trials']} | {fails(r)} | "
         f"{len(r['failures'])} | {r['seconds']:.0f} |",
         poisoning_row(pz),
-        "", "## Fuzzing (hypothesis)", "",
+        race_row(race), "", *race_section(race, a.rounds),
+        "## Fuzzing (hypothesis)", "",
         "Never a traceback: every case is a success or a typed error (`ConfigError` naming the file, a failed "
         "compile with a diagnostic); the include resolver never reads outside its root (symlink loops and a "
         "symlink out included).", "",

@@ -284,3 +284,84 @@ def corruption(root: Path, rounds: int = 4, per_round: int = 14, seed: int = 3) 
         if counted != len(chosen) - deleted_here:     # a missing .spv is a plain miss, not a rejection
             failures.append(f"round {r}: {counted} rejections counted for {len(chosen) - deleted_here} bad entries")
     return {"trials": total, "kinds": done, "detected": detected, "failures": failures}
+
+
+# ------------------------------------------------------------ a header saved during a build
+
+RACE_A, RACE_B = "#define V 1.0\n", "#define V 2.0\n"
+# an editor's save, as the issue reproduced it: the other version copied beside, then moved in
+SWAP_SCRIPT = """
+while [ ! -e stop ]; do
+  cp B t && mv t s/h.glsl; sleep 0.003
+  cp A t && mv t s/h.glsl; sleep 0.003
+done
+"""
+
+
+def edit_race(root: Path, shaders: int = 200, rounds: int = 20, jobs: int | None = None) -> dict[str, Any]:
+    """``shaders`` shaders include one header, which is saved as A and B in
+    turn every 3 ms while a real build runs, ``rounds`` times, each from an
+    empty cache. After each round, with A restored: a build from that cache
+    into a new output folder gives exactly a clean build's outputs, every
+    entry's module is the clean module of the header version its ``.meta``
+    records (what ``cache verify`` should remove otherwise), and
+    ``cache verify`` removes nothing."""
+    from himalaya_shaderc.cache.files import content_digest
+
+    (root / "s").mkdir(parents=True, exist_ok=True)
+    for i in range(shaders):
+        (root / "s" / f"f{i}.frag").write_text('#version 450\n#include "h.glsl"\nlayout(location = 0) out vec4 o;\n'
+                                               f"void main() {{ o = vec4(V * {i}.0); }}\n")
+    (root / "A").write_text(RACE_A)
+    (root / "B").write_text(RACE_B)
+    (root / "swap.sh").write_text(SWAP_SCRIPT)
+    refs: dict[str, dict[str, bytes]] = {}
+    for name, text in (("A", RACE_A), ("B", RACE_B)):
+        (root / "s/h.glsl").write_text(text)
+        p = here("build", "s", "-q", "-o", f"clean-{name}", "--cache-dir", f"clean-cache-{name}", cwd=root)
+        assert p.returncode == 0, p.stderr
+        refs[name] = {f.name: f.read_bytes() for f in (root / f"clean-{name}").glob("*.spv")}
+    version_of = {content_digest(RACE_A.encode()): "A", content_digest(RACE_B.encode()): "B"}
+    failures: list[str] = []
+    differing = poisoned = removed = unstored = 0
+    env = dict(os.environ, NO_COLOR="1")
+    jobs_arg = ["-j", str(jobs)] if jobs else []
+    for r in range(rounds):
+        for d in ("cache", "race", "after"):
+            shutil.rmtree(root / d, ignore_errors=True)
+        swapper = subprocess.Popen(["bash", "swap.sh"], cwd=root)
+        try:
+            p = subprocess.run([sys.executable, "-m", "himalaya_shaderc", "build", "s", "--json", "-o", "race",
+                                "--cache-dir", "cache", *jobs_arg], cwd=root, capture_output=True, text=True,
+                               env=env, timeout=600)
+        finally:
+            (root / "stop").touch()
+            swapper.wait(60)
+            (root / "stop").unlink()
+        if p.returncode != 0 or "Traceback" in p.stderr:
+            failures.append(f"round {r}: the racing build: rc {p.returncode}: {p.stderr.strip()[-300:]}")
+            continue
+        unstored += sum(1 for s in json.loads(p.stdout)["shaders"] for d in s["diagnostics"]
+                        if "changed while" in d["message"])
+        (root / "s/h.glsl").write_text(RACE_A)
+        for meta in (root / "cache").glob("*/*.meta"):
+            doc = json.loads(meta.read_bytes())
+            version = version_of.get(doc["includes"][0]["xxh3"]) if doc.get("includes") else None
+            spv = meta.with_suffix(".spv")
+            want = refs[version].get(Path(doc["source"]).name + ".spv") if version else None
+            if want is None or not spv.exists() or spv.read_bytes() != want:
+                poisoned += 1
+        here("build", "s", "-q", "-o", "after", "--cache-dir", "cache", cwd=root)
+        got = {f.name: f.read_bytes() for f in (root / "after").glob("*.spv")}
+        bad = sorted(k for k in refs["A"] if got.get(k) != refs["A"][k])
+        differing += len(bad)
+        if bad:
+            failures.append(f"round {r}: {len(bad)} outputs differ from a clean build, e.g. {bad[:3]}")
+        v = json.loads(here("cache", "verify", "--json", "--cache-dir", "cache", cwd=root).stdout)
+        removed += v["removed"]
+    if poisoned:
+        failures.append(f"{poisoned} entries hold a module that is not their recorded header's")
+    if removed:
+        failures.append(f"cache verify removed {removed} entries")
+    return {"trials": rounds, "shaders": shaders, "jobs": jobs, "differing": differing, "poisoned": poisoned,
+            "verify_removed": removed, "not_stored": unstored, "failures": failures}
