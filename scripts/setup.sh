@@ -12,7 +12,7 @@ SUDO=""
 if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 
 APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build redis-server g++ time
-          libvulkan1 vulkan-tools vulkan-validationlayers python3-venv)
+          libvulkan1 vulkan-tools vulkan-validationlayers python3-venv python3-dev)
 BACKPORTS_LIST=/etc/apt/sources.list.d/himalaya-shaderc-backports.sources
 
 # The backports suite is derived from the machine's own Debian entry, so no
@@ -53,12 +53,15 @@ fi
 # (himalaya_shaderc/compile/_native*.so, from native/ffibuild.py) built in
 # place. Edits to Python files take effect at once; after an edit to
 # native/ffibuild.py, native/spvopt.cpp or native/parse.cpp, run this script again.
+# The interpreter is one every user can run (scripts/venv-python says why
+# and which); a venv made from another one is made again.
+PYTHON=$(bash scripts/venv-python)
 stamp=.venv/.requirements.sha
-want=$(cat requirements.lock pyproject.toml setup.py himalaya_shaderc/compile/native/ffibuild.py \
-       himalaya_shaderc/compile/native/spvopt.cpp himalaya_shaderc/compile/native/parse.cpp | sha256sum | cut -d' ' -f1)
+want=$( (readlink -f "$PYTHON"; cat requirements.lock pyproject.toml setup.py himalaya_shaderc/compile/native/ffibuild.py \
+       himalaya_shaderc/compile/native/spvopt.cpp himalaya_shaderc/compile/native/parse.cpp) | sha256sum | cut -d' ' -f1)
 if [ ! -x .venv/bin/python ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ] \
    || ! ls himalaya_shaderc/compile/_native*.so >/dev/null 2>&1; then
-  python3 -m venv .venv
+  "$PYTHON" -m venv --clear .venv
   .venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.lock
   .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation \
     --config-settings editable_mode=compat -e .

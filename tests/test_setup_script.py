@@ -1,9 +1,12 @@
-"""scripts/setup.sh waits for another apt-get instead of failing at once."""
+"""scripts/setup.sh waits for another apt-get instead of failing at once,
+and makes .venv from an interpreter every user can run."""
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -73,3 +76,42 @@ def test_apt_get_waiting_passes_other_failures_through_at_once(tmp_path: Path) -
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 100 and "Unable to locate package no-such-package-x" in p.stderr, p.stderr
     assert time.monotonic() - start < 10
+
+
+VENV_PYTHON = REPO / "scripts/venv-python"
+
+
+def test_setup_makes_the_venv_from_the_interpreter_venv_python_picks() -> None:
+    lines = [ln.strip() for ln in (REPO / "scripts/setup.sh").read_text().splitlines()
+             if re.search(r"-m venv\b", ln) and not ln.lstrip().startswith("#")]
+    assert lines == ['"$PYTHON" -m venv --clear .venv'], lines
+    assert "PYTHON=$(bash scripts/venv-python)" in (REPO / "scripts/setup.sh").read_text()
+
+
+@pytest.mark.skipif(not Path("/usr/bin/python3").is_file(), reason="no /usr/bin/python3")
+def test_venv_python_passes_over_a_first_python3_others_cannot_run(tmp_path: Path) -> None:
+    """A pyenv-like python3 first on PATH, in a 0700 folder: setup takes
+    /usr/bin/python3; one named by HIMALAYA_SHADERC_PYTHON is taken, with a
+    warning that other users cannot run it."""
+    private = tmp_path / "home"
+    private.mkdir(mode=0o700)
+    (private / "python3").symlink_to(Path(sys.executable).resolve())
+    env = {"PATH": f"{private}:/usr/bin:/bin"}
+    p = subprocess.run(["bash", str(VENV_PYTHON)], capture_output=True, text=True, env=env, check=True)
+    assert (p.stdout, p.stderr) == ("/usr/bin/python3\n", "")
+    env["HIMALAYA_SHADERC_PYTHON"] = str(private / "python3")
+    p = subprocess.run(["bash", str(VENV_PYTHON)], capture_output=True, text=True, env=env, check=True)
+    assert p.stdout == f"{private / 'python3'}\n"
+    assert f"is under {private}, which other users cannot enter or run" in p.stderr, p.stderr
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("setpriv"), reason="needs root and setpriv")
+def test_another_user_can_run_the_tool_from_the_venv() -> None:
+    """The .venv setup made runs for nobody (it linked to a python3 in
+    root's 0700 home: Permission denied)."""
+    # through env: setpriv's own exec of the path is not refused as nobody's is
+    p = subprocess.run(["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups", "/usr/bin/env",
+                        str(REPO / ".venv/bin/python"), "-m", "himalaya_shaderc", "--version"],
+                       capture_output=True, text=True, cwd="/tmp", env={"PATH": "/usr/bin:/bin", "HOME": "/tmp"})
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.startswith("himalaya-shaderc"), p.stdout
