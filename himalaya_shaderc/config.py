@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from .errors import ConfigError, UsageError
 from .options import BY_KEY, CONFIG_KEYS, ENV_KEYS, PATH_KEYS, defaults
-from .paths import lexical
+from .paths import display, lexical
 from .variant import last_wins
 
 DEFAULTS: dict[str, Any] = defaults()
@@ -119,8 +119,6 @@ def _note_outside(project: Path, outside: list[Path], what: str, notes: list[str
     would enter keys."""
     if not outside:
         return
-    from .builder.runner import display
-
     notes.append(f"{display(outside[0])} lies outside the project {display(project)} ({what}), "
                  "so its absolute path enters cache keys and the manifest; pass --project-dir with a folder that "
                  "holds both")
@@ -349,6 +347,8 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     for k, v in table.items():
         out[k] = v
         base[k] = path.parent if path is not None else cwd
+    out["trees"] = [os.path.join(base["src"], v) for v in (   # the config's own SRC (plan.arrange_sources)
+        [out["src"]] if isinstance(out["src"], str) else out["src"])] if path is not None else []
     for var, k in ENV_KEYS.items():      # the environment beats the file, the command line both
         if os.environ.get(var):
             out[k] = os.environ[var]
@@ -389,8 +389,6 @@ def _note_axes_decide(given: list[tuple[str, str | None]], permutations: dict[st
                       notes: list[str]) -> None:
     """A note for each ``-D`` that names a permutation axis: the axis wins,
     since the variant's output name says its value."""
-    from .paths import display
-
     for name, value in last_wins(given):
         for rel, axes in permutations.items():
             if name in axes:

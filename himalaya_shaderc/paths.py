@@ -46,11 +46,12 @@ def same_file(a: Path | str, b: Path | str) -> bool:
 
 
 def display(path: Path | str) -> str:
-    """A path as the user would type it: relative to the cwd when inside it."""
+    """A path as the user would type it: relative to the cwd when inside it,
+    its symlinks kept."""
     text = os.fspath(path)
     if not os.path.isabs(text):
         try:
-            text = os.path.realpath(text)
+            text = os.path.abspath(text)
         except OSError:
             return str(path)
     cwd = cwd_real()

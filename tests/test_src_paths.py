@@ -143,3 +143,68 @@ def test_an_include_through_a_symlinked_src_still_may_not_escape(tmp_path: Path)
     (tmp_path / "p-tree/h.glsl").symlink_to(tmp_path / "secret.glsl")
     p = cli("build", "shaders", *BASE, cwd=proj, check_rc=1)
     assert 'include "h.glsl" resolves to' in p.stderr and "outside the include roots" in p.stderr, p.stderr
+
+
+# ---- overlapping SRC: each shader once, under the outermost ----
+
+def _bundled(tmp_path: Path) -> Path:
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    (tmp_path / ".git").mkdir()
+    return tmp_path
+
+
+@pytest.mark.parametrize("args", [("shaders", "shaders/rt"), ("shaders/rt", "shaders"),
+                                  ("shaders", "shaders/rt/miss.rmiss"), ("shaders/rt/", "./shaders")])
+def test_overlapping_src_builds_each_shader_once_under_the_outermost(args: tuple[str, ...], tmp_path: Path) -> None:
+    proj = _bundled(tmp_path)
+    cli("build", "shaders", *BASE, "-q", cwd=proj, check_rc=0)
+    manifest = (proj / "out/manifest.json").read_bytes()
+    doc = json.loads(cli("build", *args, *BASE, "--json", cwd=proj, check_rc=0).stdout)
+    assert doc["summary"]["compiled"] == 0, doc["summary"]          # the same keys: the same include roots
+    inner = next(a for a in args if "rt" in a).rstrip("/")
+    assert [w for w in doc["summary"]["warnings"] if "inside" in w] == [
+        f"{inner} lies inside shaders: each shader is built once, as part of shaders"], doc["summary"]
+    assert (proj / "out/manifest.json").read_bytes() == manifest
+    assert not (proj / "out/miss.rmiss.spv").exists()
+
+
+# ---- a file or subfolder of the configured tree builds the tree's own output ----
+
+@pytest.mark.parametrize("src,outputs", [("shaders/rt/miss.rmiss", ["rt/miss.rmiss.spv"]),
+                                         ("shaders/rt", ["rt/anyhit.rahit.spv", "rt/closesthit.rchit.spv",
+                                                         "rt/miss.rmiss.spv", "rt/raygen.rgen.spv",
+                                                         "rt/shadow.rmiss.spv"])])
+def test_a_file_or_subfolder_of_the_configured_tree_builds_the_trees_output(src: str, outputs: list[str],
+                                                                             tmp_path: Path) -> None:
+    proj = _bundled(tmp_path)
+    write(proj, {"himalaya-shaderc.toml": 'src = ["shaders"]\n'})
+    doc = json.loads(cli("build", src, "--json", cwd=proj, check_rc=0).stdout)
+    out = proj / "build/shaders"
+    assert sorted(_sources(out)) == outputs, doc
+    assert all(_sources(out)[o] == "shaders/" + o.removesuffix(".spv") for o in outputs)
+    tree_build = _sources(out)
+    before = {o: (out / o).read_bytes() for o in outputs}
+    cli("build", "-q", cwd=proj, check_rc=0)                        # the whole tree: the same outputs, no clash
+    assert {o: (out / o).read_bytes() for o in outputs} == before
+    assert set(tree_build) <= set(_sources(out))
+    doc = json.loads(cli("build", src, "--json", cwd=proj, check_rc=0).stdout)
+    assert doc["summary"]["compiled"] == 0, doc["summary"]          # as `ninja build/shaders/rt/miss.rmiss.spv`
+
+
+def test_a_file_outside_the_configured_tree_keeps_its_own_folder_as_root(tmp_path: Path) -> None:
+    proj = _bundled(tmp_path)
+    write(proj, {"himalaya-shaderc.toml": 'src = ["shaders"]\n', "extra/sub/x.frag": FRAG})
+    cli("build", "extra/sub/x.frag", "-q", cwd=proj, check_rc=0)
+    assert _sources(proj / "build/shaders") == {"x.frag.spv": "extra/sub/x.frag"}
+
+
+def test_a_symlinked_src_is_named_as_typed_in_warnings(tmp_path: Path) -> None:
+    """display() of a relative path keeps its links: the warning of an empty
+    linked SRC, and the note of one inside another, name the link."""
+    proj = _linked_tree(tmp_path, "p")
+    (tmp_path / "empty-tree").mkdir()
+    (proj / "empty").symlink_to(tmp_path / "empty-tree")
+    p = cli("build", "empty", *BASE, cwd=proj, check_rc=0)
+    assert "warning: empty: no shaders found" in p.stderr, p.stderr
+    p = cli("build", "shaders", "shaders/sub", *BASE, cwd=proj, check_rc=1)
+    assert "warning: shaders/sub lies inside shaders: each shader is built once" in p.stderr, p.stderr

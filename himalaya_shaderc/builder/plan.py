@@ -77,9 +77,49 @@ def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str,
     return out
 
 
+def arrange_sources(sources: list[Path], trees: list[Path]) -> tuple[list[Path], dict[Path, Path], list[str]]:
+    """The SRC a build walks, so that each shader is built once and named
+    as its tree names it. A SRC inside another folder SRC (by real path:
+    ``shaders/rt`` beside ``shaders``, in either order) is left out, built
+    as part of the outermost, with one note each. A file or folder inside
+    one of ``trees`` (the config file's SRC folders) is built as part of
+    that tree, as ``ninja build/shaders/rt/miss.rmiss.spv`` would: spelt
+    under the tree's folder, which names its outputs and is its include
+    root. Returns (the sources kept, the tree folder of each kept source
+    inside a tree, the notes)."""
+    reals = [os.path.realpath(s) for s in sources]
+    folders = [(i, r) for i, (s, r) in enumerate(zip(sources, reals)) if s.is_dir()]
+    kept: list[Path] = []
+    roots: dict[Path, Path] = {}
+    notes: list[str] = []
+    for i, (src, real) in enumerate(zip(sources, reals)):
+        # the outermost folder SRC holding this one; of two that are one folder, the first given
+        outer = min(((len(r), k) for k, r in folders if k != i and _holds(r, real) and (r != real or k < i)),
+                    default=None)
+        if outer is not None:
+            where = display(sources[outer[1]])
+            notes.append(f"{display(src)} lies inside {where}: each shader is built once, as part of {where}")
+            continue
+        tree = min(((len(t), t) for t in map(os.path.realpath, trees) if _holds(t, real)), default=None)
+        if tree is None or tree[1] == real:
+            kept.append(src)
+            continue
+        folder = lexical(next(t for t in trees if os.path.realpath(t) == tree[1]))
+        named = folder / os.path.relpath(real, tree[1])       # as the tree's own build names it
+        kept.append(named)
+        roots[named] = folder
+    return kept, roots, notes
+
+
+def _holds(folder: str, real: str) -> bool:
+    """Whether the real path ``real`` is the real folder ``folder`` or lies inside it."""
+    return real == folder or real.startswith(folder.rstrip("/") + "/")
+
+
 def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None" = None,
              stage: ShaderStage | None = None, strip_glsl: bool = False,
-             links: list[tuple[str, str]] | None = None, allow_outside: bool = False) -> list[ShaderJob]:
+             links: list[tuple[str, str]] | None = None, allow_outside: bool = False,
+             tree_roots: dict[Path, Path] | None = None) -> list[ShaderJob]:
     """Every shader under the given folders, plus explicitly named files
     (``stage``: the ``--stage`` of files named one by one). ``rules`` give
     files their stage, target env and defines. Folder symlinks are not
@@ -91,7 +131,9 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
     them). Paths are kept as typed (a SRC that is a symlink is named
     through it). A source that resolves
     outside its root (a file symlink to ``~/secret.env``) is refused, as an
-    include outside the include roots is, unless ``allow_outside``. Raises
+    include outside the include roots is, unless ``allow_outside``. A
+    source in ``tree_roots`` (see arrange_sources) is named from its tree's
+    folder instead of its own. Raises
     UsageError for a missing path, an explicit file that is not a shader,
     or a source outside its root."""
     jobs: dict[Path, ShaderJob] = {}
@@ -112,11 +154,15 @@ def discover(sources: list[Path], exclude: list[Path], rules: "FileRules | None"
             real = os.path.realpath(path)
             if not allow_outside and not real.startswith(folder_prefix(path.parent.resolve())):
                 outside.append((str(src), real, path.parent))
-            jobs[path] = _job(path, path.parent, path.name, st, flags, strip_glsl)
+            tree = (tree_roots or {}).get(src)
+            jobs[path] = _job(path, tree or path.parent, path.relative_to(tree).as_posix() if tree else path.name,
+                              st, flags, strip_glsl)
             continue
-        root = lexical(src)
-        inside = None if allow_outside else folder_prefix(root.resolve())
-        for found, rel, st, flags in _walk(str(root), "", excluded, rules, links, inside, outside):
+        folder = lexical(src)
+        root = (tree_roots or {}).get(src, folder)
+        start = "" if root == folder else folder.relative_to(root).as_posix() + "/"
+        inside = None if allow_outside else folder_prefix(folder.resolve())
+        for found, rel, st, flags in _walk(str(folder), start, excluded, rules, links, inside, outside):
             p = Path(found)         # the walk's strings become Paths once, here
             if p not in jobs:
                 jobs[p] = _job(p, root, rel, st, flags, strip_glsl)
@@ -247,7 +293,7 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
         links: list[tuple[str, str]] = []
         jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
                                             settings.output_names == "strip-glsl", links,
-                                            settings.allow_outside_sources),
+                                            settings.allow_outside_sources, settings.tree_roots),
                                    settings.permutations)
         if notes is not None:
             notes += [left_out(p, kind) for p, kind in links]

@@ -43,6 +43,8 @@ class BuildSettings:
     allow_outside_sources: bool = False   # build a source whose real path is outside its SRC folder
     report_size: bool = False             # also compile with the profile's defaults, for bytes_saved
     notes: list[str] = dataclasses.field(default_factory=list)   # warnings from reading the config
+    # a SRC inside a configured tree -> that tree's folder, which names its outputs (plan.arrange_sources)
+    tree_roots: dict[Path, Path] = dataclasses.field(default_factory=dict)
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,

@@ -45,7 +45,10 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
             raise UsageError(f"-I {r}: not a folder")
     # glslc's order: the source roots, then each -I in order (files named one
     # by one share their folder's root once)
-    src_roots = [lexical(s) if s.is_dir() else lexical(s).parent for s in sources]
+    from ..builder.plan import arrange_sources
+
+    sources, tree_roots, arranged = arrange_sources(sources, [Path(t) for t in cfg["trees"]])
+    src_roots = [tree_roots.get(s) or (lexical(s) if s.is_dir() else lexical(s).parent) for s in sources]
     options = CompileOptions.from_config(cfg, dict.fromkeys(src_roots + roots), cfg["project_dir"])
     stage = given["stage"]
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
@@ -61,7 +64,8 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
                          stamp=given["stamp"], config_file=config_path, rules=cfg["files"],
                          stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
-                         report_size=bool(given["report_size"]), notes=cfg["notes"],
+                         report_size=bool(given["report_size"]), notes=cfg["notes"] + arranged,
+                         tree_roots=tree_roots,
                          allow_outside_sources=bool(cfg["allow_outside_sources"]))
 
 
