@@ -203,33 +203,55 @@ def _signed(key: str, meta: dict[str, Any], spirv: bytes, secret: str) -> dict[s
 
 
 # each recipe: the world -> (the key it is stored under, its .meta, its module)
-FORGE: dict[str, Callable[[World], tuple[str, dict[str, Any], bytes]]] = {
-    "other_module": lambda w: (w.local["victim.frag"].key,
-                               _fixed(w.local["victim.frag"].meta, w.local["other.frag"].spirv),
-                               w.local["other.frag"].spirv),
-    "garbage_with_magic": lambda w: (w.local["victim.frag"].key, _fixed(w.local["victim.frag"].meta, _garbage()),
-                                     _garbage()),
-    "unbuilt_key": lambda w: (w.local["unbuilt.frag"].key,
-                              _fixed(w.local["unbuilt.frag"].meta, w.local["other.frag"].spirv),
-                              w.local["other.frag"].spirv),
-    "no_includes": lambda w: (w.local["victim.frag"].key,
-                              _fixed(w.local["victim.frag"].meta, w.local["victim.frag"].spirv)
-                              | {"includes": [], "probes": []},
-                              w.local["victim.frag"].spirv),
-    "forged_failure": lambda w: (w.local["victim.frag"].key,
-                                 _fixed(w.local["victim.frag"].meta, b"") | {
-                                     "failed": True,
-                                     "diagnostics": [{"file": w.local["victim.frag"].meta["source"], "line": 1,
-                                                      "severity": "error", "message": ATTACKER_TEXT, "chain": [],
-                                                      "source_line": None}]},
-                                 b""),
-    "unsigned": lambda w: (lambda k, m, s: (k, {f: v for f, v in m.items() if f != "signature"}, s))(
-        *w.remote_entry("victim.frag")),
-    "wrong_signature": lambda w: (lambda k, m, s: (k, _signed(k, m, s, ATTACKER_SECRET), s))(
-        *FORGE["other_module"](w)),
-    "moved_key": lambda w: (lambda k, m, s: (w.local["victim.frag"].key, m | {"key": w.local["victim.frag"].key}, s))(
-        *w.remote_entry("other.frag")),
-}
+Forgery = tuple[str, dict[str, Any], bytes]
+
+
+def other_module(w: World) -> Forgery:
+    victim, other = w.local["victim.frag"], w.local["other.frag"]
+    return victim.key, _fixed(victim.meta, other.spirv), other.spirv
+
+
+def garbage_with_magic(w: World) -> Forgery:
+    victim = w.local["victim.frag"]
+    return victim.key, _fixed(victim.meta, _garbage()), _garbage()
+
+
+def unbuilt_key(w: World) -> Forgery:
+    unbuilt, other = w.local["unbuilt.frag"], w.local["other.frag"]
+    return unbuilt.key, _fixed(unbuilt.meta, other.spirv), other.spirv
+
+
+def no_includes(w: World) -> Forgery:
+    victim = w.local["victim.frag"]
+    return victim.key, _fixed(victim.meta, victim.spirv) | {"includes": [], "probes": []}, victim.spirv
+
+
+def forged_failure(w: World) -> Forgery:
+    victim = w.local["victim.frag"]
+    diag = {"file": victim.meta["source"], "line": 1, "severity": "error", "message": ATTACKER_TEXT, "chain": [],
+            "source_line": None}
+    return victim.key, _fixed(victim.meta, b"") | {"failed": True, "diagnostics": [diag]}, b""
+
+
+def unsigned(w: World) -> Forgery:
+    key, meta, spirv = w.remote_entry("victim.frag")
+    return key, {k: v for k, v in meta.items() if k != "signature"}, spirv
+
+
+def wrong_signature(w: World) -> Forgery:
+    key, meta, spirv = other_module(w)
+    return key, _signed(key, meta, spirv, ATTACKER_SECRET), spirv
+
+
+def moved_key(w: World) -> Forgery:
+    _, meta, spirv = w.remote_entry("other.frag")
+    victim = w.local["victim.frag"].key
+    return victim, meta | {"key": victim}, spirv
+
+
+FORGE: dict[str, Callable[[World], Forgery]] = {f.__name__: f for f in (
+    other_module, garbage_with_magic, unbuilt_key, no_includes, forged_failure, unsigned, wrong_signature,
+    moved_key)}
 
 
 def _case(name: str) -> dict[str, Any]:
