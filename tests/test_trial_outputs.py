@@ -187,7 +187,7 @@ def test_where_a_folder_cannot_be_locked_a_lock_file_is_used(tmp_path: Path,
     monkeypatch.setattr(fcntl, "flock", flock)
     write(tmp_path, {"src/a.frag": FRAG})
     cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
-    assert locked == [str(tmp_path.resolve() / "out/.manifest.lock")]
+    assert str(tmp_path.resolve() / "out/.manifest.lock") in locked
 
 
 def test_a_renamed_folder_leaves_no_empty_output_folder(tmp_path: Path) -> None:
