@@ -31,15 +31,21 @@ def did_you_mean(word: str, choices: list[str] | tuple[str, ...], what: str = "k
     return f"did you mean '{m[0]}'?" if m else f"known {what}: {', '.join(choices)}"
 
 
-def _line_of(text: str, key: str) -> int | None:
-    """The line of ``key = ...``, or of a table header ending in it (``[tool.himalaya-shaderc.key]``)."""
+# a line that sets a key (bare, or in double quotes), or a table header
+_KEY_LINE = re.compile(r'^\s*(?:"((?:[^"\\]|\\.)*)"\s*=|([A-Za-z0-9_-]+)\s*=|\[+([^\]]+)\])')
+
+
+def _key_lines(text: str) -> dict[str, int]:
+    """Each key's first line in ``text``: ``key = ...``, or a table header
+    ending in it (``[tool.himalaya-shaderc.key]``). One pass over the file,
+    so a config of thousands of file rules is read in linear time."""
+    lines: dict[str, int] = {}
     for i, line in enumerate(text.splitlines(), 1):
-        if re.match(rf"^\s*\"?{re.escape(key)}\"?\s*=", line):
-            return i
-        header = re.match(r"^\s*\[+([^\]]+)\]", line)
-        if header and header.group(1).rsplit(".", 1)[-1].strip().strip('"') == key:
-            return i
-    return None
+        m = _KEY_LINE.match(line)
+        if m:       # one group matched: a quoted key, a bare one, or a header
+            key = m.group(m.lastindex or 0)
+            lines.setdefault(key.rsplit(".", 1)[-1].strip().strip('"') if m.lastindex == 3 else key, i)
+    return lines
 
 
 CONFIG_NAME = "himalaya-shaderc.toml"
@@ -134,6 +140,9 @@ def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
         m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
         raise ConfigError(f"TOML syntax error: {str(e).split(' (at line')[0]}", file=str(path),
                           line=int(m.group(1)) if m else None, col=int(m.group(2)) if m else None) from None
+    except RecursionError:
+        raise ConfigError("arrays or tables nested too deeply to read", file=str(path),
+                          hint="a config nests a few levels at most: flatten the value") from None
     except OSError as e:
         raise ConfigError(f"cannot read: {e.strerror}", file=str(path)) from None
     if table:
@@ -166,8 +175,9 @@ def _check_table_name(data: dict[str, Any], table: tuple[str, ...], path: Path, 
 def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
     """Every key of a config table against the option table: known, of its
     TOML type, one of its choices, its own rule; then the structured keys."""
+    line_of = _key_lines(text).get
     for key, value in data.items():
-        line = _line_of(text, key)
+        line = line_of(key)
         option = BY_KEY.get(key)
         if option is None or not option.in_config:
             raise ConfigError(f"unknown key '{key}'; {did_you_mean(key, CONFIG_KEYS)}", file=str(path), line=line)
@@ -181,21 +191,37 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
         why = option.check(value) if option.check is not None else None
         if why is not None:
             raise ConfigError(f"'{key}' {why}", file=str(path), line=line)
-        _validate_structure(key, value, path, text, line)
+        if option.path:
+            _validate_paths(key, value, path, line)
+        _validate_structure(key, value, path, line_of, line)
 
 
-def _validate_structure(key: str, value: Any, path: Path, text: str, line: int | None) -> None:
-    """The keys whose values have a shape of their own."""
-    if key in ("src", "include") and isinstance(value, list) and not all(isinstance(v, str) for v in value):
+PATH_MAX, NAME_MAX = 4095, 255     # bytes in a path and in one of its names: longer ones fail every system call
+
+
+def _validate_paths(key: str, value: Any, path: Path, line: int | None) -> None:
+    """A path key's value: strings the system calls can take."""
+    if isinstance(value, list) and not all(isinstance(v, str) for v in value):
         raise ConfigError(f"'{key}' must be a path or an array of paths (strings)", file=str(path), line=line)
+    for raw in map(os.fsencode, value if isinstance(value, list) else [value]):
+        if b"\0" in raw:
+            raise ConfigError(f"'{key}' cannot contain a NUL character (\\u0000)", file=str(path), line=line)
+        if len(raw) > PATH_MAX or max(map(len, raw.split(b"/"))) > NAME_MAX:
+            raise ConfigError(f"'{key}' is too long: a path holds at most {PATH_MAX} bytes, each of its names "
+                              f"{NAME_MAX}", file=str(path), line=line, hint="name a shorter path")
+
+
+def _validate_structure(key: str, value: Any, path: Path, line_of: Callable[[str], int | None],
+                        line: int | None) -> None:
+    """The keys whose values have a shape of their own."""
     if key == "define":
         validate_defines(value, str(path), line)
     if key == "permutations":
-        validate_permutations(value, str(path), line, lambda rel: _line_of(text, rel) or line)
+        validate_permutations(value, str(path), line, lambda rel: line_of(rel) or line)
     if key == "files":
         from .builder.rules import parse_rules
 
-        parse_rules(value, path.parent, str(path), lambda g: _line_of(text, g) or line)
+        parse_rules(value, path.parent, str(path), lambda g: line_of(g) or line)
     if key == "max_size":
         try:
             parse_size(value)

@@ -51,8 +51,11 @@ def _at_least_one(v: Any) -> str | None:
     return None if v >= 1 else "must be at least 1"
 
 
+MAX_SECONDS = 3600      # a longer wait is a mistake (inf), and would overflow a socket's timeout
+
+
 def _positive_seconds(v: Any) -> str | None:
-    return None if v > 0 else "must be a positive number of seconds"
+    return None if 0 < v <= MAX_SECONDS else f"must be a positive number of seconds, at most {MAX_SECONDS}"
 
 
 def _namespace(v: Any) -> str | None:

@@ -13,6 +13,7 @@ key but not in the output name.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import re
 from pathlib import Path
@@ -34,25 +35,14 @@ class FileFlags:
     defines: Defines = ()
 
 
+_GLOB_PARTS = re.compile(r"(\*\*/|\*\*|\*|\?)")
+_GLOB_RE = {"**/": "(?:.*/)?", "**": ".*", "*": "[^/]*", "?": "[^/]"}
+
+
+@functools.lru_cache(maxsize=None)       # validating the config and taking its rules compile each glob once
 def _glob_re(pattern: str) -> re.Pattern[str]:
-    out, i = [], 0
-    while i < len(pattern):
-        if pattern.startswith("**/", i):
-            out.append("(?:.*/)?")
-            i += 3
-        elif pattern.startswith("**", i):
-            out.append(".*")
-            i += 2
-        elif pattern[i] == "*":
-            out.append("[^/]*")
-            i += 1
-        elif pattern[i] == "?":
-            out.append("[^/]")
-            i += 1
-        else:
-            out.append(re.escape(pattern[i]))
-            i += 1
-    return re.compile("".join(out) + r"\Z")
+    parts = _GLOB_PARTS.split(pattern)      # literal text at even indices, wildcards at odd ones
+    return re.compile("".join(_GLOB_RE[p] if i % 2 else re.escape(p) for i, p in enumerate(parts)) + r"\Z")
 
 
 @dataclasses.dataclass(frozen=True)
