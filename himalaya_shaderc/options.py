@@ -145,6 +145,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("verbose", flags=("-v", "--verbose"), cli="output", help="every shader, and warnings"),
     # the config file alone sets these
     Option("permutations", (dict,), {}),
+    Option("max_variants", (int,), 10_000, check=_at_least_one),   # the most jobs permutations may make
     Option("max_size", (str, int), "2G"),
     Option("remote_timeout", (int, float), 1.0, check=_positive_seconds),
     Option("remote_budget", (int, float), 10.0, check=_positive_seconds),

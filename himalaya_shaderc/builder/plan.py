@@ -17,12 +17,13 @@ from __future__ import annotations
 import dataclasses
 import functools
 import itertools
+import math
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..compile.types import CompileOptions
-from ..errors import UsageError
+from ..errors import ConfigError, UsageError
 from ..paths import display, folder_prefix, lexical
 from ..stages import ShaderStage, stage_of
 from ..variant import Defines, ordered, output_tag
@@ -61,9 +62,21 @@ def job_options(base: "CompileOptions", job: ShaderJob) -> "CompileOptions":
     return with_flags(base, FileFlags(None, job.target_env, job.file_defines), job.defines)
 
 
-def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str, list[str]]]) -> list[ShaderJob]:
+def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str, list[str]]],
+                        limit: int | None = None, config: Path | None = None) -> list[ShaderJob]:
     """Each job whose ``rel`` has define axes becomes one job per
-    combination of their values (the product)."""
+    combination of their values (the product). Raises ConfigError (naming
+    ``config``) when they would make more than ``limit`` jobs, counted
+    before any is made."""
+    if limit is not None:
+        counts = [(math.prod(len(v) for v in permutations[j.rel].values()), j) for j in jobs
+                  if permutations.get(j.rel)]
+        total = sum(n for n, _ in counts)
+        if total > limit:
+            n, j = max(counts, key=lambda c: c[0])
+            raise ConfigError(f"permutations make {total:,} variants ({display(j.source)}: {n:,}), more than "
+                              f"max_variants ({limit:,})", file=str(config) if config else None,
+                              hint="remove axes or values, or raise max_variants in the config")
     out = []
     for j in jobs:
         axes = permutations.get(j.rel)
@@ -294,7 +307,7 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
         jobs = expand_permutations(discover(settings.sources, excluded, settings.rules, settings.stage,
                                             settings.output_names == "strip-glsl", links,
                                             settings.allow_outside_sources, settings.tree_roots),
-                                   settings.permutations)
+                                   settings.permutations, settings.max_variants, settings.config_file)
         if notes is not None:
             notes += [left_out(p, kind) for p, kind in links]
     first: dict[str, ShaderJob] = {}

@@ -26,6 +26,7 @@ class BuildSettings:
     depfile: bool = False
     scene: Path | None = None
     permutations: dict[str, dict[str, list[str]]] = dataclasses.field(default_factory=dict)
+    max_variants: int = BY_KEY["max_variants"].default   # the most jobs the permutations may make
     max_size: int | None = 2 << 30
     remote: str | None = None             # redis://..., rediss://..., file://...
     remote_read_only: bool = False

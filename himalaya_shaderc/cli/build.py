@@ -55,6 +55,7 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],
                          keep_going=cfg["keep_going"], check=check, depfile=bool(cfg["depfile"]),
                          scene=scene_path, permutations=permutation_axes(cfg["permutations"]),
+                         max_variants=cfg["max_variants"],
                          max_size=parse_size(cfg["max_size"]), remote=cfg["remote"] or None,
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
                          remote_budget=float(cfg["remote_budget"]),
