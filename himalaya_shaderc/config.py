@@ -10,13 +10,13 @@ from __future__ import annotations
 import math
 import os
 import re
-import tomllib
 from pathlib import Path
 from typing import Any, Callable
 
 from .errors import ConfigError, UsageError
 from .options import BY_KEY, CONFIG_KEYS, ENV_KEYS, PATH_KEYS, defaults
-from .paths import display, lexical
+from .paths import display, lexical, path_problem
+from .tomltext import key_lines, parse
 from .variant import last_wins
 
 DEFAULTS: dict[str, Any] = defaults()
@@ -29,23 +29,6 @@ def did_you_mean(word: str, choices: list[str] | tuple[str, ...], what: str = "k
 
     m = difflib.get_close_matches(word, list(choices), n=1)
     return f"did you mean '{m[0]}'?" if m else f"known {what}: {', '.join(choices)}"
-
-
-# a line that sets a key (bare, or in double quotes), or a table header
-_KEY_LINE = re.compile(r'^\s*(?:"((?:[^"\\]|\\.)*)"\s*=|([A-Za-z0-9_-]+)\s*=|\[+([^\]]+)\])')
-
-
-def _key_lines(text: str) -> dict[str, int]:
-    """Each key's first line in ``text``: ``key = ...``, or a table header
-    ending in it (``[tool.himalaya-shaderc.key]``). One pass over the file,
-    so a config of thousands of file rules is read in linear time."""
-    lines: dict[str, int] = {}
-    for i, line in enumerate(text.splitlines(), 1):
-        m = _KEY_LINE.match(line)
-        if m:       # one group matched: a quoted key, a bare one, or a header
-            key = m.group(m.lastindex or 0)
-            lines.setdefault(key.rsplit(".", 1)[-1].strip().strip('"') if m.lastindex == 3 else key, i)
-    return lines
 
 
 CONFIG_NAME = "himalaya-shaderc.toml"
@@ -133,18 +116,11 @@ def _note_outside(project: Path, outside: list[Path], what: str, notes: list[str
 def _load(path: Path, table: tuple[str, ...] | None) -> dict[str, Any]:
     try:
         text = path.read_text("utf-8")
-        data = tomllib.loads(text)
     except UnicodeDecodeError:
         raise ConfigError("not UTF-8 text", file=str(path)) from None
-    except tomllib.TOMLDecodeError as e:
-        m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
-        raise ConfigError(f"TOML syntax error: {str(e).split(' (at line')[0]}", file=str(path),
-                          line=int(m.group(1)) if m else None, col=int(m.group(2)) if m else None) from None
-    except RecursionError:
-        raise ConfigError("arrays or tables nested too deeply to read", file=str(path),
-                          hint="a config nests a few levels at most: flatten the value") from None
     except OSError as e:
         raise ConfigError(f"cannot read: {e.strerror}", file=str(path)) from None
+    data = parse(text, path)
     if table:
         _check_table_name(data, table, path, text)
         for part in table:
@@ -175,7 +151,7 @@ def _check_table_name(data: dict[str, Any], table: tuple[str, ...], path: Path, 
 def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
     """Every key of a config table against the option table: known, of its
     TOML type, one of its choices, its own rule; then the structured keys."""
-    line_of = _key_lines(text).get
+    line_of = key_lines(text).get
     for key, value in data.items():
         line = line_of(key)
         option = BY_KEY.get(key)
@@ -196,19 +172,12 @@ def validate(data: dict[str, Any], path: Path, text: str = "") -> None:
         _validate_structure(key, value, path, line_of, line)
 
 
-PATH_MAX, NAME_MAX = 4095, 255     # bytes in a path and in one of its names: longer ones fail every system call
-
-
 def _validate_paths(key: str, value: Any, path: Path, line: int | None) -> None:
-    """A path key's value: strings the system calls can take."""
-    if isinstance(value, list) and not all(isinstance(v, str) for v in value):
-        raise ConfigError(f"'{key}' must be a path or an array of paths (strings)", file=str(path), line=line)
-    for raw in map(os.fsencode, value if isinstance(value, list) else [value]):
-        if b"\0" in raw:
-            raise ConfigError(f"'{key}' cannot contain a NUL character (\\u0000)", file=str(path), line=line)
-        if len(raw) > PATH_MAX or max(map(len, raw.split(b"/"))) > NAME_MAX:
-            raise ConfigError(f"'{key}' is too long: a path holds at most {PATH_MAX} bytes, each of its names "
-                              f"{NAME_MAX}", file=str(path), line=line, hint="name a shorter path")
+    """A path key's value: strings that name a path the system calls can take."""
+    for v in value if isinstance(value, list) else [value]:
+        why = path_problem(v) if isinstance(v, str) else "must be a path or an array of paths (strings)"
+        if why is not None:
+            raise ConfigError(f"'{key}' {why}", file=str(path), line=line)
 
 
 def _validate_structure(key: str, value: Any, path: Path, line_of: Callable[[str], int | None],

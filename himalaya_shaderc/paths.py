@@ -31,6 +31,20 @@ def real_path(text: str, dirs: dict[str, str]) -> str:
     return os.path.realpath(text)
 
 
+PATH_MAX, NAME_MAX = 4095, 255     # bytes in a path and in one of its names: longer ones fail every system call
+
+
+def path_problem(text: str) -> str | None:
+    """Why ``text`` cannot name a path (a NUL in it, or too long for the
+    system calls), or None."""
+    raw = os.fsencode(text)
+    if b"\0" in raw:
+        return "cannot contain a NUL character (\\u0000)"
+    if len(raw) > PATH_MAX or max(map(len, raw.split(b"/"))) > NAME_MAX:
+        return f"is too long: a path holds at most {PATH_MAX} bytes, each of its names {NAME_MAX}; name a shorter one"
+    return None
+
+
 def lexical(path: Path | str) -> Path:
     """``path`` absolute and normalised (``.`` and ``..`` parts folded),
     its symlinks kept: the path as the user typed it."""

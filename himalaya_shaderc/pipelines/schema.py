@@ -7,13 +7,12 @@ are relative to the TOML file and must stay inside its folder.
 from __future__ import annotations
 
 import dataclasses
-import re
-import tomllib
 from pathlib import Path
 from typing import Any
 
 from ..config import did_you_mean
 from ..errors import ConfigError
+from ..tomltext import parse
 from .model import PipelineDesc, PipelineFile
 from .raw import TOP_KEYS, Ctx, read_requires, tname, typed
 from .readers import BUILDERS, read_layouts
@@ -36,14 +35,7 @@ def load_pipeline_file(path: str | Path) -> PipelineFile:
     except UnicodeDecodeError as e:
         line = raw[:e.start].count(b"\n") + 1
         raise ConfigError("not UTF-8 text", file=str(path), line=line) from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
-        raise ConfigError(f"TOML syntax error: {str(e).split(' (at line')[0]}", file=str(path),
-                          line=int(m.group(1)) if m else None, col=int(m.group(2)) if m else None) from None
-    except RecursionError:
-        raise ConfigError("TOML nesting too deep", file=str(path)) from None
+    data = parse(text, path)
     ctx = Ctx(path, text)
     return _build(ctx, data)
 
