@@ -213,3 +213,34 @@ def test_the_package_public_names_import_on_first_use() -> None:
             "print(sorted(m for m in sys.modules if m.startswith('himalaya_shaderc.pipelines.')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def many_pipelines(root: Path, n: int) -> Path:
+    """A pipelines file of ``n`` compute pipelines on one shader, each from a template."""
+    (root / "k.comp").write_text("#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n")
+    tables = "".join(f'[[compute]]\nname = "k{i}"\nextends = "t"\n\n' for i in range(n))
+    path = root / "pipelines.toml"
+    path.write_text('[layouts.s]\nbindings = []\n\n[templates.t]\nshader = "k.comp"\nlayouts = ["s"]\n\n' + tables)
+    return path
+
+
+def test_reading_pipelines_takes_time_linear_in_their_count(tmp_path: Path) -> None:
+    """Finding each pipeline's line must not scan the file once per
+    pipeline: 8 times the pipelines take well under 64 times as long."""
+    import time
+
+    from himalaya_shaderc.pipelines import load_pipeline_file
+
+    took = {}
+    for n in (250, 2000):
+        (tmp_path / str(n)).mkdir()
+        path = many_pipelines(tmp_path / str(n), n)
+        best = float("inf")
+        for _ in range(2):
+            start = time.perf_counter()
+            desc = load_pipeline_file(path)
+            best = min(best, time.perf_counter() - start)
+        assert len(desc.pipelines) == n
+        assert desc.pipelines[-1].line == 8 + 4 * (n - 1)      # each one's own header line
+        took[n] = best
+    assert took[2000] < 20 * took[250], took

@@ -14,6 +14,7 @@ from typing import Any
 from ..config import DEFINE_RE, define_value_problem, did_you_mean, toml_define
 from ..errors import ConfigError
 from ..stages import ShaderStage, stage_of
+from ..tomltext import header_lines
 from ..variant import ordered
 from .model import BlendAttachment, DepthBias, Defines, ShaderRef
 
@@ -47,6 +48,7 @@ class Ctx:
     def __init__(self, path: Path, text: str) -> None:
         self.path = path
         self.lines = text.splitlines()
+        self._headers: dict[str, list[int]] | None = None      # header text -> its lines, built on first use
         self.counters: dict[str, int] = {}
         self.templates: list[tuple[str, int]] = []   # (name, line) of the templates being applied, nearest first
 
@@ -59,14 +61,10 @@ class Ctx:
 
     def header_line(self, header: str, index: int) -> int | None:
         """Line of the ``index``-th ``[[header]]`` (or ``[header]``)."""
-        n = -1
-        pat = re.compile(rf"^\s*\[\[?\s*{re.escape(header)}\s*\]\]?\s*(#.*)?$")
-        for i, line in enumerate(self.lines, 1):
-            if pat.match(line):
-                n += 1
-                if n == index:
-                    return i
-        return None
+        if self._headers is None:
+            self._headers = header_lines(self.lines)
+        found = self._headers.get(header, [])
+        return found[index] if 0 <= index < len(found) else None
 
     def key_line(self, key: str, start: int | None) -> int | None:
         """First line at or after ``start`` (inside the same table) that sets
