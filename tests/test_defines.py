@@ -35,7 +35,7 @@ def test_the_last_define_on_the_command_line_wins_as_in_glslc(tmp_path, engine):
     p = cli("build", "s", "-o", "out", "--engine", engine, "-D", "A=0", "-D", "A=1", cwd=tmp_path, check_rc=0)
     assert "-1:" not in p.stderr, p.stderr
     built = (tmp_path / "out/a.frag.spv").read_bytes()
-    assert body(built) == body(glslc(tmp_path / "s/a.frag", tmp_path / "g1.spv", "-DA=0", "-DA=1"))
+    assert body(built) == body(glslc(tmp_path / "s/a.frag", tmp_path / "g1.spv", "-DA=1"))
     assert body(built) != body(glslc(tmp_path / "s/a.frag", tmp_path / "g0.spv", "-DA=0"))
 
 
@@ -131,3 +131,21 @@ def test_compile_options_keep_the_last_value_of_a_name():
 
     opts = CompileOptions(defines=(("B", None), ("A", "0"), ("A", "1")), project_dir=Path("/"))
     assert opts.sorted_defines() == (("A", "1"), ("B", None))
+
+
+@needs_glslc
+def test_a_rule_constant_and_an_axis_on_a_corpus_shader(tmp_path):
+    """An FSR2-shaped config over a corpus folder read in place: a files rule
+    defines ROUGHNESS_PATTERN for every fragment shader, an axis varies it
+    for pbr.frag; each variant is glslc's with that one value."""
+    src = CORPUS / "pbrbasic"
+    write(tmp_path, {"himalaya-shaderc.toml": f'src = "{src}"\n'
+                     'permutations = { "pbr.frag" = { ROUGHNESS_PATTERN = [0, 1] } }\n'
+                     '[files]\n"**/*.frag" = { defines = { ROUGHNESS_PATTERN = 1 } }\n'})
+    doc = json.loads(cli("build", "--json", "-o", "out", cwd=tmp_path, check_rc=0).stdout)
+    assert {s["output"].rsplit("/", 1)[1]: s["status"] for s in doc["shaders"]} == {
+        "pbr.frag.ROUGHNESS_PATTERN-0.spv": "compiled", "pbr.frag.ROUGHNESS_PATTERN-1.spv": "compiled",
+        "pbr.vert.spv": "compiled"}
+    for value in ("0", "1"):
+        want = glslc(src / "pbr.frag", tmp_path / f"g{value}.spv", f"-DROUGHNESS_PATTERN={value}")
+        assert body((tmp_path / f"out/pbr.frag.ROUGHNESS_PATTERN-{value}.spv").read_bytes()) == body(want)
