@@ -151,6 +151,7 @@ def _depended_on(settings: BuildSettings, report: BuildReport, index: str) -> li
     from .. import __file__ as package_init
     from ..builder.outputs import MANIFEST
     from ..config import CONFIG_NAME, VCS_MARKERS
+    from ..paths import lexical
 
     paths: list[str] = [index]
     folders: list[str] = []
@@ -159,7 +160,9 @@ def _depended_on(settings: BuildSettings, report: BuildReport, index: str) -> li
     out_dir = settings.out_dir.resolve()
     cache_dir = settings.cache_dir.resolve()
     # where find_project looks for a config file or a VCS root
-    starts = [Path.cwd(), *(s.resolve() for s in settings.sources), settings.options.project_dir.resolve()]
+    # (as typed, and resolved)
+    starts = [Path.cwd(), *(p for s in settings.sources for p in (lexical(s), s.resolve())),
+              settings.options.project_dir, settings.options.project_dir.resolve()]
     if settings.config_file is not None:
         paths.append(str(settings.config_file))
         starts.append(settings.config_file.resolve().parent)
