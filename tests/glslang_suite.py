@@ -107,17 +107,15 @@ def _reference_one(binary: str, env: dict[str, str], job: Job, out_dir: str, i: 
 
 
 def _identity(binary: str, jobs: list[Job]) -> str:
-    """What the reference outcomes depend on: the binary and its libraries
-    (by path, size and mtime, as the engines key them), the suite's files
-    (by content) and the jobs."""
+    """What the reference outcomes depend on, by content (so every checkout
+    with the same wheel shares them): the binary and its libraries, the
+    suite's files and the jobs."""
     h = hashlib.sha256()
     lib = Path(binary).resolve().parent.parent / "lib"
-    for p in [Path(binary).resolve(), *sorted(lib.glob("*.so*"))]:
-        st = p.stat()
-        h.update(f"{p.resolve()} {st.st_size} {st.st_mtime_ns}\n".encode())
-    for p in sorted(TESTS.rglob("*")):
-        if p.is_file():
-            h.update(p.relative_to(TESTS).as_posix().encode() + b"\0" + hashlib.sha256(p.read_bytes()).digest())
+    files = [(p.name, p) for p in [Path(binary).resolve(), *sorted(lib.glob("*.so*"))] if not p.is_symlink()]
+    files += [(p.relative_to(TESTS).as_posix(), p) for p in sorted(TESTS.rglob("*")) if p.is_file()]
+    for name, p in files:
+        h.update(name.encode() + b"\0" + hashlib.sha256(p.read_bytes()).digest())
     h.update(json.dumps([dataclasses.astuple(j) for j in jobs]).encode())
     return h.hexdigest()[:32]
 
