@@ -149,3 +149,14 @@ def test_a_rule_constant_and_an_axis_on_a_corpus_shader(tmp_path):
     for value in ("0", "1"):
         want = glslc(src / "pbr.frag", tmp_path / f"g{value}.spv", f"-DROUGHNESS_PATTERN={value}")
         assert body((tmp_path / f"out/pbr.frag.ROUGHNESS_PATTERN-{value}.spv").read_bytes()) == body(want)
+
+
+def test_pipelines_init_writes_the_last_define_of_a_name_once(tmp_path):
+    import tomllib
+
+    write(tmp_path, {"s/a.frag": FRAG.format(expr="A"),
+                     "s/a.vert": "#version 450\nvoid main() { gl_Position = vec4(0); }\n"})
+    p = cli("pipelines", "init", "--graphics", "g", "--vertex", "s/a.vert", "--fragment", "s/a.frag",
+            "-D", "A=0", "-D", "A=1", cwd=tmp_path, check_rc=0)
+    doc = tomllib.loads(p.stdout)
+    assert doc["graphics"][0]["fragment"]["defines"] == {"A": "1"}, p.stdout

@@ -154,8 +154,9 @@ def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, ray
             raise UsageError(f"--root {root} is not the folder of --output-file {output_file}",
                              hint="leave --root out: the output file's folder is the root")
         from ..config import parse_define
+        from ..variant import last_wins
 
-        defines = tuple(parse_define(d) for d in define)
+        defines = last_wins(parse_define(d) for d in define)     # a name once, its last value, as build takes it
         print_or_append(kind, name, shaders, output_file, root, defines, cache_dir, profile, target_env, engine)
     except HimalayaError as e:
         fail_with(e)
