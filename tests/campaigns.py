@@ -134,6 +134,47 @@ def concurrency(root: Path, procs: int = 8, rounds: int = 20, shaders: int = 60)
     return {"trials": rounds, "processes": procs, "shaders": len(ref), "failures": failures}
 
 
+def shared_cache(root: Path, procs: int = 8, rounds: int = 20, shaders: int = 60) -> dict[str, Any]:
+    """Two projects with the same shaders at different header states share
+    one cache folder: ``procs`` builds at once (half of each project, half
+    on forked workers), ``rounds`` times from cold. Every key gets a result
+    of each header state, so each write moves the other project's result
+    down a slot while it may be writing its own: every output must equal its
+    project's clean build, and ``cache verify`` must find every slot pair
+    whole."""
+    a, b = root / "a", root / "b"
+    make_tree(a, shaders=shaders)
+    make_tree(b, shaders=shaders)
+    for h in (b / "src" / "common").glob("h*.glsl"):      # the other header state
+        h.write_text(h.read_text().replace(".5;", ".75;"))
+    refs = {a: reference(a), b: reference(b)}
+    cache = root / "shared-cache"
+    failures: list[str] = []
+    env = dict(os.environ, NO_COLOR="1")
+    torn = 0
+    for r in range(rounds):
+        shutil.rmtree(cache, ignore_errors=True)
+        for p in (a, b):
+            shutil.rmtree(p / "build", ignore_errors=True)
+        ps = [subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "build", "src", "-q", "-j", str(1 + (i // 2) % 2),
+                                "--cache-dir", str(cache)], cwd=(a, b)[i % 2], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, env=env) for i in range(procs)]
+        for i, p in enumerate(ps):
+            _, err = p.communicate(timeout=600)
+            if p.returncode != 0 or "Traceback" in err:
+                failures.append(f"round {r} process {i}: rc {p.returncode}: {err.strip()[-300:]}")
+        for proj, ref in refs.items():
+            got = outputs(proj)
+            if got != ref:
+                bad = sorted(k for k in set(got) | set(ref) if got.get(k) != ref.get(k))
+                failures.append(f"round {r} project {proj.name}: {len(bad)} outputs differ from a clean build")
+        v = json.loads(here("cache", "verify", "--json", "--cache-dir", str(cache), cwd=a).stdout or "{}")
+        if v.get("removed", -1):
+            torn += 1
+            failures.append(f"round {r}: cache verify removed {v.get('removed')} bad entries: {v.get('reasons')}")
+    return {"trials": rounds, "processes": procs, "shaders": len(refs[a]), "torn_rounds": torn, "failures": failures}
+
+
 # ------------------------------------------------------------ crashes
 
 def _count_writes(root: Path) -> int:

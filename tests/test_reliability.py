@@ -38,6 +38,11 @@ def test_concurrent_builds_into_one_cache_and_output(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_two_header_states_share_one_cache(tmp_path: Path) -> None:
+    r = campaigns.shared_cache(tmp_path / "p", procs=4, rounds=3, shaders=CI_SHADERS)
+    assert r["failures"] == [] and r["torn_rounds"] == 0
+
+
 def test_kill_9_at_random_moments_and_mid_write(tmp_path: Path) -> None:
     r = campaigns.crashes(tmp_path / "p", trials=6, shaders=CI_SHADERS)
     assert r["failures"] == [] and r["kinds"] == {"timed": 3, "in-write": 3}

@@ -4,6 +4,7 @@ link, and a state folder someone else prepared (issue 26, section 4)."""
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 from support import cli, cli_json, write
@@ -89,3 +90,57 @@ def test_server_refuses_a_state_folder_it_does_not_own_alone(tmp_path: Path, mon
     p = _server_start(tmpdir)
     assert p.returncode == 2 and str(sock.parent) in p.stderr, p.stdout + p.stderr
     assert list(real.iterdir()) == []
+
+
+def _hammer(cache: str, key: str, pair: tuple[bytes, dict], n: int, go: "object") -> None:
+    from himalaya_shaderc.cache.disk import DiskCache
+
+    disk = DiskCache(Path(cache))
+    go.wait()       # type: ignore[attr-defined]
+    for _ in range(n):
+        disk.write(key, *pair)
+
+
+def _entries_of_two_header_states(tmp_path: Path) -> tuple[str, list[tuple[bytes, dict]]]:
+    """One key's two results, from two projects whose header differs."""
+    import json as _json
+
+    pairs = []
+    for i, k in enumerate(("1.0", "2.0")):
+        project = write(tmp_path / f"p{i}", {"src/h.glsl": f"float f() {{ return {k}; }}\n",
+                                             "src/a.frag": '#version 450\n#include "h.glsl"\n'
+                                                           "layout(location = 0) out vec4 o;\n"
+                                                           "void main() { o = vec4(f()); }\n"})
+        cli("build", "src", "-q", cwd=project, check_rc=0)
+        meta = next((project / "cache").rglob("*.meta"))
+        pairs.append((meta.with_suffix(".spv").read_bytes(), _json.loads(meta.read_bytes())))
+        key = meta.stem
+    return key, pairs
+
+
+def test_two_header_states_writing_one_key_never_tear_a_slot_pair(tmp_path: Path) -> None:
+    """The race of two projects at different header states sharing a cache:
+    writers of one key at once, each moving the other's result down a slot.
+    Every slot pair left must be whole."""
+    import multiprocessing
+
+    from himalaya_shaderc.cache import manage
+
+    key, pairs = _entries_of_two_header_states(tmp_path)
+    shared = tmp_path / "shared"
+    ctx = multiprocessing.get_context("fork")
+    bad_rounds = []
+    for r in range(6):
+        shutil.rmtree(shared, ignore_errors=True)
+        go = ctx.Event()
+        ps = [ctx.Process(target=_hammer, args=(str(shared), key, pairs[i % 2], 150, go)) for i in range(4)]
+        for p in ps:
+            p.start()
+        go.set()
+        for p in ps:
+            p.join(60)
+        assert [p.exitcode for p in ps] == [0] * 4
+        got = manage.verify(shared)
+        if got["removed"]:
+            bad_rounds.append((r, got["reasons"]))
+    assert bad_rounds == []

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 T = TypeVar("T")
 
 from ..cache.files import temp_path
-from ..cache.layout import CacheLayout
+from ..cache.layout import CacheLayout, key_dir_lock
 
 
 def identical_groups(items: list[T], digest: Callable[[T], str | None],
@@ -58,14 +58,18 @@ def share_blobs(cache_dir: Path, groups: list[list["ShaderOutcome"]]) -> None:
         for k in keys[1:]:
             other = layout.spv(k)
             tmp = temp_path(other)
-            try:
-                ost = os.stat(other)
-                if (ost.st_dev, ost.st_ino) == (st.st_dev, st.st_ino) or ost.st_size != st.st_size:
-                    continue
-                os.link(first, tmp)
-                os.replace(tmp, other)
-            except OSError:
+            # under the lock of its folder, and only over the same bytes: another
+            # build (another header state) may have just written a result there
+            with key_dir_lock(other.parent) as locked:
                 try:
-                    os.unlink(tmp)
+                    ost = os.lstat(other)
+                    if (not locked or (ost.st_dev, ost.st_ino) == (st.st_dev, st.st_ino) or ost.st_size != st.st_size
+                            or other.read_bytes() != first.read_bytes()):
+                        continue
+                    os.link(first, tmp)
+                    os.replace(tmp, other)
                 except OSError:
-                    pass
+                    try:
+                        os.unlink(tmp)
+                    except OSError:
+                        pass

@@ -4,6 +4,15 @@ Each result is a ``.spv`` and a ``.meta`` (JSON) at the paths CacheLayout
 gives. Writes are atomic, ``.spv`` before ``.meta``; the ``.meta`` names the
 ``.spv`` hash, so a ``.spv`` and ``.meta`` from two different writers never
 pass as a pair. What a stored result is, ``entry.judge`` decides.
+
+A slot pair is changed as one unit: a write (reading the stored results,
+moving them down a slot, then ``.spv`` and ``.meta``) holds the exclusive
+lock of its folder of entries (``layout.key_dir_lock``), as trim, clear and
+verify do to remove one, so two builds at different header states sharing
+a cache never leave one writer's ``.spv`` beside the other's ``.meta``.
+Readers take no lock; one that finds a pair that does not match looks
+again under the shared lock before calling it corrupt (a write was moving
+it).
 """
 from __future__ import annotations
 
@@ -18,7 +27,7 @@ from ..faults import FaultPlan
 from .entry import EntryState, Verdict, inputs_of, is_newer, judge
 from .files import atomic_write
 from .key import FORMAT_VERSION
-from .layout import SLOTS, CacheLayout
+from .layout import SLOTS, CacheLayout, key_dir_lock
 
 STATS = ("hits", "misses", "rejected", "stored", "store_errors")
 
@@ -57,7 +66,17 @@ class DiskCache:
             self.stats[name] += 1
 
     def judge(self, key: str, slot: int = 0) -> Verdict:
-        """What the stored result of ``key`` in ``slot`` is."""
+        """What the stored result of ``key`` in ``slot`` is (a pair that looks
+        corrupt is judged again under the folder's shared lock: a writer
+        may have been moving it)."""
+        v = self._judge(key, slot)
+        if v.state is EntryState.CORRUPT:
+            with key_dir_lock(self.layout.key_dir(key), shared=True) as locked:
+                if locked:
+                    v = self._judge(key, slot)
+        return v
+
+    def _judge(self, key: str, slot: int) -> Verdict:
         spv_path, meta_path = self.paths(key, slot)
         try:
             meta_bytes = _read_or_none(meta_path)
@@ -114,14 +133,17 @@ class DiskCache:
         spv_path, meta_path = self.paths(key)
         try:
             spv_path.parent.mkdir(parents=True, exist_ok=True)
-            stored = self._stored_metas(key)
-            if any(is_newer(m) for m in stored):
-                return
-            if stored and self._differs(stored[0], meta):
-                self._shift_down(key)
-            if spirv:
-                atomic_write(spv_path, spirv, self.faults)
-            atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode(), self.faults)
+            with key_dir_lock(spv_path.parent) as locked:
+                if not locked:
+                    raise OSError(errno.ENOTDIR, "its folder of entries cannot be locked", str(spv_path.parent))
+                stored = self._stored_metas(key)
+                if any(is_newer(m) for m in stored):
+                    return
+                if stored and self._differs(stored[0], meta):
+                    self._shift_down(key)
+                if spirv:
+                    atomic_write(spv_path, spirv, self.faults)
+                atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode(), self.faults)
             self.count("stored")
         except OSError as e:
             self.writable = False

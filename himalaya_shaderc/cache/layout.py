@@ -17,9 +17,12 @@ with the entries and ``cache clear`` removes.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import re
 from pathlib import Path
+from typing import Iterator
 
 from .files import is_temp_name
 
@@ -42,6 +45,29 @@ def append_stats_line(path: str | Path, line: bytes) -> None:
             os.close(fd)
     except OSError:
         pass
+
+
+@contextlib.contextmanager
+def key_dir_lock(key_dir: Path, shared: bool = False) -> Iterator[bool]:
+    """Hold a lock on the folder of entries ``key_dir`` (flock on the folder
+    itself, so no lock file joins the layout): exclusive for whoever changes
+    a slot pair (a write with its shift down, a removal), ``shared`` for a
+    reader that must see pairs whole. Yields False, holding nothing, when
+    the folder is missing, is a link, or cannot be locked."""
+    try:
+        fd = os.open(key_dir, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        yield False
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH if shared else fcntl.LOCK_EX)
+        except OSError:
+            yield False
+            return
+        yield True
+    finally:
+        os.close(fd)     # closing the last descriptor releases the lock
 
 
 def is_key_dir(name: str) -> bool:

@@ -18,8 +18,8 @@ from typing import Any, Iterator
 
 from .entry import EntryState, judge
 from .files import atomic_write
-from .layout import (AUX_DIRS, SLOTS, STATS_LOG, CacheLayout, append_stats_line, is_aux_file,
-                     is_entry_file, is_key_dir, is_temp_file, slot_stem)
+from .layout import (AUX_DIRS, ENTRY_SUFFIXES, SLOTS, STATS_LOG, CacheLayout, append_stats_line, is_aux_file,
+                     is_entry_file, is_key_dir, is_temp_file, key_dir_lock, slot_stem)
 
 STATS_KEEP = 1000          # lines kept in stats.log by trim
 TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
@@ -52,8 +52,7 @@ def iter_entries(cache_dir: Path) -> Iterator[Entry]:
             try:
                 for f in os.scandir(d.path):
                     if f.is_file(follow_symlinks=False) and is_entry_file(d.name, f.name):
-                        groups.setdefault(f.name.split(".", 1)[0] if not f.name.startswith(".") else f.name,
-                                          []).append(f)
+                        groups.setdefault(_group_of(f.name), []).append(f)
             except OSError:
                 continue
             for key, files in groups.items():
@@ -103,11 +102,31 @@ def foreign_files(cache_dir: Path) -> list[str]:
 
 
 def _remove(entry: Entry) -> int:
-    """Delete an entry, ``.meta`` first. Returns bytes freed."""
+    """Delete an entry, ``.meta`` first. A shader entry goes under its
+    folder's lock, whole slot pairs at a time (a pair listed half-way
+    through a write loses both files, never one). Returns bytes freed."""
+    if "/" in entry.key:
+        return _unlink_all(entry.files)
+    with key_dir_lock(entry.files[0].parent):
+        return _unlink_all(_whole_pairs(entry.files))
+
+
+def _whole_pairs(files: list[Path]) -> list[Path]:
+    """``files`` with the other half of each slot pair among them."""
+    out = dict.fromkeys(files)
+    for f in files:
+        for ext in ENTRY_SUFFIXES:
+            if f.suffix == f".{ext}":
+                stem = f.name[:-len(f.suffix)]
+                out.update(dict.fromkeys(f.with_name(f"{stem}.{e}") for e in ENTRY_SUFFIXES))
+    return list(out)
+
+
+def _unlink_all(files: list[Path]) -> int:
     freed = 0
-    for f in sorted(entry.files, key=lambda p: 0 if p.name.endswith(".meta") else 1):
+    for f in sorted(files, key=lambda p: 0 if p.name.endswith(".meta") else 1):
         try:
-            size = f.stat().st_size
+            size = os.lstat(f).st_size
             os.unlink(f)
             freed += size
         except FileNotFoundError:
@@ -163,6 +182,21 @@ def clear(cache_dir: Path) -> dict[str, int]:
             except OSError:
                 pass
     return {"removed": removed, "records": records, "freed": freed}
+
+
+def _rescan(e: Entry) -> Entry:
+    """Entry ``e`` as its folder holds it now."""
+    d = e.files[0].parent
+    try:
+        names = [f.name for f in os.scandir(d) if f.is_file(follow_symlinks=False) and is_entry_file(d.name, f.name)]
+    except OSError:
+        names = []
+    return dataclasses.replace(e, files=[d / n for n in names if _group_of(n) == e.key])
+
+
+def _group_of(name: str) -> str:
+    """The key an entry file belongs to (a temp file is a group of its own)."""
+    return name if name.startswith(".") else name.split(".", 1)[0]
 
 
 def _check_entry(e: Entry) -> str | None:
@@ -227,6 +261,12 @@ def verify(cache_dir: Path) -> dict[str, Any]:
                     bad = "unreadable JSON record"
         else:
             bad = _check_entry(e)
+            if bad:     # a write may have been moving it: judge it again, still, before removing it
+                with key_dir_lock(e.files[0].parent):
+                    again = _rescan(e)
+                    bad = _check_entry(again) if again.files else None
+                    if bad:
+                        e = again
         checked += 1
         if bad:
             bad_entries.append({"key": e.key, "source": _source_of(e), "reason": bad})
