@@ -44,7 +44,7 @@ def test_stats_counts_entries_bytes_and_runs(tmp_path: Path) -> None:
     cli_json("src", cwd=tmp_path, check_rc=0)
     s = stats_json(tmp_path)
     assert s["entries"] == 6
-    on_disk = sum(p.stat().st_size for p in (tmp_path / "cache").rglob("*") if p.is_file() and p.name != "stats.log")
+    on_disk = sum(p.stat().st_size for p in (tmp_path / "cache").rglob("*") if p.is_file() and p.name not in ("stats.log", "CACHEDIR.TAG"))
     assert s["bytes"] == on_disk
     # The second build is served by the build index or the disk cache, depending on timestamps.
     assert s["runs"] == 2 and s["index_hits"] + s["hits"] == 6 and s["misses"] == 6 and s["hit_rate"] == 0.5
@@ -109,7 +109,7 @@ def test_clear(tmp_path: Path) -> None:
     cli_json("src", cwd=tmp_path, check_rc=0)
     got = json.loads(cli("cache", "clear", "--json", cwd=tmp_path, check_rc=0).stdout)
     assert got["removed"] == 3 and got["records"] == 1      # three shader entries and the build index
-    assert list((tmp_path / "cache").iterdir()) == []
+    assert [p.name for p in (tmp_path / "cache").iterdir()] == ["CACHEDIR.TAG"]     # still a cache, empty
     assert cli_json("src", cwd=tmp_path, check_rc=0)["summary"]["compiled"] == 3
 
 

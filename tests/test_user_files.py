@@ -3,6 +3,7 @@ given as the cache by mistake, files outside the tree reached through a
 link, and a state folder someone else prepared (issue 26, section 4)."""
 from __future__ import annotations
 
+import json
 import os
 import shutil
 from pathlib import Path
@@ -144,3 +145,52 @@ def test_two_header_states_writing_one_key_never_tear_a_slot_pair(tmp_path: Path
         if got["removed"]:
             bad_rounds.append((r, got["reasons"]))
     assert bad_rounds == []
+
+
+def _project_given_as_cache(root: Path) -> dict[str, str]:
+    """A project folder, given as --cache-dir by mistake after an old build
+    already wrote its stats.log there: its JSON files look like records."""
+    files = {"README.md": "# mine\n", "builds/release.json": "{}", "pipelines/ci.json": "{}",
+             "reflect/a/b.json": "{}", "remote/hosts.json": "{}", "stats.log": '{"command": "build"}\n',
+             "ab/notes.txt": "keep\n"}
+    write(root, files)
+    return files
+
+
+def test_cache_commands_refuse_a_folder_that_is_not_a_tagged_cache(tmp_path: Path) -> None:
+    mine = tmp_path / "mine"
+    files = _project_given_as_cache(mine)
+    for args in (["clear"], ["trim", "--max-size", "0"], ["verify"]):
+        p = cli("cache", *args, "--cache-dir", str(mine), cwd=tmp_path)
+        assert p.returncode == 2, (args, p.stdout, p.stderr)
+        assert "mine: " in p.stderr and "CACHEDIR.TAG" in p.stderr
+    assert {k: (mine / k).read_text() for k in files} == files
+    assert not (mine / "CACHEDIR.TAG").exists()
+
+
+def test_a_build_refuses_a_cache_folder_that_is_not_ours(tmp_path: Path) -> None:
+    mine = tmp_path / "mine"
+    files = _project_given_as_cache(mine)
+    write(tmp_path, {"src/a.frag": FRAG.format("0.0")})
+    p = cli("build", "src", "--cache-dir", str(mine), cwd=tmp_path)
+    assert p.returncode == 2, p.stdout + p.stderr
+    assert "cache folder mine: " in p.stderr and "CACHEDIR.TAG" in p.stderr
+    assert sorted(q.relative_to(mine).as_posix() for q in mine.rglob("*") if q.is_file()) == sorted(files)
+    assert (mine / "stats.log").read_text() == files["stats.log"]
+
+
+def test_a_cache_is_tagged_and_an_old_untagged_one_adopted(tmp_path: Path) -> None:
+    write(tmp_path, {"src/a.frag": FRAG.format("0.0")})
+    cli("build", "src", cwd=tmp_path, check_rc=0)
+    tag = tmp_path / "cache/CACHEDIR.TAG"
+    assert tag.read_bytes().startswith(b"Signature: 8a477f597d28d172789f06886806bc55")
+    # a cache made before the tag: only our files and a stats.log, so it is adopted
+    tag.unlink()
+    p = cli("cache", "verify", "--json", cwd=tmp_path, check_rc=0)
+    assert json.loads(p.stdout)["removed"] == 0
+    assert tag.is_file()
+    # the repository's own cache/ holds a .gitkeep only: a build adopts it
+    (tmp_path / "c2").mkdir()
+    (tmp_path / "c2/.gitkeep").write_text("")
+    cli("build", "src", "--cache-dir", "c2", cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "c2/CACHEDIR.TAG").is_file()

@@ -56,6 +56,7 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
                                   memory=long_lived)
     if settings.check:      # --check writes nothing: no entry, no LRU touch, no stats.log line
         cached.disk.writable = False
+    cached.disk.claim(make=not settings.check)     # a folder that is no cache of ours: exit 2, nothing written
     return cached
 
 

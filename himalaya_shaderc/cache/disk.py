@@ -27,7 +27,8 @@ from ..faults import FaultPlan
 from .entry import EntryState, Verdict, inputs_of, is_newer, judge
 from .files import atomic_write
 from .key import FORMAT_VERSION
-from .layout import SLOTS, CacheLayout, key_dir_lock
+from ..errors import UsageError
+from .layout import SLOTS, CacheLayout, claim, key_dir_lock, not_a_cache
 
 STATS = ("hits", "misses", "rejected", "stored", "store_errors")
 
@@ -56,6 +57,20 @@ class DiskCache:
         self.stats = {k: 0 for k in STATS}
         self._lock = threading.Lock()
         self._warned_newer = False
+        self._claimed = False
+
+    def claim(self, make: bool = True) -> None:
+        """Make sure the folder is a cache of ours before a build uses it:
+        made and tagged when missing, adopted when ``layout.not_a_cache``
+        allows (``make=False``, for a build that writes nothing: only
+        checked). Raises UsageError naming it when it is some other folder."""
+        why = claim(self.dir) if make else (not_a_cache(self.dir) if self.dir.exists() else None)
+        self._claimed = make
+        if why is not None:
+            self.writable = False
+            raise UsageError(f"cache folder {self.dir}: {why}",
+                             hint="pass --cache-dir (or the config's cache_dir) with a folder of its own for the "
+                                  "cache; a new or empty one is made a cache")
 
     def paths(self, key: str, slot: int = 0) -> tuple[Path, Path]:
         """The ``.spv`` and ``.meta`` of ``key``'s result in ``slot``."""
@@ -130,6 +145,13 @@ class DiskCache:
         falls off. A key holding a newer tool's result is left alone."""
         if not self.writable:
             return
+        if not self._claimed:
+            self._claimed = True
+            why = claim(self.dir)
+            if why is not None:
+                self.writable = False
+                self.warnings.append(f"cache folder {self.dir}: {why}; building without storing results")
+                return
         spv_path, meta_path = self.paths(key)
         try:
             spv_path.parent.mkdir(parents=True, exist_ok=True)

@@ -5,6 +5,7 @@
     <cache>/<key[:2]>/<key>.spv, <key>.meta      a key's newest result
     <cache>/<key[:2]>/<key>.<n>.spv, .meta       its older results (n < SLOTS)
     <cache>/<key[:2]>/.<name>.hsc-<hex>.tmp      a write in progress (or a killed writer's debris)
+    <cache>/CACHEDIR.TAG                         marks the folder as our cache (bford.info/cachedir)
     <cache>/stats.log                            one JSON line per build
     <cache>/builds/<name>                        build indexes
     <cache>/pipelines/<key[:2]>/<key>.json       a pipeline's verdict
@@ -14,6 +15,15 @@
 
 The auxiliary folders hold small JSON records that ``cache trim`` ages out
 with the entries and ``cache clear`` removes.
+
+A folder is a cache only when it holds our ``CACHEDIR.TAG`` (the Cache
+Directory Tagging standard that ccache and cargo follow; backup tools skip
+such folders). A build writes it into a folder it makes, and adopts a
+folder without it whose top holds nothing but names of this layout (a
+cache made before the tag), or nothing at all (the repository's
+``cache/`` with its ``.gitkeep``). Anything else, such as a
+project folder given as ``--cache-dir`` by mistake, is refused before
+anything in it is written or removed (``not_a_cache``).
 """
 from __future__ import annotations
 
@@ -24,10 +34,17 @@ import re
 from pathlib import Path
 from typing import Iterator
 
-from .files import is_temp_name
+from .files import atomic_write, is_temp_name
 
 SLOTS = 4   # results kept per key: one per include set, newest first (ccache's direct-mode manifest)
 STATS_LOG = "stats.log"
+TAG = "CACHEDIR.TAG"
+TAG_SIGNATURE = b"Signature: 8a477f597d28d172789f06886806bc55"
+TAG_OURS = b"created by himalaya-shaderc"
+TAG_TEXT = (TAG_SIGNATURE + b"\n# This file is a cache directory tag " + TAG_OURS + b".\n"
+            b"# cache trim, clear and verify change only folders that hold it.\n"
+            b"# For information about cache directory tags, see https://bford.info/cachedir/\n")
+PLACEHOLDERS = (".gitkeep", ".gitignore")   # what a version-controlled empty cache folder holds
 ENTRY_SUFFIXES = ("meta", "spv")
 AUX_DIRS = ("builds", "pipelines", "reflect", "remote")
 DEFAULT_DIR = "cache"     # the cache folder's name inside a project, when none is given
@@ -96,29 +113,82 @@ def is_aux_file(name: str) -> bool:
     return name.endswith(".json") or is_temp_file(name)
 
 
-def not_a_cache(root: Path) -> str | None:
-    """Why ``root`` is no cache folder a cache command may change (None
-    when it is one): it is missing or not a folder, or it holds files but
-    neither a run log nor a single entry, as a project folder given by
-    mistake would."""
+def _tag_of(root: Path) -> bytes | None:
+    """The start of ``root``'s CACHEDIR.TAG (never through a link), None when there is none."""
+    try:
+        fd = os.open(root / TAG, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        return os.read(fd, 4096)
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+
+
+def _is_ours_at_top(name: str, is_dir: bool) -> bool:
+    """Whether a top-level entry ``name`` of a cache folder is of our layout."""
+    if is_dir:
+        return is_key_dir(name) or name in AUX_DIRS
+    return name in (STATS_LOG, TAG) or is_temp_file(name)
+
+
+def not_a_cache(root: Path, adopt: bool = False) -> str | None:
+    """Why ``root`` is no cache folder a command may use (None when it is
+    one): it is missing or not a folder, its CACHEDIR.TAG is another
+    tool's, or it has no tag and holds a name our layout does not make at
+    its top (a cache made before the tag holds only those, or nothing but
+    a placeholder such as ``.gitkeep``).
+    ``adopt``: write our tag into a folder adopted so (a command that
+    changes the cache; a failure to write it is left to the writes that
+    follow)."""
     if not root.exists():
         return "no cache folder"
     if not root.is_dir():
         return "is not a folder"
+    tag = _tag_of(root)
+    if tag is not None:
+        if tag.startswith(TAG_SIGNATURE) and TAG_OURS in tag:
+            return None
+        return (f"does not look like a himalaya-shaderc cache: its {TAG} is another tool's, not ours; "
+                "this cache folder belongs to that tool")
     try:
-        top = list(os.scandir(root))
+        top = [(d.name, d.is_dir(follow_symlinks=False)) for d in os.scandir(root)]
     except OSError as e:
         return f"cannot be read ({e.strerror})"
-    if not top or any(d.name == STATS_LOG for d in top):
-        return None
-    for d in top:
-        if d.is_dir(follow_symlinks=False) and is_key_dir(d.name):
-            try:
-                if any(is_entry_file(d.name, f.name) for f in os.scandir(d.path)):
-                    return None
-            except OSError:
-                continue
-    return "does not look like a himalaya-shaderc cache (no stats.log, no entry)"
+    other = sorted(n for n, is_dir in top if n not in PLACEHOLDERS and not _is_ours_at_top(n, is_dir))
+    if other:
+        shown = ", ".join(other[:3]) + (" ..." if len(other) > 3 else "")
+        return (f"does not look like a himalaya-shaderc cache (no {TAG} of ours, and it holds {shown}); "
+                "only a folder tagged as our cache, or one that holds nothing else, is used as one")
+    if adopt:
+        write_tag(root)
+    return None
+
+
+def write_tag(root: Path) -> None:
+    """Mark ``root`` as our cache: its CACHEDIR.TAG, written atomically (a
+    build starting beside this one never reads half a tag). Errors are
+    ignored: a folder we cannot write into is found out by the writes that
+    follow."""
+    try:
+        atomic_write(root / TAG, TAG_TEXT)
+    except OSError:
+        pass
+
+
+def claim(root: Path) -> str | None:
+    """Make the cache folder ``root`` ready for a build: made and tagged
+    when missing, adopted when ``not_a_cache`` allows. Returns why it is no
+    cache of ours, or None (also when it cannot be made: the build's writes
+    then warn that the cache is not writable)."""
+    if not root.exists():
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            return None
+    return not_a_cache(root, adopt=True)
 
 
 def slot_stem(key: str, slot: int = 0) -> str:

@@ -18,8 +18,9 @@ from typing import Any, Iterator
 
 from .entry import EntryState, judge
 from .files import atomic_write
-from .layout import (AUX_DIRS, ENTRY_SUFFIXES, SLOTS, STATS_LOG, CacheLayout, append_stats_line, is_aux_file,
-                     is_entry_file, is_key_dir, is_temp_file, key_dir_lock, slot_stem)
+from ..errors import UsageError
+from .layout import (AUX_DIRS, ENTRY_SUFFIXES, PLACEHOLDERS, SLOTS, STATS_LOG, TAG, CacheLayout, append_stats_line,
+                     is_aux_file, is_entry_file, is_key_dir, is_temp_file, key_dir_lock, not_a_cache, slot_stem)
 
 STATS_KEEP = 1000          # lines kept in stats.log by trim
 TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
@@ -91,7 +92,7 @@ def foreign_files(cache_dir: Path) -> list[str]:
         top = rel.parts[0] if rel.parts else None
         for n in names:
             if top is None:
-                ours = n == STATS_LOG or is_temp_file(n)
+                ours = n in (STATS_LOG, TAG) or n in PLACEHOLDERS or is_temp_file(n)
             elif is_key_dir(top):
                 ours = len(rel.parts) == 1 and is_entry_file(top, n)
             else:
@@ -138,10 +139,22 @@ def total_size(cache_dir: Path) -> int:
     return sum(e.size for e in iter_entries(cache_dir))
 
 
+def require_cache(cache_dir: Path) -> None:
+    """Raise UsageError unless ``cache_dir`` is a cache of ours (tagged, or
+    adopted now: ``layout.not_a_cache``): trim, clear and verify change
+    nothing anywhere else."""
+    why = not_a_cache(cache_dir, adopt=True)
+    if why is not None:
+        raise UsageError(f"{cache_dir}: {why}", hint="pass --cache-dir with the folder a build uses as its cache "
+                                                     "(the config file's cache_dir, else cache/)")
+
+
 def trim(cache_dir: Path, max_size: int) -> dict[str, int]:
     """Evict least recently used entries until the cache holds at most
     ``max_size`` bytes. Returns {"removed" (shader entries), "records"
-    (auxiliary records removed), "freed", "size"}."""
+    (auxiliary records removed), "freed", "size"}. Raises UsageError for a
+    folder that is no cache of ours."""
+    require_cache(cache_dir)
     entries = sorted(iter_entries(cache_dir), key=lambda e: e.last_use)
     size = sum(e.size for e in entries)
     removed = records = freed = 0
@@ -159,7 +172,9 @@ def trim(cache_dir: Path, max_size: int) -> dict[str, int]:
 
 def clear(cache_dir: Path) -> dict[str, int]:
     """Remove every entry and the run log; the folder itself stays. Returns
-    {"removed" (shader entries), "records" (auxiliary records), "freed"}."""
+    {"removed" (shader entries), "records" (auxiliary records), "freed"}.
+    Raises UsageError for a folder that is no cache of ours."""
+    require_cache(cache_dir)
     removed = records = freed = 0
     for e in list(iter_entries(cache_dir)):
         freed += _remove(e)
@@ -246,7 +261,9 @@ def verify(cache_dir: Path) -> dict[str, Any]:
     entries and auxiliary records), "records" (of those, the records),
     "removed", "reasons" (reason -> count), "bad" (each removed entry's
     "key", "source" (the shader it was for, None where its .meta could not
-    tell) and "reason"), "not_cache_files" (left alone)}."""
+    tell) and "reason"), "not_cache_files" (left alone)}. Raises
+    UsageError for a folder that is no cache of ours."""
+    require_cache(cache_dir)
     checked = removed = records = 0
     reasons: dict[str, int] = {}
     bad_entries: list[dict[str, Any]] = []

@@ -37,16 +37,18 @@ def _clean_errors():  # type: ignore[no-untyped-def]
                                     hint="the cache folder must be writable by you (or pass --cache-dir)"))
 
 
-def _dir(cache_dir: Path | None) -> Path:
+def _dir(cache_dir: Path | None, adopt: bool = True) -> Path:
     """The cache folder of this command; exit 2 naming it when it is none
-    (a typo, or a folder that holds other things)."""
+    (a typo, or a folder that holds other things). ``adopt``: tag an
+    untagged cache made before the tag (not for ``stats``, which writes
+    nothing)."""
     from ..cache.layout import not_a_cache
     from ..config import merged
     from ..errors import UsageError
 
     cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None}, Path.cwd())
     folder = Path(cfg["cache_dir"])
-    why = not_a_cache(folder)
+    why = not_a_cache(folder, adopt=adopt)
     if why is not None:
         raise UsageError(f"{folder}: {why}", hint="pass --cache-dir with the folder a build uses as its cache "
                                                   "(the config file's cache_dir, else cache/)")
@@ -70,7 +72,7 @@ def stats(cache_dir: Path | None, as_json: bool) -> None:
     from ..cache import manage
 
     with _clean_errors():
-        d = _dir(cache_dir)
+        d = _dir(cache_dir, adopt=False)
         s = manage.stats(d)
     if as_json:
         click.echo(json.dumps(s, indent=1))
