@@ -191,11 +191,11 @@ def _validate_structure(key: str, value: Any, path: Path, line_of: Callable[[str
         from .builder.rules import parse_rules
 
         parse_rules(value, path.parent, str(path), lambda g: line_of(g) or line)
-    if key == "max_size":
+    if key in ("max_size", "compile_memory"):
         try:
             parse_size(value)
         except UsageError as e:
-            raise ConfigError(f"'max_size': {e.message}", file=str(path), line=line) from None
+            raise ConfigError(f"'{key}': {e.message}", file=str(path), line=line) from None
 
 
 TOML_TYPE_NAMES = {list: "array", dict: "table", str: "string", int: "integer", float: "float", bool: "boolean"}

@@ -146,6 +146,8 @@ OPTIONS: tuple[Option, ...] = (
     # the config file alone sets these
     Option("permutations", (dict,), {}),
     Option("max_variants", (int,), 10_000, check=_at_least_one),   # the most jobs permutations may make
+    Option("compile_timeout", (int, float), 300, check=_positive_seconds),   # seconds one compile may take
+    Option("compile_memory", (str, int), "2G"),      # address space one compile worker may add to what it inherits
     Option("max_size", (str, int), "2G"),
     Option("remote_timeout", (int, float), 1.0, check=_positive_seconds),
     Option("remote_budget", (int, float), 10.0, check=_positive_seconds),

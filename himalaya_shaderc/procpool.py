@@ -39,7 +39,7 @@ from collections import deque
 from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 from .faults import NO_FAULTS, FaultPlan
-from .procworker import Worker, die_with_parent, leave, serve
+from .procworker import Worker, die_with_parent, leave, limit_memory, serve
 
 __all__ = ["Failure", "ProcessPool", "Worker"]
 
@@ -100,11 +100,14 @@ class ProcessPool:
     them before the start argument is known; ``begin`` hands it over (to
     those and to every later fork); ``submit`` queues tasks, ``results``
     yields (key, result or Failure) as they finish. ``restarts`` counts the
-    workers lost to a crash or timeout."""
+    workers lost to a crash or timeout. ``memory``: bytes of address space
+    each worker may add to what it inherits (None: no limit)."""
 
     def __init__(self, make: Callable[[], Worker], size: int, timeout: float | None = None,
-                 faults: FaultPlan = NO_FAULTS, start_timeout: float = START_TIMEOUT_S, ahead: int = 0) -> None:
+                 faults: FaultPlan = NO_FAULTS, start_timeout: float = START_TIMEOUT_S, ahead: int = 0,
+                 memory: int | None = None) -> None:
         self.make, self.size, self.timeout, self.faults = make, max(1, size), timeout, faults
+        self.memory = memory
         self.ahead = ahead       # small tasks sent to a busy worker beforehand, so it never waits for the parent
         self.start_timeout = start_timeout
         self.procs: list[_Proc] = []
@@ -144,6 +147,8 @@ class ProcessPool:
             code = 0
             try:
                 die_with_parent(parent)
+                if self.memory is not None:
+                    limit_memory(self.memory)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)    # the parent handles Ctrl-C and stops us
                 signal.signal(signal.SIGTERM, _unwind)          # ``stop``: a write in progress cleans up
                 ours.close()

@@ -39,6 +39,23 @@ def die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
+def limit_memory(extra: int) -> None:
+    """In a fresh worker: cap its address space at what it inherited plus
+    ``extra`` bytes, so that a runaway allocation fails here (MemoryError in
+    Python, std::bad_alloc in C++) and takes only this worker down, not the
+    machine. Linux only (it reads /proc); elsewhere no cap."""
+    import resource
+
+    try:
+        with open("/proc/self/statm") as f:
+            size = int(f.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except (OSError, ValueError):
+        return
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    cap = size + extra if hard == resource.RLIM_INFINITY else min(size + extra, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (cap, hard))
+
+
 def serve(conn: Connection, make: Callable[[], Worker], faults: FaultPlan, start: tuple[bool, Any]) -> None:
     """A worker's life: make and start the worker, then one task at a time
     until the parent says exit or goes away."""
@@ -68,6 +85,8 @@ def serve(conn: Connection, make: Callable[[], Worker], faults: FaultPlan, start
             break
         try:
             out = ("done", worker.run(msg[1]))
+        except MemoryError:     # past limit_memory's cap: die as the C++ code's std::bad_alloc does
+            os.abort()
         except Exception:
             import traceback
 

@@ -132,7 +132,7 @@ def miss_compiler(writer: OutputWriter, outcomes: Outcomes) -> MissCompiler:
     jobs = outcomes.jobs
     return MissCompiler(writer.cached, lambda i, result: writer.finish(jobs[i], result),
                         lambda i: writer.lookup(jobs[i]), writer.settings.jobs, stop=lambda: outcomes.stop,
-                        total=len(jobs))
+                        total=len(jobs), limits=(writer.settings.compile_timeout, writer.settings.compile_memory))
 
 
 def compile_misses(misses: MissCompiler, outcomes: Outcomes, out_dir: Path) -> None:

@@ -27,6 +27,8 @@ class BuildSettings:
     scene: Path | None = None
     permutations: dict[str, dict[str, list[str]]] = dataclasses.field(default_factory=dict)
     max_variants: int = BY_KEY["max_variants"].default   # the most jobs the permutations may make
+    compile_timeout: float | None = None  # seconds one compile may take in a worker process (None: no limit)
+    compile_memory: int | None = None     # bytes of address space a worker may add (None: no limit)
     max_size: int | None = 2 << 30
     remote: str | None = None             # redis://..., rediss://..., file://...
     remote_read_only: bool = False

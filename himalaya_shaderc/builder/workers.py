@@ -85,13 +85,17 @@ class _Compiles:
 class MissCompiler:
     """Takes a build's misses one by one (``add``), then yields (job index,
     report, or None for a miss not started because ``stop()`` turned true).
-    ``faults`` is given to the worker processes (tests)."""
+    ``faults`` is given to the worker processes (tests); ``limits`` are
+    (seconds, bytes of address space) each compile in a worker may take:
+    one that runs past either fails only its shader."""
 
     faults: FaultPlan = NO_FAULTS
 
     def __init__(self, cached: CachedShaderCompiler, finish: Finish, lookup: Lookup, jobs: int,
-                 stop: Callable[[], bool], total: int, faults: FaultPlan | None = None) -> None:
+                 stop: Callable[[], bool], total: int, faults: FaultPlan | None = None,
+                 limits: tuple[float | None, int | None] = (None, None)) -> None:
         self.cached, self.finish, self.lookup, self.stop = cached, finish, lookup, stop
+        self.limits = limits
         self.total = total                      # job indices are below this
         self.workers = max(1, jobs)
         if faults is not None:
@@ -149,7 +153,8 @@ class MissCompiler:
         if self.warming is not None:
             self.warming.join()     # a fork copies this thread only: no other may be running
         size = self.pool_size()
-        self.pool = ProcessPool(lambda: _Compiles(self), size, faults=self.faults, ahead=AHEAD)
+        self.pool = ProcessPool(lambda: _Compiles(self), size, timeout=self.limits[0], faults=self.faults, ahead=AHEAD,
+                                memory=self.limits[1])
         self.pool.begin(None, size)
         waiting, self.waiting = self.waiting, []
         for item in waiting:
@@ -233,8 +238,22 @@ class MissCompiler:
         found = prep if prep is not None else self.lookup(i)
         if isinstance(found, CompileResult):
             return self.finish(i, found)
-        message = (f"the compiler crashed on this shader (its worker process died: {why.detail}); "
-                   "please report it with the shader attached") if why.kind == "crash" else \
-            f"no compile worker could start: {why.detail}"
+        message = _failure_message(why, self.limits[1])
         return self.finish(i, CompileResult(found.source, found.stage, b"", [Diagnostic(
             str(found.source), None, "error", message)], [], [], key=found.key))
+
+
+def _failure_message(why: Failure, memory: int | None) -> str:
+    """What a shader whose worker was lost says: a time limit overrun, a
+    crash (perhaps at the memory limit), or no worker at all."""
+    if why.kind == "timeout":
+        return (f"the compile ran past its time limit of {why.detail} s and was stopped; if the shader is "
+                "meant to take that long, raise compile_timeout in the config")
+    if why.kind != "crash":
+        return f"no compile worker could start: {why.detail}"
+    if memory is not None and why.detail == "signal SIGABRT":     # how an allocation past the cap ends
+        return (f"the compiler crashed on this shader (signal SIGABRT), most likely at its memory limit "
+                f"({memory >> 20} MiB of address space); if the shader needs more, raise compile_memory in the "
+                "config, else please report it with the shader attached")
+    return (f"the compiler crashed on this shader (its worker process died: {why.detail}); "
+            "please report it with the shader attached")
