@@ -112,6 +112,15 @@ def test_a_single_file_searches_its_folder_then_I_as_glslc_the_tree_its_root_fir
     assert one != whole                                                     # the tree's shaders/h.glsl
 
 
+def test_a_file_of_a_configured_tree_is_built_as_its_part(tmp_path):
+    write(tmp_path, {"himalaya-shaderc.toml": 'src = ["shaders"]\n',
+                     "shaders/common/h.glsl": "float f() { return 2.0; }\n",
+                     "shaders/fx/blur.frag": FRAG.format(inc='#include "common/h.glsl"\n', expr="f()")})
+    cli("build", "shaders/fx/blur.frag", cwd=tmp_path, check_rc=0)
+    assert [p.relative_to(tmp_path).as_posix() for p in (tmp_path / "build").rglob("*.spv")] == [
+        "build/shaders/fx/blur.frag.spv"]
+
+
 @pytest.mark.parametrize("spelling", [["-D", "X"], ["-DX"]])
 def test_a_define_without_value_is_empty_as_in_glslc(tmp_path, spelling):
     write(tmp_path, {"d/e.frag": FRAG.format(inc="", expr="1.0 X")})
