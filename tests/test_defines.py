@@ -160,3 +160,22 @@ def test_pipelines_init_writes_the_last_define_of_a_name_once(tmp_path):
             "-D", "A=0", "-D", "A=1", cwd=tmp_path, check_rc=0)
     doc = tomllib.loads(p.stdout)
     assert doc["graphics"][0]["fragment"]["defines"] == {"A": "1"}, p.stdout
+
+
+def test_a_scene_variant_beats_the_config_define_and_the_command_line(tmp_path):
+    """The bundled tree's depth prepass, ALPHA_MASK = 1 in the scene, 0 in
+    the config's define and on the command line: the scene's variant is the
+    alpha-tested one (it discards), as without them."""
+    from support import SHADERS
+
+    shutil.copytree(SHADERS, tmp_path / "shaders")
+    write(tmp_path, {"shaders/small.toml": '[[graphics]]\nname = "masked"\nvertex = "depth_prepass.vert"\n'
+                     'fragment = { path = "depth_prepass.frag", defines = { ALPHA_MASK = 1 } }\n'
+                     'color_formats = ["a2b10g10r10_unorm_pack32"]\n'})
+    cli("build", "--scene", "shaders/small.toml", "-o", "plain", cwd=tmp_path, check_rc=0)
+    write(tmp_path, {"himalaya-shaderc.toml": 'src = "shaders"\ndefine = { ALPHA_MASK = 0 }\n'})
+    cli("build", "--scene", "shaders/small.toml", "-o", "cfg", cwd=tmp_path, check_rc=0)
+    cli("build", "--scene", "shaders/small.toml", "-o", "both", "-D", "ALPHA_MASK=0", cwd=tmp_path, check_rc=0)
+    want = (tmp_path / "plain/depth_prepass.frag.ALPHA_MASK-1.spv").read_bytes()
+    assert (tmp_path / "cfg/depth_prepass.frag.ALPHA_MASK-1.spv").read_bytes() == want
+    assert (tmp_path / "both/depth_prepass.frag.ALPHA_MASK-1.spv").read_bytes() == want
