@@ -7,7 +7,7 @@ used ones, since the optimiser drops the rest) and binding-preserving, the
 debug profile (unoptimised, names kept; it declares every resource of the
 source). Both reflections come from ``spirv-cross --reflect``: the used one
 through pipelines/reflect.py's Reflector (shared with ``pipelines``), the
-declared one from spirv-cross's JSON, memoised on disk by the module's XXH3
+declared one from spirv-cross's JSON, memoised on disk by the module's BLAKE3
 digest like the Reflector's. pipelines/shader_entry.py turns the two into
 one variant's entry.
 """
@@ -22,14 +22,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
-import xxhash
 
 from .builder.index import BuildIndex, fingerprint
 from .builder.plan import ShaderJob, job_options
 from .variant import define_key
 from .builder.runner import BuildSettings, display, index_fingerprint, make_compiler, plan_jobs
 from .cache.compiler import CachedShaderCompiler
-from .cache.files import atomic_write, file_digest
+from .cache.files import atomic_write, content_digest, file_digest
 from .cache.layout import CacheLayout
 from .compile.types import CompileOptions
 from .errors import EXIT_FAILED, EXIT_OK, EnvironmentError_
@@ -72,7 +71,7 @@ class ShaderReflector:
 
     def cross_json(self, spirv: bytes) -> dict[str, Any]:
         """spirv-cross's own reflection of ``spirv``, memoised on disk."""
-        digest = xxhash.xxh3_128_hexdigest(spirv)
+        digest = content_digest(spirv)
         path = self.dir / f"{digest}.cross.json"
         try:
             d = json.loads(path.read_bytes())

@@ -13,18 +13,18 @@ import pytest
 from himalaya_shaderc.cache import manage
 from himalaya_shaderc.cache.disk import DiskCache
 from himalaya_shaderc.cache.entry import EntryState, judge
-from himalaya_shaderc.cache.files import file_digest
+from himalaya_shaderc.cache.files import content_digest
 from himalaya_shaderc.cache.key import FORMAT_VERSION
 from himalaya_shaderc.cache.layout import CacheLayout
 from himalaya_shaderc.faults import FaultPlan
 
-KEY = "ab" + "0" * 30
+KEY = "ab" + "0" * 62
 SPIRV = (0x07230203).to_bytes(4, "little") + bytes(60)
 
 
 def meta_of(spirv: bytes = SPIRV, **over: Any) -> dict[str, Any]:
     m: dict[str, Any] = {"format": FORMAT_VERSION, "key": KEY, "includes": [], "probes": [], "diagnostics": [],
-                         "spv_xxh3": file_digest(spirv), "spv_size": len(spirv)}
+                         "spv_blake3": content_digest(spirv), "spv_size": len(spirv)}
     return m | over
 
 
@@ -47,7 +47,7 @@ CASES: dict[str, tuple[bytes | None, Callable[[], bytes], EntryState, str | None
     ".meta is a list": (b"[]", lambda: SPIRV, EntryState.CORRUPT, "unreadable .meta"),
     "older format": (json.dumps(meta_of(format=1)).encode(), lambda: SPIRV, EntryState.CORRUPT,
                      "unknown .meta format"),
-    "other key": (json.dumps(meta_of(key="cd" + "0" * 30)).encode(), lambda: SPIRV, EntryState.CORRUPT,
+    "other key": (json.dumps(meta_of(key="cd" + "0" * 62)).encode(), lambda: SPIRV, EntryState.CORRUPT,
                   ".meta names another key"),
     "no includes": (json.dumps(meta_of(includes=None)).encode(), lambda: SPIRV, EntryState.CORRUPT,
                     ".meta lacks its includes"),
@@ -57,7 +57,7 @@ CASES: dict[str, tuple[bytes | None, Callable[[], bytes], EntryState, str | None
     "not SPIR-V": (json.dumps(meta_of(bytes(64))).encode(), lambda: bytes(64), EntryState.CORRUPT,
                    "the .spv is not SPIR-V"),
     "mismatched .spv": (json.dumps(meta_of()).encode(), lambda: SPIRV[:-4] + b"\x01\x00\x00\x00",
-                        EntryState.CORRUPT, "the .spv does not match its .meta (size or XXH3)"),
+                        EntryState.CORRUPT, "the .spv does not match its .meta (size or BLAKE3)"),
 }
 
 
@@ -102,7 +102,7 @@ def test_a_build_does_not_replace_a_newer_tools_entry(tmp_path: Path) -> None:
     store(tmp_path, newer, SPIRV)
     disk = DiskCache(tmp_path)
     assert disk.read_all(KEY) == []
-    disk.write(KEY, SPIRV, meta_of(includes=[{"path": "h.glsl", "xxh3": "0"}]))
+    disk.write(KEY, SPIRV, meta_of(includes=[{"path": "h.glsl", "blake3": "0"}]))
     assert CacheLayout(tmp_path).meta(KEY).read_bytes() == newer
     assert not CacheLayout(tmp_path).meta(KEY, 1).exists()
     assert disk.stats["stored"] == 0 and len(disk.warnings) == 1 and "newer himalaya-shaderc" in disk.warnings[0]
@@ -128,7 +128,7 @@ def test_a_writer_killed_mid_write_leaves_nothing_half_written(tmp_path: Path, n
     whole (old or new), the half-written bytes sit only in a temp file, a
     build never serves a mismatched pair, and ``cache verify`` agrees."""
     old_spirv = SPIRV[:-4] + b"\x02\x00\x00\x00"
-    old_meta = meta_of(old_spirv, includes=[{"path": "h.glsl", "xxh3": "1"}] if before == "other inputs" else [])
+    old_meta = meta_of(old_spirv, includes=[{"path": "h.glsl", "blake3": "1"}] if before == "other inputs" else [])
     if before != "empty":
         store(tmp_path, json.dumps(old_meta).encode(), old_spirv)
     killed_writer(tmp_path, nth, SPIRV, meta_of())

@@ -17,7 +17,7 @@ VARIANTS = dict(identity="glslang|13.1.2|opt", stage="vert",
 
 def test_each_input_changes_the_key():
     base = keymod.cache_key(**BASE)
-    assert len(base) == 32  # XXH3-128
+    assert len(base) == 64  # BLAKE3, 256 bits
     seen = {base}
     changes = [{name: value} for name, value in VARIANTS.items()]
     changes += [{"flags": {**FLAGS, name: value}} for name, value in FLAG_VARIANTS.items()]
@@ -81,3 +81,29 @@ def test_key_has_no_absolute_path(tmp_path, project):
         src = root / "shaders/rt/closesthit.rchit"
         keys.append(c.key_for(src, ShaderStage.CLOSEST_HIT, src.read_bytes(), root / "shaders"))
     assert keys[0] == keys[1]
+
+
+def test_entries_of_the_previous_format_are_a_clean_miss(tmp_path):
+    """Format 3 (BLAKE3 keys, 64 digits) after format 2 (XXH3-128, 32): a
+    build compiles once, counting no rejected entry and printing no
+    warning, and cache verify removes the old entries."""
+    import json
+
+    from support import cli, cli_json, write
+
+    write(tmp_path, {"s/a.frag": "#version 450\nlayout(location = 0) out vec4 o;\nvoid main() { o = vec4(1.0); }\n"})
+    cli("build", "s", "-q", "--cache-dir", "cache", cwd=tmp_path, check_rc=0)
+    (meta,) = (tmp_path / "cache").glob("*/*.meta")
+    doc = json.loads(meta.read_text())
+    old_key = doc["key"][:32]
+    old = meta.parent / old_key
+    old.with_suffix(".meta").write_text(json.dumps({**doc, "format": 2, "key": old_key}))
+    old.with_suffix(".spv").write_bytes(meta.with_suffix(".spv").read_bytes())
+    meta.unlink()
+    meta.with_suffix(".spv").unlink()
+    again = cli_json("s", "--cache-dir", "cache", "-o", "fresh", cwd=tmp_path, check_rc=0)
+    assert again["summary"]["compiled"] == 1 and again["summary"]["warnings"] == []
+    assert json.loads((tmp_path / "cache/stats.log").read_text().splitlines()[-1])["rejected"] == 0
+    verify = json.loads(cli("cache", "verify", "--json", "--cache-dir", "cache", cwd=tmp_path).stdout)
+    assert verify["removed"] == 1 and verify["reasons"] == {"unknown .meta format": 1}
+    assert not old.with_suffix(".meta").exists()

@@ -13,7 +13,7 @@ BY_HAND = re.compile(r'/ "(?:%s)"|"stats\.log"|\[:2\] /' % "|".join(AUX_DIRS))
 
 def test_the_layout() -> None:
     layout = CacheLayout(Path("/c"))
-    key = "ab" + "0" * 30
+    key = "ab" + "0" * 62
     assert layout.entry(key) == (Path(f"/c/ab/{key}.spv"), Path(f"/c/ab/{key}.meta"))
     assert layout.entry(key, SLOTS - 1) == (Path(f"/c/ab/{key}.{SLOTS - 1}.spv"), Path(f"/c/ab/{key}.{SLOTS - 1}.meta"))
     assert layout.stats_log == Path("/c/stats.log")

@@ -18,7 +18,7 @@ IDENTITY = "glslang|13.1.1|spirv-tools-test"
 SOURCE = b"#version 460\nvoid main() {}\n"
 # The input defines A twice: the last value wins (variant.last_wins), so the
 # key is the one the input without ("A", None) had before that rule.
-PINNED_KEY = "0eca2c207e1316ebbf87e9c7059039c2"
+PINNED_KEY = "a045a710e84accc85b2cf9a1b5365c33fc0dc7e08a6e81510fa3c639faac790c"
 PINNED_FLAGS: dict[str, Any] = {
     "target_env": "vulkan1.2", "profile": "debug", "optimize": "size", "strip": False,
     "defines": [["A", ""], ["B", "2"], ["C", "x y"]], "include_roots": ["shaders", "extra"]}

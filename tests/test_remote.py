@@ -145,14 +145,14 @@ def test_poisoned_and_corrupt_entries_are_rejected_and_rebuilt(tmp_path: Path, s
     meta1, spv1 = unpack(blobs[keys[1]])
     m = json.loads(meta1)
     if m["includes"]:
-        m["includes"][0]["xxh3"] = "0" * 16
+        m["includes"][0]["blake3"] = "0" * 64
     else:
         m["probes"] = [m["source"]]          # claims a lookup found nothing where our file is
     r.set(keys[1], pack(json.dumps(m).encode(), spv1))
     # 3. an include path that leaves the project
     meta2, spv2 = unpack(blobs[keys[2]])
     m = json.loads(meta2)
-    m["includes"] = [{"path": "../../../etc/passwd", "xxh3": "0", "size": 1, "mtime_ns": 1, "ctime_ns": 1}]
+    m["includes"] = [{"path": "../../../etc/passwd", "blake3": "0", "size": 1, "mtime_ns": 1, "ctime_ns": 1}]
     r.set(keys[2], pack(json.dumps(m).encode(), spv2))
     # 4. garbage; 5. another key's entry; 6. a truncated blob
     r.set(keys[3], b"garbage")

@@ -181,12 +181,12 @@ def world(request: pytest.FixtureRequest, redis_server: RedisServer,
 
 def _fixed(meta: dict[str, Any], spirv: bytes) -> dict[str, Any]:
     """``meta`` with its module digests made to match ``spirv`` and no signature."""
-    from himalaya_shaderc.cache.files import file_digest
+    from himalaya_shaderc.cache.files import content_digest
 
     out = {k: v for k, v in meta.items() if k != "signature"}
     digests = [k for k in out if k.startswith("spv_") and k != "spv_size"]     # whatever the digest is called
     assert len(digests) == 1, out
-    return out | {digests[0]: file_digest(spirv), "spv_size": len(spirv)}
+    return out | {digests[0]: content_digest(spirv), "spv_size": len(spirv)}
 
 
 def _garbage() -> bytes:

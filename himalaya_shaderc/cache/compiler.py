@@ -145,7 +145,7 @@ class CachedShaderCompiler:
             for inc in meta["includes"]:
                 path = self._abs_str(inc["path"])
                 digest, _ = self.hashes.digest(Path(path), self._stat(path))
-                if digest != inc["xxh3"]:
+                if digest != inc["blake3"]:
                     return False
             for probe in meta["probes"]:
                 if os.path.exists(self._abs_str(probe)):
@@ -371,7 +371,7 @@ class CachedShaderCompiler:
     def _meta(self, key: str, source: Path, stage: ShaderStage, result: CompileResult,
               settled: dict[Path, tuple[str, os.stat_result]], options: CompileOptions | None = None) -> dict[str, Any]:
         o = options or self.compiler.options
-        includes = [{"path": self.rel(inc), "xxh3": digest, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+        includes = [{"path": self.rel(inc), "blake3": digest, "size": st.st_size, "mtime_ns": st.st_mtime_ns,
                      "ctime_ns": st.st_ctime_ns} for inc, (digest, st) in settled.items()]
         meta: dict[str, Any] = {"diagnostics": [
             {"file": self.rel(Path(d.file)) if d.file else None, "line": d.line, "severity": d.severity,
@@ -383,5 +383,5 @@ class CachedShaderCompiler:
                 "engine": self.compiler.identity,
                 "flags": o.flags(self.rel),
                 "includes": includes, "probes": sorted({self.rel(p) for p in result.probes}),
-                "spv_xxh3": content_digest(result.spirv) if result.ok else None, "spv_size": len(result.spirv),
+                "spv_blake3": content_digest(result.spirv) if result.ok else None, "spv_size": len(result.spirv),
                 "hashed_at_ns": time.time_ns(), "created": time.time(), "tool_version": __version__}

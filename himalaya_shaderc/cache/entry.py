@@ -111,15 +111,15 @@ def judge(key: str, meta_bytes: bytes | None, read_spv: Callable[[], bytes]) -> 
         return _corrupt("unreadable .spv")
     if not is_spirv(spirv):
         return _corrupt("the .spv is not SPIR-V")
-    if meta.get("spv_size") != len(spirv) or meta.get("spv_xxh3") != content_digest(spirv):
-        return _corrupt("the .spv does not match its .meta (size or XXH3)")
+    if meta.get("spv_size") != len(spirv) or meta.get("spv_blake3") != content_digest(spirv):
+        return _corrupt("the .spv does not match its .meta (size or BLAKE3)")
     return Verdict(EntryState.INTACT, meta=meta, spirv=spirv)
 
 
 def inputs_of(meta: dict[str, Any]) -> tuple[Any, ...]:
     """What tells two results of one key apart: the included files' paths
     and digests, and the probes."""
-    return (tuple((i.get("path"), i.get("xxh3")) for i in meta.get("includes", []) if isinstance(i, dict)),
+    return (tuple((i.get("path"), i.get("blake3")) for i in meta.get("includes", []) if isinstance(i, dict)),
             tuple(meta.get("probes", [])))
 
 

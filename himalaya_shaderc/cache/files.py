@@ -17,6 +17,7 @@ import threading
 import time
 from pathlib import Path
 
+import blake3
 import xxhash
 
 from ..faults import NO_FAULTS, FaultPlan
@@ -74,14 +75,18 @@ def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None) -> No
 
 
 def file_digest(data: bytes) -> str:
-    """The hex XXH3-64 of ``data``: what ``.meta`` files record of a file."""
+    """The hex XXH3-64 of ``data``: a fast check that an output or a record
+    this tool wrote still holds the bytes it wrote."""
     return xxhash.xxh3_64_hexdigest(data)
 
 
 def content_digest(data: bytes) -> str:
-    """The digest that decides a cache hit: of an include's bytes in a
-    ``.meta``, and of the ``.spv``."""
-    return file_digest(data)
+    """The hex BLAKE3 of ``data``: the digest that decides a cache hit (of
+    an include's bytes in a ``.meta``, and of the ``.spv``). Cryptographic,
+    so that no crafted file can pass for another; XXH3 (``file_digest``)
+    only checks our own outputs and records, where nothing is decided by
+    content that someone else may have chosen."""
+    return blake3.blake3(data).hexdigest()
 
 
 class FileHashes:

@@ -92,7 +92,9 @@ def is_key_dir(name: str) -> bool:
     return len(name) == 2 and all(c in "0123456789abcdef" for c in name)
 
 
-_ENTRY_FILE = re.compile(rf"[0-9a-f]{{32}}(\.[1-{SLOTS - 1}])?\.(spv|meta)")   # a slot's file, slot 0 unnumbered
+# a slot's file, slot 0 unnumbered; keys of format 2 (XXH3-128) had 32 digits, and are
+# still ours to judge and remove (cache verify removes them, trim ages them out)
+_ENTRY_FILE = re.compile(rf"[0-9a-f]{{32}}(?:[0-9a-f]{{32}})?(\.[1-{SLOTS - 1}])?\.(spv|meta)")
 
 
 def is_temp_file(name: str) -> bool:

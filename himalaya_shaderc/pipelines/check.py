@@ -15,9 +15,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
-import xxhash
 
 from ..cache.compiler import CachedShaderCompiler
+from ..cache.files import content_digest
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions
 from ..config import did_you_mean
@@ -156,7 +156,7 @@ class _Run:
         with ThreadPoolExecutor(max_workers=max(1, settings.jobs)) as threads:
             list(threads.map(one, variants.values()))
         self.warnings += cached.warnings
-        self.digests = {v: xxhash.xxh3_128_hexdigest(b) for v, b in self.spirv.items()}
+        self.digests = {v: content_digest(b) for v, b in self.spirv.items()}
         return compile_errors, scalar
 
     def static_checks(self, compile_errors: dict[str, Messages], scalar: set[str]) -> dict[str, Messages]:

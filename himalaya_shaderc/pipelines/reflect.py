@@ -4,7 +4,7 @@ fragment outputs, specialization constants (through ``spirv-cross
 header, which spirv-cross does not report).
 
 Reflections are memoised in memory and on disk (``<cache>/reflect/``) by the
-module's XXH3 digest, so an unchanged shader is reflected once.
+module's BLAKE3 digest, so an unchanged shader is reflected once.
 """
 from __future__ import annotations
 
@@ -18,9 +18,8 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-import xxhash
 
-from ..cache.files import atomic_write
+from ..cache.files import atomic_write, content_digest
 from ..cache.layout import CacheLayout
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, static_use
@@ -277,7 +276,7 @@ class Reflector:
         """Reflect ``spirv``; ``used`` maps it to the module whose resources
         count (an optimised copy of a debug module); ``scalar_check`` says
         whether it is valid only with scalar block layout."""
-        digest = xxhash.xxh3_128_hexdigest(spirv)
+        digest = content_digest(spirv)
         hit = self._memo.get(digest)
         if hit is not None:
             return hit

@@ -9,10 +9,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-import xxhash
 
 from .. import __version__
-from ..cache.files import atomic_write
+from ..cache.files import atomic_write, content_digest
 from ..cache.layout import CacheLayout
 from .features import Needs
 from .model import PipelineDesc
@@ -49,7 +48,7 @@ def result_key(p: PipelineDesc, base: Path, spirv_digests: dict[str, str], drive
     blob = json.dumps({"format": RESULT_FORMAT, "tool": __version__, "kind": type(p).__name__, "desc": desc,
                        "spirv": {s.variant: spirv_digests[s.variant] for s in p.shaders()},
                        "driver": driver, "needs": needs.to_json()}, sort_keys=True, default=str)
-    return xxhash.xxh3_128_hexdigest(blob.encode())
+    return content_digest(blob.encode())
 
 
 class ResultStore:
