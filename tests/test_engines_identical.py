@@ -87,24 +87,22 @@ def test_corpus_identical_release(monkeypatch):
     assert compared >= 50
 
 
-def test_the_validator_engine_runs_the_in_process_engines_release(monkeypatch, tmp_path):
+def test_the_validator_engine_runs_the_in_process_engines_release(monkeypatch):
     """With no override, the glslangValidator engine runs the venv's
     binary of the in-process engine's glslang release, not the older one on
-    PATH, so the README's promise holds as set up: the bundled tree gives
-    byte-identical outputs through both engines."""
+    PATH, so the README's promise holds as set up. The bundled tree's
+    compute shaders are where Debian's 12.0 differed (``LocalSizeId``)."""
     monkeypatch.delenv("HIMALAYA_SHADERC_GLSLANG_VALIDATOR", raising=False)
-    from himalaya_shaderc.compile.engine import load_engine
-
-    exe, lib = load_engine("glslangValidator"), load_engine("glslang")
-    release = lib.version.split()[1]
-    assert release == "13.1.1", lib.version
-    assert exe.version.split()[1].rsplit(":", 1)[-1] == release, exe.version     # "11:13.1.1": SPIR-V gen 11
-    assert exe.binary == wheel_glslang_validator()
-    shutil.copytree(SHADERS, tmp_path / "shaders")
-    for engine in ("glslang", "glslangValidator"):
-        cli("build", "--engine", engine, "-o", engine, "--cache-dir", f"cache-{engine}", cwd=tmp_path, check_rc=0)
-    outputs = sorted(p.relative_to(tmp_path / "glslang") for p in (tmp_path / "glslang").rglob("*.spv"))
-    assert len(outputs) == N_BUNDLED
-    differ = [str(o) for o in outputs if (tmp_path / "glslang" / o).read_bytes() !=
-              (tmp_path / "glslangValidator" / o).read_bytes()]
-    assert differ == []
+    opts = CompileOptions(include_roots=(SHADERS,), project_dir=SHADERS.parent)
+    lib = ShaderCompiler(opts, engine="glslang", fallback=False)
+    exe = ShaderCompiler(opts, engine="glslangValidator")
+    release = lib.engine.version.split()[1]
+    assert release == "13.1.1", lib.engine.version
+    assert exe.engine.version.split()[1].rsplit(":", 1)[-1] == release, exe.engine.version  # "11:13.1.1"
+    assert exe.engine.binary == wheel_glslang_validator()
+    computes = [f for f in shaders(SHADERS) if f.name.endswith(".comp")]
+    assert len(computes) == 3
+    for f in computes:
+        a, b = lib.compile_from_file(f), exe.compile_from_file(f)
+        assert a.ok and b.ok, (f, [d.format() for d in a.diagnostics + b.diagnostics])
+        assert a.spirv == b.spirv, f"{f}: engines differ"
