@@ -105,7 +105,12 @@ def test_venv_python_passes_over_a_first_python3_others_cannot_run(tmp_path: Pat
     assert f"is under {private}, which other users cannot enter or run" in p.stderr, p.stderr
 
 
+def _others_can_enter(path: Path) -> bool:
+    return all(os.stat(p).st_mode & 0o001 for p in [path, *path.parents])
+
+
 @pytest.mark.skipif(os.geteuid() != 0 or not shutil.which("setpriv"), reason="needs root and setpriv")
+@pytest.mark.skipif(not _others_can_enter(REPO), reason="the checkout itself is closed to other users")
 def test_another_user_can_run_the_tool_from_the_venv() -> None:
     """The .venv setup made runs for nobody (it linked to a python3 in
     root's 0700 home: Permission denied)."""
