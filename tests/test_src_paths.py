@@ -208,3 +208,12 @@ def test_a_symlinked_src_is_named_as_typed_in_warnings(tmp_path: Path) -> None:
     assert "warning: empty: no shaders found" in p.stderr, p.stderr
     p = cli("build", "shaders", "shaders/sub", *BASE, cwd=proj, check_rc=1)
     assert "warning: shaders/sub lies inside shaders: each shader is built once" in p.stderr, p.stderr
+
+
+def test_a_stageless_file_named_beside_its_tree_is_still_built_under_it(tmp_path: Path) -> None:
+    """The walk leaves out a .glsl without a stage; named with --stage beside
+    its folder, it is built once, named from that folder."""
+    write(tmp_path, {"src/a.frag": FRAG, "src/sub/k.glsl": "#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = cli("build", "src", "src/sub/k.glsl", "--stage", "comp", *BASE, cwd=tmp_path, check_rc=0)
+    assert "src/sub/k.glsl lies inside src: each shader is built once, as part of src" in p.stderr, p.stderr
+    assert _sources(tmp_path / "out") == {"a.frag.spv": "src/a.frag", "sub/k.glsl.spv": "src/sub/k.glsl"}

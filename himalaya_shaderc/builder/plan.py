@@ -93,14 +93,16 @@ def expand_permutations(jobs: list[ShaderJob], permutations: dict[str, dict[str,
 def arrange_sources(sources: list[Path], trees: list[Path]) -> tuple[list[Path], dict[Path, Path], list[str]]:
     """The SRC a build walks, so that each shader is built once and named
     as its tree names it. A SRC inside another folder SRC (by real path:
-    ``shaders/rt`` beside ``shaders``, in either order) is left out, built
-    as part of the outermost, with one note each. A file or folder inside
-    one of ``trees`` (the config file's SRC folders) is built as part of
-    that tree, as ``ninja build/shaders/rt/miss.rmiss.spv`` would: spelt
-    under the tree's folder, which names its outputs and is its include
-    root. Returns (the sources kept, the tree folder of each kept source
-    inside a tree, the notes)."""
+    ``shaders/rt`` beside ``shaders``, in either order) is built once, as
+    part of the outermost, with one note each: a folder is left out (the
+    outer walk finds its shaders), a file is named from the outer folder.
+    A file or folder inside one of ``trees`` (the config file's SRC
+    folders) is built as part of that tree, as ``ninja
+    build/shaders/rt/miss.rmiss.spv`` would: spelt under the tree's folder,
+    which names its outputs and is its include root. Returns (the sources
+    kept, the tree folder of each kept source named from one, the notes)."""
     reals = [os.path.realpath(s) for s in sources]
+    tree_reals = [os.path.realpath(t) for t in trees]
     folders = [(i, r) for i, (s, r) in enumerate(zip(sources, reals)) if s.is_dir()]
     kept: list[Path] = []
     roots: dict[Path, Path] = {}
@@ -112,15 +114,18 @@ def arrange_sources(sources: list[Path], trees: list[Path]) -> tuple[list[Path],
         if outer is not None:
             where = display(sources[outer[1]])
             notes.append(f"{display(src)} lies inside {where}: each shader is built once, as part of {where}")
-            continue
-        tree = min(((len(t), t) for t in map(os.path.realpath, trees) if _holds(t, real)), default=None)
-        if tree is None or tree[1] == real:
-            kept.append(src)
-            continue
-        folder = lexical(next(t for t in trees if os.path.realpath(t) == tree[1]))
-        named = folder / os.path.relpath(real, tree[1])       # as the tree's own build names it
+            if src.is_dir():
+                continue
+            holder = (lexical(sources[outer[1]]), reals[outer[1]])
+        else:
+            holding = [(len(r), r, t) for t, r in zip(trees, tree_reals) if _holds(r, real)]
+            if not holding or min(holding)[1] == real:
+                kept.append(src)
+                continue
+            holder = (lexical(min(holding)[2]), min(holding)[1])
+        named = holder[0] / os.path.relpath(real, holder[1])      # as the outer tree's own build names it
         kept.append(named)
-        roots[named] = folder
+        roots[named] = holder[0]
     return kept, roots, notes
 
 
