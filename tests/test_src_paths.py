@@ -217,3 +217,16 @@ def test_a_stageless_file_named_beside_its_tree_is_still_built_under_it(tmp_path
     p = cli("build", "src", "src/sub/k.glsl", "--stage", "comp", *BASE, cwd=tmp_path, check_rc=0)
     assert "src/sub/k.glsl lies inside src: each shader is built once, as part of src" in p.stderr, p.stderr
     assert _sources(tmp_path / "out") == {"a.frag.spv": "src/a.frag", "sub/k.glsl.spv": "src/sub/k.glsl"}
+
+
+def test_the_rule_a_symlinked_src_is_told_to_add_matches_it(tmp_path: Path) -> None:
+    """A linked SRC of stage-less .glsl files: the rule the warning suggests
+    names the link, and with it the files build."""
+    write(tmp_path, {"fsr/k.glsl": "#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n"})
+    (tmp_path / "proj/.git").mkdir(parents=True)
+    (tmp_path / "proj/shaders").symlink_to(tmp_path / "fsr")
+    p = cli("build", "shaders", *BASE, cwd=tmp_path / "proj", check_rc=0)
+    assert '[files] "shaders/*.glsl" = { stage = "comp" }' in p.stderr, p.stderr
+    write(tmp_path / "proj", {"himalaya-shaderc.toml": '[files]\n"shaders/*.glsl" = { stage = "comp" }\n'})
+    cli("build", "shaders", *BASE, "-q", cwd=tmp_path / "proj", check_rc=0)
+    assert _sources(tmp_path / "proj/out") == {"k.glsl.spv": "shaders/k.glsl"}

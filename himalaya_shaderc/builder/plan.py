@@ -348,7 +348,7 @@ def empty_warning(settings: BuildSettings, src: Path) -> str:
     # a rule as the config in use spells it, its glob relative to that file's folder (where rules match)
     config = settings.config_file or settings.options.project_dir / "himalaya-shaderc.toml"
     table = "[tool.himalaya-shaderc.files]" if config.name == "pyproject.toml" else "[files]"
-    glob = Path(os.path.relpath(real, config.resolve().parent)).as_posix() + "/*.glsl"
+    glob = Path(os.path.relpath(lexical(src), lexical(config).parent)).as_posix() + "/*.glsl"   # rules match as typed
     where = display(config) + ("" if settings.config_file else " (a new file)")
     return (f"{display(src)}: none of its {n} .glsl files has a shader stage, so nothing was built or removed "
             "there; name them <name>.<stage>.glsl, or give their stage in a rule of the config, e.g. "
