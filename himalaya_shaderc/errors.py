@@ -25,18 +25,22 @@ EXIT_FAILED = 1
 EXIT_USAGE = 2
 EXIT_CHECK_COMPILE_FAILED = 3
 EXIT_INTERRUPTED = 130
+EXIT_HANGUP = 129           # 128 + SIGHUP, as a shell reports a command the signal ended
+EXIT_TERMINATED = 143       # 128 + SIGTERM
 EXIT_CODES = {
     EXIT_OK: "every shader (or pipeline) succeeded",
     EXIT_FAILED: "one or more shaders (or pipelines) failed, or --check found a change",
     EXIT_USAGE: "usage, configuration or environment error",
     EXIT_CHECK_COMPILE_FAILED: "build --check: a shader failed to compile (1: only changes)",
+    EXIT_HANGUP: "interrupted by SIGHUP, as by Ctrl-C",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C)",
+    EXIT_TERMINATED: "interrupted by SIGTERM, as by Ctrl-C",
 }
 # The cache commands' codes (their --help): the same numbers, their own meanings.
 CACHE_EXIT_CODES = {
     EXIT_OK: "done",
     EXIT_USAGE: EXIT_CODES[EXIT_USAGE] + " (a --cache-dir that is no cache folder)",
-    EXIT_INTERRUPTED: EXIT_CODES[EXIT_INTERRUPTED],
+    **{k: EXIT_CODES[k] for k in (EXIT_HANGUP, EXIT_INTERRUPTED, EXIT_TERMINATED)},
 }
 VERIFY_EXIT_CODES = {
     EXIT_OK: "done: every entry was sound",

@@ -150,6 +150,7 @@ class ProcessPool:
                 if self.memory is not None:
                     limit_memory(self.memory)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)    # the parent handles Ctrl-C and stops us
+                signal.signal(signal.SIGHUP, signal.SIG_IGN)    # and a hang-up, the same way
                 signal.signal(signal.SIGTERM, _unwind)          # ``stop``: a write in progress cleans up
                 ours.close()
                 for p in self.procs:

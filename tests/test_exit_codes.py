@@ -23,7 +23,7 @@ def test_help_prints_the_errors_exit_table() -> None:
 
 
 def test_the_table_keeps_its_codes() -> None:
-    assert list(errors.EXIT_CODES) == [0, 1, 2, 3, 130]
+    assert list(errors.EXIT_CODES) == [0, 1, 2, 3, 129, 130, 143]
     assert errors.HimalayaError.exit_code == errors.EXIT_USAGE == 2
     assert errors.CompileError.exit_code == errors.SBTError.exit_code == errors.EXIT_FAILED == 1
 

@@ -61,13 +61,27 @@ class Interrupted(BaseException):
     print a blank line for it."""
 
 
+STOP_SIGNALS = ("SIGTERM", "SIGHUP")     # stop a command as Ctrl-C does, exiting 128 + the signal
+_stopped_by: list[int] = []              # the stop signal that interrupted this command, if one did
+
+
+def stop_signal(signum: int, frame: Any = None) -> None:
+    """A SIGTERM or SIGHUP handler: interrupt the command where it is, as
+    Ctrl-C does (the build writes its manifest), and exit 128 + ``signum``."""
+    _stopped_by.append(signum)
+    raise KeyboardInterrupt
+
+
 def _interrupted(exc: BaseException | None = None) -> None:
     """Ctrl-C: every file is written whole or not at all (cache.files), so
     say what stays (how much, when ``exc`` or its cause is a
     BuildInterrupted) and exit 130 (click may not be imported yet)."""
     writes = sys.argv[1:2] in (["build"], ["watch"])
     counts = next((e for e in (exc, exc and exc.__cause__) if e is not None and hasattr(e, "done")), None)
-    message = "interrupted" + (f" after {counts.done} of {counts.total} shaders" if counts is not None else "") + (
+    import signal
+
+    by = f" by {signal.Signals(_stopped_by[0]).name}" if _stopped_by else ""
+    message = f"interrupted{by}" + (f" after {counts.done} of {counts.total} shaders" if counts is not None else "") + (
         ": outputs written so far are complete; the next build does the rest" if writes else "")
     try:
         if _asks_json():        # the document it promised
@@ -85,7 +99,7 @@ def _interrupted(exc: BaseException | None = None) -> None:
         sys.stderr.flush()
     except (OSError, ValueError):
         pass
-    sys.exit(EXIT_INTERRUPTED)
+    sys.exit(128 + _stopped_by[0] if _stopped_by else EXIT_INTERRUPTED)
 
 
 def _escape_undecodable(e: UnicodeError) -> tuple[str, int]:
@@ -114,12 +128,20 @@ def _escape_streams() -> None:
 def run() -> None:
     """Console-script entry point: a no-op build that noop.py can replay
     exits here; click usage errors exit 2 as documented, an interrupt
-    (Ctrl-C), even one that lands in an import, exits 130."""
+    (Ctrl-C), even one that lands in an import, exits 130; SIGTERM and
+    SIGHUP interrupt as Ctrl-C does and exit 143 and 129."""
+    import signal
+
     _escape_streams()
+    _stopped_by.clear()
+    before = {sig: signal.signal(getattr(signal, sig), stop_signal) for sig in STOP_SIGNALS if hasattr(signal, sig)}
     try:
         _run()
     except (KeyboardInterrupt, Interrupted) as e:
         _interrupted(e)
+    finally:
+        for sig, handler in before.items():
+            signal.signal(getattr(signal, sig), handler)
 
 
 def _run() -> None:

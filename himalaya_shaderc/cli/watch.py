@@ -14,7 +14,7 @@ import click
 
 from ..errors import EXIT_OK
 from ..options import DEFAULT_DEVICE
-from . import EXIT_TABLE, main
+from . import EXIT_TABLE, main, stop_signal
 from .build import settings_from
 from .options import common_build_options
 from .output import diagnostic, error, fail_with, shared_failure, warn
@@ -58,6 +58,8 @@ def watch(as_json: bool, quiet: bool, verbose: bool, pipelines_file: Path | None
     stop = threading.Event()
 
     def on_term(signum: int, frame: Any) -> None:
+        if not started:
+            stop_signal(signum)     # the start-up build stops where it is, as on Ctrl-C
         stop.set()      # the watcher returns at its next step (or once the batch being built is done)
 
     signal.signal(signal.SIGTERM, on_term)
