@@ -230,3 +230,15 @@ def test_the_rule_a_symlinked_src_is_told_to_add_matches_it(tmp_path: Path) -> N
     write(tmp_path / "proj", {"himalaya-shaderc.toml": '[files]\n"shaders/*.glsl" = { stage = "comp" }\n'})
     cli("build", "shaders", *BASE, "-q", cwd=tmp_path / "proj", check_rc=0)
     assert _sources(tmp_path / "proj/out") == {"k.glsl.spv": "shaders/k.glsl"}
+
+
+def test_two_corpus_trees_into_one_folder_are_refused(tmp_path: Path) -> None:
+    """The corpus read in place: bloom/ and pbribl/ both hold skybox.frag and skybox.vert."""
+    from support import CORPUS
+
+    cli("build", str(CORPUS / "bloom"), "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path, check_rc=0)
+    before = _snapshot(tmp_path / "out")
+    p = cli("build", str(CORPUS / "pbribl"), "-o", "out", "--cache-dir", "cache", cwd=tmp_path, check_rc=2)
+    assert "pbribl/skybox.frag would be written to out/skybox.frag.spv" in p.stderr, p.stderr
+    assert "bloom/skybox.frag, and that file still exists (and 1 more output of other sources)" in p.stderr
+    assert _snapshot(tmp_path / "out") == before

@@ -95,7 +95,8 @@ def refuse_taken_outputs(cached: CachedShaderCompiler, out_dir: Path, jobs: list
             taken.append((j, other))
     if taken:
         j, other = taken[0]
-        more = f" (and {len(taken) - 1} more outputs of other sources)" if len(taken) > 1 else ""
+        n = len(taken) - 1
+        more = f" (and {n} more output{'s' if n > 1 else ''} of other sources)" if n else ""
         raise UsageError(f"{display(j.source)} would be written to {display(out_dir / j.output_rel)}, which "
                          f"{display(out_dir / MANIFEST)} lists as the output of {display(other)}, and that file "
                          f"still exists{more}; nothing was written",
