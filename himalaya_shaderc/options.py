@@ -109,7 +109,7 @@ OPTIONS: tuple[Option, ...] = (
     Option("engine", (str,), DEFAULT_ENGINE, ("--engine",), "choice",
            "glslang: in-process [default]; glslangValidator: the system binary", choices=tuple(ENGINES)),
     Option("jobs", (int,), os.cpu_count() or 1, ("-j", "--jobs"), "count",
-           "parallel compiles: worker processes, or threads for a few misses; at most one per core "
+           "parallel compiles: worker processes (threads in watch); at most one per core "
            "and one per shader [number of cores]", check=_at_least_one),
     Option("keep_going", (bool,), True, ("--keep-going/--fail-fast",), "switch", "attempt every shader [keep-going]"),
     Option("optimize", (str,), None, ("--optimize",), "choice", "override the profile", choices=OPTIMIZE,

@@ -20,13 +20,21 @@ def _spv(out: Path) -> list[str]:
     return sorted(p.relative_to(out).as_posix() for p in out.rglob("*.spv"))
 
 
-def test_outputs_of_a_build_killed_on_threads_are_removed_with_their_shaders(tmp_path: Path) -> None:
-    campaigns.make_tree(tmp_path, shaders=12)
-    out = tmp_path / "build" / "shaders"
-    # -j 1: one thread; the 8th write into OUT is the 8th output (no depfiles): SIGKILL half-way through it
-    p = subprocess.run(fault_command(FaultPlan(kill_at_write=8, kill_under=out), "himalaya_shaderc", "build", "src",
-                                     "-q", "-j", "1"), cwd=tmp_path, capture_output=True)
-    assert p.returncode == -signal.SIGKILL
+def killed_serving(root: Path, shaders: int, at: int) -> Path:
+    """A build of a tree whose entries are all cached, so that the build's
+    own process writes each output, SIGKILLed half-way through its ``at``-th
+    output (no depfiles: each write into OUT is an output). Its OUT."""
+    campaigns.make_tree(root, shaders=shaders)
+    cli("build", "src", "-q", "-o", "warm", cwd=root, check_rc=0)
+    out = root / "build" / "shaders"
+    p = subprocess.run(fault_command(FaultPlan(kill_at_write=at, kill_under=out), "himalaya_shaderc", "build", "src",
+                                     "-q"), cwd=root, capture_output=True)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+    return out
+
+
+def test_outputs_of_a_killed_build_are_removed_with_their_shaders(tmp_path: Path) -> None:
+    out = killed_serving(tmp_path, 12, 8)
     assert not (out / "manifest.json").exists()
     written = _spv(out)
     assert len(written) == 7, written
@@ -49,11 +57,7 @@ def test_outputs_of_a_build_killed_on_forked_workers_are_removed(tmp_path: Path)
 def test_a_journaled_output_overwritten_by_hand_is_not_removed(tmp_path: Path) -> None:
     """The journal names what the tool wrote: a file that no longer holds
     those bytes is not the tool's to remove."""
-    campaigns.make_tree(tmp_path, shaders=6)
-    out = tmp_path / "build" / "shaders"
-    p = subprocess.run(fault_command(FaultPlan(kill_at_write=4, kill_under=out), "himalaya_shaderc", "build", "src",
-                                     "-q", "-j", "1"), cwd=tmp_path, capture_output=True)
-    assert p.returncode == -signal.SIGKILL
+    out = killed_serving(tmp_path, 6, 4)
     written = _spv(out)
     assert len(written) == 3, written
     (out / written[0]).write_bytes(b"mine")

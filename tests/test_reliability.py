@@ -58,7 +58,7 @@ def test_killed_writer_debris_is_cleaned_later(tmp_path: Path) -> None:
     campaigns.make_tree(tmp_path, shaders=6)
     p = subprocess.run(fault_command(FaultPlan(kill_at_write=15), "himalaya_shaderc", "build", "src", "-q", "-j", "1"),  # an output write
                        cwd=tmp_path, capture_output=True)
-    assert p.returncode == -signal.SIGKILL
+    assert p.returncode == 1       # the writer killed is the compile worker: its shader fails, the build goes on
     debris = list((tmp_path / "build").rglob(".*.tmp")) + list((tmp_path / "cache").rglob(".*.tmp"))
     assert debris
     old = 10 ** 9

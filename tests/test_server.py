@@ -166,14 +166,18 @@ def killing_server(tmp_path_factory: pytest.TempPathFactory, project: Path, monk
 
 
 def test_a_build_killed_in_the_server_is_reported_and_the_server_lives(killing_server: Path, project: Path) -> None:
+    # every entry cached first (a one-shot build elsewhere), so that the served build's own process writes
+    # the outputs: compiles run in forked workers, whose death would fail only their shader
+    warm = hs("build", "shaders", "-q", "-o", str(project.parent / "warm"), cwd=project, module="himalaya_shaderc")
+    assert warm.returncode == 0, warm.stderr
     p = hs("build", "shaders", "-j", "1", cwd=project)
     assert p.returncode == 128 + signal.SIGKILL
     assert "killed by signal 9" in p.stderr
     assert status(project) is not None
-    # the third write (-j 1: an entry's .spv and .meta, then its output) was cut half-way: only its temp file
+    # the third write into the project (its third output) was cut half-way: only its temp file
     leftovers = [q for q in (project / "build").rglob("*") if q.is_file() and q.name.endswith(".tmp")]
     assert len(leftovers) == 1 and leftovers[0].name.startswith(".") and leftovers[0].name.count(".spv.") == 1
-    assert not list((project / "build").rglob("*.spv"))
+    assert len(list((project / "build").rglob("*.spv"))) == 2
     ok = hs("build", "shaders", "--json", cwd=project)
     assert ok.returncode == 0, ok.stderr
     assert all(s["status"] in ("compiled", "cached") for s in json.loads(ok.stdout)["shaders"])

@@ -9,6 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 import faults as fault_driver
 from himalaya_shaderc.builder.workers import FORK_AT
 from himalaya_shaderc.faults import FaultPlan
@@ -94,6 +96,21 @@ def test_a_crashing_compile_fails_only_its_shader(tmp_path: Path) -> None:
     assert rc == 0 and doc["summary"]["compiled"] == 1 and doc["summary"]["cached"] == n - 1
 
 
+@pytest.mark.parametrize("jobs", ["-j1", "-j2"])
+def test_a_crash_among_few_misses_fails_only_its_shader(tmp_path: Path, jobs: str) -> None:
+    """7 misses, fewer than FORK_AT: a compiler crash there fails its shader
+    as it does among many, and the build goes on."""
+    tree(tmp_path, 7)
+    rc, doc = build(tmp_path, jobs, faults=FaultPlan(crash_at=frozenset({"s03.frag"})))
+    assert rc == 1
+    by = {Path(s["source"]).name: s for s in doc["shaders"]}
+    assert by["s03.frag"]["status"] == "failed"
+    message = by["s03.frag"]["diagnostics"][0]["message"]
+    assert "compiler crashed" in message and "signal SIGSEGV" in message, message
+    assert all(s["status"] == "compiled" for name, s in by.items() if name != "s03.frag")
+    assert sorted(outputs(tmp_path, "build/shaders")) == sorted(f"s{i:02d}.frag.spv" for i in range(7) if i != 3)
+
+
 def test_fail_fast_stops_the_workers(tmp_path: Path) -> None:
     n = 6 * FORK_AT
     tree(tmp_path, n)
@@ -106,17 +123,29 @@ def test_fail_fast_stops_the_workers(tmp_path: Path) -> None:
     assert doc["summary"]["compiled"] < n - 1
 
 
-def test_a_header_edits_few_dozen_misses_compile_on_threads(tmp_path: Path, monkeypatch: Any) -> None:
-    # 24 misses, as a shared header's dependents: a fork costs more than it wins there
+def test_few_misses_fork_their_workers_once_the_lookups_are_done(tmp_path: Path, monkeypatch: Any) -> None:
+    # 24 misses, as a shared header's dependents: no worker is forked before the last lookup
+    # (a fork then would not pay), and then as many as -j, the cores and the misses allow
     from himalaya_shaderc.builder import workers
 
-    def no_pool(*a: Any, **kw: Any) -> None:
-        raise AssertionError("a build of 24 misses forked worker processes")
+    events: list[str] = []
+    add = workers.MissCompiler.add
 
-    monkeypatch.setattr(workers, "ProcessPool", no_pool)
+    def added(self: workers.MissCompiler, i: int, prep: Any) -> None:
+        events.append("miss")
+        add(self, i, prep)
+
+    class Pool(workers.ProcessPool):
+        def __init__(self, make: Any, size: int, **kw: Any) -> None:
+            events.append(f"fork {size}")
+            super().__init__(make, size, **kw)
+
+    monkeypatch.setattr(workers.MissCompiler, "add", added)
+    monkeypatch.setattr(workers, "ProcessPool", Pool)
     tree(tmp_path, 24)
     report = run_build_j2(tmp_path)
     assert [s.status.value for s in report.shaders] == ["compiled"] * 24
+    assert events == ["miss"] * 24 + [f"fork {min(2, len(os.sched_getaffinity(0)))}"]
 
 
 def test_the_parent_builds_the_first_misss_tables_before_it_forks(tmp_path: Path, monkeypatch: Any) -> None:
@@ -143,10 +172,10 @@ def test_the_parent_builds_the_first_misss_tables_before_it_forks(tmp_path: Path
     assert events == [("built", "450"), ("fork", "")]      # once, in the parent, before the workers exist
 
 
-def test_a_threaded_build_builds_no_tables_ahead(tmp_path: Path, monkeypatch: Any) -> None:
-    """Few misses (no fork): each compile builds the tables it needs. A
-    thread building them ahead made a leaf edit slower and a header edit
-    no faster (interleaved A/B, docs/performance.md)."""
+def test_few_misses_have_their_tables_built_once_after_the_lookups(tmp_path: Path, monkeypatch: Any) -> None:
+    """Few misses: no table is built while lookups go on (a thread building
+    them ahead made a leaf edit slower and a header edit no faster,
+    docs/performance.md), then the parent builds them once, before it forks."""
     from himalaya_shaderc.builder import workers
     from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
 
@@ -160,12 +189,16 @@ def test_a_threaded_build_builds_no_tables_ahead(tmp_path: Path, monkeypatch: An
     def added(self: workers.MissCompiler, i: int, prep: Any) -> None:
         events.append("miss")
         add(self, i, prep)
-        if self.warming is not None:
-            self.warming.join()         # the order of events, not a race: the thread has started
+
+    class Pool(workers.ProcessPool):
+        def __init__(self, *a: Any, **kw: Any) -> None:
+            events.append("fork")
+            super().__init__(*a, **kw)
 
     monkeypatch.setattr(GlslangLibEngine, "prewarm", recorded)
     monkeypatch.setattr(workers.MissCompiler, "add", added)
+    monkeypatch.setattr(workers, "ProcessPool", Pool)
     tree(tmp_path, 3)
     report = run_build_j2(tmp_path)
     assert [s.status.value for s in report.shaders] == ["compiled"] * 3
-    assert events == ["miss", "miss", "miss"]
+    assert events == ["miss", "miss", "miss", "tables 450", "fork"]

@@ -1,17 +1,21 @@
-"""Compiling a build's cache misses in parallel.
+"""Compiling a build's cache misses in parallel, each in a forked worker.
 
-glslang and SPIRV-Tools release the GIL, but every compile also runs
-Python (the includer callbacks, keys, ``.meta`` records, cache and output
-writes), and with threads that half runs one at a time. So once a build
-has found enough misses it forks worker processes (procpool.py; forked,
-so a worker imports and loads nothing anew) and streams the misses to
-them while it goes on looking up the rest. A worker compiles, writes the cache entry and the
-output, and sends back the report; the parent keeps the manifest, the
-remote and the memory tier, so nothing but atomic file writes is shared. A
-worker that dies (a compiler crash) fails only the shader it was
-compiling, and the pool forks a replacement for the rest. Few misses (a
-header edit), and every batch of ``watch`` (warm already, with a watcher
-thread of its own), compile on threads, no fork.
+Every compile of an in-process engine runs in a worker process of the one
+crash-isolating pool (procpool.py; forked, so a worker imports and loads
+nothing anew): a compiler that crashes or aborts fails only the shader it
+was compiling, and the pool forks a replacement for the rest, however few
+the misses, in a one-shot build (``watch`` keeps threads for all its
+compiles: see MissCompiler.forkable). A worker
+compiles, writes the cache entry and the output, and sends back the
+report; the parent keeps the manifest, the remote and the memory tier, so
+nothing but atomic file writes is shared. Workers also run the Python half
+of each compile (the includer callbacks, keys, ``.meta`` records, cache and
+output writes) in parallel, which threads would run one at a time. Once a
+build has found enough misses (FORK_AT) it forks its workers and streams
+the misses to them while it goes on looking up the rest; fewer misses (a
+leaf or header edit) are handed to workers once the lookups are done. A
+subprocess engine (glslangValidator) is isolated already, and runs on
+threads.
 
 The first compile of each ``#version`` in a process builds glslang's
 built-in symbol tables, for every stage, which costs as much as dozens of
@@ -19,6 +23,8 @@ compiles. So once a build has found enough misses to fork, the first
 miss's tables are built on a thread while the parent goes on looking up
 (the C call releases the GIL), and the workers are forked only once that
 thread is done: every worker inherits them instead of building its own.
+With few misses the parent builds them once the lookups are done, before
+it forks.
 """
 from __future__ import annotations
 
@@ -31,9 +37,8 @@ from ..compile.types import CompileResult, Diagnostic
 from ..faults import NO_FAULTS, FaultPlan
 from ..procpool import Failure, ProcessPool
 
-# Misses found before worker processes pay for their start (two forks, the workers' start, their
-# copied pages, and each worker's own glslang symbol tables): a fork wins only the GIL-bound part
-# of each compile, which a header edit of a few dozen dependents does not repay.
+# Misses found before the workers are forked while lookups go on: streaming them early wins only
+# when enough misses follow to repay forking -j workers before the last lookup.
 FORK_AT = 32
 AHEAD = 2        # jobs queued in a busy worker, so that it never waits for the parent
 
@@ -68,8 +73,7 @@ class _Compiles:
             else:
                 result = found
         if prep is not None:
-            owner.faults.reached(prep.source.name)
-            result, meta = cached.compile_prepared(prep, share=False)
+            result, meta = owner.compile(prep, share=False)
         assert result is not None
         report = owner.finish(i, result)
         delta = {k: v - before.get(k, 0) for k, v in cached.disk.stats.items()}
@@ -105,10 +109,17 @@ class MissCompiler:
         self.pool: ProcessPool | None = None
         self.warming: threading.Thread | None = None    # the first miss's tables, built before the fork
         self.prewarmed = False
-        # A long-lived process (watch) keeps threads: its glslang is warm already, and it runs the
-        # file watcher's own thread, which a fork would copy in whatever state it is in.
-        self.forkable = (self.workers > 1 and hasattr(os, "fork") and cached.compiler.engine.in_process
-                         and not cached.use_memory)
+        # Every compile of an in-process engine in a one-shot build runs in a worker, where a crash
+        # fails only its shader; a subprocess engine (glslangValidator) is isolated already. A
+        # long-lived process (watch) keeps threads: a fork per batch costs more than the batch
+        # (docs/build.md), so a compiler crash still ends it.
+        self.forkable = hasattr(os, "fork") and cached.compiler.engine.in_process and not cached.use_memory
+
+    def compile(self, prep: Prepared, share: bool = True) -> tuple[CompileResult, dict[str, Any] | None]:
+        """Compile one miss through the cache: the foreign code (the fault
+        plan's seam: it crashes or hangs here, on a thread or in a worker)."""
+        self.faults.reached(prep.source.name)
+        return self.cached.compile_prepared(prep, share=share)
 
     @property
     def takes_unlooked(self) -> bool:
@@ -149,16 +160,31 @@ class MissCompiler:
         self.warming = threading.Thread(target=warm, name="himalaya-prewarm", daemon=True)
         self.warming.start()
 
-    def _fork(self) -> None:
+    def _fork(self, size: int | None = None) -> None:
         if self.warming is not None:
             self.warming.join()     # a fork copies this thread only: no other may be running
-        size = self.pool_size()
+        size = size or self.pool_size()
         self.pool = ProcessPool(lambda: _Compiles(self), size, timeout=self.limits[0], faults=self.faults, ahead=AHEAD,
                                 memory=self.limits[1])
         self.pool.begin(None, size)
         waiting, self.waiting = self.waiting, []
         for item in waiting:
             self._submit(*item)
+
+    def _fork_few(self) -> None:
+        """Fewer misses than FORK_AT, all found: the libraries loaded and the
+        first miss's tables built here, so that the workers inherit them
+        instead of each doing it; then one worker per miss, up to ``pool_size``."""
+        compiler = self.cached.compiler
+        first = next((p for _, p in self.waiting if p is not None), None)
+        tables = compiler.engine.table_set(first.text) if first is not None else None
+        try:
+            compiler.warm()     # the engine's and SPIRV-Tools' libraries, loaded once, not per worker
+            if tables is not None:
+                compiler.engine.prewarm(tables)
+        except Exception:       # not loadable: the compiles that need it report why
+            pass
+        self._fork(min(self.pool_size(), len(self.waiting)))
 
     def _submit(self, i: int, prep: Prepared | None) -> None:
         assert self.pool is not None
@@ -177,6 +203,8 @@ class MissCompiler:
     def results(self) -> Iterator[tuple[int, Any]]:
         if self.pool is None and self.prewarmed:
             self._fork()        # the lookups ended while the tables were being built
+        elif self.pool is None and self.forkable and self.waiting:
+            self._fork_few()
         if self.pool is None:
             yield from self._local(self.waiting)
             return
@@ -194,7 +222,7 @@ class MissCompiler:
         def one(item: tuple[int, Prepared | None]) -> tuple[int, Any]:
             i, prep = item
             assert prep is not None
-            return i, (None if self.stop() else self.finish(i, self.cached.compile_prepared(prep)[0]))
+            return i, (None if self.stop() else self.finish(i, self.compile(prep)[0]))
 
         if self.workers > 1 and len(todo) > 1:
             from concurrent.futures import ThreadPoolExecutor     # not imported by a no-op
