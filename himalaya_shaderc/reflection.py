@@ -87,8 +87,8 @@ class ShaderReflector:
             raise EnvironmentError_(f"spirv-cross --reflect failed: {proc.stderr.decode(errors='replace').strip()}")
         data = json.loads(proc.stdout)
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, json.dumps({"format": CROSS_FORMAT, "cross": data}).encode())
+            atomic_write(path, json.dumps({"format": CROSS_FORMAT, "cross": data}).encode(),
+                         inside=self.dir.parent)     # never through a link planted in a shared cache
         except OSError:
             pass
         return data

@@ -73,8 +73,8 @@ def install(plan: FaultPlan) -> None:
     bind the swapped one)."""
     real = files.atomic_write
 
-    def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None) -> None:
-        real(path, data, faults or plan)
+    def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None, inside: Path | None = None) -> None:
+        real(path, data, faults or plan, inside)
 
     files.atomic_write = atomic_write    # type: ignore[assignment]
     # imported after the swap: they import the writers

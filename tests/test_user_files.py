@@ -194,3 +194,32 @@ def test_a_cache_is_tagged_and_an_old_untagged_one_adopted(tmp_path: Path) -> No
     (tmp_path / "c2/.gitkeep").write_text("")
     cli("build", "src", "--cache-dir", "c2", cwd=tmp_path, check_rc=0)
     assert (tmp_path / "c2/CACHEDIR.TAG").is_file()
+
+
+def test_links_inside_a_shared_cache_are_never_written_through(tmp_path: Path) -> None:
+    """Someone with write access to a shared cache plants links in it: the
+    build and the cache commands write and remove only inside the cache."""
+    outside = write(tmp_path / "outside", {"victim.txt": "precious\n", "x/.keep": "", "y/.keep": ""})
+    (outside / "x/.keep").unlink()
+    (outside / "y/.keep").unlink()
+    (outside / "idx").mkdir()
+    write(tmp_path, {"src/a.frag": FRAG.format("0.0"), "src/b.frag": FRAG.format("0.5")})
+    cli("build", "src", cwd=tmp_path, check_rc=0)
+    cache = tmp_path / "cache"
+    key_dirs = sorted(d for d in cache.iterdir() if len(d.name) == 2)
+    (cache / "stats.log").unlink()
+    (cache / "stats.log").symlink_to(outside / "victim.txt")
+    shutil.rmtree(cache / "builds")
+    (cache / "builds").symlink_to(outside / "idx")
+    shutil.rmtree(key_dirs[0])
+    key_dirs[0].symlink_to(outside)          # a folder of entries that leads out
+    (key_dirs[1] / f"{key_dirs[1].name}{'0' * 30}.meta").symlink_to(outside / "victim.txt")
+    write(tmp_path, {"src/a.frag": FRAG.format("0.25"), "src/b.frag": FRAG.format("0.75")})
+    before = os.stat(outside / "victim.txt").st_mtime_ns
+    p = cli("build", "src", cwd=tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    for args in (["verify"], ["trim", "--max-size", "0"], ["clear"]):
+        cli("cache", *args, cwd=tmp_path)
+    assert (outside / "victim.txt").read_text() == "precious\n"
+    assert os.stat(outside / "victim.txt").st_mtime_ns == before
+    assert sorted(q.relative_to(outside).as_posix() for q in outside.rglob("*")) == ["idx", "victim.txt", "x", "y"]

@@ -238,8 +238,8 @@ class BuildIndex:
                "paths": paths, "jobs": jobs}
         raw = json.dumps(doc, separators=(",", ":")).encode()
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(self.path, raw)
+            # builds/ made if missing and never followed if a link (a shared cache): inside the cache folder
+            atomic_write(self.path, raw, inside=self.path.parent.parent)
         except OSError:
             return      # an index is an optimisation: a read-only cache only makes the next no-op slower
         # what the next run loads: the no-op record vouches for these bytes

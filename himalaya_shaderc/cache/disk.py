@@ -25,7 +25,7 @@ from typing import Any
 
 from ..faults import FaultPlan
 from .entry import EntryState, Verdict, inputs_of, is_newer, judge
-from .files import atomic_write
+from .files import atomic_write, open_folder_inside
 from .key import FORMAT_VERSION
 from ..errors import UsageError
 from .layout import SLOTS, CacheLayout, claim, key_dir_lock, not_a_cache
@@ -135,7 +135,7 @@ class DiskCache:
         """Record a use (the .meta mtime is the LRU clock of ``cache trim``)."""
         if self.writable:
             try:
-                os.utime(self.paths(key, slot)[1])
+                os.utime(self.paths(key, slot)[1], follow_symlinks=False)     # a planted link's target keeps its mtime
             except OSError:
                 pass
 
@@ -154,7 +154,8 @@ class DiskCache:
                 return
         spv_path, meta_path = self.paths(key)
         try:
-            spv_path.parent.mkdir(parents=True, exist_ok=True)
+            self.dir.mkdir(parents=True, exist_ok=True)
+            os.close(open_folder_inside(self.dir, spv_path.parent))     # made if missing, never through a link
             with key_dir_lock(spv_path.parent) as locked:
                 if not locked:
                     raise OSError(errno.ENOTDIR, "its folder of entries cannot be locked", str(spv_path.parent))
@@ -164,8 +165,9 @@ class DiskCache:
                 if stored and self._differs(stored[0], meta):
                     self._shift_down(key)
                 if spirv:
-                    atomic_write(spv_path, spirv, self.faults)
-                atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode(), self.faults)
+                    atomic_write(spv_path, spirv, self.faults, inside=self.dir)
+                atomic_write(meta_path, json.dumps(meta, sort_keys=True, separators=(",", ":")).encode(), self.faults,
+                             inside=self.dir)
             self.count("stored")
         except OSError as e:
             self.writable = False
@@ -196,12 +198,18 @@ class DiskCache:
         return out
 
     def _shift_down(self, key: str) -> None:
-        for slot in range(SLOTS - 2, -1, -1):
-            for src, dst in zip(self.paths(key, slot), self.paths(key, slot + 1)):
-                try:
-                    os.replace(src, dst)
-                except FileNotFoundError:
-                    pass
+        """Move each stored result of ``key`` down a slot (renames in the
+        folder of entries, opened without following a link)."""
+        fd = open_folder_inside(self.dir, self.layout.key_dir(key), make=False)
+        try:
+            for slot in range(SLOTS - 2, -1, -1):
+                for src, dst in zip(self.paths(key, slot), self.paths(key, slot + 1)):
+                    try:
+                        os.replace(src.name, dst.name, src_dir_fd=fd, dst_dir_fd=fd)
+                    except FileNotFoundError:
+                        pass
+        finally:
+            os.close(fd)
 
     @staticmethod
     def _differs(old: object, meta: dict[str, Any]) -> bool:

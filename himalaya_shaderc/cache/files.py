@@ -11,6 +11,7 @@ not ours.
 """
 from __future__ import annotations
 
+import errno
 import os
 import re
 import threading
@@ -44,34 +45,78 @@ def is_temp_name(name: str) -> bool:
     return _TEMP_NAME.fullmatch(name) is not None
 
 
-def _create_temp(path: Path) -> tuple[int, str]:
-    """A new, unique ``temp_path`` beside ``path``, created with
-    mode 0666 less the umask, as any tool creates its files (mkstemp's 0600
-    would hide outputs and a shared cache from other users)."""
-    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+def _create_temp(path: Path, dir_fd: int | None = None) -> tuple[int, str]:
+    """A new, unique ``temp_path`` beside ``path`` (its name only, in the
+    folder ``dir_fd`` when given), created with mode 0666 less the umask, as
+    any tool creates its files (mkstemp's 0600 would hide outputs and a
+    shared cache from other users)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
     for _ in range(100):
-        tmp = str(temp_path(path))
+        tmp = temp_path(path)
+        name = tmp.name if dir_fd is not None else str(tmp)
         try:
-            return os.open(tmp, flags, 0o666), tmp
+            return os.open(name, flags, 0o666, dir_fd=dir_fd), name
         except FileExistsError:
             continue
     raise FileExistsError(f"no unique temp file name beside {path}")
 
 
-def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None) -> None:
-    """Write ``data`` to ``path`` through a unique temp file in the same
-    folder; ``faults`` (tests only) decides how the temp file is written."""
-    fd, tmp = _create_temp(path)
+_DIR_FLAGS = os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC
+
+
+def open_folder_inside(root: Path, folder: Path, make: bool = True) -> int:
+    """A descriptor of ``folder``, opened from ``root`` one name at a time
+    with none of them followed if it is a link (``root`` itself may be one:
+    the user chose it), making those missing when ``make``: a link planted
+    inside ``root`` never leads a write outside it. Raises OSError (ELOOP
+    or ENOTDIR for a link; EXDEV when ``folder`` is not under ``root``)."""
     try:
-        with os.fdopen(fd, "wb") as f:
-            (faults or NO_FAULTS).write(f, path, data)
-        os.replace(tmp, path)
+        parts = Path(folder).relative_to(root).parts
+    except ValueError:
+        raise OSError(errno.EXDEV, f"not inside the cache folder {root}", str(folder)) from None
+    fd = os.open(root, _DIR_FLAGS)
+    try:
+        for part in parts:
+            try:
+                sub = os.open(part, _DIR_FLAGS | os.O_NOFOLLOW, dir_fd=fd)
+            except FileNotFoundError:
+                if not make:
+                    raise
+                try:
+                    os.mkdir(part, 0o777, dir_fd=fd)
+                except FileExistsError:
+                    pass
+                sub = os.open(part, _DIR_FLAGS | os.O_NOFOLLOW, dir_fd=fd)
+            os.close(fd)
+            fd = sub
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        os.close(fd)
         raise
+    return fd
+
+
+def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None, inside: Path | None = None) -> None:
+    """Write ``data`` to ``path`` through a unique temp file in the same
+    folder; ``faults`` (tests only) decides how the temp file is written.
+    ``inside`` (a cache folder): ``path``'s folders below it are made when
+    missing and never followed if they are links (``open_folder_inside``),
+    and the write and rename go through that folder's descriptor."""
+    dir_fd = open_folder_inside(inside, path.parent) if inside is not None else None
+    try:
+        fd, tmp = _create_temp(path, dir_fd)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                (faults or NO_FAULTS).write(f, path, data)
+            os.replace(tmp, path.name if dir_fd is not None else path, src_dir_fd=dir_fd, dst_dir_fd=dir_fd)
+        except BaseException:
+            try:
+                os.unlink(tmp, dir_fd=dir_fd)
+            except OSError:
+                pass
+            raise
+    finally:
+        if dir_fd is not None:
+            os.close(dir_fd)
 
 
 def file_digest(data: bytes) -> str:

@@ -52,10 +52,11 @@ DEFAULT_DIR = "cache"     # the cache folder's name inside a project, when none 
 
 def append_stats_line(path: str | Path, line: bytes) -> None:
     """Append one line to a stats log: one O_APPEND write, so concurrent
-    builds never interleave within a line; errors ignored (the log is a
-    record, never a reason to fail a build)."""
+    builds never interleave within a line; never through a link (someone
+    else's file in a shared cache); errors ignored (the log is a record,
+    never a reason to fail a build)."""
     try:
-        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC, 0o666)
         try:
             os.write(fd, line)
         finally:
@@ -175,7 +176,7 @@ def write_tag(root: Path) -> None:
     ignored: a folder we cannot write into is found out by the writes that
     follow."""
     try:
-        atomic_write(root / TAG, TAG_TEXT)
+        atomic_write(root / TAG, TAG_TEXT, inside=root)
     except OSError:
         pass
 

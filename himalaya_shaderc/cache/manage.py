@@ -184,16 +184,17 @@ def clear(cache_dir: Path) -> dict[str, int]:
         os.unlink(CacheLayout(cache_dir).stats_log)
     except FileNotFoundError:
         pass
-    for d in list(cache_dir.iterdir()) if cache_dir.is_dir() else []:
-        if d.is_dir() and (is_key_dir(d.name) or d.name in AUX_DIRS):
-            for root, dirs, _ in os.walk(d, topdown=False):
+    for d in list(os.scandir(cache_dir)) if cache_dir.is_dir() else []:
+        # never a link: its target's empty folders are not the cache's (os.walk does not follow links below)
+        if d.is_dir(follow_symlinks=False) and (is_key_dir(d.name) or d.name in AUX_DIRS):
+            for root, dirs, _ in os.walk(d.path, topdown=False):
                 for sub in dirs:
                     try:
                         os.rmdir(os.path.join(root, sub))
                     except OSError:
                         pass
             try:
-                d.rmdir()
+                os.rmdir(d.path)
             except OSError:
                 pass
     return {"removed": removed, "records": records, "freed": freed}
@@ -333,9 +334,11 @@ def read_runs(cache_dir: Path, last: int = 20) -> list[dict[str, Any]]:
 def _trim_log(cache_dir: Path) -> None:
     path = CacheLayout(cache_dir).stats_log
     try:
-        lines = path.read_bytes().splitlines(keepends=True)
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)     # a planted link is not read
+        with os.fdopen(fd, "rb") as f:
+            lines = f.read().splitlines(keepends=True)
         if len(lines) > STATS_KEEP:
-            atomic_write(path, b"".join(lines[-STATS_KEEP:]))
+            atomic_write(path, b"".join(lines[-STATS_KEEP:]), inside=cache_dir)
     except OSError:
         pass
 

@@ -304,8 +304,8 @@ class Reflector:
             self._memo[digest] = r
         if path is not None:
             try:
-                path.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write(path, json.dumps({"format": REFLECT_FORMAT, "reflection": r.to_json()}).encode())
+                atomic_write(path, json.dumps({"format": REFLECT_FORMAT, "reflection": r.to_json()}).encode(),
+                             inside=self.dir.parent)     # never through a link planted in a shared cache
             except OSError:
                 pass
         return r

@@ -68,8 +68,8 @@ class ResultStore:
 
     def _write(self, path: Path, data: dict[str, Any]) -> None:
         try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(path, json.dumps({"format": RESULT_FORMAT, **data}, sort_keys=True).encode())
+            atomic_write(path, json.dumps({"format": RESULT_FORMAT, **data}, sort_keys=True).encode(),
+                         inside=self.layout.root)     # never through a link planted in a shared cache
         except OSError:
             pass   # a cache that cannot be written costs time, never correctness
 
