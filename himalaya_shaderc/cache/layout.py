@@ -184,13 +184,15 @@ def write_tag(root: Path) -> None:
 def claim(root: Path) -> str | None:
     """Make the cache folder ``root`` ready for a build: made and tagged
     when missing, adopted when ``not_a_cache`` allows. Returns why it is no
-    cache of ours, or None (also when it cannot be made: the build's writes
-    then warn that the cache is not writable)."""
+    cache of ours, or None (also when it cannot be made or is a file: the
+    build's writes then warn that the cache is not writable)."""
     if not root.exists():
         try:
             root.mkdir(parents=True, exist_ok=True)
         except OSError:
             return None
+    if not root.is_dir():
+        return None     # a file in its place: the writes warn that the cache is not writable, as for a read-only one
     return not_a_cache(root, adopt=True)
 
 
