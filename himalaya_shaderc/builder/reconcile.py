@@ -38,7 +38,7 @@ class Reconciled:
 @dataclasses.dataclass(frozen=True)
 class Scope:
     """Which manifest entries this build may drop: those whose source lies
-    under one of ``prefixes`` (real, ``/``-terminated folders)."""
+    under one of ``prefixes`` (``/``-terminated folders, as the sources are spelt)."""
     prefixes: list[str]
     rels_of: dict[str, set[str]]        # source -> the stems of its output names now: its rel, and less .glsl
     scene: bool
