@@ -5,22 +5,25 @@
 #                        [ALL] [CACHE_DIR <folder>] [INCLUDE <folder>...] [DEFINES NAME[=VALUE]...]
 #                        [OPTIONS <extra build options>...] [EXECUTABLE <path>])
 #
-# One custom command per tree: himalaya-shaderc decides which shaders to
-# compile (its content-hash cache and build index), and tells the build tool
-# what the tree depends on through OUT/manifest.json.d (every source, include
-# and searched folder). Its output is a stamp touched after every successful
-# build, so make and ninja both settle: a no-op build runs nothing, a header
-# edit runs it once. Outputs of deleted shaders are removed by the tool.
+# One custom target per tree that runs himalaya-shaderc on every build of it:
+# the tool decides by content which shaders to compile (its build index and
+# content-hash cache; a settled no-op costs it a stat per file), so no
+# timestamp the build tool compares, such as that of a header restored with
+# `cp -p`, can leave an output stale. The tool rewrites an output, and
+# OUT/manifest.json, only when their bytes change, and removes the outputs of
+# deleted shaders.
 #
 # SRC is relative to the current source folder, OUT to the current binary
-# folder. <target>'s property HIMALAYA_SHADERC_MANIFEST names OUT/manifest.json,
-# for steps that consume the outputs (add it to their DEPENDS with <target>).
+# folder. <target>'s property HIMALAYA_SHADERC_MANIFEST names OUT/manifest.json
+# (a BYPRODUCT of the target, so Ninja restats it): a step that consumes the
+# outputs lists it in DEPENDS and adds <target> with add_dependencies, and
+# then runs only when an output changed.
 # EXECUTABLE defaults to the cache variable HIMALAYA_SHADERC_EXECUTABLE, else
 # himalaya-shaderc found on the PATH.
 
 # (not cmake_minimum_required: a module must leave the including project's policies alone)
 if(CMAKE_VERSION VERSION_LESS 3.20)
-  message(FATAL_ERROR "HimalayaShaderc.cmake needs CMake 3.20 or newer (DEPFILE under the Makefile generators)")
+  message(FATAL_ERROR "HimalayaShaderc.cmake needs CMake 3.20 or newer (cmake_path)")
 endif()
 
 function(himalaya_add_shaders target)
@@ -40,8 +43,7 @@ function(himalaya_add_shaders target)
   endif()
   cmake_path(ABSOLUTE_PATH ARG_SRC BASE_DIRECTORY "${CMAKE_CURRENT_SOURCE_DIR}" NORMALIZE OUTPUT_VARIABLE src)
   cmake_path(ABSOLUTE_PATH ARG_OUT BASE_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}" NORMALIZE OUTPUT_VARIABLE out)
-  set(stamp "${CMAKE_CURRENT_BINARY_DIR}/${target}.himalaya-shaderc.stamp")
-  set(args build "${src}" -o "${out}" --depfile --stamp "${stamp}" -q)
+  set(args build "${src}" -o "${out}" -q)
   if(ARG_CACHE_DIR)
     cmake_path(ABSOLUTE_PATH ARG_CACHE_DIR BASE_DIRECTORY "${CMAKE_CURRENT_BINARY_DIR}" NORMALIZE
                OUTPUT_VARIABLE cache)
@@ -55,18 +57,15 @@ function(himalaya_add_shaders target)
     list(APPEND args -D "${def}")
   endforeach()
   list(APPEND args ${ARG_OPTIONS})
-  add_custom_command(
-    OUTPUT "${stamp}"
-    BYPRODUCTS "${out}/manifest.json"
+  set(all "")
+  if(ARG_ALL)
+    set(all ALL)
+  endif()
+  # A custom target is always out of date: its command runs on every build.
+  add_custom_target(${target} ${all}
     COMMAND "${exe}" ${args}
-    DEPFILE "${out}/manifest.json.d"
+    BYPRODUCTS "${out}/manifest.json"
     COMMENT "himalaya-shaderc: ${ARG_SRC}"
     VERBATIM)
-  if(ARG_ALL)
-    add_custom_target(${target} ALL DEPENDS "${stamp}")
-  else()
-    add_custom_target(${target} DEPENDS "${stamp}")
-  endif()
   set_property(TARGET ${target} PROPERTY HIMALAYA_SHADERC_MANIFEST "${out}/manifest.json")
-  set_property(TARGET ${target} PROPERTY HIMALAYA_SHADERC_STAMP "${stamp}")
 endfunction()

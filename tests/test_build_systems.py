@@ -1,7 +1,10 @@
-"""Depfiles and stamps that make and ninja settle on: one rule per tree."""
+"""The make and ninja rules of docs/build.md, run as written, and the
+depfiles and stamp that rules of one's own can use."""
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import subprocess
 import sys
 import time
@@ -9,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from support import cli, write
+from support import REPO, cli, write
 
 FRAG = "#version 450\n#include \"common.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({e}); }}\n"
-TOOL = f"{sys.executable} -m himalaya_shaderc build"
+BIN = Path(sys.executable).parent
 
 
 def tree(root: Path) -> Path:
@@ -37,56 +40,86 @@ def test_depfiles_hold_absolute_paths_when_the_inputs_were_absolute(tmp_path):
                                                                    "/common.glsl")} | {
         f"{tmp_path}/himalaya-shaderc.toml"} | {
         f"{tmp_path}/out/{x}.spv" for x in ("a.frag", "sub/b.frag", "alone.frag")}, tree_text
+    # every prerequisite of both depfiles has its own empty rule (gcc -MP), after the rule that names it
+    for d in (tmp_path / "out/manifest.json.d", tmp_path / "out/sub/b.frag.spv.d"):
+        rules = d.read_text().replace("\\\n", " ").splitlines()
+        head, deps = rules[0].split(": ", 1)
+        assert rules[1:] == [f"{p}:" for p in deps.split()], d.read_text()
     # relative inputs: relative depfiles, as before
     cli("build", "shaders", "-o", "rel", "--depfile", cwd=tmp_path, check_rc=0)
     assert (tmp_path / "rel/sub/b.frag.spv.d").read_text().startswith("rel/sub/b.frag.spv: shaders/sub/b.frag")
 
 
-def one_rule(tool: str, root: Path, cmd: str) -> None:
-    """The README's one rule per tree: ninja (restat) on OUT/manifest.json.d, make on a --stamp.
-    The rule echoes RAN when it runs the tool."""
-    if tool == "ninja":
-        (root / "build.ninja").write_text(
-            f"rule shaders\n  command = {cmd} && echo RAN\n  depfile = $out.d\n  restat = 1\n"
-            f"build {root}/out/manifest.json: shaders\n")   # named as the tool was given it
-    else:
-        (root / "Makefile").write_text(f"out/stamp:\n\t@{cmd} --stamp out/stamp && echo RAN\n"
-                                       "-include out/manifest.json.d\n")
+def doc_blocks(lang: str) -> list[str]:
+    """docs/build.md's fenced blocks in ``lang``: the tool's rule, then a step that consumes its outputs."""
+    return re.findall(rf"^```{lang}\n(.*?)^```", (REPO / "docs/build.md").read_text(), re.S | re.M)
 
 
-def run(tool: str, cwd: Path) -> str:
-    p = subprocess.run([tool] if tool == "ninja" else ["make", "--no-print-directory"], cwd=cwd,
-                       capture_output=True, text=True, timeout=300)
+def run(tool: str, cwd: Path, *goals: str) -> str:
+    env = dict(os.environ, PATH=f"{BIN}:{os.environ['PATH']}")
+    argv = [tool, *goals] if tool == "ninja" else ["make", "--no-print-directory", *goals]
+    p = subprocess.run(argv, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
     return p.stdout
 
 
-def settled_rule(tool, tmp_path, extra):
-    """The test tree with one rule for it: its first run runs the
-    tool, its second does not."""
-    tree(tmp_path)
-    cmd = f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache --depfile{extra}"
-    one_rule(tool, tmp_path, cmd)
-    time.sleep(0.02)
-    assert "RAN" in run(tool, tmp_path)
-    assert "RAN" not in run(tool, tmp_path)
+def test_the_readme_shows_the_documented_rules():
+    """Each make, ninja and CMake block of the README is one that these tests and tests/test_cmake.py run."""
+    readme = re.findall(r"^```(make|ninja|cmake)\n(.*?)^```", (REPO / "README.md").read_text(), re.S | re.M)
+    assert sorted({lang for lang, _ in readme}) == ["cmake", "make", "ninja"]
+    assert [(lang, text) for lang, text in readme if text not in doc_blocks(lang)] == []
 
 
 @pytest.mark.parametrize("tool", ["ninja", "make"])
-def test_one_rule_per_tree_settles(tmp_path, tool):
-    """ninja (restat) on OUT/manifest.json.d, make on a --stamp: the second
-    run does nothing, a header edit or a new shader runs the tool once."""
-    settled_rule(tool, tmp_path, "")
-    assert "RAN" not in run(tool, tmp_path)
+def test_the_documented_rules_never_go_stale(tmp_path, tool):
+    """docs/build.md's rules (README's too) run the tool on every build,
+    and its downstream step only when an output changed."""
+    rules = "".join(doc_blocks(tool))
+    (tmp_path / ("build.ninja" if tool == "ninja" else "Makefile")).write_text(rules)
+    write(tmp_path, {"shaders/common.glsl": "float f() { return 1.0; }\n", "shaders/a.frag": FRAG.format(e="f()"),
+                     "shaders/sub/b.frag": FRAG.format(e="f() * 2.0"), "himalaya-shaderc.toml": "",
+                     "shaders/alone.frag": "#version 450\nlayout(location = 0) out vec4 o;\n"
+                                           "void main() { o = vec4(1.0); }\n"})
+    (tmp_path / "build").mkdir()
+    out, packed, header = tmp_path / "build/shaders", tmp_path / "build/packed.json", tmp_path / "shaders/common.glsl"
+
+    def build() -> bool:
+        """One build of the step's goal; whether the step ran."""
+        before = packed.stat().st_mtime_ns if packed.exists() else None
+        run(tool, tmp_path, "build/packed.json")
+        assert packed.read_bytes() == (out / "manifest.json").read_bytes()
+        return packed.stat().st_mtime_ns != before
+
+    def spv() -> dict[str, bytes]:
+        return {p.relative_to(out).as_posix(): p.read_bytes() for p in sorted(out.rglob("*.spv"))}
+
+    assert build()
+    first = spv()
+    assert set(first) == {"a.frag.spv", "sub/b.frag.spv", "alone.frag.spv"}
+    assert not build()
+    # a header edit, then the header restored with its old mtime (cp -p): no stale output
+    shutil.copy2(header, tmp_path / "common.glsl.bak")
     time.sleep(0.02)
-    (tmp_path / "shaders/common.glsl").write_text("float f() { return 3.0; }\n")
-    assert "RAN" in run(tool, tmp_path)
-    assert "RAN" not in run(tool, tmp_path)
-    time.sleep(0.02)
-    write(tmp_path, {"shaders/sub/new.frag": FRAG.format(e="f() + 1.0")})
-    assert "RAN" in run(tool, tmp_path)
-    assert (tmp_path / "out/sub/new.frag.spv").is_file()
-    assert "RAN" not in run(tool, tmp_path)
+    header.write_text("float f() { return 3.0; }\n")
+    assert build()
+    assert {k for k, v in spv().items() if v != first[k]} == {"a.frag.spv", "sub/b.frag.spv"}
+    shutil.copy2(tmp_path / "common.glsl.bak", header)
+    assert build()
+    assert [k for k, v in spv().items() if v != first[k]] == [], "stale outputs after a cp -p restore"
+    # a comment-only edit and a README in the shader folder: the step does not run
+    (tmp_path / "shaders/a.frag").write_text("// the forward pass\n" + FRAG.format(e="f()"))
+    write(tmp_path, {"shaders/README.md": "shaders\n"})
+    assert not build() and spv() == first
+    # a deleted output is put back, and the step does not run (its bytes are what the step saw)
+    (out / "alone.frag.spv").unlink()
+    assert not build() and spv() == first
+    # a delete, then a folder rename: the step runs once, the build after it runs nothing downstream
+    (tmp_path / "shaders/alone.frag").unlink()
+    assert build() and set(spv()) == {"a.frag.spv", "sub/b.frag.spv"}
+    assert not build()
+    (tmp_path / "shaders/sub").rename(tmp_path / "shaders/fx")
+    assert build() and set(spv()) == {"a.frag.spv", "fx/b.frag.spv"}
+    assert not build()
 
 
 def test_stamp_only_after_success(tmp_path):
@@ -104,56 +137,3 @@ def test_stamp_only_after_success(tmp_path):
     os.utime(stamp, ns=(second, second))
 
 
-@pytest.mark.parametrize("tool", ["ninja", "make"])
-def test_deleted_prerequisites_rerun_the_tool(tmp_path, tool):
-    """The README's rules survive a deleted shader and a deleted shadowing
-    header: the depfiles carry gcc -MP-style empty rules, so make treats a
-    vanished prerequisite as changed instead of stopping, and ninja (1.11)
-    reads them too. Outputs follow: the removed shader's output goes, the
-    shader that used the shadowing header gets the value of the next root."""
-    write(tmp_path, {"shaders/a.frag": FRAG.format(e="f()"), "shaders/d.frag": FRAG.format(e="f() * 2.0"),
-                     "shaders/alone.frag": "#version 450\nlayout(location = 0) out vec4 o;\n"
-                                           "void main() { o = vec4(1.0); }\n",
-                     "inc0/common.glsl": "float f() { return 1.0; }\n",
-                     "inc1/common.glsl": "float f() { return 5.0; }\n"})
-    cmd = (f"{TOOL} {tmp_path}/shaders -o {tmp_path}/out --cache-dir {tmp_path}/cache -I {tmp_path}/inc0 "
-           f"-I {tmp_path}/inc1 --depfile")
-    one_rule(tool, tmp_path, cmd + " -q")
-    time.sleep(0.02)
-    assert "RAN" in run(tool, tmp_path)
-    assert "RAN" not in run(tool, tmp_path)
-    # a deleted shader: the tool runs, its output goes
-    (tmp_path / "shaders/d.frag").unlink()
-    assert "RAN" in run(tool, tmp_path)
-    assert not (tmp_path / "out/d.frag.spv").exists() and (tmp_path / "out/a.frag.spv").is_file()
-    assert "RAN" not in run(tool, tmp_path)
-    # a deleted shadowing header: the tool runs, a.frag now uses inc1's f()
-    (tmp_path / "inc0/common.glsl").unlink()
-    assert "RAN" in run(tool, tmp_path)
-    cli("build", "shaders", "-o", "fresh", "--cache-dir", "cache2", "-I", "inc1", cwd=tmp_path, check_rc=0)
-    assert (tmp_path / "out/a.frag.spv").read_bytes() == (tmp_path / "fresh/a.frag.spv").read_bytes()
-    assert "RAN" not in run(tool, tmp_path)
-    # every prerequisite of both depfiles has its own empty rule, after the rules that name it
-    for d in (tmp_path / "out/manifest.json.d", tmp_path / "out/a.frag.spv.d"):
-        rules = d.read_text().replace("\\\n", " ").splitlines()
-        head, deps = rules[0].split(": ", 1)
-        assert rules[1:] == [f"{p}:" for p in deps.split()], d.read_text()
-
-
-@pytest.mark.parametrize("tool", ["ninja", "make"])
-def test_a_deleted_or_tampered_output_reruns_the_tool(tmp_path, tool):
-    """The tree's depfile lists every output it vouches for among the
-    prerequisites, so make and ninja re-run the tool when one is deleted
-    or overwritten, and the tool puts the built output back; then the rule
-    settles again."""
-    settled_rule(tool, tmp_path, " -q")
-    good = (tmp_path / "out/sub/b.frag.spv").read_bytes()
-    (tmp_path / "out/sub/b.frag.spv").unlink()
-    assert "RAN" in run(tool, tmp_path)
-    assert (tmp_path / "out/sub/b.frag.spv").read_bytes() == good
-    assert "RAN" not in run(tool, tmp_path)
-    time.sleep(0.02)
-    (tmp_path / "out/sub/b.frag.spv").write_bytes(b"not SPIR-V")
-    assert "RAN" in run(tool, tmp_path)
-    assert (tmp_path / "out/sub/b.frag.spv").read_bytes() == good
-    assert "RAN" not in run(tool, tmp_path)
