@@ -137,25 +137,72 @@ class Needs:
     sample_counts: frozenset[tuple[str, int]] = frozenset()  # ("color"|"depth"|"stencil", n)
     ray_recursion: frozenset[int] = frozenset()     # maxPipelineRayRecursionDepth values
     formats: frozenset[tuple[str, str]] = frozenset()  # ("color"|"depth_stencil", format) attachments
+    limits: frozenset[tuple[str, int]] = frozenset()   # (device limit, the value it must reach)
 
     def __or__(self, other: "Needs") -> "Needs":
         return Needs(self.features | other.features, self.extensions | other.extensions,
                      self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts,
-                     self.ray_recursion | other.ray_recursion, self.formats | other.formats)
+                     self.ray_recursion | other.ray_recursion, self.formats | other.formats,
+                     self.limits | other.limits)
 
     def keys(self) -> set[str]:
         """Every requirement as one string, as the driver reports what it lacks."""
         return (set(self.features) | set(self.extensions) | {f"subgroup:{s}" for s in self.subgroup_ops}
                 | {f"samples:{k}:{n}" for k, n in self.sample_counts}
                 | {f"ray_recursion:{n}" for n in self.ray_recursion}
-                | {f"format:{u}:{f}" for u, f in self.formats})
+                | {f"format:{u}:{f}" for u, f in self.formats}
+                | {f"limit:{name}:{n}" for name, n in self.limits})
 
     def to_json(self) -> dict[str, list[object]]:
         return {"features": sorted(self.features), "extensions": sorted(self.extensions),
                 "subgroup_ops": sorted(self.subgroup_ops),
                 "sample_counts": sorted([list(s) for s in self.sample_counts]),
                 "ray_recursion": sorted(self.ray_recursion),
-                "formats": sorted([list(f) for f in self.formats])}
+                "formats": sorted([list(f) for f in self.formats]),
+                "limits": sorted([list(x) for x in self.limits])}
+
+
+# (stage, what spirv.stage_limits reports) -> the device limit it must not exceed
+# (VkPhysicalDeviceLimits, VkPhysicalDeviceMeshShaderPropertiesEXT); a [i] suffix is an array element
+STAGE_LIMITS = {
+    ("mesh", "output_vertices"): "maxMeshOutputVertices", ("mesh", "output_primitives"): "maxMeshOutputPrimitives",
+    ("mesh", "workgroup"): "maxMeshWorkGroupInvocations", ("mesh", "size"): "maxMeshWorkGroupSize",
+    ("task", "workgroup"): "maxTaskWorkGroupInvocations", ("task", "size"): "maxTaskWorkGroupSize",
+    ("task", "task_payload"): "maxTaskPayloadSize",
+    ("geometry", "output_vertices"): "maxGeometryOutputVertices",
+    ("geometry", "invocations"): "maxGeometryShaderInvocations",
+    ("tess_control", "output_vertices"): "maxTessellationPatchSize",
+}
+
+
+# what in a description or a shader asks for each limit
+LIMIT_SOURCES = {
+    "maxMeshOutputVertices": "the mesh shader's max_vertices",
+    "maxMeshOutputPrimitives": "the mesh shader's max_primitives",
+    "maxMeshWorkGroupInvocations": "the mesh shader's workgroup size",
+    "maxMeshWorkGroupSize": "the mesh shader's local_size",
+    "maxTaskWorkGroupInvocations": "the task shader's workgroup size",
+    "maxTaskWorkGroupSize": "the task shader's local_size",
+    "maxTaskPayloadSize": "the task shader's taskPayloadSharedEXT",
+    "maxGeometryOutputVertices": "the geometry shader's max_vertices",
+    "maxGeometryShaderInvocations": "the geometry shader's invocations",
+    "maxTessellationPatchSize": "patch_control_points or the tess_control shader's vertices",
+}
+
+
+def stage_limit_needs(stage: str, limits: dict[str, int]) -> set[tuple[str, int]]:
+    """(device limit, value) pairs a ``stage`` shader with ``limits``
+    (spirv.stage_limits) needs."""
+    out = set()
+    for what, n in limits.items():
+        name = STAGE_LIMITS.get((stage, what))
+        if name is not None:
+            out.add((name, n))
+    dims = [limits.get(f"local_size_{c}") for c in "xyz"]
+    if (stage, "size") in STAGE_LIMITS and all(d is not None for d in dims):
+        out.add((STAGE_LIMITS[(stage, "workgroup")], dims[0] * dims[1] * dims[2]))   # type: ignore[operator]
+        out.update((f"{STAGE_LIMITS[(stage, 'size')]}[{i}]", d) for i, d in enumerate(dims))   # type: ignore[misc]
+    return out
 
 
 def module_needs(capabilities: tuple[str, ...], execution_modes: tuple[str, ...]) -> tuple[set[str], set[str]]:
@@ -175,6 +222,7 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
     samples: set[tuple[str, int]] = set()
     recursion: set[int] = set()
     formats: set[tuple[str, str]] = set()
+    limits: set[tuple[str, int]] = set()
     for key in p.requires:
         if key.startswith("VK_"):
             exts.add(key)
@@ -190,6 +238,7 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
                 sub.add(f"{enums.STAGE_OF_EXT[s.stage.value]}:{SUBGROUP_OPS[cap]}")
         if s.variant in scalar:
             feats.add("v12.scalarBlockLayout")
+        limits |= stage_limit_needs(enums.STAGE_OF_EXT[s.stage.value], dict(r.limits))
     for layout in p.layouts:
         if layout.push_descriptor:
             exts.add("VK_KHR_push_descriptor")
@@ -206,31 +255,7 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
             if "update_unused_while_pending" in b.flags:
                 feats.add("v12.descriptorBindingUpdateUnusedWhilePending")
     if isinstance(p, GraphicsPipelineDesc):
-        feats.add("v13.dynamicRendering")
-        if p.fragment is not None and any("input_attachment" in r.kinds
-                                          for r in reflections[p.fragment.variant].resources):
-            # input attachments under dynamic rendering: Vulkan 1.4 core (dynamic rendering local read)
-            feats.add("v14.dynamicRenderingLocalRead")
-        for d in p.dynamic_states:
-            if d in enums.DYNAMIC_STATE_NEEDS:
-                ext, feat = enums.DYNAMIC_STATE_NEEDS[d]
-                exts.add(ext)
-                feats.add(feat)
-        formats.update(("color", f) for f in p.color_formats)
-        formats.update(("depth_stencil", f) for f in (p.depth_format, p.stencil_format) if f != "undefined")
-        if p.polygon_mode != "fill":
-            feats.add("core.fillModeNonSolid")
-        if p.samples > 1:
-            if p.color_formats:
-                samples.add(("color", p.samples))
-            if p.depth_format != "undefined":
-                samples.add(("depth", p.samples))
-            if p.stencil_format != "undefined":
-                samples.add(("stencil", p.samples))
-        if p.depth_bias is not None and p.depth_bias.clamp != 0.0 and "depth_bias" not in p.dynamic_states:
-            feats.add("core.depthBiasClamp")
-        if any(b.enable and b.src_color.startswith("src1") for b in p.blend):
-            feats.add("core.dualSrcBlend")
+        _graphics_needs(p, reflections, feats, exts, samples, formats, limits)
     if isinstance(p, RTPipelineDesc):
         feats.update(("rtp.rayTracingPipeline", "as.accelerationStructure", "v12.bufferDeviceAddress"))
         exts.update(RT_EXTENSIONS)
@@ -240,7 +265,45 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
         if ext:
             exts.add(ext)
     return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples), frozenset(recursion),
-                 frozenset(formats))
+                 frozenset(formats), frozenset(limits))
+
+
+def _graphics_needs(p: GraphicsPipelineDesc, reflections: dict[str, Reflection], feats: set[str], exts: set[str],
+                    samples: set[tuple[str, int]], formats: set[tuple[str, str]],
+                    limits: set[tuple[str, int]]) -> None:
+    """What a graphics pipeline's description needs, added to the sets."""
+    feats.add("v13.dynamicRendering")
+    # the stages' own features (their capabilities ask for them too)
+    for ref, feat in ((p.task, "mesh.taskShader"), (p.mesh, "mesh.meshShader"),
+                      (p.tess_control, "core.tessellationShader"), (p.geometry, "core.geometryShader")):
+        if ref is not None:
+            feats.add(feat)
+    if p.patch_control_points:
+        limits.add(("maxTessellationPatchSize", p.patch_control_points))
+    if p.fragment is not None and any("input_attachment" in r.kinds
+                                      for r in reflections[p.fragment.variant].resources):
+        # input attachments under dynamic rendering: Vulkan 1.4 core (dynamic rendering local read)
+        feats.add("v14.dynamicRenderingLocalRead")
+    for d in p.dynamic_states:
+        if d in enums.DYNAMIC_STATE_NEEDS:
+            ext, feat = enums.DYNAMIC_STATE_NEEDS[d]
+            exts.add(ext)
+            feats.add(feat)
+    formats.update(("color", f) for f in p.color_formats)
+    formats.update(("depth_stencil", f) for f in (p.depth_format, p.stencil_format) if f != "undefined")
+    if p.polygon_mode != "fill":
+        feats.add("core.fillModeNonSolid")
+    if p.samples > 1:
+        if p.color_formats:
+            samples.add(("color", p.samples))
+        if p.depth_format != "undefined":
+            samples.add(("depth", p.samples))
+        if p.stencil_format != "undefined":
+            samples.add(("stencil", p.samples))
+    if p.depth_bias is not None and p.depth_bias.clamp != 0.0 and "depth_bias" not in p.dynamic_states:
+        feats.add("core.depthBiasClamp")
+    if any(b.enable and b.src_color.startswith("src1") for b in p.blend):
+        feats.add("core.dualSrcBlend")
 
 
 @functools.lru_cache(maxsize=1)
@@ -287,6 +350,9 @@ def label(key: str) -> str:
     if key.startswith("format:"):
         _, usage, fmt = key.split(":")
         return f"format {fmt} as a {usage.replace('_', '-')} attachment"
+    if key.startswith("limit:"):
+        _, name, n = key.split(":")
+        return f"{name} >= {n}, which {LIMIT_SOURCES[name.split('[')[0]]} asks for"
     if key.startswith("ray_recursion:"):
         return f"ray recursion depth {key.split(':')[1]} (maxRayRecursionDepth)"
     if key.startswith("samples:"):

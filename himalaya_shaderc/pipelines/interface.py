@@ -160,19 +160,30 @@ def _recursion(p: RTPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
 
 def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[Finding]) -> list[str]:
     errors = []
-    vs = refl[p.vertex.variant]
-    attrs = {a.location: a for a in p.vertex_attributes}
-    for v in vs.inputs:
-        a = attrs.get(v.location)
-        if a is None:
-            errors.append(f"{p.vertex.rel}: vertex input location {v.location} ({v.type}) has no vertex attribute "
-                          f"(attributes: {', '.join(str(x) for x in sorted(attrs)) or 'none'})")
-        elif format_class(a.format) != v.base:
-            errors.append(f"{p.vertex.rel}: vertex input location {v.location} is {v.type} ({v.base}), but its "
-                          f"attribute format {a.format} is {format_class(a.format)}")
+    if p.vertex is not None:
+        vs = refl[p.vertex.variant]
+        attrs = {a.location: a for a in p.vertex_attributes}
+        for v in vs.inputs:
+            a = attrs.get(v.location)
+            if a is None:
+                errors.append(f"{p.vertex.rel}: vertex input location {v.location} ({v.type}) has no vertex "
+                              f"attribute (attributes: {', '.join(str(x) for x in sorted(attrs)) or 'none'})")
+            elif format_class(a.format) != v.base:
+                errors.append(f"{p.vertex.rel}: vertex input location {v.location} is {v.type} ({v.base}), but its "
+                              f"attribute format {a.format} is {format_class(a.format)}")
     if len(p.blend) != len(p.color_formats):
         errors.append(f"blend lists {len(p.blend)} attachment(s), but color_formats lists "
                       f"{len(p.color_formats)}")
+    stages = p.pre_raster()
+    # each stage reads what the one before it writes (task -> mesh: the payload)
+    for a, b in zip(stages, stages[1:]):
+        if a is p.task:
+            errors += _payload(a, b, refl)
+        else:
+            errors += _stage_interface(a, b, refl)
+    if p.mesh is not None and p.task is None and dict(refl[p.mesh.variant].limits).get("task_payload"):
+        errors.append(f"{p.mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload, but the pipeline "
+                      "has no task shader to write it (add task = \"...\")")
     if p.fragment is not None:
         fs = refl[p.fragment.variant]
         for o in fs.outputs:
@@ -188,25 +199,50 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[
             if i not in written:
                 notes.append(Finding("info", f"{p.fragment.rel}: colour attachment {i} ({fmt}) is not written "
                                              f"by the shader"))
-        produced = {v.location: v for v in vs.outputs}
-        # components written per location: several outputs may share one (layout(component = N))
-        width: dict[int, int] = {}
-        for v in vs.outputs:
-            width[v.location] = width.get(v.location, 0) + (components(v.type) or 4)
-        for i in fs.inputs:
-            src = produced.get(i.location)
-            if src is None:
-                errors.append(f"{p.fragment.rel}: fragment input location {i.location} ({i.type}) is not written "
-                              f"by {p.vertex.rel}")
-            elif src.base != i.base:
-                errors.append(f"{p.fragment.rel}: fragment input location {i.location} is {i.type}, but "
-                              f"{p.vertex.rel} writes {src.type}")
-            elif (components(i.type) or 0) > width[i.location]:
-                # an output may be wider than its input (the rest is unused), never narrower
-                errors.append(f"{p.fragment.rel}: fragment input location {i.location} is {i.type} "
-                              f"({components(i.type)} components), but {p.vertex.rel} writes {src.type} "
-                              f"({width[i.location]}): the fragment shader reads a component nothing writes")
+        errors += _stage_interface(stages[-1], p.fragment, refl)
     return errors
+
+
+def _stage_interface(src: ShaderRef, dst: ShaderRef, refl: dict[str, Reflection]) -> list[str]:
+    """The inputs of ``dst`` against the outputs of ``src``, the stage before
+    it, at each location: the same base type, and an output as wide as its
+    input or wider (per-vertex arrays compare by their element type)."""
+    errors = []
+    what = enums.STAGE_OF_EXT[dst.stage.value]
+    outputs = refl[src.variant].outputs
+    produced = {v.location: v for v in outputs}
+    # components written per location: several outputs may share one (layout(component = N))
+    width: dict[int, int] = {}
+    for v in outputs:
+        width[v.location] = width.get(v.location, 0) + (components(v.type) or 4)
+    for i in refl[dst.variant].inputs:
+        out = produced.get(i.location)
+        if out is None:
+            errors.append(f"{dst.rel}: {what} input location {i.location} ({i.type}) is not written "
+                          f"by {src.rel}")
+        elif out.base != i.base:
+            errors.append(f"{dst.rel}: {what} input location {i.location} is {i.type}, but "
+                          f"{src.rel} writes {out.type}")
+        elif (components(i.type) or 0) > width[i.location]:
+            # an output may be wider than its input (the rest is unused), never narrower
+            errors.append(f"{dst.rel}: {what} input location {i.location} is {i.type} "
+                          f"({components(i.type)} components), but {src.rel} writes {out.type} "
+                          f"({width[i.location]}): the {what} shader reads a component nothing writes")
+    return errors
+
+
+def _payload(task: ShaderRef, mesh: ShaderRef, refl: dict[str, Reflection]) -> list[str]:
+    """The mesh shader's taskPayloadSharedEXT against the task shader's: the
+    mesh shader reads what the task shader wrote, so their sizes agree."""
+    wrote = dict(refl[task.variant].limits).get("task_payload")
+    reads = dict(refl[mesh.variant].limits).get("task_payload")
+    if reads is None or wrote == reads:
+        return []
+    if wrote is None:
+        return [f"{mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload of {reads} bytes, but "
+                f"{task.rel} declares none"]
+    return [f"{mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload of {reads} bytes, but "
+            f"{task.rel} writes one of {wrote} bytes: declare the same payload in both"]
 
 
 def components(glsl_type: str) -> int | None:

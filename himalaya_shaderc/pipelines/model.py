@@ -122,7 +122,10 @@ class PipelineDesc:
 
 @dataclasses.dataclass(frozen=True)
 class GraphicsPipelineDesc(PipelineDesc):
-    vertex: ShaderRef
+    """A raster pipeline: vertex input and a vertex shader (with optional
+    tessellation and geometry stages), or a mesh shader (with an optional
+    task shader) instead; then an optional fragment shader."""
+    vertex: ShaderRef | None                    # None: a mesh pipeline
     fragment: ShaderRef | None
     vertex_bindings: tuple[VertexBinding, ...]
     vertex_attributes: tuple[VertexAttribute, ...]
@@ -140,9 +143,20 @@ class GraphicsPipelineDesc(PipelineDesc):
     depth_write: bool
     depth_compare_op: str
     depth_bias: DepthBias | None = None   # None: depthBiasEnable is false
+    tess_control: ShaderRef | None = None
+    tess_evaluation: ShaderRef | None = None
+    geometry: ShaderRef | None = None
+    task: ShaderRef | None = None
+    mesh: ShaderRef | None = None
+    patch_control_points: int = 0        # tessellation: the static count (0 without tessellation)
+
+    def pre_raster(self) -> tuple[ShaderRef, ...]:
+        """The stages before rasterization, in pipeline order."""
+        return tuple(s for s in (self.task, self.mesh, self.vertex, self.tess_control, self.tess_evaluation,
+                                 self.geometry) if s is not None)
 
     def shaders(self) -> tuple[ShaderRef, ...]:
-        return (self.vertex,) + ((self.fragment,) if self.fragment else ())
+        return self.pre_raster() + ((self.fragment,) if self.fragment else ())
 
 
 @dataclasses.dataclass(frozen=True)

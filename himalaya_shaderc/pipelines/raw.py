@@ -23,7 +23,8 @@ LAYOUT_KEYS = ("bindings", "push_descriptor", "requires")
 BINDING_KEYS = ("binding", "type", "count", "stages", "flags")
 PUSH_KEYS = ("stages", "offset", "size")
 COMMON_KEYS = ("name", "extends", "requires", "layouts", "push_constants")
-GRAPHICS_KEYS = COMMON_KEYS + ("vertex", "fragment", "vertex_bindings", "vertex_attributes", "topology",
+GRAPHICS_KEYS = COMMON_KEYS + ("vertex", "tess_control", "tess_evaluation", "geometry", "task", "mesh",
+                               "patch_control_points", "fragment", "vertex_bindings", "vertex_attributes", "topology",
                                "samples", "color_formats", "depth_format", "stencil_format", "blend",
                                "dynamic_states", "cull_mode", "front_face", "polygon_mode", "depth_test",
                                "depth_write", "depth_compare_op", "depth_bias")

@@ -9,7 +9,7 @@ from typing import Any, Callable
 from ..config import did_you_mean
 from ..stages import ShaderStage
 from . import enums
-from .model import (BindingDesc, BlendAttachment, ComputePipelineDesc, DepthBias, GraphicsPipelineDesc, HitGroup,
+from .model import (BindingDesc, ShaderRef, BlendAttachment, ComputePipelineDesc, DepthBias, GraphicsPipelineDesc, HitGroup,
                     PipelineDesc, PushConstantRange, RTPipelineDesc, SetLayoutDesc, VertexAttribute, VertexBinding)
 from .raw import (BINDING_KEYS, BLEND_KEYS, COMPUTE_KEYS, DEPTH_BIAS_KEYS, GRAPHICS_KEYS, HIT_KEYS, LAYOUT_KEYS,
                   MAX_U32, PUSH_KEYS, RT_KEYS, SAMPLE_COUNTS, SWAPCHAIN_FORMATS, VA_KEYS, VB_KEYS, Ctx, check_keys,
@@ -93,12 +93,13 @@ def _graphics(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
               layouts: dict[str, SetLayoutDesc]) -> list[GraphicsPipelineDesc]:
     check_keys(ctx, t, GRAPHICS_KEYS, line, name, "a graphics pipeline")
     sets, ranges = _common(ctx, t, line, name, layouts)
-    if "vertex" not in t:
-        raise ctx.error("missing required key 'vertex' (the vertex shader)", line, name)
-    vertex = read_shader(ctx, t["vertex"], "vertex", line, name, (ShaderStage.VERTEX,))
-    fragment = None
-    if "fragment" in t:
-        fragment = read_shader(ctx, t["fragment"], "fragment", line, name, (ShaderStage.FRAGMENT,))
+    stages = _raster_stages(ctx, t, line, name)
+    vertex, fragment = stages["vertex"], stages["fragment"]
+    if stages["mesh"] is not None:
+        for key in ("vertex_bindings", "vertex_attributes", "topology"):
+            if key in t:
+                raise ctx.error(f"a mesh pipeline has no vertex input: remove '{key}'", ctx.key_line(key, line),
+                                name, key, hint="the mesh shader writes its own vertices and primitives")
     formats = enums.format_names()
     vbs, vas = _vertex_input(ctx, t, line, name, formats)
     counts, sample_set = _samples(ctx, t, line, name)
@@ -106,17 +107,84 @@ def _graphics(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
     blend = _blend(ctx, t, line, name, color)
     dyn = enum_list(ctx, t, "dynamic_states", enums.DYNAMIC_STATES, line, name, list(enums.DEFAULT_DYNAMIC_STATES))
     bias = _depth_bias(ctx, t, line, name)
+    topology = enum(ctx, t, "topology", enums.TOPOLOGIES, line, name,
+                    "patch_list" if stages["tess_control"] else "triangle_list")
+    points = _patch_control_points(ctx, t, line, name, stages, topology, dyn)
+    if stages["mesh"] is not None:
+        for d in dyn:
+            if d in MESH_FORBIDDEN_DYNAMIC:
+                raise ctx.error(f"a mesh pipeline has no vertex input: dynamic state '{d}' is not allowed",
+                                ctx.key_line("dynamic_states", line), name, "dynamic_states")
     base = GraphicsPipelineDesc(
         name, "graphics", sets, ranges, line, vertex, fragment, vbs, vas,
-        enum(ctx, t, "topology", enums.TOPOLOGIES, line, name, "triangle_list"), counts[0], color, depth, stencil,
-        blend, dyn,
+        topology, counts[0], color, depth, stencil, blend, dyn,
         enum(ctx, t, "cull_mode", enums.CULL_MODES, line, name, "back"),
         enum(ctx, t, "front_face", enums.FRONT_FACES, line, name, "counter_clockwise"),
         enum(ctx, t, "polygon_mode", enums.POLYGON_MODES, line, name, "fill"),
         typed(ctx, t, "depth_test", (bool,), line, name, depth != "undefined"),
         typed(ctx, t, "depth_write", (bool,), line, name, depth != "undefined"),
-        enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"), bias)
+        enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"), bias,
+        stages["tess_control"], stages["tess_evaluation"], stages["geometry"], stages["task"], stages["mesh"],
+        points)
     return _expand(base, counts if sample_set else None)
+
+
+# VUID-VkGraphicsPipelineCreateInfo-pDynamicStates-07065/07066/07067: vertex input state with a mesh shader
+MESH_FORBIDDEN_DYNAMIC = ("vertex_input", "vertex_input_binding_stride", "primitive_topology",
+                          "primitive_restart_enable", "patch_control_points")
+# graphics shader key -> its stage; the pre-rasterization keys in pipeline order
+RASTER_STAGES = {"task": ShaderStage.TASK, "mesh": ShaderStage.MESH, "vertex": ShaderStage.VERTEX,
+                 "tess_control": ShaderStage.TESS_CONTROL, "tess_evaluation": ShaderStage.TESS_EVALUATION,
+                 "geometry": ShaderStage.GEOMETRY, "fragment": ShaderStage.FRAGMENT}
+
+
+def _raster_stages(ctx: Ctx, t: dict[str, Any], line: int | None, name: str) -> dict[str, ShaderRef | None]:
+    """The shaders of a graphics pipeline by key, in the combinations Vulkan
+    allows: a vertex shader (tessellation control and evaluation together,
+    geometry optional) or a mesh shader (task optional), never both."""
+    out = {key: read_shader(ctx, t[key], key, line, name, (stage,)) if key in t else None
+           for key, stage in RASTER_STAGES.items()}
+    if out["mesh"] is not None:
+        for key in ("vertex", "tess_control", "tess_evaluation", "geometry"):
+            if out[key] is not None:
+                raise ctx.error(f"a mesh pipeline cannot have a '{key}' shader: the mesh shader replaces the "
+                                "vertex, tessellation and geometry stages", ctx.key_line(key, line), name, key)
+    elif out["task"] is not None:
+        raise ctx.error("a task shader needs a 'mesh' shader beside it", ctx.key_line("task", line), name, "task",
+                        hint='add mesh = "path/to/shader.mesh"')
+    elif out["vertex"] is None:
+        raise ctx.error("missing required key 'vertex' (the vertex shader), or 'mesh' for a mesh pipeline",
+                        line, name)
+    for have, need in (("tess_evaluation", "tess_control"), ("tess_control", "tess_evaluation")):
+        if out[have] is not None and out[need] is None:
+            raise ctx.error(f"a '{have}' shader needs a '{need}' shader: tessellation uses both",
+                            ctx.key_line(have, line), name, have)
+    return out
+
+
+def _patch_control_points(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
+                          stages: dict[str, ShaderRef | None], topology: str, dyn: tuple[str, ...]) -> int:
+    """``patch_control_points``: the vertices of each patch, for tessellation
+    only; with the patch_control_points dynamic state the command buffer sets
+    it instead (the static value is then ignored)."""
+    tess = stages["tess_control"] is not None
+    if tess and topology != "patch_list":
+        raise ctx.error(f"a tessellation pipeline draws patches: topology must be 'patch_list', not '{topology}'",
+                        ctx.key_line("topology", line), name, "topology")
+    if not tess and topology == "patch_list":
+        raise ctx.error("topology 'patch_list' needs tessellation shaders (tess_control and tess_evaluation)",
+                        ctx.key_line("topology", line), name, "topology")
+    if not tess:
+        if "patch_control_points" in t:
+            raise ctx.error("'patch_control_points' is for tessellation pipelines only",
+                            ctx.key_line("patch_control_points", line), name, "patch_control_points")
+        return 0
+    if "patch_control_points" not in t and "patch_control_points" not in dyn:
+        raise ctx.error("a tessellation pipeline needs 'patch_control_points' (the vertices of each patch), or "
+                        "the patch_control_points dynamic state", line, name, "patch_control_points",
+                        hint="patch_control_points = 3 for triangle patches")
+    # 0: set by the command buffer only
+    return uint(ctx, t, "patch_control_points", line, name, 0, minimum=1) if "patch_control_points" in t else 0
 
 
 def _vertex_input(ctx: Ctx, t: dict[str, Any], line: int | None, name: str, formats: tuple[str, ...]

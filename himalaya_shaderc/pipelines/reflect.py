@@ -22,9 +22,9 @@ from typing import Any, Callable
 from ..cache.files import atomic_write, content_digest
 from ..cache.layout import CacheLayout
 from ..errors import EnvironmentError_
-from .spirv import ShaderCall, static_use
+from .spirv import ShaderCall, stage_limits, static_use
 
-REFLECT_FORMAT = 6
+REFLECT_FORMAT = 7
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {
@@ -101,6 +101,7 @@ class Reflection:
     scalar_layout: bool = False   # valid only with scalar block layout
     calls: tuple[ShaderCall, ...] = ()   # traceRayEXT / executeCallableEXT calls
     execution_modes: tuple[str, ...] = ()   # those in EXECUTION_MODE_NAMES
+    limits: tuple[tuple[str, int], ...] = ()   # spirv.stage_limits: what the device's limits must allow
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -113,7 +114,8 @@ class Reflection:
                    tuple(InterfaceVar(**v) for v in d["inputs"]), tuple(InterfaceVar(**v) for v in d["outputs"]),
                    tuple((int(a), str(b)) for a, b in d["spec_constants"]), tuple(d["capabilities"]),
                    tuple(d["extensions"]), bool(d.get("scalar_layout", False)),
-                   tuple(ShaderCall(**c) for c in d.get("calls", [])), tuple(d.get("execution_modes", ())))
+                   tuple(ShaderCall(**c) for c in d.get("calls", [])), tuple(d.get("execution_modes", ())),
+                   tuple((str(k), int(v)) for k, v in d.get("limits", ())))
 
 
 # ------------------------------------------------------------ SPIR-V header
@@ -258,7 +260,7 @@ def _parse(data: dict[str, Any], spirv: bytes) -> Reflection:
     return Reflection(entry.get("mode", ""), tuple(sorted(resources, key=lambda r: (r.set, r.binding))),
                       tuple(push), tuple(sorted(inputs, key=lambda v: v.location)),
                       tuple(sorted(outputs, key=lambda v: v.location)), specs, caps, exts, calls=use.calls,
-                      execution_modes=modes)
+                      execution_modes=modes, limits=tuple(sorted(stage_limits(spirv).items())))
 
 
 class Reflector:

@@ -133,6 +133,16 @@ def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
     ``{"kind", "size"}``, the size in bytes with members packed without
     padding (these interfaces carry no explicit layout, and GLSL's payload
     locations do not reach SPIR-V)."""
+    out = [{"kind": RAY_STORAGE[sc], "size": size} for sc, size in declared_sizes(spirv, set(RAY_STORAGE))]
+    return sorted(out, key=lambda d: (d["kind"], d["size"]))
+
+
+STORAGE_TASK_PAYLOAD = 5402   # TaskPayloadWorkgroupEXT: taskPayloadSharedEXT
+
+
+def declared_sizes(spirv: bytes, storages: set[int]) -> list[tuple[int, int]]:
+    """(storage class, size in bytes) of each variable in ``storages``, its
+    members packed without padding."""
     scalars: dict[int, int] = {}                 # type id -> bytes
     composite: dict[int, tuple[str, list[int]]] = {}
     constants: dict[int, int] = {}
@@ -153,7 +163,7 @@ def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
             pointers[w[0]] = w[2]
         elif op == OP_CONSTANT and len(w) >= 3:  # type id value
             constants[w[1]] = w[2]
-        elif op == OP_VARIABLE and len(w) >= 3 and w[2] in RAY_STORAGE:   # type id storage
+        elif op == OP_VARIABLE and len(w) >= 3 and w[2] in storages:   # type id storage
             found.append((w[2], w[0]))
 
     def size(t: int, depth: int = 0) -> int:
@@ -168,5 +178,26 @@ def ray_interfaces(spirv: bytes) -> list[dict[str, Any]]:
             return size(parts[0], depth + 1) * constants.get(parts[1], 0)
         return sum(size(m, depth + 1) for m in parts)
 
-    out = [{"kind": RAY_STORAGE[sc], "size": size(pointers.get(ptr, 0))} for sc, ptr in found]
-    return sorted(out, key=lambda d: (d["kind"], d["size"]))
+    return [(sc, size(pointers.get(ptr, 0))) for sc, ptr in found]
+
+
+# execution modes with the literals a device limits (SPIR-V spec, section 3.6)
+EXECUTION_LIMITS = {0: "invocations", 26: "output_vertices", 5270: "output_primitives"}
+
+
+def stage_limits(spirv: bytes) -> dict[str, int]:
+    """What a module's execution modes ask of the device's limits: geometry
+    ``invocations``, ``output_vertices`` (geometry, tessellation control,
+    mesh), ``output_primitives`` (mesh), the literal ``local_size_x/y/z`` and
+    the ``task_payload`` size in bytes of a task or mesh shader."""
+    out: dict[str, int] = {}
+    for op, w in instructions(spirv):
+        if op == 16 and len(w) >= 3:             # OpExecutionMode entry mode literals
+            if w[1] in EXECUTION_LIMITS:
+                out[EXECUTION_LIMITS[w[1]]] = w[2]
+            elif w[1] == 17 and len(w) == 5:     # LocalSize x y z
+                out.update(zip(("local_size_x", "local_size_y", "local_size_z"), w[2:5]))
+    payload = declared_sizes(spirv, {STORAGE_TASK_PAYLOAD})
+    if payload:
+        out["task_payload"] = payload[0][1]
+    return out

@@ -156,8 +156,10 @@ class Device:
     def _describe(self, pd: Any) -> dict[str, Any]:
         keep: list[Any] = []
         drv = new(keep, "VkPhysicalDeviceDriverProperties", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_DRIVER_PROPERTIES")
+        mesh = new(keep, "VkPhysicalDeviceMeshShaderPropertiesEXT",
+                   "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_MESH_SHADER_PROPERTIES_EXT", pNext=drv)
         rt = new(keep, "VkPhysicalDeviceRayTracingPipelinePropertiesKHR",
-                 "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_PROPERTIES_KHR", pNext=drv)
+                 "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_PROPERTIES_KHR", pNext=mesh)
         v11 = new(keep, "VkPhysicalDeviceVulkan11Properties",
                   "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_1_PROPERTIES", pNext=rt)
         props = new(keep, "VkPhysicalDeviceProperties2", "VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2",
@@ -177,7 +179,8 @@ class Device:
                 "subgroup": {"stages": v11.subgroupSupportedStages, "ops": v11.subgroupSupportedOperations},
                 "samples": {"color": lim.framebufferColorSampleCounts, "depth": lim.framebufferDepthSampleCounts,
                             "stencil": lim.framebufferStencilSampleCounts},
-                "max_push_constants": lim.maxPushConstantsSize, "max_bound_sets": lim.maxBoundDescriptorSets}
+                "max_push_constants": lim.maxPushConstantsSize, "max_bound_sets": lim.maxBoundDescriptorSets,
+                "limits": _limits(lim, mesh)}
 
     # ---------------------------------------------------------- features
     def _extensions(self) -> set[str]:
@@ -234,6 +237,10 @@ class Device:
             lib.vkGetPhysicalDeviceFormatProperties(self.physical, enums.value("VK_FORMAT_", fmt), fp)
             if not fp.optimalTilingFeatures & bits[usage]:
                 missing.add(f"format:{usage}:{fmt}")
+        for name, n in needs.limits:
+            have = self.info["limits"].get(name, 0)
+            if have and n > have:   # 0: the device lacks the stage, which its feature says
+                missing.add(f"limit:{name}:{n}")
         for depth in needs.ray_recursion:
             if depth > self.info["sbt"]["max_recursion"]:
                 missing.add(f"ray_recursion:{depth}")
@@ -285,3 +292,18 @@ class Device:
                           lib.vkGetInstanceProcAddr(self.instance, b"vkDestroyDebugUtilsMessengerEXT"))
             fn(self.instance, self.messenger, ffi.NULL)
         lib.vkDestroyInstance(self.instance, ffi.NULL)
+
+
+def _limits(lim: Any, mesh: Any) -> dict[str, int]:
+    """The limits features.STAGE_LIMITS names, an array's elements as NAME[i]."""
+    from ..features import STAGE_LIMITS
+
+    out: dict[str, int] = {}
+    for name in set(STAGE_LIMITS.values()):
+        src = mesh if name.startswith(("maxMesh", "maxTask")) else lim
+        v = getattr(src, name)
+        if isinstance(v, int):
+            out[name] = v
+        else:
+            out.update((f"{name}[{i}]", int(v[i])) for i in range(3))
+    return out

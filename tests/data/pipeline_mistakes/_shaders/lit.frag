@@ -1,0 +1,5 @@
+#version 460
+layout(location = 0) in vec3 color;
+layout(location = 1) in vec3 normal;
+layout(location = 0) out vec4 out_color;
+void main() { out_color = vec4(color * normal.z, 1.0); }
