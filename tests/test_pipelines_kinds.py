@@ -78,3 +78,132 @@ def test_planted_mistake(tmp_path: Path, case: str) -> None:
         assert any(t.endswith(expect["message"]) for t in texts), texts
         if verdict == "failed":   # known invalid: never given to the driver
             assert res[name]["driver_seconds"] == 0.0
+
+
+# corpus sample -> `pipelines init` arguments for each pipeline of its description in tests/data
+INIT = {
+    "meshshader": {"meshshader": ("--task", "meshshader.task", "--mesh", "meshshader.mesh",
+                                  "--fragment", "meshshader.frag")},
+    "geometryshader": {"normal_debug": ("--vertex", "base.vert", "--geometry", "normaldebug.geom",
+                                        "--fragment", "base.frag")},
+    "viewportarray": {"scene": ("--vertex", "scene.vert", "--geometry", "multiview.geom", "--fragment", "scene.frag")},
+    "tessellation": {n: ("--vertex", "base.vert", "--tess-control", f"{n}.tesc", "--tess-evaluation", f"{n}.tese",
+                         "--fragment", "base.frag") for n in ("pntriangles", "passthrough")},
+    "displacement": {"displacement": ("--vertex", "base.vert", "--tess-control", "displacement.tesc",
+                                      "--tess-evaluation", "displacement.tese", "--fragment", "base.frag")},
+}
+STAGE_KEYS = ("task", "mesh", "vertex", "tess_control", "tess_evaluation", "geometry", "fragment")
+
+
+@pytest.mark.parametrize("sample", sorted(INIT))
+def test_init_writes_the_corpus_sample_as_described(tmp_path: Path, sample: str) -> None:
+    """`pipelines init` on the sample's shaders: the stages, vertex input and
+    patch size of the description written by hand, and ok on lavapipe."""
+    folder = corpus_sample(tmp_path, sample)
+    for name, args in INIT[sample].items():
+        cli("pipelines", "init", "--graphics", name, *args, "--output-file", "init.toml", cwd=folder, check_rc=0)
+    assert {n: r["status"] for n, r in verdicts(folder, "init.toml", rc=0).items()} == SAMPLES[sample]
+    written = {p["name"]: p for p in tomllib.loads((folder / "init.toml").read_text())["graphics"]}
+    hand = tomllib.loads((folder / "pipelines.toml").read_text())
+    for p in hand["graphics"]:
+        full = {**hand.get("templates", {}).get(p.get("extends", ""), {}), **p}
+        got = written[p["name"]]
+        assert {k: got.get(k) for k in STAGE_KEYS} == {k: full.get(k) for k in STAGE_KEYS}
+        # (displacement's hand description sets the patch size by the command buffer instead)
+        for key in ("vertex_bindings", "vertex_attributes", "patch_control_points"):
+            if key in full:
+                assert got.get(key) == full[key], (p["name"], key)
+
+
+NIAGARA_HEADER = """// shared between the task and mesh shaders (a header in another folder, as a renderer's common/)
+#define TASK_WGSIZE 32
+#define MESH_WGSIZE 64
+#define MESH_MAXVTX 64
+#define MESH_MAXTRI 96
+struct Meshlet { vec4 cone; uint vertexOffset; uint triangleOffset; uint vertexCount; uint triangleCount; };
+struct MeshDraw { vec4 position_scale; uint meshletOffset; uint meshletCount; uint vertexOffset; uint pad; };
+struct Vertex { float vx, vy, vz; uint nxyz; };
+struct TaskPayload { uint drawId; uint meshletIndices[TASK_WGSIZE]; };
+"""
+NIAGARA_TASK = """#version 460
+#extension GL_EXT_mesh_shader : require
+#extension GL_GOOGLE_include_directive : require
+#include "../common/mesh.h"
+layout(local_size_x = TASK_WGSIZE) in;
+layout(push_constant) uniform Globals { mat4 projection; uint drawCount; } globals;
+layout(binding = 0) readonly buffer Draws { MeshDraw draws[]; };
+layout(binding = 1) readonly buffer Meshlets { Meshlet meshlets[]; };
+taskPayloadSharedEXT TaskPayload payload;
+shared uint count;
+void main() {
+    uint drawId = min(gl_WorkGroupID.y, globals.drawCount - 1);
+    uint mi = gl_GlobalInvocationID.x;
+    if (gl_LocalInvocationIndex == 0) count = 0;
+    barrier();
+    if (mi < draws[drawId].meshletCount && meshlets[draws[drawId].meshletOffset + mi].cone.w > -1.0) {
+        uint slot = atomicAdd(count, 1);
+        payload.meshletIndices[slot] = mi;
+    }
+    payload.drawId = drawId;
+    barrier();
+    EmitMeshTasksEXT(count, 1, 1);
+}
+"""
+NIAGARA_MESH = """#version 460
+#extension GL_EXT_mesh_shader : require
+#extension GL_GOOGLE_include_directive : require
+#include "../common/mesh.h"
+layout(local_size_x = MESH_WGSIZE) in;
+layout(triangles, max_vertices = MESH_MAXVTX, max_primitives = MESH_MAXTRI) out;
+layout(push_constant) uniform Globals { mat4 projection; uint drawCount; } globals;
+layout(binding = 0) readonly buffer Draws { MeshDraw draws[]; };
+layout(binding = 1) readonly buffer Meshlets { Meshlet meshlets[]; };
+layout(binding = 2) readonly buffer MeshletData { uint meshletData[]; };
+layout(binding = 3) readonly buffer Vertices { Vertex vertices[]; };
+taskPayloadSharedEXT TaskPayload payload;
+layout(location = 0) out vec4 color[];
+void main() {
+    MeshDraw draw = draws[payload.drawId];
+    Meshlet m = meshlets[draw.meshletOffset + payload.meshletIndices[gl_WorkGroupID.x]];
+    SetMeshOutputsEXT(m.vertexCount, m.triangleCount);
+    uint i = gl_LocalInvocationIndex;
+    if (i < m.vertexCount) {
+        Vertex v = vertices[draw.vertexOffset + meshletData[m.vertexOffset + i]];
+        gl_MeshVerticesEXT[i].gl_Position = globals.projection * vec4(v.vx, v.vy, v.vz, 1.0);
+        color[i] = unpackUnorm4x8(v.nxyz);
+    }
+    for (uint t = i; t < m.triangleCount; t += MESH_WGSIZE) {
+        uint packed = meshletData[m.triangleOffset + t];
+        gl_PrimitiveTriangleIndicesEXT[t] = uvec3(packed & 0xff, (packed >> 8) & 0xff, (packed >> 16) & 0xff);
+    }
+}
+"""
+NIAGARA_FRAG = """#version 460
+layout(location = 0) in vec4 color;
+layout(location = 0) out vec4 outputColor;
+void main() { outputColor = color; }
+"""
+
+
+def test_init_mesh_pipeline_of_a_renderer_with_its_own_layout(tmp_path: Path) -> None:
+    """A mesh pipeline shaped like niagara's main pass: *.mesh.glsl naming,
+    a header shared by the task and mesh shaders in another folder, a
+    payload, storage buffers and push constants read by both."""
+    from support import write
+
+    write(tmp_path, {"src/common/mesh.h": NIAGARA_HEADER, "src/shaders/meshlet.task.glsl": NIAGARA_TASK,
+                     "src/shaders/meshlet.mesh.glsl": NIAGARA_MESH, "src/shaders/mesh.frag.glsl": NIAGARA_FRAG})
+    cli("pipelines", "init", "--graphics", "main", "--task", "src/shaders/meshlet.task.glsl",
+        "--mesh", "src/shaders/meshlet.mesh.glsl", "--fragment", "src/shaders/mesh.frag.glsl",
+        "--output-file", "src/pipelines.toml", cwd=tmp_path, check_rc=0)
+    doc = tomllib.loads((tmp_path / "src" / "pipelines.toml").read_text())
+    main = doc["graphics"][0]
+    assert (main["task"], main["mesh"]) == ("shaders/meshlet.task.glsl", "shaders/meshlet.mesh.glsl")
+    assert "vertex" not in main and "vertex_attributes" not in main
+    # the bytes each stage reads: the projection (mesh), the draw count (task)
+    assert main["push_constants"] == [{"stages": ["mesh"], "offset": 0, "size": 64},
+                                      {"stages": ["task"], "offset": 64, "size": 4}]
+    set0 = {b["binding"]: b["stages"] for b in doc["layouts"][main["layouts"][0]]["bindings"]}
+    assert set0 == {0: ["task", "mesh"], 1: ["task", "mesh"], 2: ["mesh"], 3: ["mesh"]}
+    res = verdicts(tmp_path, "src/pipelines.toml", rc=0)
+    assert res["main"]["status"] == "ok", res

@@ -92,12 +92,19 @@ def _print_shader(s: dict, verbose: bool) -> None:  # type: ignore[type-arg]
 
 
 @click.command("init", epilog=EXIT_TABLE)
-@click.option("--graphics", metavar="NAME", help="a graphics pipeline named NAME (with --vertex, --fragment)")
+@click.option("--graphics", metavar="NAME",
+              help="a graphics pipeline named NAME (with --vertex, --tess-control, --tess-evaluation, --geometry, "
+                   "--fragment; or --task, --mesh, --fragment)")
 @click.option("--compute", metavar="NAME", help="a compute pipeline named NAME (with --shader)")
 @click.option("--ray-tracing", metavar="NAME",
               help="a ray tracing pipeline named NAME (with --raygen, --miss, --closest-hit, --any-hit, --intersection, "
                    "--callable)")
 @click.option("--vertex", type=click.Path(path_type=Path), help="vertex shader")
+@click.option("--tess-control", type=click.Path(path_type=Path), help="tessellation control shader")
+@click.option("--tess-evaluation", type=click.Path(path_type=Path), help="tessellation evaluation shader")
+@click.option("--geometry", type=click.Path(path_type=Path), help="geometry shader")
+@click.option("--task", type=click.Path(path_type=Path), help="task shader (with --mesh)")
+@click.option("--mesh", type=click.Path(path_type=Path), help="mesh shader (instead of --vertex)")
 @click.option("--fragment", type=click.Path(path_type=Path), help="fragment shader")
 @click.option("--shader", type=click.Path(path_type=Path), help="compute shader")
 @click.option("--raygen", type=click.Path(path_type=Path), help="ray generation shader")
@@ -117,7 +124,8 @@ def _print_shader(s: dict, verbose: bool) -> None:  # type: ignore[type-arg]
                    "and includes are found from it, as `pipelines` does [the --output-file's folder, else here]")
 @table_options("cache_dir", "profile", "target_env", "engine", profile="shader build profile [{default}]",
                engine="[{default}]")
-def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, raygen, miss, closest_hit,  # type: ignore[no-untyped-def]
+def pipelines_init(graphics, compute, ray_tracing, vertex, tess_control, tess_evaluation, geometry, task, mesh,
+                   fragment, shader, raygen, miss, closest_hit,  # type: ignore[no-untyped-def]
                    any_hit, intersection, callables, output_file, define, root, cache_dir, profile, target_env, engine):
     """Write the pipelines.toml entry of one pipeline from its shaders:
     layouts merged across stages, push-constant ranges per stage, packed
@@ -135,7 +143,9 @@ def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, ray
         if len(kinds) != 1:
             raise UsageError("name exactly one pipeline: --graphics NAME, --compute NAME or --ray-tracing NAME")
         kind, name = kinds[0]
-        given = {"vertex": vertex, "fragment": fragment, "shader": shader, "raygen": raygen,
+        given = {"task": task, "mesh": mesh, "vertex": vertex, "tess_control": tess_control,
+                 "tess_evaluation": tess_evaluation, "geometry": geometry, "fragment": fragment, "shader": shader,
+                 "raygen": raygen,
                  "closest_hit": closest_hit, "any_hit": any_hit, "intersection": intersection}
         shaders = ([(role, p) for role, p in given.items() if p is not None] + [("miss", m) for m in miss]
                    + [("callable", c) for c in callables])
@@ -145,9 +155,18 @@ def pipelines_init(graphics, compute, ray_tracing, vertex, fragment, shader, ray
         if wrong:
             raise UsageError(f"a {kind.replace('_', ' ')} pipeline takes no --{wrong[0].replace('_', '-')}; "
                              f"its shaders: {', '.join('--' + r.replace('_', '-') for r in ROLES[kind])}")
-        required = {"graphics": "vertex", "compute": "shader", "ray_tracing": "raygen"}[kind]
+        required = {"graphics": "mesh" if mesh or task else "vertex", "compute": "shader",
+                    "ray_tracing": "raygen"}[kind]
         if given[required] is None:
-            raise UsageError(f"a {kind.replace('_', ' ')} pipeline needs --{required}")
+            raise UsageError(f"a {kind.replace('_', ' ')} pipeline needs --{required}"
+                             + (" (or --mesh, with --task)" if required == "vertex" else ""))
+        if mesh or task:
+            both = [r for r in ("vertex", "tess_control", "tess_evaluation", "geometry") if given[r] is not None]
+            if both:
+                raise UsageError(f"a mesh pipeline takes no --{both[0].replace('_', '-')}: the mesh shader replaces "
+                                 "the vertex, tessellation and geometry stages")
+        if (tess_control is None) != (tess_evaluation is None):
+            raise UsageError("tessellation takes both --tess-control and --tess-evaluation")
         if output_file is not None:
             check_output_file(output_file)
         if root is not None and output_file is not None and root.resolve() != output_file.parent.resolve():

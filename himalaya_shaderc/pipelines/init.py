@@ -8,7 +8,10 @@ its shaders' reflections (reflection.py's documents).
   those stages (a push-descriptor layout only for one set of a pipeline);
 - push-constant ranges: the bytes each stage reads, one range per distinct
   range;
-- vertex attributes: the vertex shader's inputs packed into binding 0;
+- vertex attributes: the vertex shader's inputs packed into binding 0 (a
+  mesh pipeline has none);
+- tessellation: patch_control_points guessed from the tessellation control
+  shader's output vertices, marked ``# check``;
 - colour attachments: one per fragment output, the format guessed from the
   output's type and marked ``# check``;
 - ray tracing: the recursion depth from the shaders' calls
@@ -203,12 +206,13 @@ def _color_formats(fs: Stage) -> list[tuple[str, str]]:
 
 
 def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | None = None,
-                  recursion: tuple[int, str] = (1, "")) -> str:
+                  recursion: tuple[int, str] = (1, ""), patch_points: int = 0) -> str:
     """The TOML text of one pipeline (and the layouts it adds) of kind
     ``graphics``, ``compute`` or ``ray_tracing``. With ``existing`` (a
     pipelines file), its layouts are reused where they fit, and names it
     holds are not taken again. ``recursion``: a ray tracing pipeline's
-    depth and the call chain that needs it."""
+    depth and the call chain that needs it; ``patch_points``: the
+    tessellation control shader's output vertices."""
     layouts: dict[str, SetLayoutDesc] = {}
     if existing is not None:
         file = load_pipeline_file(existing)
@@ -240,9 +244,12 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
         by_role.setdefault(s.role, []).append(s)
     body = [f"[[{kind}]]", f"name = {_q(name)}"]
     if kind == "graphics":
-        body.append(f"vertex = {by_role['vertex'][0].ref}")
-        if "fragment" in by_role:
-            body.append(f"fragment = {by_role['fragment'][0].ref}")
+        for role in ROLES["graphics"]:
+            if role in by_role:
+                body.append(f"{role} = {by_role[role][0].ref}")
+        if "tess_control" in by_role:
+            body.append(f"patch_control_points = {patch_points or 3}   # check: guessed from "
+                        f"{by_role['tess_control'][0].path}'s output vertices ({patch_points or 'none'})")
     elif kind == "compute":
         body.append(f"shader = {by_role['shader'][0].ref}")
     else:
@@ -264,11 +271,12 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
     if ranges:
         body.append("push_constants = [" + ", ".join(
             f"{{ stages = {_list(st)}, offset = {off}, size = {size} }}" for st, off, size in ranges) + "]")
-    if kind == "graphics":
+    if kind == "graphics" and "vertex" in by_role:
         lines, stride = _vertex_attributes(by_role["vertex"][0])
         if lines:
             body.append(f"vertex_bindings = [{{ binding = 0, stride = {stride} }}]")
             body.append("vertex_attributes = [\n" + "\n".join(lines) + "\n]")
+    if kind == "graphics":
         if "fragment" in by_role:
             formats = _color_formats(by_role["fragment"][0])
             if formats:
@@ -277,7 +285,9 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
     return "\n".join(text + ["\n".join(body) + "\n"])
 
 
-ROLES = {"graphics": {"vertex": "vert", "fragment": "frag"}, "compute": {"shader": "comp"},
+# the keys of each kind, in the order the TOML writes them, and their stages
+ROLES = {"graphics": {"task": "task", "mesh": "mesh", "vertex": "vert", "tess_control": "tesc",
+                      "tess_evaluation": "tese", "geometry": "geom", "fragment": "frag"}, "compute": {"shader": "comp"},
          "ray_tracing": {"raygen": "rgen", "miss": "rmiss", "closest_hit": "rchit", "any_hit": "rahit",
                          "intersection": "rint", "callable": "rcall"}}
 
@@ -295,7 +305,7 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     from ..cache.compiler import CachedShaderCompiler
     from ..compile import ShaderCompiler
     from ..reflection import ShaderReflector, _Failed
-    from ..stages import ShaderStage
+    from ..stages import ShaderStage, stage_of
     from ..variant import ordered
     from .model import ShaderRef
 
@@ -317,8 +327,9 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
                              hint="shader paths in a pipelines file stay inside its folder: choose --output-file "
                                   "or --root above the shaders")
         stage = ShaderStage(ROLES[kind][role])
-        if source.suffix != "." + stage.value:
-            raise UsageError(f"{flag}: expected a .{stage.value} file for {flag.split()[0]}")
+        if stage_of(source) is not stage:   # x.mesh or x.mesh.glsl, as build names stages
+            raise UsageError(f"{flag}: expected a .{stage.value} file for {flag.split()[0]} "
+                             f"(x.{stage.value} or x.{stage.value}.glsl)")
         rel = Path(os.path.relpath(source, base)).as_posix()
         job = ShaderJob(source, base, rel, stage, defines)
         try:
@@ -326,12 +337,13 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
         except _Failed as e:
             text = "\n".join(displayed(d).format() for d in e.diagnostics) or f"{path}: failed"
             raise CompileError(f"{path} does not compile:\n{text}") from None
-        if stage.is_ray_tracing:
+        if stage.is_ray_tracing or stage is ShaderStage.TESS_CONTROL:
             built = cached.compile_from_file(source, stage, root=base, options=options)
             refs[role].append((ShaderRef(source, rel, stage, defines), refl.used(built.spirv, options)))
         stages.append(Stage(role, rel, doc, defines))
     recursion = _recursion(name, refs) if kind == "ray_tracing" else (1, "")
-    return pipeline_toml(kind, name, stages, existing, recursion)
+    points = dict(refs["tess_control"][0][1].limits).get("output_vertices", 0) if refs.get("tess_control") else 0
+    return pipeline_toml(kind, name, stages, existing, recursion, points)
 
 
 def _recursion(name: str, refs: dict[str, list[tuple[Any, Any]]]) -> tuple[int, str]:
