@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Sets up a fresh Debian 12 machine for himalaya-shaderc: Debian packages
-# (glslang, spirv-tools, spirv-cross, ninja, glslc, redis, Vulkan loader,
-# validation layer, Mesa 25 lavapipe from bookworm-backports) and a virtual
-# environment in .venv with the pinned Python dependencies.
+# (glslang, spirv-tools, spirv-cross, ninja, glslc, CMake 3.25 (tests/test_cmake.py
+# runs it beside the pinned cmake wheel), redis, Vulkan loader, validation layer,
+# Mesa 25 lavapipe from bookworm-backports) and a virtual environment in .venv
+# with the pinned Python dependencies.
 # Idempotent: a second run installs nothing new and is fast.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,7 +12,7 @@ export DEBIAN_FRONTEND=noninteractive
 SUDO=""
 if [ "$(id -u)" != 0 ]; then SUDO="sudo"; fi
 
-APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build redis-server g++ time
+APT_PKGS=(glslang-tools spirv-tools spirv-cross glslc ninja-build cmake redis-server g++ time
           libvulkan1 vulkan-tools vulkan-validationlayers python3-venv python3-dev)
 BACKPORTS_LIST=/etc/apt/sources.list.d/himalaya-shaderc-backports.sources
 
