@@ -83,6 +83,7 @@ CAMPAIGNS = {
     "corruption": lambda tmp, a: campaigns.corruption(tmp, rounds=4, per_round=14),
     "poisoning": lambda tmp, a: poisoning(tmp),
     "race": race,
+    "shared_cache": lambda tmp, a: campaigns.shared_cache(tmp, procs=8, rounds=a.rounds),
     "fuzz": fuzz,
     "tests": tests,
 }
@@ -102,6 +103,30 @@ def race_row(race: dict) -> str:
         f"{race['j1']['verify_removed']}; {race['not_stored']} + {race['j1']['not_stored']} results were left "
         f"uncached with a warning | {race['trials']} + {race['j1']['trials']} rounds | {fails(race)} | "
         f"{len(race['failures'])} | {race['seconds']:.0f} |")
+
+
+SHARED_ROW = "| shared cache, two header states:"
+
+
+def shared_cache_row(x: dict) -> str:
+    """The row of two projects at different header states sharing one cache."""
+    return (f"{SHARED_ROW} two projects with the same {x['shaders']} shaders and different headers build into one "
+            f"cache folder, {x['processes']} processes at once (half of each project, half on forked workers), "
+            f"from cold, so each write moves the other project's result of its key down a slot; each project's "
+            f"outputs equal its clean build, and `cache verify` finds every `.spv`/`.meta` slot pair whole "
+            f"({x['torn_rounds']} rounds with a torn pair) | {x['trials']} rounds | {fails(x)} | "
+            f"{len(x['failures'])} | {x['seconds']:.0f} |")
+
+
+def patch_row(md: str, prefix: str, row: str) -> str:
+    """docs/reliability.md with the campaign table's row that starts with
+    ``prefix`` replaced (or added after the table's last row)."""
+    lines = [x for x in md.split("\n") if not x.startswith(prefix)]
+    last = next(i for i, x in enumerate(lines) if x.startswith("| campaign |")) + 1     # its |---| line
+    while last + 1 < len(lines) and lines[last + 1].startswith("| "):
+        last += 1
+    lines.insert(last + 1, row)
+    return "\n".join(lines)
 
 
 def race_section(race: dict, rounds: int) -> list[str]:
@@ -143,7 +168,8 @@ def main() -> None:
     ap.add_argument("--fuzz", type=int, default=10000)
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--rounds", type=int, default=20)
-    ap.add_argument("--only", choices=["race"], help="run only this campaign and update its row and section")
+    ap.add_argument("--only", choices=["race", "shared_cache"],
+                    help="run only this campaign and update its row (and section)")
     a = ap.parse_args()
     saved = REPO / "docs/reliability.json"
     res: dict[str, dict] = json.loads(saved.read_text()) if a.only else {}
@@ -153,9 +179,13 @@ def main() -> None:
             res[name] = CAMPAIGNS[name](Path(tmp) / name, a)
             res[name]["seconds"] = time.time() - t
     saved.write_text(json.dumps(res, indent=1))
-    if a.only:
+    if a.only == "race":
         doc = REPO / "docs/reliability.md"
         doc.write_text(patch_race(doc.read_text(), res["race"], a.rounds))
+        return
+    if a.only == "shared_cache":
+        doc = REPO / "docs/reliability.md"
+        doc.write_text(patch_row(doc.read_text(), SHARED_ROW, shared_cache_row(res["shared_cache"])))
         return
     c, k, r, f, race = res["concurrency"], res["crashes"], res["corruption"], res["fuzz"], res["race"]
     pz = res["poisoning"]
@@ -178,6 +208,7 @@ def main() -> None:
         f"{r['detected']} of {r['trials']} (100 % needed), each counted as `rejected` | {r['trials']} | {fails(r)} | "
         f"{len(r['failures'])} | {r['seconds']:.0f} |",
         poisoning_row(pz),
+        shared_cache_row(res["shared_cache"]),
         race_row(race), "", *race_section(race, a.rounds),
         "## Fuzzing (hypothesis)", "",
         "Never a traceback: every case is a success or a typed error (`ConfigError` naming the file, a failed "
@@ -213,7 +244,11 @@ def main() -> None:
         "literally; `'`, `;` and `&` end a name for ninja. A name with such a character now gets no depfile "
         "(a warning), never a wrong one.",
         "- Keys: files named one by one on the command line put their folder in the include roots once per "
-        "file, so the key of a shader depended on how many files were passed. Roots are now deduplicated.", ""])
+        "file, so the key of a shader depended on how many files were passed. Roots are now deduplicated.",
+        "- Shared cache, two header states: one build moved a key's results down a slot between another "
+        "build's `.spv` and `.meta`, leaving a torn pair. A slot pair changes only under an exclusive `flock` on "
+        "its folder of entries (docs/cache.md, \"Writes, trim and debris\"); `--only shared_cache` reruns the "
+        "row.", ""])
     (REPO / "docs/reliability.md").write_text(md)
     print(md)
 
