@@ -8,14 +8,19 @@
                   Redis and a file:// folder, read with and without a secret
     race          a header saved every 3 ms while a build runs: 200 shaders, 20 rounds,
                   with the default jobs and with -j 1
+    kill_delete   a cold build SIGKILLed before its manifest, 5 shaders that had outputs
+                  deleted, a rebuild: no output of theirs left, 10 trials
+    slow_remote   a Redis that trickles a byte every 0.5 s, and one that answers in 0.95 s:
+                  a cold build ends within remote_budget + 1 s, with one warning
     fuzzing       hypothesis, 10,000 cases each: pipelines TOML loader, include
                   resolver (through the compiler), config loader
     the rest      the extreme trees, resource faults and security tests of
                   tests/test_reliability.py, run once
 
-usage: .venv/bin/python bench/reliability.py [--fuzz 10000] [--trials 50] [--rounds 20] [--only race]
+usage: .venv/bin/python bench/reliability.py [--fuzz 10000] [--trials 50] [--rounds 20] [--only NAME]
 
---only race runs that campaign alone and updates its row and section of docs/reliability.md.
+--only race (or shared_cache, kill_delete, slow_remote) runs that campaign alone and updates its row
+(and the race's section) of docs/reliability.md.
 """
 from __future__ import annotations
 
@@ -84,6 +89,8 @@ CAMPAIGNS = {
     "poisoning": lambda tmp, a: poisoning(tmp),
     "race": race,
     "shared_cache": lambda tmp, a: campaigns.shared_cache(tmp, procs=8, rounds=a.rounds),
+    "kill_delete": lambda tmp, a: campaigns.kill_then_delete(tmp, trials=10, jobs=os.cpu_count() or 1),
+    "slow_remote": lambda tmp, a: campaigns.slow_remote(tmp),
     "fuzz": fuzz,
     "tests": tests,
 }
@@ -105,6 +112,25 @@ def race_row(race: dict) -> str:
         f"{len(race['failures'])} | {race['seconds']:.0f} |")
 
 
+def kill_delete_row(k: dict) -> str:
+    return (f"| kill then delete (`--only kill_delete`): a cold build (60 shaders, default jobs) SIGKILLed "
+            f"once it has written some outputs, before its manifest; 5 shaders that had an output are deleted and "
+            f"the tree rebuilt: "
+            f"{k['left']} of their {k['deleted']} outputs left (0 needed; the output journal, docs/build.md) | "
+            f"{k['trials']} | {fails(k)} | {len(k['failures'])} | {k['seconds']:.0f} |")
+
+
+def slow_remote_row(r: dict) -> str:
+    return (f"| slow remote (`--only slow_remote`): a Redis on loopback that trickles a byte every 0.5 s, and "
+            f"one that answers each command after 0.95 s (under the 1 s timeout); a cold build of the bundled tree "
+            f"takes "
+            f"{r['trickle']:.1f} s and {r['slow']:.1f} s against {r['local']:.1f} s with no remote: within "
+            f"`remote_budget` ({r['budget']:g} s) + 1 s, with {r['trickle_warnings']} and {r['slow_warnings']} "
+            f"warning | {r['trials']} | {fails(r)} | {len(r['failures'])} | {r['seconds']:.0f} |")
+
+
+KILL_DELETE_ROW = "| kill then delete"
+SLOW_REMOTE_ROW = "| slow remote"
 SHARED_ROW = "| shared cache, two header states:"
 
 
@@ -168,7 +194,7 @@ def main() -> None:
     ap.add_argument("--fuzz", type=int, default=10000)
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--rounds", type=int, default=20)
-    ap.add_argument("--only", choices=["race", "shared_cache"],
+    ap.add_argument("--only", choices=["race", "shared_cache", "kill_delete", "slow_remote"],
                     help="run only this campaign and update its row (and section)")
     a = ap.parse_args()
     saved = REPO / "docs/reliability.json"
@@ -186,6 +212,12 @@ def main() -> None:
     if a.only == "shared_cache":
         doc = REPO / "docs/reliability.md"
         doc.write_text(patch_row(doc.read_text(), SHARED_ROW, shared_cache_row(res["shared_cache"])))
+        return
+    if a.only in ("kill_delete", "slow_remote"):
+        prefix, row = {"kill_delete": (KILL_DELETE_ROW, kill_delete_row),
+                       "slow_remote": (SLOW_REMOTE_ROW, slow_remote_row)}[a.only]
+        doc = REPO / "docs/reliability.md"
+        doc.write_text(patch_row(doc.read_text(), prefix, row(res[a.only])))
         return
     c, k, r, f, race = res["concurrency"], res["crashes"], res["corruption"], res["fuzz"], res["race"]
     pz = res["poisoning"]
@@ -209,7 +241,8 @@ def main() -> None:
         f"{len(r['failures'])} | {r['seconds']:.0f} |",
         poisoning_row(pz),
         shared_cache_row(res["shared_cache"]),
-        race_row(race), "", *race_section(race, a.rounds),
+        race_row(race), kill_delete_row(res["kill_delete"]), slow_remote_row(res["slow_remote"]), "",
+        *race_section(race, a.rounds),
         "## Fuzzing (hypothesis)", "",
         "Never a traceback: every case is a success or a typed error (`ConfigError` naming the file, a failed "
         "compile with a diagnostic); the include resolver never reads outside its root (symlink loops and a "

@@ -265,6 +265,50 @@ def kill_then_delete(root: Path, trials: int = 10, shaders: int = 60, delete: in
     return {"trials": trials, "deleted": deleted, "left": left, "failures": failures}
 
 
+def slow_remote(root: Path, budget: float | None = None) -> dict[str, Any]:
+    """A cold build of the bundled tree with a Redis that trickles one byte
+    every 0.5 s, and with one that answers every command after 0.95 s (under
+    the 1 s timeout), against the same build with no remote: each may take
+    at most ``budget`` (remote_budget; None: the default) plus 1 s more, and
+    warns once."""
+    from fake_redis import FakeRedis
+    from support import SHADERS
+
+    from himalaya_shaderc.options import BY_KEY
+
+    bound = float(BY_KEY["remote_budget"].default) if budget is None else budget
+    failures: list[str] = []
+    out: dict[str, Any] = {"budget": bound, "failures": failures, "trials": 0}
+
+    def cold(name: str, url: str | None) -> tuple[float, dict[str, Any]]:
+        tree = root / name
+        shutil.rmtree(tree, ignore_errors=True)
+        shutil.copytree(SHADERS, tree / "shaders")
+        if budget is not None:
+            (tree / "himalaya-shaderc.toml").write_text(f"remote_budget = {budget}\n")
+        t = time.monotonic()
+        p = hs("build", "shaders", "--json", *(["--remote", url] if url else []), cwd=tree, timeout=600)
+        took = time.monotonic() - t
+        doc = json.loads(p.stdout) if p.stdout.strip() else {}
+        if p.returncode != 0 or "Traceback" in p.stderr:
+            failures.append(f"{name}: rc {p.returncode} {p.stderr[-300:]}")
+        return took, doc
+
+    out["local"], _ = cold("local", None)
+    for name, fake in (("trickle", dict(trickle=0.5)), ("slow", dict(delay=0.95))):
+        with FakeRedis(**fake) as srv:
+            took, doc = cold(name, srv.url)
+        warns = [w for w in doc.get("summary", {}).get("warnings", []) if "remote" in w]
+        out[name] = took
+        out[name + "_warnings"] = len(warns)
+        out["trials"] += 1
+        if took > out["local"] + bound + 1.0:
+            failures.append(f"{name}: {took:.1f} s, over {out['local']:.1f} + {bound:g} + 1 s")
+        if len(warns) != 1:
+            failures.append(f"{name}: {len(warns)} remote warnings, not 1")
+    return out
+
+
 # ------------------------------------------------------------ corruption
 
 KINDS = ("truncated", "bit-flipped", "emptied", "swapped", "garbage .meta", "garbage .spv", "deleted .spv")
