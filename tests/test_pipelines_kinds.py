@@ -62,7 +62,7 @@ def test_planted_mistake(tmp_path: Path, case: str) -> None:
     expect = tomllib.loads((MISTAKES / case / "expect.toml").read_text())
     assert set(expect) <= {"verdict", "pipeline", "message"}, expect
     shutil.copytree(MISTAKES / "_shaders", tmp_path, dirs_exist_ok=True)
-    shutil.copy(MISTAKES / case / "pipelines.toml", tmp_path / "pipelines.toml")
+    shutil.copytree(MISTAKES / case, tmp_path, dirs_exist_ok=True)   # pipelines.toml, a case's own shaders
     verdict, name = expect["verdict"], expect["pipeline"]
     if verdict == "refused":
         err = cli("pipelines", "pipelines.toml", cwd=tmp_path, check_rc=2).stderr
