@@ -60,7 +60,7 @@ CASES = sorted(p.name for p in MISTAKES.iterdir() if p.is_dir() and not p.name.s
 def test_planted_mistake(tmp_path: Path, case: str) -> None:
     """tests/data/pipeline_mistakes/CASE: the verdict and the message of expect.toml."""
     expect = tomllib.loads((MISTAKES / case / "expect.toml").read_text())
-    assert set(expect) <= {"verdict", "pipeline", "message"}, expect
+    assert set(expect) <= {"verdict", "pipeline", "message", "warning"}, expect
     shutil.copytree(MISTAKES / "_shaders", tmp_path, dirs_exist_ok=True)
     shutil.copytree(MISTAKES / case, tmp_path, dirs_exist_ok=True)   # pipelines.toml, a case's own shaders
     verdict, name = expect["verdict"], expect["pipeline"]
@@ -74,6 +74,8 @@ def test_planted_mistake(tmp_path: Path, case: str) -> None:
     texts = [m["message"] for m in res[name]["messages"] if m["severity"] == "error"]
     if verdict == "ok":
         assert texts == [], res
+        warnings = [m["message"] for m in res[name]["messages"] if m["severity"] == "warning"]
+        assert warnings == ([expect["warning"]] if "warning" in expect else []), res
     else:
         assert any(t.endswith(expect["message"]) for t in texts), texts
         if verdict == "failed":   # known invalid: never given to the driver

@@ -178,7 +178,7 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[
     # each stage reads what the one before it writes (task -> mesh: the payload)
     for a, b in zip(stages, stages[1:]):
         if a is p.task:
-            errors += _payload(a, b, refl)
+            errors += _payload(a, b, refl, notes)
         else:
             errors += _stage_interface(a, b, refl)
     if p.mesh is not None and p.task is None and dict(refl[p.mesh.variant].limits).get("task_payload"):
@@ -231,9 +231,12 @@ def _stage_interface(src: ShaderRef, dst: ShaderRef, refl: dict[str, Reflection]
     return errors
 
 
-def _payload(task: ShaderRef, mesh: ShaderRef, refl: dict[str, Reflection]) -> list[str]:
-    """The mesh shader's taskPayloadSharedEXT against the task shader's: the
-    mesh shader reads what the task shader wrote, so their sizes agree."""
+def _payload(task: ShaderRef, mesh: ShaderRef, refl: dict[str, Reflection], notes: list[Finding]) -> list[str]:
+    """The mesh shader's taskPayloadSharedEXT against the task shader's
+    (sizes, members packed without padding). The layer compares neither:
+    bytes the mesh shader reads that the task shader never wrote are
+    undefined at run time, which fails as a recursion depth below the need
+    does; a mesh shader reading less than was written is legal."""
     wrote = dict(refl[task.variant].limits).get("task_payload")
     reads = dict(refl[mesh.variant].limits).get("task_payload")
     if reads is None or wrote == reads:
@@ -241,6 +244,10 @@ def _payload(task: ShaderRef, mesh: ShaderRef, refl: dict[str, Reflection]) -> l
     if wrote is None:
         return [f"{mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload of {reads} bytes, but "
                 f"{task.rel} declares none"]
+    if reads < wrote:
+        notes.append(Finding("warning", f"{mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload of "
+                                        f"{reads} bytes, {task.rel} writes {wrote}: the rest is unused"))
+        return []
     return [f"{mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload of {reads} bytes, but "
             f"{task.rel} writes one of {wrote} bytes: declare the same payload in both"]
 
