@@ -22,8 +22,9 @@ SAMPLES = {"meshshader": {"meshshader": "ok"}, "geometryshader": {"normal_debug"
            "displacement": {"displacement": "ok"}}
 
 
-def verdicts(folder: Path, toml: str = "pipelines.toml", rc: int | None = None) -> dict[str, dict]:
-    p = cli("pipelines", toml, "--json", "--force", cwd=folder, check_rc=rc)
+def verdicts(folder: Path, toml: str = "pipelines.toml", rc: int | None = None, force: bool = True) -> dict[str, dict]:
+    """``pipelines TOML --json``'s results by name; with ``force``, nothing recorded is used or recorded."""
+    p = cli("pipelines", toml, "--json", *(["--force"] if force else []), cwd=folder, check_rc=rc)
     return {r["name"]: r for r in json.loads(p.stdout)["pipelines"]}
 
 
@@ -209,3 +210,18 @@ def test_init_mesh_pipeline_of_a_renderer_with_its_own_layout(tmp_path: Path) ->
     assert set0 == {0: ["task", "mesh"], 1: ["task", "mesh"], 2: ["mesh"], 3: ["mesh"]}
     res = verdicts(tmp_path, "src/pipelines.toml", rc=0)
     assert res["main"]["status"] == "ok", res
+
+
+def test_a_cached_run_of_the_new_kinds_opens_no_device(tmp_path: Path) -> None:
+    from pipelines_support import NO_DEVICE, fault_driver
+
+    folder = corpus_sample(tmp_path, "tessellation")
+    shutil.copytree(CORPUS / "meshshader", folder, dirs_exist_ok=True)
+    mesh = (KINDS / "meshshader" / "pipelines.toml").read_text().replace("ubo", "mesh_ubo")   # one file, two layouts
+    (folder / "pipelines.toml").write_text((folder / "pipelines.toml").read_text() + "\n" + mesh)
+    first = {n: r["status"] for n, r in verdicts(folder, rc=0, force=False).items()}
+    assert first == {"pntriangles": "ok", "passthrough": "ok", "meshshader": "ok"}
+    p = fault_driver.run(NO_DEVICE, "pipelines", "pipelines.toml", "--json", cwd=folder, check_rc=0)
+    doc = json.loads(p.stdout)
+    assert {r["name"]: r["status"] for r in doc["pipelines"]} == {n: "cached" for n in first}
+    assert doc["summary"]["device"] is None
