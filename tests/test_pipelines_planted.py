@@ -1,0 +1,85 @@
+"""tests/data/planted_pipelines/CASE/case.toml: one planted mistake (or one
+legal choice) per folder, with the verdict it must get. Replacing ``old``
+by ``new`` in tests/data/pipelines_classic.toml (the folder's ``shaders/``
+copied beside it) gives pipeline ``pipeline`` the status ``status``; where
+the case names a ``message``, that pipeline has it with ``severity`` (error
+by default), naming the pipeline, the TOML ``key`` and its line. A
+``refused`` file is a schema error naming the key. Runs in-process on
+lavapipe with the validation layer; one case runs the real CLI."""
+from __future__ import annotations
+
+import re
+import shutil
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from support import cli
+from pipelines_support import classic, edit, project  # noqa: F401  (fixtures)
+
+CASES = Path(__file__).parent / "data" / "planted_pipelines"
+CASE_KEYS = {"old", "new", "pipeline", "status", "severity", "key", "message"}
+
+
+def plant(project: Path, case: str) -> dict:
+    spec = tomllib.loads((CASES / case / "case.toml").read_text())
+    assert set(spec) <= CASE_KEYS and {"old", "new", "pipeline", "status"} <= set(spec), spec
+    if (CASES / case / "shaders").is_dir():
+        shutil.copytree(CASES / case / "shaders", project / "shaders", dirs_exist_ok=True)
+    edit(project, spec["old"], spec["new"])
+    return spec
+
+
+def check(project: Path, only: str) -> dict:
+    """``pipelines --json --only ONLY`` in this process."""
+    from himalaya_shaderc.cli.pipelines import _run
+
+    return _run(Path("shaders/pipelines.toml"), "lavapipe", 1, (only,), None, None, None, None, 120.0,
+                True).to_json()
+
+
+@pytest.mark.parametrize("case", sorted(p.name for p in CASES.iterdir()))
+def test_planted_mistake_gets_its_verdict(classic: Path, case: str, monkeypatch) -> None:
+    from himalaya_shaderc.errors import ConfigError
+
+    project = classic
+    monkeypatch.chdir(project)
+    spec = plant(project, case)
+    name = spec["pipeline"]
+    if spec["status"] == "refused":
+        with pytest.raises(ConfigError) as e:
+            check(project, name)
+        assert f"pipeline '{name}'" in str(e.value) and f"key '{spec['key']}'" in str(e.value), str(e.value)
+        assert spec["message"] in str(e.value)
+        assert e.value.line is not None
+        return
+    res = next(r for r in check(project, name)["pipelines"] if r["name"].split("@")[0] == name)
+    assert res["status"] == spec["status"], res
+    ours = [m for m in res["messages"] if m.get("key")]
+    if "message" not in spec:
+        assert [m for m in ours if m["severity"] in ("error", "warning")] == [], res
+        return
+    hit = [m for m in ours if m["message"] == spec["message"]]
+    assert hit, [m["message"] for m in res["messages"]]
+    m = hit[0]
+    assert m["severity"] == spec.get("severity", "error"), m
+    assert (m["pipeline"], m["key"]) == (name, spec["key"]), m
+    assert isinstance(m["line"], int) and m["line"] > 0, m
+    text = (project / "shaders" / "pipelines.toml").read_text().splitlines()
+    # the line is the key's, in the pipeline's table or in the layout it names
+    assert re.match(rf"\s*(\[|{{|{re.escape(spec['key'])}\b|.*\b(binding|count|stages|location)\b)",
+                    text[m["line"] - 1]), (m, text[m["line"] - 1])
+    assert not m["vuid"], m      # no pseudo-VUID: this tool's findings are not the layer's
+
+
+def test_a_planted_mistake_through_the_cli_names_the_file_line_pipeline_and_key(classic: Path) -> None:
+    project = classic
+    plant(project, "miss_index_out_of_range")
+    p = cli("pipelines", "shaders/pipelines.toml", "--only", "path_tracing", cwd=project, check_rc=1)
+    line = next(i for i, t in enumerate((project / "shaders" / "pipelines.toml").read_text().splitlines(), 1)
+                if t.startswith("miss = "))
+    assert (f"shaders/pipelines.toml:{line}: pipeline 'path_tracing', key 'miss': error: rt/closesthit.rchit: "
+            "traceRayEXT uses miss index 1, but miss lists 1 shader(s) (0 = rt/miss.rmiss)") in p.stderr, p.stderr
+    assert "himalaya-shaderc-interface" not in p.stderr
+    assert "Traceback" not in p.stderr
