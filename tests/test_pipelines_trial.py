@@ -69,9 +69,17 @@ def test_an_attachment_no_output_writes_is_accepted_with_a_note(project: Path) -
 def test_this_tools_warnings_show_without_verbose(project: Path) -> None:
     edit(project, "specialization = { 0 = 3, 1 = 6 }", "specialization = { 0 = 3, 1 = 6, 7 = 3 }")
     err = cli("pipelines", "--only", "gtao", real=True, cwd=project, check_rc=0).stderr
-    assert ("  gtao: warning: himalaya-shaderc-interface gtao.comp: specialization constant 7 is not declared by "
-            "the shader (it declares ids: 0, 1): Vulkan ignores it\n") in err, err
+    line = _line_of(project, "specialization = { 0 = 3, 1 = 6, 7 = 3 }")
+    # the file, the line, the pipeline and the key; no pseudo-VUID
+    assert (f"  shaders/pipelines.toml:{line}: pipeline 'gtao', key 'specialization': warning: gtao.comp: "
+            "specialization constant 7 is not declared by the shader (it declares ids: 0, 1): Vulkan ignores it\n"
+            ) in err, err
     assert "warning" not in cli("pipelines", "--only", "gtao", "-q", cwd=project, check_rc=0).stderr
+
+
+def _line_of(project: Path, text: str) -> int:
+    lines = (project / "shaders" / "pipelines.toml").read_text().splitlines()
+    return next(i for i, t in enumerate(lines, 1) if text in t)
 
 
 def _append(project: Path, text: str) -> int:

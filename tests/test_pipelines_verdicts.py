@@ -41,9 +41,11 @@ def test_push_constant_member_outside_its_stage_range_fails(classic: Path) -> No
                                 '{ stages = ["fragment"], offset = 0, size = 64 }]\nvertex_bindings')
     res = by_name(run_json(project, "--only", "forward", rc=1))["forward"]
     assert res["status"] == "failed"
-    assert [m["message"] for m in res["messages"] if m["vuid"] == "himalaya-shaderc-interface"] == [
+    # one message per stage, giving the range to add
+    assert [m["message"] for m in res["messages"] if m.get("key") == "push_constants"] == [
         "forward.frag: the fragment stage reads push constant member 1 at bytes 64..68, but the "
-        "pipeline's push-constant ranges for fragment cover 0..64"], res
+        "pipeline's push-constant ranges for fragment cover 0..64: add "
+        '{ stages = ["fragment"], offset = 64, size = 4 }'], res
     # a debug build keeps the member's name
     res = by_name(run_json(project, "--only", "forward", "--profile", "debug", rc=1))["forward"]
     assert "forward.frag: the fragment stage reads push constant member 1 ('material_index') at bytes 64..68" in \
@@ -153,7 +155,7 @@ def test_pipeline_failing_the_static_check_is_not_created(classic: Path) -> None
     doc = run_json(project, "-j", "1", rc=1, faults=FaultPlan(crash_at=frozenset({"gtao"})))
     res = by_name(doc)["gtao"]
     assert res["status"] == "failed"
-    assert {m["vuid"] for m in res["messages"]} == {"himalaya-shaderc-interface"}, res
+    assert {(m["vuid"], m["pipeline"], m["key"]) for m in res["messages"]} == {("", "gtao", "layouts")}, res
     assert res["messages"][0]["message"].startswith(
         "gtao.comp: set 2 binding 0: the shader uses a combined_image_sampler, but the pipeline declares only 2 "
         "set(s)"), res

@@ -12,6 +12,7 @@ from ..errors import EXIT_USAGE
 from ..options import DEFAULT_DEVICE
 from . import EXIT_TABLE, main
 from .options import table_options
+from ..pipelines.report import where as placed
 from .output import check_output_file, error, fail_with, fancy, warn
 
 
@@ -137,16 +138,20 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
         # the first error is the table's reason; this tool's own warnings
         # (legal, but ignored by Vulkan) show without -v too
         errors = [m for m in r.messages if m["severity"] == "error"]
-        ours = [m for m in r.messages if m["severity"] == "warning" and m["vuid"] == "himalaya-shaderc-interface"]
+        ours = [m for m in r.messages if m["severity"] == "warning" and m.get("key")]
         if verbose:
             shown = r.messages
         elif r.status in ("failed", "unsupported"):
-            shown = (errors[1:] if r.status == "failed" else errors) + ours
+            # the table's reason has no file:line: a message that names its key shows again below it
+            shown = (errors[1:] if r.status == "failed" and not errors[0].get("key") else errors) + ours
         else:
             shown = [] if quiet else ours
         for m in shown:
-            click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
-                       err=True)
+            if m.get("key"):
+                click.echo(f"  {placed(m)}{m['severity']}: {m['message']}", err=True)
+            else:
+                click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
+                           err=True)
     if verbose and report.enabled:
         click.echo(f"enabled (Vulkan {report.enabled['vulkan']}): "
                    + (", ".join(report.enabled["extensions"] + report.enabled["features"]) or "none"), err=True)

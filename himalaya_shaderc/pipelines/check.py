@@ -23,9 +23,11 @@ from ..compile.types import CompileOptions
 from ..config import did_you_mean
 from ..errors import EnvironmentError_, UsageError
 from ..options import DEFAULT_DEVICE, DEFAULT_ENGINE
+from ..paths import display
 from .environment import environment_fingerprint
 from .features import Needs, label, pipeline_needs
-from .interface import check_interfaces
+from .interface import Finding, check_interfaces
+from .raw import Ctx
 from .model import PipelineDesc, PipelineFile, ShaderRef
 from .reflect import Reflection, Reflector
 from .report import CheckReport, PipelineResult, message
@@ -89,6 +91,11 @@ class _Run:
 
     def __init__(self, file: PipelineFile, settings: CheckSettings) -> None:
         self.settings = settings
+        self.file = file
+        try:   # for the lines of the keys a finding names
+            self.ctx = Ctx(file.path, file.path.read_text(encoding="utf-8", errors="replace"))
+        except OSError:
+            self.ctx = Ctx(file.path, "")
         self.chosen = select(file, settings.only)
         self.base = file.path.parent
         self.store = ResultStore(settings.cache_dir)
@@ -169,12 +176,16 @@ class _Run:
                 self.results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=errs)
                 continue
             findings = check_interfaces(p, self.reflections)
-            static_errors[p.name] = [message(f.message, vuid="himalaya-shaderc-interface")
-                                     for f in findings if f.severity == "error"]
-            self.notes[p.name] = [message(f.message, f.severity, vuid="himalaya-shaderc-interface")
-                                  for f in findings if f.severity != "error"]
+            static_errors[p.name] = [self._placed(p, f) for f in findings if f.severity == "error"]
+            self.notes[p.name] = [self._placed(p, f) for f in findings if f.severity != "error"]
             self.needs[p.name] = pipeline_needs(p, self.reflections, scalar)
         return static_errors
+
+    def _placed(self, p: PipelineDesc, f: Finding) -> dict[str, Any]:
+        """A finding as a message naming the pipeline, the key and its line."""
+        line = self.ctx.key_line(f.key, p.line) if p.line is not None else None
+        return message(f.message, f.severity, pipeline=p.group or p.name, key=f.key, file=display(self.file.path),
+                       line=line)
 
     def not_decided(self, static_errors: dict[str, Messages]) -> list[PipelineDesc]:
         """The pipelines the driver must see: not failed already, and not
@@ -269,7 +280,7 @@ class _Run:
                     self.store.store(self._key(p, identity), r)
                 self.results[p.name] = r
                 continue
-            spec_types = dict(self.reflections[p.shaders()[0].variant].spec_constants)
+            spec_types = {s.variant: dict(self.reflections[s.variant].spec_constants) for s in p.shaders()}
             payload = (p, {s.variant: self.spirv[s.variant] for s in p.shaders()}, spec_types)
             tasks.append(Task(i, p.name, payload))
         return tasks

@@ -63,6 +63,10 @@ BINDING_FLAGS = {
 TOPOLOGIES = ("point_list", "line_list", "line_strip", "triangle_list", "triangle_strip", "triangle_fan",
               "line_list_with_adjacency", "line_strip_with_adjacency", "triangle_list_with_adjacency",
               "triangle_strip_with_adjacency", "patch_list")
+# the formats with a depth or a stencil aspect (x8_d24_unorm_pack32 is depth, though it starts with x)
+DEPTH_FORMATS = ("d16_unorm", "x8_d24_unorm_pack32", "d32_sfloat", "d16_unorm_s8_uint", "d24_unorm_s8_uint",
+                 "d32_sfloat_s8_uint")
+STENCIL_FORMATS = ("s8_uint", "d16_unorm_s8_uint", "d24_unorm_s8_uint", "d32_sfloat_s8_uint")
 INPUT_RATES = ("vertex", "instance")
 CULL_MODES = ("none", "front", "back", "front_and_back")
 FRONT_FACES = ("counter_clockwise", "clockwise")

@@ -12,6 +12,7 @@ from ..stages import ShaderStage
 from ..variant import label
 
 Defines = tuple[tuple[str, str | None], ...]
+Specialization = tuple[tuple[int, int | float | bool], ...]   # (constant id, value), by id
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,6 +120,10 @@ class PipelineDesc:
     def shaders(self) -> tuple[ShaderRef, ...]:
         raise NotImplementedError
 
+    def specialization_of(self, stage: str) -> Specialization:
+        """The specialization constants given to ``stage`` (a STAGES name)."""
+        return ()
+
 
 @dataclasses.dataclass(frozen=True)
 class GraphicsPipelineDesc(PipelineDesc):
@@ -154,18 +159,25 @@ class GraphicsPipelineDesc(PipelineDesc):
         """The stages before rasterization, in pipeline order."""
         return tuple(s for s in (self.task, self.mesh, self.vertex, self.tess_control, self.tess_evaluation,
                                  self.geometry) if s is not None)
+    specialization: tuple[tuple[str, Specialization], ...] = ()   # (stage, its constants), by stage
 
     def shaders(self) -> tuple[ShaderRef, ...]:
         return self.pre_raster() + ((self.fragment,) if self.fragment else ())
+
+    def specialization_of(self, stage: str) -> Specialization:
+        return dict(self.specialization).get(stage, ())
 
 
 @dataclasses.dataclass(frozen=True)
 class ComputePipelineDesc(PipelineDesc):
     shader: ShaderRef
-    specialization: tuple[tuple[int, int | float | bool], ...]
+    specialization: Specialization
 
     def shaders(self) -> tuple[ShaderRef, ...]:
         return (self.shader,)
+
+    def specialization_of(self, stage: str) -> Specialization:
+        return self.specialization if stage == "compute" else ()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -27,7 +27,7 @@ GRAPHICS_KEYS = COMMON_KEYS + ("vertex", "tess_control", "tess_evaluation", "geo
                                "patch_control_points", "fragment", "vertex_bindings", "vertex_attributes", "topology",
                                "samples", "color_formats", "depth_format", "stencil_format", "blend",
                                "dynamic_states", "cull_mode", "front_face", "polygon_mode", "depth_test",
-                               "depth_write", "depth_compare_op", "depth_bias")
+                               "depth_write", "depth_compare_op", "depth_bias", "specialization")
 COMPUTE_KEYS = COMMON_KEYS + ("shader", "specialization")
 RT_KEYS = COMMON_KEYS + ("raygen", "miss", "hit_groups", "callable", "max_recursion_depth")
 HIT_KEYS = ("closest_hit", "any_hit", "intersection")

@@ -125,7 +125,7 @@ def _graphics(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
         typed(ctx, t, "depth_write", (bool,), line, name, depth != "undefined"),
         enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"), bias,
         stages["tess_control"], stages["tess_evaluation"], stages["geometry"], stages["task"], stages["mesh"],
-        points)
+        points, _stage_constants(ctx, t, line, name, tuple(k for k, s in stages.items() if s is not None)))
     return _expand(base, counts if sample_set else None)
 
 
@@ -230,9 +230,9 @@ def _attachments(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
                         name, "color_formats")
     depth = enum(ctx, t, "depth_format", formats, line, name, "undefined")
     stencil = enum(ctx, t, "stencil_format", formats, line, name, "undefined")
-    if depth != "undefined" and not (depth.startswith("d") and depth[1:3].isdigit()):
+    if depth != "undefined" and depth not in enums.DEPTH_FORMATS:
         raise ctx.error(f"'{depth}' is not a depth format", ctx.key_line("depth_format", line), name, "depth_format")
-    if stencil != "undefined" and "s8" not in stencil:
+    if stencil != "undefined" and stencil not in enums.STENCIL_FORMATS:
         raise ctx.error(f"'{stencil}' is not a stencil format", ctx.key_line("stencil_format", line), name,
                         "stencil_format")
     return color, depth, stencil
@@ -320,9 +320,15 @@ def _compute(ctx: Ctx, t: dict[str, Any], line: int | None, name: str, layouts: 
     if "shader" not in t:
         raise ctx.error("missing required key 'shader' (the compute shader)", line, name)
     shader = read_shader(ctx, t["shader"], "shader", line, name, (ShaderStage.COMPUTE,))
+    spec = _constants(ctx, typed(ctx, t, "specialization", (dict,), line, name, {}), line, name)
+    return ComputePipelineDesc(name, "compute", sets, ranges, line, shader, spec)
+
+
+def _constants(ctx: Ctx, table: dict[str, Any], line: int | None, name: str) -> tuple[tuple[int, Any], ...]:
+    """``{ 0 = 3, 1 = 2.5, 2 = true }``: specialization constants by id."""
     spec = []
-    for k, v in typed(ctx, t, "specialization", (dict,), line, name, {}).items():
-        sl = ctx.key_line("specialization", line)
+    sl = ctx.key_line("specialization", line)
+    for k, v in table.items():
         if not k.isdigit() or int(k) > MAX_U32:
             raise ctx.error(f"specialization constant ids are unsigned integers, not '{k}'", sl, name,
                             "specialization")
@@ -336,7 +342,24 @@ def _compute(ctx: Ctx, t: dict[str, Any], line: int | None, name: str, layouts: 
             raise ctx.error(f"constant {k} must be an integer, number or boolean, not {tname(v)}", sl, name,
                             "specialization")
         spec.append((int(k), v))
-    return ComputePipelineDesc(name, "compute", sets, ranges, line, shader, tuple(sorted(spec)))
+    return tuple(sorted(spec))
+
+
+def _stage_constants(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
+                     stages: tuple[str, ...]) -> tuple[tuple[str, tuple[tuple[int, Any], ...]], ...]:
+    """A graphics pipeline's ``specialization = { fragment = { 0 = 3 } }``:
+    each stage's constants, for the stages the pipeline has."""
+    out = []
+    for stage, table in typed(ctx, t, "specialization", (dict,), line, name, {}).items():
+        if stage not in stages:
+            raise ctx.error(f"'{stage}' is not a stage of this pipeline; {did_you_mean(stage, stages, 'stages')}",
+                            ctx.key_line("specialization", line), name, "specialization",
+                            hint="write specialization = { fragment = { 0 = 3 } }: constants by stage, then id")
+        if not isinstance(table, dict):
+            raise ctx.error(f"the {stage} stage's constants must be a table {{ id = value }}, not {tname(table)}",
+                            ctx.key_line("specialization", line), name, "specialization")
+        out.append((stage, _constants(ctx, table, line, name)))
+    return tuple(sorted(out))
 
 
 def _rt(ctx: Ctx, t: dict[str, Any], line: int | None, name: str, layouts: dict[str, SetLayoutDesc]) -> RTPipelineDesc:

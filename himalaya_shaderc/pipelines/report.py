@@ -73,6 +73,17 @@ class CheckReport:
         return junit_report(self)
 
 
-def message(text: str, severity: str = "error", vuid: str = "") -> dict[str, str]:
-    """One entry of a result's ``messages``, shaped as the layer's are."""
-    return {"severity": severity, "vuid": vuid, "message": text}
+def message(text: str, severity: str = "error", vuid: str = "", **where: Any) -> dict[str, Any]:
+    """One entry of a result's ``messages``, shaped as the layer's are;
+    ``where`` is what it concerns in the description: ``pipeline`` (its
+    name as written), ``key``, ``file`` and ``line``."""
+    return {"severity": severity, "vuid": vuid, "message": text} | where
+
+
+def where(m: dict[str, Any]) -> str:
+    """``FILE:LINE: pipeline 'NAME', key 'KEY': `` for a message that names
+    them; empty for one that does not."""
+    parts = [f"pipeline '{m['pipeline']}'"] if m.get("pipeline") else []
+    parts += [f"key '{m['key']}'"] if m.get("key") else []
+    at = f"{m['file']}:{m['line']}: " if m.get("file") and m.get("line") else ""
+    return at + (", ".join(parts) + ": " if parts else "")

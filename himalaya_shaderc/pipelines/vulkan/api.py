@@ -9,6 +9,7 @@ call returns.
 """
 from __future__ import annotations
 
+import struct
 import time
 from typing import Any
 
@@ -86,3 +87,31 @@ def shader_stage(keep: list[Any], s: Any, stage: str, module: Any, spec: Any = f
     s.module = module
     s.pName = cstr(keep, "main")
     s.pSpecializationInfo = spec
+
+
+def specialization_info(keep: list[Any], constants: tuple[tuple[int, Any], ...], types: dict[int, str]) -> Any:
+    """A VkSpecializationInfo for ``constants`` packed as the shader declares
+    them (``types``: constant id -> its type); NULL when there are none."""
+    if not constants:
+        return ffi.NULL
+    entries = ffi.new("VkSpecializationMapEntry[]", len(constants))
+    data = b""
+    for i, (cid, v) in enumerate(constants):
+        packed = _pack_spec(v, types.get(cid, ""))
+        entries[i].constantID, entries[i].offset, entries[i].size = cid, len(data), len(packed)
+        data += packed
+    buf = ffi.new("char[]", data)
+    keep += [entries, buf]
+    return new(keep, "VkSpecializationInfo", None, mapEntryCount=len(constants), pMapEntries=entries,
+               dataSize=len(data), pData=buf)
+
+
+def _pack_spec(v: int | float | bool, shader_type: str) -> bytes:
+    wide = shader_type in ("int64_t", "uint64_t", "double")
+    if isinstance(v, bool):
+        return struct.pack("<I", int(v))
+    if isinstance(v, float) or shader_type in ("float", "double"):
+        return struct.pack("<d" if wide else "<f", float(v))
+    if wide:
+        return struct.pack("<q" if v < 0 else "<Q", v)
+    return struct.pack("<i" if v < 0 else "<I", v)

@@ -81,7 +81,8 @@ class Driver(Device):
         return out[0]
 
     # ---------------------------------------------------------- pipelines
-    def create(self, p: PipelineDesc, spirv: dict[str, bytes], spec_types: dict[int, str]) -> dict[str, Any]:
+    def create(self, p: PipelineDesc, spirv: dict[str, bytes],
+               spec_types: dict[str, dict[int, str]]) -> dict[str, Any]:
         """Create (then destroy) pipeline ``p``. Returns {"seconds": driver
         time, "messages": layer messages during creation, "sbt": ...}."""
         keep: list[Any] = []
@@ -99,9 +100,10 @@ class Driver(Device):
                 return m
 
             if isinstance(p, GraphicsPipelineDesc):
-                pipeline, seconds = create_graphics_pipeline(self, p, layout, module, keep)
+                pipeline, seconds = create_graphics_pipeline(self, p, layout, module, keep, spec_types)
             elif isinstance(p, ComputePipelineDesc):
-                pipeline, seconds = create_compute_pipeline(self, p, layout, module, keep, spec_types)
+                pipeline, seconds = create_compute_pipeline(self, p, layout, module, keep,
+                                                            spec_types.get(p.shader.variant, {}))
             elif isinstance(p, RTPipelineDesc):
                 pipeline, seconds, extra = create_rt_pipeline(self, p, layout, module, keep)
             else:

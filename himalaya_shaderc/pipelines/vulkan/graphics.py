@@ -8,19 +8,20 @@ from typing import Any, Callable
 
 from .. import enums
 from ..model import GraphicsPipelineDesc
-from .api import array, ffi, lib, new, shader_stage, timed_create
+from .api import array, ffi, lib, new, shader_stage, specialization_info, timed_create
 from .device import Device
 
 
 def create_graphics_pipeline(dev: Device, p: GraphicsPipelineDesc, layout: Any, module: Callable[[str], Any],
-                             keep: list[Any]) -> tuple[Any, float]:
+                             keep: list[Any], spec_types: dict[str, dict[int, str]]) -> tuple[Any, float]:
     """Create ``p`` with ``layout``; ``module(variant)`` gives a shader
     module. Returns (pipeline, seconds inside the driver)."""
     shaders = [(enums.STAGE_OF_EXT[ref.stage.value], ref) for ref in p.shaders()]
     stages = ffi.new("VkPipelineShaderStageCreateInfo[]", len(shaders))
     keep.append(stages)
     for i, (stage, ref) in enumerate(shaders):
-        shader_stage(keep, stages[i], stage, module(ref.variant))
+        shader_stage(keep, stages[i], stage, module(ref.variant),
+                     specialization_info(keep, p.specialization_of(stage), spec_types.get(ref.variant, {})))
     vi, ia = _vertex_input(p, keep) if p.mesh is None else (ffi.NULL, ffi.NULL)   # none with a mesh shader
     ts = ffi.NULL
     if p.tess_control is not None:
