@@ -391,7 +391,12 @@ def edit_race(root: Path, shaders: int = 200, rounds: int = 20, jobs: int | None
     entry's module is the clean module of the header version its ``.meta``
     records (what ``cache verify`` should remove otherwise), and
     ``cache verify`` removes nothing."""
-    from himalaya_shaderc.cache.files import content_digest
+    from himalaya_shaderc.cache.entry import inputs_of
+
+    def recorded(meta: Path) -> Any:
+        """The header digest an entry records, whatever the format calls it."""
+        includes = inputs_of(json.loads(meta.read_bytes()))[0]
+        return includes[0][1] if includes else None
 
     (root / "s").mkdir(parents=True, exist_ok=True)
     for i in range(shaders):
@@ -406,7 +411,8 @@ def edit_race(root: Path, shaders: int = 200, rounds: int = 20, jobs: int | None
         p = here("build", "s", "-q", "-o", f"clean-{name}", "--cache-dir", f"clean-cache-{name}", cwd=root)
         assert p.returncode == 0, p.stderr
         refs[name] = {f.name: f.read_bytes() for f in (root / f"clean-{name}").glob("*.spv")}
-    version_of = {content_digest(RACE_A.encode()): "A", content_digest(RACE_B.encode()): "B"}
+    # the digest of each version, as the clean builds' entries record it
+    version_of = {recorded(m): name for name in ("A", "B") for m in (root / f"clean-cache-{name}").glob("*/*.meta")}
     failures: list[str] = []
     differing = poisoned = removed = unstored = 0
     env = dict(os.environ, NO_COLOR="1")
@@ -431,7 +437,7 @@ def edit_race(root: Path, shaders: int = 200, rounds: int = 20, jobs: int | None
         (root / "s/h.glsl").write_text(RACE_A)
         for meta in (root / "cache").glob("*/*.meta"):
             doc = json.loads(meta.read_bytes())
-            version = version_of.get(doc["includes"][0]["xxh3"]) if doc.get("includes") else None
+            version = version_of.get(recorded(meta))
             spv = meta.with_suffix(".spv")
             want = refs[version].get(Path(doc["source"]).name + ".spv") if version else None
             if want is None or not spv.exists() or spv.read_bytes() != want:
