@@ -169,6 +169,13 @@ def race_section(race: dict, rounds: int) -> list[str]:
         "warning (`... changed while the shader compiled: the result is not cached`), and nothing is stored. "
         "The build index leaves out every shader whose inputs changed after the build began, so the next "
         "build looks them up again.", "",
+        *([f"The same campaign on the code before this rule (the entry recorded each header as hashed at store "
+           f"time, and a compile was trusted when the header's ctime was older than the compile's start), "
+           f"{b['default']['trials']} + {b['j1']['trials']} rounds: {b['default']['differing']} + "
+           f"{b['j1']['differing']} outputs differed from a clean build, {b['default']['poisoned']} + "
+           f"{b['j1']['poisoned']} entries held another header version's module, and `cache verify` removed "
+           f"{b['default']['verify_removed']} + {b['j1']['verify_removed']} of them.", ""]
+          if (b := race.get("baseline")) else []),
     ]
 
 
@@ -202,8 +209,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="himalaya-rel-") as tmp:
         for name in [a.only] if a.only else CAMPAIGNS:
             t = time.time()
+            before = res.get(name, {})
             res[name] = CAMPAIGNS[name](Path(tmp) / name, a)
             res[name]["seconds"] = time.time() - t
+            if "baseline" in before:     # measured once on the code before a fix: kept
+                res[name]["baseline"] = before["baseline"]
     saved.write_text(json.dumps(res, indent=1))
     if a.only == "race":
         doc = REPO / "docs/reliability.md"
