@@ -307,7 +307,7 @@ class Reflector:
         if path is not None:
             try:
                 atomic_write(path, json.dumps({"format": REFLECT_FORMAT, "reflection": r.to_json()}).encode(),
-                             inside=self.dir.parent)     # never through a link planted in a shared cache
+                             inside=path.parent.parent)     # the cache folder: never through a link planted in it
             except OSError:
                 pass
         return r
