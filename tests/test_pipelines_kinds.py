@@ -225,3 +225,26 @@ def test_a_cached_run_of_the_new_kinds_opens_no_device(tmp_path: Path) -> None:
     doc = json.loads(p.stdout)
     assert {r["name"]: r["status"] for r in doc["pipelines"]} == {n: "cached" for n in first}
     assert doc["summary"]["device"] is None
+
+
+def test_mesh_and_task_limits_come_from_their_execution_modes(tmp_path: Path) -> None:
+    """niagara's shaders ask for 64 vertices, 96 primitives, workgroups of 64
+    (mesh) and 32 (task) and a payload of 132 bytes: the device limits the
+    pipeline needs, each checked against the device."""
+    from support import write
+
+    from himalaya_shaderc import CompileOptions, ShaderCompiler
+    from himalaya_shaderc.pipelines.features import stage_limit_needs
+    from himalaya_shaderc.pipelines.spirv import stage_limits
+
+    write(tmp_path, {"common/mesh.h": NIAGARA_HEADER, "shaders/meshlet.task.glsl": NIAGARA_TASK,
+                     "shaders/meshlet.mesh.glsl": NIAGARA_MESH})
+    compiler = ShaderCompiler(CompileOptions(include_roots=(tmp_path,)))
+    mesh, task = (stage_limits(compiler.compile_from_file(tmp_path / f"shaders/meshlet.{s}.glsl").spirv)
+                  for s in ("mesh", "task"))
+    assert stage_limit_needs("mesh", mesh) == {
+        ("maxMeshOutputVertices", 64), ("maxMeshOutputPrimitives", 96), ("maxMeshWorkGroupInvocations", 64),
+        ("maxMeshWorkGroupSize[0]", 64), ("maxMeshWorkGroupSize[1]", 1), ("maxMeshWorkGroupSize[2]", 1)}
+    assert stage_limit_needs("task", task) == {
+        ("maxTaskPayloadSize", 132), ("maxTaskWorkGroupInvocations", 32), ("maxTaskWorkGroupSize[0]", 32),
+        ("maxTaskWorkGroupSize[1]", 1), ("maxTaskWorkGroupSize[2]", 1)}

@@ -191,12 +191,20 @@ def stage_limits(spirv: bytes) -> dict[str, int]:
     mesh), ``output_primitives`` (mesh), the literal ``local_size_x/y/z`` and
     the ``task_payload`` size in bytes of a task or mesh shader."""
     out: dict[str, int] = {}
+    constants: dict[int, int] = {}
+    size_ids: list[int] = []
     for op, w in instructions(spirv):
         if op == 16 and len(w) >= 3:             # OpExecutionMode entry mode literals
             if w[1] in EXECUTION_LIMITS:
                 out[EXECUTION_LIMITS[w[1]]] = w[2]
             elif w[1] == 17 and len(w) == 5:     # LocalSize x y z
                 out.update(zip(("local_size_x", "local_size_y", "local_size_z"), w[2:5]))
+        elif op == 331 and len(w) == 5 and w[1] == 38:   # OpExecutionModeId entry LocalSizeId x y z
+            size_ids = list(w[2:5])     # glslang's form for mesh and task shaders at SPIR-V 1.6
+        elif op == OP_CONSTANT and len(w) >= 3:
+            constants[w[1]] = w[2]
+    if size_ids and all(i in constants for i in size_ids):   # a spec constant size is left unchecked
+        out.update(zip(("local_size_x", "local_size_y", "local_size_z"), (constants[i] for i in size_ids)))
     payload = declared_sizes(spirv, {STORAGE_TASK_PAYLOAD})
     if payload:
         out["task_payload"] = payload[0][1]
