@@ -38,6 +38,7 @@ class Journal:
         self._fd: int | None = None
         self._pid = 0
         self._lock = threading.Lock()
+        self.adopted: set[str] = set()      # outputs ``fold`` took from this build's own journals
 
     def append(self, rel: str, entry: dict[str, Any]) -> None:
         """Record that this build is writing ``rel`` (relative to OUT) with
@@ -79,9 +80,11 @@ class Journal:
             return {}, []
         entries: dict[str, dict[str, Any]] = {}
         files: list[Path] = []
+        own: set[str] = set()
         for name in sorted(names):
             path = self.out_dir / name
-            if not name.startswith(f"{PREFIX}{self.build}-") and _running(path):
+            mine = name.startswith(f"{PREFIX}{self.build}-")
+            if not mine and _running(path):
                 continue
             try:
                 data = path.read_bytes()
@@ -95,7 +98,11 @@ class Journal:
                     continue        # the line a killed writer left half-written
                 if isinstance(rel, str) and isinstance(entry, dict) and rel not in made:
                     entries[rel] = entry
-        return {rel: e for rel, e in entries.items() if _holds(self.out_dir / rel, e)}, files
+                    if mine:
+                        own.add(rel)
+        taken = {rel: e for rel, e in entries.items() if _holds(self.out_dir / rel, e)}
+        self.adopted = own & set(taken)     # a worker wrote them, its report never came (an interrupt)
+        return taken, files
 
 
 def discard(files: list[Path]) -> None:

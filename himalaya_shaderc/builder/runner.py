@@ -91,7 +91,9 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
         finished = outcomes.all()
         _keep_finished(settings, cached, out_dir, finished, universe or jobs, time.perf_counter() - start,
                        writer.journal)
-        raise BuildInterrupted(sum(1 for o in finished if o.ok), len(jobs)) from e
+        # finished: the reported outputs, and those the journal shows a worker wrote before it was stopped
+        kept = sum(1 for o in finished if o.ok) + len(writer.journal.adopted)
+        raise BuildInterrupted(kept, len(jobs)) from e
     done = outcomes.all()
 
     every = universe if universe is not None else jobs
