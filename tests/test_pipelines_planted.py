@@ -8,6 +8,7 @@ by default), naming the pipeline, the TOML ``key`` and its line. A
 lavapipe with the validation layer; one case runs the real CLI."""
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import tomllib
@@ -83,3 +84,32 @@ def test_a_planted_mistake_through_the_cli_names_the_file_line_pipeline_and_key(
             "traceRayEXT uses miss index 1, but miss lists 1 shader(s) (0 = rt/miss.rmiss)") in p.stderr, p.stderr
     assert "himalaya-shaderc-interface" not in p.stderr
     assert "Traceback" not in p.stderr
+
+
+def test_layer_messages_name_the_pipeline_key_and_line_and_keep_the_raw_text_for_verbose(classic: Path) -> None:
+    """2^20 samplers pass the static check and the layer refuses the
+    pipeline layout: each message names the key, with its VUID and one line
+    of spec text; handles and MessageIDs only under -v."""
+    project = classic
+    edit(project, "count = 4096", "count = 1048576")
+    p = cli("pipelines", "shaders/pipelines.toml", "--only", "forward", "--json", cwd=project, check_rc=1)
+    res = json.loads(p.stdout)["pipelines"][0]
+    errors = [m for m in res["messages"] if m["severity"] == "error"]
+    assert res["status"] == "failed" and errors, res
+    lines = (project / "shaders" / "pipelines.toml").read_text().splitlines()
+    layouts = next(i for i, t in enumerate(lines, 1) if i > 60 and t.startswith("layouts = "))   # forward's
+    for m in errors:
+        assert m["vuid"].startswith("VUID-VkPipelineLayoutCreateInfo-"), m
+        assert (m["pipeline"], m["key"], m["file"], m["line"]) == ("forward", "layouts", "shaders/pipelines.toml",
+                                                                   layouts), m
+        assert m["message"].startswith("vkCreatePipelineLayout(): ") and "MessageID" not in m["message"], m
+        assert "\n" not in m["spec"] and "https://" not in m["spec"] and m["spec"].endswith(
+            ("maxPerStageDescriptorUpdateAfterBindSamplers", "maxPerStageDescriptorUpdateAfterBindSampledImages",
+             "maxDescriptorSetUpdateAfterBindSamplers", "maxDescriptorSetUpdateAfterBindSampledImages")), m
+        assert "MessageID = 0x" in m["raw"], m
+    text = cli("pipelines", "shaders/pipelines.toml", "--only", "forward", cwd=project, check_rc=1).stderr
+    assert (f"  shaders/pipelines.toml:{layouts}: pipeline 'forward', key 'layouts': error: "
+            f"{errors[0]['vuid']}: {errors[0]['message']}\n      the spec: {errors[0]['spec']}\n") in text, text
+    assert "MessageID" not in text and "handle = " not in text, text
+    verbose = cli("pipelines", "shaders/pipelines.toml", "--only", "forward", "-v", cwd=project, check_rc=1).stderr
+    assert f"      layer: Validation Error: [ {errors[0]['vuid']} ] Object 0: handle = " in verbose, verbose
