@@ -138,7 +138,7 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
         # the first error is the table's reason; this tool's own warnings
         # (legal, but ignored by Vulkan) show without -v too
         errors = [m for m in r.messages if m["severity"] == "error"]
-        ours = [m for m in r.messages if m["severity"] == "warning" and m.get("key")]
+        ours = [m for m in r.messages if m["severity"] == "warning" and m.get("key") and not m["vuid"]]
         if verbose:
             shown = r.messages
         elif r.status in ("failed", "unsupported"):
@@ -148,7 +148,12 @@ def _print(report: Any, quiet: bool, verbose: bool) -> None:
             shown = [] if quiet else ours
         for m in shown:
             if m.get("key"):
-                click.echo(f"  {placed(m)}{m['severity']}: {m['message']}", err=True)
+                vuid = f"{m['vuid']}: " if m["vuid"] else ""
+                click.echo(f"  {placed(m)}{m['severity']}: {vuid}{m['message']}", err=True)
+                if m.get("spec"):
+                    click.echo(f"      the spec: {m['spec']}", err=True)
+                if verbose and m.get("raw"):
+                    click.echo(f"      layer: {m['raw']}", err=True)
             else:
                 click.echo(f"  {r.name}: {m['severity']}: {(m['vuid'] + ' ') if m['vuid'] else ''}{m['message']}",
                            err=True)

@@ -26,6 +26,7 @@ from ..options import DEFAULT_DEVICE, DEFAULT_ENGINE
 from ..paths import display
 from .environment import environment_fingerprint
 from .features import Needs, label, pipeline_needs
+from . import layer
 from .interface import Finding, check_interfaces
 from .raw import Ctx
 from .model import PipelineDesc, PipelineFile, ShaderRef
@@ -183,9 +184,11 @@ class _Run:
 
     def _placed(self, p: PipelineDesc, f: Finding) -> dict[str, Any]:
         """A finding as a message naming the pipeline, the key and its line."""
-        line = self.ctx.key_line(f.key, p.line) if p.line is not None else None
-        return message(f.message, f.severity, pipeline=p.group or p.name, key=f.key, file=display(self.file.path),
-                       line=line)
+        return message(f.message, f.severity, **self._where(p, f.key))
+
+    def _where(self, p: PipelineDesc, key: str) -> dict[str, Any]:
+        line = self.ctx.key_line(key, p.line) if p.line is not None else None
+        return {"pipeline": p.group or p.name, "key": key, "file": display(self.file.path), "line": line}
 
     def not_decided(self, static_errors: dict[str, Messages]) -> list[PipelineDesc]:
         """The pipelines the driver must see: not failed already, and not
@@ -230,6 +233,8 @@ class _Run:
             by_name = {p.name: p for p in todo}
             for task, res in wp.run(tasks):
                 p = by_name[task.name]
+                res["messages"] = [placed | self._where(p, placed["key"])
+                                   for placed in (layer.place(m, p.kind) for m in res.get("messages", []))]
                 r = _result(p, res)
                 r.messages += self.notes[p.name]
                 if r.status == "ok" and self.settings.use_cache:
