@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 
-from support import DATA, N_BUNDLED, cli, cli_json
+from support import DATA, N_BUNDLED, cli, cli_json, run_subprocess
 
 
 def entries(cache: Path) -> list[Path]:
@@ -38,29 +38,59 @@ DAMAGE: dict[str, Callable[[Path, Path, dict[str, Any]], object]] = {
                                                    + f.read_bytes()[41:]),
     "empty": lambda f, case, spec: f.write_bytes(b""),
     "delete": lambda f, case, spec: f.unlink(),
+    "nest": lambda f, case, spec: f.write_bytes(b"[" * 100_000 + b"]" * 100_000),
+    "fifo": lambda f, case, spec: (f.unlink(), os.mkfifo(f)),
+    "null_include": lambda f, case, spec: f.write_text(json.dumps(
+        {**json.loads(f.read_text()), "includes": json.loads(f.read_text())["includes"] + [{"path": None}]})),
 }
 
 
-@pytest.mark.parametrize("kind", sorted(p.name for p in CORRUPTION.iterdir()))
-def test_corrupt_entries_are_rebuilt(project, kind):
-    """tests/data/cache_corruption/KIND: every entry damaged as case.toml says is a miss, rebuilt."""
-    case = CORRUPTION / kind
+def within(seconds: float, *args: str, cwd: Path, rc: int) -> dict[str, Any]:
+    """``himalaya-shaderc ARGS --json``'s document, run in a subprocess that
+    fails the test, instead of hanging it, past ``seconds`` (a reader
+    blocked on a FIFO)."""
+    p = run_subprocess([sys.executable, "-m", "himalaya_shaderc", *args, "--json"], cwd=cwd, timeout=seconds)
+    assert p.returncode == rc and "Traceback" not in p.stderr, p.stderr
+    doc: dict[str, Any] = json.loads(p.stdout)
+    return doc
+
+
+def damage(project: Path, case: Path) -> list[Path]:
+    """Every entry's files damaged as ``case``'s case.toml says; the .meta paths."""
     spec = tomllib.loads((case / "case.toml").read_text())
     assert set(spec) <= {"spv", "meta"} and {"spv", "meta"} & set(spec), spec
-    build_ok(project)
-    reference = clean_outputs(project)
-    shutil.rmtree(project / "build")
     metas = entries(project / "cache")
     for meta in metas:
         for part in ("spv", "meta"):
             if part in spec:
                 DAMAGE[spec[part]](meta.with_suffix("." + part), case, spec)
-    report = build_ok(project)
+    return metas
+
+
+@pytest.mark.parametrize("kind", sorted(p.name for p in CORRUPTION.iterdir()))
+def test_corrupt_entries_are_rebuilt(project, kind):
+    """tests/data/cache_corruption/KIND: every entry damaged as case.toml says is a miss, rebuilt."""
+    build_ok(project)
+    reference = clean_outputs(project)
+    shutil.rmtree(project / "build")
+    metas = damage(project, CORRUPTION / kind)
+    report = within(120, "build", cwd=project, rc=0)
     assert report["summary"]["compiled"] == len(metas), kind
     assert report["summary"]["failed"] == 0
     assert clean_outputs(project) == reference
     report = build_ok(project)  # and the cache is healthy again
     assert report["summary"]["cached"] == len(metas)
+
+
+@pytest.mark.parametrize("kind", sorted(p.name for p in CORRUPTION.iterdir()))
+def test_verify_counts_and_removes_every_damaged_entry(project: Path, kind: str) -> None:
+    """tests/data/cache_corruption/KIND: ``cache verify`` finds each entry
+    damaged as case.toml says, removes it and exits 1; then the cache is clean."""
+    build_ok(project)
+    metas = damage(project, CORRUPTION / kind)
+    got = within(120, "cache", "verify", cwd=project, rc=1)
+    assert got["removed"] == len(metas), got
+    assert json.loads(cli("cache", "verify", "--json", cwd=project, check_rc=0).stdout)["removed"] == 0
 
 
 def test_a_newer_tools_entries_are_neither_trusted_nor_replaced(project):

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ..faults import FaultPlan
-from .entry import EntryState, Verdict, inputs_of, is_newer, judge
+from .entry import EntryState, Verdict, inputs_of, is_newer, judge, parse_meta, read_file
 from .files import atomic_write, open_folder_inside
 from .key import FORMAT_VERSION
 from ..errors import UsageError
@@ -36,7 +36,7 @@ STATS = ("hits", "misses", "rejected", "stored", "store_errors")
 def _read_or_none(path: Path) -> bytes | None:
     """The bytes of ``path``, None when there is no such file (OSError else)."""
     try:
-        return path.read_bytes()
+        return read_file(path)
     except FileNotFoundError:
         return None
 
@@ -97,7 +97,7 @@ class DiskCache:
             meta_bytes = _read_or_none(meta_path)
         except OSError:
             return Verdict(EntryState.CORRUPT, "unreadable .meta")
-        return judge(key, meta_bytes, spv_path.read_bytes)
+        return judge(key, meta_bytes, lambda: read_file(spv_path))
 
     def read(self, key: str, slot: int = 0) -> tuple[bytes, dict[str, Any]] | None:
         """The intact result of ``key`` in ``slot``, or None."""
@@ -191,10 +191,7 @@ class DiskCache:
                 raw = b""
             if raw is None:
                 break
-            try:
-                out.append(json.loads(raw))
-            except ValueError:
-                out.append(None)
+            out.append(parse_meta(raw))
         return out
 
     def _shift_down(self, key: str) -> None:

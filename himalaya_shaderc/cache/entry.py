@@ -29,6 +29,9 @@ import enum
 import hashlib
 import hmac
 import json
+import os
+import stat
+from pathlib import Path
 from typing import Any, Callable
 
 from ..compile.spirv_tools import is_spirv
@@ -68,6 +71,43 @@ def is_newer(meta: object) -> bool:
     return isinstance(meta, dict) and isinstance(meta.get("format"), int) and meta["format"] > FORMAT_VERSION
 
 
+class NotAFile(OSError):
+    """An entry's path names something other than a regular file (a FIFO,
+    a device, a folder): never read, since reading it could block forever."""
+
+
+def read_file(path: Path | str) -> bytes:
+    """The bytes of an entry's ``.meta`` or ``.spv``. Raises
+    FileNotFoundError when there is none, NotAFile when it is no regular
+    file (opened without blocking, so a FIFO cannot hang the build), and
+    OSError when it cannot be read."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise NotAFile(f"{path}: not a regular file")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            return f.read()
+    finally:
+        os.close(fd)
+
+
+def parse_meta(raw: bytes) -> object:
+    """A ``.meta``'s JSON, or None when it is not JSON (or nests too deeply
+    for the parser)."""
+    try:
+        return json.loads(raw)
+    except (ValueError, RecursionError):
+        return None
+
+
+def _malformed(items: list[Any], is_include: bool) -> bool:
+    """Whether an include list (entries with a string ``path``) or a probe
+    list (strings) holds anything else."""
+    if is_include:
+        return not all(isinstance(i, dict) and isinstance(i.get("path"), str) for i in items)
+    return not all(isinstance(p, str) for p in items)
+
+
 def judge_meta(key: str, meta: object) -> Verdict | None:
     """The verdict a parsed ``.meta`` alone decides (None: its ``.spv``
     decides). Checks format, key, the include and probe lists, and a
@@ -82,6 +122,8 @@ def judge_meta(key: str, meta: object) -> Verdict | None:
         return _corrupt(".meta names another key")
     if not isinstance(meta.get("includes"), list) or not isinstance(meta.get("probes"), list):
         return _corrupt(".meta lacks its includes")
+    if _malformed(meta["includes"], True) or _malformed(meta["probes"], False):
+        return _corrupt(".meta has a malformed include or probe")
     if meta.get("failed") is True:
         if not isinstance(meta.get("diagnostics"), list):
             return _corrupt(".meta of a failure lacks diagnostics")
@@ -92,21 +134,22 @@ def judge_meta(key: str, meta: object) -> Verdict | None:
 def judge(key: str, meta_bytes: bytes | None, read_spv: Callable[[], bytes]) -> Verdict:
     """What the entry of ``key`` is, from its ``.meta`` bytes (None: there
     is no ``.meta``) and a reader of its ``.spv`` (raising
-    FileNotFoundError when there is none, OSError when it cannot be read).
+    FileNotFoundError when there is none, OSError when it cannot be read:
+    see read_file).
     The ``.spv`` is read only when the ``.meta`` describes a success."""
     if meta_bytes is None:
         return Verdict(EntryState.MISSING)
-    try:
-        meta = json.loads(meta_bytes)
-    except ValueError:
-        return _corrupt("unreadable .meta")
+    meta = parse_meta(meta_bytes)
     decided = judge_meta(key, meta)
     if decided is not None:
         return decided
+    assert isinstance(meta, dict)       # judge_meta decides every other value
     try:
         spirv = read_spv()
     except FileNotFoundError:
         return Verdict(EntryState.INCOMPLETE, "a .meta without its .spv")
+    except NotAFile:
+        return _corrupt("the .spv is not a regular file")
     except OSError:
         return _corrupt("unreadable .spv")
     if not is_spirv(spirv):

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any, Iterator
 
-from .entry import EntryState, judge
+from .entry import EntryState, judge, parse_meta, read_file
 from .files import atomic_write
 from ..errors import UsageError
 from .layout import (AUX_DIRS, ENTRY_SUFFIXES, PLACEHOLDERS, SLOTS, STATS_LOG, TAG, CacheLayout, append_stats_line,
@@ -243,14 +243,14 @@ def _check_slot(key: str, stem: str, files: list[Path]) -> str | None:
     if not metas:
         return "a .spv without its .meta"
     try:
-        meta_bytes = metas[0].read_bytes()
+        meta_bytes = read_file(metas[0])
     except OSError:
         return "unreadable .meta"
 
     def read_spv() -> bytes:
         if not spvs:
             raise FileNotFoundError(f"{stem}.spv")
-        return spvs[0].read_bytes()
+        return read_file(spvs[0])
 
     v = judge(key, meta_bytes, read_spv)
     # a newer himalaya-shaderc's entry is not ours to judge: kept, as the build keeps it
@@ -300,8 +300,8 @@ def _source_of(e: Entry) -> str | None:
     for f in sorted(e.files):
         if f.suffix == ".meta":
             try:
-                meta = json.loads(f.read_bytes())
-            except (OSError, ValueError):
+                meta = parse_meta(read_file(f))
+            except OSError:
                 continue
             source = meta.get("source") if isinstance(meta, dict) else None
             if isinstance(source, str):
