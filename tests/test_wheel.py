@@ -39,11 +39,15 @@ def test_wheel_from_python_m_build_builds_the_bundled_tree_with_no_fallback(tmp_
             (src / rel).parent.mkdir(parents=True, exist_ok=True)
             (src / rel).write_bytes((REPO / rel).read_bytes())
     dist = tmp_path / "dist"
-    run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist), str(src)])
+    log = run([sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(dist), str(src)])
+    for said in ("deprecated", "would be ignored"):     # setuptools' warnings about our configuration
+        assert said not in (log.stdout + log.stderr).lower(), log.stdout + log.stderr
     wheels = list(dist.glob("*.whl"))
     assert len(wheels) == 1, wheels
+    assert wheels[0].name.endswith("-cp311-abi3-linux_x86_64.whl"), wheels    # the extension is abi3
     names = zipfile.ZipFile(wheels[0]).namelist()
-    assert [n for n in names if n.startswith("himalaya_shaderc/compile/_native") and n.endswith(".so")], names
+    assert [n for n in names if n.startswith("himalaya_shaderc/compile/_native") and n.endswith(".abi3.so")], names
+    assert [n for n in names if n.startswith("himalaya_shaderc/compile/native/")] == []    # build inputs stay out
 
     venv = tmp_path / "venv"
     run([sys.executable, "-m", "venv", "--without-pip", str(venv)])
@@ -54,6 +58,10 @@ def test_wheel_from_python_m_build_builds_the_bundled_tree_with_no_fallback(tmp_
     (Path(site) / "deps-of-the-test-venv.pth").write_text(sysconfig.get_path("purelib") + "\n")
     where = run([str(py), "-c", "import himalaya_shaderc; print(himalaya_shaderc.__file__)"], cwd=tmp_path)
     assert where.stdout.strip().startswith(site), where.stdout
+    # cmeel.prefix beside the package, as pip installs the cmeel wheels: the extension's run path finds
+    # glslang there, so it imports on its own, before (without) native_libs.load_native()
+    (Path(site) / "cmeel.prefix").symlink_to(Path(sysconfig.get_path("purelib")) / "cmeel.prefix")
+    run([str(py), "-c", "import himalaya_shaderc.compile._native"], cwd=tmp_path)
 
     project = tmp_path / "project"
     (project / "shaders").mkdir(parents=True)
