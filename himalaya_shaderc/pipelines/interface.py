@@ -254,6 +254,7 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[
             errors += [(e, "mesh") for e in _payload(a, b, refl, notes)]
         else:
             errors += [(e, enums.STAGE_OF_EXT[b.stage.value]) for e in _stage_interface(a, b, refl)]
+    errors += [(e, "topology") for e in _geometry_input(p, refl)]
     if p.mesh is not None and p.task is None and dict(refl[p.mesh.variant].limits).get("task_payload"):
         errors.append((f"{p.mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload, but the pipeline "
                        "has no task shader to write it (add task = \"...\")", "mesh"))
@@ -306,6 +307,35 @@ def _stage_interface(src: ShaderRef, dst: ShaderRef, refl: dict[str, Reflection]
                           f"({components(i.type)} components), but {src.rel} writes {out.type} "
                           f"({width[i.location]}): the {what} shader reads a component nothing writes")
     return errors
+
+
+# geometry input primitive (spirv.INPUT_PRIMITIVES) -> the topologies it takes (Vulkan spec, "Geometry
+# Shader Input Primitives": the input primitive must match the pipeline's topology)
+GEOMETRY_TOPOLOGIES = {
+    "points": ("point_list",), "lines": ("line_list", "line_strip"),
+    "lines_adjacency": ("line_list_with_adjacency", "line_strip_with_adjacency"),
+    "triangles": ("triangle_list", "triangle_strip", "triangle_fan"),
+    "triangles_adjacency": ("triangle_list_with_adjacency", "triangle_strip_with_adjacency")}
+
+
+def geometry_input(refl: Reflection) -> str | None:
+    """The input primitive a geometry shader's reflection declares."""
+    from .spirv import INPUT_PRIMITIVES
+
+    return INPUT_PRIMITIVES.get(dict(refl.limits).get("input_primitive", -1))
+
+
+def _geometry_input(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
+    """A geometry shader's input primitive against ``topology``, where no
+    tessellation comes before it and the topology is not dynamic."""
+    if p.geometry is None or p.tess_control is not None or "primitive_topology" in p.dynamic_states:
+        return []
+    prim = geometry_input(refl[p.geometry.variant])
+    if prim is None or p.topology in GEOMETRY_TOPOLOGIES[prim]:
+        return []
+    want = " or ".join(f"'{t}'" for t in GEOMETRY_TOPOLOGIES[prim])
+    return [f"{p.geometry.rel}: the geometry shader takes {prim.replace('_', ' ')} (layout({prim}) in), but "
+            f"topology is '{p.topology}': set topology = {want}"]
 
 
 def _payload(task: ShaderRef, mesh: ShaderRef, refl: dict[str, Reflection], notes: list[Finding]) -> list[str]:

@@ -24,7 +24,7 @@ from ..cache.layout import CacheLayout
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, stage_limits, static_use
 
-REFLECT_FORMAT = 8
+REFLECT_FORMAT = 9
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {
@@ -101,7 +101,7 @@ class Reflection:
     scalar_layout: bool = False   # valid only with scalar block layout
     calls: tuple[ShaderCall, ...] = ()   # traceRayEXT / executeCallableEXT calls
     execution_modes: tuple[str, ...] = ()   # those in EXECUTION_MODE_NAMES
-    limits: tuple[tuple[str, int], ...] = ()   # spirv.stage_limits: what the device's limits must allow
+    limits: tuple[tuple[str, int], ...] = ()   # spirv.stage_limits: execution-mode values the checks read
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

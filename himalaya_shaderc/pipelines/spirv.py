@@ -183,13 +183,16 @@ def declared_sizes(spirv: bytes, storages: set[int]) -> list[tuple[int, int]]:
 
 # execution modes with the literals a device limits (SPIR-V spec, section 3.6)
 EXECUTION_LIMITS = {0: "invocations", 26: "output_vertices", 5270: "output_primitives"}
+# geometry input primitives (execution modes without operands)
+INPUT_PRIMITIVES = {19: "points", 20: "lines", 21: "lines_adjacency", 22: "triangles", 23: "triangles_adjacency"}
 
 
 def stage_limits(spirv: bytes) -> dict[str, int]:
     """What a module's execution modes ask of the device's limits: geometry
     ``invocations``, ``output_vertices`` (geometry, tessellation control,
-    mesh), ``output_primitives`` (mesh), the literal ``local_size_x/y/z`` and
-    the ``task_payload`` size in bytes of a task or mesh shader."""
+    mesh), ``output_primitives`` (mesh), the literal ``local_size_x/y/z``,
+    the ``task_payload`` size in bytes of a task or mesh shader, and the
+    ``input_primitive`` (an INPUT_PRIMITIVES mode) of a geometry shader."""
     out: dict[str, int] = {}
     constants: dict[int, int] = {}
     size_ids: list[int] = []
@@ -199,6 +202,8 @@ def stage_limits(spirv: bytes) -> dict[str, int]:
                 out[EXECUTION_LIMITS[w[1]]] = w[2]
             elif w[1] == 17 and len(w) == 5:     # LocalSize x y z
                 out.update(zip(("local_size_x", "local_size_y", "local_size_z"), w[2:5]))
+        elif op == 16 and len(w) == 2 and w[1] in INPUT_PRIMITIVES:
+            out["input_primitive"] = w[1]
         elif op == 331 and len(w) == 5 and w[1] == 38:   # OpExecutionModeId entry LocalSizeId x y z
             size_ids = list(w[2:5])     # glslang's form for mesh and task shaders at SPIR-V 1.6
         elif op == OP_CONSTANT and len(w) >= 3:
