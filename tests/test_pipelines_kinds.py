@@ -248,3 +248,13 @@ def test_mesh_and_task_limits_come_from_their_execution_modes(tmp_path: Path) ->
     assert stage_limit_needs("task", task) == {
         ("maxTaskPayloadSize", 132), ("maxTaskWorkGroupInvocations", 32), ("maxTaskWorkGroupSize[0]", 32),
         ("maxTaskWorkGroupSize[1]", 1), ("maxTaskWorkGroupSize[2]", 1)}
+
+
+def test_init_gives_a_geometry_shader_taking_lines_a_line_topology(tmp_path: Path) -> None:
+    shutil.copytree(MISTAKES / "_shaders", tmp_path, dirs_exist_ok=True)
+    shutil.copy(MISTAKES / "ok_geometry_lines" / "lines.geom", tmp_path)
+    cli("pipelines", "init", "--graphics", "lines", "--vertex", "tri.vert", "--geometry", "lines.geom",
+        "--fragment", "tri.frag", "--output-file", "init.toml", cwd=tmp_path, check_rc=0)
+    text = (tmp_path / "init.toml").read_text()
+    assert 'topology = "line_list"   # check: lines.geom takes lines; or "line_strip"' in text.splitlines()
+    assert verdicts(tmp_path, "init.toml", rc=0)["lines"]["status"] == "ok"

@@ -11,7 +11,8 @@ its shaders' reflections (reflection.py's documents).
 - vertex attributes: the vertex shader's inputs packed into binding 0 (a
   mesh pipeline has none);
 - tessellation: patch_control_points guessed from the tessellation control
-  shader's output vertices, marked ``# check``;
+  shader's output vertices, marked ``# check``; a geometry shader's input
+  primitive gives the topology (a list of it);
 - colour attachments: one per fragment output, the format guessed from the
   output's type and marked ``# check``;
 - ray tracing: the recursion depth from the shaders' calls
@@ -28,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import CompileError, ConfigError, UsageError
+from .interface import GEOMETRY_TOPOLOGIES, geometry_input
 from .model import SetLayoutDesc
 from .schema import load_pipeline_file
 
@@ -206,13 +208,14 @@ def _color_formats(fs: Stage) -> list[tuple[str, str]]:
 
 
 def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | None = None,
-                  recursion: tuple[int, str] = (1, ""), patch_points: int = 0) -> str:
+                  recursion: tuple[int, str] = (1, ""), patch_points: int = 0, geometry_input: str | None = None) -> str:
     """The TOML text of one pipeline (and the layouts it adds) of kind
     ``graphics``, ``compute`` or ``ray_tracing``. With ``existing`` (a
     pipelines file), its layouts are reused where they fit, and names it
     holds are not taken again. ``recursion``: a ray tracing pipeline's
     depth and the call chain that needs it; ``patch_points``: the
-    tessellation control shader's output vertices."""
+    tessellation control shader's output vertices; ``geometry_input``: the
+    geometry shader's input primitive (interface.GEOMETRY_TOPOLOGIES)."""
     layouts: dict[str, SetLayoutDesc] = {}
     if existing is not None:
         file = load_pipeline_file(existing)
@@ -244,12 +247,7 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
         by_role.setdefault(s.role, []).append(s)
     body = [f"[[{kind}]]", f"name = {_q(name)}"]
     if kind == "graphics":
-        for role in ROLES["graphics"]:
-            if role in by_role:
-                body.append(f"{role} = {by_role[role][0].ref}")
-        if "tess_control" in by_role:
-            body.append(f"patch_control_points = {patch_points or 3}   # check: guessed from "
-                        f"{by_role['tess_control'][0].path}'s output vertices ({patch_points or 'none'})")
+        body += _graphics_stages(by_role, patch_points, geometry_input)
     elif kind == "compute":
         body.append(f"shader = {by_role['shader'][0].ref}")
     else:
@@ -283,6 +281,20 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
                 body.append("color_formats = [\n" + "\n".join(f"  {_q(f)},   # {note}" for f, note in formats)
                             + "\n]")
     return "\n".join(text + ["\n".join(body) + "\n"])
+
+
+def _graphics_stages(by_role: dict[str, list[Stage]], patch_points: int, geometry_input: str | None) -> list[str]:
+    """A graphics pipeline's stage lines, with the topology a geometry
+    shader's input asks for and the tessellation patch size."""
+    body = [f"{role} = {by_role[role][0].ref}" for role in ROLES["graphics"] if role in by_role]
+    if geometry_input is not None and geometry_input != "triangles" and "tess_control" not in by_role:
+        first, *others = GEOMETRY_TOPOLOGIES[geometry_input]
+        body.append(f"topology = {_q(first)}   # check: {by_role['geometry'][0].path} takes "
+                    f"{geometry_input.replace('_', ' ')}" + "".join(f"; or {_q(o)}" for o in others))
+    if "tess_control" in by_role:
+        body.append(f"patch_control_points = {patch_points or 3}   # check: guessed from "
+                    f"{by_role['tess_control'][0].path}'s output vertices ({patch_points or 'none'})")
+    return body
 
 
 # the keys of each kind, in the order the TOML writes them, and their stages
@@ -337,13 +349,14 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
         except _Failed as e:
             text = "\n".join(displayed(d).format() for d in e.diagnostics) or f"{path}: failed"
             raise CompileError(f"{path} does not compile:\n{text}") from None
-        if stage.is_ray_tracing or stage is ShaderStage.TESS_CONTROL:
+        if stage.is_ray_tracing or stage in (ShaderStage.TESS_CONTROL, ShaderStage.GEOMETRY):
             built = cached.compile_from_file(source, stage, root=base, options=options)
             refs[role].append((ShaderRef(source, rel, stage, defines), refl.used(built.spirv, options)))
         stages.append(Stage(role, rel, doc, defines))
     recursion = _recursion(name, refs) if kind == "ray_tracing" else (1, "")
     points = dict(refs["tess_control"][0][1].limits).get("output_vertices", 0) if refs.get("tess_control") else 0
-    return pipeline_toml(kind, name, stages, existing, recursion, points)
+    prim = geometry_input(refs["geometry"][0][1]) if refs.get("geometry") else None
+    return pipeline_toml(kind, name, stages, existing, recursion, points, prim)
 
 
 def _recursion(name: str, refs: dict[str, list[tuple[Any, Any]]]) -> tuple[int, str]:
