@@ -22,7 +22,7 @@ PINNED_KEY = "a045a710e84accc85b2cf9a1b5365c33fc0dc7e08a6e81510fa3c639faac790c"
 PINNED_FLAGS: dict[str, Any] = {
     "target_env": "vulkan1.2", "profile": "debug", "optimize": "size", "strip": False,
     "defines": [["A", ""], ["B", "2"], ["C", "x y"]], "include_roots": ["shaders", "extra"]}
-PINNED_FINGERPRINT = "c5d47a0cb065ce005cb998d77c192a42"
+PINNED_FINGERPRINT = "3ed9a3d567cdaa6e04766078e53a069c91aa4c9d12dff49488b07b720672a293"
 
 
 def _options(project: Path, **over: Any) -> CompileOptions:

@@ -36,7 +36,7 @@ from typing import Any, Callable
 
 import xxhash
 
-from ..cache.files import atomic_write, file_digest
+from ..cache.files import atomic_write, content_digest, file_digest
 from ..cache.racy import RACY_NS, racy
 from ..cache.layout import CacheLayout
 from ..compile.types import Diagnostic
@@ -255,4 +255,7 @@ class BuildIndex:
 
 
 def fingerprint(parts: dict[str, Any]) -> str:
-    return xxhash.xxh3_128_hexdigest(json.dumps(parts, sort_keys=True, default=str).encode())
+    """The settings an index was recorded with (tool version, engine
+    identity, every compile flag), as BLAKE3: an index is used only under
+    the same fingerprint, and a crafted config must not pass for another."""
+    return content_digest(json.dumps(parts, sort_keys=True, default=str).encode())
