@@ -171,3 +171,24 @@ def test_watch_compiles_again_when_a_header_is_saved_during_its_batch(tmp_path: 
     assert inner.compiles > 6           # the shaders that read B compiled again
     w.apply({header})           # served by the memory tier: still A's modules
     assert _outputs(tmp_path / "out") == _outputs(tmp_path / "clean/out")
+
+
+def test_a_source_saved_during_its_compile_is_reported_and_not_stored(tmp_path: Path) -> None:
+    """The key is the source as read: compiling again would give the same,
+    so one compile, a warning naming the source, and no entry."""
+    write(tmp_path, {"s/a.frag": SHADER, "s/h.glsl": HEADER_A})
+    cached, inner = _compiler(tmp_path, "glslang", saves=0)
+    source = tmp_path / "s/a.frag"
+    real = inner.compile_from_file
+
+    def then_save(*args: Any, **kw: Any) -> CompileResult:
+        result = real(*args, **kw)
+        source.write_text(SHADER.replace("3.0", "4.0"))
+        return result
+
+    inner.compile_from_file = then_save  # type: ignore[method-assign]
+    res = cached.compile_from_file(source, root=tmp_path / "s")
+    assert res.ok and inner.compiles == 1
+    warned = [d for d in res.diagnostics if "changed while" in d.message]
+    assert len(warned) == 1 and "a.frag" in warned[0].message
+    assert list((tmp_path / "cache").rglob("*.meta")) == []
