@@ -254,7 +254,7 @@ def _graphics(p: GraphicsPipelineDesc, refl: dict[str, Reflection], notes: list[
             errors += [(e, "mesh") for e in _payload(a, b, refl, notes)]
         else:
             errors += [(e, enums.STAGE_OF_EXT[b.stage.value]) for e in _stage_interface(a, b, refl)]
-    errors += [(e, "topology") for e in _geometry_input(p, refl)]
+    errors += _geometry_input(p, refl)
     if p.mesh is not None and p.task is None and dict(refl[p.mesh.variant].limits).get("task_payload"):
         errors.append((f"{p.mesh.rel}: the mesh shader reads a taskPayloadSharedEXT payload, but the pipeline "
                        "has no task shader to write it (add task = \"...\")", "mesh"))
@@ -325,17 +325,28 @@ def geometry_input(refl: Reflection) -> str | None:
     return INPUT_PRIMITIVES.get(dict(refl.limits).get("input_primitive", -1))
 
 
-def _geometry_input(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[str]:
-    """A geometry shader's input primitive against ``topology``, where no
-    tessellation comes before it and the topology is not dynamic."""
-    if p.geometry is None or p.tess_control is not None or "primitive_topology" in p.dynamic_states:
+def _geometry_input(p: GraphicsPipelineDesc, refl: dict[str, Reflection]) -> list[tuple[str, str]]:
+    """A geometry shader's input primitive against what comes before it:
+    the primitives the tessellator generates, else ``topology`` (unless the
+    topology is dynamic)."""
+    if p.geometry is None:
         return []
     prim = geometry_input(refl[p.geometry.variant])
-    if prim is None or p.topology in GEOMETRY_TOPOLOGIES[prim]:
+    if prim is None:
+        return []
+    takes = f"{p.geometry.rel}: the geometry shader takes {prim.replace('_', ' ')} (layout({prim}) in)"
+    if p.tess_control is not None and p.tess_evaluation is not None:
+        from .spirv import TESS_MODES
+
+        modes = dict(refl[p.tess_control.variant].limits) | dict(refl[p.tess_evaluation.variant].limits)
+        made = "points" if modes.get("point_mode") else TESS_MODES.get(modes.get("tess_mode", -1))
+        if made is None or made == prim:
+            return []
+        return [(f"{takes}, but {p.tess_evaluation.rel} generates {made}", "geometry")]
+    if "primitive_topology" in p.dynamic_states or p.topology in GEOMETRY_TOPOLOGIES[prim]:
         return []
     want = " or ".join(f"'{t}'" for t in GEOMETRY_TOPOLOGIES[prim])
-    return [f"{p.geometry.rel}: the geometry shader takes {prim.replace('_', ' ')} (layout({prim}) in), but "
-            f"topology is '{p.topology}': set topology = {want}"]
+    return [(f"{takes}, but topology is '{p.topology}': set topology = {want}", "topology")]
 
 
 def _payload(task: ShaderRef, mesh: ShaderRef, refl: dict[str, Reflection], notes: list[Finding]) -> list[str]:

@@ -24,7 +24,7 @@ from ..cache.layout import CacheLayout
 from ..errors import EnvironmentError_
 from .spirv import ShaderCall, stage_limits, static_use
 
-REFLECT_FORMAT = 9
+REFLECT_FORMAT = 10
 
 # spirv-cross resource list -> descriptor types it may bind to
 RESOURCE_TYPES = {

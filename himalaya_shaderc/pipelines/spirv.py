@@ -185,6 +185,9 @@ def declared_sizes(spirv: bytes, storages: set[int]) -> list[tuple[int, int]]:
 EXECUTION_LIMITS = {0: "invocations", 26: "output_vertices", 5270: "output_primitives"}
 # geometry input primitives (execution modes without operands)
 INPUT_PRIMITIVES = {19: "points", 20: "lines", 21: "lines_adjacency", 22: "triangles", 23: "triangles_adjacency"}
+# what the tessellator generates: Triangles and Quads give triangles, Isolines lines (PointMode: points)
+TESS_MODES = {22: "triangles", 24: "triangles", 25: "lines"}
+POINT_MODE = 10
 
 
 def stage_limits(spirv: bytes) -> dict[str, int]:
@@ -192,7 +195,9 @@ def stage_limits(spirv: bytes) -> dict[str, int]:
     ``invocations``, ``output_vertices`` (geometry, tessellation control,
     mesh), ``output_primitives`` (mesh), the literal ``local_size_x/y/z``,
     the ``task_payload`` size in bytes of a task or mesh shader, and the
-    ``input_primitive`` (an INPUT_PRIMITIVES mode) of a geometry shader."""
+    ``input_primitive`` (an INPUT_PRIMITIVES mode) of a geometry shader, and
+    ``point_mode`` and ``tess_mode`` (a TESS_MODES mode) of a tessellation
+    shader."""
     out: dict[str, int] = {}
     constants: dict[int, int] = {}
     size_ids: list[int] = []
@@ -202,8 +207,13 @@ def stage_limits(spirv: bytes) -> dict[str, int]:
                 out[EXECUTION_LIMITS[w[1]]] = w[2]
             elif w[1] == 17 and len(w) == 5:     # LocalSize x y z
                 out.update(zip(("local_size_x", "local_size_y", "local_size_z"), w[2:5]))
-        elif op == 16 and len(w) == 2 and w[1] in INPUT_PRIMITIVES:
-            out["input_primitive"] = w[1]
+        elif op == 16 and len(w) == 2:          # modes without operands (Triangles is both kinds)
+            if w[1] in INPUT_PRIMITIVES:
+                out["input_primitive"] = w[1]
+            if w[1] in TESS_MODES:
+                out["tess_mode"] = w[1]
+            if w[1] == POINT_MODE:
+                out["point_mode"] = 1
         elif op == 331 and len(w) == 5 and w[1] == 38:   # OpExecutionModeId entry LocalSizeId x y z
             size_ids = list(w[2:5])     # glslang's form for mesh and task shaders at SPIR-V 1.6
         elif op == OP_CONSTANT and len(w) >= 3:
