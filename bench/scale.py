@@ -2,7 +2,8 @@
 """Scale probe on the generated trees (gen_corpus.py --headers 200 --fan-in 8
 --depth 5 --rt at 2,000 and 10,000 shaders): himalaya-shaderc cold and no-op
 wall time, CPU and peak memory (os.wait4), and ninja + glslc cold on the
-2,000-shader tree, in one run. A cold build here takes minutes for the peers
+2,000-shader tree, in one run; and ``pipelines`` on a file of 10,000 compute
+pipelines (one shader, one template), cold (a fresh cache) and cached. A cold build here takes minutes for the peers
 (tens of seconds for us), so this probe runs --runs times (default 3), not
 the five of bench/run.py.
 
@@ -36,6 +37,36 @@ def gen(n: int) -> Path:
     return d
 
 
+PIPELINES = 10_000
+
+
+def gen_pipelines(n: int) -> Path:
+    """A pipelines file of ``n`` compute pipelines on one shader, each
+    from one template (what tests/test_pipelines_schema.py reads at 2,000)."""
+    d = WORK / f"pipelines{n}"
+    d.mkdir(parents=True, exist_ok=True)
+    (d / "k.comp").write_text("#version 450\nlayout(local_size_x = 1) in;\nvoid main() {}\n")
+    tables = "".join(f'[[compute]]\nname = "k{i}"\nextends = "t"\n\n' for i in range(n))
+    (d / "pipelines.toml").write_text('[layouts.s]\nbindings = []\n\n[templates.t]\nshader = "k.comp"\n'
+                                      'layouts = ["s"]\n\n' + tables)
+    return d
+
+
+def pipelines_case(runs: int) -> dict[str, list[float]]:
+    """``pipelines`` on PIPELINES pipelines: cold and cached wall and CPU seconds."""
+    d = gen_pipelines(PIPELINES)
+    out: dict[str, list[float]] = {"cold": [], "cold_cpu": [], "cached": [], "cached_cpu": []}
+    for _ in range(runs):
+        shutil.rmtree(d / "cache", ignore_errors=True)
+        for kind in ("cold", "cached"):
+            r = run_measured(HS + ["pipelines", "pipelines.toml", "--cache-dir", "cache", "-q"], d)
+            if r["rc"] != 0:
+                raise SystemExit(f"pipelines failed:\n{r['stderr']}")
+            out[kind].append(r["wall"])
+            out[kind + "_cpu"].append(r["cpu"])
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3)
@@ -56,6 +87,9 @@ def main() -> None:
                           "cold_rss_mb": [r["rss_mb"] for r in cold], "noop": [r["wall"] for r in noop],
                           "noop_rss_mb": [r["rss_mb"] for r in noop], "rc": sorted({r["rc"] for r in cold + noop})}
         print(n, statistics.median(res[f"gen{n}"]["cold"]), statistics.median(res[f"gen{n}"]["noop"]), flush=True)
+    res["pipelines10000"] = pipelines_case(a.runs)
+    print("pipelines", statistics.median(res["pipelines10000"]["cold"]),
+          statistics.median(res["pipelines10000"]["cached"]), flush=True)
     if not a.no_peer:
         tree = gen(2000).resolve()
         c = Ninja(tree, WORK / "scale-ninja", os.cpu_count() or 1, "glslc")
@@ -70,6 +104,7 @@ def main() -> None:
     rows = [f"| {name} | {m(r['cold']):.2f} | {m(r['cold_cpu']):.1f} | {max(r['cold_rss_mb']):.0f} | "
             f"{m(r['noop']):.2f} | {max(r['noop_rss_mb']):.0f} |" for name, r in (("2,000", g2), ("10,000", g10))]
     peer = res.get("ninja_glslc_gen2000_cold")
+    pl = res["pipelines10000"]
     md = "\n".join([
         "## scale: generated trees (himalaya-shaderc, in-process engine, -j 2)", "",
         machine_line(), f"Command: `.venv/bin/python bench/scale.py {' '.join(sys.argv[1:])}` (medians of {a.runs}; "
@@ -81,6 +116,8 @@ def main() -> None:
         f"{per2 * 1000:.2f} ms: x{per10 / per2:.2f} | {'yes' if per10 <= 1.3 * per2 else 'no'} |",
         f"| peak memory under 300 MB at 10,000 | {peak:.0f} MB | {'yes' if peak < 300 else 'no'} |",
         f"| no-op under 2 s at 10,000 | {m(g10['noop']):.2f} s | {'yes' if m(g10['noop']) < 2 else 'no'} |",
+        f"| `pipelines` on {PIPELINES:,} compute pipelines (lavapipe), cold / cached | {m(pl['cold']):.1f} s "
+        f"({m(pl['cold_cpu']):.1f} s CPU) / {m(pl['cached']):.1f} s ({m(pl['cached_cpu']):.1f} s CPU) | |",
         *([f"| (peer) ninja + glslc cold on 2,000, one run | {peer['wall']:.1f} s against our "
            f"{m(g2['cold']):.1f} s: x{peer['wall'] / m(g2['cold']):.1f} | |"] if peer else []), ""])
     write_section("scale", md)
