@@ -39,7 +39,7 @@ def path_problem(text: str) -> str | None:
     system calls), or None."""
     raw = os.fsencode(text)
     if b"\0" in raw:
-        return "cannot contain a NUL character (\\u0000)"
+        return "cannot contain a NUL character (\\u0000); remove it"
     if len(raw) > PATH_MAX or max(map(len, raw.split(b"/"))) > NAME_MAX:
         return f"is too long: a path holds at most {PATH_MAX} bytes, each of its names {NAME_MAX}; name a shorter one"
     return None
