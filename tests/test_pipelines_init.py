@@ -38,14 +38,20 @@ def test_init_graphics_compute_ray_tracing_pass_on_lavapipe(project: Path) -> No
     assert [(a["location"], a["format"], a["offset"]) for a in fwd["vertex_attributes"]] == [
         (0, "r32g32b32_sfloat", 0), (1, "r32g32b32_sfloat", 12), (2, "r32g32b32a32_sfloat", 24),
         (3, "r32g32_sfloat", 40)]
-    # per stage, the bytes it reads: the model matrix, the material index
-    assert fwd["push_constants"] == [{"stages": ["vertex"], "offset": 0, "size": 64},
-                                     {"stages": ["fragment"], "offset": 64, "size": 4}]
-    assert fwd["color_formats"] == ["r8g8b8a8_unorm"] and "# check: guessed from out_color (vec4)" in text
-    # every guess carries the literal marker the README tells users to grep for
+    # one range for the stages that share the block (the model matrix, the material index), as the
+    # renderer pushes it: one vkCmdPushConstants for both stages
+    assert fwd["push_constants"] == [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]
+    assert fwd["color_formats"] == ["r8g8b8a8_unorm"] and "# guess: from out_color (vec4)" in text
+    # every guess carries the literal marker `# guess: ` (docs/pipelines.md), and nothing else does
     runtime = [line for line in text.splitlines() if "runtime-sized" in line]   # one per pipeline's layout
     assert len(runtime) == 4 and all(
-        re.search(r"# check: bindless_\w+: runtime-sized in the shader, count 1 written", line) for line in runtime)
+        re.search(r"# guess: bindless_\w+: runtime-sized in the shader, count 1 written", line) for line in runtime)
+    assert "# check" not in text
+    attrs = [line for line in text.splitlines() if line.lstrip().startswith("{ location = ")]
+    assert len(attrs) == 4 and all("# guess: " in line for line in attrs), attrs
+    assert "  { location = 0, format = \"r32g32b32_sfloat\", offset = 0 },   # guess: in_position (vec3)" in attrs
+    rt_push = tomllib.loads(text)["ray_tracing"][0]["push_constants"]
+    assert len(rt_push) == 1 and rt_push[0]["offset"] == 0, rt_push    # raygen, miss and closest-hit share one
     assert fwd["layouts"] == ["forward_set0", "forward_set1"]
     set0 = {b["binding"]: b for b in doc["layouts"]["forward_set0"]["bindings"]}
     assert set0[0]["stages"] == ["vertex", "fragment"] and set0[1]["stages"] == ["fragment"]
@@ -88,7 +94,7 @@ def test_defines_are_written_and_used(project: Path) -> None:
     # only the masked variant's fragment shader reads the push constants (the material index)
     assert [p["push_constants"] for p in doc["graphics"]] == [
         [{"stages": ["vertex"], "offset": 0, "size": 64}],
-        [{"stages": ["vertex"], "offset": 0, "size": 64}, {"stages": ["fragment"], "offset": 64, "size": 4}]]
+        [{"stages": ["vertex", "fragment"], "offset": 0, "size": 68}]]
     # and the second pipeline reuses the first one's layouts, which already fit it
     assert [p["layouts"] for p in doc["graphics"]] == [["prepass_set0", "prepass_set1"]] * 2
     assert set(doc["layouts"]) == {"prepass_set0", "prepass_set1"}
@@ -223,3 +229,45 @@ def test_array_vertex_inputs_and_fragment_outputs(tmp_path: Path) -> None:
         (3, "r32g32_sfloat", 32), (4, "r32g32_sfloat", 40), (5, "r32g32_sfloat", 48), (6, "r32g32_sfloat", 56)]
     assert g["color_formats"] == ["r8g8b8a8_unorm"] * 2
     assert check(tmp_path, "s/p.toml") == {"g": "ok"}
+
+
+ROLES_FILE = """
+[layouts.global]
+bindings = [
+  { binding = 0, type = "uniform_buffer", stages = ["all"] },
+  { binding = 1, type = "storage_buffer", stages = ["all"] },
+  { binding = 2, type = "storage_buffer", stages = ["all"] },
+]
+
+[layouts.attachments]      # set 2: the render targets a pass samples
+bindings = [
+  { binding = 0, type = "combined_image_sampler", count = 16, stages = ["all"] },
+  { binding = 1, type = "combined_image_sampler", count = 16, stages = ["all"] },
+]
+
+[layouts.bindless]         # set 1
+bindings = [
+  { binding = 0, type = "combined_image_sampler", count = 4096, stages = ["all"], flags = ["partially_bound"] },
+  { binding = 1, type = "combined_image_sampler", count = 256, stages = ["all"], flags = ["partially_bound"] },
+]
+
+[[graphics]]
+name = "post"
+vertex = "fullscreen.vert"
+fragment = "tonemapping.frag"
+layouts = ["global", "bindless", "attachments"]
+color_formats = ["b8g8r8a8_srgb"]
+"""
+
+
+def test_init_reuses_a_layout_only_at_the_set_number_the_file_gives_it(project: Path) -> None:
+    """A layout of the file has a role, its set number across the file's
+    pipelines: skybox's set 1 (bindless) is never given the set-2 layout of
+    render targets, however well its shape fits."""
+    (project / S / "roles.toml").write_text(ROLES_FILE)
+    init(project, "--graphics", "sky", "--vertex", f"{S}/skybox.vert", "--fragment", f"{S}/skybox.frag",
+         "--output-file", f"{S}/roles.toml")
+    doc = tomllib.loads((project / S / "roles.toml").read_text())
+    sky = next(p for p in doc["graphics"] if p["name"] == "sky")
+    assert sky["layouts"] == ["global", "bindless"], sky
+    assert check(project, f"{S}/roles.toml", "--only", "sky") == {"sky": "ok"}
