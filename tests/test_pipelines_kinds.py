@@ -203,9 +203,8 @@ def test_init_mesh_pipeline_of_a_renderer_with_its_own_layout(tmp_path: Path) ->
     main = doc["graphics"][0]
     assert (main["task"], main["mesh"]) == ("shaders/meshlet.task.glsl", "shaders/meshlet.mesh.glsl")
     assert "vertex" not in main and "vertex_attributes" not in main
-    # the bytes each stage reads: the projection (mesh), the draw count (task)
-    assert main["push_constants"] == [{"stages": ["mesh"], "offset": 0, "size": 64},
-                                      {"stages": ["task"], "offset": 64, "size": 4}]
+    # one range for the block both stages read: the projection (mesh), the draw count (task)
+    assert main["push_constants"] == [{"stages": ["task", "mesh"], "offset": 0, "size": 68}]
     set0 = {b["binding"]: b["stages"] for b in doc["layouts"][main["layouts"][0]]["bindings"]}
     assert set0 == {0: ["task", "mesh"], 1: ["task", "mesh"], 2: ["mesh"], 3: ["mesh"]}
     res = verdicts(tmp_path, "src/pipelines.toml", rc=0)
@@ -256,5 +255,5 @@ def test_init_gives_a_geometry_shader_taking_lines_a_line_topology(tmp_path: Pat
     cli("pipelines", "init", "--graphics", "lines", "--vertex", "tri.vert", "--geometry", "lines.geom",
         "--fragment", "tri.frag", "--output-file", "init.toml", cwd=tmp_path, check_rc=0)
     text = (tmp_path / "init.toml").read_text()
-    assert 'topology = "line_list"   # check: lines.geom takes lines; or "line_strip"' in text.splitlines()
+    assert 'topology = "line_list"   # guess: lines.geom takes lines; or "line_strip"' in text.splitlines()
     assert verdicts(tmp_path, "init.toml", rc=0)["lines"]["status"] == "ok"

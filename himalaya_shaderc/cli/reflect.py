@@ -128,9 +128,10 @@ def pipelines_init(graphics, compute, ray_tracing, vertex, tess_control, tess_ev
                    fragment, shader, raygen, miss, closest_hit,  # type: ignore[no-untyped-def]
                    any_hit, intersection, callables, output_file, define, root, cache_dir, profile, target_env, engine):
     """Write the pipelines.toml entry of one pipeline from its shaders:
-    layouts merged across stages, push-constant ranges per stage, packed
-    vertex attributes, one colour attachment per fragment output (format
-    guessed, marked `# check`), the ray recursion depth.
+    layouts merged across stages (a file's layout reused only at its set
+    number), one push-constant range for the stages that read the block,
+    packed vertex attributes, one colour attachment per fragment output,
+    the ray recursion depth. Every guessed value is marked `# guess: ...`.
 
     \b
     himalaya-shaderc pipelines init --graphics forward \\
@@ -205,4 +206,4 @@ def print_or_append(kind, name, shaders, output_file, root, defines, cache_dir, 
 
         raise EnvironmentError_(f"cannot write {output_file}: {e.strerror}") from e
     click.echo(f"{'added' if existing else 'wrote'} {kind.replace('_', ' ')} pipeline '{name}' to {output_file}; "
-               "check the lines marked '# check'", err=True)
+               "check the values marked '# guess'", err=True)

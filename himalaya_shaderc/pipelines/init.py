@@ -1,22 +1,19 @@
 """``pipelines init``: the pipelines.toml text of one pipeline, written from
 its shaders' reflections (reflection.py's documents).
 
-- layouts: one per descriptor set, bindings merged across stages, each
-  binding visible to the stages that use it (those that declare it, when
-  none uses it); a layout of the file appended to is reused when it holds
-  every binding the set needs, with the same type, enough descriptors and
-  those stages (a push-descriptor layout only for one set of a pipeline);
-- push-constant ranges: the bytes each stage reads, one range per distinct
-  range;
-- vertex attributes: the vertex shader's inputs packed into binding 0 (a
-  mesh pipeline has none);
-- tessellation: patch_control_points guessed from the tessellation control
-  shader's output vertices, marked ``# check``; a geometry shader's input
-  primitive gives the topology (a list of it);
-- colour attachments: one per fragment output, the format guessed from the
-  output's type and marked ``# check``;
-- ray tracing: the recursion depth from the shaders' calls
-  (interface.ray_recursion, as ``pipelines`` checks it).
+- layouts: one per set, bindings merged across stages, each visible to
+  the stages that use it (or declare it, when none uses it); a layout of
+  the file appended to is reused for set N only where the file binds it at
+  set N (its role) or nowhere, and it holds what the set needs;
+- push constants: one range over the bytes read, for every stage reading;
+- vertex attributes: the inputs packed into binding 0 (none for mesh);
+- patch_control_points from the control shader's output vertices; a geometry
+  shader's input primitive gives the topology (a list of it);
+- colour attachments: one per fragment output;
+- ray tracing: the recursion depth (interface.ray_recursion).
+
+Every guessed value (formats from types, patch size, runtime array counts)
+carries ``# guess: ...``, the marker the user greps for (docs/pipelines.md).
 
 The TOML is written by hand: its shape is fixed and small, and the file it is
 appended to keeps its own text and comments.
@@ -124,8 +121,8 @@ def _layout_text(name: str, bindings: dict[int, _Binding]) -> str:
     for b in sorted(bindings.values(), key=lambda b: b.binding):
         count = "" if b.count == 1 and not b.runtime else f", count = {1 if b.runtime else b.count}"
         note = ", ".join(b.names)
-        if b.runtime:    # the literal marker users grep for, as for guessed formats
-            note = f"check: {note}: runtime-sized in the shader, count 1 written"
+        if b.runtime:    # the literal marker users grep for, as for every guessed value
+            note = f"guess: {note}: runtime-sized in the shader, count 1 written"
         if not b.used_by:
             note += " (declared, not used)"
         entry = f"  {{ binding = {b.binding}, type = {_q(b.type)}{count}, stages = {_list(b.stages)} }},"
@@ -135,19 +132,14 @@ def _layout_text(name: str, bindings: dict[int, _Binding]) -> str:
 
 
 def _push_ranges(stages: list[Stage]) -> list[tuple[list[str], int, int]]:
-    """(stages, offset, size): the bytes each stage reads, stages with the
-    same range together."""
-    by_range: dict[tuple[int, int], list[str]] = {}
-    for s in stages:
-        pc = s.doc["push_constants"]
-        if not pc or not pc["used_ranges"]:
-            continue
-        first = min(r[0] for r in pc["used_ranges"]) // 4 * 4
-        end = -(-max(r[1] for r in pc["used_ranges"]) // 4) * 4
-        st = by_range.setdefault((first, end), [])
-        if s.doc["stage"] not in st:
-            st.append(s.doc["stage"])
-    return [(st, a, b - a) for (a, b), st in sorted(by_range.items())]
+    """(stages, offset, size): one range over the bytes any stage reads, for
+    all of them: a renderer pushes a shared block with one call."""
+    used = [(s.doc["stage"], r) for s in stages if s.doc["push_constants"]
+            for r in s.doc["push_constants"]["used_ranges"]]
+    if not used:
+        return []
+    first, end = min(r[0] for _, r in used) // 4 * 4, -(-max(r[1] for _, r in used) // 4) * 4
+    return [(list(dict.fromkeys(st for st, _ in used)), first, end - first)]
 
 
 def _vertex_attributes(vs: Stage) -> tuple[list[str], int]:
@@ -171,7 +163,9 @@ def _vertex_attributes(vs: Stage) -> tuple[list[str], int]:
         # an array takes one location per element (a matrix one per column of each)
         parts = [(v["location"] + c, f[0], f[1]) for c in range(cols * _elements(v))]
         for loc, f0, size in parts:
-            lines.append(f"  {{ location = {loc}, format = {_q(f0)}, offset = {offset} }},   # {v['name']}")
+            # the format follows the input's type; the buffer may hold another (r16g16b16a16_snorm for a vec3)
+            lines.append(f"  {{ location = {loc}, format = {_q(f0)}, offset = {offset} }},   "
+                         f"# guess: {v['name']} ({v['type']})")
             offset += size
     return lines, offset
 
@@ -200,10 +194,10 @@ def _color_formats(fs: Stage) -> list[tuple[str, str]]:
     for loc in range(max(outs) + 1 if outs else 0):
         v = outs.get(loc)
         if v is None:
-            formats.append(("r8g8b8a8_unorm", f"check: location {loc} is not written"))
+            formats.append(("r8g8b8a8_unorm", f"guess: location {loc} is not written"))
             continue
         n = int(v["type"][-1]) if v["type"][-1].isdigit() else 1
-        formats.append((_COLOR_GUESS[v["format_class"]][n], f"check: guessed from {v['name']} ({v['type']})"))
+        formats.append((_COLOR_GUESS[v["format_class"]][n], f"guess: from {v['name']} ({v['type']})"))
     return formats
 
 
@@ -223,14 +217,19 @@ def pipeline_toml(kind: str, name: str, stages: list[Stage], existing: Path | No
             raise UsageError(f"{existing} already has a pipeline named '{name}'",
                              hint="choose another name, or remove that pipeline first")
         layouts = file.layouts
+    roles: dict[str, set[int]] = {}   # layout -> the set numbers the file binds it at
+    for p in file.pipelines if existing is not None else ():
+        for i, lay in enumerate(p.layouts):
+            roles.setdefault(lay.name, set()).add(i)
     sets = _merge_sets(stages)
     chosen: list[str] = []
     text = []
     for n in range(max(sets) + 1 if sets else 0):
         need = sets.get(n, {})
         pushed = any(layouts[c].push_descriptor for c in chosen if c in layouts)
+        # a layout keeps its role: the set number the file's pipelines bind it at (any, while none does)
         fit = [lay for lay in layouts.values() if _fits(lay, need) and not (pushed and lay.push_descriptor)
-               and (need or not lay.bindings)]
+               and (need or not lay.bindings) and n in roles.get(lay.name, {n})]
         if fit:
             # the closest fit: fewest bindings beyond those needed
             chosen.append(min(fit, key=lambda lay: (len(lay.bindings), lay.name)).name)
@@ -289,10 +288,10 @@ def _graphics_stages(by_role: dict[str, list[Stage]], patch_points: int, geometr
     body = [f"{role} = {by_role[role][0].ref}" for role in ROLES["graphics"] if role in by_role]
     if geometry_input is not None and geometry_input != "triangles" and "tess_control" not in by_role:
         first, *others = GEOMETRY_TOPOLOGIES[geometry_input]
-        body.append(f"topology = {_q(first)}   # check: {by_role['geometry'][0].path} takes "
+        body.append(f"topology = {_q(first)}   # guess: {by_role['geometry'][0].path} takes "
                     f"{geometry_input.replace('_', ' ')}" + "".join(f"; or {_q(o)}" for o in others))
     if "tess_control" in by_role:
-        body.append(f"patch_control_points = {patch_points or 3}   # check: guessed from "
+        body.append(f"patch_control_points = {patch_points or 3}   # guess: from "
                     f"{by_role['tess_control'][0].path}'s output vertices ({patch_points or 'none'})")
     return body
 
