@@ -61,12 +61,27 @@ class FileRules:
         stage: ShaderStage | None = None
         env: str | None = None
         defines: dict[str, str | None] = {}
-        for _, rx, f in self.rules:
+        by_folder = self._by_folder
+        folders = [""] + [rel[:i + 1] for i, c in enumerate(rel) if c == "/"]
+        for n in sorted(n for folder in folders for n in by_folder.get(folder, ())):
+            _, rx, f = self.rules[n]
             if rx.match(rel):
                 stage = f.stage or stage
                 env = f.target_env or env
                 defines.update(dict(f.defines))
         return FileFlags(stage, env, ordered(defines.items()))
+
+    @functools.cached_property      # frozen, so built once (cached_property bypasses __setattr__)
+    def _by_folder(self) -> dict[str, list[int]]:
+        """Each rule's index, by the folder its glob names before any
+        wildcard ("" when a wildcard comes first): a glob matches only paths
+        that start with its literal text, so a file is tried only against
+        the rules of its own folder and those above it (file order kept)."""
+        out: dict[str, list[int]] = {}
+        for n, (glob, _, _) in enumerate(self.rules):
+            literal = _GLOB_PARTS.split(glob.removeprefix("./"), 1)[0]
+            out.setdefault(literal[:literal.rfind("/") + 1], []).append(n)
+        return out
 
     def without_defines(self, names: set[str]) -> "FileRules":
         """These rules with no define of ``names`` (those the command line sets)."""
