@@ -244,3 +244,22 @@ def test_reading_pipelines_takes_time_linear_in_their_count(tmp_path: Path) -> N
         assert desc.pipelines[-1].line == 8 + 4 * (n - 1)      # each one's own header line
         took[n] = best
     assert took[2000] < 20 * took[250], took
+
+
+def test_a_requires_gated_pipeline_with_a_static_error_is_skipped_where_the_device_lacks_it(classic: Path) -> None:
+    """A device without what a pipeline requires skips it, as the renderer
+    would never build it there, even when the description has an error."""
+    project = classic
+    edit(project, 'name = "path_tracing"', 'name = "path_tracing"\nrequires = ["storage_input_output16"]')
+    edit(project, "max_recursion_depth = 2", "max_recursion_depth = 1")    # closest-hit's shadow ray: depth 2
+    res = by_name(run_json(project, rc=0))["path_tracing"]
+    assert res["status"] == "skipped", res
+    assert [m["message"] for m in res["messages"] if m["severity"] != "error"] and all(
+        re.fullmatch(LACKS + r"feature storageInputOutput16 \(VkPhysicalDeviceVulkan11Features\)", m["message"])
+        for m in res["messages"]), res
+    assert by_name(run_json(project, rc=0, faults=NO_DEVICE))["path_tracing"]["status"] == "skipped"
+    # where the device has it, the static error fails the pipeline, and what the device has is known: no device
+    edit(project, 'requires = ["storage_input_output16"]', 'requires = ["shader_int64"]')
+    for faults in (None, NO_DEVICE):
+        res = by_name(run_json(project, rc=1, faults=faults))["path_tracing"]
+        assert res["status"] == "failed" and res["messages"][0]["key"] == "max_recursion_depth", res
