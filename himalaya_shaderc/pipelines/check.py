@@ -110,6 +110,7 @@ class _Run:
         self.results: dict[str, PipelineResult] = {}
         self.needs: dict[str, Needs] = {}
         self.notes: dict[str, Messages] = {}     # legal but ignored by Vulkan: kept with the result
+        self.static: dict[str, Messages] = {}    # the static check's errors, by pipeline
         self.device_info: dict[str, Any] | None = None
         self.enabled: dict[str, Any] | None = None
         self.restarts = 0
@@ -200,8 +201,17 @@ class _Run:
             if p.name in self.results:
                 continue
             if static_errors[p.name]:
-                self.results[p.name] = PipelineResult(p.name, p.kind, "failed",
-                                                      messages=static_errors[p.name] + self.notes[p.name])
+                self.static[p.name] = static_errors[p.name]
+                if not p.requires:
+                    self.results[p.name] = self._static_verdict(p, [], "")
+                    continue
+                # gated by `requires`: a device lacking it skips the pipeline, error or not
+                lacks = self.store.lacks(self.fingerprint) if self.known_driver is not None else {}
+                if all(k in lacks for k in p.requires):
+                    self.results[p.name] = self._static_verdict(p, [k for k in p.requires if lacks[k]],
+                                                                self.known_driver["device_name"])
+                else:
+                    todo.append(p)   # the device decides; it is never created
                 continue
             if self.known_driver is not None:
                 hit = self.store.lookup(self._key(p, self.known_driver))
@@ -214,6 +224,14 @@ class _Run:
                     continue
             todo.append(p)
         return todo
+
+    def _static_verdict(self, p: PipelineDesc, lacking: list[str], device: str) -> PipelineResult:
+        """A pipeline the static check failed: skipped where the device lacks
+        what it requires, else failed with the check's messages."""
+        if lacking:
+            return PipelineResult(p.name, p.kind, "skipped",
+                                  messages=[message(f"device '{device}' lacks {label(k)}", "info") for k in lacking])
+        return PipelineResult(p.name, p.kind, "failed", messages=self.static[p.name] + self.notes[p.name])
 
     def _key(self, p: PipelineDesc, driver: dict[str, Any]) -> str:
         return result_key(p, self.base, self.digests, driver, self.needs[p.name])
@@ -262,8 +280,9 @@ class _Run:
         self.warnings += [f"creating the device: {m['vuid']} {m['message']}".strip()
                           for m in ready.get("messages", []) if m.get("severity") == "error"]
         identity = driver_identity(ready["info"])
-        self.store.set_driver(self.fingerprint, identity)
-        return identity, set(ready["unsupported"])
+        lacks = set(ready["unsupported"])
+        self.store.set_driver(self.fingerprint, identity, {k: k in lacks for k in union.keys()})
+        return identity, lacks
 
     def _tasks(self, todo: list[PipelineDesc], identity: dict[str, Any], unsupported: set[str]) -> list[Any]:
         """The worker tasks, longest first; a pipeline needing what the
@@ -274,6 +293,9 @@ class _Run:
         for i, p in enumerate(sorted(todo, key=lambda p: _estimate(p, self.hints), reverse=True)):
             lacking = sorted(self.needs[p.name].keys() & unsupported)
             required = [k for k in lacking if k in p.requires]
+            if p.name in self.static:   # known invalid: judged by what it requires, never created
+                self.results[p.name] = self._static_verdict(p, required, identity["device_name"])
+                continue
             if lacking:
                 # lacking something it requires: the renderer would not build it here
                 status, keys, sev = ("skipped", required, "info") if required else ("unsupported", lacking, "error")

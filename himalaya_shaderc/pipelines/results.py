@@ -53,7 +53,7 @@ def result_key(p: PipelineDesc, base: Path, spirv_digests: dict[str, str], drive
 
 class ResultStore:
     """``<cache>/pipelines/``: passes by key, and the driver identity last
-    seen for an environment fingerprint."""
+    seen for an environment fingerprint, with what it is known to lack."""
 
     def __init__(self, cache_dir: Path) -> None:
         self.layout = CacheLayout(cache_dir)
@@ -77,8 +77,17 @@ class ResultStore:
         d = self._read(self.dir / f"device-{fingerprint}.json")
         return d.get("driver") if d else None
 
-    def set_driver(self, fingerprint: str, driver: dict[str, Any]) -> None:
-        self._write(self.dir / f"device-{fingerprint}.json", {"driver": driver})
+    def set_driver(self, fingerprint: str, driver: dict[str, Any], lacks: dict[str, bool] | None = None) -> None:
+        """Record the driver, and which requirement keys it was asked for it
+        lacks (merged with what earlier runs learned of the same driver)."""
+        known = self.lacks(fingerprint) if self.driver(fingerprint) == driver else {}
+        self._write(self.dir / f"device-{fingerprint}.json", {"driver": driver, "lacks": known | (lacks or {})})
+
+    def lacks(self, fingerprint: str) -> dict[str, bool]:
+        """Requirement key -> whether the recorded driver lacks it, for the keys asked so far."""
+        d = self._read(self.dir / f"device-{fingerprint}.json")
+        got = d.get("lacks") if d else None
+        return {k: v for k, v in got.items() if isinstance(v, bool)} if isinstance(got, dict) else {}
 
     def timings(self) -> dict[str, float]:
         """Driver seconds per pipeline name from earlier runs (scheduling hints only)."""
