@@ -106,6 +106,7 @@ def check_interfaces(p: PipelineDesc, refl: dict[str, Reflection]) -> list[Findi
     if isinstance(p, RTPipelineDesc):
         errors += _shader_indices(p, refl)
         errors += [(e, "max_recursion_depth") for e in _recursion(p, refl)]
+    notes += [Finding("warning", text, key) for key, text in p.notes]
     return [Finding("error", e, k) for e, k in errors] + notes
 
 

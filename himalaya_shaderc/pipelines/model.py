@@ -116,6 +116,8 @@ class PipelineDesc:
     # `requires`, its layouts', and the sample count or format it was expanded for)
     requires: tuple[str, ...] = dataclasses.field(default=(), kw_only=True)
     group: str = dataclasses.field(default="", kw_only=True)   # the name as written, before expansion
+    # what the schema noticed that Vulkan accepts: (key, warning), reported with the result
+    notes: tuple[tuple[str, str], ...] = dataclasses.field(default=(), kw_only=True, compare=False)
 
     def shaders(self) -> tuple[ShaderRef, ...]:
         raise NotImplementedError

@@ -107,6 +107,12 @@ def _graphics(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
     blend = _blend(ctx, t, line, name, color)
     dyn = enum_list(ctx, t, "dynamic_states", enums.DYNAMIC_STATES, line, name, list(enums.DEFAULT_DYNAMIC_STATES))
     bias = _depth_bias(ctx, t, line, name)
+    notes = []
+    if "dynamic_states" in t and "depth_bias" in dyn and "depth_bias" not in t and "depth_bias_enable" not in dyn:
+        # older files enabled the bias by listing its dynamic state
+        notes.append(("dynamic_states", "dynamic_states lists depth_bias, but the pipeline does not set depth_bias: "
+                      "depthBiasEnable is false and the bias the command buffer sets is ignored; write "
+                      "depth_bias = true to enable it (or list depth_bias_enable to set it per draw)"))
     topology = enum(ctx, t, "topology", enums.TOPOLOGIES, line, name,
                     "patch_list" if stages["tess_control"] else "triangle_list")
     points = _patch_control_points(ctx, t, line, name, stages, topology, dyn)
@@ -126,7 +132,7 @@ def _graphics(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
         enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"), bias,
         stages["tess_control"], stages["tess_evaluation"], stages["geometry"], stages["task"], stages["mesh"],
         points, _stage_constants(ctx, t, line, name, tuple(k for k, s in stages.items() if s is not None)))
-    return _expand(base, counts if sample_set else None)
+    return _expand(dataclasses.replace(base, notes=tuple(notes)), counts if sample_set else None)
 
 
 # VUID-VkGraphicsPipelineCreateInfo-pDynamicStates-07065/07066/07067: vertex input state with a mesh shader
