@@ -263,3 +263,22 @@ def test_a_requires_gated_pipeline_with_a_static_error_is_skipped_where_the_devi
     for faults in (None, NO_DEVICE):
         res = by_name(run_json(project, rc=1, faults=faults))["path_tracing"]
         assert res["status"] == "failed" and res["messages"][0]["key"] == "max_recursion_depth", res
+
+
+def test_swapchain_formats_are_the_files_preference_list(classic: Path) -> None:
+    """``swapchain_formats``: the formats the renderer picks from, in its order
+    (the first the surface offers); any colour format may be listed."""
+    project = classic
+    edit(project, 'color_formats = ["b8g8r8a8_srgb"]\ncull_mode = "none"', 'color_formats = ["swapchain"]\ncull_mode = "none"')
+    path = project / "shaders" / "pipelines.toml"
+    path.write_text('swapchain_formats = ["b8g8r8a8_srgb", "a2r10g10b10_unorm_pack32", "r16g16b16a16_sfloat"]\n'
+                    + path.read_text())
+    res = by_name(run_json(project, "--only", "tonemapping", rc=0))
+    assert list(res) == ["tonemapping@b8g8r8a8_srgb", "tonemapping@a2r10g10b10_unorm_pack32",
+                         "tonemapping@r16g16b16a16_sfloat"], res
+    assert {r["status"] for r in res.values()} == {"ok"}, res
+    # a depth format cannot be presented: refused, naming the key and its line
+    path.write_text(path.read_text().replace('"r16g16b16a16_sfloat"]\n', '"d32_sfloat"]\n', 1))
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert "pipelines.toml:1: key 'swapchain_formats': 'd32_sfloat' is a depth/stencil format, not a colour format" \
+        in p.stderr, p.stderr
