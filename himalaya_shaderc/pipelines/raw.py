@@ -18,7 +18,7 @@ from ..tomltext import header_lines
 from ..variant import ordered
 from .model import BlendAttachment, DepthBias, Defines, ShaderRef
 
-TOP_KEYS = ("layouts", "templates", "graphics", "compute", "ray_tracing")
+TOP_KEYS = ("swapchain_formats", "layouts", "templates", "graphics", "compute", "ray_tracing")
 LAYOUT_KEYS = ("bindings", "push_descriptor", "requires")
 BINDING_KEYS = ("binding", "type", "count", "stages", "flags")
 PUSH_KEYS = ("stages", "offset", "size")
@@ -38,7 +38,8 @@ BLEND_KEYS = tuple(f.name for f in dataclasses.fields(BlendAttachment))
 DEPTH_BIAS_KEYS = tuple(f.name for f in dataclasses.fields(DepthBias))
 MAX_U32 = 2**32 - 1
 SAMPLE_COUNTS = (1, 2, 4, 8, 16, 32, 64)
-# color_formats = ["swapchain"]: the formats presentable surfaces commonly offer
+# color_formats = ["swapchain"]: the formats presentable surfaces commonly offer, unless the file's
+# swapchain_formats lists those its renderer picks from
 SWAPCHAIN_FORMATS = ("b8g8r8a8_unorm", "b8g8r8a8_srgb", "r8g8b8a8_unorm", "r8g8b8a8_srgb",
                      "a2b10g10r10_unorm_pack32")
 
@@ -52,6 +53,7 @@ class Ctx:
         self._headers: dict[str, list[int]] | None = None      # header text -> its lines, built on first use
         self.counters: dict[str, int] = {}
         self.templates: list[tuple[str, int]] = []   # (name, line) of the templates being applied, nearest first
+        self.swapchain_formats: tuple[str, ...] = SWAPCHAIN_FORMATS   # what color_formats = ["swapchain"] stands for
 
     def _table_end(self, start: int) -> int:
         """The line after the table that starts at ``start``."""

@@ -12,7 +12,7 @@ from . import enums
 from .model import (BindingDesc, ShaderRef, BlendAttachment, ComputePipelineDesc, DepthBias, GraphicsPipelineDesc, HitGroup,
                     PipelineDesc, PushConstantRange, RTPipelineDesc, SetLayoutDesc, VertexAttribute, VertexBinding)
 from .raw import (BINDING_KEYS, BLEND_KEYS, COMPUTE_KEYS, DEPTH_BIAS_KEYS, GRAPHICS_KEYS, HIT_KEYS, LAYOUT_KEYS,
-                  MAX_U32, PUSH_KEYS, RT_KEYS, SAMPLE_COUNTS, SWAPCHAIN_FORMATS, VA_KEYS, VB_KEYS, Ctx, check_keys,
+                  MAX_U32, PUSH_KEYS, RT_KEYS, SAMPLE_COUNTS, VA_KEYS, VB_KEYS, Ctx, check_keys,
                   enum, enum_list, read_requires, read_shader, table_list, tname, typed, uint)
 
 
@@ -132,7 +132,8 @@ def _graphics(ctx: Ctx, t: dict[str, Any], line: int | None, name: str,
         enum(ctx, t, "depth_compare_op", enums.COMPARE_OPS, line, name, "greater_or_equal"), bias,
         stages["tess_control"], stages["tess_evaluation"], stages["geometry"], stages["task"], stages["mesh"],
         points, _stage_constants(ctx, t, line, name, tuple(k for k, s in stages.items() if s is not None)))
-    return _expand(dataclasses.replace(base, notes=tuple(notes)), counts if sample_set else None)
+    return _expand(dataclasses.replace(base, notes=tuple(notes)), counts if sample_set else None,
+                   ctx.swapchain_formats)
 
 
 # VUID-VkGraphicsPipelineCreateInfo-pDynamicStates-07065/07066/07067: vertex input state with a mesh shader
@@ -286,7 +287,7 @@ def _samples(ctx: Ctx, t: dict[str, Any], line: int | None, name: str) -> tuple[
     return counts, isinstance(v, list)
 
 
-def _expand(p: GraphicsPipelineDesc, counts: list[int] | None) -> list[GraphicsPipelineDesc]:
+def _expand(p: GraphicsPipelineDesc, counts: list[int] | None, formats: tuple[str, ...]) -> list[GraphicsPipelineDesc]:
     """One pipeline per sample count of a set (``NAME@4x``) and per swapchain
     format (``NAME@b8g8r8a8_srgb``; both: ``NAME@4x@b8g8r8a8_srgb``). Each
     requires what it was expanded for, so a device without it skips it."""
@@ -303,7 +304,7 @@ def _expand(p: GraphicsPipelineDesc, counts: list[int] | None) -> list[GraphicsP
         out = [dataclasses.replace(q, name=f"{q.name}@{fmt}",
                                    color_formats=q.color_formats[:i] + (fmt,) + q.color_formats[i + 1:],
                                    requires=q.requires + (f"format:color:{fmt}",))
-               for q in out for fmt in SWAPCHAIN_FORMATS]
+               for q in out for fmt in formats]
     return out
 
 

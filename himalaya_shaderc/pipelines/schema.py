@@ -86,10 +86,30 @@ def _templates(ctx: Ctx, data: dict[str, Any]) -> dict[str, Template]:
     return out
 
 
+def _swapchain_formats(ctx: Ctx, data: dict[str, Any]) -> tuple[str, ...]:
+    """``swapchain_formats = ["b8g8r8a8_srgb", ...]``: the formats the renderer
+    picks its swapchain's from, in its order of preference; each is checked."""
+    from . import enums
+    from .raw import SWAPCHAIN_FORMATS, enum_list
+
+    if "swapchain_formats" not in data:
+        return SWAPCHAIN_FORMATS
+    line = ctx.top_line("swapchain_formats")
+    out = enum_list(ctx, data, "swapchain_formats", enums.format_names(), line, None)
+    if not out:
+        raise ctx.error("cannot be empty: list the formats the renderer picks from", line, key="swapchain_formats")
+    for f in out:
+        if f == "undefined" or f in enums.DEPTH_FORMATS or f in enums.STENCIL_FORMATS:
+            raise ctx.error(f"'{f}' is a depth/stencil format, not a colour format" if f != "undefined"
+                            else "'undefined' is not a format", line, key="swapchain_formats")
+    return out
+
+
 def _build(ctx: Ctx, data: dict[str, Any]) -> PipelineFile:
     for k in data:
         if k not in TOP_KEYS:
             raise ctx.error(f"unknown key '{k}' in the pipelines file; {did_you_mean(k, TOP_KEYS)}", ctx.top_line(k))
+    ctx.swapchain_formats = _swapchain_formats(ctx, data)
     layouts = read_layouts(ctx, data)
     templates = _templates(ctx, data)
     pipelines: list[PipelineDesc] = []
