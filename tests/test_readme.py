@@ -94,7 +94,11 @@ def test_the_config_example_builds(project: Path) -> None:
 
 
 def test_the_permutations_example_is_this_repository_s() -> None:
-    assert blocks("pyproject")[0] in (REPO / "pyproject.toml").read_text()
+    import tomllib
+
+    example = tomllib.loads(blocks("pyproject")[0])["tool"]["himalaya-shaderc"]
+    ours = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["himalaya-shaderc"]
+    assert example == {k: ours[k] for k in example}
 
 
 def test_the_pipelines_example_passes_on_lavapipe(warm_project: Path) -> None:
@@ -162,11 +166,29 @@ def test_the_watch_hook_as_written(project: Path) -> None:
             time.sleep(0.05)
         time.sleep(0.5)
         frag = project / "shaders/skybox.frag"
-        frag.write_text(frag.read_text().replace("void main()", "// edited\nvoid main()"))
+        frag.write_text(frag.read_text().replace("pc.intensity, 1.0", "pc.intensity, 0.5"))
         log = project / "reloaded"
         while time.time() < deadline and "skybox.frag.spv" not in (log.read_text() if log.exists() else ""):
             time.sleep(0.05)
-        assert log.read_text().split() == ["build/shaders/skybox.frag.spv"]
     finally:
         os.killpg(p.pid, signal.SIGINT)
-        p.communicate(timeout=30)
+        out, err = p.communicate(timeout=30)
+    assert log.exists() and log.read_text().split() == ["build/shaders/skybox.frag.spv"], err
+
+
+def anchor(heading: str) -> str:
+    """GitHub's anchor of a Markdown heading."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+def test_every_link_of_the_readme_resolves() -> None:
+    for target in re.findall(r"\]\(([^)\s]+)\)", README):
+        if "://" in target:
+            continue
+        path, _, frag = target.partition("#")
+        doc = REPO / path if path else REPO / "README.md"
+        assert doc.exists(), target
+        if frag:
+            headings = re.findall(r"^#+ (.+)$", doc.read_text(), re.M)
+            assert frag in {anchor(h) for h in headings}, target
