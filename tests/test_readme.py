@@ -182,13 +182,14 @@ def anchor(heading: str) -> str:
     return text.replace(" ", "-")
 
 
-def test_every_link_of_the_readme_resolves() -> None:
-    for target in re.findall(r"\]\(([^)\s]+)\)", README):
-        if "://" in target:
-            continue
-        path, _, frag = target.partition("#")
-        doc = REPO / path if path else REPO / "README.md"
-        assert doc.exists(), target
-        if frag:
-            headings = re.findall(r"^#+ (.+)$", doc.read_text(), re.M)
-            assert frag in {anchor(h) for h in headings}, target
+def test_every_link_of_the_readme_and_docs_resolves() -> None:
+    for page in [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            if "://" in target or target.startswith("mailto:"):
+                continue
+            path, _, frag = target.partition("#")
+            doc = (page.parent / path).resolve() if path else page
+            assert doc.exists(), (page.name, target)
+            if frag and doc.suffix == ".md":
+                headings = re.findall(r"^#+ (.+)$", doc.read_text(), re.M)
+                assert frag in {anchor(h) for h in headings}, (page.name, target)
