@@ -282,3 +282,24 @@ def test_swapchain_formats_are_the_files_preference_list(classic: Path) -> None:
     p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
     assert "pipelines.toml:1: key 'swapchain_formats': 'd32_sfloat' is a depth/stencil format, not a colour format" \
         in p.stderr, p.stderr
+
+
+def test_a_negative_requirement_limits_a_fallback_to_devices_without_the_feature(classic: Path) -> None:
+    """``requires = ["!ray_tracing_pipeline"]``: the fallback a renderer builds
+    only where ray tracing is absent. lavapipe has ray tracing and lacks
+    storageInputOutput16; a negated requirement is probed, never enabled."""
+    project = classic
+    edit(project, 'name = "skybox"', 'name = "skybox"\nrequires = ["!ray_tracing_pipeline"]')
+    edit(project, 'name = "tonemapping"', 'name = "tonemapping"\nrequires = ["!storage_input_output16"]')
+    doc = run_json(project, "--only", "skybox", "--only", "tonemapping", rc=0)
+    res = by_name(doc)
+    assert res["skybox"]["status"] == "skipped", res["skybox"]
+    assert [m["message"] for m in res["skybox"]["messages"]] == [
+        f"device '{doc['summary']['device']['device_name']}' has feature rayTracingPipeline "
+        "(VkPhysicalDeviceRayTracingPipelineFeaturesKHR): the pipeline is for devices without it"], res["skybox"]
+    assert res["tonemapping"]["status"] == "ok", res["tonemapping"]
+    enabled = doc["summary"]["enabled"]
+    assert not [f for f in enabled["features"] if f.startswith("rtp.")], enabled
+    assert "VK_KHR_ray_tracing_pipeline" not in enabled["extensions"], enabled
+    again = by_name(run_json(project, "--only", "skybox", "--only", "tonemapping", rc=0, faults=NO_DEVICE))
+    assert (again["skybox"]["status"], again["tonemapping"]["status"]) == ("skipped", "cached")
