@@ -203,13 +203,13 @@ class _Run:
             if static_errors[p.name]:
                 self.static[p.name] = static_errors[p.name]
                 if not p.requires:
-                    self.results[p.name] = self._static_verdict(p, [], "")
+                    self.results[p.name] = self._static_verdict(p, [])
                     continue
                 # gated by `requires`: a device lacking it skips the pipeline, error or not
                 lacks = self.store.lacks(self.fingerprint) if self.known_driver is not None else {}
-                if all(k in lacks for k in p.requires):
-                    self.results[p.name] = self._static_verdict(p, [k for k in p.requires if lacks[k]],
-                                                                self.known_driver["device_name"])
+                if all(k.lstrip("!") in lacks for k in p.requires):
+                    self.results[p.name] = self._static_verdict(
+                        p, _gate(p, {k for k, v in lacks.items() if v}, self.known_driver["device_name"]))
                 else:
                     todo.append(p)   # the device decides; it is never created
                 continue
@@ -225,12 +225,11 @@ class _Run:
             todo.append(p)
         return todo
 
-    def _static_verdict(self, p: PipelineDesc, lacking: list[str], device: str) -> PipelineResult:
-        """A pipeline the static check failed: skipped where the device lacks
-        what it requires, else failed with the check's messages."""
-        if lacking:
-            return PipelineResult(p.name, p.kind, "skipped",
-                                  messages=[message(f"device '{device}' lacks {label(k)}", "info") for k in lacking])
+    def _static_verdict(self, p: PipelineDesc, gated: Messages) -> PipelineResult:
+        """A pipeline the static check failed: skipped where its ``requires``
+        keeps the renderer from building it (``gated``), else failed."""
+        if gated:
+            return PipelineResult(p.name, p.kind, "skipped", messages=gated)
         return PipelineResult(p.name, p.kind, "failed", messages=self.static[p.name] + self.notes[p.name])
 
     def _key(self, p: PipelineDesc, driver: dict[str, Any]) -> str:
@@ -291,10 +290,18 @@ class _Run:
 
         tasks = []
         for i, p in enumerate(sorted(todo, key=lambda p: _estimate(p, self.hints), reverse=True)):
-            lacking = sorted(self.needs[p.name].keys() & unsupported)
+            negated = {k[1:] for k in p.requires if k.startswith("!")}
+            lacking = sorted((self.needs[p.name].keys() - negated) & unsupported)
             required = [k for k in lacking if k in p.requires]
+            gated = _gate(p, unsupported, identity["device_name"])
             if p.name in self.static:   # known invalid: judged by what it requires, never created
-                self.results[p.name] = self._static_verdict(p, required, identity["device_name"])
+                self.results[p.name] = self._static_verdict(p, gated)
+                continue
+            if gated and not required:   # it is for devices without something this one has
+                r = PipelineResult(p.name, p.kind, "skipped", messages=gated + self.notes[p.name])
+                if self.settings.use_cache:
+                    self.store.store(self._key(p, identity), r)
+                self.results[p.name] = r
                 continue
             if lacking:
                 # lacking something it requires: the renderer would not build it here
@@ -311,6 +318,20 @@ class _Run:
             payload = (p, {s.variant: self.spirv[s.variant] for s in p.shaders()}, spec_types)
             tasks.append(Task(i, p.name, payload))
         return tasks
+
+
+def _gate(p: PipelineDesc, lacks: set[str], device: str) -> Messages:
+    """Why ``p``'s ``requires`` keeps the renderer from building it on a
+    device lacking ``lacks``: what it requires and the device lacks, or
+    what it is for devices without and the device has; empty when neither."""
+    out = []
+    for k in p.requires:
+        if k.startswith("!") and k[1:] not in lacks:
+            out.append(message(f"device '{device}' has {label(k[1:])}: the pipeline is for devices without it",
+                               "info"))
+        elif not k.startswith("!") and k in lacks:
+            out.append(message(f"device '{device}' lacks {label(k)}", "info"))
+    return out
 
 
 # Creation costs on lavapipe from ../shared/notes/vulkan-python.md, used

@@ -138,12 +138,13 @@ class Needs:
     ray_recursion: frozenset[int] = frozenset()     # maxPipelineRayRecursionDepth values
     formats: frozenset[tuple[str, str]] = frozenset()  # ("color"|"depth_stencil", format) attachments
     limits: frozenset[tuple[str, int]] = frozenset()   # (device limit, the value it must reach)
+    probes: frozenset[str] = frozenset()   # features or extensions a negated `requires` asks about, not enabled
 
     def __or__(self, other: "Needs") -> "Needs":
         return Needs(self.features | other.features, self.extensions | other.extensions,
                      self.subgroup_ops | other.subgroup_ops, self.sample_counts | other.sample_counts,
                      self.ray_recursion | other.ray_recursion, self.formats | other.formats,
-                     self.limits | other.limits)
+                     self.limits | other.limits, self.probes | other.probes)
 
     def keys(self) -> set[str]:
         """Every requirement as one string, as the driver reports what it lacks."""
@@ -151,7 +152,7 @@ class Needs:
                 | {f"samples:{k}:{n}" for k, n in self.sample_counts}
                 | {f"ray_recursion:{n}" for n in self.ray_recursion}
                 | {f"format:{u}:{f}" for u, f in self.formats}
-                | {f"limit:{name}:{n}" for name, n in self.limits})
+                | {f"limit:{name}:{n}" for name, n in self.limits} | set(self.probes))
 
     def to_json(self) -> dict[str, list[object]]:
         return {"features": sorted(self.features), "extensions": sorted(self.extensions),
@@ -159,7 +160,8 @@ class Needs:
                 "sample_counts": sorted([list(s) for s in self.sample_counts]),
                 "ray_recursion": sorted(self.ray_recursion),
                 "formats": sorted([list(f) for f in self.formats]),
-                "limits": sorted([list(x) for x in self.limits])}
+                "limits": sorted([list(x) for x in self.limits])} | (
+                    {"probes": sorted(self.probes)} if self.probes else {})
 
 
 # (stage, what spirv.stage_limits reports) -> the device limit it must not exceed
@@ -223,8 +225,11 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
     recursion: set[int] = set()
     formats: set[tuple[str, str]] = set()
     limits: set[tuple[str, int]] = set()
+    probes: set[str] = set()
     for key in p.requires:
-        if key.startswith("VK_"):
+        if key.startswith("!"):
+            probes.add(key[1:])     # asked of the device, never enabled
+        elif key.startswith("VK_"):
             exts.add(key)
         elif "." in key:
             feats.add(key)
@@ -265,7 +270,7 @@ def pipeline_needs(p: PipelineDesc, reflections: dict[str, Reflection], scalar: 
         if ext:
             exts.add(ext)
     return Needs(frozenset(feats), frozenset(exts), frozenset(sub), frozenset(samples), frozenset(recursion),
-                 frozenset(formats), frozenset(limits))
+                 frozenset(formats), frozenset(limits), frozenset(probes))
 
 
 def _graphics_needs(p: GraphicsPipelineDesc, reflections: dict[str, Reflection], feats: set[str], exts: set[str],
@@ -334,7 +339,11 @@ def snake(name: str) -> str:
 
 def requirement_key(name: str) -> str | None:
     """The requirement key for a ``requires`` entry: a feature name or a
-    device extension (VK_...); None when unknown."""
+    device extension (VK_...), negated by a leading ``!`` (the pipeline is
+    for devices without it: ``!rtp.rayTracingPipeline``); None when unknown."""
+    if name.startswith("!"):
+        key = requirement_key(name[1:].lstrip())
+        return None if key is None or key.startswith("!") else "!" + key
     if re.fullmatch(r"VK_[A-Z0-9]+_\w+", name):
         return name
     return requirement_names().get(snake(name))

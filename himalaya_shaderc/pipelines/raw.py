@@ -240,7 +240,8 @@ def read_shader(ctx: Ctx, value: Any, key: str, line: int | None, pipeline: str,
 
 
 def read_requires(ctx: Ctx, t: dict[str, Any], line: int | None, pipeline: str | None) -> tuple[str, ...]:
-    """``requires = ["ray_tracing_pipeline", ...]``: device features (snake case) or extensions."""
+    """``requires = ["ray_tracing_pipeline", "!mesh_shader", ...]``: device features (snake case) or
+    extensions the pipeline needs, or with ``!`` those it is for devices without."""
     from .features import requirement_key, requirement_names
 
     out = []
@@ -254,5 +255,8 @@ def read_requires(ctx: Ctx, t: dict[str, Any], line: int | None, pipeline: str |
                             ctx.key_line("requires", line), pipeline, "requires",
                             hint="name a Vulkan feature in snake case (ray_tracing_pipeline) or an extension "
                                  "(VK_EXT_mesh_shader)")
+        if ("!" + key if not key.startswith("!") else key[1:]) in out:
+            raise ctx.error(f"'{item}' contradicts another entry: a pipeline cannot both need and exclude it",
+                            ctx.key_line("requires", line), pipeline, "requires")
         out.append(key)
     return tuple(dict.fromkeys(out))

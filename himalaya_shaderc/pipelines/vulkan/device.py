@@ -70,7 +70,10 @@ class Device:
             promoted = needs.extensions & vk14.PROMOTED_1_4.keys()
             needs = dataclasses.replace(needs, extensions=needs.extensions - promoted,
                                         features=needs.features | {vk14.PROMOTED_1_4[e] for e in promoted})
-        self.unsupported = self._unsupported(needs)
+        # a negated requirement is asked about like a need, and never enabled
+        asked = dataclasses.replace(needs, features=needs.features | {k for k in needs.probes if "." in k},
+                                    extensions=needs.extensions | {k for k in needs.probes if k.startswith("VK_")})
+        self.unsupported = self._unsupported(asked)
         self._device(needs)
 
     # ---------------------------------------------------------- instance
