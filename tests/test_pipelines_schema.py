@@ -303,3 +303,17 @@ def test_a_negative_requirement_limits_a_fallback_to_devices_without_the_feature
     assert "VK_KHR_ray_tracing_pipeline" not in enabled["extensions"], enabled
     again = by_name(run_json(project, "--only", "skybox", "--only", "tonemapping", rc=0, faults=NO_DEVICE))
     assert (again["skybox"]["status"], again["tonemapping"]["status"]) == ("skipped", "cached")
+
+
+def test_the_description_names_its_target_vulkan_version(classic: Path) -> None:
+    """``target_env`` at the top of the file: the Vulkan version the renderer
+    targets, for every shader it builds; the command line still wins."""
+    project = classic
+    path = project / "shaders" / "pipelines.toml"
+    path.write_text('target_env = "vulkan1.2"\n' + path.read_text())
+    doc = run_json(project, "--only", "gtao", rc=0)
+    assert doc["summary"]["target_env"] == "vulkan1.2"
+    assert run_json(project, "--only", "gtao", "--target-env", "vulkan1.3", rc=0)["summary"]["target_env"] == "vulkan1.3"
+    path.write_text(path.read_text().replace('target_env = "vulkan1.2"', 'target_env = "vulkan12"'))
+    p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
+    assert "pipelines.toml:1: key 'target_env': unknown value 'vulkan12'; did you mean 'vulkan1.2'?" in p.stderr, p.stderr
