@@ -96,8 +96,10 @@ def _run(file: Path, device: str, jobs: int | None, only: tuple[str, ...], cache
 
     desc = load_pipeline_file(file)
     cwd = Path.cwd()
+    # the description's target_env beats the config's; the command line beats both
     cfg, _ = merged({"cache_dir": str(cache_dir) if cache_dir else None, "profile": profile,
-                     "target_env": target_env, "engine": engine, "jobs": jobs}, cwd, desc.path.parent)
+                     "target_env": target_env or desc.target_env, "engine": engine, "jobs": jobs}, cwd,
+                    desc.path.parent)
     root = desc.path.parent
     options = CompileOptions.from_config(cfg, (root,), cfg["project_dir"])
     settings = CheckSettings(options, Path(cfg["cache_dir"]), cfg["engine"], device, cfg["jobs"], only, timeout,

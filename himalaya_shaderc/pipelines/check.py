@@ -84,7 +84,7 @@ def check_pipelines(file: PipelineFile, settings: CheckSettings,
         pool.close()   # started early, nothing left to create
     ordered = [run.results[p.name] for p in run.chosen]
     return CheckReport(file.path, ordered, time.perf_counter() - start, run.device_info, run.enabled,
-                       list(dict.fromkeys(run.warnings)), run.restarts)
+                       list(dict.fromkeys(run.warnings)), run.restarts, settings.options.target_env)
 
 
 class _Run:

@@ -202,6 +202,7 @@ class PipelineFile:
     path: Path
     layouts: dict[str, SetLayoutDesc]
     pipelines: tuple[PipelineDesc, ...]
+    target_env: str | None = None   # the Vulkan version the renderer targets, when the file says
 
     def pipeline(self, name: str) -> PipelineDesc | None:
         return next((p for p in self.pipelines if p.name == name), None)

@@ -18,7 +18,7 @@ from ..tomltext import header_lines
 from ..variant import ordered
 from .model import BlendAttachment, DepthBias, Defines, ShaderRef
 
-TOP_KEYS = ("swapchain_formats", "layouts", "templates", "graphics", "compute", "ray_tracing")
+TOP_KEYS = ("target_env", "swapchain_formats", "layouts", "templates", "graphics", "compute", "ray_tracing")
 LAYOUT_KEYS = ("bindings", "push_descriptor", "requires")
 BINDING_KEYS = ("binding", "type", "count", "stages", "flags")
 PUSH_KEYS = ("stages", "offset", "size")

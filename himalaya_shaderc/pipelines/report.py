@@ -48,6 +48,7 @@ class CheckReport:
     enabled: dict[str, Any] | None
     warnings: list[str]
     restarts: int = 0
+    target_env: str = ""      # the Vulkan version the shaders were built for
 
     def count(self, status: str) -> int:
         return sum(1 for r in self.results if r.status == status)
@@ -65,7 +66,8 @@ class CheckReport:
                 "summary": {s: self.count(s) for s in STATUSES} | {
                     "seconds": round(self.seconds, 6),
                     "driver_seconds": round(sum(r.driver_seconds for r in self.results), 6),
-                    "device": dev, "enabled": self.enabled, "warnings": self.warnings,
+                    "device": dev, "enabled": self.enabled, "target_env": self.target_env,
+                    "warnings": self.warnings,
                     "worker_restarts": self.restarts}}
 
     def junit(self) -> str:

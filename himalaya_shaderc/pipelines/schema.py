@@ -86,6 +86,16 @@ def _templates(ctx: Ctx, data: dict[str, Any]) -> dict[str, Template]:
     return out
 
 
+def _target_env(ctx: Ctx, data: dict[str, Any]) -> str | None:
+    """``target_env = "vulkan1.3"``: the Vulkan version the renderer targets."""
+    from ..options import TARGET_ENVS
+    from .raw import enum
+
+    if "target_env" not in data:
+        return None
+    return enum(ctx, data, "target_env", TARGET_ENVS, ctx.top_line("target_env"), None)
+
+
 def _swapchain_formats(ctx: Ctx, data: dict[str, Any]) -> tuple[str, ...]:
     """``swapchain_formats = ["b8g8r8a8_srgb", ...]``: the formats the renderer
     picks its swapchain's from, in its order of preference; each is checked."""
@@ -151,4 +161,4 @@ def _build(ctx: Ctx, data: dict[str, Any]) -> PipelineFile:
                 extra = tuple(k for lay in p.layouts for k in lay.requires)
                 pipelines.append(dataclasses.replace(p, group=name,
                                                      requires=tuple(dict.fromkeys(requires + extra + p.requires))))
-    return PipelineFile(ctx.path.resolve(), layouts, tuple(pipelines))
+    return PipelineFile(ctx.path.resolve(), layouts, tuple(pipelines), _target_env(ctx, data))
