@@ -317,3 +317,31 @@ def test_the_description_names_its_target_vulkan_version(classic: Path) -> None:
     path.write_text(path.read_text().replace('target_env = "vulkan1.2"', 'target_env = "vulkan12"'))
     p = cli("pipelines", "shaders/pipelines.toml", cwd=project, check_rc=2)
     assert "pipelines.toml:1: key 'target_env': unknown value 'vulkan12'; did you mean 'vulkan1.2'?" in p.stderr, p.stderr
+
+
+RENDERER_ENABLES = ("shader_int64", "shader_storage_image_extended_formats", "buffer_device_address",
+                    "descriptor_binding_partially_bound", "descriptor_binding_sampled_image_update_after_bind",
+                    "descriptor_binding_variable_descriptor_count", "runtime_descriptor_array",
+                    "shader_sampled_image_array_non_uniform_indexing", "dynamic_rendering", "VK_KHR_push_descriptor",
+                    "ray_tracing_pipeline", "acceleration_structure", "VK_KHR_ray_tracing_pipeline",
+                    "VK_KHR_acceleration_structure", "VK_KHR_deferred_host_operations")
+
+
+def test_a_pipeline_needing_what_the_renderer_never_enables_fails(classic: Path) -> None:
+    """``enables``: the renderer's device features and extensions, declared
+    once. A pipeline whose shaders need one it does not list fails, naming
+    the name to add; without the key, whatever the SPIR-V asks is enabled."""
+    project = classic
+    path = project / "shaders" / "pipelines.toml"
+    listed = ", ".join(f'"{n}"' for n in RENDERER_ENABLES)   # scalar_block_layout forgotten
+    path.write_text(f"enables = [{listed}]\n" + path.read_text())
+    res = by_name(run_json(project, "--only", "path_tracing", "--only", "forward", rc=1))
+    assert res["forward"]["status"] == "ok", res["forward"]
+    pt = res["path_tracing"]
+    assert pt["status"] == "failed", pt
+    m = next(m for m in pt["messages"] if m["severity"] == "error")
+    assert m["message"] == ("the shaders need feature scalarBlockLayout (VkPhysicalDeviceVulkan12Features), which "
+                            "the renderer does not enable: add \"scalar_block_layout\" to enables"), m
+    assert (m["pipeline"], m["key"], m["line"]) == ("path_tracing", "enables", 1), m
+    path.write_text(path.read_text().replace('enables = ["', 'enables = ["scalar_block_layout", "', 1))
+    assert by_name(run_json(project, "--only", "path_tracing", rc=0))["path_tracing"]["status"] == "ok"
