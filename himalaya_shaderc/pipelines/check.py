@@ -25,7 +25,7 @@ from ..errors import EnvironmentError_, UsageError
 from ..options import DEFAULT_DEVICE, DEFAULT_ENGINE
 from ..paths import display
 from .environment import environment_fingerprint
-from .features import Needs, label, pipeline_needs
+from .features import Needs, label, not_enabled, pipeline_needs, requirement_name
 from . import layer
 from .interface import Finding, check_interfaces
 from .raw import Ctx
@@ -181,6 +181,12 @@ class _Run:
             static_errors[p.name] = [self._placed(p, f) for f in findings if f.severity == "error"]
             self.notes[p.name] = [self._placed(p, f) for f in findings if f.severity != "error"]
             self.needs[p.name] = pipeline_needs(p, self.reflections, scalar)
+            if self.file.enables is not None:   # the renderer enables only what it declares
+                where = self._where(p, "enables") | {"line": self.ctx.top_line("enables")}
+                static_errors[p.name] += [
+                    message(f"the shaders need {label(k)}, which the renderer does not enable: add "
+                            f'"{requirement_name(k)}" to enables', **where)
+                    for k in not_enabled(self.needs[p.name], self.file.enables)]
         return static_errors
 
     def _placed(self, p: PipelineDesc, f: Finding) -> dict[str, Any]:

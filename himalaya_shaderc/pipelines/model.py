@@ -203,6 +203,7 @@ class PipelineFile:
     layouts: dict[str, SetLayoutDesc]
     pipelines: tuple[PipelineDesc, ...]
     target_env: str | None = None   # the Vulkan version the renderer targets, when the file says
+    enables: frozenset[str] | None = None   # the renderer's device features and extensions (keys), if declared
 
     def pipeline(self, name: str) -> PipelineDesc | None:
         return next((p for p in self.pipelines if p.name == name), None)

@@ -18,7 +18,7 @@ from ..tomltext import header_lines
 from ..variant import ordered
 from .model import BlendAttachment, DepthBias, Defines, ShaderRef
 
-TOP_KEYS = ("target_env", "swapchain_formats", "layouts", "templates", "graphics", "compute", "ray_tracing")
+TOP_KEYS = ("target_env", "enables", "swapchain_formats", "layouts", "templates", "graphics", "compute", "ray_tracing")
 LAYOUT_KEYS = ("bindings", "push_descriptor", "requires")
 BINDING_KEYS = ("binding", "type", "count", "stages", "flags")
 PUSH_KEYS = ("stages", "offset", "size")
@@ -239,24 +239,34 @@ def read_shader(ctx: Ctx, value: Any, key: str, line: int | None, pipeline: str,
     return ShaderRef(full, rel, stage, defines)
 
 
-def read_requires(ctx: Ctx, t: dict[str, Any], line: int | None, pipeline: str | None) -> tuple[str, ...]:
+def read_requires(ctx: Ctx, t: dict[str, Any], line: int | None, pipeline: str | None,
+                  key: str = "requires") -> tuple[str, ...]:
     """``requires = ["ray_tracing_pipeline", "!mesh_shader", ...]``: device features (snake case) or
-    extensions the pipeline needs, or with ``!`` those it is for devices without."""
+    extensions the pipeline needs, or with ``!`` those it is for devices without. ``key``: the
+    key's name in messages (``enables`` reads the same names at the top of the file)."""
     from .features import requirement_key, requirement_names
 
-    out = []
-    for item in typed(ctx, t, "requires", (list,), line, pipeline, []):
+    out: list[str] = []
+    kline = ctx.key_line(key, line) if key == "requires" else line
+    for item in typed(ctx, t, "requires", (list,), line, pipeline, []) if key == "requires" else _listed(ctx, t, line, key):
         if not isinstance(item, str):
-            raise ctx.error(f"every entry must be a string, not {tname(item)}", ctx.key_line("requires", line),
-                            pipeline, "requires")
-        key = requirement_key(item)
-        if key is None:
+            raise ctx.error(f"every entry must be a string, not {tname(item)}", kline, pipeline, key)
+        req = requirement_key(item)
+        if req is None:
             raise ctx.error(f"unknown device feature '{item}'; {did_you_mean(item, tuple(requirement_names()), 'features')}",
-                            ctx.key_line("requires", line), pipeline, "requires",
+                            kline, pipeline, key,
                             hint="name a Vulkan feature in snake case (ray_tracing_pipeline) or an extension "
                                  "(VK_EXT_mesh_shader)")
-        if ("!" + key if not key.startswith("!") else key[1:]) in out:
+        if (req[1:] if req.startswith("!") else "!" + req) in out:
             raise ctx.error(f"'{item}' contradicts another entry: a pipeline cannot both need and exclude it",
-                            ctx.key_line("requires", line), pipeline, "requires")
-        out.append(key)
+                            kline, pipeline, key)
+        out.append(req)
     return tuple(dict.fromkeys(out))
+
+
+def _listed(ctx: Ctx, t: dict[str, Any], line: int | None, key: str) -> list[Any]:
+    """A top-level list of requirement names (``enables``)."""
+    v = t["requires"]
+    if not isinstance(v, list):
+        raise ctx.error(f"must be an array, not {tname(v)}", line, key=key)
+    return v

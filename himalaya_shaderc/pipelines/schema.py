@@ -86,6 +86,22 @@ def _templates(ctx: Ctx, data: dict[str, Any]) -> dict[str, Template]:
     return out
 
 
+def _enables(ctx: Ctx, data: dict[str, Any]) -> frozenset[str] | None:
+    """``enables = ["buffer_device_address", "VK_KHR_push_descriptor", ...]``:
+    every device feature and extension the renderer enables, as ``requires``
+    names them; None when the file does not say."""
+    from .raw import read_requires
+
+    if "enables" not in data:
+        return None
+    line = ctx.top_line("enables")
+    keys = read_requires(ctx, {"requires": data["enables"]}, line, None, key="enables")
+    if any(k.startswith("!") for k in keys):
+        raise ctx.error("lists what the renderer enables: a negated name ('!...') has no meaning here", line,
+                        key="enables")
+    return frozenset(keys)
+
+
 def _target_env(ctx: Ctx, data: dict[str, Any]) -> str | None:
     """``target_env = "vulkan1.3"``: the Vulkan version the renderer targets."""
     from ..options import TARGET_ENVS
@@ -161,4 +177,4 @@ def _build(ctx: Ctx, data: dict[str, Any]) -> PipelineFile:
                 extra = tuple(k for lay in p.layouts for k in lay.requires)
                 pipelines.append(dataclasses.replace(p, group=name,
                                                      requires=tuple(dict.fromkeys(requires + extra + p.requires))))
-    return PipelineFile(ctx.path.resolve(), layouts, tuple(pipelines), _target_env(ctx, data))
+    return PipelineFile(ctx.path.resolve(), layouts, tuple(pipelines), _target_env(ctx, data), _enables(ctx, data))
