@@ -113,3 +113,20 @@ def test_layer_messages_name_the_pipeline_key_and_line_and_keep_the_raw_text_for
     assert "MessageID" not in text and "handle = " not in text, text
     verbose = cli("pipelines", "shaders/pipelines.toml", "--only", "forward", "-v", cwd=project, check_rc=1).stderr
     assert f"      layer: Validation Error: [ {errors[0]['vuid']} ] Object 0: handle = " in verbose, verbose
+
+
+def test_every_failure_names_the_pipeline_and_the_key(classic: Path, monkeypatch) -> None:
+    """A shader that does not compile fails its pipelines with messages on
+    the key that names it (fragment here), the diagnostic kept whole."""
+    project = classic
+    monkeypatch.chdir(project)
+    (project / "shaders" / "broken.frag").write_text("#version 460\nvoid main() { undefined_call(); }\n")
+    edit(project, 'fragment = "tonemapping.frag"', 'fragment = "broken.frag"')
+    res = next(r for r in check(project, "tonemapping")["pipelines"])
+    assert res["status"] == "failed", res
+    errors = [m for m in res["messages"] if m["severity"] == "error"]
+    assert errors and all((m["pipeline"], m["key"]) == ("tonemapping", "fragment") for m in errors), errors
+    line = next(i for i, t in enumerate((project / "shaders" / "pipelines.toml").read_text().splitlines(), 1)
+                if t == 'fragment = "broken.frag"')
+    assert {m["line"] for m in errors} == {line}, errors
+    assert any("broken.frag:2:" in m["message"] and "undefined_call" in m["message"] for m in errors), errors
