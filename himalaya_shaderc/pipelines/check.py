@@ -27,7 +27,7 @@ from ..paths import display
 from .environment import environment_fingerprint
 from .features import Needs, label, not_enabled, pipeline_needs, requirement_name
 from . import layer
-from .interface import Finding, check_interfaces
+from .interface import Finding, check_interfaces, shader_key
 from .raw import Ctx
 from .model import PipelineDesc, PipelineFile, ShaderRef
 from .reflect import Reflection, Reflector
@@ -173,7 +173,8 @@ class _Run:
         work out their needs. Returns the interface errors by pipeline."""
         static_errors: dict[str, Messages] = {}
         for p in self.chosen:
-            errs = [m for s in p.shaders() for m in compile_errors.get(s.variant, [])]
+            errs = [m | self._where(p, shader_key(p, s)) for s in p.shaders()
+                    for m in compile_errors.get(s.variant, [])]
             if errs:
                 self.results[p.name] = PipelineResult(p.name, p.kind, "failed", messages=errs)
                 continue
@@ -259,6 +260,8 @@ class _Run:
                 res["messages"] = [placed | self._where(p, placed["key"])
                                    for placed in (layer.place(m, p.kind) for m in res.get("messages", []))]
                 r = _result(p, res)
+                # a crash or a refused creation concerns the pipeline as a whole: its table
+                r.messages = [m if m.get("key") else m | self._where(p, "name") for m in r.messages]
                 r.messages += self.notes[p.name]
                 if r.status == "ok" and self.settings.use_cache:
                     self.store.store(self._key(p, identity), r)

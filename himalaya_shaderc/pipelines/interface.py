@@ -16,6 +16,16 @@ from .model import GraphicsPipelineDesc, PipelineDesc, RTPipelineDesc, ShaderRef
 from .spirv import ShaderCall
 
 
+def shader_key(p: PipelineDesc, s: ShaderRef) -> str:
+    """The TOML key of pipeline ``p`` that names shader ``s``."""
+    if isinstance(p, RTPipelineDesc):
+        return ("raygen" if s == p.raygen else "miss" if s in p.miss else "callable" if s in p.callable
+                else "hit_groups")
+    if isinstance(p, GraphicsPipelineDesc):
+        return enums.STAGE_OF_EXT[s.stage.value]
+    return "shader"
+
+
 def stage_visible(stages: tuple[str, ...], stage: str) -> bool:
     return (stage in stages or "all" in stages
             or ("all_graphics" in stages and stage in enums.GRAPHICS_STAGES)
