@@ -82,3 +82,14 @@ def test_twenty_thousand_file_rules_are_read_in_linear_time(tmp_path: Path) -> N
     took = time.monotonic() - start
     assert p.returncode == 0, p.stderr
     assert took < 30, f"{took:.1f} s"
+
+
+def test_a_build_leaves_the_recursion_limit_as_it_was(tmp_path: Path) -> None:
+    """The nesting check above depends on the interpreter's recursion limit:
+    no engine may raise it for the rest of the process."""
+    import sys
+
+    write(tmp_path, {"s/a.frag": '#version 450\n#include "h.glsl"\nvoid main() {}\n', "s/h.glsl": "\n"})
+    before = sys.getrecursionlimit()
+    cli("build", "s", "--engine", "glslangValidator", cwd=tmp_path, check_rc=0)
+    assert sys.getrecursionlimit() == before

@@ -173,27 +173,30 @@ def _graph_needs_unroll(top: Path, data: bytes, includer: FileIncluder, texts: d
                     except SourceError:
                         pass
         graph[path] = kids
+    # The longest include chain from `top`, walked with an explicit stack (a
+    # deep chain must not depend on the interpreter's recursion limit); a
+    # cycle counts as too deep, as glslang itself never ends one.
     depth: dict[Path, int] = {}
-    state: dict[Path, int] = {}
-
-    def longest(p: Path) -> int:
-        if state.get(p) == 1:
-            raise RecursionError
-        if p in depth:
-            return depth[p]
-        state[p] = 1
-        d = 1 + max((longest(k) for k in graph.get(p, [])), default=0)
-        state[p] = 2
-        depth[p] = d
-        return d
-
-    try:
-        import sys
-
-        sys.setrecursionlimit(max(sys.getrecursionlimit(), 10000))
-        return longest(top) > MAX_INCLUDE_DEPTH + 1
-    except RecursionError:
-        return True
+    on_path: set[Path] = set()
+    stack: list[tuple[Path, int]] = [(top, 0)]
+    while stack:
+        p, i = stack.pop()
+        kids = graph.get(p, [])
+        if i == 0:
+            if p in depth:
+                continue
+            on_path.add(p)
+        if i < len(kids):
+            stack.append((p, i + 1))
+            k = kids[i]
+            if k in on_path:
+                return True
+            if k not in depth:
+                stack.append((k, 0))
+            continue
+        on_path.discard(p)
+        depth[p] = 1 + max((depth[k] for k in kids), default=0)
+    return depth[top] > MAX_INCLUDE_DEPTH + 1
 
 
 class GlslangValidatorEngine(Engine):
