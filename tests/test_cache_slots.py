@@ -83,7 +83,7 @@ def test_a_miss_asks_the_remote_once(tmp_path, monkeypatch):
     (tmp_path / "remote").mkdir()
     gets: list[str] = []
     real_get = FileStorage.get
-    monkeypatch.setattr(FileStorage, "get", lambda self, key: gets.append(key) or real_get(self, key))
+    monkeypatch.setattr(FileStorage, "get", lambda self, key, **kw: gets.append(key) or real_get(self, key, **kw))
     src = (tmp_path / "shaders").resolve()
     settings = BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
                              options=CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve()), jobs=1,
