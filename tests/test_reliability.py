@@ -251,8 +251,13 @@ def test_depfile_escaping_against_ninja_and_make(tmp_path: Path, tool: str) -> N
 @pytest.mark.parametrize("name", ["star*x.glsl", "brack[e]t.glsl", "back\\slash.glsl", "quote'x.glsl",
                                   "semi;x.glsl", "amp&x.glsl", "tab\tx.glsl", "q?x.glsl"])
 def test_depfile_refuses_names_make_and_ninja_cannot_both_read(tmp_path: Path, name: str) -> None:
-    write(tmp_path, {f"src/{name}": "float f() { return 1.0; }\n",
-                     "src/a.frag": f'#version 450\n#include "{name}"\nvoid main() {{}}\n'})
+    if "\\" in name:
+        # an include reads a backslash as a separator, so such a name reaches the
+        # depfile as a source's own name
+        write(tmp_path, {f"src/{name.replace('.glsl', '.frag')}": "#version 450\nvoid main() {}\n"})
+    else:
+        write(tmp_path, {f"src/{name}": "float f() { return 1.0; }\n",
+                         "src/a.frag": f'#version 450\n#include "{name}"\nvoid main() {{}}\n'})
     doc = cli_json("src", "--depfile", cwd=tmp_path, check_rc=0)
     assert doc["summary"]["compiled"] == 1
     assert "depfile not written" in doc["shaders"][0]["diagnostics"][0]["message"]
