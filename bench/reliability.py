@@ -12,6 +12,8 @@
                   deleted, a rebuild: no output of theirs left, 10 trials
     slow_remote   a Redis that trickles a byte every 0.5 s, and one that answers in 0.95 s:
                   a cold build ends within remote_budget + 1 s, with one warning
+    collision     two headers with equal XXH3-64 and XXH3-128 (tests/test_collision.py)
+                  swapped between builds, both engines: recompiled, as a clean build
     fuzzing       hypothesis, 10,000 cases each: pipelines TOML loader, include
                   resolver (through the compiler), config loader
     the rest      the extreme trees, resource faults and security tests of
@@ -19,7 +21,7 @@
 
 usage: .venv/bin/python bench/reliability.py [--fuzz 10000] [--trials 50] [--rounds 20] [--only NAME]
 
---only race (or shared_cache, kill_delete, slow_remote) runs that campaign alone and updates its row
+--only race (or shared_cache, kill_delete, slow_remote, collision) runs that campaign alone and updates its row
 (and the race's section) of docs/reliability.md.
 """
 from __future__ import annotations
@@ -91,9 +93,41 @@ CAMPAIGNS = {
     "shared_cache": lambda tmp, a: campaigns.shared_cache(tmp, procs=8, rounds=a.rounds),
     "kill_delete": lambda tmp, a: campaigns.kill_then_delete(tmp, trials=10, jobs=os.cpu_count() or 1),
     "slow_remote": lambda tmp, a: campaigns.slow_remote(tmp),
+    "collision": lambda tmp, a: collision(tmp, a),
     "fuzz": fuzz,
     "tests": tests,
 }
+
+
+def collision(tmp: Path, a: argparse.Namespace) -> dict:
+    """Build with one header of a crafted XXH3 collision pair, swap in the
+    other, build again from the same cache: the swap must recompile and give
+    a clean build's module. Each engine, ``a.rounds`` rounds (the pair is the
+    same; the rounds catch a cache decision that depends on timing)."""
+    from test_collision import SHADER, colliding_headers
+
+    one, two = colliding_headers()
+    failures: list[str] = []
+    trials = recompiled = 0
+    for engine in ("glslang", "glslangValidator"):
+        build = [sys.executable, "-m", "himalaya_shaderc", "build", "s", "--engine", engine]
+        for r in range(a.rounds):
+            d = tmp / f"{engine}-{r}"
+            (d / "s").mkdir(parents=True)
+            (d / "s/a.frag").write_text(SHADER)
+            (d / "s/h.glsl").write_bytes(one)
+            subprocess.run([*build, "-q", "--cache-dir", "cache", "-o", "first"], cwd=d, check=True)
+            (d / "s/h.glsl").write_bytes(two)
+            p = subprocess.run([*build, "--json", "--cache-dir", "cache", "-o", "swapped"], cwd=d,
+                               capture_output=True, text=True)
+            subprocess.run([*build, "-q", "--cache-dir", "clean", "-o", "clean"], cwd=d, check=True)
+            trials += 1
+            compiled = json.loads(p.stdout)["summary"]["compiled"] if p.returncode == 0 else 0
+            same = (d / "swapped/a.frag.spv").read_bytes() == (d / "clean/a.frag.spv").read_bytes()
+            recompiled += compiled == 1 and same
+            if not (compiled == 1 and same):
+                failures.append(f"{engine} round {r}: compiled {compiled}, output as a clean build: {same}")
+    return {"trials": trials, "recompiled": recompiled, "failures": failures}
 
 
 def fails(x: dict) -> str:
@@ -132,6 +166,15 @@ def slow_remote_row(r: dict) -> str:
 KILL_DELETE_ROW = "| kill then delete"
 SLOW_REMOTE_ROW = "| slow remote"
 SHARED_ROW = "| shared cache, two header states:"
+COLLISION_ROW = "| a crafted collision"
+
+
+def collision_row(x: dict) -> str:
+    return (f"{COLLISION_ROW} (`--only collision`): two 752-byte headers 2 bytes apart with equal XXH3-64 and "
+            f"XXH3-128 (tests/test_collision.py), one swapped for the other between two builds sharing a cache, "
+            f"with each engine: {x['recompiled']} of {x['trials']} swaps recompiled and gave a clean build's module "
+            f"(all needed; the cache decides by BLAKE3) | {x['trials']} | {fails(x)} | {len(x['failures'])} | "
+            f"{x['seconds']:.0f} |")
 
 
 def shared_cache_row(x: dict) -> str:
@@ -201,7 +244,7 @@ def main() -> None:
     ap.add_argument("--fuzz", type=int, default=10000)
     ap.add_argument("--trials", type=int, default=50)
     ap.add_argument("--rounds", type=int, default=20)
-    ap.add_argument("--only", choices=["race", "shared_cache", "kill_delete", "slow_remote"],
+    ap.add_argument("--only", choices=["race", "shared_cache", "kill_delete", "slow_remote", "collision"],
                     help="run only this campaign and update its row (and section)")
     a = ap.parse_args()
     saved = REPO / "docs/reliability.json"
@@ -223,9 +266,10 @@ def main() -> None:
         doc = REPO / "docs/reliability.md"
         doc.write_text(patch_row(doc.read_text(), SHARED_ROW, shared_cache_row(res["shared_cache"])))
         return
-    if a.only in ("kill_delete", "slow_remote"):
+    if a.only in ("kill_delete", "slow_remote", "collision"):
         prefix, row = {"kill_delete": (KILL_DELETE_ROW, kill_delete_row),
-                       "slow_remote": (SLOW_REMOTE_ROW, slow_remote_row)}[a.only]
+                       "slow_remote": (SLOW_REMOTE_ROW, slow_remote_row),
+                       "collision": (COLLISION_ROW, collision_row)}[a.only]
         doc = REPO / "docs/reliability.md"
         doc.write_text(patch_row(doc.read_text(), prefix, row(res[a.only])))
         return
@@ -251,7 +295,8 @@ def main() -> None:
         f"{len(r['failures'])} | {r['seconds']:.0f} |",
         poisoning_row(pz),
         shared_cache_row(res["shared_cache"]),
-        race_row(race), kill_delete_row(res["kill_delete"]), slow_remote_row(res["slow_remote"]), "",
+        race_row(race), kill_delete_row(res["kill_delete"]), slow_remote_row(res["slow_remote"]),
+        collision_row(res["collision"]), "",
         *race_section(race, a.rounds),
         "## Fuzzing (hypothesis)", "",
         "Never a traceback: every case is a success or a typed error (`ConfigError` naming the file, a failed "
