@@ -130,6 +130,12 @@ def collision(tmp: Path, a: argparse.Namespace) -> dict:
     return {"trials": trials, "recompiled": recompiled, "failures": failures}
 
 
+def row_end(x: dict, trials: object = None) -> str:
+    """The columns every campaign row ends with: trials, failures found and left, seconds."""
+    return (f"| {x['trials'] if trials is None else trials} | {fails(x)} | {len(x['failures'])} | "
+            f"{x['seconds']:.0f} |")
+
+
 def fails(x: dict) -> str:
     return str(len(x["failures"])) + ("" if not x["failures"] else ": " + "; ".join(x["failures"][:3]))
 
@@ -150,8 +156,8 @@ def kill_delete_row(k: dict) -> str:
     return (f"| kill then delete (`--only kill_delete`): a cold build (60 shaders, default jobs) SIGKILLed "
             f"once it has written some outputs, before its manifest; 5 shaders that had an output are deleted and "
             f"the tree rebuilt: "
-            f"{k['left']} of their {k['deleted']} outputs left (0 needed; the output journal, docs/build.md) | "
-            f"{k['trials']} | {fails(k)} | {len(k['failures'])} | {k['seconds']:.0f} |")
+            f"{k['left']} of their {k['deleted']} outputs left (0 needed; the output journal, docs/build.md) "
+            + row_end(k))
 
 
 def slow_remote_row(r: dict) -> str:
@@ -160,7 +166,7 @@ def slow_remote_row(r: dict) -> str:
             f"takes "
             f"{r['trickle']:.1f} s and {r['slow']:.1f} s against {r['local']:.1f} s with no remote: within "
             f"`remote_budget` ({r['budget']:g} s) + 1 s, with {r['trickle_warnings']} and {r['slow_warnings']} "
-            f"warning | {r['trials']} | {fails(r)} | {len(r['failures'])} | {r['seconds']:.0f} |")
+            f"warning " + row_end(r))
 
 
 KILL_DELETE_ROW = "| kill then delete"
@@ -173,8 +179,7 @@ def collision_row(x: dict) -> str:
     return (f"{COLLISION_ROW} (`--only collision`): two 752-byte headers 2 bytes apart with equal XXH3-64 and "
             f"XXH3-128 (tests/test_collision.py), one swapped for the other between two builds sharing a cache, "
             f"with each engine: {x['recompiled']} of {x['trials']} swaps recompiled and gave a clean build's module "
-            f"(all needed; the cache decides by BLAKE3) | {x['trials']} | {fails(x)} | {len(x['failures'])} | "
-            f"{x['seconds']:.0f} |")
+            f"(all needed; the cache decides by BLAKE3) " + row_end(x))
 
 
 def shared_cache_row(x: dict) -> str:
@@ -183,8 +188,7 @@ def shared_cache_row(x: dict) -> str:
             f"cache folder, {x['processes']} processes at once (half of each project, half on forked workers), "
             f"from cold, so each write moves the other project's result of its key down a slot; each project's "
             f"outputs equal its clean build, and `cache verify` finds every `.spv`/`.meta` slot pair whole "
-            f"({x['torn_rounds']} rounds with a torn pair) | {x['trials']} rounds | {fails(x)} | "
-            f"{len(x['failures'])} | {x['seconds']:.0f} |")
+            f"({x['torn_rounds']} rounds with a torn pair) " + row_end(x, f"{x['trials']} rounds"))
 
 
 def patch_row(md: str, prefix: str, row: str) -> str:
