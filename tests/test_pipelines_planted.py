@@ -130,3 +130,16 @@ def test_every_failure_names_the_pipeline_and_the_key(classic: Path, monkeypatch
                 if t == 'fragment = "broken.frag"')
     assert {m["line"] for m in errors} == {line}, errors
     assert any("broken.frag:2:" in m["message"] and "undefined_call" in m["message"] for m in errors), errors
+
+
+def test_unsupported_and_skipped_verdicts_name_the_key_that_asks(classic: Path, monkeypatch) -> None:
+    project = classic
+    monkeypatch.chdir(project)
+    # lavapipe lacks extendedDynamicState3RasterizationStream and storageInputOutput16
+    edit(project, 'name = "skybox"', 'name = "skybox"\ndynamic_states = ["viewport", "scissor", "rasterization_stream"]')
+    edit(project, 'name = "tonemapping"', 'name = "tonemapping"\nrequires = ["storage_input_output16"]')
+    res = {r["name"]: r for r in check(project, "skybox")["pipelines"] + check(project, "tonemapping")["pipelines"]}
+    assert res["skybox"]["status"] == "unsupported"
+    assert [(m["pipeline"], m["key"]) for m in res["skybox"]["messages"]] == [("skybox", "dynamic_states")], res
+    assert res["tonemapping"]["status"] == "skipped"
+    assert [(m["pipeline"], m["key"]) for m in res["tonemapping"]["messages"]] == [("tonemapping", "requires")], res

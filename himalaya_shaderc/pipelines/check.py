@@ -25,7 +25,8 @@ from ..errors import EnvironmentError_, UsageError
 from ..options import DEFAULT_DEVICE, DEFAULT_ENGINE
 from ..paths import display
 from .environment import environment_fingerprint
-from .features import Needs, label, not_enabled, pipeline_needs, requirement_name
+from .features import Needs, label, pipeline_needs
+from .requirements import need_key, not_enabled, requirement_name
 from . import layer
 from .interface import Finding, check_interfaces, shader_key
 from .raw import Ctx
@@ -216,7 +217,7 @@ class _Run:
                 lacks = self.store.lacks(self.fingerprint) if self.known_driver is not None else {}
                 if all(k.lstrip("!") in lacks for k in p.requires):
                     self.results[p.name] = self._static_verdict(
-                        p, _gate(p, {k for k, v in lacks.items() if v}, self.known_driver["device_name"]))
+                        p, self._gate(p, {k for k, v in lacks.items() if v}, self.known_driver["device_name"]))
                 else:
                     todo.append(p)   # the device decides; it is never created
                 continue
@@ -238,6 +239,19 @@ class _Run:
         if gated:
             return PipelineResult(p.name, p.kind, "skipped", messages=gated)
         return PipelineResult(p.name, p.kind, "failed", messages=self.static[p.name] + self.notes[p.name])
+
+    def _gate(self, p: PipelineDesc, lacks: set[str], device: str) -> Messages:
+        """Why ``p``'s ``requires`` keeps the renderer from building it on a
+        device lacking ``lacks``: what it requires and the device lacks, or
+        what it is for devices without and the device has; empty when neither."""
+        out = []
+        for k in p.requires:
+            if k.startswith("!") and k[1:] not in lacks:
+                out.append(message(f"device '{device}' has {label(k[1:])}: the pipeline is for devices without it",
+                                   "info", **self._where(p, need_key(p, k[1:]))))
+            elif not k.startswith("!") and k in lacks:
+                out.append(message(f"device '{device}' lacks {label(k)}", "info", **self._where(p, need_key(p, k))))
+        return out
 
     def _key(self, p: PipelineDesc, driver: dict[str, Any]) -> str:
         return result_key(p, self.base, self.digests, driver, self.needs[p.name])
@@ -302,7 +316,7 @@ class _Run:
             negated = {k[1:] for k in p.requires if k.startswith("!")}
             lacking = sorted((self.needs[p.name].keys() - negated) & unsupported)
             required = [k for k in lacking if k in p.requires]
-            gated = _gate(p, unsupported, identity["device_name"])
+            gated = self._gate(p, unsupported, identity["device_name"])
             if p.name in self.static:   # known invalid: judged by what it requires, never created
                 self.results[p.name] = self._static_verdict(p, gated)
                 continue
@@ -317,8 +331,8 @@ class _Run:
                 status, keys, sev = ("skipped", required, "info") if required else ("unsupported", lacking, "error")
                 r = PipelineResult(
                     p.name, p.kind, status,
-                    messages=[message(f"device '{identity['device_name']}' lacks {label(k)}", sev)
-                              for k in keys] + self.notes[p.name])
+                    messages=[message(f"device '{identity['device_name']}' lacks {label(k)}", sev,
+                                      **self._where(p, need_key(p, k))) for k in keys] + self.notes[p.name])
                 if self.settings.use_cache:
                     self.store.store(self._key(p, identity), r)
                 self.results[p.name] = r
@@ -327,20 +341,6 @@ class _Run:
             payload = (p, {s.variant: self.spirv[s.variant] for s in p.shaders()}, spec_types)
             tasks.append(Task(i, p.name, payload))
         return tasks
-
-
-def _gate(p: PipelineDesc, lacks: set[str], device: str) -> Messages:
-    """Why ``p``'s ``requires`` keeps the renderer from building it on a
-    device lacking ``lacks``: what it requires and the device lacks, or
-    what it is for devices without and the device has; empty when neither."""
-    out = []
-    for k in p.requires:
-        if k.startswith("!") and k[1:] not in lacks:
-            out.append(message(f"device '{device}' has {label(k[1:])}: the pipeline is for devices without it",
-                               "info"))
-        elif not k.startswith("!") and k in lacks:
-            out.append(message(f"device '{device}' lacks {label(k)}", "info"))
-    return out
 
 
 # Creation costs on lavapipe from ../shared/notes/vulkan-python.md, used

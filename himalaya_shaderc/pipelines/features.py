@@ -333,23 +333,6 @@ def requirement_names() -> dict[str, str]:
     return out
 
 
-def not_enabled(needs: Needs, enables: frozenset[str]) -> list[str]:
-    """The features and extensions ``needs`` asks for that a renderer
-    enabling ``enables`` does not (an extension Vulkan 1.4 made core counts
-    as enabled by its 1.4 feature too)."""
-    from .vulkan.vk14 import PROMOTED_1_4
-
-    return sorted(k for k in needs.features | needs.extensions
-                  if k not in enables and PROMOTED_1_4.get(k, k) not in enables)
-
-
-def requirement_name(key: str) -> str:
-    """The name ``requires`` and ``enables`` write for a requirement key."""
-    if key.startswith("VK_"):
-        return key
-    return next((n for n, k in requirement_names().items() if k == key), key)
-
-
 def snake(name: str) -> str:
     return re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name).lower()
 
