@@ -35,6 +35,7 @@ class FaultPlan:
 
     crash_at: frozenset[str] = frozenset()   # reaching one, the worker dies by SIGSEGV (a crashing compiler or driver)
     hang_at: frozenset[str] = frozenset()    # reaching one, the worker sleeps an hour (a hung driver)
+    abort_on: bytes = b""                    # reaching a source whose text holds it, the worker aborts (glslang's abort)
     refuse_start: bool = False               # every worker fails its start (a run that must start none)
     kill_at_write: int = 0                   # the write that SIGKILLs the process half-way (1 = first; 0 = none)
     kill_once: Path | None = None            # only the process that removes this file dies; the others go on
@@ -47,8 +48,11 @@ class FaultPlan:
         if self.refuse_start:
             raise StartRefused("fault plan: a worker process was started")
 
-    def reached(self, name: str) -> None:
-        """Called before a worker runs foreign code for ``name``: crash or hang there."""
+    def reached(self, name: str, text: bytes = b"") -> None:
+        """Called before a worker runs foreign code for ``name`` (a source's
+        ``text`` where there is one): crash or hang there."""
+        if self.abort_on and self.abort_on in text:
+            os.abort()
         if name in self.crash_at:
             os.kill(os.getpid(), signal.SIGSEGV)
         if name in self.hang_at:

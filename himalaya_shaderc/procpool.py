@@ -5,8 +5,9 @@ replayer master process does.
 
 - Workers are forked, not spawned: nothing is re-imported, and a worker
   inherits what the parent prepared (compilers, caches, the driver module).
-  The parent must have no running threads when it forks: a fork copies the
-  calling thread only, so a lock another thread held stays held forever.
+- Workers are forked by the fork rule (forking.py: only while no other
+  thread runs); a long-lived process that runs threads makes its pool
+  with ``fork_server=True`` before its first thread starts.
 - A worker that dies (by a signal, or an exit) or overruns the pool's
   timeout fails only the task it was running: the pool yields a ``Failure``
   for that task, and forks a replacement when tasks are left. One dead
@@ -33,13 +34,16 @@ import gc
 import os
 import pickle
 import signal
+import socket
 import sys
 import time
 from collections import deque
 from typing import TYPE_CHECKING, Any, Callable, Iterator
 
+from . import forking
 from .faults import NO_FAULTS, FaultPlan
-from .procworker import Worker, die_with_parent, leave, limit_memory, serve
+from .forking import ForkServer, death, exit_later, flush_std, reap
+from .procworker import Worker, die_with_parent, leave, limit_memory, serve, unwind
 
 __all__ = ["Failure", "ProcessPool", "Worker"]
 
@@ -47,7 +51,6 @@ if TYPE_CHECKING:       # multiprocessing is imported when a pool forks: a no-op
     from multiprocessing.connection import Connection
 
 START_TIMEOUT_S = 60.0
-_exiting: list[int] = []    # workers that closed their socket on the way out, not yet reaped
 AHEAD_BYTES = 32 << 10   # the largest task sent ahead: a few of them fit any socket's buffer
 
 
@@ -74,38 +77,19 @@ class _Proc:
     report: Any = None                  # its ready report
 
 
-def _death(pid: int) -> str:
-    """Reap a worker whose socket reached end-of-file: how it ended."""
-    end = time.monotonic() + 2.0
-    while True:
-        got, status = os.waitpid(pid, os.WNOHANG)
-        if got:
-            break
-        if time.monotonic() > end:      # it closed its socket and lives on: end it
-            os.kill(pid, signal.SIGKILL)
-            _, status = os.waitpid(pid, 0)
-            break
-        time.sleep(0.001)
-    code = os.waitstatus_to_exitcode(status)
-    if code < 0:
-        try:
-            return f"signal {signal.Signals(-code).name}"
-        except ValueError:
-            return f"signal {-code}"
-    return f"exit code {code}"
-
-
 class ProcessPool:
     """Up to ``size`` forked workers, each made by ``make``. ``spawn`` forks
     them before the start argument is known; ``begin`` hands it over (to
     those and to every later fork); ``submit`` queues tasks, ``results``
     yields (key, result or Failure) as they finish. ``restarts`` counts the
     workers lost to a crash or timeout. ``memory``: bytes of address space
-    each worker may add to what it inherits (None: no limit)."""
+    each worker may add to what it inherits (None: no limit).
+    ``fork_server``: every worker is forked by a fork server forked now
+    (the fork rule in the module's docstring)."""
 
     def __init__(self, make: Callable[[], Worker], size: int, timeout: float | None = None,
                  faults: FaultPlan = NO_FAULTS, start_timeout: float = START_TIMEOUT_S, ahead: int = 0,
-                 memory: int | None = None) -> None:
+                 memory: int | None = None, fork_server: bool = False) -> None:
         self.make, self.size, self.timeout, self.faults = make, max(1, size), timeout, faults
         self.memory = memory
         self.ahead = ahead       # small tasks sent to a busy worker beforehand, so it never waits for the parent
@@ -117,13 +101,20 @@ class ProcessPool:
         self.arg: Any = None
         self.restarts = 0
         self.last_start_failure: Failure | None = None
+        self.server: ForkServer | None = None
+        if fork_server:
+            self.server = ForkServer(self.procs, self._fork_worker)
 
     def spawn(self, count: int) -> None:
         """Fork workers until there are ``count`` (at most ``size``)."""
         want = min(self.size, max(1, count))
         if len(self.procs) >= want:
             return
-        _reap()
+        reap()
+        if self.server is not None:      # the server froze its heap when it was forked
+            while len(self.procs) < want:
+                self.procs.append(self._fork())
+            return
         gc.collect()
         gc.freeze()      # the workers' collections then leave the inherited heap (and its pages) alone
         try:
@@ -133,16 +124,28 @@ class ProcessPool:
             gc.unfreeze()
 
     def _fork(self) -> _Proc:
+        if self.server is not None:
+            pid, conn = self.server.fork()
+            p = _Proc(pid, conn, "starting", time.monotonic() + self.start_timeout, False)
+            if self.started:
+                p.given = True
+                try:
+                    conn.send(("start", self.arg))
+                except OSError:
+                    pass         # it died already: _pump() sees the end-of-file
+            return p
+        pid, ours = self._fork_worker()
+        return _Proc(pid, ours, "starting", time.monotonic() + self.start_timeout, self.started)
+
+    def _fork_worker(self, close: tuple[socket.socket, ...] = ()) -> tuple[int, Connection]:
+        """Fork one worker of this process (the pool's, or the fork
+        server's): its pid and the parent's end of its socket."""
         from multiprocessing.connection import Pipe
 
         ours, theirs = Pipe(duplex=True)
-        for f in (sys.stdout, sys.stderr):
-            try:
-                f.flush()        # or the worker inherits the buffered text and writes it again
-            except (OSError, ValueError):
-                pass
+        flush_std()
         parent = os.getpid()
-        pid = os.fork()
+        pid = forking.fork()
         if pid == 0:             # the worker: never returns
             code = 0
             try:
@@ -151,8 +154,10 @@ class ProcessPool:
                     limit_memory(self.memory)
                 signal.signal(signal.SIGINT, signal.SIG_IGN)    # the parent handles Ctrl-C and stops us
                 signal.signal(signal.SIGHUP, signal.SIG_IGN)    # and a hang-up, the same way
-                signal.signal(signal.SIGTERM, _unwind)          # ``stop``: a write in progress cleans up
+                signal.signal(signal.SIGTERM, unwind)          # ``stop``: a write in progress cleans up
                 ours.close()
+                for c in close:
+                    c.close()
                 for p in self.procs:
                     p.conn.close()
                 serve(theirs, self.make, self.faults, (self.started, self.arg))
@@ -161,7 +166,26 @@ class ProcessPool:
             finally:
                 leave(code, theirs)
         theirs.close()
-        return _Proc(pid, ours, "starting", time.monotonic() + self.start_timeout, self.started)
+        return pid, ours
+
+    def worker_pids(self) -> list[int]:
+        """The process ids of the workers now in the pool."""
+        return [p.pid for p in self.procs]
+
+    def check(self) -> None:
+        """Without waiting: notice the idle workers that died since their
+        last task (a long-lived pool, between batches), so that no task is
+        sent to one; ``spawn`` then replaces them."""
+        from multiprocessing.connection import wait
+
+        idle = [p for p in self.procs if p.state == "ready" and not p.tasks]
+        ended = wait([p.conn for p in idle], 0.0)
+        for p in [p for p in idle if p.conn in ended]:
+            try:
+                p.conn.recv()       # an idle worker sends nothing: this is its end-of-file
+            except (EOFError, OSError):
+                pass
+            self._died(p)
 
     def begin(self, arg: Any, count: int) -> None:
         """Give every worker ``arg`` (forking up to ``count``, ending those
@@ -195,8 +219,13 @@ class ProcessPool:
             os.kill(p.pid, signal.SIGKILL)
         except ProcessLookupError:
             pass
-        os.waitpid(p.pid, 0)
+        self._reaped(p.pid)
         p.conn.close()
+
+    def _reaped(self, pid: int) -> str:
+        """Reap a worker that is ending (by its parent: this process or the
+        fork server): how it ended."""
+        return death(pid) if self.server is None else self.server.death(pid)
 
     def submit(self, key: Any, payload: Any) -> None:
         """Queue one task (after ``begin``); an idle worker gets it at once."""
@@ -286,7 +315,7 @@ class ProcessPool:
 
     def _died(self, p: _Proc) -> None:
         self.procs.remove(p)
-        reason = _death(p.pid)
+        reason = self._reaped(p.pid)
         p.conn.close()
         if p.state == "starting":
             p.report = self.last_start_failure = Failure("crash", reason)
@@ -353,39 +382,15 @@ class ProcessPool:
                         p.conn.recv()
                     except (EOFError, OSError):      # it is exiting: reaped once it has
                         self.procs.remove(p)
-                        _exit_later(p.pid)
+                        if self.server is None:
+                            exit_later(p.pid)
+                        else:
+                            self.server.death(p.pid)
                         p.conn.close()
                         break
         for p in list(self.procs):
             self._drop(p)
-        _reap()
-
-
-def _unwind(signum: int, frame: Any) -> None:
-    """A worker's SIGTERM: leave through the exception handlers, which
-    remove a temp file being written."""
-    raise SystemExit(1)
-
-
-def _exit_later(pid: int) -> None:
-    """A worker on its way out: reaped by a later ``_reap``, at the latest
-    when this process exits (so that its CPU time counts among ours, as
-    ``time`` and the rusage of a parent's children report it)."""
-    if not _exiting:
-        import atexit
-
-        atexit.unregister(_reap)
-        atexit.register(_reap, True)
-    _exiting.append(pid)
-
-
-def _reap(wait: bool = False) -> None:
-    """Reap the workers in ``_exiting`` that have ended (``wait``: all of
-    them, waiting as long as they take to end)."""
-    for pid in list(_exiting):
-        try:
-            done = os.waitpid(pid, 0 if wait else os.WNOHANG)[0]
-        except ChildProcessError:
-            done = pid
-        if done:
-            _exiting.remove(pid)
+        reap()
+        if self.server is not None:
+            self.server.close()
+            self.server = None

@@ -110,3 +110,9 @@ def leave(code: int, conn: Connection) -> NoReturn:
         pass
     os.closerange(0, 3)
     os._exit(code)
+
+
+def unwind(signum: int, frame: Any) -> None:
+    """A worker's SIGTERM: leave through the exception handlers, which
+    remove a temp file being written."""
+    raise SystemExit(1)

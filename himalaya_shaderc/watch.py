@@ -11,6 +11,11 @@ Which shaders a batch affects:
   nothing there (a new header that now shadows the one it used; ccache and
   sccache miss this, sccache#2766).
 
+Every compile runs in the session's crash-isolating pool of forked workers
+(builder/workers.py SessionWorkers), made by ``start`` before any thread
+runs: a compiler that crashes fails only its shader (its last good output
+kept) and watching goes on.
+
 ``batches`` wraps watchfiles (the Rust watcher) and is a generator with a
 stop event; ``Watcher.apply`` takes any iterable of path sets, so tests feed
 scripted batches without timing games.
@@ -27,7 +32,8 @@ from typing import Any, Iterable, Iterator
 
 from .builder.plan import ShaderJob
 from .builder.rules import with_flags
-from .builder.runner import BuildReport, BuildSettings, ShaderReport, diag_json, display, make_compiler, plan_jobs, run_build
+from .builder.runner import (BuildReport, BuildSettings, SessionWorkers, ShaderReport, diag_json, display, make_compiler,
+                             plan_jobs, run_build)
 from .cache.compiler import CachedShaderCompiler
 from .options import DEFAULT_DEVICE
 
@@ -156,6 +162,7 @@ class Watcher:
         self.deps: dict[str, set[Path]] = {}           # output rel -> files its last compile read
         self.probes: dict[str, set[Path]] = {}         # output rel -> paths it looked for and missed
         self._pipeline_state: dict[str, Any] = {}
+        self.workers: SessionWorkers | None = None     # made by start(), before watchfiles' thread
 
     def watched_paths(self) -> list[Path]:
         s = self.settings
@@ -176,8 +183,23 @@ class Watcher:
                 self.deps.setdefault(rel, {r.job.source.resolve()})
 
     def start(self) -> list[Event]:
-        """The full build at start."""
+        """The session's compile workers forked (call it before starting
+        any thread: procpool.py's fork rule), then the full build."""
+        if self.workers is None and SessionWorkers.usable(self.cached):
+            s = self.settings
+            jobs = plan_jobs(s)
+            try:
+                warm = jobs[0].source.read_bytes()[:8192] if jobs else None
+            except OSError:
+                warm = None
+            self.workers = SessionWorkers(self.cached, s.jobs, (s.compile_timeout, s.compile_memory), warm)
         return self._run(None)
+
+    def close(self) -> None:
+        """End the session's compile workers."""
+        if self.workers is not None:
+            self.workers.close()
+            self.workers = None
 
     def affected(self, changed: set[Path]) -> tuple[list[ShaderJob], list[ShaderJob]]:
         """(jobs to rebuild, every job that exists now) for a batch."""
@@ -203,13 +225,15 @@ class Watcher:
         try:
             if changed is None:
                 universe = plan_jobs(self.settings)
-                report = run_build(self.settings, self.cached, jobs_override=universe, universe=universe)
+                report = run_build(self.settings, self.cached, jobs_override=universe, universe=universe,
+                                   session=self.workers)
             else:
                 todo, universe = self.affected(changed)
                 gone = [rel for rel in self.jobs if rel not in {j.output_rel for j in universe}]
                 if not todo and not gone:
                     return self._pipeline_events(changed, []) if self.pipelines is not None else []
-                report = run_build(self.settings, self.cached, jobs_override=todo, universe=universe)
+                report = run_build(self.settings, self.cached, jobs_override=todo, universe=universe,
+                                   session=self.workers)
         except Exception as e:   # a folder that vanished, a permission problem: report, keep watching
             from .errors import HimalayaError
 
@@ -294,8 +318,13 @@ class Watcher:
                 for r in rep.results]
 
     def run(self, source: Iterable[set[Path]]) -> Iterator[list[Event]]:
-        """The start build, then one list of events per batch of ``source``."""
-        yield self.start()
-        for batch in source:
-            self.cached.new_run()
-            yield self.apply(batch)
+        """The start build, then one list of events per batch of ``source``
+        (iterated only after the start build: its thread starts then);
+        the workers end with the session."""
+        try:
+            yield self.start()
+            for batch in source:
+                self.cached.new_run()
+                yield self.apply(batch)
+        finally:
+            self.close()

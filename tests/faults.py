@@ -5,7 +5,7 @@ refuse workers and SIGKILL writers half-way without any hook in the package.
     python tests/faults.py PLAN -m MODULE ARGS...
 
 runs ``python -m MODULE ARGS...`` in this process; PLAN is the plan as JSON
-(``plan_json``): {"crash_at": [...], "hang_at": [...], "refuse_start": bool,
+(``plan_json``): {"crash_at": [...], "hang_at": [...], "abort_on": TEXT, "refuse_start": bool,
 "kill_at_write": N, "kill_once": FLAG, "kill_under": DIR, "stall_at_write": N}. The plan becomes
 the default plan of every worker pool the process makes (compile workers,
 Vulkan workers) and of every atomic write: the output writers (builder/,
@@ -33,6 +33,7 @@ DRIVER = Path(__file__).resolve()
 
 def plan_json(plan: FaultPlan) -> str:
     doc: dict[str, Any] = {"crash_at": sorted(plan.crash_at), "hang_at": sorted(plan.hang_at),
+                           "abort_on": plan.abort_on.decode(),
                            "refuse_start": plan.refuse_start, "kill_at_write": plan.kill_at_write,
                            "kill_once": plan.kill_once and str(plan.kill_once),
                            "kill_under": plan.kill_under and str(plan.kill_under),
@@ -43,6 +44,7 @@ def plan_json(plan: FaultPlan) -> str:
 def plan_of(text: str) -> FaultPlan:
     doc = json.loads(text)
     return FaultPlan(crash_at=frozenset(doc.get("crash_at", ())), hang_at=frozenset(doc.get("hang_at", ())),
+                     abort_on=doc.get("abort_on", "").encode(),
                      refuse_start=bool(doc.get("refuse_start")), kill_at_write=int(doc.get("kill_at_write", 0)),
                      kill_once=Path(doc["kill_once"]) if doc.get("kill_once") else None,
                      kill_under=Path(doc["kill_under"]) if doc.get("kill_under") else None,

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from himalaya_shaderc import forking
 from himalaya_shaderc.faults import FaultPlan
 from himalaya_shaderc.procpool import Failure, ProcessPool
 
@@ -207,14 +208,14 @@ def test_close_does_not_wait_for_exiting_workers_and_a_later_pool_reaps_them() -
     first.start(None, 2)
     pids = [w.pid for w in first.procs]
     first.close()            # they closed their sockets: exiting, reaped once they have ended
-    assert first.procs == [] and set(procpool._exiting) <= set(pids)
+    assert first.procs == [] and set(forking.EXITING) <= set(pids)
     end = time.monotonic() + 5
     while any(_alive(pid) for pid in pids) and time.monotonic() < end:
         time.sleep(0.01)
     second = pool(1)
     second.start(None, 1)    # a fork reaps the ended ones
     second.close()
-    assert not set(procpool._exiting) & set(pids)
+    assert not set(forking.EXITING) & set(pids)
     for pid in pids:
         assert not Path(f"/proc/{pid}").exists(), "a closed pool's worker was never reaped"
 

@@ -17,6 +17,7 @@ from .plan import ShaderJob, job_options
 from .reconcile import manifest_entry
 from .report import ShaderReport, ShaderStatus
 from .settings import BuildSettings
+from .session import SessionWorkers
 from .workers import MissCompiler
 
 
@@ -127,12 +128,14 @@ class OutputWriter:
             report.diagnostics.append(Diagnostic(str(output), None, "error", f"cannot write output: {e.strerror}"))
 
 
-def miss_compiler(writer: OutputWriter, outcomes: Outcomes) -> MissCompiler:
-    """The workers that compile the build's misses, each through ``writer``."""
+def miss_compiler(writer: OutputWriter, outcomes: Outcomes, session: SessionWorkers | None = None) -> MissCompiler:
+    """The workers that compile the build's misses, each through ``writer``
+    (``session``: a long-lived process's workers, forked already)."""
     jobs = outcomes.jobs
     return MissCompiler(writer.cached, lambda i, result: writer.finish(jobs[i], result),
                         lambda i: writer.lookup(jobs[i]), writer.settings.jobs, stop=lambda: outcomes.stop,
-                        total=len(jobs), limits=(writer.settings.compile_timeout, writer.settings.compile_memory))
+                        total=len(jobs), limits=(writer.settings.compile_timeout, writer.settings.compile_memory),
+                        session=session)
 
 
 def compile_misses(misses: MissCompiler, outcomes: Outcomes, out_dir: Path) -> None:

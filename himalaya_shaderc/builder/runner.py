@@ -29,10 +29,11 @@ from .record import log_and_trim, record_index, share_identical, touch_stamp
 from .report import BuildReport, ShaderReport, ShaderStatus, diag_json, displayed
 from .serve import index_fingerprint, open_index, serve
 from .settings import BuildSettings
+from .session import SessionWorkers
 
 # The names the rest of the package (watch, reflection, cli/) takes from here.
 __all__ = ["BuildReport", "BuildSettings", "ShaderReport", "ShaderStatus", "diag_json", "display", "displayed",
-           "empty_warning", "index_fingerprint", "make_compiler", "plan_jobs", "run_build"]
+           "SessionWorkers", "empty_warning", "index_fingerprint", "make_compiler", "plan_jobs", "run_build"]
 
 
 def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
@@ -62,11 +63,12 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
 
 def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = None,
               progress: Progress | None = None, jobs_override: list[ShaderJob] | None = None,
-              universe: list[ShaderJob] | None = None) -> BuildReport:
+              universe: list[ShaderJob] | None = None, session: SessionWorkers | None = None) -> BuildReport:
     """Build every shader of ``settings`` (or only ``jobs_override``). With
     ``universe`` (every job that exists now) the build is partial: outputs
     of universe jobs not rebuilt here keep their manifest entries, and only
-    outputs of jobs outside the universe are removed. Per-shader failures
+    outputs of jobs outside the universe are removed. ``session``: the
+    compile workers of a long-lived process (watch). Per-shader failures
     go into the report; only environment problems raise."""
     start = time.perf_counter()
     out_dir = settings.out_dir.resolve()
@@ -83,7 +85,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
 
     run_start_ns = time.time_ns()
     index = open_index(writer, full=jobs_override is None)
-    misses = miss_compiler(writer, outcomes)
+    misses = miss_compiler(writer, outcomes, session)
     try:
         served = serve(writer, outcomes, misses, index)
         compile_misses(misses, outcomes, out_dir)

@@ -4,8 +4,9 @@ Every compile of an in-process engine runs in a worker process of the one
 crash-isolating pool (procpool.py; forked, so a worker imports and loads
 nothing anew): a compiler that crashes or aborts fails only the shader it
 was compiling, and the pool forks a replacement for the rest, however few
-the misses, in a one-shot build (``watch`` keeps threads for all its
-compiles: see MissCompiler.forkable). A worker
+the misses. A one-shot build forks its pool; ``watch`` keeps one pool for
+its whole session (session.py), forked at start-up, so that a batch
+pays no fork. A one-shot worker
 compiles, writes the cache entry and the output, and sends back the
 report; the parent keeps the manifest, the remote and the memory tier, so
 nothing but atomic file writes is shared. Workers also run the Python half
@@ -30,12 +31,15 @@ from __future__ import annotations
 
 import os
 import threading
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 from ..cache.compiler import CachedShaderCompiler, Prepared
 from ..compile.types import CompileResult, Diagnostic
 from ..faults import NO_FAULTS, FaultPlan
 from ..procpool import Failure, ProcessPool
+
+if TYPE_CHECKING:
+    from .session import Compiled, SessionWorkers
 
 # Misses found before the workers are forked while lookups go on: streaming them early wins only
 # when enough misses follow to repay forking -j workers before the last lookup.
@@ -86,6 +90,20 @@ class _Compiles:
         pass
 
 
+def in_workers(cached: CachedShaderCompiler) -> bool:
+    """Whether compiles of ``cached`` go to workers: an in-process engine
+    where the system forks (a subprocess engine is isolated already)."""
+    return hasattr(os, "fork") and cached.compiler.engine.in_process
+
+
+def cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 class MissCompiler:
     """Takes a build's misses one by one (``add``), then yields (job index,
     report, or None for a miss not started because ``stop()`` turned true).
@@ -97,8 +115,10 @@ class MissCompiler:
 
     def __init__(self, cached: CachedShaderCompiler, finish: Finish, lookup: Lookup, jobs: int,
                  stop: Callable[[], bool], total: int, faults: FaultPlan | None = None,
-                 limits: tuple[float | None, int | None] = (None, None)) -> None:
+                 limits: tuple[float | None, int | None] = (None, None),
+                 session: "SessionWorkers | None" = None) -> None:
         self.cached, self.finish, self.lookup, self.stop = cached, finish, lookup, stop
+        self.session = session
         self.limits = limits
         self.total = total                      # job indices are below this
         self.workers = max(1, jobs)
@@ -109,16 +129,15 @@ class MissCompiler:
         self.pool: ProcessPool | None = None
         self.warming: threading.Thread | None = None    # the first miss's tables, built before the fork
         self.prewarmed = False
-        # Every compile of an in-process engine in a one-shot build runs in a worker, where a crash
-        # fails only its shader; a subprocess engine (glslangValidator) is isolated already. A
-        # long-lived process (watch) keeps threads: a fork per batch costs more than the batch
-        # (docs/build.md), so a compiler crash still ends it.
-        self.forkable = hasattr(os, "fork") and cached.compiler.engine.in_process and not cached.use_memory
+        # Every compile of an in-process engine runs in a worker, where a crash fails only its
+        # shader: a one-shot build forks a pool here; a session's pool (watch) is forked already.
+        # A subprocess engine (glslangValidator) is isolated already.
+        self.forkable = session is None and in_workers(cached) and not cached.use_memory
 
     def compile(self, prep: Prepared, share: bool = True) -> tuple[CompileResult, dict[str, Any] | None]:
         """Compile one miss through the cache: the foreign code (the fault
         plan's seam: it crashes or hangs here, on a thread or in a worker)."""
-        self.faults.reached(prep.source.name)
+        self.faults.reached(prep.source.name, prep.text)
         return self.cached.compile_prepared(prep, share=share)
 
     @property
@@ -194,13 +213,12 @@ class MissCompiler:
     def pool_size(self) -> int:
         """-j, but no more processes than cores (a compile is CPU-bound:
         more only cost forks and memory) nor than jobs left to compile."""
-        try:
-            cores = len(os.sched_getaffinity(0))
-        except (AttributeError, OSError):
-            cores = os.cpu_count() or 1
-        return max(1, min(self.workers, cores, self.total))
+        return max(1, min(self.workers, cores(), self.total))
 
     def results(self) -> Iterator[tuple[int, Any]]:
+        if self.session is not None:
+            yield from self._from_session(self.session)
+            return
         if self.pool is None and self.prewarmed:
             self._fork()        # the lookups ended while the tables were being built
         elif self.pool is None and self.forkable and self.waiting:
@@ -233,10 +251,33 @@ class MissCompiler:
             for item in todo:
                 yield one(item)
 
-    def _from_processes(self, pool: ProcessPool) -> Iterator[tuple[int, Any]]:
+    def _from_session(self, session: "SessionWorkers") -> Iterator[tuple[int, Any]]:
+        """The misses compiled by the session's workers; the pool outlives
+        the batch (on Ctrl-C it is stopped: the process is ending)."""
+        if not self.waiting:
+            return
+        pool = session.ready()
+        for i, prep in self.waiting:
+            assert prep is not None
+            self.sent[i] = prep
+            pool.submit(i, (i, prep))
+        self.waiting = []
+        try:
+            yield from self._from_processes(pool, self._adopt_compiled)
+        except KeyboardInterrupt:
+            pool.stop()
+            raise
+        except BaseException:
+            pool.cancel()
+            for _ in pool.results():        # no result of this batch is left for the next one
+                pass
+            raise
+
+    def _from_processes(self, pool: ProcessPool, adopt: Callable[[int, Any], Any] | None = None) -> Iterator[tuple[int, Any]]:
+        adopt = adopt or (lambda i, done: self._adopt(done))
         for i, got in pool.results():
             assert isinstance(i, int)
-            yield i, self._lost(i, got) if isinstance(got, Failure) else self._adopt(got)
+            yield i, self._lost(i, got) if isinstance(got, Failure) else adopt(i, got)
             if self.stop():
                 for j in pool.cancel():
                     yield j, None
@@ -257,6 +298,22 @@ class MissCompiler:
         if spirv is not None and meta is not None:
             cached.adopt(report.key, spirv, meta)
         return report
+
+    def _adopt_compiled(self, i: int, compiled: "Compiled") -> Any:
+        """A session worker's result: its counters and warnings merged, the
+        entry into the memory tier and the remote, the output written here."""
+        cached = self.cached
+        result, meta, stats, warnings, writable = compiled
+        for k, v in stats.items():
+            cached.disk.stats[k] = cached.disk.stats.get(k, 0) + v
+        for w in warnings:
+            if w not in cached.disk.warnings:
+                cached.disk.warnings.append(w)
+        if not writable:
+            cached.disk.writable = False
+        if meta is not None and result.key is not None:
+            cached.adopt(result.key, result.spirv, meta)
+        return self.finish(i, result)
 
     def _lost(self, i: int, why: Failure) -> Any:
         """The report of a job whose worker died, or that no worker took."""
