@@ -144,6 +144,28 @@ def test_headers_saved_during_a_real_build_leave_no_stale_entry(tmp_path: Path) 
     assert bad == [], f"{len(bad)} outputs served from entries the race poisoned: {bad[:5]}"
 
 
+class SavesOnceArmed(SavesAfterRead):
+    """SavesAfterRead across processes (watch's compile workers): the
+    compile that removes ``arm`` saves the other header; every compile
+    appends a line to ``log``."""
+
+    def __init__(self, header: Path, arm: Path, log: Path, **kw: Any) -> None:
+        super().__init__(header, 0, **kw)
+        self.arm, self.log = arm, log
+
+    def compile_from_file(self, *args: Any, **kw: Any) -> CompileResult:
+        result = ShaderCompiler.compile_from_file(self, *args, **kw)
+        with self.log.open("a") as f:
+            f.write("compiled\n")
+        try:
+            self.arm.unlink()
+        except FileNotFoundError:
+            return result
+        now = self.header.read_text()
+        self.header.write_text(HEADER_B if now == HEADER_A else HEADER_A)
+        return result
+
+
 def test_watch_compiles_again_when_a_header_is_saved_during_its_batch(tmp_path: Path) -> None:
     """watch goes through the same rule: its batch for an edit to B, with A
     saved again right after the first compile read B, leaves every output
@@ -158,19 +180,21 @@ def test_watch_compiles_again_when_a_header_is_saved_during_its_batch(tmp_path: 
     opts = CompileOptions(include_roots=(src,), project_dir=tmp_path.resolve())
     w = Watcher(BuildSettings(sources=[src], out_dir=tmp_path / "out", cache_dir=tmp_path / "cache",
                               options=opts, jobs=2))
+    header, arm, log = src / "h.glsl", tmp_path / "arm", tmp_path / "compiles.log"
+    w.cached.compiler = SavesOnceArmed(header, arm, log, options=opts, fallback=False)   # the workers inherit it
     w.start()
-    header = src / "h.glsl"
-    inner = SavesAfterRead(header, 1, options=opts, fallback=False)
-    w.cached.compiler = inner
+    started = len(log.read_text().splitlines())
+    arm.touch()
     header.write_text(HEADER_B)
     w.apply({header})
     assert header.read_text() == HEADER_A
     write(tmp_path / "clean", {**files, "src/h.glsl": HEADER_A})
     cli("build", "src", "-o", "out", "--cache-dir", "cache", "-q", cwd=tmp_path / "clean", check_rc=0)
     assert _outputs(tmp_path / "out") == _outputs(tmp_path / "clean/out")
-    assert inner.compiles > 6           # the shaders that read B compiled again
+    assert len(log.read_text().splitlines()) - started > 6      # the shaders that read B compiled again
     w.apply({header})           # served by the memory tier: still A's modules
     assert _outputs(tmp_path / "out") == _outputs(tmp_path / "clean/out")
+    w.close()
 
 
 def test_a_source_saved_during_its_compile_is_reported_and_not_stored(tmp_path: Path) -> None:
