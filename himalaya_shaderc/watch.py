@@ -187,10 +187,10 @@ class Watcher:
         any thread: procpool.py's fork rule), then the full build."""
         if self.workers is None and SessionWorkers.usable(self.cached):
             s = self.settings
-            jobs = plan_jobs(s)
             try:
+                jobs = plan_jobs(s)
                 warm = jobs[0].source.read_bytes()[:8192] if jobs else None
-            except OSError:
+            except Exception:    # the build below reports it
                 warm = None
             self.workers = SessionWorkers(self.cached, s.jobs, (s.compile_timeout, s.compile_memory), warm)
         return self._run(None)

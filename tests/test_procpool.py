@@ -56,6 +56,32 @@ def run_all(p: ProcessPool, names: list[str]) -> dict[Any, Any]:
     return dict(p.results())
 
 
+def test_a_fork_server_pool_forks_its_workers_and_replaces_a_crashed_one_there() -> None:
+    """fork_server=True: every worker, the replacement of one that crashed
+    too, is the fork server's child, not this process's; the crash is
+    reported as it is without the server, and close ends the server."""
+    p = ProcessPool(lambda: Echo(FaultPlan(crash_at=frozenset({"t3"}))), 2, faults=FaultPlan(crash_at=frozenset({"t3"})),
+                    fork_server=True)
+    assert p.server is not None
+    server = p.server.pid
+    reports = p.start("go", 2)
+    try:
+        got = run_all(p, [f"t{i}" for i in range(10)])
+        pids = {v[1] for k, v in got.items() if k != "t3"} | {r["pid"] for r in reports}
+        parents = set()
+        for pid in pids | set(p.worker_pids()):
+            try:
+                parents.add(int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1]))
+            except FileNotFoundError:       # the crashed worker, reaped by the server
+                pass
+    finally:
+        p.close()
+    assert got["t3"] == Failure("crash", "signal SIGSEGV")
+    assert all(got[f"t{i}"][0] == f"t{i}" for i in range(10) if i != 3)
+    assert p.restarts == 1 and parents == {server}
+    assert p.server is None and not Path(f"/proc/{server}").exists()
+
+
 def test_every_task_runs_once_in_the_workers() -> None:
     p = pool(2)
     reports = p.start("go", 2)
