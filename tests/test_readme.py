@@ -193,3 +193,11 @@ def test_every_link_of_the_readme_and_docs_resolves() -> None:
             if frag and doc.suffix == ".md":
                 headings = re.findall(r"^#+ (.+)$", doc.read_text(), re.M)
                 assert frag in {anchor(h) for h in headings}, (page.name, target)
+
+
+def test_the_reference_lists_every_config_key() -> None:
+    from himalaya_shaderc.options import CONFIG_KEYS
+
+    text = (REPO / "docs/reference.md").read_text()
+    listed = text[text.index("Keys: `src`"):].split("An unknown key", 1)[0]
+    assert set(re.findall(r"`(\w+)`", listed)) - {"NAME", "VALUE"} == set(CONFIG_KEYS)
