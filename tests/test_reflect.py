@@ -130,7 +130,9 @@ def test_stable_under_reordering_and_output_file(tmp_path: Path) -> None:
     b = cli("reflect", "src/a.vert", "src/a.frag", "src/c.comp", "--json", cwd=tmp_path, check_rc=0).stdout
     assert a == b
     p = cli("reflect", "src", "--output-file", "out/refl.json", "-o", "spv", cwd=tmp_path, check_rc=0)
-    assert p.stdout.count("(fragment)") == 1 and "{" not in p.stdout   # the summary, not the document
+    # the document goes to the file only; stdout stays empty, the count line is on stderr
+    assert p.stdout == ""
+    assert p.stderr.splitlines()[-1] == "3 reflected, 0 failed -> out/refl.json"
     doc = json.loads((tmp_path / "out" / "refl.json").read_text())
     assert [s["output"] for s in doc["shaders"]] == ["spv/a.frag.spv", "spv/a.vert.spv", "spv/c.comp.spv"]
     assert not (tmp_path / "spv").exists()    # reflect writes no SPIR-V

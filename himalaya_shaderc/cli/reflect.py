@@ -60,7 +60,7 @@ def reflect(as_json: bool, quiet: bool, verbose: bool, output_file: Path | None,
                 where += f":{d['line']}"
             click.echo(f"{where}: {d.get('severity', 'error')}: {d['message']}", err=True)
     if not as_json:
-        if not quiet:
+        if not quiet and output_file is None:     # the summary only when the document goes nowhere else
             for s in report.shaders:
                 _print_shader(s, verbose)
         where = f" -> {output_file}" if output_file is not None else ""
