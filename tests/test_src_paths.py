@@ -242,3 +242,40 @@ def test_two_corpus_trees_into_one_folder_are_refused(tmp_path: Path) -> None:
     assert "pbribl/skybox.frag would be written to out/skybox.frag.spv" in p.stderr, p.stderr
     assert "bloom/skybox.frag, and that file still exists (and 1 more output of other sources)" in p.stderr
     assert _snapshot(tmp_path / "out") == before
+
+
+# ---- a file SRC's folder is no include root of another SRC ----
+
+_LK = {"shaders/h.glsl": "vec4 col(){return vec4(0.25);}\n",
+       "inc/h.glsl": "vec4 col(){return vec4(0.75);}\n",
+       "shaders/fx/blur.frag": "#version 450\n#extension GL_GOOGLE_include_directive : require\n#include <h.glsl>\n"
+                               "layout(location=0) out vec4 c;\nvoid main(){c=col();}\n",
+       "shaders/top.frag": FRAG}
+
+
+def _blur(doc: dict, out: Path) -> tuple[str, bytes]:
+    [key] = [s["key"] for s in doc["shaders"] if s["source"].endswith("blur.frag")]
+    return key, (out / "blur.frag.spv").read_bytes()
+
+
+@pytest.mark.parametrize("configured", [False, True])
+def test_a_file_src_beside_a_folder_src_changes_nothing_of_its_shaders(tmp_path: Path, configured: bool) -> None:
+    """The trial's reproduction: shaders/top.frag named beside shaders/fx
+    made shaders/ an include root of blur.frag, so <h.glsl> found
+    shaders/h.glsl (0.25) instead of -I inc's (0.75, as glslc -I inc)."""
+    from support import cli_json
+
+    write(tmp_path, _LK)
+    (tmp_path / ".git").mkdir()
+    alone = cli_json("shaders/fx", "-I", "inc", "-o", "o1", "--cache-dir", "c1", cwd=tmp_path, check_rc=0)
+    if configured:
+        (tmp_path / "himalaya-shaderc.toml").write_text('src = ["shaders/top.frag", "shaders/fx"]\n')
+        both = cli_json("-I", "inc", "-o", "o2", "--cache-dir", "c2", cwd=tmp_path, check_rc=0)
+    else:
+        both = cli_json("shaders/top.frag", "shaders/fx", "-I", "inc", "-o", "o2", "--cache-dir", "c2",
+                        cwd=tmp_path, check_rc=0)
+    assert (tmp_path / "o2/top.frag.spv").exists()
+    key1, spv1 = _blur(alone, tmp_path / "o1")
+    key2, spv2 = _blur(both, tmp_path / "o2")
+    assert spv1 == spv2
+    assert key1 == key2

@@ -58,7 +58,14 @@ class ShaderJob:
 
 def job_options(base: "CompileOptions", job: ShaderJob) -> "CompileOptions":
     """The compile options of ``job``: the build's, plus its file rule's
-    defines and target env and its variant's defines."""
+    defines and target env and its variant's defines. Its include roots are
+    its own source root, then the build's ``-I`` roots: another SRC of the
+    command line (a file's folder above a folder SRC) is none of them, so
+    a shader's module and key do not depend on what else is built."""
+    if base.extra_roots is not None:
+        roots = tuple(dict.fromkeys((job.root, *base.extra_roots)))
+        if roots != base.include_roots:
+            base = dataclasses.replace(base, include_roots=roots)
     return with_flags(base, FileFlags(None, job.target_env, job.file_defines), job.defines)
 
 

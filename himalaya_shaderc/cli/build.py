@@ -1,6 +1,7 @@
 """``himalaya-shaderc build``."""
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
@@ -43,13 +44,14 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
             from ..errors import UsageError
 
             raise UsageError(f"-I {r}: not a folder")
-    # glslc's order: the source roots, then each -I in order (files named one
-    # by one share their folder's root once)
+    # glslc's order: a shader's own source root, then each -I in order; the
+    # build-wide roots (every SRC's, then -I) serve callers without a job
     from ..builder.plan import arrange_sources
 
     sources, tree_roots, arranged = arrange_sources(sources, [Path(t) for t in cfg["trees"]])
     src_roots = [tree_roots.get(s) or (lexical(s) if s.is_dir() else lexical(s).parent) for s in sources]
-    options = CompileOptions.from_config(cfg, dict.fromkeys(src_roots + roots), cfg["project_dir"])
+    options = dataclasses.replace(CompileOptions.from_config(cfg, dict.fromkeys(src_roots + roots), cfg["project_dir"]),
+                                  extra_roots=tuple(roots))     # each job's own roots: plan.job_options
     stage = given["stage"]
     return BuildSettings(sources=sources, out_dir=Path(cfg["out"]), cache_dir=Path(cfg["cache_dir"]),
                          options=options, engine=cfg["engine"], jobs=cfg["jobs"],

@@ -78,9 +78,7 @@ class ShaderCompiler:
             data = text if text is not None else read_source(source)
         except SourceError as e:
             return self._fail(source, st, start, e.message, e.line)
-        includer = self.includer
-        if not includer.roots:
-            includer = FileIncluder([source.parent])
+        includer = self._includer(source, opts)
         fe = self.engine.compile(source, data, st, opts, includer)
         # glslang repeats some messages (a shader log and a link log): each once
         diags = list({(d.file, d.line, d.severity, d.message): d for d in fe.diagnostics}.values())
@@ -105,8 +103,16 @@ class ShaderCompiler:
         """The includes and probes a compile of ``text`` (read from
         ``source``) would record, from a fresh preprocess where the engine
         has one."""
-        includer = self.includer if self.includer.roots else FileIncluder([source.parent])
-        return self.engine.dependencies(source, text, stage, options or self.options, includer)
+        opts = options or self.options
+        return self.engine.dependencies(source, text, stage, opts, self._includer(source, opts))
+
+    def _includer(self, source: Path, opts: CompileOptions) -> FileIncluder:
+        """The includer of ``opts``' include roots (a job's own may differ
+        from the compiler's: plan.job_options); with none, the source's folder."""
+        if opts.include_roots != self.options.include_roots and opts.include_roots:
+            roots = list(opts.include_roots)
+            return FileIncluder(roots, roots)
+        return self.includer if self.includer.roots else FileIncluder([source.parent])
 
     def _fail(self, source: Path, stage: ShaderStage, start: float, message: str,
               line: int | None = None) -> CompileResult:

@@ -41,6 +41,9 @@ class CompileOptions:
     optimize: str | None = None   # None: the profile's choice
     strip: bool | None = None     # None: the profile's choice
     project_dir: Path = dataclasses.field(default_factory=Path.cwd)
+    # a build's -I roots: when set, each shader's include roots are its own
+    # source root then these (plan.job_options), not every SRC's root
+    extra_roots: tuple[Path, ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "defines", last_wins(self.defines))     # frozen: set once, here
