@@ -214,3 +214,42 @@ def test_stage_on_a_folder_is_a_warning(tmp_path):
     p = cli("build", "src/shaders/ffx_fsr2_rcas_pass.glsl", "--stage", "comp", "-D", "FFX_GLSL=1", cwd=tmp_path,
             check_rc=0)
     assert "--stage" not in p.stderr, p.stderr
+
+
+# ---- a permutations key or [files] glob that matches no shader is warned about ----
+
+TREE = {"shaders/a.frag": "#version 450\nlayout(location = 0) out vec4 c;\nvoid main() { c = vec4(A); }\n",
+        "shaders/fx/blur.frag": "#version 450\nlayout(location = 0) out vec4 c;\nvoid main() { c = vec4(1.0); }\n"}
+
+
+def test_a_permutations_key_that_matches_no_shader_is_a_warning(tmp_path):
+    write(tmp_path, TREE)
+    (tmp_path / ".git").mkdir()
+    (tmp_path / "himalaya-shaderc.toml").write_text('define = ["A=1"]\npermutations = { "a.frg" = { A = [0, 1] } }\n')
+    p = cli("build", "-v", cwd=tmp_path, check_rc=0)
+    assert p.stderr.count("'a.frg'") == 1, p.stderr
+    assert ("himalaya-shaderc.toml:2: permutations key 'a.frg' matches no shader under shaders/, so it makes "
+            "no variants") in p.stderr, p.stderr
+    # the key fixed: variants, no warning
+    (tmp_path / "himalaya-shaderc.toml").write_text('define = ["A=1"]\npermutations = { "a.frag" = { A = [0, 1] } }\n')
+    p = cli("build", "-v", cwd=tmp_path, check_rc=0)
+    assert "matches no shader" not in p.stderr, p.stderr
+    assert (tmp_path / "build/shaders/a.frag.A-1.spv").exists()
+    # a build of a subfolder does not scan a.frag, but the key matches a shader of the configured tree
+    p = cli("build", "shaders/fx", "-v", cwd=tmp_path, check_rc=0)
+    assert "matches no shader" not in p.stderr, p.stderr
+
+
+def test_a_files_glob_that_matches_no_shader_is_a_warning(tmp_path):
+    write(tmp_path, TREE)
+    (tmp_path / ".git").mkdir()
+    (tmp_path / "himalaya-shaderc.toml").write_text(
+        'define = ["A=1"]\n[files]\n"shaders/*.frag" = { target_env = "vulkan1.1" }\n'
+        '"shaders/*.frg" = { target_env = "vulkan1.2" }\n"shaders/fx/*.frag" = { target_env = "vulkan1.2" }\n')
+    p = cli("build", "-v", cwd=tmp_path, check_rc=0)
+    assert p.stderr.count("matches no shader") == 1, p.stderr
+    assert ("himalaya-shaderc.toml:4: [files] glob 'shaders/*.frg' matches no shader under shaders/, so its rule "
+            "applies to nothing; a glob is a path relative to the config file's folder") in p.stderr, p.stderr
+    # a build of the subfolder: shaders/*.frag matches a.frag of the tree, so only the typo is warned about
+    p = cli("build", "shaders/fx", "-v", cwd=tmp_path, check_rc=0)
+    assert p.stderr.count("matches no shader") == 1 and "'shaders/*.frg'" in p.stderr, p.stderr

@@ -322,6 +322,10 @@ def plan_jobs(settings: BuildSettings, notes: list[str] | None = None) -> list[S
                                    settings.permutations, settings.max_variants, settings.config_file)
         if notes is not None:
             notes += [left_out(p, kind) for p, kind in links]
+    if notes is not None:
+        from .unmatched import unmatched_keys
+
+        notes += unmatched_keys(settings, jobs)
     first: dict[str, ShaderJob] = {}
     for j in jobs:
         other = first.setdefault(j.output_rel, j)

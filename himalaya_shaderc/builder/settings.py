@@ -48,6 +48,8 @@ class BuildSettings:
     notes: list[str] = dataclasses.field(default_factory=list)   # warnings from reading the config
     # a SRC inside a configured tree -> that tree's folder, which names its outputs (plan.arrange_sources)
     tree_roots: dict[Path, Path] = dataclasses.field(default_factory=dict)
+    # the config file's own SRC (its src, or the default shaders/): where its keys must match a shader
+    trees: list[Path] = dataclasses.field(default_factory=list)
 
     def dep_path(self, path: Path | str, output: bool = False) -> str:
         """A path as a depfile names it: as its input was given (the sources,

@@ -69,7 +69,7 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
                          stamp=given["stamp"], config_file=config_path, rules=cfg["files"],
                          stage=ShaderStage(stage) if stage else None, output_names=cfg["output_names"],
                          report_size=bool(given["report_size"]), notes=cfg["notes"] + arranged,
-                         tree_roots=tree_roots,
+                         tree_roots=tree_roots, trees=[lexical(t) for t in cfg["trees"]],
                          allow_outside_sources=bool(cfg["allow_outside_sources"]))
 
 
