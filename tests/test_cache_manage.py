@@ -87,7 +87,7 @@ def test_trim_counts_entries_and_records_apart(tmp_path: Path) -> None:
     write(tmp_path, shaders(3, "a"))
     cli_json("src", cwd=tmp_path, check_rc=0)
     (tmp_path / "cache" / "reflect").mkdir()
-    (tmp_path / "cache" / "reflect" / "r.json").write_text("{}")
+    (tmp_path / "cache" / "reflect" / ("0" * 64 + ".json")).write_text("{}")
     got = json.loads(cli("cache", "trim", "--max-size", "0", "--json", cwd=tmp_path, check_rc=0).stdout)
     assert got["removed"] == 3 and got["records"] == 2       # the build index and the reflection record
     write(tmp_path, shaders(1, "b"))
@@ -225,3 +225,56 @@ def test_files_in_a_cache_that_are_not_its_own_are_left_alone_and_named(tmp_path
     cli("cache", "clear", cwd=tmp_path, check_rc=0)
     assert all(f.read_text() == "mine\n" for f in foreign)
     assert not list((tmp_path / "cache").rglob("*.spv")) and not (tmp_path / "cache/stats.log").exists()
+
+
+def test_a_folder_of_other_json_files_is_no_cache(tmp_path: Path) -> None:
+    """Untagged, holding only ``builds/*.json`` that are not build indexes
+    (``<16 hex digits>.json``): refused by every cache command and by a
+    build, and nothing in it is touched."""
+    write(tmp_path, {"fh3/builds/nightly.json": '{"job":"nightly"}\n', "fh3/builds/pr.json": "{}\n"})
+    write(tmp_path, shaders(1, "a"))
+    for cmd in (["verify"], ["trim", "--max-size", "0"], ["clear"]):
+        p = cli("cache", *cmd, "--cache-dir", "fh3", cwd=tmp_path, check_rc=2)
+        assert "fh3: does not look like a himalaya-shaderc cache" in p.stderr and "builds/nightly.json" in p.stderr, \
+            (cmd, p.stderr)
+    cli("src", "--cache-dir", "fh3", "-o", "out", cwd=tmp_path, check_rc=2)
+    assert sorted(p.relative_to(tmp_path / "fh3").as_posix() for p in (tmp_path / "fh3").rglob("*")) == [
+        "builds", "builds/nightly.json", "builds/pr.json"]
+    assert (tmp_path / "fh3/builds/nightly.json").read_text() == '{"job":"nightly"}\n'
+
+
+# (path under the cache, whether it is a name the tool makes) for every record kind
+RECORD_NAMES = [("builds/0123456789abcdef.json", True), ("builds/mine.json", False),
+                ("builds/0123456789abcdef0.json", False), ("builds/0123456789ABCDEF.json", False),
+                ("builds/sub/0123456789abcdef.json", False),
+                ("pipelines/ab/ab" + "1" * 62 + ".json", True), ("pipelines/ab/cd" + "1" * 62 + ".json", False),
+                ("pipelines/ab/ab" + "1" * 30 + ".json", True),      # a verdict of a cache before format 3
+                ("pipelines/device-" + "2" * 32 + ".json", True), ("pipelines/timings.json", True),
+                ("pipelines/notes.json", False), ("pipelines/device-x.json", False),
+                ("reflect/" + "3" * 64 + ".json", True), ("reflect/" + "3" * 64 + ".cross.json", True),
+                ("reflect/entries/" + "4" * 16 + "/sub/a.frag.spv.json", True),
+                ("reflect/entries/" + "4" * 16 + "/a.frag.json", False), ("reflect/entries/mine/a.spv.json", False),
+                ("reflect/mine.json", False), ("remote/" + "5" * 64 + ".json", False), ("remote/mine.json", False)]
+
+
+def test_only_names_the_tool_makes_are_records(tmp_path: Path) -> None:
+    """``clear`` removes exactly the records named as the tool names them;
+    every other file stays, and ``verify`` names each of those."""
+    write(tmp_path, shaders(1, "a"))
+    cli_json("src", cwd=tmp_path, check_rc=0)
+    cli("reflect", "src", "--json", cwd=tmp_path, check_rc=0)
+    cache = tmp_path / "cache"
+    # what the tool itself wrote is all its own
+    assert json.loads(cli("cache", "verify", "--json", cwd=tmp_path, check_rc=0).stdout)["not_cache_files"] == []
+    index = [p for p in cache.rglob("*.json") if p.parts[len(cache.parts)] in ("builds", "reflect")]
+    assert {p.parts[len(cache.parts)] for p in index} == {"builds", "reflect"}
+    write(cache, {rel: '{"mine": 1}\n' for rel, _ in RECORD_NAMES} | {"builds/readme.txt": "x\n"})
+    foreign = sorted([rel for rel, ours in RECORD_NAMES if not ours] + ["builds/readme.txt"])
+    got = json.loads(cli("cache", "verify", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert got["not_cache_files"] == foreign
+    assert got["records"] == len(index) + sum(ours for _, ours in RECORD_NAMES)
+    got = json.loads(cli("cache", "clear", "--json", cwd=tmp_path, check_rc=0).stdout)
+    assert got["records"] == len(index) + sum(ours for _, ours in RECORD_NAMES)
+    left = sorted(p.relative_to(cache).as_posix() for p in cache.rglob("*") if p.is_file())
+    assert left == sorted(foreign + ["CACHEDIR.TAG"])
+    assert all((cache / rel).read_text() == '{"mine": 1}\n' for rel in foreign if rel.endswith(".json"))

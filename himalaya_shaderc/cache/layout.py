@@ -7,21 +7,22 @@
     <cache>/<key[:2]>/.<name>.hsc-<hex>.tmp      a write in progress (or a killed writer's debris)
     <cache>/CACHEDIR.TAG                         marks the folder as our cache (bford.info/cachedir)
     <cache>/stats.log                            one JSON line per build
-    <cache>/builds/<name>                        build indexes
+    <cache>/builds/<16 hex>.json                 build indexes
     <cache>/pipelines/<key[:2]>/<key>.json       a pipeline's verdict
-    <cache>/pipelines/...                        device fingerprints, timings
+    <cache>/pipelines/device-<hex>.json, timings.json
     <cache>/reflect/...                          reflection records
-    <cache>/remote/...                           records of the remote tier
+    <cache>/remote/                              kept for the layout; the remote tier writes nothing here
 
 The auxiliary folders hold small JSON records that ``cache trim`` ages out
-with the entries and ``cache clear`` removes.
+with the entries and ``cache clear`` removes: exactly the names in
+``RECORDS``; any other file there is someone else's and left alone.
 
 A folder is a cache only when it holds our ``CACHEDIR.TAG`` (the Cache
 Directory Tagging standard that ccache and cargo follow; backup tools skip
 such folders). A build writes it into a folder it makes, and adopts a
-folder without it whose top holds nothing but names of this layout (a
-cache made before the tag), or nothing at all (the repository's
-``cache/`` with its ``.gitkeep``). Anything else, such as a
+folder without it that holds nothing but files of this layout (a cache
+made before the tag), or nothing at all (the repository's ``cache/`` with
+its ``.gitkeep``). Anything else, such as a
 project folder given as ``--cache-dir`` by mistake, is refused before
 anything in it is written or removed (``not_a_cache``).
 """
@@ -111,9 +112,51 @@ def is_entry_file(key_dir: str, name: str) -> bool:
     return is_temp_file(name) or (_ENTRY_FILE.fullmatch(name) is not None and name.startswith(key_dir))
 
 
-def is_aux_file(name: str) -> bool:
-    """Whether ``name`` in an auxiliary folder is ours (a JSON record, or a temp file)."""
-    return name.endswith(".json") or is_temp_file(name)
+# a content digest in a record's name: BLAKE3 (64 digits), or XXH3-128 (32) in a cache before format 3
+_DIGEST = "[0-9a-f]{32}(?:[0-9a-f]{32})?"
+# the records of each auxiliary folder, by path relative to it: exactly the names their writers make
+RECORDS = {
+    # builder/index.py: the XXH3-64 of the output folder
+    "builds": re.compile(r"[0-9a-f]{16}\.json"),
+    # pipelines/results.py: a verdict under its key's first two digits, a driver by environment
+    # fingerprint (XXH3-128), the driver timings
+    "pipelines": re.compile(r"(?P<d>[0-9a-f]{2})/(?P=d)[0-9a-f]{30}(?:[0-9a-f]{32})?\.json"
+                            r"|device-[0-9a-f]{32}\.json|timings\.json"),
+    # pipelines/reflect.py and reflection.py: by module digest; a variant's `reflect` entry under
+    # the first 16 digits of its build's fingerprint, at its output's path (which ends in .spv)
+    "reflect": re.compile(rf"{_DIGEST}\.json|{_DIGEST}\.cross\.json"
+                          r"|entries/[0-9a-f]{16}/(?:[^/]+/)*[^/]+\.spv\.json"),
+    # the remote tier keeps nothing on disk: no file there is ours
+    "remote": re.compile(r"(?!)"),
+}
+
+
+def is_aux_file(kind: str, rel: str) -> bool:
+    """Whether ``rel`` (a path with "/", relative to the auxiliary folder
+    ``kind``) is ours: a record named as its writer names it, or a temp file."""
+    return is_temp_file(rel.rsplit("/", 1)[-1]) or RECORDS[kind].fullmatch(rel) is not None
+
+
+def is_cache_file(rel: str) -> bool:
+    """Whether the file ``rel`` (a path with "/", relative to the cache
+    folder) is one of the cache's own: the only files a cache command
+    removes or counts."""
+    top, _, rest = rel.partition("/")
+    if not rest:
+        return top in (STATS_LOG, TAG) or top in PLACEHOLDERS or is_temp_file(top)
+    if is_key_dir(top):
+        return "/" not in rest and is_entry_file(top, rest)
+    return top in AUX_DIRS and is_aux_file(top, rest)
+
+
+def foreign_files(root: Path) -> list[str]:
+    """Files in the cache folder ``root`` that are not the cache's
+    (relative, with "/"), sorted: no cache command removes them."""
+    out: list[str] = []
+    for folder, _, names in os.walk(root):
+        rel = Path(folder).relative_to(root)
+        out.extend(r for r in ((rel / n).as_posix() for n in names) if not is_cache_file(r))
+    return sorted(out)
 
 
 def _tag_of(root: Path) -> bytes | None:
@@ -161,6 +204,8 @@ def not_a_cache(root: Path, adopt: bool = False) -> str | None:
     except OSError as e:
         return f"cannot be read ({e.strerror})"
     other = sorted(n for n, is_dir in top if n not in PLACEHOLDERS and not _is_ours_at_top(n, is_dir))
+    if not other:   # a cache made before the tag holds only files this layout names
+        other = foreign_files(root)
     if other:
         shown = ", ".join(other[:3]) + (" ..." if len(other) > 3 else "")
         return (f"does not look like a himalaya-shaderc cache (no {TAG} of ours, and it holds {shown}); "

@@ -19,8 +19,8 @@ from typing import Any, Iterator
 from .entry import EntryState, judge, parse_meta, read_file
 from .files import atomic_write
 from ..errors import UsageError
-from .layout import (AUX_DIRS, ENTRY_SUFFIXES, PLACEHOLDERS, SLOTS, STATS_LOG, TAG, CacheLayout, append_stats_line,
-                     is_aux_file, is_entry_file, is_key_dir, is_temp_file, key_dir_lock, not_a_cache, slot_stem)
+from .layout import (AUX_DIRS, ENTRY_SUFFIXES, SLOTS, CacheLayout, append_stats_line, foreign_files, is_aux_file,
+                     is_entry_file, is_key_dir, is_temp_file, key_dir_lock, not_a_cache, slot_stem)
 
 STATS_KEEP = 1000          # lines kept in stats.log by trim
 TMP_AGE_S = 3600           # temp files older than this are debris of a killed writer
@@ -74,32 +74,16 @@ def iter_entries(cache_dir: Path) -> Iterator[Entry]:
                 yield Entry(key, [Path(f.path) for f in files], size, last, created)
         elif d.is_dir(follow_symlinks=False) and d.name in AUX_DIRS:
             for root, _, names in os.walk(d.path):
-                for n in filter(is_aux_file, names):
+                rel = Path(root).relative_to(d.path)
+                for n in names:
+                    if not is_aux_file(d.name, (rel / n).as_posix()):
+                        continue
                     p = Path(root, n)
                     try:
                         st = p.stat()
                     except OSError:
                         continue
                     yield Entry(f"{d.name}/{n}", [p], st.st_size, st.st_mtime, st.st_mtime)
-
-
-def foreign_files(cache_dir: Path) -> list[str]:
-    """Files in ``cache_dir`` that are not the cache's (relative, with
-    "/"): no cache command removes them."""
-    out: list[str] = []
-    for root, dirs, names in os.walk(cache_dir):
-        rel = Path(root).relative_to(cache_dir)
-        top = rel.parts[0] if rel.parts else None
-        for n in names:
-            if top is None:
-                ours = n in (STATS_LOG, TAG) or n in PLACEHOLDERS or is_temp_file(n)
-            elif is_key_dir(top):
-                ours = len(rel.parts) == 1 and is_entry_file(top, n)
-            else:
-                ours = top in AUX_DIRS and is_aux_file(n)
-            if not ours:
-                out.append((rel / n).as_posix())
-    return sorted(out)
 
 
 def _remove(entry: Entry) -> int:
