@@ -141,7 +141,8 @@ def test_trim_during_a_build_never_serves_half_an_entry(tmp_path: Path) -> None:
 
     def trimmer() -> None:
         while not stop.is_set():
-            manage.trim(tmp_path / "cache", 3000)
+            if (tmp_path / "cache" / "CACHEDIR.TAG").exists():     # the first build has made the cache
+                manage.trim(tmp_path / "cache", 3000)
 
     t = threading.Thread(target=trimmer)
     t.start()
