@@ -54,3 +54,63 @@ def test_sigterm_stops_watchs_start_up_build(tmp_path: Path) -> None:
     assert err.splitlines()[-1].startswith("interrupted by SIGTERM after "), err
     assert "watching" not in err
     assert 0 < len(list((tmp_path / "o").glob("*.spv"))) < N
+
+
+# A worker compiling: glslang calls back into Python for each include (and to
+# free it), and the stop signal's handler runs in whichever Python code runs
+# first, here one of those callbacks.
+IN_CALLBACK = r"""
+import os, signal, sys
+from pathlib import Path
+from himalaya_shaderc.compile import glslang_include
+from himalaya_shaderc.compile.glslang_lib import GlslangLibEngine
+from himalaya_shaderc.compile.includer import FileIncluder
+from himalaya_shaderc.compile.types import CompileOptions
+from himalaya_shaderc.procworker import unwind
+from himalaya_shaderc.stages import ShaderStage
+
+where, sig = sys.argv[1], signal.Signals[sys.argv[2]]
+calls = []
+
+def stop_here(*args):
+    calls.append(where)
+    if len(calls) == 1:
+        os.kill(os.getpid(), sig)
+
+if where == "include":
+    real = FileIncluder.resolve
+    FileIncluder.resolve = lambda self, *a: (stop_here(), real(self, *a))[1]
+else:
+    real_release = glslang_include.IncludeContext.release
+    glslang_include.IncludeContext.release = lambda self, *a: (stop_here(), real_release(self, *a))[1]
+signal.signal(signal.SIGTERM, unwind)
+src = Path("s/a.comp")
+engine = GlslangLibEngine()
+try:
+    engine.compile(src.resolve(), src.read_bytes(), ShaderStage.COMPUTE, CompileOptions(),
+                   FileIncluder([Path("s").resolve()]))
+except BaseException as e:
+    print("unwound by", type(e).__name__, "after", len(calls), "callbacks")
+else:
+    print("compiled on after", len(calls), "callbacks")
+"""
+
+
+@pytest.mark.parametrize("where", ["include", "free_result"])
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGINT"])
+def test_a_stop_inside_an_include_callback_unwinds_when_glslang_returns(tmp_path: Path, where: str,
+                                                                        sig: str) -> None:
+    """SIGTERM (a worker's stop) or SIGINT (Ctrl-C in a build compiling in
+    its own process) landing in a cffi callback: cffi would print
+    "Exception ignored" and drop the exception, and the compile would go on;
+    it must end the compile as soon as glslang returns, with nothing on
+    stderr."""
+    headers = {f"s/h{i}.glsl": f"#define H{i} {i}\n" for i in range(8)}
+    includes = "".join(f'#include "h{i}.glsl"\n' for i in range(8))
+    write(tmp_path, {**headers, "s/a.comp": "#version 450\n#extension GL_GOOGLE_include_directive : require\n"
+                     + includes + "layout(local_size_x = 1) in;\nvoid main() {}\n"})
+    p = subprocess.run([sys.executable, "-c", IN_CALLBACK, where, sig], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=60, env=_environment(None))
+    name = "SystemExit" if sig == "SIGTERM" else "KeyboardInterrupt"
+    assert (p.returncode, p.stderr) == (0, ""), p.stderr
+    assert p.stdout.startswith(f"unwound by {name} after "), p.stdout
