@@ -12,7 +12,7 @@ import os
 import re
 import threading
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from ..errors import EnvironmentError_
 from ..stages import ShaderStage
@@ -36,6 +36,29 @@ TABLES_RE = re.compile(rb"^[ \t]*#[ \t]*version[ \t]+(\d+)(?:[ \t]+(es|core|comp
 
 _lock = threading.Lock()
 _state: dict[str, Any] = {}
+_escaped = threading.local()     # .exc: what escaped a callback during this thread's glslang call
+
+
+def _callback(ffi: Any, cdecl: str) -> Callable[[Callable[..., Any]], Any]:
+    """``ffi.callback(cdecl)`` for a function glslang calls. An exception
+    cannot unwind through C, and cffi would print "Exception ignored" and
+    drop it: the stop signal's SystemExit (procworker.unwind) or Ctrl-C's
+    KeyboardInterrupt, whose handler runs in the first Python code after the
+    signal, often a callback's. It is kept instead, the callback returns
+    NULL (or 0), and ``_raise_escaped`` raises it once glslang returns."""
+    def onerror(kind: type[BaseException], exc: BaseException | None, tb: Any) -> None:
+        if getattr(_escaped, "exc", None) is None:
+            _escaped.exc = exc if exc is not None else kind()
+
+    return lambda fn: ffi.callback(cdecl, fn, onerror=onerror)
+
+
+def _raise_escaped() -> None:
+    """Raise what escaped a callback during the glslang call just ended."""
+    exc = getattr(_escaped, "exc", None)
+    if exc is not None:
+        _escaped.exc = None
+        raise exc
 
 
 def _load() -> dict[str, Any]:
@@ -47,15 +70,15 @@ def _load() -> dict[str, Any]:
         if not lib.glslang_initialize_process():
             raise EnvironmentError_("glslang_initialize_process failed")
 
-        @ffi.callback("glsl_include_result_t*(void*, const char*, const char*, size_t)")
+        @_callback(ffi, "glsl_include_result_t*(void*, const char*, const char*, size_t)")
         def include_local(ctx: Any, header: Any, includer: Any, depth: int) -> Any:
             return ffi.from_handle(ctx).include(header, includer, depth, False)
 
-        @ffi.callback("glsl_include_result_t*(void*, const char*, const char*, size_t)")
+        @_callback(ffi, "glsl_include_result_t*(void*, const char*, const char*, size_t)")
         def include_system(ctx: Any, header: Any, includer: Any, depth: int) -> Any:
             return ffi.from_handle(ctx).include(header, includer, depth, True)
 
-        @ffi.callback("int(void*, glsl_include_result_t*)")
+        @_callback(ffi, "int(void*, glsl_include_result_t*)")
         def free_result(ctx: Any, result: Any) -> int:
             ffi.from_handle(ctx).release(result)
             return 0
@@ -228,6 +251,7 @@ class GlslangLibEngine(Engine):
             if program is not None:
                 gl.glslang_program_delete(program)
             gl.glslang_shader_delete(shader)
+            _raise_escaped()
         diags = ctx.fatal + parse_log(log, ctx.names, source, ctx.errors, chain_of=ctx.chain_of, text=text,
                                       defines=options.sorted_defines())
         diags += ctx.warnings
