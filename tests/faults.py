@@ -8,7 +8,7 @@ runs ``python -m MODULE ARGS...`` in this process; PLAN is the plan as JSON
 (``plan_json``): {"crash_at": [...], "hang_at": [...], "abort_on": TEXT, "refuse_start": bool,
 "kill_at_write": N, "kill_once": FLAG, "kill_under": DIR, "stall_at_write": N}. The plan becomes
 the default plan of every worker pool the process makes (compile workers,
-Vulkan workers) and of every atomic write: the output writers (builder/,
+Vulkan workers), of every compile of a miss (the seam just before the engine) and of every atomic write: the output writers (builder/,
 pipelines/, the build index) take no plan, so ``atomic_write`` is swapped
 for one that passes this plan, before the module imports it.
 
@@ -81,9 +81,11 @@ def install(plan: FaultPlan) -> None:
     files.atomic_write = atomic_write    # type: ignore[assignment]
     # imported after the swap: they import the writers
     from himalaya_shaderc.builder.workers import MissCompiler
+    from himalaya_shaderc.cache.compiler import CachedShaderCompiler
     from himalaya_shaderc.pipelines.vulkan.pool import WorkerPool
 
     MissCompiler.faults = plan
+    CachedShaderCompiler.compiles = plan
     WorkerPool.faults = plan
 
 

@@ -40,7 +40,6 @@ class _SessionCompiles:
         cached = self.cached
         cached.new_run()
         nwarn = len(cached.disk.warnings)
-        self.faults.reached(prep.source.name, prep.text)
         result, meta = cached.compile_prepared(prep, share=False)
         return result, meta, dict(cached.disk.stats), cached.disk.warnings[nwarn:], cached.disk.writable
 

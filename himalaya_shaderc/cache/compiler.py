@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any, Callable
 from .. import __version__
 from ..compile import ShaderCompiler
 from ..compile.types import CompileOptions, CompileResult, Diagnostic
-from ..faults import FaultPlan
+from ..faults import NO_FAULTS, FaultPlan
 from ..paths import lexical
 from ..stages import ShaderStage, stage_of
 from .disk import DiskCache
@@ -49,8 +49,13 @@ class CachedShaderCompiler:
 
     ``project_dir`` anchors every path stored in keys and ``.meta`` files, so
     a cache travels between checkouts at different paths. ``faults`` (tests
-    only) is the fault plan of the disk tier's writes.
+    only) is the fault plan of the disk tier's writes; the class's
+    ``compiles`` (tests/faults.py sets it) is the plan every compile of a
+    miss reaches just before the engine runs (a crashing or aborting
+    compiler), wherever that compile runs.
     """
+
+    compiles: FaultPlan = NO_FAULTS
 
     def __init__(self, compiler: ShaderCompiler, cache_dir: str | Path | None = None,
                  project_dir: str | Path | None = None, remote: RemoteTier | None = None,
@@ -296,6 +301,7 @@ class CachedShaderCompiler:
         self.disk.count("misses")
         t0 = time.perf_counter()
         for _ in range(COMPILE_TRIES):
+            self.compiles.reached(prep.source.name, prep.text)
             result = self.compiler.compile_from_file(prep.source, prep.stage, text=prep.text, options=prep.options)
             settled, changed = self._settled(prep, result)
             if not changed or changed[0] == prep.source:
