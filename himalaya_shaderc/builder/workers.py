@@ -31,10 +31,10 @@ from __future__ import annotations
 
 import os
 import threading
-from typing import TYPE_CHECKING, Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Sequence
 
 from ..cache.compiler import CachedShaderCompiler, Prepared
-from ..compile.types import CompileResult, Diagnostic
+from ..compile.types import CompileOptions, CompileResult, Diagnostic
 from ..faults import NO_FAULTS, FaultPlan
 from ..procpool import Failure, ProcessPool
 
@@ -129,6 +129,7 @@ class MissCompiler:
         self.pool: ProcessPool | None = None
         self.warming: threading.Thread | None = None    # the first miss's tables, built before the fork
         self.prewarmed = False
+        self.lost: set[int] = set()             # the jobs whose worker died or overran, or that no worker took
         # Every compile of an in-process engine runs in a worker, where a crash fails only its
         # shader: a one-shot build forks a pool here; a session's pool (watch) is forked already.
         # A subprocess engine (glslangValidator) is isolated already.
@@ -136,8 +137,8 @@ class MissCompiler:
 
     def compile(self, prep: Prepared, share: bool = True) -> tuple[CompileResult, dict[str, Any] | None]:
         """Compile one miss through the cache: the foreign code (the fault
-        plan's seam: it crashes or hangs here, on a thread or in a worker)."""
-        self.faults.reached(prep.source.name, prep.text)
+        plan's seam, ``CachedShaderCompiler.compiles``: it crashes or hangs
+        there, on a thread or in a worker)."""
         return self.cached.compile_prepared(prep, share=share)
 
     @property
@@ -319,6 +320,7 @@ class MissCompiler:
         """The report of a job whose worker died, or that no worker took."""
         if why.kind == "raised":
             raise RuntimeError(f"a compile worker failed:\n{why.detail}")
+        self.lost.add(i)
         prep = self.sent.get(i)
         found = prep if prep is not None else self.lookup(i)
         if isinstance(found, CompileResult):
@@ -342,3 +344,41 @@ def _failure_message(why: Failure, memory: int | None) -> str:
                 "config, else please report it with the shader attached")
     return (f"the compiler crashed on this shader (its worker process died: {why.detail}); "
             "please report it with the shader attached")
+
+
+# One compile through the cache: (source, stage, source root, options or None for the compiler's own)
+Call = tuple[Any, Any, Any, "CompileOptions | None"]
+
+
+def compile_each(cached: CachedShaderCompiler, calls: Sequence[Call], jobs: int,
+                 limits: tuple[float | None, int | None] = (None, None),
+                 session: "SessionWorkers | None" = None, lost: set[int] | None = None) -> list[CompileResult]:
+    """The result of each of ``calls`` through the cache, in order, for the
+    commands besides ``build`` (``pipelines``, ``reflect``, ``watch
+    --pipelines``, ``--report-size``): the hits looked up here, the misses
+    compiled by a MissCompiler, so in the crash-isolating pool (``session``:
+    a long-lived process's, forked already). A compiler that crashes fails
+    only its call, with a diagnostic naming the shader; ``lost`` gets the
+    indices of such calls."""
+    results: list[CompileResult | None] = [None] * len(calls)
+
+    def lookup(i: int) -> Prepared | CompileResult:
+        prep = cached.prepare(*calls[i])
+        if isinstance(prep, CompileResult):
+            return prep
+        return cached.cached_result(prep) or prep
+
+    misses = MissCompiler(cached, lambda i, result: result, lookup, jobs, stop=lambda: False, total=len(calls),
+                          limits=limits, session=session)
+    for i in range(len(calls)):
+        found = lookup(i)
+        if isinstance(found, CompileResult):
+            results[i] = found
+        else:
+            misses.add(i, found)
+    for i, result in misses.results():
+        results[i] = result
+    if lost is not None:
+        lost |= misses.lost
+    assert all(r is not None for r in results)
+    return results      # type: ignore[return-value]
