@@ -49,6 +49,7 @@ class CheckSettings:
     timeout: float = 120.0
     use_cache: bool = True
     rules: Any = None              # the config's per-file rules (builder.rules.FileRules): their defines, target env
+    session: Any = None            # a long-lived process's compile workers (builder.session.SessionWorkers)
 
 
 def select(file: PipelineFile, only: tuple[str, ...]) -> list[PipelineDesc]:
@@ -121,23 +122,29 @@ class _Run:
         Returns (compile diagnostics by variant, the variants valid only
         with scalar block layout)."""
         settings, base = self.settings, self.base
+        from ..builder.rules import with_flags
+        from ..builder.runner import display, displayed
+        from ..builder.workers import compile_each
+
         compiler = ShaderCompiler(settings.options, engine=settings.engine)
-        cached = CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir)
+        # no memory tier: a check compiles each variant once, and its misses go to forked workers
+        cached = CachedShaderCompiler(compiler, settings.cache_dir, settings.options.project_dir, memory=False)
         variants: dict[str, ShaderRef] = {}
         for p in self.chosen:
             for s in p.shaders():
                 variants.setdefault(s.variant, s)
+        refs = list(variants.values())
+        opts_of = [with_flags(settings.options, settings.rules.flags(ref.path) if settings.rules else None,
+                              ref.defines) for ref in refs]
+        # every miss in the crash-isolating pool: a compiler that crashes fails only its pipelines
+        built = compile_each(cached, [(ref.path, ref.stage, base, o) for ref, o in zip(refs, opts_of)],
+                             settings.jobs, session=settings.session)
         compile_errors: dict[str, Messages] = {}
         reflector = Reflector(settings.cache_dir)
         scalar: set[str] = set()
 
-        def one(ref: ShaderRef) -> None:
-            from ..builder.rules import with_flags
-            from ..builder.runner import display, displayed
-
-            opts = with_flags(settings.options, settings.rules.flags(ref.path) if settings.rules else None,
-                              ref.defines)
-            res = cached.compile_from_file(ref.path, ref.stage, root=base, options=opts)
+        def one(i: int) -> None:
+            ref, opts, res = refs[i], opts_of[i], built[i]
             if not res.ok:
                 # paths as build names them: relative to the working folder
                 compile_errors[ref.variant] = ([message(displayed(d).format()) for d in res.diagnostics]
@@ -164,7 +171,7 @@ class _Run:
                 scalar.add(ref.variant)
 
         with ThreadPoolExecutor(max_workers=max(1, settings.jobs)) as threads:
-            list(threads.map(one, variants.values()))
+            list(threads.map(one, range(len(refs))))
         self.warnings += cached.warnings
         self.digests = {v: content_digest(b) for v, b in self.spirv.items()}
         return compile_errors, scalar
