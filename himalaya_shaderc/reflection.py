@@ -68,6 +68,23 @@ class ShaderReflector:
         self.reflector = Reflector(cache_dir)
         self.dir = CacheLayout(cache_dir).reflect
         self.exe = self.reflector.exe
+        self.compiled: dict[tuple[Any, ...], Any] = {}      # compile_all's results, by call
+
+    def compile_all(self, variants: list[tuple[ShaderJob, CompileOptions]], jobs: int) -> None:
+        """Compile both modules of every variant through the cache, the
+        misses in the crash-isolating pool (a compiler that crashes fails
+        only its variant); ``core`` then takes them from here."""
+        from .builder.workers import compile_each
+
+        calls = list(dict.fromkeys(c for job, options in variants for c in _calls(job, options)))
+        self.compiled.update(zip(calls, compile_each(self.cached, calls, jobs)))
+
+    def compile(self, job: ShaderJob, options: CompileOptions) -> Any:
+        """One module of a variant: compile_all's, else compiled here."""
+        call = (job.source, job.stage, job.root, options)
+        found = self.compiled.get(call)
+        return found if found is not None else self.cached.compile_from_file(
+            job.source, job.stage, root=job.root, options=options)
 
     def cross_json(self, spirv: bytes) -> dict[str, Any]:
         """spirv-cross's own reflection of ``spirv``, memoised on disk."""
@@ -118,18 +135,24 @@ class ShaderReflector:
     def core(self, job: ShaderJob, options: CompileOptions) -> tuple[dict[str, Any], Any, Any]:
         """(the entry without the job's own fields, the built result, the
         binding-preserving result); raises _Failed for a failed compile."""
-        built = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=options)
+        built = self.compile(job, options)
         if not built.ok:
             raise _Failed(built.diagnostics)
         declared = built
         dopts = declared_options(options)
         if dopts != options:
-            declared = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=dopts)
+            declared = self.compile(job, dopts)
             if not declared.ok:
                 raise _Failed(declared.diagnostics)
         used = self.used(built.spirv, options)
         core = shader_entry(self.cross_json(declared.spirv), used, built.spirv, job.stage.value, declared.spirv)
         return core, built, declared
+
+
+def _calls(job: ShaderJob, options: CompileOptions) -> list[tuple[Any, ...]]:
+    """The compiles of one variant's reflection: built, then binding-preserving."""
+    dopts = declared_options(options)
+    return [(job.source, job.stage, job.root, o) for o in ([options] if dopts == options else [options, dopts])]
 
 
 def with_job(core: dict[str, Any], job: ShaderJob, output: str) -> dict[str, Any]:
@@ -167,6 +190,8 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
     records: list[tuple[Any, ...]] = []
     misses = _serve(jobs, index, entries, cached, out_dir, results, spirv, records)
     if misses:
+        refl.compile_all([(jobs[i], job_options(settings.options, jobs[i])) for i in misses], settings.jobs)
+
         def one(i: int) -> _Reflected:
             return _reflect_miss(refl, settings, jobs[i], entries, out_dir)
 

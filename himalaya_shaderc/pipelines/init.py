@@ -320,13 +320,14 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
     from ..variant import ordered
     from .model import ShaderRef
 
-    cached = CachedShaderCompiler(ShaderCompiler(options, engine=engine), cache_dir, options.project_dir)
+    cached = CachedShaderCompiler(ShaderCompiler(options, engine=engine), cache_dir, options.project_dir, memory=False)
     refl = ShaderReflector(cached, cache_dir)
     defines = ordered(defines)
     if defines:
         options = dataclasses.replace(options, defines=options.defines + defines)
     stages = []
     refs: dict[str, list[tuple[Any, Any]]] = {}
+    given = []
     for role, path in shaders:
         refs.setdefault(role, [])
         flag = f"--{role.replace('_', '-')} {path}"
@@ -342,16 +343,18 @@ def init_pipeline(kind: str, name: str, shaders: list[tuple[str, Path]], options
             raise UsageError(f"{flag}: expected a .{stage.value} file for {flag.split()[0]} "
                              f"(x.{stage.value} or x.{stage.value}.glsl)")
         rel = Path(os.path.relpath(source, base)).as_posix()
-        job = ShaderJob(source, base, rel, stage, defines)
+        given.append((role, path, ShaderJob(source, base, rel, stage, defines)))
+    refl.compile_all([(job, options) for _, _, job in given], os.cpu_count() or 1)
+    for role, path, job in given:
         try:
             doc = refl.variant(job, options, "")
         except _Failed as e:
             text = "\n".join(displayed(d).format() for d in e.diagnostics) or f"{path}: failed"
             raise CompileError(f"{path} does not compile:\n{text}") from None
-        if stage.is_ray_tracing or stage in (ShaderStage.TESS_CONTROL, ShaderStage.GEOMETRY):
-            built = cached.compile_from_file(source, stage, root=base, options=options)
-            refs[role].append((ShaderRef(source, rel, stage, defines), refl.used(built.spirv, options)))
-        stages.append(Stage(role, rel, doc, defines))
+        if job.stage.is_ray_tracing or job.stage in (ShaderStage.TESS_CONTROL, ShaderStage.GEOMETRY):
+            built = refl.compile(job, options)     # compile_all's: a crash was reported above
+            refs[role].append((ShaderRef(job.source, job.rel, job.stage, defines), refl.used(built.spirv, options)))
+        stages.append(Stage(role, job.rel, doc, defines))
     recursion = _recursion(name, refs) if kind == "ray_tracing" else (1, "")
     points = dict(refs["tess_control"][0][1].limits).get("output_vertices", 0) if refs.get("tess_control") else 0
     prim = geometry_input(refs["geometry"][0][1]) if refs.get("geometry") else None
