@@ -274,19 +274,29 @@ class Watcher:
         exactly those whose shaders or TOML part changed."""
         import xxhash
 
+        from .builder.workers import compile_each
         from .pipelines.schema import load_pipeline_file
 
         assert self.pipelines is not None
         desc = load_pipeline_file(self.pipelines)
         base = desc.path.parent
-        prints: dict[str, Any] = {}
+        rules = self.settings.rules
+        calls = []
         for p in desc.pipelines:
-            digests = []
             for s in p.shaders():
                 # change detection only: the build's own roots, so key and includer agree
-                rules = self.settings.rules
                 opts = with_flags(self.settings.options, rules.flags(s.path) if rules else None, s.defines)
-                res = self.cached.compile_from_file(s.path, s.stage, root=base, options=opts)
+                calls.append((s.path, s.stage, base, opts))
+        unique = list(dict.fromkeys(calls))
+        # in the session's workers: a compiler that crashes fails only the pipelines of its shader
+        results = dict(zip(unique, compile_each(self.cached, unique, self.settings.jobs, session=self.workers)))
+        prints: dict[str, Any] = {}
+        at = 0
+        for p in desc.pipelines:
+            digests = []
+            for _ in p.shaders():
+                res = results[calls[at]]
+                at += 1
                 digests.append(xxhash.xxh3_64_hexdigest(res.spirv) if res.ok else "failed")
             prints[p.name] = (p, tuple(digests))
         return desc, prints
@@ -307,7 +317,7 @@ class Watcher:
             return []
         opts = dataclasses.replace(self.settings.options, include_roots=(desc.path.parent,))
         cs = CheckSettings(opts, self.settings.cache_dir, self.settings.engine, self.device,
-                           self.settings.jobs, names)
+                           self.settings.jobs, names, session=self.workers)
         try:
             rep = check_pipelines(desc, cs)
         except HimalayaError as e:
