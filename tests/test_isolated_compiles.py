@@ -70,7 +70,8 @@ def test_build_report_size_fails_only_the_shader_whose_baseline_crashes(tmp_path
     shaders = {s["source"]: s for s in json.loads(p.stdout)["shaders"]}
     assert {k: s["status"] for k, s in shaders.items()} == {
         "src/s0.frag": "cached", "src/s1.frag": "failed", "src/s2.frag": "cached"}, shaders
-    assert CRASHED in shaders["src/s1.frag"]["diagnostics"][0]["message"]
+    message = shaders["src/s1.frag"]["diagnostics"][0]["message"]     # build's workers have a memory limit
+    assert message.startswith("the compiler crashed on this shader (signal SIGABRT)"), message
     assert "bytes_saved" in shaders["src/s0.frag"]
 
 

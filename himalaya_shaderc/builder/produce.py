@@ -42,6 +42,8 @@ class OutputWriter:
         self.settings, self.cached, self.out_dir = settings, cached, out_dir
         self.baseline = baseline_options(settings)
         self.journal = Journal(out_dir)
+        # --report-size: the cache hits whose baseline is compiled in the workers before they are finished
+        self.measured: list[tuple[int, CompileResult]] = []
 
     def options_of(self, job: ShaderJob) -> CompileOptions | None:
         """The job's own options, or None where they are the build's."""
@@ -56,9 +58,10 @@ class OutputWriter:
             return prep
         return self.cached.cached_result(prep) or prep
 
-    def finish(self, job: ShaderJob, result: CompileResult) -> ShaderOutcome:
+    def finish(self, job: ShaderJob, result: CompileResult, baseline: CompileResult | None = None) -> ShaderOutcome:
         """The result written to the job's output (and depfile), or with
-        --check compared with it."""
+        --check compared with it. ``baseline``: --report-size's compile of
+        the job, compiled here when not given (in a worker, for a miss)."""
         output = self.out_dir / job.output_rel
         result = self._werror(result)
         status = ShaderStatus.FAILED if not result.ok else (
@@ -69,7 +72,7 @@ class OutputWriter:
         if not result.ok:
             return outcome
         if self.baseline is not None:
-            report.baseline_size = self._baseline_size(job)
+            report.baseline_size = self._baseline_size(job, baseline)
         dep_data = self._depfile(job, output, result, report)
         # the manifest needs only the digest: holding every module until the end costs memory
         digest = (file_digest(result.spirv), len(result.spirv))
@@ -89,10 +92,13 @@ class OutputWriter:
             dataclasses.replace(d, severity="error", message=d.message + " (--Werror)")
             if d.severity == "warning" else d for d in result.diagnostics])
 
-    def _baseline_size(self, job: ShaderJob) -> int | None:
-        assert self.baseline is not None
-        base_opts = dataclasses.replace(self.options_of(job) or self.settings.options, optimize=None, strip=None)
-        b = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=base_opts)
+    def baseline_of(self, job: ShaderJob) -> CompileOptions:
+        """--report-size: the job's options with the profile's default flags."""
+        return dataclasses.replace(self.options_of(job) or self.settings.options, optimize=None, strip=None)
+
+    def _baseline_size(self, job: ShaderJob, b: CompileResult | None) -> int | None:
+        if b is None:
+            b = self.cached.compile_from_file(job.source, job.stage, root=job.root, options=self.baseline_of(job))
         return len(b.spirv) if b.ok else None
 
     def _depfile(self, job: ShaderJob, output: Path, result: CompileResult, report: ShaderReport) -> bytes | None:
@@ -138,9 +144,28 @@ def miss_compiler(writer: OutputWriter, outcomes: Outcomes, session: SessionWork
                         session=session)
 
 
-def compile_misses(misses: MissCompiler, outcomes: Outcomes, out_dir: Path) -> None:
+def compile_misses(misses: MissCompiler, outcomes: Outcomes, out_dir: Path, writer: OutputWriter) -> None:
     """Compile every miss handed to ``misses`` (forked processes once there
     are enough of them, else threads); a miss that --fail-fast kept from
-    starting is skipped."""
+    starting is skipped. Then --report-size's baselines of the cache hits,
+    in the crash-isolating pool too: one whose compile crashes fails its
+    shader, as a crash of its own compile does."""
     for i, outcome in misses.results():
         outcomes.done(i, ShaderOutcome.skipped(outcomes.jobs[i], out_dir) if outcome is None else outcome)
+    hits, writer.measured = writer.measured, []
+    if not hits:
+        return
+    from .workers import compile_each
+
+    jobs, lost = outcomes.jobs, set[int]()
+    baselines = compile_each(writer.cached, [(jobs[i].source, jobs[i].stage, jobs[i].root,
+                                              writer.baseline_of(jobs[i])) for i, _ in hits],
+                             writer.settings.jobs, misses.limits, misses.session, lost)
+    for n, ((i, result), b) in enumerate(zip(hits, baselines)):
+        if outcomes.stop:
+            outcomes.done(i, ShaderOutcome.skipped(jobs[i], out_dir))
+        elif n in lost:
+            outcomes.done(i, writer.finish(jobs[i], dataclasses.replace(result, spirv=b"", diagnostics=b.diagnostics,
+                                                                        cached=False)))
+        else:
+            outcomes.done(i, writer.finish(jobs[i], result, b))

@@ -88,7 +88,7 @@ def run_build(settings: BuildSettings, cached: CachedShaderCompiler | None = Non
     misses = miss_compiler(writer, outcomes, session)
     try:
         served = serve(writer, outcomes, misses, index)
-        compile_misses(misses, outcomes, out_dir)
+        compile_misses(misses, outcomes, out_dir, writer)
     except KeyboardInterrupt as e:
         finished = outcomes.all()
         _keep_finished(settings, cached, out_dir, finished, universe or jobs, time.perf_counter() - start,

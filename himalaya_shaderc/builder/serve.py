@@ -66,6 +66,8 @@ def serve(writer: OutputWriter, outcomes: Outcomes, misses: MissCompiler, index:
         found = writer.lookup(job)
         if isinstance(found, Prepared):
             misses.add(i, found)
+        elif writer.baseline is not None and found.ok:
+            writer.measured.append((i, found))     # its baseline is compiled in the workers: compile_misses
         else:
             outcomes.done(i, writer.finish(job, found))
     return served
