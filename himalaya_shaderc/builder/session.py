@@ -29,8 +29,8 @@ class _SessionCompiles:
     the stat and digest memos are dropped first), however long ago the
     worker was forked."""
 
-    def __init__(self, cached: CachedShaderCompiler, faults: FaultPlan) -> None:
-        self.cached, self.faults = cached, faults
+    def __init__(self, cached: CachedShaderCompiler) -> None:
+        self.cached = cached
 
     def start(self, arg: Any) -> None:
         return None
@@ -67,7 +67,7 @@ class SessionWorkers:
             pass
         self.size = max(1, min(jobs, cores()))
         self.limits = limits
-        self.pool = ProcessPool(lambda: _SessionCompiles(cached, faults), self.size, timeout=limits[0],
+        self.pool = ProcessPool(lambda: _SessionCompiles(cached), self.size, timeout=limits[0],
                                 faults=faults, ahead=AHEAD, memory=limits[1], fork_server=True)
         self.pool.begin(None, self.size)
 
