@@ -7,12 +7,13 @@ command line wins.
 """
 from __future__ import annotations
 
-import math
 import os
 import re
 from pathlib import Path
 from typing import Any, Callable
 
+from .define_values import (DEFINE_RE, define_value_problem, toml_define,  # noqa: F401 (imported from here too)
+                            validate_define_table)
 from .errors import ConfigError, UsageError
 from .options import BY_KEY, CONFIG_KEYS, ENV_KEYS, PATH_KEYS, defaults
 from .paths import display, lexical, path_problem
@@ -20,7 +21,6 @@ from .tomltext import key_lines, parse
 from .variant import last_wins
 
 DEFAULTS: dict[str, Any] = defaults()
-DEFINE_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
 def did_you_mean(word: str, choices: list[str] | tuple[str, ...], what: str = "keys") -> str:
@@ -191,41 +191,17 @@ def _validate_structure(key: str, value: Any, path: Path, line_of: Callable[[str
         from .builder.rules import parse_rules
 
         parse_rules(value, path.parent, str(path), lambda g: line_of(g) or line)
+    if key == "remote" and value:
+        from .cache.remote import SCHEME_HINT, scheme_problem
+
+        why = scheme_problem(value)
+        if why is not None:
+            raise ConfigError(f"'{key}': {why}", file=str(path), line=line, hint=SCHEME_HINT)
     if key in ("max_size", "compile_memory"):
         try:
             parse_size(value)
         except UsageError as e:
             raise ConfigError(f"'{key}': {e.message}", file=str(path), line=line) from None
-
-
-TOML_TYPE_NAMES = {list: "array", dict: "table", str: "string", int: "integer", float: "float", bool: "boolean"}
-
-
-def define_value_problem(v: Any) -> str | None:
-    """Why ``v`` cannot be a define's value written in TOML, or None: it must
-    be a string, integer, finite float or boolean, and a string must fit on
-    the one ``#define NAME VALUE`` line of the preamble."""
-    if isinstance(v, bool) or isinstance(v, int):
-        return None
-    if isinstance(v, float):
-        return None if math.isfinite(v) else "must be a finite number"
-    if isinstance(v, str):
-        if "\n" in v:
-            return "cannot contain a newline"
-        # a trailing backslash would splice the preamble's next line onto this one
-        return "cannot end with a backslash" if v.endswith("\\") else None
-    return f"must be a string, integer, float or boolean, not {TOML_TYPE_NAMES.get(type(v), type(v).__name__)}"
-
-
-def validate_define_table(table: dict[str, Any], file: str | None, line: int | None, where: str = "") -> None:
-    """A table ``{ NAME = value }`` of defines: C identifiers, values as
-    define_value_problem allows; ``where`` prefixes the message."""
-    for name, v in table.items():
-        if not DEFINE_RE.match(name):
-            raise ConfigError(f"{where}define '{name}' is not a C identifier", file=file, line=line)
-        why = define_value_problem(v)
-        if why is not None:
-            raise ConfigError(f"{where}define {name} = {v!r} {why}", file=file, line=line)
 
 
 def validate_defines(value: dict[str, Any] | list[Any], file: str | None, line: int | None) -> None:
@@ -263,15 +239,6 @@ def validate_permutations(value: dict[str, Any], file: str | None, line: int | N
                 why = define_value_problem(v)
                 if why is not None:
                     raise ConfigError(f"permutations.'{rel}'.{name}: {v!r} {why}", file=file, line=at)
-
-
-def toml_define(v: str | int | float | bool) -> str:
-    """A define value written in TOML (the config's ``define`` table, a file
-    rule's ``defines``, ``permutations``, a scene's ``defines``) as its
-    preamble text: true is 1 and false is 0, so ``#if NAME`` works for both."""
-    if isinstance(v, bool):
-        return "1" if v else "0"
-    return repr(v) if isinstance(v, float) else str(v)
 
 
 def permutation_axes(value: dict[str, Any]) -> dict[str, dict[str, list[str]]]:
@@ -339,20 +306,25 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
                       "the working folder" if project == lexical(cwd) else "the version-control root", notes)
     out = dict(DEFAULTS)
     base = {k: (project if path is not None else cwd) for k in DEFAULTS}
+    from_config: dict[str, tuple[Path, Any]] = {}    # key -> (config file, value as written) while it decides
     for k, v in table.items():
         out[k] = v
         base[k] = path.parent if path is not None else cwd
+        if path is not None:
+            from_config[k] = (path, v)
     out["trees"] = [os.path.join(base["src"], v) for v in (   # the config's own SRC (plan.arrange_sources)
         [out["src"]] if isinstance(out["src"], str) else out["src"])] if path is not None else []
     for var, k in ENV_KEYS.items():      # the environment beats the file, the command line both
         if os.environ.get(var):
             out[k] = os.environ[var]
             base[k] = cwd
+            from_config.pop(k, None)
     for k, v in cli.items():
         if v is None or v == () or v == []:
             continue
         out[k] = v
         base[k] = cwd
+        from_config.pop(k, None)
     for k in ("src", "include"):
         if isinstance(out[k], str):
             out[k] = [out[k]]
@@ -369,6 +341,7 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
     out["define"] = list(last_wins([parse_define(str(d)) for d in own] + on_cli))
     out["project_dir"] = project
     out["notes"] = notes
+    out["from_config"] = from_config
     if out["files"]:
         from .builder.rules import parse_rules
 
@@ -378,6 +351,22 @@ def merged(cli: dict[str, Any], cwd: Path, start: Path | None = None, config: Pa
         out["files"] = None
     _note_axes_decide(on_cli, out["permutations"], path, notes)
     return out, path
+
+
+def config_error(cfg: dict[str, Any], key: str, problem: Callable[[Any], str]) -> ConfigError | None:
+    """When the config file set ``key`` (``cfg`` from ``merged``), the
+    error ``file:line: 'key': problem(value as written)``; None when the
+    value came from the command line, the environment or the defaults (the
+    caller keeps its own text)."""
+    origin = cfg.get("from_config", {}).get(key)
+    if origin is None:
+        return None
+    path, value = origin
+    try:
+        line = key_lines(path.read_text("utf-8")).get(key)
+    except (OSError, UnicodeDecodeError):
+        line = None
+    return ConfigError(f"'{key}': {problem(value)}", file=str(path), line=line)
 
 
 def _note_axes_decide(given: list[tuple[str, str | None]], permutations: dict[str, Any], path: Path | None,

@@ -246,6 +246,24 @@ def test_unknown_config_key(project):
     assert "himalaya-shaderc.toml:2" in p.stderr and "did you mean 'out'" in p.stderr
 
 
+def test_config_include_and_remote_errors_name_the_config_line(project, tmp_path):
+    """A value from the config file is named by its file and line; the same
+    value from the command line keeps the option's text."""
+    (project / "himalaya-shaderc.toml").write_text('profile = "release"\ninclude = ["nonexistent"]\n')
+    for cmd in ("build", "reflect"):
+        p = cli(cmd, cwd=project, check_rc=2)
+        assert "error: himalaya-shaderc.toml:2: 'include': nonexistent: not a folder\n" in p.stderr, p.stderr
+    p = cli("build", "-I", "nonexistent", cwd=project, check_rc=2)
+    assert "error: -I nonexistent: not a folder\n" in p.stderr, p.stderr
+    (project / "himalaya-shaderc.toml").write_text('profile = "release"\n\nremote = "http://u:pw@x"\n')
+    p = cli("build", cwd=project, check_rc=2)
+    assert "error: himalaya-shaderc.toml:3: 'remote': http://***@x: unknown scheme 'http'\n" in p.stderr, p.stderr
+    assert "pw" not in p.stderr
+    (project / "himalaya-shaderc.toml").write_text('profile = "release"\n')
+    p = cli("build", "--remote", "http://x", cwd=project, check_rc=2)
+    assert "error: remote http://x: unknown scheme 'http'\n" in p.stderr, p.stderr
+
+
 def test_config_syntax_error(project):
     (project / "himalaya-shaderc.toml").write_text('profile = "release\n')
     p = cli("build", cwd=project, check_rc=2)

@@ -39,11 +39,13 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
     from ..paths import lexical
 
     roots = [lexical(i) for i in cfg["include"]]
-    for r in roots:
+    for n, r in enumerate(roots):
         if not r.is_dir():
+            from ..config import config_error
             from ..errors import UsageError
 
-            raise UsageError(f"-I {r}: not a folder")
+            raise (config_error(cfg, "include", lambda v: f"{v if isinstance(v, str) else v[n]}: not a folder")
+                   or UsageError(f"-I {r}: not a folder"))
     # glslc's order: a shader's own source root, then each -I in order; the
     # build-wide roots (every SRC's, then -I) serve callers without a job
     from ..builder.plan import arrange_sources

@@ -118,17 +118,25 @@ class RemoteStorage(abc.ABC):
         """Release connections."""
 
 
+SCHEME_HINT = "use redis://[user:password@]host:port/db, rediss:// (TLS) or file:///shared/folder"
+
+
+def scheme_problem(url: str) -> str | None:
+    """Why no backend takes ``url`` (``URL: unknown scheme 'x'``, the URL
+    redacted), or None."""
+    scheme = urlsplit(url).scheme.lower()
+    return None if scheme in BACKENDS else f"{redact(url)}: unknown scheme '{scheme}'"
+
+
 def open_remote(url: str, namespace: str = DEFAULT_NAMESPACE, timeout: float = 1.0) -> RemoteStorage:
     """The backend for ``url``'s scheme. Raises UsageError for an unknown
     scheme or a malformed URL (with the URL redacted)."""
     from ...errors import UsageError
 
-    scheme = urlsplit(url).scheme.lower()
-    target = BACKENDS.get(scheme)
-    if target is None:
-        raise UsageError(f"remote {redact(url)}: unknown scheme '{scheme}'",
-                         hint="use redis://[user:password@]host:port/db, rediss:// (TLS) or file:///shared/folder")
-    module, _, cls = target.partition(":")
+    why = scheme_problem(url)
+    if why is not None:
+        raise UsageError(f"remote {why}", hint=SCHEME_HINT)
+    module, _, cls = BACKENDS[urlsplit(url).scheme.lower()].partition(":")
     mod = importlib.import_module(f"{__name__}.{module}")
     storage: RemoteStorage = getattr(mod, cls)(url, namespace, timeout)
     return storage
