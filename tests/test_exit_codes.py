@@ -79,7 +79,9 @@ def test_ctrl_c_mid_build_says_so_exits_130_and_leaves_nothing_half_written(tmp_
     assert listed and all((tmp_path / "o" / rel).is_file() for rel in listed)
     assert int(said.group(1)) == len(listed)           # the message counts what the manifest lists
     logged = json.loads((tmp_path / "cache" / "stats.log").read_text().splitlines()[-1])   # its cache counters
-    assert logged["interrupted"] is True and logged["stored"] >= len(listed)
+    # the counters are those of the reports that reached the build; the manifest also lists
+    # the outputs a worker journaled but had not reported, so it may list more than were counted
+    assert logged["interrupted"] is True and logged["stored"] <= len(listed)
     gone = sorted(listed)[0]
     (tmp_path / "s" / gone.removesuffix(".spv")).unlink()
     s = cli_json("s", "-o", "o", cwd=tmp_path, check_rc=0)["summary"]     # the next build, in this process
