@@ -286,16 +286,21 @@ class MissCompiler:
                     yield j, None
                 return
 
+    def _merge(self, stats: dict[str, int], warnings: list[str], writable: bool) -> None:
+        """A worker's cache counters, warnings and writability, into this process's disk tier."""
+        disk = self.cached.disk
+        for k, v in stats.items():
+            disk.stats[k] = disk.stats.get(k, 0) + v
+        for w in warnings:
+            if w not in disk.warnings:
+                disk.warnings.append(w)
+        if not writable:
+            disk.writable = False
+
     def _adopt(self, done: Done) -> Any:
         cached = self.cached
         _i, report, spirv, meta, delta, warnings, writable = done
-        for k, v in delta.items():
-            cached.disk.stats[k] = cached.disk.stats.get(k, 0) + v
-        for w in warnings:
-            if w not in cached.disk.warnings:
-                cached.disk.warnings.append(w)
-        if not writable:
-            cached.disk.writable = False
+        self._merge(delta, warnings, writable)
         if spirv is not None and meta is not None:
             cached.adopt(report.key, spirv, meta)
         return report
@@ -305,13 +310,7 @@ class MissCompiler:
         entry into the memory tier and the remote, the output written here."""
         cached = self.cached
         result, meta, stats, warnings, writable = compiled
-        for k, v in stats.items():
-            cached.disk.stats[k] = cached.disk.stats.get(k, 0) + v
-        for w in warnings:
-            if w not in cached.disk.warnings:
-                cached.disk.warnings.append(w)
-        if not writable:
-            cached.disk.writable = False
+        self._merge(stats, warnings, writable)
         if meta is not None and result.key is not None:
             cached.adopt(result.key, result.spirv, meta)
         return self.finish(i, result)
