@@ -23,14 +23,14 @@ from __future__ import annotations
 import gc
 import os
 import signal
-import socket
 import sys
 import time
 from typing import TYPE_CHECKING, Any, Callable
 
 from .procworker import die_with_parent
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:       # socket and multiprocessing load when a pool forks: a no-op build loads neither
+    import socket
     from multiprocessing.connection import Connection
 
 
@@ -97,7 +97,7 @@ def reap(wait: bool = False) -> None:
             EXITING.remove(pid)
 
 
-ForkWorker = Callable[[tuple[socket.socket, ...]], "tuple[int, Connection]"]
+ForkWorker = Callable[[tuple["socket.socket", ...]], "tuple[int, Connection]"]
 
 
 class ForkServer:
@@ -111,6 +111,8 @@ class ForkServer:
     with how it ended)."""
 
     def __init__(self, procs: list[Any], fork_worker: ForkWorker) -> None:
+        import socket
+
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         flush_std()
         parent = os.getpid()
@@ -143,6 +145,7 @@ class ForkServer:
 
     def fork(self) -> tuple[int, Connection]:
         """A new worker: its pid and this process's end of its socket."""
+        import socket
         from multiprocessing.connection import Connection
 
         self.sock.send(b"fork")
@@ -172,6 +175,8 @@ class ForkServer:
 def _serve(sock: socket.socket, fork_worker: ForkWorker) -> None:
     """The fork server's life: one request at a time until the pool's
     process closes the socket (or dies)."""
+    import socket
+
     while True:
         msg = sock.recv(64)
         if not msg:

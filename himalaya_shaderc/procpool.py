@@ -34,7 +34,6 @@ import gc
 import os
 import pickle
 import signal
-import socket
 import sys
 import time
 from collections import deque
@@ -48,6 +47,7 @@ from .procworker import Worker, die_with_parent, leave, limit_memory, serve, unw
 __all__ = ["Failure", "ProcessPool", "Worker"]
 
 if TYPE_CHECKING:       # multiprocessing is imported when a pool forks: a no-op build never loads it
+    import socket
     from multiprocessing.connection import Connection
 
 START_TIMEOUT_S = 60.0

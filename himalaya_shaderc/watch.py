@@ -32,8 +32,9 @@ from typing import Any, Iterable, Iterator
 
 from .builder.plan import ShaderJob
 from .builder.rules import with_flags
-from .builder.runner import (BuildReport, BuildSettings, SessionWorkers, ShaderReport, diag_json, display, make_compiler,
+from .builder.runner import (BuildReport, BuildSettings, ShaderReport, diag_json, display, make_compiler,
                              plan_jobs, run_build)
+from .builder.session import SessionWorkers
 from .cache.compiler import CachedShaderCompiler
 from .options import DEFAULT_DEVICE
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..cache.compiler import CachedShaderCompiler, Prepared
 from ..cache.files import atomic_write, file_digest
@@ -17,8 +18,10 @@ from .plan import ShaderJob, job_options
 from .reconcile import manifest_entry
 from .report import ShaderReport, ShaderStatus
 from .settings import BuildSettings
-from .session import SessionWorkers
 from .workers import MissCompiler
+
+if TYPE_CHECKING:      # the session's pool (socket, pickle) is imported only by a build that uses one
+    from .session import SessionWorkers
 
 
 def baseline_options(settings: BuildSettings) -> CompileOptions | None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..cache.compiler import CachedShaderCompiler
 from ..compile import ShaderCompiler
@@ -29,11 +30,13 @@ from .record import log_and_trim, record_index, share_identical, touch_stamp
 from .report import BuildReport, ShaderReport, ShaderStatus, diag_json, displayed
 from .serve import index_fingerprint, open_index, serve
 from .settings import BuildSettings
-from .session import SessionWorkers
+
+if TYPE_CHECKING:      # the session's pool (socket, pickle) is imported only by a build that uses one
+    from .session import SessionWorkers
 
 # The names the rest of the package (watch, reflection, cli/) takes from here.
 __all__ = ["BuildReport", "BuildSettings", "ShaderReport", "ShaderStatus", "diag_json", "display", "displayed",
-           "SessionWorkers", "empty_warning", "index_fingerprint", "make_compiler", "plan_jobs", "run_build"]
+           "empty_warning", "index_fingerprint", "make_compiler", "plan_jobs", "run_build"]
 
 
 def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedShaderCompiler:
