@@ -112,7 +112,8 @@ def with_flags(options: CompileOptions, flags: FileFlags | None, variant: Define
 def parse_rules(table: dict[str, Any], base: Path, file: str | None = None, line_of: Any = None) -> FileRules:
     """Validate the ``files`` table into FileRules. Raises ConfigError naming
     the glob and key."""
-    from ..config import did_you_mean, toml_define, validate_define_table
+    from ..config import did_you_mean
+    from ..define_values import toml_define, validate_define_table
 
     rules = []
     for glob, rule in table.items():
