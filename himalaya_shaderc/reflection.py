@@ -182,7 +182,8 @@ def reflect_build(settings: BuildSettings) -> ReflectReport:
     out_dir = settings.out_dir
     fp = fingerprint({"build": index_fingerprint(settings, cached), "format": FORMAT, "entry": ENTRY_FORMAT,
                       "spirv-cross": _exe_sig(refl.exe)})
-    entries = (CacheLayout(settings.cache_dir).reflect / "entries" / fp[:16]).resolve()
+    # the cache folder is resolved, its insides never: a link planted inside it is not followed
+    entries = CacheLayout(settings.cache_dir.resolve()).reflect / "entries" / fp[:16]
     index = BuildIndex.load(settings.cache_dir.resolve(), entries, fp)
     run_start_ns = time.time_ns()
     results: list[tuple[dict[str, Any] | None, dict[str, Any] | None]] = [(None, None)] * len(jobs)
@@ -265,8 +266,7 @@ def _reflect_miss(refl: ShaderReflector, settings: BuildSettings, job: ShaderJob
     path = entries / (job.output_rel + ".json")
     record: tuple[Any, ...] | None = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write(path, data)
+        atomic_write(path, data, inside=settings.cache_dir.resolve())
         incs = list(dict.fromkeys(str(p) for p in built.includes + declared.includes))
         probes = list(dict.fromkeys(str(p) for p in built.probes + declared.probes))
         record = (job, path, built.key, file_digest(data), len(data), incs, probes, None, [])

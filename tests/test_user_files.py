@@ -223,3 +223,16 @@ def test_links_inside_a_shared_cache_are_never_written_through(tmp_path: Path) -
     assert (outside / "victim.txt").read_text() == "precious\n"
     assert os.stat(outside / "victim.txt").st_mtime_ns == before
     assert sorted(q.relative_to(outside).as_posix() for q in outside.rglob("*")) == ["idx", "victim.txt", "x", "y"]
+
+
+def test_reflect_never_writes_through_a_link_inside_the_cache(tmp_path: Path) -> None:
+    """`reflect` keeps its entries under <cache>/reflect/: a link planted
+    there (a shared cache) is not followed for writing."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    write(tmp_path, {"src/a.frag": FRAG.format("0.0")})
+    cli("build", "src", cwd=tmp_path, check_rc=0)
+    (tmp_path / "cache/reflect").symlink_to(outside)
+    p = cli("reflect", "src", cwd=tmp_path)
+    assert "Traceback" not in p.stderr
+    assert sorted(q.relative_to(outside).as_posix() for q in outside.rglob("*")) == []
