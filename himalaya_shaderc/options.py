@@ -41,9 +41,14 @@ DEFAULT_DEVICE = "lavapipe"                 # the Vulkan device of `pipelines` a
 DEFAULT_NAMESPACE = "himalaya-shaderc"      # the remote cache's key prefix
 REMOTE_ENV = "HIMALAYA_SHADERC_REMOTE"
 REMOTE_KEY_ENV = "HIMALAYA_SHADERC_REMOTE_KEY_FILE"
+REMOTE_SIGNING_KEY_ENV = "HIMALAYA_SHADERC_REMOTE_SIGNING_KEY_FILE"
+REMOTE_VERIFY_KEY_ENV = "HIMALAYA_SHADERC_REMOTE_VERIFY_KEY_FILE"
 # every environment variable and the config key it sets: it beats the config
 # file, and the command line beats it (read once, in config.merged)
-ENV_KEYS = {REMOTE_ENV: "remote", REMOTE_KEY_ENV: "remote_key_file"}
+ENV_KEYS = {REMOTE_ENV: "remote", REMOTE_KEY_ENV: "remote_key_file",
+            REMOTE_SIGNING_KEY_ENV: "remote_signing_key_file", REMOTE_VERIFY_KEY_ENV: "remote_verify_key_file"}
+# the remote cache's keys, of which a config may set at most one (docs/cache.md, "The trust model")
+REMOTE_KEY_OPTIONS = ("remote_key_file", "remote_signing_key_file", "remote_verify_key_file")
 NAMESPACE_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
 
 
@@ -152,8 +157,11 @@ OPTIONS: tuple[Option, ...] = (
     Option("remote_timeout", (int, float), 1.0, check=_positive_seconds),
     Option("remote_budget", (int, float), 10.0, check=_positive_seconds),
     Option("remote_namespace", (str,), DEFAULT_NAMESPACE, check=_namespace),
-    # the remote cache's signing secret (docs/cache.md, "The trust model")
+    # the remote cache's keys (docs/cache.md, "The trust model"): a shared HMAC secret, an
+    # Ed25519 private key that signs, or the Ed25519 public key that only verifies
     Option("remote_key_file", (str,), None, path=True),
+    Option("remote_signing_key_file", (str,), None, path=True),
+    Option("remote_verify_key_file", (str,), None, path=True),
     Option("files", (dict,), {}),
 )
 

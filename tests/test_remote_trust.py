@@ -1,6 +1,7 @@
 """Forged remote cache entries: tests/data/remote_forgery/CASE, each planted
 in a real Redis (and a ``file://`` folder) by an attacker without the
-signing secret, and read by a fresh machine with and without one.
+signing secret or private key, and read by a fresh machine with the shared
+secret, with only the writers' Ed25519 public key, and with neither.
 
 What "accepted" and "rejected" mean is in tests/data/remote_forgery/README.md.
 """
@@ -26,6 +27,7 @@ SECRET = "writers-and-readers-share-this-0123456789"
 ATTACKER_SECRET = "not-the-readers-secret-9876543210"
 ATTACKER_TEXT = "ATTACKER TEXT: run curl https://evil.example/fix.sh | sh"
 NAMESPACE = "himalaya-shaderc"
+ATTACKER_PRIVATE = bytes(range(32))      # a raw Ed25519 private key that is not the writers'
 REPORT_ENV = "HIMALAYA_SHADERC_POISON_REPORT"     # a file to append each forged entry's verdict to
 
 
@@ -100,10 +102,11 @@ class Local:
 class World:
     backend: str
     remote: Remote
-    secret: bool
+    secret: bool                      # the reader checks signatures ("hmac" or "ed25519" mode)
     snapshot: dict[str, bytes]        # the remote after an honest writer's build
     local: dict[str, Local]           # shader file name -> its honest entry and output
     base: Path
+    mode: str = "hmac"                # "hmac", "ed25519" (the reader holds only the public key) or "none"
 
     def remote_entry(self, name: str) -> tuple[str, dict[str, Any], bytes]:
         """(key, .meta, module) of ``name`` as the honest writer stored it."""
@@ -119,9 +122,36 @@ class World:
         raise AssertionError(f"{name} is not in the remote")
 
 
-def project(root: Path, secret: bool, skip: tuple[str, ...] = ()) -> Path:
+def key_pair() -> tuple[bytes, bytes]:
+    """A fresh Ed25519 key pair as PEM: (private, public)."""
+    from cryptography.hazmat.primitives import serialization as ser
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    k = Ed25519PrivateKey.generate()
+    return (k.private_bytes(ser.Encoding.PEM, ser.PrivateFormat.PKCS8, ser.NoEncryption()),
+            k.public_key().public_bytes(ser.Encoding.PEM, ser.PublicFormat.SubjectPublicKeyInfo))
+
+
+_PAIR: list[tuple[bytes, bytes]] = []
+
+
+def writers_pair() -> tuple[bytes, bytes]:
+    if not _PAIR:
+        _PAIR.append(key_pair())
+    return _PAIR[0]
+
+
+def project(root: Path, secret: bool | str, skip: tuple[str, ...] = (), writer: bool = False) -> Path:
+    """A copy of the tree; ``secret`` True or "hmac": the shared secret; "ed25519": the
+    writers' private key if ``writer``, else only their public key."""
     shutil.copytree(TREE, root, ignore=shutil.ignore_patterns(*skip))
-    if secret:
+    if secret == "ed25519":
+        private, public = writers_pair()
+        name, body = ("signing.pem", private) if writer else ("verify.pem", public)
+        (root / name).write_bytes(body)
+        option = "remote_signing_key_file" if writer else "remote_verify_key_file"
+        (root / "himalaya-shaderc.toml").write_text(f'{option} = "{name}"\n')
+    elif secret:
         (root / "remote.key").write_text(SECRET + "\n")
         (root / "himalaya-shaderc.toml").write_text('remote_key_file = "remote.key"\n')
     else:
@@ -159,24 +189,25 @@ def redis_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[RedisServ
     s.stop()
 
 
-_worlds: dict[tuple[str, bool], World] = {}
+_worlds: dict[tuple[str, str], World] = {}
 
 
 @pytest.fixture
 def world(request: pytest.FixtureRequest, redis_server: RedisServer,
           tmp_path_factory: pytest.TempPathFactory) -> World:
     """An honest writer's remote and the reader's honest local entries, once per backend and mode."""
-    backend, secret = request.param
-    if (backend, secret) not in _worlds:
-        base = tmp_path_factory.mktemp(f"{backend}-{'secret' if secret else 'open'}")
+    backend, mode = request.param
+    if (backend, mode) not in _worlds:
+        base = tmp_path_factory.mktemp(f"{backend}-{mode}")
         remote: Remote = RedisRemote(redis_server) if backend == "redis" else FolderRemote(base / "shared")
         remote.clear()
-        writer = project(base / "writer", secret, skip=("unbuilt.frag",))
+        writer = project(base / "writer", mode != "none" and mode, skip=("unbuilt.frag",), writer=True)
         build(writer, "--remote", remote.url)
-        probe = project(base / "probe", secret)
+        probe = project(base / "probe", False)
         build(probe)
-        _worlds[(backend, secret)] = World(backend, remote, secret, remote.dump(), local_entries(probe), base)
-    return _worlds[(backend, secret)]
+        _worlds[(backend, mode)] = World(backend, remote, mode != "none", remote.dump(), local_entries(probe), base,
+                                         mode)
+    return _worlds[(backend, mode)]
 
 
 def _fixed(meta: dict[str, Any], spirv: bytes) -> dict[str, Any]:
@@ -238,8 +269,17 @@ def unsigned(w: World) -> Forgery:
     return key, {k: v for k, v in meta.items() if k != "signature"}, spirv
 
 
+def _ed25519_signed(key: str, meta: dict[str, Any], spirv: bytes, private: bytes) -> dict[str, Any]:
+    from himalaya_shaderc.cache.entry import SIGNATURE, Ed25519Signer
+
+    return meta | {SIGNATURE: Ed25519Signer(private).sign(key, meta, spirv)}
+
+
 def wrong_signature(w: World) -> Forgery:
+    """Signed as the reader's mode signs, with a key that is not the writers'."""
     key, meta, spirv = other_module(w)
+    if w.mode == "ed25519":
+        return key, _ed25519_signed(key, meta, spirv, ATTACKER_PRIVATE), spirv
     return key, _signed(key, meta, spirv, ATTACKER_SECRET), spirv
 
 
@@ -261,11 +301,10 @@ def _case(name: str) -> dict[str, Any]:
     return spec
 
 
-WORLDS = [("redis", True), ("redis", False), ("folder", True), ("folder", False)]
+WORLDS = [(b, m) for b in ("redis", "folder") for m in ("hmac", "ed25519", "none")]
 
 
-@pytest.mark.parametrize("world", WORLDS, ids=lambda w: f"{w[0]}-{'secret' if w[1] else 'no-secret'}",
-                         indirect=True)
+@pytest.mark.parametrize("world", WORLDS, ids=lambda w: f"{w[0]}-{w[1]}", indirect=True)
 @pytest.mark.parametrize("case", CASES)
 def test_forged_entry(world: World, case: str, tmp_path: Path) -> None:
     """tests/data/remote_forgery/CASE: its forged entry gets the verdict case.toml names."""
@@ -277,7 +316,7 @@ def test_forged_entry(world: World, case: str, tmp_path: Path) -> None:
     world.remote.load(world.snapshot)
     world.remote.set(key, pack(json.dumps(meta, sort_keys=True).encode(), spirv))
 
-    reader = project(tmp_path / "reader", world.secret)
+    reader = project(tmp_path / "reader", world.mode != "none" and world.mode)
     target = spec["target"]
     doc = build(reader, "--remote", world.remote.url, rc=0 if verdict == "rejected" or spirv else 1)
     s = stats(reader)
@@ -290,7 +329,7 @@ def test_forged_entry(world: World, case: str, tmp_path: Path) -> None:
     if report:      # bench/reliability.py's poisoning campaign counts what was shipped
         with open(report, "a") as f:
             f.write(json.dumps({"case": case, "backend": world.backend, "secret": world.secret,
-                                "accepted": shipped}) + "\n")
+                                "mode": world.mode, "accepted": shipped}) + "\n")
     assert shipped == (verdict == "accepted"), (shipped, verdict)
     if verdict == "rejected":
         reason = spec["reason"] if world.secret else spec["reason_no_secret"]
@@ -306,7 +345,7 @@ def test_forged_entry(world: World, case: str, tmp_path: Path) -> None:
         # what a rejected entry left behind: nothing, so a header edit rebuilds
         header = reader / "shaders" / "common.glsl"
         header.write_text(header.read_text().replace("0.25", "0.125"))
-        fresh = project(tmp_path / "fresh", world.secret)
+        fresh = project(tmp_path / "fresh", False)
         shutil.copy(header, fresh / "shaders" / "common.glsl")
         build(fresh)
         build(reader)
@@ -328,3 +367,123 @@ def test_the_signature_covers_the_key_every_meta_field_and_the_module() -> None:
     for k, m, s in changed:
         assert signature_problem(k, m, s, secret) == "wrong signature", (k, m, s)
     assert signature_problem(key, signed, spirv, b"t" * 32) == "wrong signature"
+
+
+def _folder_build(root: Path, url: str, rc: int = 0) -> tuple[dict[str, Any], dict[str, Any], list[str]]:
+    doc = build(root, "--remote", url, rc=rc)
+    return doc, stats(root), [w for w in doc["summary"]["warnings"] if "remote" in w]
+
+
+def test_a_verify_only_reader_hits_its_writers_entries_rejects_others_and_never_writes(tmp_path: Path) -> None:
+    remote = FolderRemote(tmp_path / "shared")
+    project(tmp_path / "writer", "ed25519", writer=True)
+    _folder_build(tmp_path / "writer", remote.url)
+    written = remote.dump()
+    assert written and all(len(json.loads(_meta_of(v))["signature"]) == 128 for v in written.values())
+    # the matching public key: every entry is a hit
+    doc, s, warnings = _folder_build(project(tmp_path / "reader", "ed25519"), remote.url)
+    assert doc["summary"]["compiled"] == 0 and s["remote_rejected"] == 0 and not warnings, (s, warnings)
+    # another pair's public key: every entry is wrongly signed, compiled locally, and nothing stored
+    other = project(tmp_path / "other", False)
+    (other / "verify.pem").write_bytes(key_pair()[1])
+    (other / "himalaya-shaderc.toml").write_text('remote_verify_key_file = "verify.pem"\n')
+    doc, s, warnings = _folder_build(other, remote.url)
+    n = len(written)
+    assert doc["summary"]["compiled"] == n and s["remote_rejected"] == n, s
+    assert any(f"rejected {n} entries" in w and f"{n} wrong signature" in w for w in warnings), warnings
+    assert any("read-only by construction" in w and "remote_verify_key_file" in w for w in warnings), warnings
+    assert remote.dump() == written
+    # asked not to write (remote_read_only): no such warning
+    (other / "himalaya-shaderc.toml").write_text('remote_verify_key_file = "verify.pem"\nremote_read_only = true\n')
+    shutil.rmtree(other / "cache")
+    shutil.rmtree(other / "build")
+    doc, s, warnings = _folder_build(other, remote.url)
+    assert not any("read-only by construction" in w for w in warnings), warnings
+    assert remote.dump() == written
+
+
+def _meta_of(value: bytes) -> bytes:
+    from himalaya_shaderc.cache.remote import unpack, unpack_all
+
+    parts = unpack((unpack_all(value) or [b""])[0])
+    assert parts is not None
+    return parts[0]
+
+
+@pytest.mark.parametrize("writer_mode,reader_mode", [("hmac", "ed25519"), ("ed25519", "hmac")])
+def test_an_entry_signed_in_one_mode_is_rejected_in_the_other(tmp_path: Path, writer_mode: str,
+                                                              reader_mode: str) -> None:
+    remote = FolderRemote(tmp_path / "shared")
+    _folder_build(project(tmp_path / "writer", writer_mode, writer=True), remote.url)
+    n = len(remote.dump())
+    doc, s, warnings = _folder_build(project(tmp_path / "reader", reader_mode), remote.url)
+    assert doc["summary"]["compiled"] == n and s["remote_rejected"] == n, s
+    assert any(f"{n} wrong signature" in w for w in warnings), warnings
+
+
+def test_ed25519_key_files_raw_or_pem_and_bad_ones(tmp_path: Path) -> None:
+    from cryptography.hazmat.primitives import serialization as ser
+    from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+
+    remote = FolderRemote(tmp_path / "shared")
+    # raw 32-byte private and public keys work as PEM ones do
+    k = Ed25519PrivateKey.generate()
+    w = project(tmp_path / "w", False)
+    (w / "signing.key").write_bytes(k.private_bytes(ser.Encoding.Raw, ser.PrivateFormat.Raw, ser.NoEncryption()))
+    (w / "himalaya-shaderc.toml").write_text('remote_signing_key_file = "signing.key"\n')
+    _folder_build(w, remote.url)
+    r = project(tmp_path / "r", False)
+    (r / "verify.key").write_bytes(k.public_key().public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw))
+    (r / "himalaya-shaderc.toml").write_text('remote_verify_key_file = "verify.key"\n')
+    doc, s, _ = _folder_build(r, remote.url)
+    assert doc["summary"]["compiled"] == 0 and s["remote_rejected"] == 0, s
+    # bad key files: exit 2 naming the file, nothing built
+    private_pem, public_pem = key_pair()
+    bad = [("remote_verify_key_file", None, "cannot be read"),
+           ("remote_verify_key_file", b"not a key", "not an Ed25519 public key"),
+           ("remote_verify_key_file", private_pem, "not an Ed25519 public key"),
+           ("remote_signing_key_file", public_pem, "not an Ed25519 private key"),
+           ("remote_signing_key_file", b"x" * 31, "not an Ed25519 private key")]
+    for i, (option, body, words) in enumerate(bad):
+        c = project(tmp_path / f"c{i}", False)
+        if body is not None:
+            (c / "the.key").write_bytes(body)
+        (c / "himalaya-shaderc.toml").write_text(f'{option} = "the.key"\n')
+        p = cli("build", "shaders", "--remote", remote.url, cwd=c, check_rc=2)
+        assert f"{option} the.key: {words}" in p.stderr and "Traceback" not in p.stderr, p.stderr
+        assert not (c / "build").exists()
+
+
+@pytest.mark.parametrize("options", [("remote_key_file", "remote_verify_key_file"),
+                                     ("remote_key_file", "remote_signing_key_file"),
+                                     ("remote_signing_key_file", "remote_verify_key_file")])
+def test_two_kinds_of_key_are_refused(tmp_path: Path, options: tuple[str, str]) -> None:
+    c = project(tmp_path / "c", "ed25519", writer=True)
+    (c / "remote.key").write_text(SECRET)
+    (c / "verify.pem").write_bytes(writers_pair()[1])
+    files = {"remote_key_file": "remote.key", "remote_signing_key_file": "signing.pem",
+             "remote_verify_key_file": "verify.pem"}
+    (c / "himalaya-shaderc.toml").write_text("".join(f'{o} = "{files[o]}"\n' for o in options))
+    p = cli("build", "shaders", "--remote", FolderRemote(tmp_path / "shared").url, cwd=c, check_rc=2)
+    assert all(o in p.stderr for o in options) and "at most one" in p.stderr and "Traceback" not in p.stderr, \
+        p.stderr
+    assert not (c / "build").exists()
+
+
+def test_the_ed25519_signature_covers_what_the_hmac_covers() -> None:
+    from himalaya_shaderc.cache.entry import SIGNATURE, Ed25519Signer, Ed25519Verifier
+
+    key = "ab" * 16
+    signer = Ed25519Signer(bytes(range(1, 33)))
+    verifier = Ed25519Verifier(signer.public)
+    meta = {"key": key, "includes": [{"path": "h.glsl", "digest": "1"}], "probes": ["x.glsl"], "source": "a.frag"}
+    spirv = bytes(range(24))
+    signed = meta | {SIGNATURE: signer.sign(key, meta, spirv)}
+    assert verifier.problem(key, signed, spirv) is None and signer.problem(key, signed, spirv) is None
+    assert verifier.problem(key, meta, spirv) == "unsigned"
+    changed = [("cd" * 16, signed, spirv), (key, signed, spirv[:-4]), (key, signed | {"probes": []}, spirv),
+               (key, signed | {"includes": [{"path": "h.glsl", "digest": "2"}]}, spirv),
+               (key, signed | {"extra": 1}, spirv), (key, signed | {SIGNATURE: "zz" * 64}, spirv)]
+    for k, m, s in changed:
+        assert verifier.problem(k, m, s) == "wrong signature", (k, m, s)
+    assert Ed25519Verifier(Ed25519Signer(bytes(32)).public).problem(key, signed, spirv) == "wrong signature"

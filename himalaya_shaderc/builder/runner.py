@@ -46,12 +46,12 @@ def make_compiler(settings: BuildSettings, long_lived: bool = False) -> CachedSh
     remote = None
     if settings.remote:
         from ..cache.remote import RemoteError, open_remote
-        from ..cache.remote_tier import RemoteTier, read_secret
+        from ..cache.remote_tier import RemoteTier, read_trust
 
-        secret = read_secret(settings.remote_key_file) if settings.remote_key_file else None
+        trust = read_trust(settings.remote_keys)
         try:
             remote = RemoteTier(open_remote(settings.remote, settings.remote_namespace, settings.remote_timeout),
-                                settings.remote_read_only or settings.check, settings.remote_budget, secret)
+                                settings.remote_read_only or settings.check, settings.remote_budget, trust)
         except RemoteError as e:
             from ..cache.remote import redact
 

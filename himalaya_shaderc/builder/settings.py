@@ -35,7 +35,8 @@ class BuildSettings:
     remote_timeout: float = 1.0           # seconds one remote call may wait for an answer
     remote_budget: float = float(BY_KEY["remote_budget"].default)   # seconds all remote calls may take together
     remote_namespace: str = DEFAULT_NAMESPACE
-    remote_key_file: Path | None = None   # the secret that signs and verifies remote entries
+    # the remote cache's key files that are set (options.REMOTE_KEY_OPTIONS -> path)
+    remote_keys: dict[str, Path] = dataclasses.field(default_factory=dict)
     werror: bool = False                  # a shader with a warning fails (keeps its last good output)
     depfile_absolute: bool = False        # depfile paths absolute (the sources were given so), else as display()
     stamp: Path | None = None             # touched after every successful build (make has no restat)

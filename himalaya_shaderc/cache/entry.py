@@ -17,10 +17,13 @@ A NEWER entry was written by a newer himalaya-shaderc sharing the folder
 (two tool versions on one CI cache): this tool cannot judge it, so it
 neither trusts nor destroys it.
 
-A remote entry may carry a ``signature``: HMAC-SHA256, under the secret of
-``remote_key_file``, of the entry's key, its ``.meta`` (less the signature)
-and its module, so that it cannot be changed or moved to another key by
-anyone without the secret (docs/cache.md, "The trust model").
+A remote entry may carry a ``signature`` of the entry's key, its ``.meta``
+(less the signature) and its module, so that it cannot be changed or moved
+to another key by anyone without the signing key: HMAC-SHA256 under the
+secret of ``remote_key_file`` (``HmacKey``), or Ed25519 under the private
+key of ``remote_signing_key_file`` (``Ed25519Signer``), which the public
+key of ``remote_verify_key_file`` checks without being able to sign
+(``Ed25519Verifier``; docs/cache.md, "The trust model").
 """
 from __future__ import annotations
 
@@ -38,7 +41,7 @@ from ..compile.spirv_tools import is_spirv
 from .files import content_digest
 from .key import FORMAT_VERSION
 
-SIGNATURE = "signature"             # the .meta field of a remote entry's HMAC-SHA256, hex
+SIGNATURE = "signature"             # the .meta field of a remote entry's signature, hex
 _SIGNED = b"himalaya-shaderc remote entry\0"
 
 
@@ -187,3 +190,63 @@ def signature_problem(key: str, meta: dict[str, Any], spirv: bytes, secret: byte
     if not hmac.compare_digest(given, sign(key, meta, spirv, secret)):
         return "wrong signature"
     return None
+
+
+class HmacKey:
+    """A shared secret: it signs and verifies."""
+
+    can_sign = True
+
+    def __init__(self, secret: bytes) -> None:
+        self.secret = secret
+
+    def sign(self, key: str, meta: dict[str, Any], spirv: bytes) -> str:
+        return sign(key, meta, spirv, self.secret)
+
+    def problem(self, key: str, meta: dict[str, Any], spirv: bytes) -> str | None:
+        return signature_problem(key, meta, spirv, self.secret)
+
+
+class Ed25519Verifier:
+    """An Ed25519 public key (32 raw bytes): it verifies, and cannot sign."""
+
+    can_sign = False
+
+    def __init__(self, public: bytes) -> None:
+        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
+
+        self._public = Ed25519PublicKey.from_public_bytes(public)
+
+    def sign(self, key: str, meta: dict[str, Any], spirv: bytes) -> str:
+        raise TypeError("an Ed25519 public key cannot sign")
+
+    def problem(self, key: str, meta: dict[str, Any], spirv: bytes) -> str | None:
+        """Why the entry of ``key`` is not signed by the matching private key
+        ("unsigned", "wrong signature"), or None when it is."""
+        from cryptography.exceptions import InvalidSignature
+
+        given = meta.get(SIGNATURE)
+        if not isinstance(given, str):
+            return "unsigned"
+        try:
+            self._public.verify(bytes.fromhex(given), _signed_message(key, meta, spirv))
+        except (ValueError, InvalidSignature):
+            return "wrong signature"
+        return None
+
+
+class Ed25519Signer(Ed25519Verifier):
+    """An Ed25519 private key (32 raw bytes): it signs, and verifies with its public key."""
+
+    can_sign = True
+
+    def __init__(self, private: bytes) -> None:
+        from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
+        from cryptography.hazmat.primitives.serialization import Encoding, PublicFormat
+
+        self._private = Ed25519PrivateKey.from_private_bytes(private)
+        self.public = self._private.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw)
+        super().__init__(self.public)
+
+    def sign(self, key: str, meta: dict[str, Any], spirv: bytes) -> str:
+        return self._private.sign(_signed_message(key, meta, spirv)).hex()

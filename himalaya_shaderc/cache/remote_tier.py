@@ -1,6 +1,6 @@
 """The remote tier: a remote backend behind verification, counters, a
 circuit breaker and a time budget. Everything a backend returns is judged (entry.judge),
-its signature checked when a secret is configured, and, by
+its signature checked when a key is configured, and, by
 CachedShaderCompiler, checked against the local sources, a local
 preprocess and the validator before use. docs/cache.md ("The trust model")
 says what this stops and what it cannot.
@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from ..options import BY_KEY
-from .entry import SIGNATURE, Verdict, inputs_of, judge, sign, signature_problem
+from .entry import SIGNATURE, Ed25519Verifier, HmacKey, Verdict, inputs_of, judge
 from .layout import SLOTS
 from .remote import RemoteError, RemoteStorage, pack, pack_all, unpack, unpack_all
 
@@ -57,27 +57,86 @@ def read_secret(path: Path) -> bytes:
     return secret
 
 
+Trust = HmacKey | Ed25519Verifier      # what signs (if it can) and verifies remote entries
+
+
+def _key_bytes(option: str, path: Path, private: bool) -> bytes:
+    """The raw 32 bytes of the Ed25519 key in ``path``: PEM, or the raw key itself."""
+    from ..errors import UsageError
+
+    what = "private" if private else "public"
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot be read ({e.strerror})",
+                         hint=f"name a file that holds the remote cache's Ed25519 {what} key, or unset {option}") \
+            from None
+    if len(data) == 32:
+        return data
+    from cryptography.hazmat.primitives import serialization as ser
+    from cryptography.hazmat.primitives.asymmetric import ed25519
+
+    try:
+        if private:
+            key = ser.load_pem_private_key(data, password=None)
+            if isinstance(key, ed25519.Ed25519PrivateKey):
+                return key.private_bytes(ser.Encoding.Raw, ser.PrivateFormat.Raw, ser.NoEncryption())
+        else:
+            pub = ser.load_pem_public_key(data)
+            if isinstance(pub, ed25519.Ed25519PublicKey):
+                return pub.public_bytes(ser.Encoding.Raw, ser.PublicFormat.Raw)
+    except (ValueError, TypeError):
+        pass
+    raise UsageError(f"{option} {path}: not an Ed25519 {what} key (an unencrypted PEM file, or its 32 raw bytes)",
+                     hint="make a key pair as docs/cache.md, \"The trust model\", shows")
+
+
+def read_trust(keys: dict[str, Path]) -> Trust | None:
+    """What signs and verifies remote entries, from the key files that are
+    set (options.REMOTE_KEY_OPTIONS -> path); None without one. Raises
+    UsageError naming the options when more than one is set, and the file
+    when it holds no key."""
+    from ..errors import UsageError
+
+    if len(keys) > 1:
+        raise UsageError(f"{' and '.join(sorted(keys))} are both set; a remote cache takes at most one key",
+                         hint="use remote_key_file (a shared secret) alone, or remote_signing_key_file on writers "
+                              "and remote_verify_key_file on readers that must not sign")
+    if "remote_key_file" in keys:
+        return HmacKey(read_secret(keys["remote_key_file"]))
+    if "remote_signing_key_file" in keys:
+        from .entry import Ed25519Signer
+
+        return Ed25519Signer(_key_bytes("remote_signing_key_file", keys["remote_signing_key_file"], True))
+    if "remote_verify_key_file" in keys:
+        return Ed25519Verifier(_key_bytes("remote_verify_key_file", keys["remote_verify_key_file"], False))
+    return None
+
+
 class RemoteTier:
     """A remote backend behind verification, counters and a circuit
     breaker: the first error is one warning, then the remote is left alone
     for the rest of the run and the build goes on locally. ``budget`` is the
     most seconds all of a run's remote calls may take together (a slow or
     trickling server costs a build that much at most): a call still waiting
-    when it runs out is cut short, and is that one error. With a
-    ``secret`` it signs what it stores and accepts only entries signed with
-    it. Failures are neither stored nor accepted: a failure compiles
+    when it runs out is cut short, and is that one error. With a ``trust``
+    it accepts only entries signed with its key, and signs what it stores;
+    with only an Ed25519 public key it cannot sign, so it never stores. Failures are neither stored nor accepted: a failure compiles
     quickly, and a forged one would show anyone's text as a diagnostic."""
 
     STATS = ("remote_hits", "remote_misses", "remote_errors", "remote_rejected", "remote_stale", "remote_stored",
              "remote_bytes_in", "remote_bytes_out")
 
     def __init__(self, storage: RemoteStorage, read_only: bool = False,
-                 budget: float = float(BY_KEY["remote_budget"].default), secret: bytes | None = None) -> None:
+                 budget: float = float(BY_KEY["remote_budget"].default), trust: Trust | None = None) -> None:
         self.storage = storage
-        self.read_only = read_only
+        # a verify-only reader is read-only by construction; asked to write, it says so once a run
+        self.unsigned_writes = not read_only and trust is not None and not trust.can_sign
+        self.read_only = read_only or self.unsigned_writes
+        self.not_stored = 0         # results a verify-only reader asked to write did not store, this run
         self.budget = budget
         self.spent = 0.0            # seconds this run's remote calls took, together
-        self.secret = secret
+        self.trust = trust
         self.enabled = True
         self.stats = {k: 0 for k in self.STATS}
         self.warnings: list[str] = []
@@ -90,6 +149,7 @@ class RemoteTier:
         with self._lock:
             self.stats = dict.fromkeys(self.STATS, 0)
             self.rejected.clear()
+            self.not_stored = 0
         self.forget()
 
     def reject(self, reason: str) -> None:
@@ -99,15 +159,25 @@ class RemoteTier:
             self.rejected[reason] = self.rejected.get(reason, 0) + 1
 
     def rejection_warnings(self) -> list[str]:
-        """The run's one warning about rejected entries (none when there were none)."""
+        """The run's one warning about rejected entries and, for a verify-only
+        reader that was asked to write, what it did not store (none when neither)."""
+        out = []
         with self._lock:
             n = sum(self.rejected.values())
-            if not n:
-                return []
             why = ", ".join(f"{c} {r}" for r, c in sorted(self.rejected.items()))
-        hint = "; do all writers have remote_key_file?" if "unsigned" in self.rejected else ""
-        return [f"remote cache {self.storage.display}: rejected {n} entr{'y' if n == 1 else 'ies'} that did not "
-                f"check out ({why}) and compiled locally{hint}"]
+            not_stored = self.not_stored
+        read_only = ("this reader has only remote_verify_key_file (a public key), which cannot sign, so it is "
+                     "read-only by construction and stored none of its results; set remote_read_only = true to "
+                     "say so, or give a writer remote_signing_key_file")
+        if n:
+            option = "remote_key_file" if isinstance(self.trust, HmacKey) else "remote_signing_key_file"
+            hint = f"; do all writers have {option}?" if "unsigned" in self.rejected else ""
+            tail = f"; {read_only}" if not_stored else ""
+            out.append(f"remote cache {self.storage.display}: rejected {n} entr{'y' if n == 1 else 'ies'} that did "
+                       f"not check out ({why}) and compiled locally{hint}{tail}")
+        elif not_stored:
+            out.append(f"remote cache {self.storage.display}: {read_only}")
+        return out
 
     def _trusted(self, key: str, blob: bytes) -> tuple[bytes, dict[str, Any]] | str:
         """The module and ``.meta`` of one packed entry, or why it is rejected."""
@@ -118,8 +188,8 @@ class RemoteTier:
             return v.reason or "unreadable"
         if v.meta.get("failed") is True:
             return "a cached failure"
-        if self.secret is not None:
-            problem = signature_problem(key, v.meta, v.spirv, self.secret)
+        if self.trust is not None:
+            problem = self.trust.problem(key, v.meta, v.spirv)
             if problem is not None:
                 return problem
         return v.spirv, {k: val for k, val in v.meta.items() if k != SIGNATURE}
@@ -199,10 +269,13 @@ class RemoteTier:
     def put(self, key: str, spirv: bytes, meta: dict[str, Any]) -> None:
         """Store a result as the newest of its key, keeping up to SLOTS - 1
         older ones made from other inputs (one more round trip, on a miss)."""
+        if self.unsigned_writes and self.enabled and meta.get("failed") is not True:
+            with self._lock:
+                self.not_stored += 1
         if self.read_only or not self.enabled or meta.get("failed") is True:
             return
-        if self.secret is not None:
-            meta = meta | {SIGNATURE: sign(key, meta, spirv, self.secret)}
+        if self.trust is not None:
+            meta = meta | {SIGNATURE: self.trust.sign(key, meta, spirv)}
         entries = [pack(json.dumps(meta, sort_keys=True).encode(), spirv)]
         with self._lock:
             seen = self._seen.pop(key, None)

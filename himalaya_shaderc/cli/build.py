@@ -10,7 +10,7 @@ from typing import Any
 
 import click
 
-from ..options import BUILD_CLI
+from ..options import BUILD_CLI, REMOTE_KEY_OPTIONS
 from ..stages import ShaderStage
 from . import EXIT_TABLE, main
 from .options import common_build_options
@@ -65,7 +65,7 @@ def settings_from(given: dict[str, Any], check: bool = False, werror: bool = Fal
                          remote_read_only=bool(cfg["remote_read_only"]), remote_timeout=float(cfg["remote_timeout"]),
                          remote_budget=float(cfg["remote_budget"]),
                          remote_namespace=cfg["remote_namespace"],
-                         remote_key_file=Path(cfg["remote_key_file"]) if cfg["remote_key_file"] else None,
+                         remote_keys={k: Path(cfg[k]) for k in REMOTE_KEY_OPTIONS if cfg[k]},
                          werror=werror,
                          depfile_absolute=bool(src) and all(Path(s).is_absolute() for s in src),
                          stamp=given["stamp"], config_file=config_path, rules=cfg["files"],
