@@ -487,3 +487,19 @@ def test_the_ed25519_signature_covers_what_the_hmac_covers() -> None:
     for k, m, s in changed:
         assert verifier.problem(k, m, s) == "wrong signature", (k, m, s)
     assert Ed25519Verifier(Ed25519Signer(bytes(32)).public).problem(key, signed, spirv) == "wrong signature"
+
+
+def test_ed25519_key_files_from_the_environment(tmp_path: Path) -> None:
+    remote = FolderRemote(tmp_path / "shared")
+    private, public = key_pair()
+    (tmp_path / "signing.pem").write_bytes(private)
+    (tmp_path / "verify.pem").write_bytes(public)
+    w = project(tmp_path / "w", False)
+    cli("build", "shaders", "--remote", remote.url, cwd=w, check_rc=0,
+        env={"HIMALAYA_SHADERC_REMOTE_SIGNING_KEY_FILE": str(tmp_path / "signing.pem")})
+    written = remote.dump()
+    assert written and all(len(json.loads(_meta_of(v))["signature"]) == 128 for v in written.values())
+    r = project(tmp_path / "r", False)
+    doc = json.loads(cli("build", "shaders", "--json", "--remote", remote.url, cwd=r, check_rc=0,
+                         env={"HIMALAYA_SHADERC_REMOTE_VERIFY_KEY_FILE": str(tmp_path / "verify.pem")}).stdout)
+    assert doc["summary"]["compiled"] == 0 and stats(r)["remote_rejected"] == 0

@@ -14,7 +14,7 @@ from support import cli, run_subprocess
 
 # Modules (and their submodules) a no-op `build` must not import.
 NOOP_DENY = ("cffi", "_cffi_backend", "himalaya_shaderc.compile._native",
-             "rich", "vulkan", "watchfiles", "redis",
+             "rich", "vulkan", "watchfiles", "redis", "cryptography",
              "himalaya_shaderc.pipelines", "himalaya_shaderc.watch", "himalaya_shaderc.server", "socket",
              "himalaya_shaderc.cli.pipelines", "himalaya_shaderc.cli.watch", "himalaya_shaderc.cli.cache",
              "himalaya_shaderc.cli.server", "himalaya_shaderc.cli.reflect",
