@@ -113,6 +113,12 @@ def leave(code: int, conn: Connection) -> NoReturn:
 
 
 def unwind(signum: int, frame: Any) -> None:
-    """A worker's SIGTERM: leave through the exception handlers, which
-    remove a temp file being written."""
-    raise SystemExit(1)
+    """A worker's SIGTERM: remove the temp files being written and exit at
+    once. Raising instead would unwind from wherever the signal landed, and
+    where Python swallows exceptions (a cffi callback, a weakref finalizer)
+    the worker would print "Exception ignored" and go on."""
+    from .cache.files import remove_in_flight
+
+    remove_in_flight()
+    os.closerange(0, 3)
+    os._exit(1)

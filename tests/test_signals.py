@@ -111,6 +111,33 @@ def test_a_stop_inside_an_include_callback_unwinds_when_glslang_returns(tmp_path
                      + includes + "layout(local_size_x = 1) in;\nvoid main() {}\n"})
     p = subprocess.run([sys.executable, "-c", IN_CALLBACK, where, sig], cwd=tmp_path, capture_output=True,
                        text=True, timeout=60, env=_environment(None))
-    name = "SystemExit" if sig == "SIGTERM" else "KeyboardInterrupt"
-    assert (p.returncode, p.stderr) == (0, ""), p.stderr
-    assert p.stdout.startswith(f"unwound by {name} after "), p.stdout
+    if sig == "SIGTERM":        # a worker's stop: its temp files removed, it exits there and then
+        assert (p.returncode, p.stdout, p.stderr) == (1, "", ""), p
+    else:
+        assert (p.returncode, p.stderr) == (0, ""), p.stderr
+        assert p.stdout.startswith("unwound by KeyboardInterrupt after "), p.stdout
+
+
+IN_FINALIZER = r"""
+import gc, os, signal, weakref
+from himalaya_shaderc.procworker import unwind
+
+class Thing:
+    pass
+
+signal.signal(signal.SIGTERM, unwind)
+t = Thing()
+weakref.finalize(t, os.kill, os.getpid(), signal.SIGTERM)
+del t
+gc.collect()
+print("went on")
+"""
+
+
+def test_a_workers_stop_inside_a_finalizer_ends_it_at_once(tmp_path: Path) -> None:
+    """A stop landing where Python swallows exceptions (a weakref finalizer,
+    as a garbage collection runs them anywhere): no "Exception ignored", and
+    the worker does not go on."""
+    p = subprocess.run([sys.executable, "-c", IN_FINALIZER], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=60, env=_environment(None))
+    assert (p.returncode, p.stdout, p.stderr) == (1, "", ""), p

@@ -45,6 +45,21 @@ def is_temp_name(name: str) -> bool:
     return _TEMP_NAME.fullmatch(name) is not None
 
 
+# The temp files this process is writing now, (name, folder descriptor or
+# None): a worker told to stop removes them before it exits (remove_in_flight).
+IN_FLIGHT: set[tuple[str, int | None]] = set()
+
+
+def remove_in_flight() -> None:
+    """Remove the temp files being written now: for a process that ends at
+    once, from a signal handler, without unwinding its stack."""
+    for name, dir_fd in list(IN_FLIGHT):
+        try:
+            os.unlink(name, dir_fd=dir_fd)
+        except OSError:
+            pass
+
+
 def _create_temp(path: Path, dir_fd: int | None = None) -> tuple[int, str]:
     """A new, unique ``temp_path`` beside ``path`` (its name only, in the
     folder ``dir_fd`` when given), created with mode 0666 less the umask, as
@@ -104,6 +119,7 @@ def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None, insid
     dir_fd = open_folder_inside(inside, path.parent) if inside is not None else None
     try:
         fd, tmp = _create_temp(path, dir_fd)
+        IN_FLIGHT.add((tmp, dir_fd))
         try:
             with os.fdopen(fd, "wb") as f:
                 (faults or NO_FAULTS).write(f, path, data)
@@ -114,6 +130,8 @@ def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None, insid
             except OSError:
                 pass
             raise
+        finally:
+            IN_FLIGHT.discard((tmp, dir_fd))
     finally:
         if dir_fd is not None:
             os.close(dir_fd)
