@@ -64,15 +64,22 @@ def _create_temp(path: Path, dir_fd: int | None = None) -> tuple[int, str]:
     """A new, unique ``temp_path`` beside ``path`` (its name only, in the
     folder ``dir_fd`` when given), created with mode 0666 less the umask, as
     any tool creates its files (mkstemp's 0600 would hide outputs and a
-    shared cache from other users)."""
+    shared cache from other users). The name is in IN_FLIGHT before the file
+    exists, so a stop that lands once it does finds it; the caller discards
+    it."""
     flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW | os.O_CLOEXEC
     for _ in range(100):
         tmp = temp_path(path)
         name = tmp.name if dir_fd is not None else str(tmp)
+        IN_FLIGHT.add((name, dir_fd))
         try:
             return os.open(name, flags, 0o666, dir_fd=dir_fd), name
         except FileExistsError:
+            IN_FLIGHT.discard((name, dir_fd))
             continue
+        except BaseException:
+            IN_FLIGHT.discard((name, dir_fd))
+            raise
     raise FileExistsError(f"no unique temp file name beside {path}")
 
 
@@ -119,7 +126,6 @@ def atomic_write(path: Path, data: bytes, faults: FaultPlan | None = None, insid
     dir_fd = open_folder_inside(inside, path.parent) if inside is not None else None
     try:
         fd, tmp = _create_temp(path, dir_fd)
-        IN_FLIGHT.add((tmp, dir_fd))
         try:
             with os.fdopen(fd, "wb") as f:
                 (faults or NO_FAULTS).write(f, path, data)
