@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -147,3 +148,28 @@ def cli_json(*args: str, cwd: Path, check_rc: int | None = None, real: bool = Fa
     p = cli("build", "--json", *args, cwd=cwd, check_rc=check_rc, real=real)
     doc: dict[str, Any] = json.loads(p.stdout)
     return doc
+
+
+class WatchEvents:
+    """A ``watch --json`` process in the background: ``events`` fills with
+    its events as it prints them; ``stop`` is Ctrl-C, then (exit status,
+    stderr)."""
+
+    stop_timeout = 20.0
+
+    def __init__(self, argv: list[str], cwd: Path, env: dict[str, str]) -> None:
+        self.p = subprocess.Popen(argv, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        self.events: list[dict[str, Any]] = []
+        self.t = threading.Thread(target=self._read, daemon=True)
+        self.t.start()
+
+    def _read(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.events.append(json.loads(line))
+
+    def stop(self) -> tuple[int, str]:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGINT)
+        rc = self.p.wait(self.stop_timeout)
+        return rc, self.p.stderr.read() if self.p.stderr else ""

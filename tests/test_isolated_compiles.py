@@ -6,16 +6,13 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import faults
 from pipelines_support import project  # noqa: F401  (fixture: the bundled shaders, compiled in cache/)
-from support import write
+from support import WatchEvents, write
 from himalaya_shaderc.faults import FaultPlan
 
 ABORT = b"// makes glslang abort"
@@ -75,21 +72,15 @@ def test_build_report_size_fails_only_the_shader_whose_baseline_crashes(tmp_path
     assert "bytes_saved" in shaders["src/s0.frag"]
 
 
-class Watch:
+class Watch(WatchEvents):
     """`watch --json -j2 shaders --pipelines shaders/pipelines.toml` under PLAN."""
+
+    stop_timeout = 30.0
 
     def __init__(self, cwd: Path) -> None:
         env = {k: v for k, v in os.environ.items() if k != "FORCE_COLOR"} | {"NO_COLOR": "1"}
-        cmd = faults.command(PLAN, "himalaya_shaderc", "watch", "--json", "-j2", "shaders", "--pipelines",
-                             "shaders/pipelines.toml")
-        self.p = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        self.events: list[dict[str, Any]] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.events.append(json.loads(line))
+        super().__init__(faults.command(PLAN, "himalaya_shaderc", "watch", "--json", "-j2", "shaders", "--pipelines",
+                                        "shaders/pipelines.toml"), cwd, env)
 
     def pipeline(self, name: str, timeout: float = 90.0) -> dict[str, Any]:
         deadline = time.time() + timeout
@@ -100,12 +91,6 @@ class Watch:
             time.sleep(0.05)
         err = self.p.stderr.read() if self.p.poll() is not None and self.p.stderr else ""
         raise AssertionError(f"no pipeline event for {name}; rc={self.p.poll()} events={self.events}\n{err}")
-
-    def stop(self) -> tuple[int, str]:
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-        rc = self.p.wait(30)
-        return rc, self.p.stderr.read() if self.p.stderr else ""
 
 
 def test_watch_pipelines_fails_only_the_pipeline_whose_shader_crashes_the_compiler(project: Path) -> None:

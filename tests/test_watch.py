@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -14,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from support import SHADERS, write
+from support import SHADERS, WatchEvents, write
 from himalaya_shaderc.watch import Event, Watcher, batches, ignored
 
 SHADER = "#version 450\n#include \"lib.glsl\"\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4(f() + {i}.0); }}\n"
@@ -293,21 +291,12 @@ def test_what_changes_during_a_build_is_the_next_batch(tmp_path: Path) -> None:
 
 # ---------------------------------------------------------------- the real CLI
 
-class Live:
+class Live(WatchEvents):
     """`himalaya-shaderc watch --json` in the background, reading its events."""
 
     def __init__(self, cwd: Path, *args: str) -> None:
-        env = dict(os.environ, NO_COLOR="1")
-        self.p = subprocess.Popen([sys.executable, "-m", "himalaya_shaderc", "watch", "--json", *args], cwd=cwd,
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        self.events: list[dict] = []
-        self.t = threading.Thread(target=self._read, daemon=True)
-        self.t.start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.events.append(json.loads(line))
+        super().__init__([sys.executable, "-m", "himalaya_shaderc", "watch", "--json", *args], cwd,
+                         dict(os.environ, NO_COLOR="1"))
 
     def wait_for(self, pred, timeout: float = 20.0) -> list[dict]:  # type: ignore[no-untyped-def]
         deadline = time.time() + timeout
@@ -317,11 +306,6 @@ class Live:
                 return hits
             time.sleep(0.02)
         raise AssertionError(f"no such event; got {self.events}\nstderr: {self.p.stderr.read() if self.p.poll() is not None else ''}")
-
-    def stop(self) -> tuple[int, str]:
-        self.p.send_signal(signal.SIGINT)
-        rc = self.p.wait(20)
-        return rc, self.p.stderr.read() if self.p.stderr else ""
 
 
 def test_cli_editor_save_patterns_and_ctrl_c(project: Path) -> None:

@@ -5,10 +5,8 @@ thread runs."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -16,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import faults
-from support import write
+from support import WatchEvents, write
 from himalaya_shaderc.faults import FaultPlan
 
 LEAF = "#version 450\nlayout(location = 0) out vec4 o;\nvoid main() {{ o = vec4({v}); }}\n"
@@ -30,21 +28,12 @@ def tree(root: Path) -> Path:
                         **{f"shaders/leaf{i}.frag": LEAF.format(v=f"{i}.0") for i in range(3)}})
 
 
-class Live:
+class Live(WatchEvents):
     """`himalaya-shaderc watch --json shaders` under a fault plan, reading its events."""
 
     def __init__(self, cwd: Path, plan: FaultPlan) -> None:
         env = {k: v for k, v in os.environ.items() if k != "FORCE_COLOR"} | {"NO_COLOR": "1"}
-        self.p = subprocess.Popen(faults.command(plan, "himalaya_shaderc", "watch", "--json", "-j2", "shaders"),
-                                  cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-        self.events: list[dict[str, Any]] = []
-        self.t = threading.Thread(target=self._read, daemon=True)
-        self.t.start()
-
-    def _read(self) -> None:
-        assert self.p.stdout is not None
-        for line in self.p.stdout:
-            self.events.append(json.loads(line))
+        super().__init__(faults.command(plan, "himalaya_shaderc", "watch", "--json", "-j2", "shaders"), cwd, env)
 
     def batch(self, after: int, timeout: float = 30.0) -> list[dict[str, Any]]:
         """The events of the first batch that ends after event ``after``."""
@@ -59,12 +48,6 @@ class Live:
             time.sleep(0.02)
         err = self.p.stderr.read() if self.p.poll() is not None and self.p.stderr else ""
         raise AssertionError(f"no batch after event {after}; rc={self.p.poll()} events={self.events}\n{err}")
-
-    def stop(self) -> tuple[int, str]:
-        if self.p.poll() is None:
-            self.p.send_signal(signal.SIGINT)
-        rc = self.p.wait(20)
-        return rc, self.p.stderr.read() if self.p.stderr else ""
 
 
 def test_a_compiler_abort_fails_only_its_shader_and_watch_goes_on(tmp_path: Path) -> None:
