@@ -33,8 +33,9 @@ def temp_path(path: Path, tag: str | None = None) -> Path:
     """The temp file ``.<name>.hsc-<tag>.tmp`` beside ``path`` (``tag``: 12
     hex digits, random when not given): hidden, and swept as a killed
     writer's debris once old."""
-    tag = os.urandom(6).hex() if tag is None else tag
-    if not re.fullmatch(r"[0-9a-f]{12}", tag):
+    if tag is None:
+        tag = os.urandom(6).hex()
+    elif not re.fullmatch(r"[0-9a-f]{12}", tag):
         raise ValueError(f"a temp file's tag is 12 hex digits, not {tag!r}")
     return path.with_name(f".{path.name}.hsc-{tag}.tmp")
 
